@@ -1,0 +1,157 @@
+//! The environment-driver interface: what the MBRL loop needs from a cell, simulated
+//! (`transam-sim`) or real (`transam-ur5`).
+//!
+//! A driver is built for one *instance* (an [`InstanceDescription`]: driver id, hole
+//! orientation φ, every physical constant or the cell configuration); `reset(seed)` starts
+//! an episode of that instance from a seeded initial condition.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Dimensions and bounds of an environment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// Dimension D of the state vector.
+    pub state_dim: usize,
+    /// Dimension A of the action vector.
+    pub action_dim: usize,
+    /// Per-dimension lower action bounds (length A).
+    pub action_low: Vec<f32>,
+    /// Per-dimension upper action bounds (length A).
+    pub action_high: Vec<f32>,
+    /// Steps after which an episode ends.
+    pub max_steps: usize,
+    /// Control rate in steps per second (simulated or real).
+    pub control_hz: f32,
+    /// Human-readable names of the state dimensions (length D), for plots and reports.
+    pub state_names: Vec<String>,
+    /// Human-readable names of the action dimensions (length A).
+    pub action_names: Vec<String>,
+}
+
+/// A serialisable description of an environment instance: it goes into model metadata
+/// and transfer-run reports, and is enough to rebuild the same instance.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InstanceDescription {
+    /// Driver id, e.g. `"sim"` or `"ur5"`.
+    pub driver: String,
+    /// Hole orientation φ in radians.
+    pub phi: f64,
+    /// Every other parameter of the instance (physical constants, cell config), by name.
+    pub params: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Why an episode ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Termination {
+    /// The peg reached the hole.
+    Success,
+    /// The episode hit `max_steps`.
+    StepLimit,
+    /// A safety limit ended the episode (force, distance, robot mode, stale sensor, lost
+    /// link); the driver has already stopped the hardware.
+    Safety { reason: String },
+}
+
+impl Termination {
+    /// True for endings that interrupted the episode (anything but success or step limit).
+    pub fn is_abort(&self) -> bool {
+        matches!(self, Termination::Safety { .. })
+    }
+}
+
+/// Everything a step reports besides the next state and reward.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepInfo {
+    /// The success condition holds after this step.
+    pub success: bool,
+    /// The peg touches the hole's surface.
+    pub contact: bool,
+    /// Set when the episode ended with this step.
+    pub termination: Option<Termination>,
+    /// Raw sensor readings by name (unscaled), for logs.
+    pub raw: Vec<(String, f64)>,
+}
+
+/// The result of one environment step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    pub state: Vec<f32>,
+    pub reward: f32,
+    /// The episode is over (see `info.termination`).
+    pub done: bool,
+    pub info: StepInfo,
+}
+
+/// Errors of environment drivers. Bad parameters are refused before any physics runs.
+#[derive(Debug, Error)]
+pub enum EnvError {
+    /// A parameter or an action is out of its allowed range.
+    #[error("invalid {field}: {reason}")]
+    InvalidParameter { field: String, reason: String },
+    /// `step` was called on an episode that has ended, or before `reset`.
+    #[error("no episode in progress: call reset first")]
+    NotRunning,
+    /// A link to hardware failed; the driver has stopped the arm.
+    #[error("link failure: {0}")]
+    Link(String),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+impl EnvError {
+    pub fn invalid(field: impl Into<String>, reason: impl Into<String>) -> Self {
+        EnvError::InvalidParameter {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// An environment driver: one instance of the peg-in-hole task.
+pub trait Environment {
+    /// Dimensions, bounds and episode length.
+    fn spec(&self) -> &EnvSpec;
+    /// The instance this driver runs.
+    fn describe(&self) -> InstanceDescription;
+    /// Starts a new episode from the initial condition drawn from `seed`; returns the state.
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvError>;
+    /// Applies `action` for one control period.
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError>;
+    /// The reward of a transition, batched over `n` rows of (state, action, next state):
+    /// the same function `step` uses, so the planner can score imagined trajectories.
+    /// `out` has one entry per row.
+    fn reward_batch(&self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]);
+}
+
+/// Checks an action against a spec: right length, finite, within bounds.
+pub fn check_action(spec: &EnvSpec, action: &[f32]) -> Result<(), EnvError> {
+    if action.len() != spec.action_dim {
+        return Err(EnvError::invalid(
+            "action",
+            format!(
+                "has {} values but the environment takes {}",
+                action.len(),
+                spec.action_dim
+            ),
+        ));
+    }
+    for (i, &v) in action.iter().enumerate() {
+        let name = spec.action_names.get(i).map(String::as_str).unwrap_or("?");
+        if !v.is_finite() {
+            return Err(EnvError::invalid(
+                format!("action[{i}] ({name})"),
+                format!("{v} is not finite"),
+            ));
+        }
+        let (lo, hi) = (spec.action_low[i], spec.action_high[i]);
+        if v < lo || v > hi {
+            return Err(EnvError::invalid(
+                format!("action[{i}] ({name})"),
+                format!("{v} is outside [{lo}, {hi}]"),
+            ));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,33 @@
+//! The `transam` command line: one module per subcommand, each with its own arguments.
+
+use clap::{Parser, Subcommand};
+
+pub mod bench;
+pub mod sim;
+
+/// TRANS-AM: learn a new contact-rich assembly task in a few episodes by aggregating
+/// dynamics models that other cells already learned.
+#[derive(Debug, Parser)]
+#[command(name = "transam", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Benchmarks of the planner and of training.
+    #[command(subcommand)]
+    Bench(bench::BenchCommand),
+    /// The built-in Box2D simulator: render a scene, measure its speed.
+    #[command(subcommand)]
+    Sim(sim::SimCommand),
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Bench(cmd) => bench::run(cmd),
+        Command::Sim(cmd) => sim::run(cmd),
+    }
+}

@@ -1,0 +1,4 @@
+//! The `transam` cell client: command-line front end over the learning core, the planner
+//! and the environment drivers.
+
+pub mod cli;

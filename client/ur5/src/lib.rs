@@ -1,0 +1,1 @@
+//! The UR5 bridge environment driver (paper §V, SPEC §6).

@@ -1,0 +1,51 @@
+//! Errors of the learning core.
+
+use thiserror::Error;
+
+/// What went wrong in a model computation. Every variant names the quantities involved so
+/// that a caller can tell the user which input to fix.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ModelError {
+    /// Two things that must agree in size do not.
+    #[error("dimension mismatch: {what} is {got} but {expected_from} needs {expected}")]
+    DimMismatch {
+        what: String,
+        got: usize,
+        expected_from: String,
+        expected: usize,
+    },
+    /// A NaN or infinity where only finite numbers are allowed.
+    #[error("non-finite value in {what} (at index {index})")]
+    NonFinite { what: String, index: usize },
+    /// A configuration value is out of its allowed range.
+    #[error("invalid {field}: {reason}")]
+    InvalidConfig { field: String, reason: String },
+}
+
+impl ModelError {
+    /// Shorthand for [`ModelError::DimMismatch`].
+    pub fn dim(
+        what: impl Into<String>,
+        got: usize,
+        expected_from: impl Into<String>,
+        expected: usize,
+    ) -> Self {
+        ModelError::DimMismatch {
+            what: what.into(),
+            got,
+            expected_from: expected_from.into(),
+            expected,
+        }
+    }
+
+    /// Returns an error naming the first non-finite entry of `values`, if any.
+    pub fn check_finite(what: &str, values: &[f32]) -> Result<(), ModelError> {
+        match values.iter().position(|v| !v.is_finite()) {
+            Some(index) => Err(ModelError::NonFinite {
+                what: what.to_string(),
+                index,
+            }),
+            None => Ok(()),
+        }
+    }
+}

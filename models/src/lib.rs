@@ -1,0 +1,11 @@
+//! The TRANS-AM learning core (paper §III): batched dynamics models, MLP ensembles,
+//! the aggregated target model, and the safetensors model format.
+//!
+//! Pure computation: no network, no async, no simulator.
+
+pub mod dynamics;
+pub mod error;
+pub mod params;
+
+pub use dynamics::Dynamics;
+pub use error::ModelError;

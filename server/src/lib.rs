@@ -1,0 +1,1 @@
+//! The TRANS-AM model registry.
