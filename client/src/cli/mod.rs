@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod sim;
+pub mod ur5;
 
 /// TRANS-AM: learn a new contact-rich assembly task in a few episodes by aggregating
 /// dynamics models that other cells already learned.
@@ -22,6 +23,8 @@ pub enum Command {
     /// The built-in Box2D simulator: render a scene, measure its speed.
     #[command(subcommand)]
     Sim(sim::SimCommand),
+    /// A protocol-faithful UR5 controller emulator (RTDE, secondary interface, FT300).
+    Ur5Emulator(ur5::EmulatorArgs),
 }
 
 /// Runs a parsed command line.
@@ -29,5 +32,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bench(cmd) => bench::run(cmd),
         Command::Sim(cmd) => sim::run(cmd),
+        Command::Ur5Emulator(args) => ur5::run_emulator(args),
     }
 }
