@@ -2,3 +2,4 @@
 //! and the environment drivers.
 
 pub mod cli;
+pub mod stats;
