@@ -2,4 +2,5 @@
 //! and the environment drivers.
 
 pub mod cli;
+pub mod plots;
 pub mod stats;
