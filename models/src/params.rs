@@ -2,10 +2,12 @@
 //! live, trainable structures) and the model file format (which stores them). Nothing here
 //! computes; everything is a flat `Vec<f32>` in row-major order, as stored on disk.
 
+use serde::{Deserialize, Serialize};
+
 use crate::ModelError;
 
 /// A dense layer `y = W x + b`; `weight` is `[outputs, inputs]` row-major.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DenseParams {
     pub inputs: usize,
     pub outputs: usize,
@@ -14,7 +16,7 @@ pub struct DenseParams {
 }
 
 /// Batch normalisation over `features`, with the running statistics used in eval mode.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BatchNormParams {
     pub gamma: Vec<f32>,
     pub beta: Vec<f32>,
@@ -25,14 +27,14 @@ pub struct BatchNormParams {
 
 /// A multilayer perceptron as in paper §IV-B-1: dense → batch norm → ReLU for every hidden
 /// layer, then a linear output layer. `layers.len() == norms.len() + 1`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MlpParams {
     pub layers: Vec<DenseParams>,
     pub norms: Vec<BatchNormParams>,
 }
 
 /// Per-feature affine normalisation `z = (x - mean) / std`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Normalizer {
     pub mean: Vec<f32>,
     pub std: Vec<f32>,
@@ -41,7 +43,7 @@ pub struct Normalizer {
 /// A learned source dynamics model: an ensemble of MLPs that map the z-scored
 /// `[state, action]` to the z-scored state delta. The next state is
 /// `state + target_norm.mean + target_norm.std ⊙ mlp(input_norm(state, action))`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EnsembleParams {
     pub state_dim: usize,
     pub action_dim: usize,
