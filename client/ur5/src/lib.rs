@@ -1,1 +1,10 @@
 //! The UR5 bridge environment driver (paper §V, SPEC §6).
+//!
+//! - [`rtde`]: the RTDE protocol (framing, recipes, data packages) and a blocking client.
+//! - [`emulator`]: a protocol-faithful controller emulator (RTDE, secondary interface,
+//!   FT300 stream) with a compliant-peg model and triggerable safety events.
+//! - [`ft300`], [`mocap`]: the force-torque stream and the gripper pose source.
+//! - [`config`]: the cell configuration file, validated at start-up.
+//! - [`driver`]: [`Ur5Env`], the `transam_env::Environment` for a real (or emulated) cell.
+
+pub mod rtde;
