@@ -1,2 +1,557 @@
 //! CEM model-predictive control with trajectory sampling (PETS, Chua et al. 2018), over
 //! any [`transam_models::Dynamics`].
+//!
+//! [`CemPlanner::act`] optimises a sequence of `horizon` actions by the cross-entropy method
+//! and returns the first one; the MBRL loop applies it, observes the next state, and calls
+//! `act` again (receding horizon). The planner is a re-implementation of mbrl-lib's
+//! `CEMOptimizer` + `TrajectoryOptimizer` (the reference PETS code, SPEC §3), with these
+//! semantics, chosen to match it:
+//!
+//! - **Distribution.** A diagonal Gaussian over the `horizon × action_dim` sequence. The
+//!   mean starts at the bounds' midpoint (after [`CemPlanner::reset`]) or at the previous
+//!   step's plan shifted by one step, its last step filled with the midpoint (warm start).
+//!   The variance starts at `(high − low)² / 16` on every `act`.
+//! - **Sampling.** Each coordinate is `mean + σ·z` with `z` a standard normal truncated to
+//!   `|z| < 2` by rejection (exact truncation; mbrl-lib's `truncated_normal_` takes the first
+//!   of four draws inside ±2 and so is truncated except with probability ≈ 4·10⁻⁶). As in
+//!   mbrl-lib and the original PETS code, σ² is first capped at
+//!   `min(((mean − low)/2)², ((high − mean)/2)²)`, so that ±2σ stays inside the bounds; the
+//!   sample is then clipped to `[low, high]` as well, which only guards against rounding.
+//! - **Evaluation.** Each of the `samples` sequences is propagated by `particles` particles
+//!   from the current state; for every horizon step the planner makes exactly ONE batched
+//!   [`Dynamics::predict`] over all `samples × particles` rows (so a TRANS-AM model
+//!   evaluates its K+1 ensembles in one pass) and one batched reward call. The return of a
+//!   sequence is the sum of rewards over the horizon, averaged over its particles. A
+//!   sequence with any non-finite predicted next state or reward (or a sum that overflows)
+//!   ranks as −∞; mbrl-lib instead maps NaN returns to −1e-10, which can rank a diverged
+//!   rollout above every finite negative return. If every sequence is non-finite the
+//!   model is unusable and `act` fails with [`PlannerError::NoFiniteReturn`].
+//! - **Trajectory sampling.** With an ensemble (`ensemble_size() > 1`), each row names the
+//!   member that propagates it: [`Propagation::Ts1`] draws a member uniformly for every row
+//!   at every horizon step; [`Propagation::TsInf`] draws one per row at the start of each CEM
+//!   iteration and keeps it for the whole horizon. A single-member model gets an empty
+//!   `members` slice.
+//! - **Update.** The `elites` best sequences give the elite mean and (biased, population)
+//!   variance; with momentum `alpha` the new parameters are
+//!   `alpha · old + (1 − alpha) · elite` — mbrl-lib's `alpha` (default 0.1: the elites
+//!   dominate).
+//! - **Result.** After `iterations` updates the first action of the CEM mean is returned.
+//!   This is mbrl-lib with `return_mean_elites=True` (what its PETS configuration and the
+//!   timing anchor use): that flag returns the final momentum-blended mean, not the
+//!   best single sample. The whole mean sequence is what the next `act` warm-starts from.
+//!
+//! `act` allocates nothing once its buffers have grown on the first call (all scratch lives
+//! in the planner); a counting-allocator test checks this.
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+use transam_models::{Dynamics, ModelError};
+
+/// How predicted rollouts choose ensemble members (PETS §4.3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Propagation {
+    /// TS1: every row draws a fresh member at every horizon step.
+    #[default]
+    Ts1,
+    /// TS∞: every row keeps one member for the whole horizon (drawn per CEM iteration).
+    TsInf,
+}
+
+/// Hyper-parameters of the planner. The defaults are the paper's (SPEC §3: horizon 3,
+/// 300 samples, 100 elites) and mbrl-lib's for what the paper leaves open (5 iterations,
+/// momentum 0.1, TS1 with 1 particle).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CemConfig {
+    /// Steps of the planned action sequence.
+    pub horizon: usize,
+    /// Sequences sampled per CEM iteration (population size).
+    pub samples: usize,
+    /// Best sequences that refit the distribution.
+    pub elites: usize,
+    /// CEM refits per `act`.
+    pub iterations: usize,
+    /// Momentum: weight of the old distribution in each refit, in `[0, 1)`.
+    pub alpha: f32,
+    /// Rollouts per sequence; the return is their mean.
+    pub particles: usize,
+    /// Member assignment of rollouts.
+    pub propagation: Propagation,
+    /// Seed of the sampling RNG.
+    pub seed: u64,
+}
+
+impl Default for CemConfig {
+    fn default() -> Self {
+        CemConfig {
+            horizon: 3,
+            samples: 300,
+            elites: 100,
+            iterations: 5,
+            alpha: 0.1,
+            particles: 1,
+            propagation: Propagation::Ts1,
+            seed: 0,
+        }
+    }
+}
+
+impl CemConfig {
+    /// Checks every field; the error names the first one out of range.
+    pub fn validate(&self) -> Result<(), PlannerError> {
+        for (field, value) in [
+            ("horizon", self.horizon),
+            ("samples", self.samples),
+            ("elites", self.elites),
+            ("iterations", self.iterations),
+            ("particles", self.particles),
+        ] {
+            if value == 0 {
+                return Err(PlannerError::config(field, "must be at least 1, got 0"));
+            }
+        }
+        if self.elites > self.samples {
+            return Err(PlannerError::config(
+                "elites",
+                format!(
+                    "{} elites cannot be chosen from {} samples",
+                    self.elites, self.samples
+                ),
+            ));
+        }
+        if !(self.alpha.is_finite() && (0.0..1.0).contains(&self.alpha)) {
+            return Err(PlannerError::config(
+                "alpha",
+                format!(
+                    "momentum must be in [0, 1), got {} (1 would never move)",
+                    self.alpha
+                ),
+            ));
+        }
+        let rows = self.samples.checked_mul(self.particles);
+        if rows.and_then(|r| r.checked_mul(self.horizon)).is_none()
+            || rows.is_some_and(|r| r > u32::MAX as usize)
+        {
+            return Err(PlannerError::config(
+                "samples",
+                "samples × particles × horizon is too large",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why planning failed.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum PlannerError {
+    /// A configuration value or an action bound is out of range.
+    #[error("invalid planner {field}: {reason}")]
+    InvalidConfig { field: String, reason: String },
+    /// Sizes of the state, the model and the bounds disagree.
+    #[error("dimension mismatch: {what} is {got} but {expected_from} is {expected}")]
+    DimMismatch {
+        what: String,
+        got: usize,
+        expected_from: String,
+        expected: usize,
+    },
+    /// The current state holds a NaN or an infinity.
+    #[error("non-finite value in the state at index {index}")]
+    NonFiniteState { index: usize },
+    /// Every sampled sequence predicted a non-finite state or reward.
+    #[error(
+        "all {samples} sampled action sequences gave non-finite predicted states or rewards \
+         in CEM iteration {iteration}: the model or the reward function is diverging"
+    )]
+    NoFiniteReturn { iteration: usize, samples: usize },
+    /// The dynamics model refused the batch.
+    #[error("dynamics model: {0}")]
+    Model(#[from] ModelError),
+}
+
+impl PlannerError {
+    fn config(field: &str, reason: impl Into<String>) -> Self {
+        PlannerError::InvalidConfig {
+            field: field.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// CEM model-predictive controller. See the crate documentation for the algorithm.
+#[derive(Debug, Clone)]
+pub struct CemPlanner {
+    config: CemConfig,
+    action_low: Vec<f32>,
+    action_high: Vec<f32>,
+    midpoint: Vec<f32>,
+    initial_var: Vec<f32>,
+    rng: ChaCha8Rng,
+    /// Warm-start mean of the next `act` (horizon × A).
+    warm_start: Vec<f32>,
+    /// The mean sequence the last `act` settled on (horizon × A), before the shift.
+    last_plan: Vec<f32>,
+    /// First action of `last_plan` (A).
+    action: Vec<f32>,
+    // Distribution and elite statistics (horizon × A each).
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    std: Vec<f32>,
+    elite_mean: Vec<f32>,
+    elite_var: Vec<f32>,
+    // Population (samples × horizon × A), returns and ranking (samples).
+    population: Vec<f32>,
+    returns: Vec<f32>,
+    order: Vec<u32>,
+    // Rollout rows: row `s · particles + p` is particle p of sequence s.
+    states: Vec<f32>,
+    next_states: Vec<f32>,
+    step_actions: Vec<f32>,
+    members: Vec<u32>,
+    rewards: Vec<f32>,
+}
+
+impl CemPlanner {
+    /// A planner for actions bounded by `action_low ≤ a ≤ action_high` (per dimension).
+    pub fn new(
+        config: CemConfig,
+        action_low: &[f32],
+        action_high: &[f32],
+    ) -> Result<Self, PlannerError> {
+        config.validate()?;
+        if action_low.is_empty() {
+            return Err(PlannerError::config(
+                "action_low",
+                "needs at least one action dimension",
+            ));
+        }
+        if action_high.len() != action_low.len() {
+            return Err(PlannerError::DimMismatch {
+                what: "action_high length".into(),
+                got: action_high.len(),
+                expected_from: "action_low length".into(),
+                expected: action_low.len(),
+            });
+        }
+        for (i, (&lo, &hi)) in action_low.iter().zip(action_high).enumerate() {
+            if !lo.is_finite() {
+                return Err(PlannerError::config(
+                    &format!("action_low[{i}]"),
+                    format!("{lo} is not finite"),
+                ));
+            }
+            if !hi.is_finite() {
+                return Err(PlannerError::config(
+                    &format!("action_high[{i}]"),
+                    format!("{hi} is not finite"),
+                ));
+            }
+            if lo >= hi {
+                return Err(PlannerError::config(
+                    &format!("action_low[{i}]"),
+                    format!("must be below action_high[{i}], got {lo} ≥ {hi}"),
+                ));
+            }
+        }
+        let a = action_low.len();
+        let ha = config.horizon * a;
+        let midpoint: Vec<f32> = action_low
+            .iter()
+            .zip(action_high)
+            .map(|(&lo, &hi)| 0.5 * (lo + hi))
+            .collect();
+        let initial_var = action_low
+            .iter()
+            .zip(action_high)
+            .map(|(&lo, &hi)| (hi - lo) * (hi - lo) / 16.0)
+            .collect();
+        let warm_start: Vec<f32> = midpoint.iter().copied().cycle().take(ha).collect();
+        Ok(CemPlanner {
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            action_low: action_low.to_vec(),
+            action_high: action_high.to_vec(),
+            initial_var,
+            last_plan: warm_start.clone(),
+            action: midpoint.clone(),
+            warm_start,
+            midpoint,
+            mean: vec![0.0; ha],
+            var: vec![0.0; ha],
+            std: vec![0.0; ha],
+            elite_mean: vec![0.0; ha],
+            elite_var: vec![0.0; ha],
+            population: vec![0.0; config.samples * ha],
+            returns: vec![0.0; config.samples],
+            order: Vec::with_capacity(config.samples),
+            states: Vec::new(),
+            next_states: Vec::new(),
+            step_actions: vec![0.0; config.samples * config.particles * a],
+            members: vec![0; config.samples * config.particles],
+            rewards: vec![0.0; config.samples * config.particles],
+            config,
+        })
+    }
+
+    /// The configuration the planner runs with.
+    pub fn config(&self) -> &CemConfig {
+        &self.config
+    }
+
+    /// Dimension of the actions it plans.
+    pub fn action_dim(&self) -> usize {
+        self.action_low.len()
+    }
+
+    /// Forgets the warm start: the next `act` starts from the bounds' midpoint. Call at the
+    /// start of every episode. The RNG stream continues (use [`CemPlanner::reseed`] to
+    /// restart it).
+    pub fn reset(&mut self) {
+        fill_tiled(&mut self.warm_start, &self.midpoint);
+    }
+
+    /// Restarts the sampling RNG from `seed`.
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// The mean the next `act` starts from (horizon × A, row-major by step).
+    pub fn warm_start(&self) -> &[f32] {
+        &self.warm_start
+    }
+
+    /// The whole action sequence the last `act` planned (horizon × A); its first step is
+    /// the action `act` returned.
+    pub fn last_plan(&self) -> &[f32] {
+        &self.last_plan
+    }
+
+    /// Plans from `state` over `model` and returns the first action of the plan.
+    ///
+    /// `reward(states, actions, next_states, out)` scores `n` transitions at once
+    /// (row-major, `out` has one entry per row) — the signature of
+    /// `transam_env::Environment::reward_batch`.
+    pub fn act<M, R>(
+        &mut self,
+        model: &mut M,
+        state: &[f32],
+        mut reward: R,
+    ) -> Result<&[f32], PlannerError>
+    where
+        M: Dynamics + ?Sized,
+        R: FnMut(&[f32], &[f32], &[f32], &mut [f32]),
+    {
+        let d = model.state_dim();
+        let a = self.action_dim();
+        if model.action_dim() != a {
+            return Err(PlannerError::DimMismatch {
+                what: "model action dim".into(),
+                got: model.action_dim(),
+                expected_from: "the action bounds' length".into(),
+                expected: a,
+            });
+        }
+        if state.len() != d {
+            return Err(PlannerError::DimMismatch {
+                what: "state length".into(),
+                got: state.len(),
+                expected_from: "model state dim".into(),
+                expected: d,
+            });
+        }
+        if let Some(index) = state.iter().position(|v| !v.is_finite()) {
+            return Err(PlannerError::NonFiniteState { index });
+        }
+        let ensemble = model.ensemble_size();
+        if ensemble == 0 || u32::try_from(ensemble).is_err() {
+            return Err(PlannerError::config(
+                "model ensemble size",
+                format!("must be between 1 and {}, got {ensemble}", u32::MAX),
+            ));
+        }
+
+        let CemConfig {
+            horizon,
+            samples,
+            elites,
+            iterations,
+            alpha,
+            particles,
+            propagation,
+            ..
+        } = self.config;
+        let ha = horizon * a;
+        let rows = samples * particles;
+        // Grows only on the first call (or for a model with a larger state dimension).
+        self.states.resize(rows * d, 0.0);
+        self.next_states.resize(rows * d, 0.0);
+
+        self.mean.copy_from_slice(&self.warm_start);
+        fill_tiled(&mut self.var, &self.initial_var);
+
+        for iteration in 0..iterations {
+            self.sample_population(a);
+            if ensemble > 1 && propagation == Propagation::TsInf {
+                self.draw_members(ensemble as u32);
+            }
+
+            // Roll every (sequence, particle) row out over the horizon.
+            for row_state in self.states.chunks_exact_mut(d) {
+                row_state.copy_from_slice(state);
+            }
+            self.returns.fill(0.0);
+            for h in 0..horizon {
+                for s in 0..samples {
+                    let src = &self.population[s * ha + h * a..s * ha + (h + 1) * a];
+                    for p in 0..particles {
+                        let r = s * particles + p;
+                        self.step_actions[r * a..(r + 1) * a].copy_from_slice(src);
+                    }
+                }
+                if ensemble > 1 && propagation == Propagation::Ts1 {
+                    self.draw_members(ensemble as u32);
+                }
+                let members: &[u32] = if ensemble > 1 { &self.members } else { &[] };
+                model.predict(
+                    &self.states,
+                    &self.step_actions,
+                    members,
+                    &mut self.next_states,
+                )?;
+                reward(
+                    &self.states,
+                    &self.step_actions,
+                    &self.next_states,
+                    &mut self.rewards,
+                );
+                for (r, (&rew, next)) in self
+                    .rewards
+                    .iter()
+                    .zip(self.next_states.chunks_exact(d))
+                    .enumerate()
+                {
+                    let finite = rew.is_finite() && next.iter().all(|v| v.is_finite());
+                    // −∞ absorbs every later finite reward; +∞ is never added.
+                    self.returns[r / particles] += if finite { rew } else { f32::NEG_INFINITY };
+                }
+                std::mem::swap(&mut self.states, &mut self.next_states);
+            }
+            let inv_particles = 1.0 / particles as f32;
+            let mut finite_count = 0usize;
+            for ret in &mut self.returns {
+                *ret = if ret.is_finite() {
+                    finite_count += 1;
+                    *ret * inv_particles
+                } else {
+                    f32::NEG_INFINITY
+                };
+            }
+            if finite_count == 0 {
+                return Err(PlannerError::NoFiniteReturn { iteration, samples });
+            }
+
+            self.select_elites(elites);
+            self.refit(elites, alpha);
+        }
+
+        self.last_plan.copy_from_slice(&self.mean);
+        for (j, x) in self.last_plan.iter_mut().enumerate() {
+            // The mean is a convex combination of in-bound samples; clip against rounding.
+            *x = x.clamp(self.action_low[j % a], self.action_high[j % a]);
+        }
+        self.action.copy_from_slice(&self.last_plan[..a]);
+        // Warm start: shift by one step, fill the last step with the midpoint.
+        self.warm_start[..ha - a].copy_from_slice(&self.last_plan[a..]);
+        self.warm_start[ha - a..].copy_from_slice(&self.midpoint);
+        Ok(&self.action)
+    }
+
+    /// Draws the population from the current mean and (bound-capped) variance.
+    fn sample_population(&mut self, a: usize) {
+        for (j, ((sd, &m), &v)) in self
+            .std
+            .iter_mut()
+            .zip(&self.mean)
+            .zip(&self.var)
+            .enumerate()
+        {
+            let (lo, hi) = (self.action_low[j % a], self.action_high[j % a]);
+            let to_bound = ((m - lo).min(hi - m) * 0.5).max(0.0);
+            *sd = v.min(to_bound * to_bound).max(0.0).sqrt();
+        }
+        let ha = self.mean.len();
+        for seq in self.population.chunks_exact_mut(ha) {
+            for (j, x) in seq.iter_mut().enumerate() {
+                let z = truncated_standard_normal(&mut self.rng);
+                let (lo, hi) = (self.action_low[j % a], self.action_high[j % a]);
+                *x = (self.mean[j] + self.std[j] * z).clamp(lo, hi);
+            }
+        }
+    }
+
+    /// One uniformly drawn member per rollout row.
+    fn draw_members(&mut self, ensemble: u32) {
+        for m in &mut self.members {
+            *m = self.rng.random_range(0..ensemble);
+        }
+    }
+
+    /// Puts the indices of the `elites` best returns first in `order` (any order among
+    /// themselves; deterministic).
+    fn select_elites(&mut self, elites: usize) {
+        self.order.clear();
+        self.order.extend(0..self.returns.len() as u32);
+        let returns = &self.returns;
+        if elites < self.order.len() {
+            self.order.select_nth_unstable_by(elites - 1, |&x, &y| {
+                returns[y as usize].total_cmp(&returns[x as usize])
+            });
+        }
+    }
+
+    /// Refits mean and variance to the elites, with momentum.
+    fn refit(&mut self, elites: usize, alpha: f32) {
+        let ha = self.mean.len();
+        let inv = 1.0 / elites as f32;
+        self.elite_mean.fill(0.0);
+        for &e in &self.order[..elites] {
+            let seq = &self.population[e as usize * ha..(e as usize + 1) * ha];
+            for (acc, &x) in self.elite_mean.iter_mut().zip(seq) {
+                *acc += x;
+            }
+        }
+        self.elite_mean.iter_mut().for_each(|m| *m *= inv);
+        // Two-pass variance (population variance, as torch.var(unbiased=False)).
+        self.elite_var.fill(0.0);
+        for &e in &self.order[..elites] {
+            let seq = &self.population[e as usize * ha..(e as usize + 1) * ha];
+            for ((acc, &x), &m) in self.elite_var.iter_mut().zip(seq).zip(&self.elite_mean) {
+                *acc += (x - m) * (x - m);
+            }
+        }
+        for j in 0..ha {
+            self.mean[j] = alpha * self.mean[j] + (1.0 - alpha) * self.elite_mean[j];
+            self.var[j] = alpha * self.var[j] + (1.0 - alpha) * self.elite_var[j] * inv;
+        }
+    }
+}
+
+/// A standard normal truncated to (−2, 2), by rejection (accepts ≈ 95.4 % of draws).
+fn truncated_standard_normal(rng: &mut ChaCha8Rng) -> f32 {
+    loop {
+        let z: f32 = rng.sample(StandardNormal);
+        if z.abs() < 2.0 {
+            return z;
+        }
+    }
+}
+
+/// Fills `dst` with repetitions of `pattern`.
+fn fill_tiled(dst: &mut [f32], pattern: &[f32]) {
+    for chunk in dst.chunks_mut(pattern.len()) {
+        chunk.copy_from_slice(&pattern[..chunk.len()]);
+    }
+}

@@ -1,0 +1,559 @@
+//! Behaviour of the CEM planner on small models whose optimum is known.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
+
+use transam_models::dynamics::{FnDynamics, check_batch};
+use transam_models::{Dynamics, ModelError};
+use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation};
+
+const DT: f32 = 0.1;
+
+/// A 2-D point mass moved by velocity commands: s' = s + DT·a.
+fn integrator() -> FnDynamics<impl FnMut(&[f32], &[f32], &mut [f32])> {
+    FnDynamics::new(2, 2, |s: &[f32], a: &[f32], out: &mut [f32]| {
+        out[0] = s[0] + DT * a[0];
+        out[1] = s[1] + DT * a[1];
+    })
+}
+
+/// Reward −‖s' − goal‖², batched.
+fn goal_reward(goal: [f32; 2]) -> impl FnMut(&[f32], &[f32], &[f32], &mut [f32]) + Copy {
+    move |_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]| {
+        for (o, n) in out.iter_mut().zip(next.chunks_exact(2)) {
+            *o = -((n[0] - goal[0]).powi(2) + (n[1] - goal[1]).powi(2));
+        }
+    }
+}
+
+fn unit_box(a: usize) -> (Vec<f32>, Vec<f32>) {
+    (vec![-1.0; a], vec![1.0; a])
+}
+
+fn planner(config: CemConfig, a: usize) -> CemPlanner {
+    let (lo, hi) = unit_box(a);
+    CemPlanner::new(config, &lo, &hi).unwrap()
+}
+
+/// Runs `steps` MPC steps on the integrator; returns the actions and the final state.
+fn drive(p: &mut CemPlanner, goal: [f32; 2], steps: usize) -> (Vec<Vec<f32>>, [f32; 2]) {
+    let mut model = integrator();
+    let mut s = [0.0f32, 0.0];
+    let mut actions = Vec::new();
+    for _ in 0..steps {
+        let a = p.act(&mut model, &s, goal_reward(goal)).unwrap().to_vec();
+        s = [s[0] + DT * a[0], s[1] + DT * a[1]];
+        actions.push(a);
+    }
+    (actions, s)
+}
+
+#[test]
+fn defaults_are_the_papers() {
+    let c = CemConfig::default();
+    assert_eq!(
+        (c.horizon, c.samples, c.elites, c.iterations, c.particles),
+        (3, 300, 100, 5, 1)
+    );
+    assert_eq!(c.alpha, 0.1);
+    assert_eq!(c.propagation, Propagation::Ts1);
+}
+
+#[test]
+fn drives_a_point_mass_to_the_goal() {
+    let goal = [0.6, -0.45];
+    let mut p = planner(CemConfig::default(), 2);
+    let (actions, s) = drive(&mut p, goal, 20);
+    let dist = ((s[0] - goal[0]).powi(2) + (s[1] - goal[1]).powi(2)).sqrt();
+    assert!(dist < 0.02, "final state {s:?} is {dist} from the goal");
+    // Far from the goal the best move is the box corner (1, −1); a cold start gets most
+    // of the way there in one act, the warm-started second act further.
+    assert!(
+        actions[0][0] > 0.5 && actions[0][1] < -0.4,
+        "{:?}",
+        actions[0]
+    );
+    assert!(actions[1][0] > actions[0][0] && actions[1][1] < actions[0][1]);
+}
+
+#[test]
+fn plans_ahead_on_a_double_integrator() {
+    // s = [x, v], a = force: v' = v + DT·a, x' = x + DT·v'. Reaching x = 1 and stopping
+    // there needs braking before arrival, which a greedy one-step policy gets wrong.
+    let mut model = FnDynamics::new(2, 1, |s: &[f32], a: &[f32], out: &mut [f32]| {
+        out[1] = s[1] + DT * a[0];
+        out[0] = s[0] + DT * out[1];
+    });
+    let reward = |_s: &[f32], _a: &[f32], n: &[f32], out: &mut [f32]| {
+        for (o, n) in out.iter_mut().zip(n.chunks_exact(2)) {
+            *o = -(n[0] - 1.0).powi(2) - 0.5 * n[1] * n[1];
+        }
+    };
+    let config = CemConfig {
+        horizon: 10,
+        ..CemConfig::default()
+    };
+    let mut p = planner(config, 1);
+    let mut s = vec![0.0f32, 0.0];
+    for _ in 0..150 {
+        let a = p.act(&mut model, &s, reward).unwrap()[0];
+        let v = s[1] + DT * a;
+        s = vec![s[0] + DT * v, v];
+    }
+    assert!((s[0] - 1.0).abs() < 0.05, "position {}", s[0]);
+    assert!(s[1].abs() < 0.05, "velocity {}", s[1]);
+}
+
+#[test]
+fn same_seed_same_actions_other_seed_other_actions() {
+    let goal = [0.3, 0.2];
+    let config = CemConfig {
+        seed: 7,
+        ..CemConfig::default()
+    };
+    let (a1, _) = drive(&mut planner(config.clone(), 2), goal, 5);
+    let (a2, _) = drive(&mut planner(config.clone(), 2), goal, 5);
+    assert_eq!(a1, a2);
+    let other = CemConfig { seed: 8, ..config };
+    let (a3, _) = drive(&mut planner(other, 2), goal, 5);
+    assert_ne!(a1, a3);
+}
+
+#[test]
+fn reseed_restarts_the_stream() {
+    let goal = [0.3, 0.2];
+    let mut p = planner(CemConfig::default(), 2);
+    let (first, _) = drive(&mut p, goal, 3);
+    p.reset();
+    p.reseed(0);
+    let (again, _) = drive(&mut p, goal, 3);
+    assert_eq!(first, again);
+}
+
+/// A model that records every batch it is asked to predict.
+struct Recorder {
+    ensemble: usize,
+    calls: Vec<(usize, Vec<u32>)>,
+    action_min: f32,
+    action_max: f32,
+}
+
+impl Recorder {
+    fn new(ensemble: usize) -> Self {
+        Recorder {
+            ensemble,
+            calls: Vec::new(),
+            action_min: f32::INFINITY,
+            action_max: f32::NEG_INFINITY,
+        }
+    }
+}
+
+impl Dynamics for Recorder {
+    fn state_dim(&self) -> usize {
+        2
+    }
+    fn action_dim(&self) -> usize {
+        2
+    }
+    fn ensemble_size(&self) -> usize {
+        self.ensemble
+    }
+    fn predict(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        members: &[u32],
+        next: &mut [f32],
+    ) -> Result<(), ModelError> {
+        let n = check_batch(2, 2, states, actions, members, next)?;
+        self.calls.push((n, members.to_vec()));
+        for a in actions {
+            self.action_min = self.action_min.min(*a);
+            self.action_max = self.action_max.max(*a);
+        }
+        for i in 0..2 * n {
+            next[i] = states[i] + DT * actions[i];
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn one_batched_predict_per_iteration_and_horizon_step() {
+    let config = CemConfig {
+        particles: 4,
+        ..CemConfig::default()
+    };
+    let mut p = planner(config.clone(), 2);
+    let mut model = Recorder::new(5);
+    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
+        .unwrap();
+    assert_eq!(model.calls.len(), config.iterations * config.horizon);
+    for (rows, members) in &model.calls {
+        assert_eq!(*rows, config.samples * config.particles);
+        assert_eq!(members.len(), *rows);
+        assert!(members.iter().all(|&m| m < 5));
+    }
+}
+
+#[test]
+fn ts1_redraws_members_every_step() {
+    let mut p = planner(CemConfig::default(), 2);
+    let mut model = Recorder::new(5);
+    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
+        .unwrap();
+    for pair in model.calls.windows(2) {
+        let same = pair[0]
+            .1
+            .iter()
+            .zip(&pair[1].1)
+            .filter(|(x, y)| x == y)
+            .count();
+        // Independent uniform draws agree on ≈ 1/5 of 300 rows, never on nearly all.
+        assert!(same < 120, "{same} of 300 rows kept their member");
+    }
+    // Every member is used, about equally.
+    let mut counts = [0usize; 5];
+    for (_, members) in &model.calls {
+        for &m in members {
+            counts[m as usize] += 1;
+        }
+    }
+    let total: usize = counts.iter().sum();
+    for c in counts {
+        let share = c as f64 / total as f64;
+        assert!((share - 0.2).abs() < 0.03, "member share {share}");
+    }
+}
+
+#[test]
+fn ts_inf_keeps_members_over_the_horizon() {
+    let config = CemConfig {
+        propagation: Propagation::TsInf,
+        ..CemConfig::default()
+    };
+    let mut p = planner(config.clone(), 2);
+    let mut model = Recorder::new(5);
+    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
+        .unwrap();
+    let per_iteration: Vec<_> = model.calls.chunks(config.horizon).collect();
+    assert_eq!(per_iteration.len(), config.iterations);
+    for iteration in &per_iteration {
+        for call in iteration.iter() {
+            assert_eq!(call.1, iteration[0].1, "members changed within the horizon");
+        }
+    }
+    // A new assignment per CEM iteration.
+    assert_ne!(per_iteration[0][0].1, per_iteration[1][0].1);
+    let distinct: std::collections::BTreeSet<u32> = per_iteration[0][0].1.iter().copied().collect();
+    assert_eq!(distinct.len(), 5);
+}
+
+#[test]
+fn single_member_model_gets_no_member_list() {
+    let mut p = planner(CemConfig::default(), 2);
+    let mut model = Recorder::new(1);
+    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
+        .unwrap();
+    assert!(model.calls.iter().all(|(_, m)| m.is_empty()));
+}
+
+#[test]
+fn actions_stay_within_the_bounds() {
+    // The reward grows without limit with the action: the optimum is the corner.
+    let lo = [-0.5, 0.2];
+    let hi = [0.25, 3.0];
+    let mut p = CemPlanner::new(CemConfig::default(), &lo, &hi).unwrap();
+    let mut model = Recorder::new(3);
+    let push = |_s: &[f32], a: &[f32], _n: &[f32], out: &mut [f32]| {
+        for (o, a) in out.iter_mut().zip(a.chunks_exact(2)) {
+            *o = 100.0 * (a[0] + a[1]);
+        }
+    };
+    let mut s = [0.0f32, 0.0];
+    let mut last = vec![];
+    for _ in 0..10 {
+        let a = p.act(&mut model, &s, push).unwrap().to_vec();
+        for j in 0..2 {
+            assert!(lo[j] <= a[j] && a[j] <= hi[j], "action {a:?}");
+        }
+        s = [s[0] + DT * a[0], s[1] + DT * a[1]];
+        last = a;
+    }
+    // The variance cap (±2σ inside the bounds) makes the mean approach a bound
+    // geometrically, never reach it: within 10 % of the range after 10 steps.
+    assert!(
+        last[0] > 0.175 && last[1] > 2.72,
+        "not pushed to the corner: {last:?}"
+    );
+    assert!(model.action_min >= -0.5 && model.action_max <= 3.0);
+    for x in p.last_plan().chunks_exact(2) {
+        assert!(lo[0] <= x[0] && x[0] <= hi[0] && lo[1] <= x[1] && x[1] <= hi[1]);
+    }
+}
+
+#[test]
+fn warm_start_is_the_plan_shifted_by_one() {
+    let config = CemConfig {
+        horizon: 4,
+        ..CemConfig::default()
+    };
+    let lo = [-1.0, 0.0];
+    let hi = [1.0, 2.0];
+    let mut p = CemPlanner::new(config, &lo, &hi).unwrap();
+    assert_eq!(p.warm_start(), &[0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+    let mut model = integrator();
+    let first = p
+        .act(&mut model, &[0.0, 0.0], goal_reward([0.5, 0.5]))
+        .unwrap()
+        .to_vec();
+    let plan = p.last_plan().to_vec();
+    assert_eq!(&plan[..2], first.as_slice());
+    assert_eq!(&p.warm_start()[..6], &plan[2..]);
+    assert_eq!(&p.warm_start()[6..], &[0.0, 1.0]);
+    p.reset();
+    assert_eq!(p.warm_start(), &[0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+}
+
+#[test]
+fn warm_start_carries_the_plan_to_the_next_step() {
+    // With one iteration and α close to 1 the next mean stays near its start, so the
+    // second act's action is pulled towards the shifted plan, not the midpoint.
+    for seed in 0..5 {
+        let config = CemConfig {
+            iterations: 1,
+            alpha: 0.5,
+            horizon: 10,
+            seed,
+            ..CemConfig::default()
+        };
+        let mut p = planner(config, 2);
+        let mut model = integrator();
+        let reward = goal_reward([5.0, 5.0]);
+        for _ in 0..10 {
+            p.act(&mut model, &[0.0, 0.0], reward).unwrap();
+        }
+        let warm = p.act(&mut model, &[0.0, 0.0], reward).unwrap().to_vec();
+        p.reset();
+        let cold = p.act(&mut model, &[0.0, 0.0], reward).unwrap().to_vec();
+        assert!(warm[0] > cold[0] + 0.15, "warm {warm:?} cold {cold:?}");
+    }
+}
+
+#[test]
+fn diverging_rollouts_rank_last() {
+    // Actions with a[0] > 0 make the model predict NaN, although their reward would be best.
+    let mut model = FnDynamics::new(2, 2, |s: &[f32], a: &[f32], out: &mut [f32]| {
+        let bad = if a[0] > 0.0 { f32::NAN } else { 0.0 };
+        out[0] = s[0] + DT * a[0] + bad;
+        out[1] = s[1] + DT * a[1];
+    });
+    let reward = |_s: &[f32], a: &[f32], _n: &[f32], out: &mut [f32]| {
+        for (o, a) in out.iter_mut().zip(a.chunks_exact(2)) {
+            *o = a[0];
+        }
+    };
+    let mut p = planner(CemConfig::default(), 2);
+    let a = p.act(&mut model, &[0.0, 0.0], reward).unwrap();
+    assert!(a[0] < 0.0, "planner chose a diverging action {a:?}");
+    assert!(a[0] > -0.3, "should approach 0 from below, got {a:?}");
+}
+
+#[test]
+fn all_non_finite_is_an_error() {
+    let mut p = planner(CemConfig::default(), 2);
+    let mut model = integrator();
+    let nan = |_s: &[f32], _a: &[f32], _n: &[f32], out: &mut [f32]| out.fill(f32::NAN);
+    let err = p.act(&mut model, &[0.0, 0.0], nan).unwrap_err();
+    assert_eq!(
+        err,
+        PlannerError::NoFiniteReturn {
+            iteration: 0,
+            samples: 300
+        }
+    );
+}
+
+#[test]
+fn config_errors_name_the_field() {
+    let (lo, hi) = unit_box(2);
+    let cases: Vec<(CemConfig, &str)> = vec![
+        (
+            CemConfig {
+                elites: 301,
+                ..CemConfig::default()
+            },
+            "elites",
+        ),
+        (
+            CemConfig {
+                horizon: 0,
+                ..CemConfig::default()
+            },
+            "horizon",
+        ),
+        (
+            CemConfig {
+                samples: 0,
+                ..CemConfig::default()
+            },
+            "samples",
+        ),
+        (
+            CemConfig {
+                iterations: 0,
+                ..CemConfig::default()
+            },
+            "iterations",
+        ),
+        (
+            CemConfig {
+                particles: 0,
+                ..CemConfig::default()
+            },
+            "particles",
+        ),
+        (
+            CemConfig {
+                alpha: 1.0,
+                ..CemConfig::default()
+            },
+            "alpha",
+        ),
+        (
+            CemConfig {
+                alpha: f32::NAN,
+                ..CemConfig::default()
+            },
+            "alpha",
+        ),
+        (
+            CemConfig {
+                samples: usize::MAX,
+                elites: 1,
+                ..CemConfig::default()
+            },
+            "samples",
+        ),
+    ];
+    for (config, field) in cases {
+        match CemPlanner::new(config.clone(), &lo, &hi) {
+            Err(PlannerError::InvalidConfig { field: f, .. }) => assert_eq!(f, field),
+            other => panic!("{config:?} gave {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn bound_errors_name_the_bound() {
+    let c = CemConfig::default;
+    let field = |r: Result<CemPlanner, PlannerError>| match r {
+        Err(PlannerError::InvalidConfig { field, .. }) => field,
+        Err(e) => format!("{e}"),
+        Ok(_) => "accepted".into(),
+    };
+    assert_eq!(
+        field(CemPlanner::new(c(), &[0.0, 1.0], &[1.0, 1.0])),
+        "action_low[1]"
+    );
+    assert_eq!(
+        field(CemPlanner::new(c(), &[0.0, f32::NAN], &[1.0, 1.0])),
+        "action_low[1]"
+    );
+    assert_eq!(
+        field(CemPlanner::new(c(), &[0.0], &[f32::INFINITY])),
+        "action_high[0]"
+    );
+    assert_eq!(field(CemPlanner::new(c(), &[], &[])), "action_low");
+    let msg = field(CemPlanner::new(c(), &[0.0, 0.0], &[1.0]));
+    assert!(msg.contains("action_high length is 1"), "{msg}");
+    assert!(msg.contains("action_low length is 2"), "{msg}");
+}
+
+#[test]
+fn dimension_mismatches_name_both_sizes() {
+    let mut model = integrator();
+    let mut p = planner(CemConfig::default(), 2);
+    let err = p
+        .act(&mut model, &[0.0, 0.0, 0.0], goal_reward([0.0, 0.0]))
+        .unwrap_err();
+    assert_eq!(
+        err,
+        PlannerError::DimMismatch {
+            what: "state length".into(),
+            got: 3,
+            expected_from: "model state dim".into(),
+            expected: 2
+        }
+    );
+    let msg = err.to_string();
+    assert!(msg.contains("state length is 3") && msg.contains("model state dim is 2"));
+
+    let mut p3 = planner(CemConfig::default(), 3);
+    let err = p3
+        .act(&mut model, &[0.0, 0.0], goal_reward([0.0, 0.0]))
+        .unwrap_err();
+    let msg = err.to_string();
+    assert!(
+        msg.contains("model action dim is 2") && msg.contains("action bounds' length is 3"),
+        "{msg}"
+    );
+
+    let err = p
+        .act(&mut model, &[0.0, f32::INFINITY], goal_reward([0.0, 0.0]))
+        .unwrap_err();
+    assert_eq!(err, PlannerError::NonFiniteState { index: 1 });
+}
+
+#[test]
+fn model_errors_pass_through() {
+    struct Refuses;
+    impl Dynamics for Refuses {
+        fn state_dim(&self) -> usize {
+            2
+        }
+        fn action_dim(&self) -> usize {
+            2
+        }
+        fn predict(
+            &mut self,
+            _: &[f32],
+            _: &[f32],
+            _: &[u32],
+            _: &mut [f32],
+        ) -> Result<(), ModelError> {
+            Err(ModelError::NonFinite {
+                what: "weight".into(),
+                index: 3,
+            })
+        }
+    }
+    let mut p = planner(CemConfig::default(), 2);
+    let err = p
+        .act(&mut Refuses, &[0.0, 0.0], goal_reward([0.0, 0.0]))
+        .unwrap_err();
+    assert!(matches!(
+        err,
+        PlannerError::Model(ModelError::NonFinite { .. })
+    ));
+}
+
+#[test]
+fn works_through_a_trait_object() {
+    let mut model = integrator();
+    let dyn_model: &mut dyn Dynamics = &mut model;
+    let mut p = planner(CemConfig::default(), 2);
+    let a = p
+        .act(dyn_model, &[0.0, 0.0], goal_reward([1.0, 0.0]))
+        .unwrap();
+    assert!(a[0] > 0.5);
+}
+
+#[test]
+fn config_round_trips_through_serde_with_defaults() {
+    let c: CemConfig =
+        serde_json::from_str(r#"{"samples": 500, "propagation": "ts_inf"}"#).unwrap();
+    assert_eq!(c.samples, 500);
+    assert_eq!(c.propagation, Propagation::TsInf);
+    assert_eq!(c.elites, 100);
+    assert!(serde_json::from_str::<CemConfig>(r#"{"sampels": 5}"#).is_err());
+}
