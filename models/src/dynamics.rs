@@ -42,7 +42,7 @@ pub fn check_batch(
     members: &[u32],
     next: &[f32],
 ) -> Result<usize, ModelError> {
-    if state_dim == 0 || states.len() % state_dim != 0 {
+    if state_dim == 0 || !states.len().is_multiple_of(state_dim) {
         return Err(ModelError::dim(
             "states length",
             states.len(),

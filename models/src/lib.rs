@@ -3,8 +3,11 @@
 //!
 //! Pure computation: no network, no async, no simulator.
 
+pub mod adam;
 pub mod dynamics;
 pub mod error;
+pub mod linalg;
+pub mod mlp;
 pub mod params;
 
 pub use dynamics::Dynamics;

@@ -1,0 +1,166 @@
+//! The Adam optimiser (Kingma & Ba 2015) over one flat parameter vector, with PyTorch's
+//! defaults (β₁ = 0.9, β₂ = 0.999, ε = 1e-8) and bias correction.
+
+use crate::ModelError;
+use crate::linalg::Float;
+
+/// Adam's hyper-parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamConfig {
+    /// Learning rate (paper: 1e-3 in simulation, 1e-2 on the real robot).
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+        }
+    }
+}
+
+impl AdamConfig {
+    /// Checks every field; the error names the field.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |field: &str, reason: String| {
+            Err(ModelError::InvalidConfig {
+                field: field.into(),
+                reason,
+            })
+        };
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad(
+                "lr",
+                format!("must be positive and finite, got {}", self.lr),
+            );
+        }
+        for (name, b) in [("beta1", self.beta1), ("beta2", self.beta2)] {
+            if !(0.0..1.0).contains(&b) {
+                return bad(name, format!("must be in [0, 1), got {b}"));
+            }
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return bad(
+                "eps",
+                format!("must be positive and finite, got {}", self.eps),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Adam's state: first and second moment estimates, one per parameter.
+#[derive(Debug, Clone)]
+pub struct Adam<T: Float = f32> {
+    pub config: AdamConfig,
+    step: u32,
+    m: Vec<T>,
+    v: Vec<T>,
+}
+
+impl<T: Float> Adam<T> {
+    /// Fresh state for `len` parameters.
+    pub fn new(config: AdamConfig, len: usize) -> Self {
+        Adam {
+            config,
+            step: 0,
+            m: vec![T::zero(); len],
+            v: vec![T::zero(); len],
+        }
+    }
+
+    /// Number of steps taken.
+    pub fn steps(&self) -> u32 {
+        self.step
+    }
+
+    /// Forgets the moments (used when parameters are replaced wholesale).
+    pub fn reset(&mut self) {
+        self.step = 0;
+        self.m.iter_mut().for_each(|x| *x = T::zero());
+        self.v.iter_mut().for_each(|x| *x = T::zero());
+    }
+
+    /// One update `params -= lr · m̂ / (√v̂ + ε)`; `params` and `grads` have the length given
+    /// at construction.
+    pub fn step(&mut self, params: &mut [T], grads: &[T]) {
+        debug_assert_eq!(params.len(), self.m.len());
+        debug_assert_eq!(grads.len(), self.m.len());
+        self.step = self.step.saturating_add(1);
+        let c = &self.config;
+        let (b1, b2) = (T::lit(c.beta1.into()), T::lit(c.beta2.into()));
+        let t = self.step as i32;
+        let bias1 = T::one() - b1.powi(t);
+        let bias2 = T::one() - b2.powi(t);
+        // Fold both bias corrections into the step size (as PyTorch does).
+        let step_size = T::lit(c.lr.into()) / bias1;
+        let inv_sqrt_bias2 = T::one() / bias2.sqrt();
+        let eps = T::lit(c.eps.into());
+        let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
+        for (((p, &g), m), v) in params
+            .iter_mut()
+            .zip(grads)
+            .zip(self.m.iter_mut())
+            .zip(self.v.iter_mut())
+        {
+            *m = b1 * *m + one_b1 * g;
+            *v = b2 * *v + one_b2 * g * g;
+            *p -= step_size * *m / ((*v).sqrt() * inv_sqrt_bias2 + eps);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_step_moves_each_parameter_by_lr_against_its_gradient_sign() {
+        let mut adam = Adam::<f64>::new(AdamConfig::default(), 3);
+        let mut p = [1.0, -2.0, 0.5];
+        adam.step(&mut p, &[0.3, -4.0, 0.0]);
+        assert!((p[0] - (1.0 - 1e-3)).abs() < 1e-9);
+        assert!((p[1] - (-2.0 + 1e-3)).abs() < 1e-9);
+        assert_eq!(p[2], 0.5);
+    }
+
+    #[test]
+    fn minimises_a_quadratic() {
+        let mut adam = Adam::<f64>::new(
+            AdamConfig {
+                lr: 0.05,
+                ..Default::default()
+            },
+            2,
+        );
+        let mut p = [3.0, -1.5];
+        for _ in 0..2000 {
+            let g = [2.0 * (p[0] - 1.0), 2.0 * (p[1] + 0.5)];
+            adam.step(&mut p, &g);
+        }
+        assert!(
+            (p[0] - 1.0).abs() < 1e-3 && (p[1] + 0.5).abs() < 1e-3,
+            "{p:?}"
+        );
+    }
+
+    #[test]
+    fn bad_config_names_the_field() {
+        let c = AdamConfig {
+            lr: -1.0,
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("lr"));
+        let c = AdamConfig {
+            beta2: 1.0,
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("beta2"));
+    }
+}

@@ -1,0 +1,184 @@
+//! Row-major matrix products on flat slices, and the scalar trait the networks are generic
+//! over (f32 for models, f64 for gradient checks).
+//!
+//! The products go through nalgebra's strided views, which call `matrixmultiply`'s
+//! runtime-dispatched (AVX2/FMA/AVX-512) kernels; strides express the transposes, so no
+//! operand is ever copied. `docs/method.md` (performance) has the measurements behind this
+//! choice.
+
+use nalgebra::{DMatrixView, DMatrixViewMut, RealField};
+
+/// A floating-point scalar the networks compute in.
+pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 'static {
+    /// Converts a literal or statistic into this type.
+    fn lit(x: f64) -> Self;
+    /// Widens to f64 (for file output and checks).
+    fn to_f64(self) -> f64;
+    /// `true` unless NaN or ±∞.
+    fn finite(self) -> bool;
+}
+
+impl Float for f32 {
+    #[inline]
+    fn lit(x: f64) -> Self {
+        x as f32
+    }
+    #[inline]
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+    #[inline]
+    fn finite(self) -> bool {
+        self.is_finite()
+    }
+}
+
+impl Float for f64 {
+    #[inline]
+    fn lit(x: f64) -> Self {
+        x
+    }
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
+    }
+    #[inline]
+    fn finite(self) -> bool {
+        self.is_finite()
+    }
+}
+
+/// nalgebra hands products with a side ≤ 5 to its own strided gemv fallback, which
+/// mis-indexes strided views (it panics on them); such small products take a plain loop here.
+#[inline]
+fn is_small(m: usize, k: usize, n: usize) -> bool {
+    m <= 5 || k <= 5 || n <= 5
+}
+
+/// `beta · x`, reading `x` only when `beta ≠ 0` (BLAS convention: `c` may hold garbage).
+#[inline]
+fn scaled<T: Float>(beta: T, x: T) -> T {
+    if beta == T::zero() {
+        T::zero()
+    } else {
+        beta * x
+    }
+}
+
+/// `c (m×n) = a (m×k) · b (n×k)ᵀ + beta · c` — a dense layer's forward pass `X Wᵀ`.
+pub fn gemm_nt<T: Float>(c: &mut [T], a: &[T], b: &[T], m: usize, k: usize, n: usize, beta: T) {
+    if is_small(m, k, n) {
+        for i in 0..m {
+            for j in 0..n {
+                let dot = (0..k).fold(T::zero(), |s, p| s + a[i * k + p] * b[j * k + p]);
+                c[i * n + j] = scaled(beta, c[i * n + j]) + dot;
+            }
+        }
+        return;
+    }
+    let a = DMatrixView::from_slice_with_strides(&a[..m * k], m, k, k, 1);
+    let b = DMatrixView::from_slice_with_strides(&b[..n * k], k, n, 1, k);
+    let mut c = DMatrixViewMut::from_slice_with_strides_mut(&mut c[..m * n], m, n, n, 1);
+    c.gemm(T::one(), &a, &b, beta);
+}
+
+/// `c (m×n) = a (k×m)ᵀ · b (k×n) + beta · c` — a weight gradient `dZᵀ X`.
+pub fn gemm_tn<T: Float>(c: &mut [T], a: &[T], b: &[T], m: usize, k: usize, n: usize, beta: T) {
+    if is_small(m, k, n) {
+        for i in 0..m {
+            for j in 0..n {
+                let dot = (0..k).fold(T::zero(), |s, p| s + a[p * m + i] * b[p * n + j]);
+                c[i * n + j] = scaled(beta, c[i * n + j]) + dot;
+            }
+        }
+        return;
+    }
+    let a = DMatrixView::from_slice_with_strides(&a[..k * m], m, k, 1, m);
+    let b = DMatrixView::from_slice_with_strides(&b[..k * n], k, n, n, 1);
+    let mut c = DMatrixViewMut::from_slice_with_strides_mut(&mut c[..m * n], m, n, n, 1);
+    c.gemm(T::one(), &a, &b, beta);
+}
+
+/// `c (m×n) = a (m×k) · b (k×n) + beta · c` — an input gradient `dZ W`.
+pub fn gemm_nn<T: Float>(c: &mut [T], a: &[T], b: &[T], m: usize, k: usize, n: usize, beta: T) {
+    if is_small(m, k, n) {
+        for i in 0..m {
+            for j in 0..n {
+                let dot = (0..k).fold(T::zero(), |s, p| s + a[i * k + p] * b[p * n + j]);
+                c[i * n + j] = scaled(beta, c[i * n + j]) + dot;
+            }
+        }
+        return;
+    }
+    let a = DMatrixView::from_slice_with_strides(&a[..m * k], m, k, k, 1);
+    let b = DMatrixView::from_slice_with_strides(&b[..k * n], k, n, n, 1);
+    let mut c = DMatrixViewMut::from_slice_with_strides_mut(&mut c[..m * n], m, n, n, 1);
+    c.gemm(T::one(), &a, &b, beta);
+}
+
+/// Grows `v` to at least `len` entries (never shrinks, so steady-state calls don't allocate).
+#[inline]
+pub fn ensure_len<T: Copy + Default>(v: &mut Vec<T>, len: usize) {
+    if v.len() < len {
+        v.resize(len, T::default());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec<f64> {
+        // a: m×k, b: k×n, both row-major.
+        let mut c = vec![0.0; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                c[i * n + j] = (0..k).map(|p| a[i * k + p] * b[p * n + j]).sum();
+            }
+        }
+        c
+    }
+
+    fn transpose(x: &[f64], r: usize, c: usize) -> Vec<f64> {
+        let mut t = vec![0.0; r * c];
+        for i in 0..r {
+            for j in 0..c {
+                t[j * r + i] = x[i * c + j];
+            }
+        }
+        t
+    }
+
+    #[test]
+    fn products_match_naive_for_all_transposes() {
+        for (m, k, n) in [(7, 9, 8), (3, 9, 8), (7, 2, 8), (7, 9, 1)] {
+            check_products(m, k, n);
+        }
+    }
+
+    fn check_products(m: usize, k: usize, n: usize) {
+        let a: Vec<f64> = (0..m * k).map(|i| (i as f64 * 0.37).sin()).collect();
+        let b: Vec<f64> = (0..k * n).map(|i| (i as f64 * 0.11).cos()).collect();
+        let want = naive(&a, &b, m, k, n);
+
+        let mut c = vec![1.0; m * n];
+        gemm_nn(&mut c, &a, &b, m, k, n, 0.0);
+        for (x, y) in c.iter().zip(&want) {
+            assert!((x - y).abs() < 1e-12);
+        }
+
+        let bt = transpose(&b, k, n); // n×k
+        let mut c = vec![1.0; m * n];
+        gemm_nt(&mut c, &a, &bt, m, k, n, 1.0);
+        for (x, y) in c.iter().zip(&want) {
+            assert!((x - (y + 1.0)).abs() < 1e-12);
+        }
+
+        let at = transpose(&a, m, k); // k×m
+        let mut c = vec![0.0; m * n];
+        gemm_tn(&mut c, &at, &b, m, k, n, 0.0);
+        for (x, y) in c.iter().zip(&want) {
+            assert!((x - y).abs() < 1e-12);
+        }
+    }
+}
