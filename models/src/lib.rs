@@ -4,8 +4,11 @@
 //! Pure computation: no network, no async, no simulator.
 
 pub mod adam;
+pub mod data;
 pub mod dynamics;
+pub mod ensemble;
 pub mod error;
+pub mod format;
 pub mod linalg;
 pub mod mlp;
 pub mod params;

@@ -1,0 +1,362 @@
+//! Typed `__metadata__`: the scalars of a model file (format version, sizes, environment,
+//! provenance), each under one documented `transam.*` key, all values strings.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use time::OffsetDateTime;
+use time::format_description::well_known::Rfc3339;
+
+use super::FormatError;
+use crate::params::EnsembleParams;
+
+/// The format version this crate writes and the only one it reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// Prefix of every key this format defines. Keys outside it are free entries
+/// ([`ModelMetadata::extra`]); unknown keys inside it are errors.
+pub const KEY_PREFIX: &str = "transam.";
+
+/// The metadata keys of format version 1.
+pub mod keys {
+    pub const FORMAT_VERSION: &str = "transam.format_version";
+    pub const STATE_DIM: &str = "transam.state_dim";
+    pub const ACTION_DIM: &str = "transam.action_dim";
+    pub const HIDDEN: &str = "transam.hidden";
+    pub const ENSEMBLE_SIZE: &str = "transam.ensemble_size";
+    pub const BN_EPS: &str = "transam.bn_eps";
+    pub const ENV: &str = "transam.env";
+    pub const CREATED_AT: &str = "transam.created_at";
+    pub const TRAINER: &str = "transam.trainer";
+    /// Every key above, in the order they are documented.
+    pub const ALL: [&str; 9] = [
+        FORMAT_VERSION,
+        STATE_DIM,
+        ACTION_DIM,
+        HIDDEN,
+        ENSEMBLE_SIZE,
+        BN_EPS,
+        ENV,
+        CREATED_AT,
+        TRAINER,
+    ];
+}
+
+/// The environment instance a source model was trained on, stored as one JSON object
+/// under `transam.env`, e.g. `{"driver":"sim","phi":-0.3,"params":{"seed":3}}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvironmentMeta {
+    /// Environment driver id (`sim`, `ur5`, ...). Not empty.
+    pub driver: String,
+    /// Hole orientation φ in radians.
+    pub phi: f64,
+    /// Further driver parameters; optional in the JSON (absent = empty).
+    #[serde(default)]
+    pub params: serde_json::Map<String, serde_json::Value>,
+}
+
+/// The typed content of a model file's `__metadata__`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelMetadata {
+    /// `transam.format_version`; [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// `transam.state_dim`: D.
+    pub state_dim: usize,
+    /// `transam.action_dim`: A.
+    pub action_dim: usize,
+    /// `transam.hidden`: widths of the hidden layers, as a JSON array, e.g. `[200,200]`.
+    pub hidden: Vec<usize>,
+    /// `transam.ensemble_size`: E, the number of members.
+    pub ensemble_size: usize,
+    /// `transam.bn_eps`: the ε of every batch-norm layer.
+    pub bn_eps: f32,
+    /// `transam.env`: the environment instance, as a JSON object.
+    pub env: EnvironmentMeta,
+    /// `transam.created_at`: RFC 3339 timestamp.
+    pub created_at: String,
+    /// `transam.trainer`: free text saying what produced the file.
+    pub trainer: String,
+    /// Every key outside the `transam.` namespace (e.g. `description`, `cell`).
+    pub extra: BTreeMap<String, String>,
+}
+
+/// Formats a point in time as RFC 3339 in UTC (what `transam.created_at` holds).
+pub fn timestamp_rfc3339(at: std::time::SystemTime) -> Result<String, FormatError> {
+    OffsetDateTime::from(at)
+        .format(&Rfc3339)
+        .map_err(|e| invalid(keys::CREATED_AT, "", e.to_string()))
+}
+
+impl ModelMetadata {
+    /// Metadata describing `params` (sizes and ε taken from them), with no extra entries.
+    pub fn for_params(
+        params: &EnsembleParams,
+        env: EnvironmentMeta,
+        created_at: impl Into<String>,
+        trainer: impl Into<String>,
+    ) -> Self {
+        let bn_eps = params
+            .members
+            .first()
+            .and_then(|m| m.norms.first())
+            .map_or(DEFAULT_BN_EPS, |n| n.eps);
+        ModelMetadata {
+            format_version: FORMAT_VERSION,
+            state_dim: params.state_dim,
+            action_dim: params.action_dim,
+            hidden: params.hidden_sizes(),
+            ensemble_size: params.members.len(),
+            bn_eps,
+            env,
+            created_at: created_at.into(),
+            trainer: trainer.into(),
+            extra: BTreeMap::new(),
+        }
+    }
+
+    /// The string map stored as `__metadata__`. Fails, naming the field, on anything the
+    /// reader would reject, so a written file always reads back.
+    pub fn to_map(&self) -> Result<BTreeMap<String, String>, FormatError> {
+        let env = serde_json::to_string(&self.env)
+            .map_err(|e| invalid(keys::ENV, "", format!("cannot encode: {e}")))?;
+        let hidden = serde_json::to_string(&self.hidden)
+            .map_err(|e| invalid(keys::HIDDEN, "", format!("cannot encode: {e}")))?;
+        let mut map = BTreeMap::new();
+        for (key, value) in &self.extra {
+            if key.starts_with(KEY_PREFIX) {
+                return Err(invalid(
+                    key,
+                    value,
+                    format!("extra keys must not start with `{KEY_PREFIX}`"),
+                ));
+            }
+            if key.is_empty() || key.contains('\0') {
+                return Err(FormatError::InvalidName {
+                    name: key.clone(),
+                    reason: "metadata keys must be non-empty and free of NUL",
+                });
+            }
+            map.insert(key.clone(), value.clone());
+        }
+        for (key, value) in [
+            (keys::FORMAT_VERSION, self.format_version.to_string()),
+            (keys::STATE_DIM, self.state_dim.to_string()),
+            (keys::ACTION_DIM, self.action_dim.to_string()),
+            (keys::HIDDEN, hidden),
+            (keys::ENSEMBLE_SIZE, self.ensemble_size.to_string()),
+            // `Display` of f32 prints the shortest string that parses back to the same value.
+            (keys::BN_EPS, self.bn_eps.to_string()),
+            (keys::ENV, env),
+            (keys::CREATED_AT, self.created_at.clone()),
+            (keys::TRAINER, self.trainer.clone()),
+        ] {
+            map.insert(key.to_string(), value);
+        }
+        // The writer accepts exactly what the reader accepts.
+        let back = Self::from_map(&map)?;
+        if back != *self {
+            return Err(invalid(
+                super::header::METADATA_KEY,
+                "",
+                "the encoded metadata does not read back to the same value",
+            ));
+        }
+        Ok(map)
+    }
+
+    /// Parses and checks a raw `__metadata__` map.
+    pub fn from_map(map: &BTreeMap<String, String>) -> Result<Self, FormatError> {
+        // The version first: a newer file should say so, not fail on its new keys.
+        let raw_version = get(map, keys::FORMAT_VERSION)?;
+        let format_version = parse_count(keys::FORMAT_VERSION, raw_version)?;
+        if format_version != FORMAT_VERSION as usize {
+            return Err(FormatError::UnsupportedVersion {
+                found: raw_version.to_string(),
+                supported: FORMAT_VERSION,
+            });
+        }
+        if let Some(key) = map
+            .keys()
+            .find(|k| k.starts_with(KEY_PREFIX) && !keys::ALL.contains(&k.as_str()))
+        {
+            return Err(FormatError::UnknownMetadataKey {
+                key: key.clone(),
+                version: FORMAT_VERSION,
+            });
+        }
+
+        let state_dim = parse_positive(keys::STATE_DIM, get(map, keys::STATE_DIM)?)?;
+        let raw_action = get(map, keys::ACTION_DIM)?;
+        let action_dim = parse_positive(keys::ACTION_DIM, raw_action)?;
+        if state_dim.checked_add(action_dim).is_none() {
+            return Err(invalid(
+                keys::ACTION_DIM,
+                raw_action,
+                "state_dim + action_dim overflows",
+            ));
+        }
+        let raw_hidden = get(map, keys::HIDDEN)?;
+        let hidden: Vec<usize> = serde_json::from_str(raw_hidden).map_err(|e| {
+            invalid(
+                keys::HIDDEN,
+                raw_hidden,
+                format!("expected a JSON array of layer widths: {e}"),
+            )
+        })?;
+        if let Some(i) = hidden.iter().position(|&h| h == 0) {
+            return Err(invalid(
+                keys::HIDDEN,
+                raw_hidden,
+                format!("hidden layer {i} has width 0"),
+            ));
+        }
+        let ensemble_size = parse_positive(keys::ENSEMBLE_SIZE, get(map, keys::ENSEMBLE_SIZE)?)?;
+
+        let raw_eps = get(map, keys::BN_EPS)?;
+        let bn_eps: f32 = raw_eps
+            .parse()
+            .map_err(|e| invalid(keys::BN_EPS, raw_eps, format!("not a number: {e}")))?;
+        if !(bn_eps.is_finite() && bn_eps > 0.0) {
+            return Err(invalid(
+                keys::BN_EPS,
+                raw_eps,
+                "must be a positive finite number",
+            ));
+        }
+
+        let raw_env = get(map, keys::ENV)?;
+        let env: EnvironmentMeta = serde_json::from_str(raw_env).map_err(|e| {
+            invalid(
+                keys::ENV,
+                raw_env,
+                format!(
+                    "expected {{\"driver\": string, \"phi\": number, \"params\": object}}: {e}"
+                ),
+            )
+        })?;
+        if env.driver.is_empty() {
+            return Err(invalid(keys::ENV, raw_env, "`driver` must not be empty"));
+        }
+        if !env.phi.is_finite() {
+            return Err(invalid(keys::ENV, raw_env, "`phi` must be finite"));
+        }
+
+        let created_at = get(map, keys::CREATED_AT)?;
+        OffsetDateTime::parse(created_at, &Rfc3339).map_err(|e| {
+            invalid(
+                keys::CREATED_AT,
+                created_at,
+                format!("not an RFC 3339 timestamp: {e}"),
+            )
+        })?;
+        let trainer = get(map, keys::TRAINER)?;
+
+        let extra = map
+            .iter()
+            .filter(|(k, _)| !k.starts_with(KEY_PREFIX))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        Ok(ModelMetadata {
+            format_version: FORMAT_VERSION,
+            state_dim,
+            action_dim,
+            hidden,
+            ensemble_size,
+            bn_eps,
+            env,
+            created_at: created_at.to_string(),
+            trainer: trainer.to_string(),
+            extra,
+        })
+    }
+
+    /// Checks that these sizes and ε describe `params`, naming the first field that differs.
+    pub fn check_matches(&self, params: &EnsembleParams) -> Result<(), FormatError> {
+        let mismatch = |field, metadata: String, params: String| {
+            Err(FormatError::MetadataMismatch {
+                field,
+                metadata,
+                params,
+            })
+        };
+        if self.state_dim != params.state_dim {
+            return mismatch(
+                "state_dim",
+                self.state_dim.to_string(),
+                params.state_dim.to_string(),
+            );
+        }
+        if self.action_dim != params.action_dim {
+            return mismatch(
+                "action_dim",
+                self.action_dim.to_string(),
+                params.action_dim.to_string(),
+            );
+        }
+        if self.ensemble_size != params.members.len() {
+            return mismatch(
+                "ensemble_size",
+                self.ensemble_size.to_string(),
+                format!("{} members", params.members.len()),
+            );
+        }
+        for (e, m) in params.members.iter().enumerate() {
+            let hidden: Vec<usize> = m.norms.iter().map(|n| n.gamma.len()).collect();
+            if hidden != self.hidden {
+                return mismatch(
+                    "hidden",
+                    format!("{:?}", self.hidden),
+                    format!("{hidden:?} in member {e}"),
+                );
+            }
+            if let Some((l, n)) = m
+                .norms
+                .iter()
+                .enumerate()
+                .find(|(_, n)| n.eps.to_bits() != self.bn_eps.to_bits())
+            {
+                return mismatch(
+                    "bn_eps",
+                    self.bn_eps.to_string(),
+                    format!("{} in member {e} batch norm {l}", n.eps),
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// ε used when a model has no batch-norm layer (PyTorch's default).
+pub const DEFAULT_BN_EPS: f32 = 1e-5;
+
+fn get<'m>(map: &'m BTreeMap<String, String>, key: &'static str) -> Result<&'m str, FormatError> {
+    map.get(key)
+        .map(String::as_str)
+        .ok_or(FormatError::MissingMetadataKey { key })
+}
+
+fn invalid(key: &str, value: &str, reason: impl Into<String>) -> FormatError {
+    FormatError::InvalidMetadataValue {
+        key: key.to_string(),
+        value: value.to_string(),
+        reason: reason.into(),
+    }
+}
+
+/// A plain decimal count: ASCII digits only (no sign, spaces or exponent).
+fn parse_count(key: &str, value: &str) -> Result<usize, FormatError> {
+    if value.is_empty() || !value.bytes().all(|b| b.is_ascii_digit()) {
+        return Err(invalid(key, value, "expected a decimal integer"));
+    }
+    value
+        .parse()
+        .map_err(|e| invalid(key, value, format!("out of range: {e}")))
+}
+
+fn parse_positive(key: &str, value: &str) -> Result<usize, FormatError> {
+    match parse_count(key, value)? {
+        0 => Err(invalid(key, value, "must be at least 1")),
+        n => Ok(n),
+    }
+}
