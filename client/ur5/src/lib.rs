@@ -7,4 +7,8 @@
 //! - [`config`]: the cell configuration file, validated at start-up.
 //! - [`driver`]: [`Ur5Env`], the `transam_env::Environment` for a real (or emulated) cell.
 
+pub mod emulator;
+pub mod kinematics;
+pub mod peg;
 pub mod rtde;
+pub mod urscript;

@@ -362,6 +362,8 @@ pub fn parse_setup_outputs(
 /// Splits a comma-joined ASCII name list.
 pub fn split_names(bytes: &[u8]) -> Result<Vec<String>, RtdeError> {
     let text = std::str::from_utf8(bytes).map_err(|_| protocol("variable names are not UTF-8"))?;
+    // Clients such as ur_rtde end the list with a comma; the controller ignores it.
+    let text = text.strip_suffix(',').unwrap_or(text);
     if text.is_empty() {
         return Ok(Vec::new());
     }
@@ -741,6 +743,10 @@ mod tests {
         let (freq, names) = parse_setup_outputs(2, &payload).unwrap();
         assert_eq!(freq, Some(125.0));
         assert_eq!(names, ["timestamp", "actual_q"]);
+        assert_eq!(
+            split_names(b"timestamp,actual_q,").unwrap(),
+            ["timestamp", "actual_q"]
+        );
         // Protocol v1 has no frequency.
         assert_eq!(encode_setup_outputs(1, 125.0, &["timestamp"]), b"timestamp");
     }
