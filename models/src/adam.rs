@@ -1,8 +1,18 @@
 //! The Adam optimiser (Kingma & Ba 2015) over one flat parameter vector, with PyTorch's
 //! defaults (β₁ = 0.9, β₂ = 0.999, ε = 1e-8) and bias correction.
 
+use serde::{Deserialize, Serialize};
+
 use crate::ModelError;
 use crate::linalg::Float;
+
+/// Adam's moments as plain data (checkpoints resume training exactly where it stopped).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AdamState {
+    pub step: u32,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+}
 
 /// Adam's hyper-parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -88,8 +98,9 @@ impl<T: Float> Adam<T> {
     }
 
     /// One update `params -= lr · m̂ / (√v̂ + ε)`; `params` and `grads` have the length given
-    /// at construction.
-    pub fn step(&mut self, params: &mut [T], grads: &[T]) {
+    /// at construction. Returns `false` when any updated parameter is not finite (checked in
+    /// the same pass, so divergence detection costs no extra sweep over the parameters).
+    pub fn step(&mut self, params: &mut [T], grads: &[T]) -> bool {
         debug_assert_eq!(params.len(), self.m.len());
         debug_assert_eq!(grads.len(), self.m.len());
         self.step = self.step.saturating_add(1);
@@ -103,6 +114,7 @@ impl<T: Float> Adam<T> {
         let inv_sqrt_bias2 = T::one() / bias2.sqrt();
         let eps = T::lit(c.eps.into());
         let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
+        let mut finite = true;
         for (((p, &g), m), v) in params
             .iter_mut()
             .zip(grads)
@@ -112,7 +124,39 @@ impl<T: Float> Adam<T> {
             *m = b1 * *m + one_b1 * g;
             *v = b2 * *v + one_b2 * g * g;
             *p -= step_size * *m / ((*v).sqrt() * inv_sqrt_bias2 + eps);
+            finite &= p.finite();
         }
+        finite
+    }
+}
+
+impl Adam<f32> {
+    /// The moments as plain data.
+    pub fn state(&self) -> AdamState {
+        AdamState {
+            step: self.step,
+            m: self.m.clone(),
+            v: self.v.clone(),
+        }
+    }
+
+    /// Restores moments saved by [`Adam::state`]; lengths must match this optimiser's.
+    pub fn set_state(&mut self, s: &AdamState) -> Result<(), ModelError> {
+        for (name, v) in [("m", &s.m), ("v", &s.v)] {
+            if v.len() != self.m.len() {
+                return Err(ModelError::dim(
+                    format!("optimiser state {name} length"),
+                    v.len(),
+                    "parameter count",
+                    self.m.len(),
+                ));
+            }
+            ModelError::check_finite(&format!("optimiser state {name}"), v)?;
+        }
+        self.step = s.step;
+        self.m.copy_from_slice(&s.m);
+        self.v.copy_from_slice(&s.v);
+        Ok(())
     }
 }
 
@@ -124,7 +168,7 @@ mod tests {
     fn first_step_moves_each_parameter_by_lr_against_its_gradient_sign() {
         let mut adam = Adam::<f64>::new(AdamConfig::default(), 3);
         let mut p = [1.0, -2.0, 0.5];
-        adam.step(&mut p, &[0.3, -4.0, 0.0]);
+        assert!(adam.step(&mut p, &[0.3, -4.0, 0.0]));
         assert!((p[0] - (1.0 - 1e-3)).abs() < 1e-9);
         assert!((p[1] - (-2.0 + 1e-3)).abs() < 1e-9);
         assert_eq!(p[2], 0.5);
@@ -144,6 +188,16 @@ mod tests {
             let g = [2.0 * (p[0] - 1.0), 2.0 * (p[1] + 0.5)];
             adam.step(&mut p, &g);
         }
+        let mut q = [f64::MAX];
+        let mut huge = Adam::<f64>::new(
+            AdamConfig {
+                lr: 0.5,
+                ..Default::default()
+            },
+            1,
+        );
+        q[0] = f64::INFINITY;
+        assert!(!huge.step(&mut q, &[1.0]));
         assert!(
             (p[0] - 1.0).abs() < 1e-3 && (p[1] + 0.5).abs() < 1e-3,
             "{p:?}"

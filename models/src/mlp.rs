@@ -416,10 +416,11 @@ impl<T: Float> Mlp<T> {
         Ok(())
     }
 
-    /// One Adam step with the gradients of the last [`Mlp::backward`].
-    pub fn adam_step(&mut self) {
-        self.adam.step(&mut self.params, &self.grads);
+    /// One Adam step with the gradients of the last [`Mlp::backward`]. Returns `false` when
+    /// a parameter became non-finite (the caller rolls back, see [`Mlp::load_state`]).
+    pub fn adam_step(&mut self) -> bool {
         self.eval.valid = false;
+        self.adam.step(&mut self.params, &self.grads)
     }
 
     fn refresh_folded(&mut self) {
@@ -685,6 +686,27 @@ impl<T: Float> Mlp<T> {
             eval: EvalCache::default(),
             sizes,
         })
+    }
+}
+
+impl Mlp<f32> {
+    /// The optimiser's moments as plain data.
+    pub fn adam_state(&self) -> crate::adam::AdamState {
+        self.adam.state()
+    }
+    /// Restores the optimiser's moments.
+    pub fn set_adam_state(&mut self, s: &crate::adam::AdamState) -> Result<(), ModelError> {
+        self.adam.set_state(s)
+    }
+    /// Changes the learning rate (e.g. 1e-2 on the real robot), keeping the moments.
+    pub fn set_lr(&mut self, lr: f32) -> Result<(), ModelError> {
+        let config = AdamConfig {
+            lr,
+            ..self.adam.config
+        };
+        config.validate()?;
+        self.adam.config = config;
+        Ok(())
     }
 }
 

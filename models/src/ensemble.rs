@@ -1,0 +1,725 @@
+//! A bootstrap ensemble of MLP dynamics models (PETS; paper §IV-B-1), the form of every
+//! learned source model and of TRANS-AM's auxiliary model.
+//!
+//! Each member maps the z-scored input `[s, a]` to the z-scored state delta `s' − s`; the
+//! prediction is `s' = s + μ_Δ + σ_Δ ⊙ mlp(z(s, a))`. Both normalisers are fitted on the
+//! training data ([`Ensemble::fit_normalizers`]); [`Ensemble::train`] refits them on the
+//! whole buffer before training, as mbrl-lib does.
+//!
+//! **Bootstrap.** [`Ensemble::train`] draws, once per call, a resample of the `N` rows with
+//! replacement for every member; each epoch then visits each member's resample in a fresh
+//! random order in minibatches of `batch_size` rows. [`Ensemble::train_epoch`] is one such
+//! epoch with freshly drawn resamples.
+//!
+//! **Divergence.** Every Adam step reports whether the parameters stayed finite (checked in
+//! the update loop itself). On a non-finite loss or parameter the whole ensemble is rolled
+//! back to its state at the start of the epoch and an error is returned, so training never
+//! leaves a non-finite model.
+//!
+//! **Trajectory sampling.** [`Dynamics::predict`] with a `members` slice propagates row `i`
+//! through member `members[i]`: rows are grouped per member (a counting sort) so each member
+//! runs once, batched, over its rows. For TS1 the caller draws a fresh uniform member per
+//! row at every horizon step; for TS∞ it draws one per particle at the start of a plan and
+//! reuses it for the whole horizon ([`assign_members`] does both). An empty slice gives the
+//! mean prediction over members.
+
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+
+use crate::adam::{AdamConfig, AdamState};
+use crate::data::Transitions;
+use crate::dynamics::check_batch;
+use crate::linalg::ensure_len;
+use crate::mlp::{Mlp, MlpState};
+use crate::params::{EnsembleParams, Normalizer};
+use crate::{Dynamics, ModelError};
+
+/// A standard deviation below this is treated as 1 (a constant feature or delta): the
+/// z-score then only removes the mean instead of dividing by ~0.
+pub const MIN_STD: f64 = 1e-6;
+
+/// Architecture and training settings of an ensemble.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnsembleConfig {
+    /// Number of members E (mbrl-lib: 5–7).
+    pub members: usize,
+    /// Hidden layer widths (paper: three-layer MLP, i.e. two hidden layers; mbrl-lib: 200).
+    pub hidden: Vec<usize>,
+    /// Adam learning rate (paper: 1e-3 in simulation, 1e-2 on the real robot).
+    pub lr: f32,
+    /// Rows per minibatch (mbrl-lib's PETS example: 32).
+    pub batch_size: usize,
+    /// Train each member on its own bootstrap resample (PETS); `false` trains every member
+    /// on all rows, each in its own random order.
+    pub bootstrap: bool,
+}
+
+impl Default for EnsembleConfig {
+    fn default() -> Self {
+        EnsembleConfig {
+            members: 5,
+            hidden: vec![200, 200],
+            lr: 1e-3,
+            batch_size: 32,
+            bootstrap: true,
+        }
+    }
+}
+
+impl EnsembleConfig {
+    /// Checks every field; the error names the field.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let bad = |field: &str, reason: String| {
+            Err(ModelError::InvalidConfig {
+                field: field.into(),
+                reason,
+            })
+        };
+        if self.members == 0 {
+            return bad("members", "an ensemble needs at least one member".into());
+        }
+        if self.hidden.is_empty() {
+            return bad(
+                "hidden",
+                "need at least one hidden layer (batch norm lives there)".into(),
+            );
+        }
+        if let Some(i) = self.hidden.iter().position(|&h| h == 0) {
+            return bad(
+                &format!("hidden[{i}]"),
+                "a layer needs at least one unit".into(),
+            );
+        }
+        if self.batch_size < 2 {
+            return bad(
+                "batch_size",
+                format!("batch norm needs at least 2 rows, got {}", self.batch_size),
+            );
+        }
+        self.adam().validate()
+    }
+
+    fn adam(&self) -> AdamConfig {
+        AdamConfig {
+            lr: self.lr,
+            ..AdamConfig::default()
+        }
+    }
+}
+
+/// Losses of one training call.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct TrainReport {
+    /// Mean minibatch loss of every epoch, in order.
+    pub epoch_losses: Vec<f32>,
+    /// The last epoch's mean loss (0 when no epoch ran).
+    pub final_loss: f32,
+}
+
+/// How a planner assigns ensemble members to rows (PETS trajectory sampling).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Propagation {
+    /// A new uniformly random member for every row at every step.
+    Ts1,
+    /// One uniformly random member per row for the whole horizon.
+    TsInf,
+}
+
+/// Fills `members` (one entry per row) for horizon step `step`: TS1 redraws every entry at
+/// every step, TS∞ draws at step 0 and leaves the slice untouched afterwards.
+pub fn assign_members<R: Rng + ?Sized>(
+    kind: Propagation,
+    step: usize,
+    ensemble_size: usize,
+    rng: &mut R,
+    members: &mut [u32],
+) {
+    if ensemble_size <= 1 {
+        members.fill(0);
+        return;
+    }
+    if kind == Propagation::Ts1 || step == 0 {
+        let e = ensemble_size as u32;
+        for m in members.iter_mut() {
+            *m = rng.random_range(0..e);
+        }
+    }
+}
+
+/// Normalised training data, shared by every member's minibatches.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct TrainSet {
+    pub(crate) rows: usize,
+    /// `rows × (D + A)` z-scored inputs.
+    pub(crate) x: Vec<f32>,
+    /// `rows × D` z-scored deltas.
+    pub(crate) z: Vec<f32>,
+}
+
+/// Reusable buffers of [`Dynamics::predict`].
+#[derive(Debug, Clone, Default)]
+struct PredictScratch {
+    x: Vec<f32>,
+    z: Vec<f32>,
+    tmp: Vec<f32>,
+    counts: Vec<usize>,
+    cursor: Vec<usize>,
+    order: Vec<u32>,
+    xg: Vec<f32>,
+    zg: Vec<f32>,
+}
+
+/// Reusable buffers of training.
+#[derive(Debug, Clone, Default)]
+struct TrainScratch {
+    set: TrainSet,
+    xb: Vec<f32>,
+    grad: Vec<f32>,
+    snapshots: Vec<MlpState>,
+}
+
+/// An ensemble of batch-normalised MLPs predicting normalised state deltas.
+#[derive(Debug, Clone)]
+pub struct Ensemble {
+    state_dim: usize,
+    action_dim: usize,
+    config: EnsembleConfig,
+    members: Vec<Mlp>,
+    input_norm: Normalizer,
+    target_norm: Normalizer,
+    fitted: bool,
+    predict: PredictScratch,
+    train: TrainScratch,
+}
+
+fn identity_norm(len: usize) -> Normalizer {
+    Normalizer {
+        mean: vec![0.0; len],
+        std: vec![1.0; len],
+    }
+}
+
+/// Column means and standard deviations (unbiased, floored at [`MIN_STD`]) of `rows × width`
+/// row-major data, accumulated in f64.
+fn fit_columns(values: impl Iterator<Item = f32> + Clone, width: usize, rows: usize) -> Normalizer {
+    let mut mean = vec![0.0f64; width];
+    for (i, v) in values.clone().enumerate() {
+        mean[i % width] += f64::from(v);
+    }
+    mean.iter_mut().for_each(|m| *m /= rows as f64);
+    let mut var = vec![0.0f64; width];
+    for (i, v) in values.enumerate() {
+        let d = f64::from(v) - mean[i % width];
+        var[i % width] += d * d;
+    }
+    let denom = (rows.max(2) - 1) as f64;
+    Normalizer {
+        mean: mean.iter().map(|&m| m as f32).collect(),
+        std: var
+            .iter()
+            .map(|&v| {
+                let s = (v / denom).sqrt();
+                if s < MIN_STD { 1.0 } else { s as f32 }
+            })
+            .collect(),
+    }
+}
+
+impl Ensemble {
+    /// A fresh ensemble for `state_dim`-dimensional states and `action_dim`-dimensional
+    /// actions. Members are initialised from one ChaCha8 stream seeded with `seed`.
+    pub fn new(
+        state_dim: usize,
+        action_dim: usize,
+        config: &EnsembleConfig,
+        seed: u64,
+    ) -> Result<Self, ModelError> {
+        use rand::SeedableRng;
+        config.validate()?;
+        if state_dim == 0 || action_dim == 0 {
+            return Err(ModelError::InvalidConfig {
+                field: "state_dim/action_dim".into(),
+                reason: format!("both must be positive, got {state_dim} and {action_dim}"),
+            });
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut sizes = vec![state_dim + action_dim];
+        sizes.extend_from_slice(&config.hidden);
+        sizes.push(state_dim);
+        let members = (0..config.members)
+            .map(|_| Mlp::new(&sizes, config.adam(), &mut rng))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Ensemble {
+            state_dim,
+            action_dim,
+            config: config.clone(),
+            members,
+            input_norm: identity_norm(state_dim + action_dim),
+            target_norm: identity_norm(state_dim),
+            fitted: false,
+            predict: PredictScratch::default(),
+            train: TrainScratch::default(),
+        })
+    }
+
+    /// The settings this ensemble was built (or loaded) with.
+    pub fn config(&self) -> &EnsembleConfig {
+        &self.config
+    }
+    /// The members.
+    pub fn members(&self) -> &[Mlp] {
+        &self.members
+    }
+    /// Input statistics (of `[s, a]`).
+    pub fn input_norm(&self) -> &Normalizer {
+        &self.input_norm
+    }
+    /// Target statistics (of `s' − s`).
+    pub fn target_norm(&self) -> &Normalizer {
+        &self.target_norm
+    }
+
+    /// Changes the learning rate of every member (e.g. 1e-2 on the real robot).
+    pub fn set_lr(&mut self, lr: f32) -> Result<(), ModelError> {
+        for m in &mut self.members {
+            m.set_lr(lr)?;
+        }
+        self.config.lr = lr;
+        Ok(())
+    }
+
+    fn check_data(&self, data: &Transitions) -> Result<(), ModelError> {
+        if data.state_dim != self.state_dim {
+            return Err(ModelError::dim(
+                "training data state dim",
+                data.state_dim,
+                "model state dim",
+                self.state_dim,
+            ));
+        }
+        if data.action_dim != self.action_dim {
+            return Err(ModelError::dim(
+                "training data action dim",
+                data.action_dim,
+                "model action dim",
+                self.action_dim,
+            ));
+        }
+        data.validate()?;
+        if data.len() < 2 {
+            return Err(ModelError::InvalidConfig {
+                field: "training data".into(),
+                reason: format!(
+                    "needs at least 2 transitions (batch norm), got {}",
+                    data.len()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Fits the input z-score on `[s, a]` and the target z-score on `s' − s` over all rows.
+    pub fn fit_normalizers(&mut self, data: &Transitions) -> Result<(), ModelError> {
+        self.check_data(data)?;
+        let (d, a) = (self.state_dim, self.action_dim);
+        let n = data.len();
+        let inputs = (0..n).flat_map(|i| {
+            data.states[i * d..(i + 1) * d]
+                .iter()
+                .chain(&data.actions[i * a..(i + 1) * a])
+                .copied()
+        });
+        self.input_norm = fit_columns(inputs, d + a, n);
+        let deltas = data
+            .next_states
+            .iter()
+            .zip(&data.states)
+            .map(|(&n, &s)| n - s);
+        self.target_norm = fit_columns(deltas, d, n);
+        self.fitted = true;
+        Ok(())
+    }
+
+    /// Normalised inputs and targets of all rows, for training.
+    fn prepare(&mut self, data: &Transitions) -> Result<(), ModelError> {
+        self.check_data(data)?;
+        let (d, a) = (self.state_dim, self.action_dim);
+        let n = data.len();
+        let set = &mut self.train.set;
+        set.rows = n;
+        set.x.clear();
+        set.z.clear();
+        for i in 0..n {
+            normalize_row(
+                &self.input_norm,
+                &data.states[i * d..(i + 1) * d],
+                &data.actions[i * a..(i + 1) * a],
+                &mut set.x,
+            );
+            for j in 0..d {
+                let delta = data.next_states[i * d + j] - data.states[i * d + j];
+                set.z
+                    .push((delta - self.target_norm.mean[j]) / self.target_norm.std[j]);
+            }
+        }
+        Ok(())
+    }
+
+    fn draw_resamples<R: Rng + ?Sized>(&self, rows: usize, rng: &mut R) -> Vec<Vec<u32>> {
+        (0..self.members.len())
+            .map(|_| {
+                if self.config.bootstrap {
+                    (0..rows)
+                        .map(|_| rng.random_range(0..rows as u32))
+                        .collect()
+                } else {
+                    (0..rows as u32).collect()
+                }
+            })
+            .collect()
+    }
+
+    /// One epoch with freshly drawn bootstrap resamples; fits the normalisers first if they
+    /// were never fitted. Returns the mean minibatch loss (MSE in normalised delta units).
+    pub fn train_epoch<R: Rng + ?Sized>(
+        &mut self,
+        data: &Transitions,
+        rng: &mut R,
+    ) -> Result<f32, ModelError> {
+        if !self.fitted {
+            self.fit_normalizers(data)?;
+        }
+        self.prepare(data)?;
+        let mut resamples = self.draw_resamples(data.len(), rng);
+        self.epoch_with(&mut resamples, rng, &mut mse_loss)
+    }
+
+    /// Refits the normalisers on `data`, draws one bootstrap resample per member and trains
+    /// `epochs` epochs.
+    pub fn train<R: Rng + ?Sized>(
+        &mut self,
+        data: &Transitions,
+        epochs: usize,
+        rng: &mut R,
+    ) -> Result<TrainReport, ModelError> {
+        self.fit_normalizers(data)?;
+        self.prepare(data)?;
+        let mut resamples = self.draw_resamples(data.len(), rng);
+        let mut report = TrainReport::default();
+        for _ in 0..epochs {
+            let loss = self.epoch_with(&mut resamples, rng, &mut mse_loss)?;
+            report.epoch_losses.push(loss);
+            report.final_loss = loss;
+        }
+        Ok(report)
+    }
+
+    /// Runs one epoch over the prepared training set: for every member, shuffles its
+    /// resample, and for every minibatch calls `loss(member, rows, outputs, grad)` — which
+    /// returns the batch loss and writes `∂loss/∂outputs` — then back-propagates and steps
+    /// Adam. Rolls every member back to the epoch's start on divergence.
+    pub(crate) fn epoch_with<R, L>(
+        &mut self,
+        resamples: &mut [Vec<u32>],
+        rng: &mut R,
+        loss: &mut L,
+    ) -> Result<f32, ModelError>
+    where
+        R: Rng + ?Sized,
+        L: FnMut(&TrainSet, usize, &[u32], &[f32], &mut [f32]) -> Result<f32, ModelError>,
+    {
+        let (d, width) = (self.state_dim, self.state_dim + self.action_dim);
+        let ts = &mut self.train;
+        ts.snapshots
+            .resize_with(self.members.len(), MlpState::default);
+        for (m, s) in self.members.iter().zip(ts.snapshots.iter_mut()) {
+            m.save_state(s);
+        }
+        let batch = self.config.batch_size;
+        let (mut total, mut batches) = (0.0f64, 0usize);
+        let mut failure = None;
+        'members: for (e, (member, rows)) in self
+            .members
+            .iter_mut()
+            .zip(resamples.iter_mut())
+            .enumerate()
+        {
+            shuffle(rows, rng);
+            for (step, chunk) in rows.chunks(batch).enumerate() {
+                // A trailing minibatch of one row cannot be batch-normalised: skip it.
+                if chunk.len() < 2 {
+                    continue;
+                }
+                let b = chunk.len();
+                ensure_len(&mut ts.xb, b * width);
+                for (dst, &r) in ts.xb.chunks_exact_mut(width).zip(chunk) {
+                    let r = r as usize;
+                    dst.copy_from_slice(&ts.set.x[r * width..(r + 1) * width]);
+                }
+                let out = member.forward_train(&ts.xb[..b * width], b)?;
+                ensure_len(&mut ts.grad, b * d);
+                let l = loss(&ts.set, e, chunk, out, &mut ts.grad[..b * d])?;
+                if !l.is_finite() {
+                    failure = Some(ModelError::NonFinite {
+                        what: format!("training loss of member {e} at step {step}"),
+                        index: step,
+                    });
+                    break 'members;
+                }
+                member.backward(&ts.grad[..b * d])?;
+                if !member.adam_step() || !member.is_finite() {
+                    failure = Some(ModelError::NonFinite {
+                        what: format!("parameters of member {e} after training step {step}"),
+                        index: step,
+                    });
+                    break 'members;
+                }
+                total += f64::from(l);
+                batches += 1;
+            }
+        }
+        if let Some(err) = failure {
+            for (m, s) in self.members.iter_mut().zip(&self.train.snapshots) {
+                m.load_state(s);
+            }
+            return Err(err);
+        }
+        Ok(if batches == 0 {
+            0.0
+        } else {
+            (total / batches as f64) as f32
+        })
+    }
+
+    /// The ensemble as plain data (for the model file).
+    pub fn to_params(&self) -> EnsembleParams {
+        EnsembleParams {
+            state_dim: self.state_dim,
+            action_dim: self.action_dim,
+            members: self.members.iter().map(Mlp::to_params).collect(),
+            input_norm: self.input_norm.clone(),
+            target_norm: self.target_norm.clone(),
+        }
+    }
+
+    /// Builds an ensemble from plain data after [`EnsembleParams::validate`]; training
+    /// settings other than the architecture take their defaults.
+    pub fn from_params(p: EnsembleParams) -> Result<Self, ModelError> {
+        p.validate()?;
+        let config = EnsembleConfig {
+            members: p.members.len(),
+            hidden: p.hidden_sizes(),
+            ..EnsembleConfig::default()
+        };
+        let members = p
+            .members
+            .iter()
+            .map(|m| Mlp::from_params(m, config.adam()))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Ensemble {
+            state_dim: p.state_dim,
+            action_dim: p.action_dim,
+            config,
+            members,
+            input_norm: p.input_norm,
+            target_norm: p.target_norm,
+            fitted: true,
+            predict: PredictScratch::default(),
+            train: TrainScratch::default(),
+        })
+    }
+
+    /// The optimiser state of every member (for checkpoints).
+    pub fn adam_states(&self) -> Vec<AdamState> {
+        self.members.iter().map(Mlp::adam_state).collect()
+    }
+
+    /// Restores optimiser states saved by [`Ensemble::adam_states`].
+    pub fn set_adam_states(&mut self, states: &[AdamState]) -> Result<(), ModelError> {
+        if states.len() != self.members.len() {
+            return Err(ModelError::dim(
+                "optimiser state count",
+                states.len(),
+                "ensemble members",
+                self.members.len(),
+            ));
+        }
+        for (m, s) in self.members.iter_mut().zip(states) {
+            m.set_adam_state(s)?;
+        }
+        Ok(())
+    }
+
+    /// Predicts normalised deltas `z` (`n × D`) for rows already normalised into
+    /// `self.predict.x`; `members` as in [`Dynamics::predict`].
+    fn predict_normalized(&mut self, n: usize, members: &[u32]) -> Result<(), ModelError> {
+        let (d, width) = (self.state_dim, self.state_dim + self.action_dim);
+        let e_count = self.members.len();
+        let p = &mut self.predict;
+        ensure_len(&mut p.z, n * d);
+        let x = &p.x[..n * width];
+        if e_count == 1 {
+            return self.members[0].forward_eval(x, n, &mut p.z[..n * d]);
+        }
+        if members.is_empty() {
+            ensure_len(&mut p.tmp, n * d);
+            let z = &mut p.z[..n * d];
+            z.fill(0.0);
+            for m in &mut self.members {
+                m.forward_eval(x, n, &mut p.tmp[..n * d])?;
+                for (acc, &v) in z.iter_mut().zip(&p.tmp[..n * d]) {
+                    *acc += v;
+                }
+            }
+            let inv = 1.0 / e_count as f32;
+            z.iter_mut().for_each(|v| *v *= inv);
+            return Ok(());
+        }
+        // Group rows by member (counting sort), run each member once over its rows.
+        p.counts.clear();
+        p.counts.resize(e_count + 1, 0);
+        for &m in members {
+            p.counts[m as usize + 1] += 1;
+        }
+        for e in 0..e_count {
+            p.counts[e + 1] += p.counts[e];
+        }
+        ensure_len(&mut p.order, n);
+        ensure_len(&mut p.xg, n * width);
+        ensure_len(&mut p.zg, n * d);
+        // counts[e] is now the start of member e's block; place rows with a cursor each.
+        p.cursor.clear();
+        p.cursor.extend_from_slice(&p.counts[..e_count]);
+        for (i, &m) in members.iter().enumerate() {
+            let slot = p.cursor[m as usize];
+            p.cursor[m as usize] += 1;
+            p.order[slot] = i as u32;
+            p.xg[slot * width..(slot + 1) * width].copy_from_slice(&x[i * width..(i + 1) * width]);
+        }
+        for (e, member) in self.members.iter_mut().enumerate() {
+            let (start, end) = (p.counts[e], p.counts[e + 1]);
+            if end > start {
+                member.forward_eval(
+                    &p.xg[start * width..end * width],
+                    end - start,
+                    &mut p.zg[start * d..end * d],
+                )?;
+            }
+        }
+        for (k, &i) in p.order[..n].iter().enumerate() {
+            let i = i as usize;
+            p.z[i * d..(i + 1) * d].copy_from_slice(&p.zg[k * d..(k + 1) * d]);
+        }
+        Ok(())
+    }
+
+    /// Predicted state deltas `s' − s` (`n × D`, in state units) into `deltas`; `members`
+    /// as in [`Dynamics::predict`]. Used by TRANS-AM, which aggregates in delta space.
+    pub fn predict_deltas(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        members: &[u32],
+        deltas: &mut [f32],
+    ) -> Result<(), ModelError> {
+        let (d, a) = (self.state_dim, self.action_dim);
+        let n = check_batch(d, a, states, actions, members, deltas)?;
+        let e_count = self.members.len() as u32;
+        if let Some(i) = members.iter().position(|&m| m >= e_count) {
+            return Err(ModelError::InvalidConfig {
+                field: format!("members[{i}]"),
+                reason: format!(
+                    "member {} does not exist in an ensemble of {e_count}",
+                    members[i]
+                ),
+            });
+        }
+        ModelError::check_finite("states", states)?;
+        ModelError::check_finite("actions", actions)?;
+        let p = &mut self.predict;
+        p.x.clear();
+        for i in 0..n {
+            normalize_row(
+                &self.input_norm,
+                &states[i * d..(i + 1) * d],
+                &actions[i * a..(i + 1) * a],
+                &mut p.x,
+            );
+        }
+        self.predict_normalized(n, members)?;
+        let (mean, std) = (&self.target_norm.mean, &self.target_norm.std);
+        for (drow, zrow) in deltas
+            .chunks_exact_mut(d)
+            .zip(self.predict.z.chunks_exact(d))
+        {
+            for j in 0..d {
+                drow[j] = mean[j] + std[j] * zrow[j];
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Appends the z-scored `[state, action]` row to `out`.
+#[inline]
+fn normalize_row(norm: &Normalizer, state: &[f32], action: &[f32], out: &mut Vec<f32>) {
+    for ((&v, &m), &s) in state.iter().chain(action).zip(&norm.mean).zip(&norm.std) {
+        out.push((v - m) / s);
+    }
+}
+
+/// Fisher–Yates shuffle driven by `rng`.
+fn shuffle<R: Rng + ?Sized>(v: &mut [u32], rng: &mut R) {
+    for i in (1..v.len()).rev() {
+        let j = rng.random_range(0..=i as u32) as usize;
+        v.swap(i, j);
+    }
+}
+
+/// Mean squared error against the normalised targets; writes `∂/∂outputs`.
+fn mse_loss(
+    set: &TrainSet,
+    _member: usize,
+    rows: &[u32],
+    out: &[f32],
+    grad: &mut [f32],
+) -> Result<f32, ModelError> {
+    let d = out.len() / rows.len().max(1);
+    let scale = 1.0 / out.len() as f32;
+    let mut sum = 0.0f32;
+    for (k, &r) in rows.iter().enumerate() {
+        let r = r as usize;
+        for j in 0..d {
+            let e = out[k * d + j] - set.z[r * d + j];
+            sum += e * e;
+            grad[k * d + j] = 2.0 * e * scale;
+        }
+    }
+    Ok(sum * scale)
+}
+
+impl Dynamics for Ensemble {
+    fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+    fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+    fn ensemble_size(&self) -> usize {
+        self.members.len()
+    }
+    fn predict(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        members: &[u32],
+        next: &mut [f32],
+    ) -> Result<(), ModelError> {
+        self.predict_deltas(states, actions, members, next)?;
+        for (n, &s) in next.iter_mut().zip(states) {
+            *n += s;
+        }
+        Ok(())
+    }
+}
