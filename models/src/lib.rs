@@ -5,9 +5,7 @@
 
 pub mod adam;
 pub mod data;
-pub mod data;
 pub mod dynamics;
-pub mod ensemble;
 pub mod ensemble;
 pub mod error;
 pub mod format;
