@@ -202,7 +202,11 @@ fn identity_norm(len: usize) -> Normalizer {
 
 /// Column means and standard deviations (unbiased, floored at [`MIN_STD`]) of `rows × width`
 /// row-major data, accumulated in f64.
-fn fit_columns(values: impl Iterator<Item = f32> + Clone, width: usize, rows: usize) -> Normalizer {
+pub(crate) fn fit_columns(
+    values: impl Iterator<Item = f32> + Clone,
+    width: usize,
+    rows: usize,
+) -> Normalizer {
     let mut mean = vec![0.0f64; width];
     for (i, v) in values.clone().enumerate() {
         mean[i % width] += f64::from(v);
@@ -289,7 +293,7 @@ impl Ensemble {
         Ok(())
     }
 
-    fn check_data(&self, data: &Transitions) -> Result<(), ModelError> {
+    pub(crate) fn check_data(&self, data: &Transitions) -> Result<(), ModelError> {
         if data.state_dim != self.state_dim {
             return Err(ModelError::dim(
                 "training data state dim",
@@ -342,7 +346,7 @@ impl Ensemble {
     }
 
     /// Normalised inputs and targets of all rows, for training.
-    fn prepare(&mut self, data: &Transitions) -> Result<(), ModelError> {
+    pub(crate) fn prepare(&mut self, data: &Transitions) -> Result<(), ModelError> {
         self.check_data(data)?;
         let (d, a) = (self.state_dim, self.action_dim);
         let n = data.len();
@@ -366,7 +370,11 @@ impl Ensemble {
         Ok(())
     }
 
-    fn draw_resamples<R: Rng + ?Sized>(&self, rows: usize, rng: &mut R) -> Vec<Vec<u32>> {
+    pub(crate) fn draw_resamples<R: Rng + ?Sized>(
+        &self,
+        rows: usize,
+        rng: &mut R,
+    ) -> Vec<Vec<u32>> {
         (0..self.members.len())
             .map(|_| {
                 if self.config.bootstrap {
@@ -530,6 +538,49 @@ impl Ensemble {
         })
     }
 
+    /// Replaces the learned parameters with `p` (after [`EnsembleParams::validate`]), keeping
+    /// this ensemble's training settings; `p` must have this ensemble's architecture. The
+    /// optimisers start fresh (see [`Ensemble::set_adam_states`]).
+    pub fn load_params(&mut self, p: EnsembleParams) -> Result<(), ModelError> {
+        p.validate()?;
+        if p.state_dim != self.state_dim || p.action_dim != self.action_dim {
+            return Err(ModelError::dim(
+                "loaded state dim + action dim",
+                p.state_dim + p.action_dim,
+                "this ensemble's state dim + action dim",
+                self.state_dim + self.action_dim,
+            ));
+        }
+        if p.members.len() != self.members.len() {
+            return Err(ModelError::dim(
+                "loaded member count",
+                p.members.len(),
+                "this ensemble's members",
+                self.members.len(),
+            ));
+        }
+        if p.hidden_sizes() != self.config.hidden {
+            return Err(ModelError::InvalidConfig {
+                field: "hidden".into(),
+                reason: format!(
+                    "loaded hidden sizes {:?} differ from this ensemble's {:?}",
+                    p.hidden_sizes(),
+                    self.config.hidden
+                ),
+            });
+        }
+        let adam = self.config.adam();
+        self.members = p
+            .members
+            .iter()
+            .map(|m| Mlp::from_params(m, adam))
+            .collect::<Result<Vec<_>, _>>()?;
+        self.input_norm = p.input_norm;
+        self.target_norm = p.target_norm;
+        self.fitted = true;
+        Ok(())
+    }
+
     /// The optimiser state of every member (for checkpoints).
     pub fn adam_states(&self) -> Vec<AdamState> {
         self.members.iter().map(Mlp::adam_state).collect()
@@ -670,7 +721,7 @@ fn normalize_row(norm: &Normalizer, state: &[f32], action: &[f32], out: &mut Vec
 }
 
 /// Fisher–Yates shuffle driven by `rng`.
-fn shuffle<R: Rng + ?Sized>(v: &mut [u32], rng: &mut R) {
+pub(crate) fn shuffle<R: Rng + ?Sized>(v: &mut [u32], rng: &mut R) {
     for i in (1..v.len()).rev() {
         let j = rng.random_range(0..=i as u32) as usize;
         v.swap(i, j);

@@ -12,6 +12,7 @@ pub mod format;
 pub mod linalg;
 pub mod mlp;
 pub mod params;
+pub mod transam;
 
 pub use dynamics::Dynamics;
 pub use error::ModelError;

@@ -1,0 +1,642 @@
+//! The TRANS-AM target model (paper §III, Eq. (1)–(3); SPEC §2): K frozen source models
+//! and an auxiliary ensemble, combined per state dimension by a learned (K+1)×D matrix
+//! θ_agg, trained jointly with the auxiliary model by back-propagating the one-step
+//! prediction loss.
+//!
+//! # Decisions the paper leaves open
+//!
+//! - **Delta space.** The paper aggregates next states, `s' ≈ 1ᵀ(θ ⊙ [g_1; …; g_K; g_aux])`.
+//!   We aggregate the sources' predicted *deltas*: with `Δ_k = g_k(s, a) − s`,
+//!   `s' = s + Σ_k θ_k ⊙ Δ_k + θ_aux ⊙ Δ_aux`. With unnormalised weights, absolute-space
+//!   aggregation ties the weights to the state's magnitude (a weight sum ≠ 1 scales the whole
+//!   state, so "the state stays where it is" needs Σθ = 1 exactly), while in delta space
+//!   θ = 0 is "do nothing", a weight only scales *motion*, and the auxiliary model predicts
+//!   a residual motion — the same targets the sources' ensembles were trained on.
+//! - **Initialisation.** Source rows start at 1/K (the plain mean of the sources: the best
+//!   guess before any target data), the auxiliary row at 0 (the aggregate starts as exactly
+//!   the source mean, unperturbed by an untrained network). Consequence for learning: the
+//!   gradient reaching the auxiliary *network* is `∂L/∂out ∝ θ_aux`, so it is zero at the
+//!   start; the auxiliary *row* still gets `∂L/∂θ_aux ∝ Σ e ⊙ Δ_aux`, which is non-zero
+//!   because `Δ_aux` includes the fitted mean delta `μ_Δ` plus the network's output. θ_aux
+//!   leaves 0 on the first step (Adam moves it by ≈ lr regardless of scale) and the network
+//!   then learns. `docs/method.md` has the measurement comparing this to starting the row
+//!   at 1/(K+1) ([`TransAmConfig::aux_init`] exposes the choice).
+//! - **Which source member trains θ.** The sources' predictions on the training set are the
+//!   mean over their members, computed once per [`TransAm::train`] call (frozen sources do
+//!   not change). At planning time row member `m` uses member `m mod E_k` of source `k` and
+//!   member `m` of the auxiliary ensemble, so trajectory sampling still sees the sources'
+//!   spread.
+//! - **Loss.** Mean squared error of the predicted delta divided by the target-delta std
+//!   per dimension (the auxiliary ensemble's fitted target normaliser), so dimensions count
+//!   equally whatever their units; for [`AggregationMode::Scratch`] this is exactly the
+//!   plain ensemble's loss.
+//!
+//! # Modes (paper Table II)
+//!
+//! | mode | source rows | aux row | aux network |
+//! |---|---|---|---|
+//! | [`AggregationMode::Full`] | learned, init 1/K | learned, init [`TransAmConfig::aux_init`] | learned |
+//! | [`AggregationMode::NoAux`] (w/o aux) | learned, init 1/K | fixed 0, never evaluated | not used |
+//! | [`AggregationMode::MeanAgg`] (w/o adaptive agg.) | fixed 1/K | fixed 1 | learned |
+//! | [`AggregationMode::Scratch`] (baseline) | none (K = 0) | fixed 1 | learned = plain ensemble |
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::adam::{Adam, AdamConfig, AdamState};
+use crate::data::Transitions;
+use crate::dynamics::check_batch;
+use crate::ensemble::{Ensemble, EnsembleConfig, TrainReport, shuffle};
+use crate::linalg::ensure_len;
+use crate::params::EnsembleParams;
+use crate::{Dynamics, ModelError};
+
+/// Which TRANS-AM variant a model is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum AggregationMode {
+    /// TRANS-AM: learned weights for every source and the auxiliary model.
+    #[default]
+    Full,
+    /// Ablation "w/o aux": learned source weights, no auxiliary model.
+    NoAux,
+    /// Ablation "w/o adaptive agg.": the fixed mean of the sources plus a learned auxiliary
+    /// model.
+    MeanAgg,
+    /// Baseline: no sources; the auxiliary ensemble alone (plain PETS).
+    Scratch,
+}
+
+/// Settings of a TRANS-AM model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TransAmConfig {
+    pub mode: AggregationMode,
+    /// Architecture and optimiser of the auxiliary ensemble (the sources' architecture).
+    pub aux: EnsembleConfig,
+    /// Adam learning rate of θ_agg; `None` uses `aux.lr`.
+    pub agg_lr: Option<f32>,
+    /// Initial auxiliary-row weight in [`AggregationMode::Full`] (default 0: start at the
+    /// plain source mean).
+    pub aux_init: f32,
+}
+
+impl Default for TransAmConfig {
+    fn default() -> Self {
+        TransAmConfig {
+            mode: AggregationMode::Full,
+            aux: EnsembleConfig::default(),
+            agg_lr: None,
+            aux_init: 0.0,
+        }
+    }
+}
+
+/// Everything needed to resume a TRANS-AM model (checkpoints): weights, auxiliary
+/// parameters and every optimiser's moments. The sources are not part of it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TransAmState {
+    pub mode: AggregationMode,
+    /// θ_agg, `(K+1) × D` row-major.
+    pub weights: Vec<f32>,
+    pub agg_adam: AdamState,
+    pub aux: EnsembleParams,
+    pub aux_adam: Vec<AdamState>,
+}
+
+/// The TRANS-AM target dynamics model.
+pub struct TransAm {
+    mode: AggregationMode,
+    state_dim: usize,
+    action_dim: usize,
+    sources: Vec<Box<dyn Dynamics + Send>>,
+    /// θ_agg, `(K+1) × D` row-major; row K is the auxiliary model's.
+    weights: Vec<f32>,
+    agg_adam: Adam<f32>,
+    aux: Ensemble,
+    // Prediction scratch.
+    src_members: Vec<u32>,
+    src_out: Vec<f32>,
+    aux_delta: Vec<f32>,
+    // Training scratch: source deltas (K × N × D) and true deltas (N × D).
+    train_src: Vec<f32>,
+    train_delta: Vec<f32>,
+    agg_grad: Vec<f32>,
+    perm: Vec<u32>,
+}
+
+impl std::fmt::Debug for TransAm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TransAm")
+            .field("mode", &self.mode)
+            .field("state_dim", &self.state_dim)
+            .field("action_dim", &self.action_dim)
+            .field("sources", &self.sources.len())
+            .field("weights", &self.weights)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TransAm {
+    /// A target model over `sources` (black boxes, frozen) with a fresh auxiliary ensemble
+    /// seeded by `seed`. Every source must have dimensions `state_dim`/`action_dim`;
+    /// `Scratch` takes no source, every other mode at least one.
+    pub fn new(
+        sources: Vec<Box<dyn Dynamics + Send>>,
+        state_dim: usize,
+        action_dim: usize,
+        config: &TransAmConfig,
+        seed: u64,
+    ) -> Result<Self, ModelError> {
+        let k = sources.len();
+        match config.mode {
+            AggregationMode::Scratch if k > 0 => {
+                return Err(ModelError::InvalidConfig {
+                    field: "sources".into(),
+                    reason: format!("scratch mode takes no source models, got {k}"),
+                });
+            }
+            AggregationMode::Full | AggregationMode::NoAux | AggregationMode::MeanAgg if k == 0 => {
+                return Err(ModelError::InvalidConfig {
+                    field: "sources".into(),
+                    reason: format!("{:?} mode needs at least one source model", config.mode),
+                });
+            }
+            _ => {}
+        }
+        for (i, s) in sources.iter().enumerate() {
+            if s.state_dim() != state_dim {
+                return Err(ModelError::dim(
+                    format!("source {i} state dim"),
+                    s.state_dim(),
+                    "the target's state dim",
+                    state_dim,
+                ));
+            }
+            if s.action_dim() != action_dim {
+                return Err(ModelError::dim(
+                    format!("source {i} action dim"),
+                    s.action_dim(),
+                    "the target's action dim",
+                    action_dim,
+                ));
+            }
+            if s.ensemble_size() == 0 {
+                return Err(ModelError::InvalidConfig {
+                    field: format!("source {i} ensemble size"),
+                    reason: "must be at least 1".into(),
+                });
+            }
+        }
+        if !config.aux_init.is_finite() {
+            return Err(ModelError::InvalidConfig {
+                field: "aux_init".into(),
+                reason: format!("must be finite, got {}", config.aux_init),
+            });
+        }
+        let agg = AdamConfig {
+            lr: config.agg_lr.unwrap_or(config.aux.lr),
+            ..AdamConfig::default()
+        };
+        agg.validate().map_err(|e| match e {
+            ModelError::InvalidConfig { reason, .. } => ModelError::InvalidConfig {
+                field: "agg_lr".into(),
+                reason,
+            },
+            other => other,
+        })?;
+        let aux = Ensemble::new(state_dim, action_dim, &config.aux, seed)?;
+        let d = state_dim;
+        let mut weights = vec![0.0; (k + 1) * d];
+        let (src_w, aux_w) = match config.mode {
+            AggregationMode::Full => (1.0 / k as f32, config.aux_init),
+            AggregationMode::NoAux => (1.0 / k as f32, 0.0),
+            AggregationMode::MeanAgg => (1.0 / k as f32, 1.0),
+            AggregationMode::Scratch => (0.0, 1.0),
+        };
+        weights[..k * d].fill(src_w);
+        weights[k * d..].fill(aux_w);
+        Ok(TransAm {
+            mode: config.mode,
+            state_dim,
+            action_dim,
+            sources,
+            agg_adam: Adam::new(agg, weights.len()),
+            agg_grad: vec![0.0; weights.len()],
+            weights,
+            aux,
+            src_members: Vec::new(),
+            src_out: Vec::new(),
+            aux_delta: Vec::new(),
+            train_src: Vec::new(),
+            train_delta: Vec::new(),
+            perm: Vec::new(),
+        })
+    }
+
+    /// The variant.
+    pub fn mode(&self) -> AggregationMode {
+        self.mode
+    }
+    /// Number of sources K.
+    pub fn source_count(&self) -> usize {
+        self.sources.len()
+    }
+    /// θ_agg, `(K+1) × D` row-major: row k for source k in the order given, last row for
+    /// the auxiliary model.
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+    /// θ_agg as `(rows, cols, values)` with `rows = K + 1`, `cols = D`.
+    pub fn weight_matrix(&self) -> (usize, usize, &[f32]) {
+        (self.sources.len() + 1, self.state_dim, &self.weights)
+    }
+    /// The auxiliary ensemble (in `Scratch` mode: the whole model).
+    pub fn aux(&self) -> &Ensemble {
+        &self.aux
+    }
+
+    fn uses_aux(&self) -> bool {
+        self.mode != AggregationMode::NoAux
+    }
+
+    /// Whether row `r` of θ_agg is trained in this mode.
+    fn row_trained(&self, r: usize) -> bool {
+        let k = self.sources.len();
+        match self.mode {
+            AggregationMode::Full => true,
+            AggregationMode::NoAux => r < k,
+            AggregationMode::MeanAgg | AggregationMode::Scratch => false,
+        }
+    }
+
+    /// Trains θ_agg and the auxiliary model jointly for `epochs` epochs on `data` (the
+    /// sources are frozen; their predictions on `data` are computed once here). Refits the
+    /// auxiliary normalisers on `data` first. On divergence, weights and auxiliary model
+    /// are rolled back to the failing epoch's start and an error is returned.
+    pub fn train<R: Rng + ?Sized>(
+        &mut self,
+        data: &Transitions,
+        epochs: usize,
+        rng: &mut R,
+    ) -> Result<TrainReport, ModelError> {
+        self.aux.check_data(data)?;
+        if self.mode == AggregationMode::Scratch {
+            // Exactly the plain ensemble (the aux row is fixed at 1, no source).
+            return self.aux.train(data, epochs, rng);
+        }
+        let (d, k, n) = (self.state_dim, self.sources.len(), data.len());
+        // Frozen sources: their mean predicted deltas on the training set, once.
+        ensure_len(&mut self.train_src, k * n * d);
+        for (i, src) in self.sources.iter_mut().enumerate() {
+            let out = &mut self.train_src[i * n * d..(i + 1) * n * d];
+            src.predict(&data.states, &data.actions, &[], out)?;
+            ModelError::check_finite(&format!("source {i} predictions"), out)?;
+            for (o, &s) in out.iter_mut().zip(&data.states) {
+                *o -= s;
+            }
+        }
+        self.train_delta.clear();
+        self.train_delta.extend(
+            data.next_states
+                .iter()
+                .zip(&data.states)
+                .map(|(&n, &s)| n - s),
+        );
+        self.aux.fit_normalizers(data)?;
+        let mean = self.aux.target_norm().mean.clone();
+        let std = self.aux.target_norm().std.clone();
+        let trained: Vec<bool> = (0..=k).map(|r| self.row_trained(r)).collect();
+        let mut report = TrainReport::default();
+        if self.mode == AggregationMode::NoAux {
+            self.perm.clear();
+            self.perm.extend(0..n as u32);
+            let batch = self.aux.config().batch_size;
+            for epoch in 0..epochs {
+                let start_w = self.weights.clone();
+                let start_adam = self.agg_adam.clone();
+                shuffle(&mut self.perm, rng);
+                let (mut total, mut batches) = (0.0f64, 0usize);
+                for chunk in self.perm.chunks(batch) {
+                    let l = agg_step(
+                        AggInputs {
+                            d,
+                            k,
+                            n,
+                            rows: chunk,
+                            src: &self.train_src,
+                            delta: &self.train_delta,
+                            std: &std,
+                            aux: None,
+                        },
+                        &mut self.weights,
+                        &mut self.agg_grad,
+                        &mut self.agg_adam,
+                        &trained,
+                        None,
+                    );
+                    match l {
+                        Ok(l) => total += f64::from(l),
+                        Err(e) => {
+                            self.weights = start_w;
+                            self.agg_adam = start_adam;
+                            return Err(with_epoch(e, epoch));
+                        }
+                    }
+                    batches += 1;
+                }
+                let loss = if batches == 0 {
+                    0.0
+                } else {
+                    (total / batches as f64) as f32
+                };
+                report.epoch_losses.push(loss);
+                report.final_loss = loss;
+            }
+            return Ok(report);
+        }
+        // Full and MeanAgg: the auxiliary ensemble drives the minibatches (each member on
+        // its bootstrap resample); the loss hook aggregates and steps θ_agg.
+        self.aux.prepare(data)?;
+        let mut resamples = self.aux.draw_resamples(n, rng);
+        for epoch in 0..epochs {
+            let start_w = self.weights.clone();
+            let start_adam = self.agg_adam.clone();
+            let TransAm {
+                aux,
+                weights,
+                agg_grad,
+                agg_adam,
+                train_src,
+                train_delta,
+                ..
+            } = self;
+            let mut hook = |_set: &crate::ensemble::TrainSet,
+                            _member: usize,
+                            rows: &[u32],
+                            out: &[f32],
+                            grad: &mut [f32]|
+             -> Result<f32, ModelError> {
+                agg_step(
+                    AggInputs {
+                        d,
+                        k,
+                        n,
+                        rows,
+                        src: train_src,
+                        delta: train_delta,
+                        std: &std,
+                        aux: Some((&mean, out)),
+                    },
+                    weights,
+                    agg_grad,
+                    agg_adam,
+                    &trained,
+                    Some(grad),
+                )
+            };
+            match aux.epoch_with(&mut resamples, rng, &mut hook) {
+                Ok(loss) => {
+                    report.epoch_losses.push(loss);
+                    report.final_loss = loss;
+                }
+                Err(e) => {
+                    self.weights = start_w;
+                    self.agg_adam = start_adam;
+                    return Err(with_epoch(e, epoch));
+                }
+            }
+        }
+        Ok(report)
+    }
+
+    /// The model's learned state (for checkpoints).
+    pub fn snapshot(&self) -> TransAmState {
+        TransAmState {
+            mode: self.mode,
+            weights: self.weights.clone(),
+            agg_adam: self.agg_adam.state(),
+            aux: self.aux.to_params(),
+            aux_adam: self.aux.adam_states(),
+        }
+    }
+
+    /// Restores a state taken by [`TransAm::snapshot`] from a model with the same mode,
+    /// sources count, dimensions and auxiliary architecture.
+    pub fn restore(&mut self, state: &TransAmState) -> Result<(), ModelError> {
+        if state.mode != self.mode {
+            return Err(ModelError::InvalidConfig {
+                field: "mode".into(),
+                reason: format!(
+                    "checkpoint is {:?} but the model is {:?}",
+                    state.mode, self.mode
+                ),
+            });
+        }
+        if state.weights.len() != self.weights.len() {
+            return Err(ModelError::dim(
+                "checkpoint weights length",
+                state.weights.len(),
+                format!(
+                    "(K+1) × D = {} × {}",
+                    self.sources.len() + 1,
+                    self.state_dim
+                ),
+                self.weights.len(),
+            ));
+        }
+        ModelError::check_finite("checkpoint weights", &state.weights)?;
+        let mut aux = self.aux.clone();
+        aux.load_params(state.aux.clone())?;
+        aux.set_adam_states(&state.aux_adam)?;
+        let mut agg_adam = self.agg_adam.clone();
+        agg_adam.set_state(&state.agg_adam)?;
+        self.aux = aux;
+        self.agg_adam = agg_adam;
+        self.weights.copy_from_slice(&state.weights);
+        Ok(())
+    }
+}
+
+fn with_epoch(e: ModelError, epoch: usize) -> ModelError {
+    match e {
+        ModelError::NonFinite { what, index } => ModelError::NonFinite {
+            what: format!("{what} (epoch {epoch})"),
+            index,
+        },
+        other => other,
+    }
+}
+
+/// The read-only inputs of one aggregation minibatch.
+struct AggInputs<'a> {
+    d: usize,
+    k: usize,
+    n: usize,
+    rows: &'a [u32],
+    /// Source deltas, `K × N × D`.
+    src: &'a [f32],
+    /// True deltas, `N × D`.
+    delta: &'a [f32],
+    /// Per-dimension loss scale (target-delta std).
+    std: &'a [f32],
+    /// The auxiliary ensemble's target mean and its normalised outputs for these rows.
+    aux: Option<(&'a [f32], &'a [f32])>,
+}
+
+/// Loss of one minibatch, `L = mean_{rows, j} ((Δ̂_j − Δ_j) / σ_j)²` with
+/// `Δ̂ = Σ_k θ_k ⊙ Δ_k + θ_aux ⊙ (μ + σ ⊙ out)`; writes `∂L/∂out` into `aux_grad` and
+/// steps Adam on the trained rows of θ_agg.
+fn agg_step(
+    inp: AggInputs<'_>,
+    weights: &mut [f32],
+    grad: &mut [f32],
+    adam: &mut Adam<f32>,
+    trained: &[bool],
+    aux_grad: Option<&mut [f32]>,
+) -> Result<f32, ModelError> {
+    let AggInputs {
+        d,
+        k,
+        n,
+        rows,
+        src,
+        delta,
+        std,
+        aux,
+    } = inp;
+    let b = rows.len();
+    let scale = 1.0 / (b * d) as f32;
+    grad.fill(0.0);
+    let mut sum = 0.0f32;
+    let mut aux_grad = aux_grad;
+    for (q, &r) in rows.iter().enumerate() {
+        let r = r as usize;
+        for j in 0..d {
+            let mut pred = 0.0f32;
+            for s in 0..k {
+                pred += weights[s * d + j] * src[(s * n + r) * d + j];
+            }
+            let aux_delta = aux.map(|(mean, out)| mean[j] + std[j] * out[q * d + j]);
+            if let Some(a) = aux_delta {
+                pred += weights[k * d + j] * a;
+            }
+            let e = (pred - delta[r * d + j]) / std[j];
+            sum += e * e;
+            // ∂L/∂Δ̂_j = 2 e / (σ_j B D).
+            let g = 2.0 * e * scale / std[j];
+            for s in 0..k {
+                grad[s * d + j] += g * src[(s * n + r) * d + j];
+            }
+            if let Some(a) = aux_delta {
+                grad[k * d + j] += g * a;
+                if let Some(ag) = aux_grad.as_deref_mut() {
+                    // ∂Δ̂_j/∂out_j = θ_aux,j σ_j.
+                    ag[q * d + j] = g * weights[k * d + j] * std[j];
+                }
+            }
+        }
+    }
+    let loss = sum * scale;
+    if !loss.is_finite() {
+        return Err(ModelError::NonFinite {
+            what: "aggregation loss".into(),
+            index: 0,
+        });
+    }
+    if trained.iter().any(|&t| t) {
+        for (r, &t) in trained.iter().enumerate() {
+            if !t {
+                grad[r * d..(r + 1) * d].fill(0.0);
+            }
+        }
+        // Rows fixed in this mode never receive a gradient, so their Adam moments stay 0
+        // and the update leaves them exactly unchanged.
+        let finite = adam.step(weights, grad);
+        if !finite {
+            return Err(ModelError::NonFinite {
+                what: "aggregation weights after a training step".into(),
+                index: 0,
+            });
+        }
+    }
+    Ok(loss)
+}
+
+impl Dynamics for TransAm {
+    fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+    fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+    /// The auxiliary ensemble's size (row member m uses member m mod E_k of source k);
+    /// without auxiliary model, the largest source ensemble.
+    fn ensemble_size(&self) -> usize {
+        if self.uses_aux() {
+            self.aux.ensemble_size()
+        } else {
+            self.sources
+                .iter()
+                .map(|s| s.ensemble_size())
+                .max()
+                .unwrap_or(1)
+        }
+    }
+    fn predict(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        members: &[u32],
+        next: &mut [f32],
+    ) -> Result<(), ModelError> {
+        let (d, a) = (self.state_dim, self.action_dim);
+        let n = check_batch(d, a, states, actions, members, next)?;
+        let e = self.ensemble_size() as u32;
+        if let Some(i) = members.iter().position(|&m| m >= e) {
+            return Err(ModelError::InvalidConfig {
+                field: format!("members[{i}]"),
+                reason: format!("member {} does not exist in an ensemble of {e}", members[i]),
+            });
+        }
+        ModelError::check_finite("states", states)?;
+        ModelError::check_finite("actions", actions)?;
+        let k = self.sources.len();
+        ensure_len(&mut self.src_out, n * d);
+        next.copy_from_slice(states);
+        for (i, src) in self.sources.iter_mut().enumerate() {
+            let ek = src.ensemble_size() as u32;
+            let src_members: &[u32] = if members.is_empty() || ek <= 1 {
+                &[]
+            } else {
+                self.src_members.clear();
+                self.src_members.extend(members.iter().map(|&m| m % ek));
+                &self.src_members
+            };
+            let out = &mut self.src_out[..n * d];
+            src.predict(states, actions, src_members, out)?;
+            ModelError::check_finite(&format!("source {i} prediction"), out)?;
+            let w = &self.weights[i * d..(i + 1) * d];
+            for ((nrow, orow), srow) in next
+                .chunks_exact_mut(d)
+                .zip(out.chunks_exact(d))
+                .zip(states.chunks_exact(d))
+            {
+                for j in 0..d {
+                    nrow[j] += w[j] * (orow[j] - srow[j]);
+                }
+            }
+        }
+        if self.uses_aux() {
+            ensure_len(&mut self.aux_delta, n * d);
+            let out = &mut self.aux_delta[..n * d];
+            self.aux.predict_deltas(states, actions, members, out)?;
+            let w = &self.weights[k * d..(k + 1) * d];
+            for (nrow, arow) in next.chunks_exact_mut(d).zip(out.chunks_exact(d)) {
+                for j in 0..d {
+                    nrow[j] += w[j] * arow[j];
+                }
+            }
+        }
+        Ok(())
+    }
+}
