@@ -125,7 +125,15 @@ pub(crate) fn parse_strict(bytes: &[u8]) -> Result<TensorListing, FormatError> {
                 dtype: raw.dtype,
             });
         }
-        let (begin, end) = raw.data_offsets;
+        let [begin, end] = raw.data_offsets[..] else {
+            return Err(FormatError::InvalidTensorEntry {
+                name,
+                reason: format!(
+                    "data_offsets must be [begin, end], got {} numbers",
+                    raw.data_offsets.len()
+                ),
+            });
+        };
         let expected = raw
             .shape
             .iter()
@@ -218,7 +226,9 @@ fn check_name(name: &str) -> Result<(), FormatError> {
 struct RawTensor {
     dtype: String,
     shape: Vec<u64>,
-    data_offsets: (u64, u64),
+    /// A `Vec` rather than a pair: serde_json reports a pair of the wrong length as a JSON
+    /// syntax error, and this is a malformed entry, not malformed JSON.
+    data_offsets: Vec<u64>,
 }
 
 struct ParsedHeader {
