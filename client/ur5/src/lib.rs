@@ -7,8 +7,15 @@
 //! - [`config`]: the cell configuration file, validated at start-up.
 //! - [`driver`]: [`Ur5Env`], the `transam_env::Environment` for a real (or emulated) cell.
 
+pub mod config;
+pub mod driver;
 pub mod emulator;
+pub mod ft300;
 pub mod kinematics;
+pub mod mocap;
 pub mod peg;
 pub mod rtde;
 pub mod urscript;
+
+pub use config::CellConfig;
+pub use driver::Ur5Env;

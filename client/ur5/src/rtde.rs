@@ -719,6 +719,107 @@ impl RtdeClient {
     }
 }
 
+/// What the reader thread of an [`RtdeStream`] last saw.
+#[derive(Debug, Default)]
+struct StreamLatest {
+    latest: Option<DataPackage>,
+    error: Option<String>,
+    packages: u64,
+}
+
+/// A started RTDE session split in two: a reader thread keeps the newest output package
+/// (the controller sends at its full rate; only the newest matters to a 5 Hz driver) and
+/// the caller writes input packages.
+#[derive(Debug)]
+pub struct RtdeStream {
+    writer: TcpStream,
+    shared: std::sync::Arc<std::sync::Mutex<StreamLatest>>,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+fn lock_latest(m: &std::sync::Mutex<StreamLatest>) -> std::sync::MutexGuard<'_, StreamLatest> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl RtdeClient {
+    /// Hands the (started) connection to a reader thread.
+    pub fn into_stream(self) -> Result<RtdeStream, RtdeError> {
+        let writer = self.stream.try_clone()?;
+        let shared = std::sync::Arc::new(std::sync::Mutex::new(StreamLatest::default()));
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (sh, st) = (shared.clone(), stop.clone());
+        let mut client = self;
+        let thread = std::thread::spawn(move || {
+            while !st.load(std::sync::atomic::Ordering::Relaxed) {
+                match client.receive(Duration::from_millis(50)) {
+                    Ok(p) => {
+                        let mut g = lock_latest(&sh);
+                        g.latest = Some(p);
+                        g.packages += 1;
+                    }
+                    Err(RtdeError::Timeout { .. }) => {}
+                    Err(e) => {
+                        lock_latest(&sh).error = Some(e.to_string());
+                        return;
+                    }
+                }
+            }
+        });
+        Ok(RtdeStream {
+            writer,
+            shared,
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl RtdeStream {
+    /// The newest output package.
+    pub fn latest(&self) -> Option<DataPackage> {
+        lock_latest(&self.shared).latest.clone()
+    }
+
+    /// Why the reader stopped, if it did (connection closed, protocol error).
+    pub fn error(&self) -> Option<String> {
+        lock_latest(&self.shared).error.clone()
+    }
+
+    /// Output packages received so far.
+    pub fn packages(&self) -> u64 {
+        lock_latest(&self.shared).packages
+    }
+
+    /// Writes an input package; the value types must match the recipe.
+    pub fn send_inputs(&mut self, recipe: &Recipe, values: &[Value]) -> Result<(), RtdeError> {
+        if values.len() != recipe.types.len()
+            || values
+                .iter()
+                .zip(&recipe.types)
+                .any(|(v, t)| v.data_type() != *t)
+        {
+            return Err(protocol(format!(
+                "values do not match input recipe {}",
+                recipe.id
+            )));
+        }
+        let bytes = encode_packet(kind::DATA_PACKAGE, &encode_data_package(recipe.id, values))?;
+        self.writer.write_all(&bytes)?;
+        Ok(())
+    }
+}
+
+impl Drop for RtdeStream {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        let _ = self.writer.shutdown(std::net::Shutdown::Both);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,857 @@
+//! [`Ur5Env`]: the UR5 cell as a `transam_env::Environment` (paper §V).
+//!
+//! State (paper Eq. 4–5), 15 values: `p_grp` (3) gripper (peg tip) position relative to the
+//! hole entry, base frame, divided by `scaling.position`; `φ_grp` (6) sin/cos of roll,
+//! pitch, yaw; `p_arm` (3) arm tip (TCP) relative to the hole, divided by
+//! `scaling.position`; `f` (3) biased wrist force divided by `scaling.force`.
+//! Action: tip velocity `[v_X, v_Y, v_Z]` (m/s, base frame) within ±`limits.action_bound`,
+//! clamped to `limits.max_speed` in norm (the URScript program clamps the same way).
+//! Reward (Eq. 6) on the scaled quantities: `r = −‖p̃_grp‖² − ‖f̃‖²`.
+//!
+//! Timing: a deadline clock at `limits.control_hz`. `step` sends its command at once (it
+//! holds until the next step's command), sleeps until the next tick of the clock and
+//! returns the state sampled there; the planner's compute happens between the return and
+//! the next call, so the period between two commands is the tick period whatever the
+//! compute takes, as long as it fits.
+
+use std::io::{BufWriter, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use nalgebra::Vector3;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+use transam_env::{
+    EnvError, EnvSpec, Environment, InstanceDescription, Step, StepInfo, Termination, check_action,
+};
+
+use crate::config::{CellConfig, GripperSource};
+use crate::emulator::{robot_mode, runtime_state, safety_mode};
+use crate::ft300::{Ft300Stream, FtReading};
+use crate::kinematics;
+use crate::mocap::NatNetGripper;
+use crate::rtde::{self, Recipe, RtdeClient, RtdeStream, Value};
+use crate::urscript::{self, ScriptParams};
+
+/// State dimension (Eq. 4).
+pub const STATE_DIM: usize = 15;
+/// Output variables the driver reads, in recipe order.
+pub const OUTPUT_NAMES: [&str; 8] = [
+    "timestamp",
+    "actual_TCP_pose",
+    "actual_TCP_speed",
+    "actual_TCP_force",
+    "robot_mode",
+    "safety_mode",
+    "runtime_state",
+    "safety_status_bits",
+];
+
+/// One controller sample as the driver uses it.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    time: f64,
+    tcp: [f64; 6],
+    tcp_speed: f64,
+    robot_mode: i32,
+    safety_mode: i32,
+    runtime_state: u32,
+    age: Duration,
+}
+
+/// An observation: sample + sensors + the state vector.
+#[derive(Debug, Clone)]
+struct Observation {
+    sample: Sample,
+    p_grp: [f64; 3],
+    rpy_grp: [f64; 3],
+    force: [f64; 3],
+    state: Vec<f32>,
+    /// Why the observation is unusable (stale sensor, lost link), if it is.
+    fault: Option<String>,
+}
+
+struct Link {
+    rtde: RtdeStream,
+    inputs: Recipe,
+    ft: Ft300Stream,
+}
+
+/// The UR5 cell driver.
+pub struct Ur5Env {
+    config: CellConfig,
+    spec: EnvSpec,
+    link: Option<Link>,
+    gripper: Option<NatNetGripper>,
+    sequence: i32,
+    steps: usize,
+    running: bool,
+    episode: u64,
+    next_tick: Instant,
+    last_send: Option<Instant>,
+    periods: Vec<f64>,
+    overruns: usize,
+    log: Option<BufWriter<std::fs::File>>,
+}
+
+fn link_err(e: impl std::fmt::Display) -> EnvError {
+    EnvError::Link(e.to_string())
+}
+
+impl Ur5Env {
+    /// Validates the config, connects to the controller and the sensors (no motion).
+    pub fn connect(config: CellConfig) -> Result<Ur5Env, EnvError> {
+        config.validate()?;
+        let l = &config.limits;
+        let spec = EnvSpec {
+            state_dim: STATE_DIM,
+            action_dim: 3,
+            action_low: vec![-l.action_bound as f32; 3],
+            action_high: vec![l.action_bound as f32; 3],
+            max_steps: l.max_steps,
+            control_hz: l.control_hz as f32,
+            state_names: [
+                "p_grp_x",
+                "p_grp_y",
+                "p_grp_z",
+                "sin_roll",
+                "cos_roll",
+                "sin_pitch",
+                "cos_pitch",
+                "sin_yaw",
+                "cos_yaw",
+                "p_arm_x",
+                "p_arm_y",
+                "p_arm_z",
+                "f_x",
+                "f_y",
+                "f_z",
+            ]
+            .map(String::from)
+            .to_vec(),
+            action_names: ["v_x", "v_y", "v_z"].map(String::from).to_vec(),
+        };
+        let gripper = match config.gripper.source {
+            GripperSource::Arm => None,
+            GripperSource::Natnet => Some(
+                NatNetGripper::listen(
+                    config.gripper.natnet_interface,
+                    config.gripper.natnet_port,
+                    config.gripper.natnet_rigid_body_id,
+                    config.natnet_version()?,
+                )
+                .map_err(|e| {
+                    link_err(format!(
+                        "NatNet listener on port {}: {e}",
+                        config.gripper.natnet_port
+                    ))
+                })?,
+            ),
+        };
+        let log = match &config.log_path {
+            Some(p) => Some(BufWriter::new(
+                std::fs::OpenOptions::new()
+                    .create(true)
+                    .append(true)
+                    .open(p)
+                    .map_err(|e| {
+                        EnvError::invalid("log_path", format!("cannot open {}: {e}", p.display()))
+                    })?,
+            )),
+            None => None,
+        };
+        let mut env = Ur5Env {
+            config,
+            spec,
+            link: None,
+            gripper,
+            sequence: 0,
+            steps: 0,
+            running: false,
+            episode: 0,
+            next_tick: Instant::now(),
+            last_send: None,
+            periods: Vec::new(),
+            overruns: 0,
+            log,
+        };
+        env.reconnect()?;
+        Ok(env)
+    }
+
+    /// The NatNet listener's address (where Motive or the emulator must send frames).
+    pub fn natnet_addr(&self) -> Option<SocketAddr> {
+        self.gripper.as_ref().map(NatNetGripper::local_addr)
+    }
+
+    /// Periods between successive step commands so far (s).
+    pub fn step_periods(&self) -> &[f64] {
+        &self.periods
+    }
+
+    /// Steps whose command was sent after its tick (compute took longer than a period).
+    pub fn overruns(&self) -> usize {
+        self.overruns
+    }
+
+    pub fn config(&self) -> &CellConfig {
+        &self.config
+    }
+
+    fn timeout(&self) -> Duration {
+        Duration::from_millis(self.config.controller.connect_timeout_ms)
+    }
+
+    fn reconnect(&mut self) -> Result<(), EnvError> {
+        self.link = None;
+        let c = &self.config.controller;
+        let to = self.timeout();
+        let addr = SocketAddr::new(c.host, c.rtde_port);
+        let mut client =
+            RtdeClient::connect(addr, to).map_err(|e| link_err(format!("RTDE {addr}: {e}")))?;
+        client.negotiate_protocol_version(to).map_err(link_err)?;
+        let version = client.controller_version(to).map_err(link_err)?;
+        let rate = if version.major >= 5 { 500.0 } else { 125.0 };
+        client
+            .setup_outputs(rate, &OUTPUT_NAMES, to)
+            .map_err(link_err)?;
+        let inputs = client
+            .setup_inputs(&urscript::INPUT_NAMES, to)
+            .map_err(link_err)?;
+        client.start(to).map_err(link_err)?;
+        let _ = client.send_text_message("TRANS-AM bridge connected", "transam", rtde::level::INFO);
+        let mut rtde = client.into_stream().map_err(link_err)?;
+        // Start from a stop command so stale registers from an earlier client never move the arm.
+        self.sequence = self.sequence.wrapping_add(1);
+        rtde.send_inputs(&inputs, &stop_values(self.sequence))
+            .map_err(link_err)?;
+        let ft_addr = SocketAddr::new(self.config.ft300_host(), self.config.ft300.port);
+        let ft = Ft300Stream::connect(ft_addr, to)
+            .map_err(|e| link_err(format!("FT300 stream {ft_addr}: {e}")))?;
+        self.link = Some(Link { rtde, inputs, ft });
+        Ok(())
+    }
+
+    fn script_params(&self) -> ScriptParams {
+        let l = &self.config.limits;
+        ScriptParams {
+            max_speed: l.max_speed,
+            accel: l.accel,
+            command_timeout: l.command_timeout,
+            watchdog_hz: l.watchdog_hz,
+        }
+    }
+
+    fn send_secondary(&self, text: &str) -> Result<(), EnvError> {
+        let c = &self.config.controller;
+        let addr = SocketAddr::new(c.host, c.secondary_port);
+        let mut s = TcpStream::connect_timeout(&addr, self.timeout())
+            .map_err(|e| link_err(format!("secondary interface {addr}: {e}")))?;
+        s.write_all(text.as_bytes())
+            .map_err(|e| link_err(format!("secondary interface {addr}: {e}")))?;
+        s.flush().map_err(link_err)?;
+        Ok(())
+    }
+
+    fn sample(&self) -> Result<Sample, String> {
+        let Some(link) = &self.link else {
+            return Err("lost link: not connected".into());
+        };
+        if let Some(e) = link.rtde.error() {
+            return Err(format!("lost link: RTDE {e}"));
+        }
+        let Some(p) = link.rtde.latest() else {
+            return Err("lost link: no RTDE data yet".into());
+        };
+        let age = p.received.elapsed();
+        if age > Duration::from_millis(self.config.controller.link_timeout_ms) {
+            return Err(format!(
+                "lost link: newest RTDE package is {} ms old",
+                age.as_millis()
+            ));
+        }
+        let v = &p.values;
+        let get6 = |i: usize| v.get(i).and_then(Value::as_vec6);
+        let (Some(time), Some(tcp), Some(speed)) =
+            (v.first().and_then(Value::as_f64), get6(1), get6(2))
+        else {
+            return Err("RTDE package does not match the output recipe".into());
+        };
+        let int = |i: usize| v.get(i).and_then(Value::as_f64).unwrap_or(-1.0);
+        Ok(Sample {
+            time,
+            tcp,
+            tcp_speed: (speed[0] * speed[0] + speed[1] * speed[1] + speed[2] * speed[2]).sqrt(),
+            robot_mode: int(4) as i32,
+            safety_mode: int(5) as i32,
+            runtime_state: int(6) as u32,
+            age,
+        })
+    }
+
+    fn observe(&self) -> Result<Observation, String> {
+        let sample = self.sample()?;
+        let mut fault = None;
+        let link = self.link.as_ref().ok_or("lost link: not connected")?;
+        let force = match link
+            .ft
+            .read(Duration::from_millis(self.config.ft300.stale_ms))
+        {
+            FtReading::Fresh { force, .. } => force,
+            FtReading::Stale { age } => {
+                fault = Some(match age {
+                    Some(a) => format!(
+                        "stale sensor: newest FT300 frame is {} ms old",
+                        a.as_millis()
+                    ),
+                    None => "stale sensor: no FT300 frame received".to_string(),
+                });
+                [0.0; 3]
+            }
+            FtReading::Lost { reason } => {
+                fault = Some(format!("lost link: {reason}"));
+                [0.0; 3]
+            }
+        };
+        let tcp_p = [sample.tcp[0], sample.tcp[1], sample.tcp[2]];
+        let tcp_r = kinematics::rotation_from_rotvec([sample.tcp[3], sample.tcp[4], sample.tcp[5]]);
+        let (p_grp, rpy_grp) = match &self.gripper {
+            None => {
+                let o = self.config.gripper.offset;
+                (
+                    [tcp_p[0] + o[0], tcp_p[1] + o[1], tcp_p[2] + o[2]],
+                    kinematics::roll_pitch_yaw(&tcp_r),
+                )
+            }
+            Some(g) => match g.read(Duration::from_millis(self.config.gripper.stale_ms)) {
+                Ok(pose) => (pose.position, pose.rpy),
+                Err(e) => {
+                    fault.get_or_insert(format!("stale sensor: {e}"));
+                    (tcp_p, kinematics::roll_pitch_yaw(&tcp_r))
+                }
+            },
+        };
+        let h = self.config.hole.position;
+        let (ps, fs) = (self.config.scaling.position, self.config.scaling.force);
+        let mut state = Vec::with_capacity(STATE_DIM);
+        state.extend((0..3).map(|k| ((p_grp[k] - h[k]) / ps) as f32));
+        for a in rpy_grp {
+            state.push(a.sin() as f32);
+            state.push(a.cos() as f32);
+        }
+        state.extend((0..3).map(|k| ((tcp_p[k] - h[k]) / ps) as f32));
+        state.extend(force.iter().map(|f| (f / fs) as f32));
+        Ok(Observation {
+            sample,
+            p_grp,
+            rpy_grp,
+            force,
+            state,
+            fault,
+        })
+    }
+
+    /// Peg depth along the hole axis and radial offset from it (m).
+    fn hole_coordinates(&self, p: &[f64; 3]) -> (f64, f64) {
+        let h = &self.config.hole;
+        let rh = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), h.phi);
+        let q = rh.inverse() * (Vector3::from(*p) - Vector3::from(h.position));
+        (-q.z, (q.x * q.x + q.y * q.y).sqrt())
+    }
+
+    /// Why the episode must end for safety, if it must.
+    fn safety_reason(&self, obs: &Observation) -> Option<String> {
+        let s = &obs.sample;
+        if s.safety_mode != safety_mode::NORMAL {
+            let what = match s.safety_mode {
+                safety_mode::PROTECTIVE_STOP => "protective stop",
+                6 | safety_mode::ROBOT_EMERGENCY_STOP => "emergency stop",
+                _ => "not normal",
+            };
+            return Some(format!("safety mode {} ({what})", s.safety_mode));
+        }
+        if s.robot_mode != robot_mode::RUNNING {
+            return Some(format!("robot mode {} (not running)", s.robot_mode));
+        }
+        if s.runtime_state != runtime_state::PLAYING {
+            return Some(format!(
+                "runtime state {} (control program not playing)",
+                s.runtime_state
+            ));
+        }
+        if let Some(f) = &obs.fault {
+            return Some(f.clone());
+        }
+        let f = Vector3::from(obs.force).norm();
+        if f > self.config.limits.force_limit {
+            return Some(format!(
+                "force {f:.1} N above the limit {} N",
+                self.config.limits.force_limit
+            ));
+        }
+        let h = Vector3::from(self.config.hole.position);
+        let d = (Vector3::from(obs.p_grp) - h).norm();
+        if d > self.config.limits.distance_limit {
+            return Some(format!(
+                "gripper {d:.3} m from the hole, above the limit {} m",
+                self.config.limits.distance_limit
+            ));
+        }
+        None
+    }
+
+    fn inserted(&self, obs: &Observation) -> bool {
+        let (depth, radial) = self.hole_coordinates(&obs.p_grp);
+        depth >= self.config.hole.insert_depth
+            && radial <= self.config.hole.capture_radius
+            && Vector3::from(obs.force).norm() < self.config.hole.success_force_max
+    }
+
+    fn send_velocity(&mut self, v: [f64; 3]) -> Result<(), EnvError> {
+        self.sequence = self.sequence.wrapping_add(1);
+        let seq = self.sequence;
+        let link = self
+            .link
+            .as_mut()
+            .ok_or_else(|| link_err("not connected"))?;
+        let values = [
+            Value::Int32(urscript::MODE_VELOCITY),
+            Value::Int32(seq),
+            Value::Double(v[0]),
+            Value::Double(v[1]),
+            Value::Double(v[2]),
+        ];
+        link.rtde
+            .send_inputs(&link.inputs, &values)
+            .map_err(link_err)
+    }
+
+    /// Zero velocity and stopl: the stop command in the registers, then `stopl` on the
+    /// secondary interface. Returns what could not be sent.
+    fn stop_arm(&mut self) -> Vec<String> {
+        let mut failed = Vec::new();
+        self.sequence = self.sequence.wrapping_add(1);
+        let seq = self.sequence;
+        match self.link.as_mut() {
+            Some(link) => {
+                if let Err(e) = link.rtde.send_inputs(&link.inputs, &stop_values(seq)) {
+                    failed.push(format!("stop registers: {e}"));
+                }
+            }
+            None => failed.push("stop registers: not connected".into()),
+        }
+        if let Err(e) = self.send_secondary(&format!("stopl({:.3})\n", self.config.limits.accel)) {
+            failed.push(format!("stopl: {e}"));
+        }
+        failed
+    }
+
+    fn log_row(&mut self, row: serde_json::Value) {
+        if let Some(w) = self.log.as_mut() {
+            let _ = serde_json::to_writer(&mut *w, &row);
+            let _ = w.write_all(b"\n");
+            let _ = w.flush();
+        }
+    }
+
+    fn ensure_program(&mut self) -> Result<(), EnvError> {
+        let s = self.sample().map_err(link_err)?;
+        if s.runtime_state == runtime_state::PLAYING {
+            return Ok(());
+        }
+        if !self.config.controller.send_program {
+            return Err(link_err(format!(
+                "the control program is not playing (runtime state {}): start transam_control on the pendant",
+                s.runtime_state
+            )));
+        }
+        // The registers hold a stop command before the program starts reading them.
+        let seq = self.sequence.wrapping_add(1);
+        self.sequence = seq;
+        if let Some(link) = self.link.as_mut() {
+            link.rtde
+                .send_inputs(&link.inputs, &stop_values(seq))
+                .map_err(link_err)?;
+        }
+        self.send_secondary(&urscript::render(&self.script_params()))?;
+        let deadline = Instant::now() + Duration::from_secs(3);
+        loop {
+            std::thread::sleep(Duration::from_millis(20));
+            // Keep the watchdog fed while waiting.
+            if let Some(link) = self.link.as_mut() {
+                link.rtde
+                    .send_inputs(&link.inputs, &stop_values(seq))
+                    .map_err(link_err)?;
+            }
+            if self.sample().map_err(link_err)?.runtime_state == runtime_state::PLAYING {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                return Err(link_err("the control program did not start within 3 s"));
+            }
+        }
+    }
+
+    /// Moves at low speed to `target` (TCP position), lifting out of the hole first.
+    fn move_to(&mut self, target: [f64; 3]) -> Result<(), EnvError> {
+        let r = self.config.reset.clone();
+        let hole_z = self.config.hole.position[2];
+        let deadline = Instant::now() + Duration::from_secs_f64(r.timeout_s);
+        let period = Duration::from_millis(40);
+        let mut next = Instant::now();
+        loop {
+            let s = self.sample().map_err(link_err)?;
+            if let Some(reason) = mode_problem(&s) {
+                self.stop_arm();
+                return Err(link_err(format!("reset interrupted: {reason}")));
+            }
+            let p = Vector3::new(s.tcp[0], s.tcp[1], s.tcp[2]);
+            let goal = Vector3::from(target);
+            // Below the entry plane (+3 mm): straight up first, never sideways in the hole.
+            let lift = p.z < hole_z + 0.003 && (goal - p).xy().norm() > r.tolerance;
+            let aim = if lift {
+                Vector3::new(p.x, p.y, hole_z + 0.005)
+            } else {
+                goal
+            };
+            let err = aim - p;
+            if !lift && err.norm() <= r.tolerance {
+                break;
+            }
+            // Proportional approach (time constant 0.5 s), saturated at the reset speed.
+            let mut v = err * 2.0;
+            if v.norm() > r.speed {
+                v *= r.speed / v.norm();
+            }
+            self.send_velocity([v.x, v.y, v.z])?;
+            if Instant::now() > deadline {
+                self.stop_arm();
+                return Err(link_err(format!(
+                    "reset did not reach the start pose within {} s",
+                    r.timeout_s
+                )));
+            }
+            next += period;
+            sleep_until(next);
+        }
+        self.sequence = self.sequence.wrapping_add(1);
+        let seq = self.sequence;
+        if let Some(link) = self.link.as_mut() {
+            link.rtde
+                .send_inputs(&link.inputs, &stop_values(seq))
+                .map_err(link_err)?;
+        }
+        // Wait until the arm is still, feeding the watchdog.
+        let settle = Instant::now() + Duration::from_secs(2);
+        loop {
+            std::thread::sleep(Duration::from_millis(40));
+            if let Some(link) = self.link.as_mut() {
+                link.rtde
+                    .send_inputs(&link.inputs, &stop_values(seq))
+                    .map_err(link_err)?;
+            }
+            if self.sample().map_err(link_err)?.tcp_speed < 1e-4 || Instant::now() > settle {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    fn end_episode(&mut self, obs: Option<&Observation>, reason: String) -> Termination {
+        self.running = false;
+        let failed = self.stop_arm();
+        let reason = if failed.is_empty() {
+            reason
+        } else {
+            format!(
+                "{reason}; stop not delivered ({}): the controller's RTDE watchdog stops the arm",
+                failed.join("; ")
+            )
+        };
+        let _ = obs;
+        Termination::Safety { reason }
+    }
+}
+
+fn stop_values(seq: i32) -> [Value; 5] {
+    [
+        Value::Int32(urscript::MODE_STOP),
+        Value::Int32(seq),
+        Value::Double(0.0),
+        Value::Double(0.0),
+        Value::Double(0.0),
+    ]
+}
+
+fn mode_problem(s: &Sample) -> Option<String> {
+    if s.safety_mode != safety_mode::NORMAL {
+        return Some(format!("safety mode {}", s.safety_mode));
+    }
+    if s.robot_mode != robot_mode::RUNNING {
+        return Some(format!("robot mode {}", s.robot_mode));
+    }
+    if s.runtime_state != runtime_state::PLAYING {
+        return Some(format!("runtime state {}", s.runtime_state));
+    }
+    None
+}
+
+fn sleep_until(t: Instant) {
+    let now = Instant::now();
+    if t > now {
+        std::thread::sleep(t - now);
+    }
+}
+
+fn unix_time() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// The reward of Eq. (6) on a scaled state: `−‖p̃_grp‖² − ‖f̃‖²`.
+pub fn reward_of_state(s: &[f32]) -> f32 {
+    let p: f32 = s[0..3].iter().map(|x| x * x).sum();
+    let f: f32 = s[12..15].iter().map(|x| x * x).sum();
+    -p - f
+}
+
+impl Environment for Ur5Env {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn describe(&self) -> InstanceDescription {
+        let params = match serde_json::to_value(&self.config) {
+            Ok(serde_json::Value::Object(m)) => m,
+            _ => serde_json::Map::new(),
+        };
+        InstanceDescription {
+            driver: "ur5".into(),
+            phi: self.config.hole.phi,
+            params,
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvError> {
+        self.running = false;
+        let healthy =
+            self.link.as_ref().is_some_and(|l| l.rtde.error().is_none()) && self.sample().is_ok();
+        if !healthy {
+            self.reconnect()?;
+            // Let the first packages arrive.
+            let t = Instant::now() + self.timeout();
+            while self.sample().is_err() && Instant::now() < t {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        let s = self.sample().map_err(link_err)?;
+        if s.safety_mode == 6 || s.safety_mode == safety_mode::ROBOT_EMERGENCY_STOP {
+            return Err(link_err(format!(
+                "emergency stop active (safety mode {}): TRANS-AM never resets an emergency stop. \
+                 Check the cell, release the e-stop and power the arm on at the pendant, then call reset again",
+                s.safety_mode
+            )));
+        }
+        if s.safety_mode != safety_mode::NORMAL {
+            return Err(link_err(format!(
+                "safety mode {} (protective stop or other): check the cell and unlock it at the pendant, then call reset again",
+                s.safety_mode
+            )));
+        }
+        if s.robot_mode != robot_mode::RUNNING {
+            return Err(link_err(format!(
+                "robot mode {} (not running): power the arm on and release the brakes at the pendant",
+                s.robot_mode
+            )));
+        }
+        self.ensure_program()?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (r, h) = (&self.config.reset, self.config.hole.position);
+        let (dx, dy) = if r.xy_offset > 0.0 {
+            (
+                rng.random_range(-r.xy_offset..=r.xy_offset),
+                rng.random_range(-r.xy_offset..=r.xy_offset),
+            )
+        } else {
+            (0.0, 0.0)
+        };
+        let o = self.config.gripper.offset;
+        let target = [h[0] + dx - o[0], h[1] + dy - o[1], h[2] + r.height - o[2]];
+        self.move_to(target)?;
+        std::thread::sleep(Duration::from_millis(100));
+        let stale = Duration::from_millis(self.config.ft300.stale_ms);
+        let link = self
+            .link
+            .as_mut()
+            .ok_or_else(|| link_err("not connected"))?;
+        let bias = link
+            .ft
+            .bias(stale)
+            .map_err(|e| link_err(format!("FT300 cannot be biased: {e:?}")))?;
+        let obs = self.observe().map_err(link_err)?;
+        if let Some(reason) = self.safety_reason(&obs) {
+            self.stop_arm();
+            return Err(link_err(format!("start pose unusable: {reason}")));
+        }
+        self.episode += 1;
+        self.steps = 0;
+        self.running = true;
+        self.last_send = None;
+        let period = Duration::from_secs_f64(1.0 / self.config.limits.control_hz);
+        self.next_tick = Instant::now() + period;
+        let row = json!({
+            "event": "reset", "episode": self.episode, "seed": seed, "time": unix_time(),
+            "start_offset": [dx, dy], "ft_bias": bias, "tcp_pose": obs.sample.tcp,
+        });
+        self.log_row(row);
+        Ok(obs.state)
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        if !self.running {
+            return Err(EnvError::NotRunning);
+        }
+        check_action(&self.spec, action)?;
+        let commanded = [
+            f64::from(action[0]),
+            f64::from(action[1]),
+            f64::from(action[2]),
+        ];
+        let n = Vector3::from(commanded).norm();
+        let max = self.config.limits.max_speed;
+        let clamped = if n > max {
+            commanded.map(|v| v * max / n)
+        } else {
+            commanded
+        };
+        let period = Duration::from_secs_f64(1.0 / self.config.limits.control_hz);
+
+        // Checks before moving: a fault that appeared during the planner's compute ends the
+        // episode without a motion command.
+        let pre = self.observe();
+        let pre_reason = match &pre {
+            Ok(o) => self.safety_reason(o),
+            Err(e) => Some(e.clone()),
+        };
+        let now = Instant::now();
+        let (obs, reason) = if let Some(reason) = pre_reason {
+            (pre.ok(), Some(reason))
+        } else {
+            if let Err(e) = self.send_velocity(clamped) {
+                let reason = format!("lost link: {e}");
+                (pre.ok(), Some(reason))
+            } else {
+                if let Some(last) = self.last_send {
+                    self.periods.push(now.duration_since(last).as_secs_f64());
+                }
+                self.last_send = Some(now);
+                if now > self.next_tick {
+                    // The compute overran the period: re-base the clock on this command.
+                    self.overruns += 1;
+                    self.next_tick = now + period;
+                }
+                sleep_until(self.next_tick);
+                self.next_tick += period;
+                let post = self.observe();
+                match post {
+                    Ok(o) => {
+                        let r = self.safety_reason(&o);
+                        (Some(o), r)
+                    }
+                    Err(e) => (None, Some(e)),
+                }
+            }
+        };
+        self.steps += 1;
+        let mut info = StepInfo::default();
+        let termination = match (&reason, &obs) {
+            (Some(r), _) => Some(self.end_episode(obs.as_ref(), r.clone())),
+            (None, Some(o)) if self.inserted(o) => {
+                self.running = false;
+                self.stop_arm();
+                info.success = true;
+                Some(Termination::Success)
+            }
+            (None, _) if self.steps >= self.config.limits.max_steps => {
+                self.running = false;
+                self.stop_arm();
+                Some(Termination::StepLimit)
+            }
+            _ => None,
+        };
+        let state = obs
+            .as_ref()
+            .map_or_else(|| vec![0.0; STATE_DIM], |o| o.state.clone());
+        let reward = reward_of_state(&state);
+        if let Some(o) = &obs {
+            info.contact = Vector3::from(o.force).norm() > 1.0;
+            info.raw = vec![
+                ("tcp_x".into(), o.sample.tcp[0]),
+                ("tcp_y".into(), o.sample.tcp[1]),
+                ("tcp_z".into(), o.sample.tcp[2]),
+                ("grp_x".into(), o.p_grp[0]),
+                ("grp_y".into(), o.p_grp[1]),
+                ("grp_z".into(), o.p_grp[2]),
+                ("f_x".into(), o.force[0]),
+                ("f_y".into(), o.force[1]),
+                ("f_z".into(), o.force[2]),
+                ("controller_time".into(), o.sample.time),
+            ];
+        }
+        info.termination = termination.clone();
+        let row = json!({
+            "event": "step", "episode": self.episode, "step": self.steps, "time": unix_time(),
+            "commanded": commanded, "clamped": clamped,
+            "controller_time": obs.as_ref().map(|o| o.sample.time),
+            "tcp_pose": obs.as_ref().map(|o| o.sample.tcp),
+            "gripper_position": obs.as_ref().map(|o| o.p_grp),
+            "gripper_rpy": obs.as_ref().map(|o| o.rpy_grp),
+            "force": obs.as_ref().map(|o| o.force),
+            "robot_mode": obs.as_ref().map(|o| o.sample.robot_mode),
+            "safety_mode": obs.as_ref().map(|o| o.sample.safety_mode),
+            "runtime_state": obs.as_ref().map(|o| o.sample.runtime_state),
+            "rtde_age_ms": obs.as_ref().map(|o| o.sample.age.as_secs_f64() * 1e3),
+            "reward": reward, "termination": termination,
+        });
+        self.log_row(row);
+        Ok(Step {
+            state,
+            reward,
+            done: termination.is_some(),
+            info,
+        })
+    }
+
+    fn reward_batch(
+        &self,
+        _states: &[f32],
+        _actions: &[f32],
+        next_states: &[f32],
+        out: &mut [f32],
+    ) {
+        for (row, o) in next_states.chunks_exact(STATE_DIM).zip(out.iter_mut()) {
+            *o = reward_of_state(row);
+        }
+    }
+}
+
+impl Drop for Ur5Env {
+    fn drop(&mut self) {
+        if self.running {
+            self.stop_arm();
+        }
+    }
+}
+
+/// Percentile (nearest rank) of a sample, in its units.
+pub fn percentile(values: &[f64], p: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((p / 100.0) * v.len() as f64).ceil().max(1.0) as usize;
+    v[rank.min(v.len()) - 1]
+}

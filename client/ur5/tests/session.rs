@@ -1,0 +1,88 @@
+//! Full sessions against the emulator on loopback, through the `Environment` trait.
+
+mod common;
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use transam_env::{Environment, Termination};
+use transam_ur5::Ur5Env;
+use transam_ur5::driver::STATE_DIM;
+
+#[test]
+fn two_random_episodes_and_a_scripted_insertion() {
+    let emu = common::emulator(0.0);
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("steps.jsonl");
+    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, Some(&log))).unwrap();
+    assert_eq!(env.spec().state_dim, STATE_DIM);
+    assert_eq!(env.describe().driver, "ur5");
+
+    // Two episodes of random actions, at most 8 steps each to keep the test short.
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let bound = env.spec().action_high[0];
+    let mut steps_total = 0;
+    for episode in 0..2u64 {
+        let s0 = env.reset(episode).unwrap();
+        assert_eq!(s0.len(), STATE_DIM);
+        // The start pose is about reset.height (1.5 cm = 1.5 units) above the hole.
+        assert!((s0[11] - 1.5).abs() < 0.1, "p_arm_z {}", s0[11]);
+        assert!(
+            s0[12..15].iter().all(|f| f.abs() < 0.1),
+            "biased force at start {:?}",
+            &s0[12..15]
+        );
+        for _ in 0..8 {
+            let a: Vec<f32> = (0..3).map(|_| rng.random_range(-bound..=bound)).collect();
+            let step = env.step(&a).unwrap();
+            steps_total += 1;
+            assert_eq!(step.state.len(), STATE_DIM);
+            let mut r = [0.0f32];
+            env.reward_batch(&[], &a, &step.state, &mut r);
+            assert_eq!(r[0], step.reward);
+            if step.done {
+                break;
+            }
+        }
+    }
+    // The emulator saw the motion commands, and the period held 5 Hz.
+    assert!(emu.commands().iter().any(|c| c.is_motion()));
+    let periods = env.step_periods();
+    assert!(!periods.is_empty());
+    let p50 = transam_ur5::driver::percentile(periods, 50.0);
+    assert!((p50 - 0.2).abs() < 0.02, "median step period {p50}");
+
+    // A scripted insertion: centre over the hole, then descend.
+    let mut state = env.reset(5).unwrap();
+    let mut outcome = None;
+    for _ in 0..100 {
+        // State positions are in cm (scaling.position = 0.01 m).
+        let (ex, ey) = (-state[0] * 0.01, -state[1] * 0.01);
+        let lateral = (ex * ex + ey * ey).sqrt();
+        let vz = if lateral < 0.0003 { -0.004 } else { 0.0 };
+        let a = [
+            (ex * 2.0).clamp(-0.005, 0.005),
+            (ey * 2.0).clamp(-0.005, 0.005),
+            vz,
+        ];
+        let step = env.step(&a).unwrap();
+        state = step.state;
+        if step.done {
+            outcome = step.info.termination.clone();
+            break;
+        }
+    }
+    assert_eq!(outcome, Some(Termination::Success), "scripted insertion");
+    assert!(emu.status().inserted_depth > 0.007);
+
+    // One JSONL row per step plus one per reset, each a JSON object.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let rows: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let steps = rows.iter().filter(|r| r["event"] == "step").count();
+    assert!(steps > steps_total);
+    let last = rows.last().unwrap();
+    assert_eq!(last["termination"]["kind"], "success");
+    assert!(last["clamped"].is_array() && last["safety_mode"] == 1);
+}
