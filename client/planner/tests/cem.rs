@@ -557,3 +557,63 @@ fn config_round_trips_through_serde_with_defaults() {
     assert_eq!(c.elites, 100);
     assert!(serde_json::from_str::<CemConfig>(r#"{"sampels": 5}"#).is_err());
 }
+
+/// Two members that disagree: member 0 rewards pushing (return a), member 1 punishes it
+/// (return −10·max(a, 0)). Averaged over members the best action is 0.
+struct Disagreeing;
+
+impl Dynamics for Disagreeing {
+    fn state_dim(&self) -> usize {
+        1
+    }
+    fn action_dim(&self) -> usize {
+        1
+    }
+    fn ensemble_size(&self) -> usize {
+        2
+    }
+    fn predict(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        members: &[u32],
+        next: &mut [f32],
+    ) -> Result<(), ModelError> {
+        check_batch(1, 1, states, actions, members, next)?;
+        for (r, n) in next.iter_mut().enumerate() {
+            let a = actions[r];
+            *n = states[r]
+                + if members[r] == 0 {
+                    a
+                } else {
+                    -10.0 * a.max(0.0)
+                };
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn particles_average_over_members() {
+    let progress = |s: &[f32], _a: &[f32], n: &[f32], out: &mut [f32]| {
+        for ((o, s), n) in out.iter_mut().zip(s).zip(n) {
+            *o = n - s;
+        }
+    };
+    let plan = |particles: usize| {
+        let config = CemConfig {
+            horizon: 1,
+            particles,
+            propagation: Propagation::TsInf,
+            ..CemConfig::default()
+        };
+        let mut p = planner(config, 1);
+        p.act(&mut Disagreeing, &[0.0], progress).unwrap()[0]
+    };
+    // One particle: the elites are the sequences that happened to draw member 0.
+    let single = plan(1);
+    assert!(single > 0.5, "one particle chose {single}");
+    // Many particles: the return is the member average, maximal at 0.
+    let many = plan(32);
+    assert!(many.abs() < 0.2, "32 particles chose {many}");
+}
