@@ -216,9 +216,18 @@ impl Ur5Env {
         client
             .setup_outputs(rate, &OUTPUT_NAMES, to)
             .map_err(link_err)?;
-        let inputs = client
-            .setup_inputs(&urscript::INPUT_NAMES, to)
-            .map_err(link_err)?;
+        // A previous connection of ours may still own the registers for a moment while the
+        // controller notices it closed; a real other owner still fails after the retries.
+        let mut attempts = 0;
+        let inputs = loop {
+            match client.setup_inputs(&urscript::INPUT_NAMES, to) {
+                Err(rtde::RtdeError::InUse { .. }) if attempts < 10 => {
+                    attempts += 1;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                other => break other.map_err(link_err)?,
+            }
+        };
         client.start(to).map_err(link_err)?;
         let _ = client.send_text_message("TRANS-AM bridge connected", "transam", rtde::level::INFO);
         let mut rtde = client.into_stream().map_err(link_err)?;
@@ -230,6 +239,16 @@ impl Ur5Env {
         let ft = Ft300Stream::connect(ft_addr, to)
             .map_err(|e| link_err(format!("FT300 stream {ft_addr}: {e}")))?;
         self.link = Some(Link { rtde, inputs, ft });
+        // Ready when the first controller package is in.
+        let deadline = Instant::now() + to;
+        while let Err(e) = self.sample() {
+            if Instant::now() > deadline {
+                return Err(link_err(format!(
+                    "no controller data after connecting: {e}"
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
         Ok(())
     }
 
@@ -640,11 +659,6 @@ impl Environment for Ur5Env {
             self.link.as_ref().is_some_and(|l| l.rtde.error().is_none()) && self.sample().is_ok();
         if !healthy {
             self.reconnect()?;
-            // Let the first packages arrive.
-            let t = Instant::now() + self.timeout();
-            while self.sample().is_err() && Instant::now() < t {
-                std::thread::sleep(Duration::from_millis(10));
-            }
         }
         let s = self.sample().map_err(link_err)?;
         if s.safety_mode == 6 || s.safety_mode == safety_mode::ROBOT_EMERGENCY_STOP {
