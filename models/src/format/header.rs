@@ -9,9 +9,10 @@ use serde::{Deserialize, Serialize};
 
 use super::FormatError;
 
-/// Largest header this reader accepts: 16 MiB. A model of 7 members × 3 layers has about 60
-/// tensors and a header of a few KiB; the reference implementation's 100 MB cap would let a
-/// stranger make the server parse 100 MB of JSON before any other check.
+/// Largest header this reader accepts: 16 MiB. A 5-member model with two hidden layers has
+/// 74 tensors and a header of about 6.6 KB (docs/model-format.md, "Limits"); the reference
+/// implementation's 100 MB cap would let a stranger make the server parse 100 MB of JSON
+/// before any other check.
 pub const HEADER_CAP: u64 = 16 * 1024 * 1024;
 
 /// The only element type model files may hold.
