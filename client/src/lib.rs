@@ -2,5 +2,10 @@
 //! and the environment drivers.
 
 pub mod cli;
+pub mod envs;
+pub mod experiment;
+pub mod mbrl;
 pub mod plots;
+pub mod sources;
 pub mod stats;
+pub mod training;

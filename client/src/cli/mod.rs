@@ -3,6 +3,10 @@
 use clap::{Parser, Subcommand};
 
 pub mod bench;
+pub mod common;
+pub mod experiment;
+pub mod run;
+pub mod source;
 pub mod sim;
 pub mod ur5;
 
@@ -17,6 +21,13 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Learn source models.
+    #[command(subcommand)]
+    Source(source::SourceCommand),
+    /// Run TRANS-AM, an ablation or the scratch baseline on a target instance.
+    Run(run::RunArgs),
+    /// The paper's simulation study: Table I (transfer) or Table II (ablations).
+    Experiment(experiment::ExperimentArgs),
     /// Benchmarks of the planner and of training.
     #[command(subcommand)]
     Bench(bench::BenchCommand),
@@ -30,6 +41,9 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
+        Command::Source(cmd) => source::run(cmd),
+        Command::Run(args) => run::run(args),
+        Command::Experiment(args) => experiment::run(args),
         Command::Bench(cmd) => bench::run(cmd),
         Command::Sim(cmd) => sim::run(cmd),
         Command::Ur5Emulator(args) => ur5::run_emulator(args),

@@ -1,0 +1,87 @@
+//! Arguments shared by the commands that run MBRL sessions.
+
+use clap::Args;
+use transam_models::ensemble::EnsembleConfig;
+use transam_planner::{CemConfig, Propagation};
+
+use crate::mbrl::{Method, SessionConfig};
+
+/// The MBRL session: episodes, training schedule, model architecture, planner.
+#[derive(Debug, Clone, Args)]
+pub struct SessionArgs {
+    /// Episodes per session.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: usize,
+    /// Leading episodes with uniformly random actions.
+    #[arg(long, default_value_t = 1)]
+    pub random_episodes: usize,
+    /// Training epochs over the whole replay buffer after every episode.
+    #[arg(long, default_value_t = 10)]
+    pub train_epochs: usize,
+    /// Hidden width of the auxiliary model (two hidden layers; sources define their own).
+    #[arg(long, default_value_t = 200)]
+    pub hidden: usize,
+    /// Ensemble members of the auxiliary model.
+    #[arg(long, default_value_t = 5)]
+    pub members: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f32,
+    /// MPC horizon.
+    #[arg(long, default_value_t = 3)]
+    pub horizon: usize,
+    /// CEM samples per iteration.
+    #[arg(long, default_value_t = 300)]
+    pub samples: usize,
+    /// CEM elites.
+    #[arg(long, default_value_t = 100)]
+    pub elites: usize,
+    /// CEM iterations per step.
+    #[arg(long, default_value_t = 5)]
+    pub iterations: usize,
+    /// Particles per sampled action sequence.
+    #[arg(long, default_value_t = 1)]
+    pub particles: usize,
+    /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
+    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
+    pub propagation: PropagationArg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PropagationArg {
+    Ts1,
+    TsInf,
+}
+
+impl SessionArgs {
+    /// The session configuration for `method` and session seed `seed`.
+    pub fn to_config(&self, method: Method, seed: u64) -> SessionConfig {
+        let aux = EnsembleConfig {
+            members: self.members,
+            hidden: vec![self.hidden, self.hidden],
+            lr: self.lr,
+            ..EnsembleConfig::default()
+        };
+        let planner = CemConfig {
+            horizon: self.horizon,
+            samples: self.samples,
+            elites: self.elites,
+            iterations: self.iterations,
+            particles: self.particles,
+            propagation: match self.propagation {
+                PropagationArg::Ts1 => Propagation::Ts1,
+                PropagationArg::TsInf => Propagation::TsInf,
+            },
+            ..CemConfig::default()
+        };
+        SessionConfig {
+            method,
+            episodes: self.episodes,
+            random_episodes: self.random_episodes,
+            train_epochs: self.train_epochs,
+            aux,
+            planner,
+            seed,
+        }
+    }
+}

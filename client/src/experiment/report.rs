@@ -1,0 +1,212 @@
+//! Results of one setting on disk: per-episode and per-session CSV, a JSON summary, and
+//! the plots (return curve, learned weights).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::mbrl::{Method, SessionResult};
+use crate::plots::{self, AUX_COLOR, Curve, Curve3};
+use crate::stats;
+
+/// Episodes at which the success rate is reported (SPEC §5).
+pub const SUCCESS_RATE_AT: [usize; 4] = [5, 10, 15, 20];
+
+/// A source as it appears in reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SourceInfo {
+    pub label: String,
+    pub phi: f64,
+    pub digest: String,
+}
+
+/// Aggregate statistics of the sessions of one setting.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    pub method: Method,
+    pub driver: String,
+    pub target_phi: f64,
+    pub sources: Vec<SourceInfo>,
+    pub sessions: usize,
+    pub episodes: usize,
+    /// Session seeds, in order.
+    pub seeds: Vec<u64>,
+    /// First-success episode of each session (`None`: never succeeded).
+    pub first_success: Vec<Option<usize>>,
+    /// Mean and sample standard deviation of first success over the sessions that succeeded.
+    pub first_success_mean: Option<f64>,
+    pub first_success_sd: Option<f64>,
+    /// Sessions that never succeeded.
+    pub never: usize,
+    /// (e, fraction of sessions whose first success is ≤ e).
+    pub success_rate: Vec<(usize, f64)>,
+    /// Per episode: mean and standard error of the episodic return over sessions.
+    pub return_mean: Vec<f64>,
+    pub return_se: Vec<f64>,
+    /// Labels of the rows of θ_agg: each source, then "aux".
+    pub weight_rows: Vec<String>,
+    pub weight_cols: usize,
+    /// θ_agg averaged over sessions, row-major.
+    pub weights_mean: Vec<f64>,
+    /// Per row: the row's mean over state dimensions, mean and s.e. over sessions.
+    pub row_weight_mean: Vec<f64>,
+    pub row_weight_se: Vec<f64>,
+}
+
+impl Summary {
+    pub fn new(method: Method, driver: &str, target_phi: f64, sources: Vec<SourceInfo>, results: &[SessionResult]) -> Summary {
+        let episodes = results.iter().map(|r| r.episodes.len()).max().unwrap_or(0);
+        let first_success: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
+        let succeeded: Vec<f64> = first_success.iter().flatten().map(|&f| f as f64).collect();
+        let mut return_mean = Vec::with_capacity(episodes);
+        let mut return_se = Vec::with_capacity(episodes);
+        for e in 0..episodes {
+            let rets: Vec<f64> = results.iter().filter_map(|r| r.episodes.get(e).map(|x| x.ret)).collect();
+            return_mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
+            return_se.push(stats::std_err(&rets).unwrap_or(0.0));
+        }
+        let mut weight_rows: Vec<String> = sources.iter().map(|s| s.label.clone()).collect();
+        weight_rows.push("aux".into());
+        let cols = results.first().map_or(0, |r| r.weight_cols);
+        let rows = weight_rows.len();
+        let mut weights_mean = vec![0.0; rows * cols];
+        for r in results {
+            for (m, w) in weights_mean.iter_mut().zip(&r.weights) {
+                *m += f64::from(*w) / results.len() as f64;
+            }
+        }
+        let mut row_weight_mean = Vec::with_capacity(rows);
+        let mut row_weight_se = Vec::with_capacity(rows);
+        for row in 0..rows {
+            let per_session: Vec<f64> = results
+                .iter()
+                .map(|r| {
+                    let slice = &r.weights[row * cols..(row + 1) * cols];
+                    slice.iter().map(|&w| f64::from(w)).sum::<f64>() / cols.max(1) as f64
+                })
+                .collect();
+            row_weight_mean.push(stats::mean(&per_session).unwrap_or(f64::NAN));
+            row_weight_se.push(stats::std_err(&per_session).unwrap_or(0.0));
+        }
+        Summary {
+            method,
+            driver: driver.to_string(),
+            target_phi,
+            sources,
+            sessions: results.len(),
+            episodes,
+            seeds: results.iter().map(|r| r.seed).collect(),
+            never: first_success.iter().filter(|f| f.is_none()).count(),
+            success_rate: SUCCESS_RATE_AT
+                .iter()
+                .filter(|&&e| e <= episodes)
+                .map(|&e| (e, stats::success_rate_up_to(&first_success, e)))
+                .collect(),
+            first_success_mean: stats::mean(&succeeded),
+            first_success_sd: stats::std_dev(&succeeded),
+            first_success,
+            return_mean,
+            return_se,
+            weight_rows,
+            weight_cols: cols,
+            weights_mean,
+            row_weight_mean,
+            row_weight_se,
+        }
+    }
+
+    /// "6.20 ± 1.10" (mean ± sample s.d. over sessions that succeeded) or "—".
+    pub fn first_success_text(&self) -> String {
+        match (self.first_success_mean, self.first_success_sd) {
+            (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
+            _ => "—".into(),
+        }
+    }
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+/// Writes `episodes.csv`, `sessions.csv`, `sessions.json`, `summary.json`, `returns.svg`
+/// and `weights.svg` into `dir`.
+pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut episodes = String::from("seed,episode,return,success,steps,termination,train_loss\n");
+    for r in results {
+        for e in &r.episodes {
+            let term = serde_json::to_value(&e.termination)?;
+            let term = match term.get("reason").and_then(|v| v.as_str()) {
+                Some(reason) => format!("safety: {reason}"),
+                None => term.get("kind").and_then(|v| v.as_str()).unwrap_or("").to_string(),
+            };
+            writeln!(
+                episodes,
+                "{},{},{:.6},{},{},{},{:.6e}",
+                r.seed,
+                e.episode,
+                e.ret,
+                e.success,
+                e.steps,
+                csv_field(&term),
+                e.train_loss
+            )?;
+        }
+    }
+    write(dir, "episodes.csv", episodes.as_bytes())?;
+
+    let mut sessions = String::from("seed,first_success");
+    for (e, _) in &summary.success_rate {
+        write!(sessions, ",success_up_to_{e}")?;
+    }
+    sessions.push('\n');
+    for r in results {
+        write!(sessions, "{},{}", r.seed, r.first_success.map_or(String::new(), |f| f.to_string()))?;
+        for (e, _) in &summary.success_rate {
+            write!(sessions, ",{}", r.first_success.is_some_and(|f| f <= *e) as u8)?;
+        }
+        sessions.push('\n');
+    }
+    write(dir, "sessions.csv", sessions.as_bytes())?;
+    write(dir, "sessions.json", &serde_json::to_vec_pretty(results)?)?;
+    write(dir, "summary.json", &serde_json::to_vec_pretty(summary)?)?;
+
+    let title = format!(
+        "{} on {} φ={:+.2} ({} sessions)",
+        summary.method.name(),
+        summary.driver,
+        summary.target_phi,
+        summary.sessions
+    );
+    plots::return_curves(
+        &dir.join("returns.svg"),
+        &title,
+        &[Curve {
+            label: summary.method.name().to_string(),
+            points: summary.return_mean.iter().copied().zip(summary.return_se.iter().copied()).collect(),
+        }],
+    )?;
+    let rows: Vec<Curve3> = summary
+        .weight_rows
+        .iter()
+        .enumerate()
+        .map(|(i, label)| Curve3 {
+            label: label.clone(),
+            color: (i + 1 == summary.weight_rows.len()).then_some(AUX_COLOR),
+            points: vec![(summary.target_phi, summary.row_weight_mean[i], summary.row_weight_se[i])],
+        })
+        .collect();
+    plots::weights_vs_target(&dir.join("weights.svg"), &format!("learned θ_agg — {title}"), &rows)?;
+    Ok(())
+}
+
+fn write(dir: &Path, name: &str, bytes: &[u8]) -> Result<()> {
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,108 @@
+//! Running the sessions of one setting (target instance, sources, method) in parallel.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+
+use crate::envs::EnvChoice;
+use crate::mbrl::{SessionConfig, SessionResult, run_session};
+use crate::sources::LoadedSource;
+
+/// One setting, run for `seeds` sessions with session seeds `first_seed..first_seed+seeds`.
+pub struct RunSpec<'a> {
+    pub env: EnvChoice,
+    pub sources: &'a [LoadedSource],
+    pub session: SessionConfig,
+    pub first_seed: u64,
+    pub seeds: usize,
+    /// Directory for per-session checkpoints (`session-<seed>.ckpt`); none disables them.
+    pub checkpoint_dir: Option<PathBuf>,
+    pub resume: bool,
+    /// Short name shown on the progress line.
+    pub name: String,
+}
+
+/// Progress shown while sessions run: a bar on a terminal, plain lines otherwise.
+pub struct Progress {
+    bar: ProgressBar,
+    plain: bool,
+    done: Mutex<u64>,
+    total: u64,
+}
+
+impl Progress {
+    pub fn new(total_episodes: u64, label: &str) -> Progress {
+        let plain = !std::io::stderr().is_terminal();
+        let bar = if plain {
+            ProgressBar::hidden()
+        } else {
+            let bar = ProgressBar::new(total_episodes);
+            if let Ok(style) = ProgressStyle::with_template(
+                "{prefix:>12} [{bar:40}] {pos}/{len} episodes {elapsed_precise} (eta {eta}) {msg}",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar.set_prefix(label.to_string());
+            bar
+        };
+        Progress { bar, plain, done: Mutex::new(0), total: total_episodes }
+    }
+
+    /// Counts one finished episode.
+    pub fn episode(&self) {
+        self.bar.inc(1);
+    }
+
+    /// Reports one finished session.
+    pub fn session(&self, name: &str, result: &SessionResult) {
+        let first = result.first_success.map_or("never".to_string(), |f| f.to_string());
+        let line = format!("{name}: session seed {} done, first success {first}", result.seed);
+        if self.plain {
+            let mut done = self.done.lock().unwrap_or_else(|e| e.into_inner());
+            *done += result.episodes.len() as u64;
+            eprintln!("[{}/{} episodes] {line}", *done, self.total);
+        } else {
+            self.bar.set_message(line);
+        }
+    }
+
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+/// Runs every session of `spec` on the current rayon pool; results are in seed order.
+pub fn run_sessions(spec: &RunSpec<'_>, progress: &Progress) -> Result<Vec<SessionResult>> {
+    if let Some(dir) = &spec.checkpoint_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    (0..spec.seeds)
+        .into_par_iter()
+        .map(|i| {
+            let seed = spec.first_seed + i as u64;
+            let mut env = spec.env.build()?;
+            let sources = spec
+                .sources
+                .iter()
+                .map(LoadedSource::instantiate)
+                .collect::<Result<Vec<_>>>()?;
+            let config = SessionConfig { seed, ..spec.session.clone() };
+            let ckpt = spec.checkpoint_dir.as_deref().map(|d| checkpoint_path(d, seed));
+            let result = run_session(env.as_mut(), sources, &config, ckpt.as_deref(), spec.resume, &mut |_| {
+                progress.episode()
+            })
+            .with_context(|| format!("{}: session seed {seed}", spec.name))?
+            .result;
+            progress.session(&spec.name, &result);
+            Ok(result)
+        })
+        .collect()
+}
+
+pub fn checkpoint_path(dir: &Path, seed: u64) -> PathBuf {
+    dir.join(format!("session-{seed}.ckpt"))
+}

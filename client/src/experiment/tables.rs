@@ -1,0 +1,303 @@
+//! The paper's simulation study (Tables I–II, Figs. 4–5) on our simulator.
+//!
+//! Protocol (SPEC §4–5): one source model per φ, trained once by MBRL from scratch and
+//! cached; for every source set of a row, every target φ of the seven except the set's
+//! own; `seeds` sessions per (source set, target); the scratch baseline on every target.
+//! A row's first-success sample pools its sessions over source sets and targets. It is
+//! compared with the baseline sessions on the same targets (each target once) by a
+//! two-sided Mann–Whitney U test in which a session that never succeeded counts as
+//! episode `episodes + 1` (ranked after every success).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+
+use crate::envs::{EnvChoice, EnvKind};
+use crate::experiment::report::{SUCCESS_RATE_AT, SourceInfo, Summary, write_outputs};
+use crate::experiment::run::{Progress, RunSpec, run_sessions};
+use crate::mbrl::{Method, SessionConfig, SessionResult};
+use crate::plots::{self, AUX_COLOR, Curve, Curve3};
+use crate::sources::LoadedSource;
+use crate::stats;
+use crate::training::{SourceTraining, train_source_file};
+
+/// The seven hole orientations.
+pub const PHIS: [f64; 7] = transam_sim::PAPER_PHIS;
+
+/// Source sets of Table I by K (SPEC §4, with the paper's two typos read as documented).
+pub fn table1_source_sets() -> Vec<(usize, Vec<Vec<f64>>)> {
+    vec![
+        (1, vec![vec![-0.6], vec![0.0], vec![0.6]]),
+        (2, table2_source_sets()),
+        (3, vec![vec![-0.6, 0.0, 0.6]]),
+        (4, vec![vec![-0.6, -0.3, 0.3, 0.6]]),
+    ]
+}
+
+/// Source sets of Table II (K = 2).
+pub fn table2_source_sets() -> Vec<Vec<f64>> {
+    vec![vec![-0.6, 0.6], vec![-0.3, 0.3], vec![-0.6, -0.3]]
+}
+
+/// Which table to produce.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Table {
+    Table1,
+    Table2,
+}
+
+/// Settings shared by every session of an experiment.
+pub struct ExperimentConfig {
+    pub table: Table,
+    pub seeds: usize,
+    pub session: SessionConfig,
+    pub source_training: SourceTraining,
+    pub out: PathBuf,
+}
+
+/// One row of a results table.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Row {
+    pub name: String,
+    pub method: Method,
+    pub k: usize,
+    pub sessions: usize,
+    pub first_success_mean: Option<f64>,
+    pub first_success_sd: Option<f64>,
+    pub never: usize,
+    pub success_rate: Vec<(usize, f64)>,
+    /// Two-sided Mann–Whitney U p-value against the baseline on the same targets.
+    pub p_value: Option<f64>,
+    pub return_mean: Vec<f64>,
+    pub return_se: Vec<f64>,
+}
+
+fn phi_key(phi: f64) -> String {
+    format!("{phi:+.1}").replace('+', "p").replace('-', "m").replace('.', "")
+}
+
+fn phis_key(phis: &[f64]) -> String {
+    phis.iter().map(|&p| phi_key(p)).collect::<Vec<_>>().join("_")
+}
+
+/// Trains (or reuses) the source model for `phi`; returns it loaded.
+fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
+    let path = cfg.out.join("sources").join(format!("sim-{}.safetensors", phi_key(phi)));
+    if !path.exists() {
+        std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))?;
+        eprintln!("training source model for φ = {phi:+.1} → {}", path.display());
+        train_source_file(&EnvChoice { kind: EnvKind::Sim, phi }, &cfg.source_training, &path)?;
+    }
+    LoadedSource::load(&path)
+}
+
+/// All sessions of one (method, source set, target) setting, cached under `out/runs/`.
+fn setting(
+    cfg: &ExperimentConfig,
+    method: Method,
+    sources: &[LoadedSource],
+    source_phis: &[f64],
+    target: f64,
+) -> Result<Vec<SessionResult>> {
+    let name = format!("{}-{}-t{}", method.name(), if source_phis.is_empty() { "none".into() } else { phis_key(source_phis) }, phi_key(target));
+    let dir = cfg.out.join("runs").join(&name);
+    let spec = RunSpec {
+        env: EnvChoice { kind: EnvKind::Sim, phi: target },
+        sources,
+        session: SessionConfig { method, ..cfg.session.clone() },
+        first_seed: 0,
+        seeds: cfg.seeds,
+        checkpoint_dir: Some(dir.join("checkpoints")),
+        resume: true,
+        name: name.clone(),
+    };
+    let progress = Progress::new((cfg.seeds * cfg.session.episodes) as u64, &name);
+    let results = run_sessions(&spec, &progress)?;
+    progress.finish();
+    let infos = sources
+        .iter()
+        .map(|s| SourceInfo { label: s.label(), phi: s.file.metadata.env.phi, digest: s.digest.clone() })
+        .collect();
+    let summary = Summary::new(method, "sim", target, infos, &results);
+    write_outputs(&dir, &summary, &results)?;
+    Ok(results)
+}
+
+fn censored(results: &[&SessionResult], episodes: usize) -> Vec<f64> {
+    results.iter().map(|r| r.first_success.unwrap_or(episodes + 1) as f64).collect()
+}
+
+fn row_from(name: &str, method: Method, k: usize, results: &[&SessionResult], baseline: Option<&[&SessionResult]>, episodes: usize) -> Row {
+    let firsts: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
+    let succeeded: Vec<f64> = firsts.iter().flatten().map(|&f| f as f64).collect();
+    let mut return_mean = Vec::new();
+    let mut return_se = Vec::new();
+    for e in 0..episodes {
+        let rets: Vec<f64> = results.iter().filter_map(|r| r.episodes.get(e).map(|x| x.ret)).collect();
+        return_mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
+        return_se.push(stats::std_err(&rets).unwrap_or(0.0));
+    }
+    let p_value = baseline.and_then(|b| stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes))).map(|t| t.p_value);
+    Row {
+        name: name.to_string(),
+        method,
+        k,
+        sessions: results.len(),
+        first_success_mean: stats::mean(&succeeded),
+        first_success_sd: stats::std_dev(&succeeded),
+        never: firsts.iter().filter(|f| f.is_none()).count(),
+        success_rate: SUCCESS_RATE_AT.iter().filter(|&&e| e <= episodes).map(|&e| (e, stats::success_rate_up_to(&firsts, e))).collect(),
+        p_value,
+        return_mean,
+        return_se,
+    }
+}
+
+/// Markdown in the paper's layout, plus the session count, never-succeeded count and p.
+pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
+    let mut s = format!("### {title}\n\n| | First success | ");
+    let es: Vec<usize> = rows.first().map(|r| r.success_rate.iter().map(|(e, _)| *e).collect()).unwrap_or_default();
+    for e in &es {
+        let _ = write!(s, "e = {e} | ");
+    }
+    s.push_str("never | sessions | p vs baseline |\n|---|---|");
+    for _ in &es {
+        s.push_str("---|");
+    }
+    s.push_str("---|---|---|\n");
+    for r in rows {
+        let fs = match (r.first_success_mean, r.first_success_sd) {
+            (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
+            _ => "—".into(),
+        };
+        let _ = write!(s, "| {} | {fs} | ", r.name);
+        for (_, rate) in &r.success_rate {
+            let _ = write!(s, "{rate:.2} | ");
+        }
+        let p = r.p_value.map_or("—".into(), |p| if p < 1e-4 { format!("{p:.1e}") } else { format!("{p:.4}") });
+        let _ = writeln!(s, "{} | {} | {p} |", r.never, r.sessions);
+    }
+    s.push_str(
+        "\nFirst success: mean ± sample standard deviation of the first successful episode over the \
+         sessions that succeeded; e = n: fraction of sessions whose first success is ≤ n; never: \
+         sessions without a success; p: two-sided Mann–Whitney U against the baseline sessions on \
+         the same targets, never-succeeded sessions counted as episode ",
+    );
+    let _ = writeln!(s, "{}.", episodes + 1);
+    s
+}
+
+/// Runs a whole table; writes `table1.md`/`table2.md`, `rows.json` and plots into `out`.
+pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
+    let episodes = cfg.session.episodes;
+    let needed: Vec<f64> = match cfg.table {
+        Table::Table1 => vec![-0.6, -0.3, 0.0, 0.3, 0.6],
+        Table::Table2 => vec![-0.6, -0.3, 0.3, 0.6],
+    };
+    let mut sources: BTreeMap<String, LoadedSource> = BTreeMap::new();
+    for &phi in &needed {
+        sources.insert(phi_key(phi), source_for(cfg, phi)?);
+    }
+    let pick = |phis: &[f64]| -> Vec<LoadedSource> { phis.iter().filter_map(|p| sources.get(&phi_key(*p)).cloned()).collect() };
+
+    // Baseline on every target.
+    let mut baseline: BTreeMap<String, Vec<SessionResult>> = BTreeMap::new();
+    for &t in &PHIS {
+        baseline.insert(phi_key(t), setting(cfg, Method::Scratch, &[], &[], t)?);
+    }
+    let baseline_on = |targets: &[f64]| -> Vec<&SessionResult> {
+        let mut seen: Vec<String> = Vec::new();
+        let mut out = Vec::new();
+        for &t in targets {
+            let key = phi_key(t);
+            if !seen.contains(&key) {
+                if let Some(rs) = baseline.get(&key) {
+                    out.extend(rs.iter());
+                }
+                seen.push(key);
+            }
+        }
+        out
+    };
+
+    let mut rows = Vec::new();
+    let all_base: Vec<&SessionResult> = baseline.values().flatten().collect();
+    rows.push(row_from("Baseline", Method::Scratch, 0, &all_base, None, episodes));
+    let mut weight_plots: Vec<(String, Vec<f64>, Vec<f64>, Summary)> = Vec::new();
+
+    let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match cfg.table {
+        Table::Table1 => table1_source_sets().into_iter().map(|(k, sets)| (k, sets, vec![Method::Transam])).collect(),
+        Table::Table2 => vec![(2, table2_source_sets(), vec![Method::Transam, Method::NoAux, Method::MeanAgg])],
+    };
+    let mut curves = vec![Curve { label: "baseline".into(), points: zip(&rows[0].return_mean, &rows[0].return_se) }];
+    for (k, sets, methods) in &groups {
+        for &method in methods {
+            let mut all: Vec<SessionResult> = Vec::new();
+            let mut targets_used = Vec::new();
+            for set in sets {
+                let srcs = pick(set);
+                for &t in PHIS.iter().filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9)) {
+                    let results = setting(cfg, method, &srcs, set, t)?;
+                    if *k == 2 && method == Method::Transam {
+                        let infos = srcs.iter().map(|s| SourceInfo { label: s.label(), phi: s.file.metadata.env.phi, digest: s.digest.clone() }).collect();
+                        let summary = Summary::new(method, "sim", t, infos, &results);
+                        weight_plots.push((phis_key(set), set.clone(), vec![t], summary));
+                    }
+                    targets_used.push(t);
+                    all.extend(results);
+                }
+            }
+            let refs: Vec<&SessionResult> = all.iter().collect();
+            let base = baseline_on(&targets_used);
+            let name = match (cfg.table, method) {
+                (Table::Table1, _) => format!("TRANS-AM (K = {k})"),
+                (Table::Table2, Method::Transam) => "TRANS-AM (K = 2)".into(),
+                (Table::Table2, Method::NoAux) => "w/o aux".into(),
+                (Table::Table2, _) => "w/o adaptive agg.".into(),
+            };
+            let row = row_from(&name, method, *k, &refs, Some(&base), episodes);
+            curves.push(Curve { label: name.clone(), points: zip(&row.return_mean, &row.return_se) });
+            rows.push(row);
+        }
+    }
+
+    let (file, title) = match cfg.table {
+        Table::Table1 => ("table1", "Table I — results of simulation experiments (our simulator)"),
+        Table::Table2 => ("table2", "Table II — ablation study, K = 2 (our simulator)"),
+    };
+    plots::return_curves(&cfg.out.join(format!("{file}-returns.svg")), "Episodic return (Fig. 4 style)", &curves)?;
+    // Fig. 5: per K=2 source set, each row's weight against the target φ.
+    let mut by_set: BTreeMap<String, Vec<&Summary>> = BTreeMap::new();
+    for (key, _, _, summary) in &weight_plots {
+        by_set.entry(key.clone()).or_default().push(summary);
+    }
+    for (key, summaries) in &by_set {
+        let labels = summaries.first().map(|s| s.weight_rows.clone()).unwrap_or_default();
+        let series: Vec<Curve3> = labels
+            .iter()
+            .enumerate()
+            .map(|(i, label)| Curve3 {
+                label: label.clone(),
+                color: (i + 1 == labels.len()).then_some(AUX_COLOR),
+                points: summaries.iter().map(|s| (s.target_phi, s.row_weight_mean[i], s.row_weight_se[i])).collect(),
+            })
+            .collect();
+        plots::weights_vs_target(&cfg.out.join(format!("{file}-weights-{key}.svg")), &format!("learned weights, sources {key} (Fig. 5 style)"), &series)?;
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let md = markdown(title, &rows, episodes);
+    std::fs::write(cfg.out.join(format!("{file}.md")), &md)?;
+    std::fs::write(cfg.out.join(format!("{file}-rows.json")), serde_json::to_vec_pretty(&rows)?)?;
+    std::fs::write(cfg.out.join(format!("{file}-wall-seconds.txt")), format!("{wall:.1}\n"))?;
+    Ok(md)
+}
+
+fn zip(a: &[f64], b: &[f64]) -> Vec<(f64, f64)> {
+    a.iter().copied().zip(b.iter().copied()).collect()
+}

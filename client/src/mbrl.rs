@@ -1,0 +1,348 @@
+//! The MBRL loop (paper §III-C) for any environment driver: random first episode(s), a
+//! replay buffer, the target model retrained (warm start) after every episode, CEM-MPC at
+//! every step, and a checkpoint after every episode so a killed session resumes to the
+//! same result.
+//!
+//! Determinism: every random choice of episode `e` (initial state, random actions, planner
+//! samples, training minibatches) is drawn from RNGs seeded by `(session seed, e)`, so the
+//! state carried from one episode to the next is only the replay buffer, the records and
+//! the model's parameters — exactly what a checkpoint stores.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use transam_env::{Environment, Termination};
+use transam_models::Dynamics;
+use transam_models::data::Transitions;
+use transam_models::ensemble::EnsembleConfig;
+use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
+use transam_planner::{CemConfig, CemPlanner};
+
+/// The four methods of the paper's tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// TRANS-AM: adaptive aggregation of the sources plus the auxiliary model.
+    Transam,
+    /// Ablation "w/o aux": aggregation of the sources only.
+    NoAux,
+    /// Ablation "w/o adaptive agg.": fixed mean of the sources, auxiliary model learned.
+    MeanAgg,
+    /// Baseline: the same MBRL from scratch, no sources.
+    Scratch,
+}
+
+impl Method {
+    pub fn mode(self) -> AggregationMode {
+        match self {
+            Method::Transam => AggregationMode::Full,
+            Method::NoAux => AggregationMode::NoAux,
+            Method::MeanAgg => AggregationMode::MeanAgg,
+            Method::Scratch => AggregationMode::Scratch,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Transam => "transam",
+            Method::NoAux => "no-aux",
+            Method::MeanAgg => "mean-agg",
+            Method::Scratch => "scratch",
+        }
+    }
+
+    /// Whether the method uses source models.
+    pub fn uses_sources(self) -> bool {
+        self != Method::Scratch
+    }
+}
+
+/// Everything that determines a session besides the environment and the sources.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionConfig {
+    pub method: Method,
+    /// Episodes per session (paper: 20).
+    pub episodes: usize,
+    /// Leading episodes with uniformly random actions (paper, real robot: 2).
+    pub random_episodes: usize,
+    /// Training epochs over the whole buffer after every episode.
+    pub train_epochs: usize,
+    /// Architecture and optimiser of the auxiliary model (the sources' architecture).
+    pub aux: EnsembleConfig,
+    pub planner: CemConfig,
+    pub seed: u64,
+}
+
+/// The outcome of one episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    /// 1-based episode index.
+    pub episode: usize,
+    pub ret: f64,
+    pub success: bool,
+    pub steps: usize,
+    pub termination: Termination,
+    /// Mean one-step training loss after this episode's training.
+    pub train_loss: f64,
+}
+
+/// Wall-clock split of a session (not part of the deterministic results).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    pub plan_s: f64,
+    pub train_s: f64,
+    pub env_s: f64,
+}
+
+/// The result of a whole session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionResult {
+    pub seed: u64,
+    pub method: Method,
+    pub episodes: Vec<EpisodeRecord>,
+    pub first_success: Option<usize>,
+    /// θ_agg after the last episode, `(K+1) × D` row-major (last row: auxiliary model).
+    pub weights: Vec<f32>,
+    pub weight_rows: usize,
+    pub weight_cols: usize,
+    #[serde(skip)]
+    pub timing: Timing,
+}
+
+/// Derives the seed of stream `stream` of episode `episode` from a session seed.
+pub fn derive_seed(session: u64, episode: usize, stream: u64) -> u64 {
+    // SplitMix64 finaliser over the three inputs: distinct inputs give unrelated seeds.
+    let mut z = session
+        .wrapping_add((episode as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+const STREAM_ENV: u64 = 1;
+const STREAM_ACTIONS: u64 = 2;
+const STREAM_PLANNER: u64 = 3;
+const STREAM_TRAIN: u64 = 4;
+const STREAM_MODEL: u64 = 5;
+
+/// What a finished session leaves: its result, the trained target model and the data.
+pub struct SessionOutcome {
+    pub result: SessionResult,
+    pub model: TransAm,
+    pub buffer: Transitions,
+}
+
+/// Runs (or resumes) one session.
+///
+/// `checkpoint`, when given, is rewritten after every episode; with `resume` the session
+/// continues from it (a missing file starts fresh, a corrupt one is an error).
+/// `on_episode` is called after every finished episode (progress, streaming reports).
+pub fn run_session(
+    env: &mut dyn Environment,
+    sources: Vec<Box<dyn Dynamics + Send>>,
+    config: &SessionConfig,
+    checkpoint: Option<&Path>,
+    resume: bool,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<SessionOutcome> {
+    let spec = env.spec().clone();
+    let (d, a) = (spec.state_dim, spec.action_dim);
+    let k = sources.len();
+    if config.method.uses_sources() && k == 0 {
+        bail!("method {} needs at least one source model", config.method.name());
+    }
+    if !config.method.uses_sources() && k > 0 {
+        bail!("method scratch takes no source models, got {k}");
+    }
+    let model_config = TransAmConfig {
+        mode: config.method.mode(),
+        aux: config.aux.clone(),
+        ..TransAmConfig::default()
+    };
+    let mut model = TransAm::new(
+        sources,
+        d,
+        a,
+        &model_config,
+        derive_seed(config.seed, 0, STREAM_MODEL),
+    )
+    .context("building the target model")?;
+    let mut planner = CemPlanner::new(config.planner.clone(), &spec.action_low, &spec.action_high)
+        .context("building the planner")?;
+    let mut buffer = Transitions::new(d, a);
+    let mut records: Vec<EpisodeRecord> = Vec::new();
+    let fingerprint = fingerprint(config, &env.describe(), k)?;
+
+    if resume
+        && let Some(path) = checkpoint
+        && path.exists()
+    {
+        let cp = Checkpoint::load(path)?;
+        if cp.fingerprint != fingerprint {
+            bail!(
+                "checkpoint {} belongs to a different session (other config, instance or sources); \
+                 remove it or run without --resume",
+                path.display()
+            );
+        }
+        model
+            .restore(&cp.model)
+            .with_context(|| format!("restoring the model from checkpoint {}", path.display()))?;
+        buffer = cp.buffer;
+        records = cp.records;
+    }
+
+    let mut timing = Timing::default();
+    let mut state_buf = vec![0.0f32; d];
+    let mut action = vec![0.0f32; a];
+    for e in records.len()..config.episodes {
+        let t_env = Instant::now();
+        let mut state = env.reset(derive_seed(config.seed, e, STREAM_ENV))?;
+        timing.env_s += t_env.elapsed().as_secs_f64();
+        let mut action_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_ACTIONS));
+        planner.reset();
+        planner.reseed(derive_seed(config.seed, e, STREAM_PLANNER));
+        let random = e < config.random_episodes;
+        let (mut ret, mut success, mut steps) = (0.0f64, false, 0usize);
+        let mut termination = Termination::StepLimit;
+        for _ in 0..spec.max_steps {
+            if random {
+                for (i, v) in action.iter_mut().enumerate() {
+                    *v = action_rng.random_range(spec.action_low[i]..=spec.action_high[i]);
+                }
+            } else {
+                let t = Instant::now();
+                let env_ref: &dyn Environment = env;
+                let planned = planner.act(&mut model, &state, |s, act, n, out| {
+                    env_ref.reward_batch(s, act, n, out)
+                })?;
+                action.copy_from_slice(planned);
+                timing.plan_s += t.elapsed().as_secs_f64();
+            }
+            let t = Instant::now();
+            let step = env.step(&action)?;
+            timing.env_s += t.elapsed().as_secs_f64();
+            state_buf.copy_from_slice(&state);
+            buffer.push(&state_buf, &action, &step.state)?;
+            ret += f64::from(step.reward);
+            steps += 1;
+            success |= step.info.success;
+            state = step.state;
+            if step.done {
+                if let Some(t) = step.info.termination {
+                    termination = t;
+                }
+                break;
+            }
+        }
+        if success && !matches!(termination, Termination::Success) {
+            termination = Termination::Success;
+        }
+        let t = Instant::now();
+        let mut train_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_TRAIN));
+        let report = model
+            .train(&buffer, config.train_epochs, &mut train_rng)
+            .with_context(|| format!("training after episode {}", e + 1))?;
+        timing.train_s += t.elapsed().as_secs_f64();
+        let record = EpisodeRecord {
+            episode: e + 1,
+            ret,
+            success,
+            steps,
+            termination,
+            train_loss: f64::from(report.final_loss),
+        };
+        on_episode(&record);
+        records.push(record);
+        if let Some(path) = checkpoint {
+            Checkpoint {
+                fingerprint: fingerprint.clone(),
+                records: records.clone(),
+                buffer: buffer.clone(),
+                model: model.snapshot(),
+            }
+            .save(path)?;
+        }
+    }
+
+    let (weight_rows, weight_cols) = (k + 1, d);
+    let successes: Vec<bool> = records.iter().map(|r| r.success).collect();
+    let result = SessionResult {
+        seed: config.seed,
+        method: config.method,
+        first_success: crate::stats::first_success(&successes),
+        episodes: records,
+        weights: model.weights().to_vec(),
+        weight_rows,
+        weight_cols,
+        timing,
+    };
+    Ok(SessionOutcome { result, model, buffer })
+}
+
+/// A hash of everything that determines a session, so a checkpoint is never resumed into
+/// a different one.
+fn fingerprint(
+    config: &SessionConfig,
+    instance: &transam_env::InstanceDescription,
+    sources: usize,
+) -> Result<String> {
+    let text = serde_json::to_string(&(config, instance, sources))?;
+    Ok(hex(&Sha256::digest(text.as_bytes())))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The state carried between episodes.
+#[derive(Serialize, Deserialize)]
+struct Checkpoint {
+    fingerprint: String,
+    records: Vec<EpisodeRecord>,
+    buffer: Transitions,
+    model: TransAmState,
+}
+
+const CHECKPOINT_MAGIC: &str = "transam-checkpoint-v1";
+
+impl Checkpoint {
+    /// Writes `magic sha256\n{json}` to a temporary file and renames it into place, so a
+    /// kill leaves either the old or the new checkpoint.
+    fn save(&self, path: &Path) -> Result<()> {
+        let body = serde_json::to_vec(self)?;
+        let mut bytes = format!("{CHECKPOINT_MAGIC} {}\n", hex(&Sha256::digest(&body))).into_bytes();
+        bytes.extend_from_slice(&body);
+        let tmp: PathBuf = path.with_extension("tmp");
+        std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))?;
+        Ok(())
+    }
+
+    fn load(path: &Path) -> Result<Checkpoint> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
+        let corrupt = |why: &str| {
+            anyhow::anyhow!(
+                "checkpoint {} is corrupt ({why}); refusing to resume — delete it to start the session over",
+                path.display()
+            )
+        };
+        let newline = bytes.iter().position(|&b| b == b'\n').ok_or_else(|| corrupt("no header line"))?;
+        let header = std::str::from_utf8(&bytes[..newline]).map_err(|_| corrupt("header is not text"))?;
+        let digest = header
+            .strip_prefix(CHECKPOINT_MAGIC)
+            .map(str::trim)
+            .ok_or_else(|| corrupt("not a TRANS-AM checkpoint"))?;
+        let body = &bytes[newline + 1..];
+        if hex(&Sha256::digest(body)) != digest {
+            return Err(corrupt("checksum mismatch"));
+        }
+        serde_json::from_slice(body).map_err(|e| corrupt(&e.to_string()))
+    }
+}

@@ -1,0 +1,76 @@
+//! Learning a source model on a source instance: MBRL from scratch, then the learned
+//! ensemble written as a model file with full metadata.
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use transam_models::format::{EnvironmentMeta, ModelFile, ModelMetadata, timestamp_rfc3339, write_model};
+
+use crate::envs::EnvChoice;
+use crate::mbrl::{Method, SessionConfig, run_session};
+
+/// How a source model is learned.
+#[derive(Debug, Clone)]
+pub struct SourceTraining {
+    /// The scratch MBRL session that collects the data and trains the model.
+    pub session: SessionConfig,
+    /// Extra epochs over the whole buffer after the last episode.
+    pub final_epochs: usize,
+    /// Free-text cell / factory-line name stored in the metadata.
+    pub cell: Option<String>,
+}
+
+/// Runs the source session and returns the model file (not yet written).
+pub fn train_source(env: &EnvChoice, training: &SourceTraining) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
+    let mut driver = env.build()?;
+    let instance = driver.describe();
+    let config = SessionConfig { method: Method::Scratch, ..training.session.clone() };
+    let mut outcome = run_session(driver.as_mut(), Vec::new(), &config, None, false, &mut |_| {})?;
+    if training.final_epochs > 0 {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(crate::mbrl::derive_seed(config.seed, usize::MAX, 9));
+        outcome
+            .model
+            .train(&outcome.buffer, training.final_epochs, &mut rng)
+            .context("final training of the source model")?;
+    }
+    let params = outcome.model.aux().to_params();
+    let mut extra = std::collections::BTreeMap::new();
+    if let Some(cell) = &training.cell {
+        extra.insert("cell".to_string(), cell.clone());
+    }
+    extra.insert("transitions".into(), outcome.buffer.len().to_string());
+    extra.insert(
+        "first_success".into(),
+        outcome.result.first_success.map_or("none".into(), |f| f.to_string()),
+    );
+    let metadata = ModelMetadata {
+        format_version: transam_models::format::FORMAT_VERSION,
+        state_dim: params.state_dim,
+        action_dim: params.action_dim,
+        hidden: params.hidden_sizes(),
+        ensemble_size: params.members.len(),
+        bn_eps: params.members.first().and_then(|m| m.norms.first()).map_or(1e-5, |n| n.eps),
+        env: EnvironmentMeta { driver: instance.driver.clone(), phi: instance.phi, params: instance.params.clone() },
+        created_at: timestamp_rfc3339(std::time::SystemTime::now())?,
+        trainer: format!(
+            "transam {} source train seed={} episodes={} epochs={}+{}",
+            env!("CARGO_PKG_VERSION"),
+            config.seed,
+            config.episodes,
+            config.train_epochs,
+            training.final_epochs
+        ),
+        extra,
+    };
+    Ok((ModelFile { metadata, params }, outcome.result))
+}
+
+/// Trains a source model and writes it atomically to `path`.
+pub fn train_source_file(env: &EnvChoice, training: &SourceTraining, path: &Path) -> Result<crate::mbrl::SessionResult> {
+    let (file, result) = train_source(env, training)?;
+    let bytes = write_model(&file)?;
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(result)
+}
