@@ -651,3 +651,38 @@ fn the_valid_base_file_reads() {
         ModelMetadata::from_map(&raw.metadata).unwrap()
     );
 }
+
+#[test]
+fn deeply_nested_json_is_an_error_not_a_stack_overflow() {
+    for header in [
+        format!("{{\"t\":{}", "[".repeat(100_000)),
+        format!("{{\"__metadata__\":{}", "{\"a\":".repeat(100_000)),
+        format!(
+            "{{\"t\":{{\"dtype\":\"F32\",\"shape\":{}}}}}",
+            "[".repeat(50_000)
+        ),
+    ] {
+        let err = header_error(&raw_file(header.as_bytes(), b""));
+        assert!(
+            matches!(
+                err.code(),
+                "invalid_json" | "invalid_tensor_entry" | "metadata_not_string_map"
+            ),
+            "{err:?}"
+        );
+    }
+}
+
+#[test]
+fn metadata_claiming_huge_sizes_is_rejected_from_the_tensors() {
+    // A hostile header may list a million hidden widths; the reader must judge it by the
+    // tensors present, never allocate or loop by the claimed sizes per tensor.
+    let mut raw = valid_raw();
+    let hidden = serde_json::to_string(&vec![16usize; 1_000_000]).unwrap();
+    raw.metadata.insert(keys::HIDDEN.into(), hidden);
+    let err = model_error(&raw);
+    assert!(
+        matches!(&err, FormatError::ShapeMismatch { name, .. } if name == "member.0.bn.1.beta"),
+        "{err:?}"
+    );
+}

@@ -146,7 +146,7 @@ impl TensorRole {
     /// The shape this role has under `meta`'s sizes (indices assumed in range), and which
     /// metadata keys determine it.
     pub fn shape(&self, meta: &ModelMetadata) -> (Vec<u64>, &'static str) {
-        let width = |i: usize| layer_widths(meta)[i];
+        let width = |i: usize| layer_width(meta, i);
         match *self {
             TensorRole::Weight { layer, .. } => (
                 vec![width(layer + 1), width(layer)],
@@ -189,14 +189,15 @@ impl TensorRole {
     }
 }
 
-/// Widths `[D + A, hidden..., D]` of the network's layer boundaries.
-fn layer_widths(meta: &ModelMetadata) -> Vec<u64> {
-    let mut w = Vec::with_capacity(meta.hidden.len() + 2);
-    // `from_map` checked that D + A does not overflow.
-    w.push(meta.state_dim.saturating_add(meta.action_dim) as u64);
-    w.extend(meta.hidden.iter().map(|&h| h as u64));
-    w.push(meta.state_dim as u64);
-    w
+/// Width `i` of `[D + A, hidden..., D]`, the network's layer boundaries. Computed per
+/// index rather than as a vector: a hostile header may list millions of hidden widths.
+fn layer_width(meta: &ModelMetadata, i: usize) -> u64 {
+    let width = match i {
+        // `from_map` checked that D + A does not overflow.
+        0 => meta.state_dim.saturating_add(meta.action_dim),
+        i => meta.hidden.get(i - 1).copied().unwrap_or(meta.state_dim),
+    };
+    width as u64
 }
 
 /// Every role of the layout for `meta`, in documented order: member by member, layer by
