@@ -4,7 +4,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use transam_models::format::{EnvironmentMeta, ModelFile, ModelMetadata, timestamp_rfc3339, write_model};
+use transam_models::format::{EnvironmentMeta, ModelFile, ModelMetadata, timestamp_rfc3339, write_model_file};
 
 use crate::envs::EnvChoice;
 use crate::mbrl::{Method, SessionConfig, run_session};
@@ -68,9 +68,6 @@ pub fn train_source(env: &EnvChoice, training: &SourceTraining) -> Result<(Model
 /// Trains a source model and writes it atomically to `path`.
 pub fn train_source_file(env: &EnvChoice, training: &SourceTraining, path: &Path) -> Result<crate::mbrl::SessionResult> {
     let (file, result) = train_source(env, training)?;
-    let bytes = write_model(&file)?;
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    write_model_file(path, &file).with_context(|| format!("writing {}", path.display()))?;
     Ok(result)
 }

@@ -1,0 +1,131 @@
+//! The MBRL commands end to end through the real binary and the real simulator: the same
+//! command gives the same numbers, a killed run resumes to the uninterrupted result, a
+//! corrupt checkpoint is refused, and mismatched sources are refused before anything runs.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use transam_models::ensemble::{Ensemble, EnsembleConfig};
+use transam_models::format::{EnvironmentMeta, FORMAT_VERSION, ModelFile, ModelMetadata, write_model_file};
+
+fn transam() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_transam"))
+}
+
+/// Small sessions so the test stays quick: the loop, not the learning, is under test.
+const SMALL: &[&str] = &[
+    "--episodes", "4", "--hidden", "16", "--members", "2", "--samples", "40", "--elites", "10",
+    "--iterations", "2", "--train-epochs", "2",
+];
+
+fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str) -> PathBuf {
+    let config = EnsembleConfig { members: 2, hidden: vec![16, 16], ..EnsembleConfig::default() };
+    let params = Ensemble::new(state_dim, 3, &config, 7).unwrap().to_params();
+    let metadata = ModelMetadata {
+        format_version: FORMAT_VERSION,
+        state_dim,
+        action_dim: 3,
+        hidden: vec![16, 16],
+        ensemble_size: 2,
+        bn_eps: 1e-5,
+        env: EnvironmentMeta { driver: driver.into(), phi, params: Default::default() },
+        created_at: "2026-12-14T00:00:00Z".into(),
+        trainer: "test".into(),
+        extra: Default::default(),
+    };
+    let path = dir.join(name);
+    write_model_file(&path, &ModelFile { metadata, params }).unwrap();
+    path
+}
+
+fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
+    transam()
+        .args(["run", "--phi", "0.0", "--method", "transam", "--seeds", "2", "--threads", "1"])
+        .arg("--sources")
+        .arg(sources)
+        .arg("--out")
+        .arg(out)
+        .args(SMALL)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn same_seed_same_numbers_and_kill_resume_matches() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = source_file(dir.path(), "src.safetensors", -0.6, 8, "sim");
+
+    let a = dir.path().join("a");
+    let out = run(&a, &src, &[]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let b = dir.path().join("b");
+    let out = run(&b, &src, &[]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["episodes.csv", "sessions.csv", "sessions.json"] {
+        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} differs between identical runs");
+    }
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("weight aux"), "{stdout}");
+
+    // Kill a run once its first checkpoint exists, then resume it.
+    let c = dir.path().join("c");
+    let mut child = transam()
+        .args(["run", "--phi", "0.0", "--method", "transam", "--seeds", "2", "--threads", "1"])
+        .arg("--sources")
+        .arg(&src)
+        .arg("--out")
+        .arg(&c)
+        .args(SMALL)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let ckpt = c.join("checkpoints").join("session-0.ckpt");
+    let start = Instant::now();
+    while !ckpt.exists() && start.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(ckpt.exists(), "no checkpoint was written");
+    assert!(!c.join("sessions.json").exists(), "the run finished before it could be killed");
+    let out = run(&c, &src, &["--resume"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for f in ["episodes.csv", "sessions.csv", "sessions.json"] {
+        assert_eq!(read(&a.join(f)), read(&c.join(f)), "{f}: resumed run differs from uninterrupted run");
+    }
+
+    // A corrupt checkpoint is refused, never silently restarted.
+    let ckpt = a.join("checkpoints").join("session-1.ckpt");
+    let mut bytes = std::fs::read(&ckpt).unwrap();
+    let last = bytes.len() - 2;
+    bytes[last] ^= 0x01;
+    std::fs::write(&ckpt, &bytes).unwrap();
+    let out = run(&a, &src, &["--resume"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("corrupt") && err.contains("session-1.ckpt"), "{err}");
+}
+
+#[test]
+fn mismatched_sources_are_refused_naming_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let wrong_dim = source_file(dir.path(), "five.safetensors", 0.3, 5, "sim");
+    let out = run(&dir.path().join("x"), &wrong_dim, &[]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("five.safetensors") && err.contains("state dim 5") && err.contains("state dim 8"), "{err}");
+
+    let wrong_driver = source_file(dir.path(), "ur5.safetensors", 0.3, 8, "ur5");
+    let out = run(&dir.path().join("y"), &wrong_driver, &[]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("ur5.safetensors") && err.contains("\"ur5\"") && err.contains("\"sim\""), "{err}");
+    assert!(!dir.path().join("x").join("sessions.json").exists());
+}
