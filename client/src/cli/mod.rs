@@ -36,6 +36,9 @@ pub enum Command {
     Sim(sim::SimCommand),
     /// A protocol-faithful UR5 controller emulator (RTDE, secondary interface, FT300).
     Ur5Emulator(ur5::EmulatorArgs),
+    /// UR5 bridge tools: step-timing jitter against the emulator or a cell.
+    #[command(subcommand)]
+    Ur5(ur5::Ur5Command),
 }
 
 /// Runs a parsed command line.
@@ -47,5 +50,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(cmd) => bench::run(cmd),
         Command::Sim(cmd) => sim::run(cmd),
         Command::Ur5Emulator(args) => ur5::run_emulator(args),
+        Command::Ur5(cmd) => ur5::run(cmd),
     }
 }

@@ -462,6 +462,21 @@ impl Ur5Env {
         }
         if let Err(e) = self.send_secondary(&format!("stopl({:.3})\n", self.config.limits.accel)) {
             failed.push(format!("stopl: {e}"));
+            return failed;
+        }
+        // The secondary interface is asynchronous: wait until the controller reports the
+        // program stopped, so a following reset sees the true runtime state.
+        let deadline = Instant::now() + Duration::from_millis(500);
+        loop {
+            match self.sample() {
+                Ok(s) if s.runtime_state != runtime_state::PLAYING => break,
+                Ok(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(5)),
+                Ok(_) => {
+                    failed.push("stopl not confirmed by the controller within 500 ms".into());
+                    break;
+                }
+                Err(_) => break, // link gone: reported by the caller's reason
+            }
         }
         failed
     }
@@ -868,4 +883,75 @@ pub fn percentile(values: &[f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     let rank = ((p / 100.0) * v.len() as f64).ceil().max(1.0) as usize;
     v[rank.min(v.len()) - 1]
+}
+
+/// Step-period statistics of a jitter run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct JitterReport {
+    pub steps: usize,
+    pub episodes: usize,
+    pub compute_ms: f64,
+    pub target_ms: f64,
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub min_ms: f64,
+    pub max_ms: f64,
+    pub overruns: usize,
+}
+
+/// Busy-computes for `d` (a stand-in for the planner: it occupies a core like planning).
+pub fn busy_compute(d: Duration) -> u64 {
+    let end = Instant::now() + d;
+    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+    while Instant::now() < end {
+        for _ in 0..1000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+        }
+    }
+    std::hint::black_box(x)
+}
+
+/// Runs episodes of small seeded random actions with `compute` of busy work before each
+/// step until `steps` step periods are measured; reports the period between commands.
+pub fn measure_jitter(
+    env: &mut Ur5Env,
+    steps: usize,
+    compute: Duration,
+    seed: u64,
+) -> Result<JitterReport, EnvError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let bound = f64::from(env.spec().action_high[0]) * 0.3;
+    let mut periods = Vec::with_capacity(steps);
+    let mut episodes = 0;
+    let overruns_before = env.overruns();
+    while periods.len() < steps {
+        env.reset(seed.wrapping_add(episodes as u64))?;
+        episodes += 1;
+        let from = env.step_periods().len();
+        loop {
+            busy_compute(compute);
+            // Small random motion: a random walk that rarely reaches the surface.
+            let a: [f32; 3] = std::array::from_fn(|_| rng.random_range(-bound..=bound) as f32);
+            let s = env.step(&a)?;
+            if s.done || env.step_periods().len() - from + periods.len() >= steps {
+                break;
+            }
+        }
+        periods.extend_from_slice(&env.step_periods()[from..]);
+    }
+    periods.truncate(steps);
+    let ms: Vec<f64> = periods.iter().map(|p| p * 1e3).collect();
+    Ok(JitterReport {
+        steps: ms.len(),
+        episodes,
+        compute_ms: compute.as_secs_f64() * 1e3,
+        target_ms: 1e3 / env.config().limits.control_hz,
+        p50_ms: percentile(&ms, 50.0),
+        p99_ms: percentile(&ms, 99.0),
+        min_ms: ms.iter().copied().fold(f64::INFINITY, f64::min),
+        max_ms: ms.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        overruns: env.overruns() - overruns_before,
+    })
 }

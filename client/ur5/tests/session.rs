@@ -86,3 +86,46 @@ fn two_random_episodes_and_a_scripted_insertion() {
     assert_eq!(last["termination"]["kind"], "success");
     assert!(last["clamped"].is_array() && last["safety_mode"] == 1);
 }
+
+#[test]
+fn gripper_pose_from_natnet_motion_capture() {
+    let emu = common::emulator(0.1745);
+    let mut cfg = common::cell_config(&emu, 0.1745, None);
+    cfg.gripper.source = transam_ur5::config::GripperSource::Natnet;
+    cfg.gripper.natnet_interface = std::net::Ipv4Addr::LOCALHOST;
+    cfg.gripper.natnet_port = 0;
+    let mut env = Ur5Env::connect(cfg).unwrap();
+    // Without frames the pose is stale and reset refuses to start.
+    let err = env.reset(0).unwrap_err().to_string();
+    assert!(err.contains("motion capture"), "{err}");
+    emu.set_natnet_target(env.natnet_addr());
+    let s0 = env.reset(0).unwrap();
+    let peg = emu.status().peg;
+    let hole = transam_ur5::peg::PegModel::default().hole_position;
+    for k in 0..3 {
+        // NatNet carries f32 positions: agreement to well under a micrometre in cm units.
+        assert!(
+            (f64::from(s0[k]) - (peg[k] - hole[k]) / 0.01).abs() < 1e-3,
+            "axis {k}: {s0:?} vs {peg:?}"
+        );
+    }
+    // Tool pointing down: roll = ±π, so sin(roll) ≈ 0 and cos(roll) ≈ -1.
+    assert!(s0[3].abs() < 0.01 && (s0[4] + 1.0).abs() < 0.01, "{s0:?}");
+    let step = env.step(&[0.0, 0.0, -0.005]).unwrap();
+    assert!(
+        step.state[2] < s0[2],
+        "moved down: {} -> {}",
+        s0[2],
+        step.state[2]
+    );
+    // Motion capture lost mid-episode: the episode ends on the stale gripper pose.
+    emu.set_natnet_target(None);
+    std::thread::sleep(std::time::Duration::from_millis(150));
+    let step = env.step(&[0.0, 0.0, 0.0]).unwrap();
+    match step.info.termination {
+        Some(Termination::Safety { reason }) => {
+            assert!(reason.contains("motion capture"), "{reason}")
+        }
+        other => panic!("expected a stale-sensor ending, got {other:?}"),
+    }
+}
