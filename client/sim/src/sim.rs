@@ -1,0 +1,664 @@
+//! The peg-in-hole cell on Box2D: scene construction, stepping, state, reward.
+
+use boxdd::{
+    BodyId, BodyType, Foundation, JointId, ShapeDef, SurfaceMaterial, Vec2, World, shapes,
+};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use transam_env::{
+    EnvError, EnvSpec, Environment, InstanceDescription, Step, StepInfo, Termination, check_action,
+};
+
+use crate::config::{SPRING_COUNT, SimConfig, check_phi};
+
+/// Driver id in [`InstanceDescription::driver`].
+pub const DRIVER: &str = "sim";
+/// State dimension D (paper §IV-A).
+pub const STATE_DIM: usize = 8;
+/// Action dimension A.
+pub const ACTION_DIM: usize = 3;
+
+/// Names of the state dimensions, in order.
+pub const STATE_NAMES: [&str; STATE_DIM] = [
+    "wrist_x",
+    "wrist_y",
+    "wrist_bottom_x",
+    "wrist_bottom_y",
+    "gripper_x",
+    "gripper_y",
+    "peg_bottom_x",
+    "peg_bottom_y",
+];
+/// Names of the action dimensions, in order.
+pub const ACTION_NAMES: [&str; ACTION_DIM] = ["v_x", "v_y", "omega"];
+
+fn box2d(operation: &'static str) -> impl Fn(boxdd::Error) -> EnvError {
+    // Box2D only fails here if validated constants still make degenerate geometry.
+    move |e| EnvError::invalid(format!("box2d ({operation})"), e.to_string())
+}
+
+/// The hole's frame: `t` along the surface, `n` its outward normal, both unit vectors in
+/// world coordinates; the origin is the hole's entrance centre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HoleFrame {
+    pub t: [f32; 2],
+    pub n: [f32; 2],
+    /// Hole bottom-centre (the reward's target point), world coordinates.
+    pub goal: [f32; 2],
+}
+
+impl HoleFrame {
+    pub fn new(phi: f32, depth: f32) -> Self {
+        let (s, c) = phi.sin_cos();
+        HoleFrame {
+            t: [c, s],
+            n: [-s, c],
+            goal: [depth * s, -depth * c],
+        }
+    }
+    /// World point of hole-frame coordinates (along t, along n).
+    pub fn to_world(&self, u: f32, h: f32) -> [f32; 2] {
+        [u * self.t[0] + h * self.n[0], u * self.t[1] + h * self.n[1]]
+    }
+    /// Hole-frame coordinates (along t, along n) of a world point.
+    pub fn to_hole(&self, p: [f32; 2]) -> [f32; 2] {
+        [
+            p[0] * self.t[0] + p[1] * self.t[1],
+            p[0] * self.n[0] + p[1] * self.n[1],
+        ]
+    }
+}
+
+/// World-space outlines of everything in the scene at one instant, for drawing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneGeometry {
+    pub wrist: [[f32; 2]; 4],
+    pub gripper: [[f32; 2]; 4],
+    pub peg: [[f32; 2]; 4],
+    /// (wrist anchor, gripper anchor) of each spring.
+    pub springs: [([f32; 2], [f32; 2]); SPRING_COUNT],
+    /// Static surface blocks (convex polygons), including the hole's bottom block.
+    pub surface: Vec<Vec<[f32; 2]>>,
+    /// The peg touches the surface.
+    pub contact: bool,
+}
+
+struct Pose {
+    p: [f32; 2],
+    c: f32,
+    s: f32,
+}
+
+impl Pose {
+    fn apply(&self, l: [f32; 2]) -> [f32; 2] {
+        [
+            self.p[0] + self.c * l[0] - self.s * l[1],
+            self.p[1] + self.s * l[0] + self.c * l[1],
+        ]
+    }
+    fn angle(&self) -> f32 {
+        self.s.atan2(self.c)
+    }
+}
+
+/// One Box2D world of the cell. Rebuilt at every reset so that an episode depends only on
+/// the seed (no warm-start caches carried over).
+struct Scene {
+    world: World,
+    wrist: BodyId,
+    gripper: BodyId,
+    joints: [JointId; SPRING_COUNT],
+}
+
+/// The hole's static blocks in the hole frame (convex polygons): left, right, bottom.
+pub fn surface_polygons_local(config: &SimConfig) -> Vec<Vec<[f32; 2]>> {
+    let hg = config.peg_half_width + 0.5 * config.hole_clearance;
+    let l = config.surface_block_length;
+    let t = config.surface_thickness;
+    let c = config.hole_chamfer;
+    let d = config.hole_depth;
+    let mut left = vec![[-hg - l, -t], [-hg, -t], [-hg, -c]];
+    if c > 0.0 {
+        left.push([-hg - c, 0.0]);
+    }
+    left.push([-hg - l, 0.0]);
+    let right: Vec<[f32; 2]> = left.iter().rev().map(|p| [-p[0], p[1]]).collect();
+    let bottom = vec![[-hg, -t], [hg, -t], [hg, -d], [-hg, -d]];
+    vec![left, right, bottom]
+}
+
+impl Scene {
+    fn build(
+        config: &SimConfig,
+        phi: f32,
+        wrist_pos: [f32; 2],
+        wrist_angle: f32,
+    ) -> Result<Scene, EnvError> {
+        let foundation = Foundation::initialize_default().map_err(box2d("initialize"))?;
+        let def = foundation
+            .world_builder()
+            .gravity(Vec2::new(0.0, -config.gravity))
+            // The gripper hangs off a kinematic body, which is outside Box2D's islands:
+            // a sleeping gripper would not follow the wrist.
+            .enable_sleep(false)
+            .build()
+            .map_err(box2d("world definition"))?;
+        let mut world = foundation
+            .create_world(def)
+            .map_err(box2d("create world"))?;
+
+        let material = SurfaceMaterial::new()
+            .with_friction(config.friction)
+            .and_then(|m| m.with_restitution(config.restitution))
+            .map_err(box2d("material"))?;
+
+        let surface_def = world
+            .body_builder()
+            .body_type(BodyType::Static)
+            .angle(phi)
+            .build()
+            .map_err(box2d("surface body"))?;
+        let surface = world
+            .create_body(surface_def)
+            .map_err(box2d("surface body"))?;
+        let static_shape = ShapeDef::builder()
+            .material(material)
+            .build()
+            .map_err(box2d("surface shape"))?;
+        for poly in surface_polygons_local(config) {
+            let polygon =
+                shapes::polygon_from_points(poly, 0.0).map_err(box2d("surface polygon"))?;
+            world
+                .body(surface)
+                .and_then(|mut b| b.create_polygon(&static_shape, &polygon))
+                .map_err(box2d("surface polygon"))?;
+        }
+
+        let wrist_def = world
+            .body_builder()
+            .body_type(BodyType::Kinematic)
+            .position(wrist_pos)
+            .angle(wrist_angle)
+            .build()
+            .map_err(box2d("wrist body"))?;
+        let wrist = world.create_body(wrist_def).map_err(box2d("wrist body"))?;
+        let wrist_shape = ShapeDef::builder()
+            .material(material)
+            .build()
+            .map_err(box2d("wrist shape"))?;
+        let wrist_box = shapes::box_polygon(config.wrist_half_width, config.wrist_half_height)
+            .map_err(box2d("wrist box"))?;
+        world
+            .body(wrist)
+            .and_then(|mut b| b.create_polygon(&wrist_shape, &wrist_box))
+            .map_err(box2d("wrist box"))?;
+
+        let wrist_pose = pose_from(wrist_pos, wrist_angle);
+        let gripper_pos = wrist_pose.apply([0.0, -config.wrist_to_gripper()]);
+        let gripper_def = world
+            .body_builder()
+            .body_type(BodyType::Dynamic)
+            .position(gripper_pos)
+            .angle(wrist_angle)
+            .build()
+            .map_err(box2d("gripper body"))?;
+        let gripper = world
+            .create_body(gripper_def)
+            .map_err(box2d("gripper body"))?;
+        let (ghw, ghh) = (config.gripper_half_width, config.gripper_half_height);
+        let gripper_density = config.gripper_mass / (4.0 * ghw * ghh);
+        let gripper_shape = ShapeDef::builder()
+            .material(material)
+            .density(gripper_density)
+            .build()
+            .map_err(box2d("gripper shape"))?;
+        let gripper_box = shapes::box_polygon(ghw, ghh).map_err(box2d("gripper box"))?;
+        let (phw, pl) = (config.peg_half_width, config.peg_length);
+        let peg_density = config.peg_mass / (2.0 * phw * pl);
+        let peg_shape = ShapeDef::builder()
+            .material(material)
+            .density(peg_density)
+            .build()
+            .map_err(box2d("peg shape"))?;
+        let peg_box = shapes::polygon_from_points(
+            [
+                [-phw, -ghh],
+                [phw, -ghh],
+                [phw, -ghh - pl],
+                [-phw, -ghh - pl],
+            ],
+            0.0,
+        )
+        .map_err(box2d("peg box"))?;
+        {
+            let mut body = world.body(gripper).map_err(box2d("gripper body"))?;
+            body.create_polygon(&gripper_shape, &gripper_box)
+                .map_err(box2d("gripper box"))?;
+            body.create_polygon(&peg_shape, &peg_box)
+                .map_err(box2d("peg box"))?;
+        }
+
+        let gripper_pose = pose_from(gripper_pos, wrist_angle);
+        let mut joints = Vec::with_capacity(SPRING_COUNT);
+        for spring in &config.springs {
+            let a = wrist_pose.apply(spring.wrist_anchor);
+            let b = gripper_pose.apply(spring.gripper_anchor);
+            let id = world
+                .distance(wrist, gripper)
+                .anchors_world(a, b)
+                .length(spring.rest_length)
+                .spring(spring.hertz, spring.damping_ratio)
+                .build()
+                .map_err(box2d("spring joint"))?;
+            joints.push(id);
+        }
+        let joints: [JointId; SPRING_COUNT] = joints
+            .try_into()
+            .map_err(|_| EnvError::invalid("springs", "expected eight springs"))?;
+        Ok(Scene {
+            world,
+            wrist,
+            gripper,
+            joints,
+        })
+    }
+
+    fn pose(&mut self, body: BodyId) -> Result<Pose, EnvError> {
+        let b = self.world.body(body).map_err(box2d("read body"))?;
+        let p = b.position().map_err(box2d("read body"))?;
+        let r = b.rotation().map_err(box2d("read body"))?;
+        Ok(Pose {
+            p: [p.x, p.y],
+            c: r.cosine(),
+            s: r.sine(),
+        })
+    }
+}
+
+fn step_world(world: &mut World, config: &SimConfig) -> Result<(), EnvError> {
+    world
+        .step(config.time_step, config.sub_steps as i32)
+        .and_then(|done| done.into_result())
+        .map(drop)
+        .map_err(box2d("step"))
+}
+
+fn pose_from(p: [f32; 2], angle: f32) -> Pose {
+    let (s, c) = angle.sin_cos();
+    Pose { p, c, s }
+}
+
+/// What one read of the scene gives.
+struct Observation {
+    state: [f32; STATE_DIM],
+    wrist_angle: f32,
+    gripper_angle: f32,
+    max_deflection: f32,
+    max_deflection_spring: usize,
+}
+
+/// The soft-robot peg-in-hole simulator of paper §IV-A as an [`Environment`].
+///
+/// State (D = 8, scene units, hole entrance at the origin, world axes):
+/// `[p_wrs, p_btm, p_grp, p_peg]` = wrist centroid, wrist bottom-centre, gripper centroid,
+/// peg bottom-centre. Action (A = 3): the wrist's `[v_X, v_Y, ω]` in su/s and rad/s.
+pub struct PegInHoleSim {
+    config: SimConfig,
+    phi: f64,
+    frame: HoleFrame,
+    spec: EnvSpec,
+    scene: Scene,
+    state: [f32; STATE_DIM],
+    steps: usize,
+    running: bool,
+}
+
+impl std::fmt::Debug for PegInHoleSim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PegInHoleSim")
+            .field("phi", &self.phi)
+            .field("steps", &self.steps)
+            .field("running", &self.running)
+            .finish_non_exhaustive()
+    }
+}
+
+impl PegInHoleSim {
+    /// Builds the instance with hole orientation `phi` (rad, inside (−π/2, π/2)).
+    pub fn new(config: SimConfig, phi: f64) -> Result<Self, EnvError> {
+        check_phi(phi)?;
+        config.validate()?;
+        let phi32 = phi as f32;
+        let frame = HoleFrame::new(phi32, config.hole_depth);
+        let spec = EnvSpec {
+            state_dim: STATE_DIM,
+            action_dim: ACTION_DIM,
+            action_low: vec![
+                -config.max_linear_speed,
+                -config.max_linear_speed,
+                -config.max_angular_speed,
+            ],
+            action_high: vec![
+                config.max_linear_speed,
+                config.max_linear_speed,
+                config.max_angular_speed,
+            ],
+            max_steps: config.max_steps,
+            control_hz: 1.0 / config.control_period(),
+            state_names: STATE_NAMES.iter().map(|s| s.to_string()).collect(),
+            action_names: ACTION_NAMES.iter().map(|s| s.to_string()).collect(),
+        };
+        // Build once now so that geometry Box2D refuses is reported by `new`, not `reset`.
+        let start = frame.to_world(0.0, config.init_height_max);
+        let wrist = [start[0], start[1] + config.wrist_to_peg_bottom()];
+        let mut scene = Scene::build(&config, phi32, wrist, 0.0)?;
+        let obs = observe(&mut scene, &config)?;
+        Ok(PegInHoleSim {
+            config,
+            phi,
+            frame,
+            spec,
+            scene,
+            state: obs.state,
+            steps: 0,
+            running: false,
+        })
+    }
+
+    /// Rebuilds an instance from its description (as written into reports and models).
+    pub fn from_description(description: &InstanceDescription) -> Result<Self, EnvError> {
+        if description.driver != DRIVER {
+            return Err(EnvError::invalid(
+                "driver",
+                format!("is {:?}, this simulator is {DRIVER:?}", description.driver),
+            ));
+        }
+        let config = SimConfig::from_params(&description.params)?;
+        PegInHoleSim::new(config, description.phi)
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.config
+    }
+    pub fn phi(&self) -> f64 {
+        self.phi
+    }
+    pub fn hole_frame(&self) -> HoleFrame {
+        self.frame
+    }
+    /// The latest state.
+    pub fn state(&self) -> &[f32; STATE_DIM] {
+        &self.state
+    }
+    /// Control steps taken in this episode.
+    pub fn steps_taken(&self) -> usize {
+        self.steps
+    }
+
+    /// Distance from the peg's bottom-centre to the hole's bottom-centre (su).
+    pub fn peg_to_hole(&self, state: &[f32]) -> f32 {
+        peg_to_goal(&self.frame, state)
+    }
+
+    /// The reward of arriving in `state` (a pure function of the state, so predicted
+    /// states can be scored): −scale·(‖p_peg − p_hole‖ + w·|⟨p_grp − p_hole, t⟩|). The
+    /// second term is the gripper centroid's distance from the hole axis: with the peg's
+    /// bottom at the hole, it is zero only when the peg is aligned with the axis.
+    pub fn reward_of(&self, state: &[f32]) -> f32 {
+        reward_of(&self.config, &self.frame, state)
+    }
+
+    /// Starts an episode with the arm in its rest pose, the peg's bottom-centre at `peg`
+    /// (world, su) and the wrist tilted by `wrist_angle` from the vertical (rad); the
+    /// gripper then settles on its springs. `reset(seed)` draws these from the config's
+    /// initial distribution; this entry point lets tests and demonstrations pose the arm.
+    pub fn reset_to_pose(&mut self, peg: [f32; 2], wrist_angle: f32) -> Result<Vec<f32>, EnvError> {
+        for (i, v) in peg.iter().enumerate() {
+            if !v.is_finite() {
+                return Err(EnvError::invalid(
+                    format!("peg[{i}]"),
+                    format!("{v} is not finite"),
+                ));
+            }
+        }
+        if !wrist_angle.is_finite() || wrist_angle.abs() >= std::f32::consts::PI {
+            return Err(EnvError::invalid(
+                "wrist_angle",
+                format!("{wrist_angle} is not a finite angle inside (-pi, pi)"),
+            ));
+        }
+        let c = &self.config;
+        let reach = c.wrist_to_peg_bottom();
+        let (s, co) = wrist_angle.sin_cos();
+        let wrist = [peg[0] - reach * s, peg[1] + reach * co];
+        self.running = false;
+        self.scene = Scene::build(c, self.phi as f32, wrist, wrist_angle)?;
+        for _ in 0..c.settle_steps {
+            step_world(&mut self.scene.world, c)?;
+        }
+        self.state = observe(&mut self.scene, &self.config)?.state;
+        self.steps = 0;
+        self.running = true;
+        Ok(self.state.to_vec())
+    }
+
+    /// World outlines of the bodies and springs now, for drawing.
+    pub fn geometry(&mut self) -> Result<SceneGeometry, EnvError> {
+        let c = &self.config;
+        let wp = self.scene.pose(self.scene.wrist)?;
+        let gp = self.scene.pose(self.scene.gripper)?;
+        let rect = |pose: &Pose, x0: f32, y0: f32, x1: f32, y1: f32| {
+            [
+                pose.apply([x0, y0]),
+                pose.apply([x1, y0]),
+                pose.apply([x1, y1]),
+                pose.apply([x0, y1]),
+            ]
+        };
+        let (whw, whh) = (c.wrist_half_width, c.wrist_half_height);
+        let (ghw, ghh) = (c.gripper_half_width, c.gripper_half_height);
+        let (phw, pl) = (c.peg_half_width, c.peg_length);
+        let springs = c
+            .springs
+            .map(|s| (wp.apply(s.wrist_anchor), gp.apply(s.gripper_anchor)));
+        let surface_pose = pose_from([0.0, 0.0], self.phi as f32);
+        let surface = surface_polygons_local(c)
+            .into_iter()
+            .map(|poly| poly.into_iter().map(|p| surface_pose.apply(p)).collect())
+            .collect();
+        let contact = contact_stats(&mut self.scene)?.0 > 0;
+        Ok(SceneGeometry {
+            wrist: rect(&wp, -whw, -whh, whw, whh),
+            gripper: rect(&gp, -ghw, -ghh, ghw, ghh),
+            peg: rect(&gp, -phw, -ghh - pl, phw, -ghh),
+            springs,
+            surface,
+            contact,
+        })
+    }
+}
+
+fn peg_to_goal(frame: &HoleFrame, s: &[f32]) -> f32 {
+    let dx = s[6] - frame.goal[0];
+    let dy = s[7] - frame.goal[1];
+    (dx * dx + dy * dy).sqrt()
+}
+
+fn reward_of(config: &SimConfig, frame: &HoleFrame, s: &[f32]) -> f32 {
+    let distance = peg_to_goal(frame, s);
+    let axis_offset =
+        ((s[4] - frame.goal[0]) * frame.t[0] + (s[5] - frame.goal[1]) * frame.t[1]).abs();
+    -config.reward_scale * (distance + config.alignment_weight * axis_offset)
+}
+
+fn observe(scene: &mut Scene, config: &SimConfig) -> Result<Observation, EnvError> {
+    let wp = scene.pose(scene.wrist)?;
+    let gp = scene.pose(scene.gripper)?;
+    let btm = wp.apply([0.0, -config.wrist_half_height]);
+    let peg = gp.apply([0.0, -config.gripper_half_height - config.peg_length]);
+    let mut max_deflection = 0.0f32;
+    let mut max_deflection_spring = 0;
+    for (i, s) in config.springs.iter().enumerate() {
+        let a = wp.apply(s.wrist_anchor);
+        let b = gp.apply(s.gripper_anchor);
+        let len = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        let d = (len - s.rest_length).abs();
+        if d > max_deflection {
+            max_deflection = d;
+            max_deflection_spring = i;
+        }
+    }
+    Ok(Observation {
+        state: [
+            wp.p[0], wp.p[1], btm[0], btm[1], gp.p[0], gp.p[1], peg[0], peg[1],
+        ],
+        wrist_angle: wp.angle(),
+        gripper_angle: gp.angle(),
+        max_deflection,
+        max_deflection_spring,
+    })
+}
+
+/// (touching manifold points, summed normal impulse) of the gripper body's contacts — the
+/// gripper and peg can only touch the static surface (the wrist is kinematic and
+/// joined bodies do not collide).
+fn contact_stats(scene: &mut Scene) -> Result<(usize, f32), EnvError> {
+    let body = scene.world.body(scene.gripper).map_err(box2d("contacts"))?;
+    let contacts = body.contact_data().map_err(box2d("contacts"))?;
+    let mut points = 0;
+    let mut impulse = 0.0;
+    for c in &contacts {
+        for p in c.manifold.points() {
+            points += 1;
+            impulse += p.total_normal_impulse;
+        }
+    }
+    Ok((points, impulse))
+}
+
+impl Environment for PegInHoleSim {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn describe(&self) -> InstanceDescription {
+        InstanceDescription {
+            driver: DRIVER.to_string(),
+            phi: self.phi,
+            params: self.config.to_params(),
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvError> {
+        let c = &self.config;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let u = rng.random_range(-c.init_tangent_range..=c.init_tangent_range);
+        let h = rng.random_range(c.init_height_min..=c.init_height_max);
+        let tilt = rng.random_range(-c.init_tilt_range..=c.init_tilt_range);
+        let peg = self.frame.to_world(u, h);
+        self.reset_to_pose(peg, tilt)
+    }
+
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        if !self.running {
+            return Err(EnvError::NotRunning);
+        }
+        check_action(&self.spec, action)?;
+        let c = &self.config;
+        {
+            let mut wrist = self
+                .scene
+                .world
+                .body(self.scene.wrist)
+                .map_err(box2d("wrist"))?;
+            wrist
+                .set_linear_velocity(Vec2::new(action[0], action[1]))
+                .map_err(box2d("wrist velocity"))?;
+            wrist
+                .set_angular_velocity(action[2])
+                .map_err(box2d("wrist velocity"))?;
+        }
+        for _ in 0..c.physics_steps_per_control {
+            step_world(&mut self.scene.world, c)?;
+        }
+        self.steps += 1;
+        let obs = observe(&mut self.scene, c)?;
+        self.state = obs.state;
+        let (contact_points, normal_impulse) = contact_stats(&mut self.scene)?;
+        let mut max_spring_force = 0.0f32;
+        for &j in &self.scene.joints {
+            let f = self
+                .scene
+                .world
+                .joint(j)
+                .and_then(|j| j.constraint_force())
+                .map_err(box2d("spring force"))?;
+            max_spring_force = max_spring_force.max((f.x * f.x + f.y * f.y).sqrt());
+        }
+
+        let distance = peg_to_goal(&self.frame, &obs.state);
+        let success = distance < c.success_threshold;
+        let peg_from_entrance = (obs.state[6].powi(2) + obs.state[7].powi(2)).sqrt();
+        let termination = if success {
+            Some(Termination::Success)
+        } else if obs.max_deflection > c.max_spring_deflection {
+            Some(Termination::Safety {
+                reason: format!(
+                    "spring {} deflected {:.3} su from rest (limit {})",
+                    obs.max_deflection_spring, obs.max_deflection, c.max_spring_deflection
+                ),
+            })
+        } else if peg_from_entrance > c.max_peg_distance {
+            Some(Termination::Safety {
+                reason: format!(
+                    "peg {peg_from_entrance:.3} su from the hole (limit {})",
+                    c.max_peg_distance
+                ),
+            })
+        } else if self.steps >= c.max_steps {
+            Some(Termination::StepLimit)
+        } else {
+            None
+        };
+        let done = termination.is_some();
+        if done {
+            self.running = false;
+        }
+        let peg_angle_error = obs.gripper_angle - self.phi as f32;
+        Ok(Step {
+            state: obs.state.to_vec(),
+            reward: reward_of(c, &self.frame, &obs.state),
+            done,
+            info: StepInfo {
+                success,
+                contact: contact_points > 0,
+                termination,
+                raw: vec![
+                    ("peg_to_hole".into(), f64::from(distance)),
+                    ("contact_points".into(), contact_points as f64),
+                    ("normal_impulse".into(), f64::from(normal_impulse)),
+                    ("max_spring_force".into(), f64::from(max_spring_force)),
+                    (
+                        "max_spring_deflection".into(),
+                        f64::from(obs.max_deflection),
+                    ),
+                    ("wrist_angle".into(), f64::from(obs.wrist_angle)),
+                    ("gripper_angle".into(), f64::from(obs.gripper_angle)),
+                    ("peg_angle_error".into(), f64::from(peg_angle_error)),
+                ],
+            },
+        })
+    }
+
+    fn reward_batch(
+        &self,
+        _states: &[f32],
+        _actions: &[f32],
+        next_states: &[f32],
+        out: &mut [f32],
+    ) {
+        for (r, s) in out.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
+            *r = reward_of(&self.config, &self.frame, s);
+        }
+    }
+}

@@ -1,0 +1,338 @@
+//! Contract tests of the simulator as an environment driver.
+#![allow(clippy::unwrap_used)]
+
+use transam_env::{EnvError, Environment, Termination};
+use transam_sim::{PAPER_PHIS, PegInHoleSim, RandomPolicy, SimConfig};
+
+fn sim(phi: f64) -> PegInHoleSim {
+    PegInHoleSim::new(SimConfig::default(), phi).unwrap()
+}
+
+fn field_of(err: EnvError) -> String {
+    match err {
+        EnvError::InvalidParameter { field, .. } => field,
+        other => panic!("expected InvalidParameter, got {other:?}"),
+    }
+}
+
+/// Replays a seeded random action sequence; returns every state bit pattern.
+fn rollout_bits(phi: f64, seed: u64, steps: usize) -> Vec<u32> {
+    let mut env = sim(phi);
+    let mut bits: Vec<u32> = env
+        .reset(seed)
+        .unwrap()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect();
+    let mut policy = RandomPolicy::new(env.spec(), 99);
+    let mut a = [0.0f32; 3];
+    for _ in 0..steps {
+        policy.act_into(&mut a);
+        let step = env.step(&a).unwrap();
+        bits.extend(step.state.iter().map(|v| v.to_bits()));
+        bits.push(step.reward.to_bits());
+        if step.done {
+            break;
+        }
+    }
+    bits
+}
+
+#[test]
+fn replay_is_bit_identical_per_seed() {
+    let a = rollout_bits(0.3, 7, 40);
+    let b = rollout_bits(0.3, 7, 40);
+    assert!(a.len() > 8 * 30);
+    assert_eq!(a, b);
+    // Reusing one driver gives the same episode as a fresh one (reset rebuilds the world).
+    let mut env = sim(0.3);
+    env.reset(123).unwrap();
+    let mut policy = RandomPolicy::new(env.spec(), 5);
+    let mut act = [0.0f32; 3];
+    for _ in 0..10 {
+        policy.act_into(&mut act);
+        env.step(&act).unwrap();
+    }
+    let again: Vec<u32> = env.reset(7).unwrap().iter().map(|v| v.to_bits()).collect();
+    assert_eq!(again[..], a[..8]);
+}
+
+#[test]
+fn seeds_give_different_initial_positions_above_the_surface() {
+    for &phi in &PAPER_PHIS {
+        let mut env = sim(phi);
+        let frame = env.hole_frame();
+        let mut seen = Vec::new();
+        for seed in 0..20 {
+            let s = env.reset(seed).unwrap();
+            let [_, height] = frame.to_hole([s[6], s[7]]);
+            assert!(
+                height > 0.5,
+                "phi {phi} seed {seed}: peg starts {height} above the surface"
+            );
+            seen.push((s[6], s[7]));
+        }
+        seen.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        seen.dedup();
+        assert_eq!(seen.len(), 20, "every seed gives its own start");
+    }
+}
+
+#[test]
+fn same_action_differs_across_phi_only_in_contact() {
+    // Same world-frame start for every φ: wrist vertical, peg bottom 0.25 su above the
+    // hole's entrance (clear of every surface). Push straight down.
+    let action = [0.0f32, -0.5, 0.0];
+    let phis = [-0.6, -0.3, 0.0, 0.3, 0.6];
+    let mut runs: Vec<Vec<(Vec<f32>, bool)>> = Vec::new();
+    for &phi in &phis {
+        let mut env = sim(phi);
+        let s0 = env.reset_to_pose([0.0, 0.25], 0.0).unwrap();
+        let mut run = vec![(s0, false)];
+        for _ in 0..8 {
+            let step = env.step(&action).unwrap();
+            run.push((step.state, step.info.contact));
+            if step.done {
+                break;
+            }
+        }
+        runs.push(run);
+    }
+    // Before any instance touches, all instances are bit-identical: the instances differ
+    // only through contact.
+    let first_contact = runs
+        .iter()
+        .map(|r| r.iter().position(|(_, c)| *c).unwrap_or(usize::MAX))
+        .min()
+        .unwrap();
+    eprintln!("first contact at step {first_contact}");
+    assert!(
+        (2..8).contains(&first_contact),
+        "first contact at step {first_contact}"
+    );
+    for t in 0..first_contact {
+        for r in &runs[1..] {
+            assert_eq!(r[t].0, runs[0][t].0, "step {t} differs before contact");
+        }
+    }
+    // One step after the first contact, tilted instances are measurably apart (su).
+    let t = first_contact + 1;
+    for i in 0..phis.len() {
+        for j in (i + 1)..phis.len() {
+            let (a, b) = (
+                &runs[i][t.min(runs[i].len() - 1)].0,
+                &runs[j][t.min(runs[j].len() - 1)].0,
+            );
+            let diff = a
+                .iter()
+                .zip(b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
+            eprintln!(
+                "phi {} vs {}: max |difference| {diff:.4} su at step {t}",
+                phis[i], phis[j]
+            );
+            assert!(
+                diff > 1e-2,
+                "phi {} vs {}: next states differ by only {diff}",
+                phis[i],
+                phis[j]
+            );
+        }
+    }
+}
+
+#[test]
+fn step_before_reset_and_after_done_are_errors() {
+    let mut env = sim(0.0);
+    assert!(matches!(
+        env.step(&[0.0, 0.0, 0.0]),
+        Err(EnvError::NotRunning)
+    ));
+    env.reset(1).unwrap();
+    let mut steps = 0;
+    loop {
+        let s = env.step(&[0.0, 0.0, 0.0]).unwrap();
+        steps += 1;
+        if s.done {
+            assert_eq!(s.info.termination, Some(Termination::StepLimit));
+            break;
+        }
+    }
+    assert_eq!(steps, env.spec().max_steps);
+    assert!(matches!(
+        env.step(&[0.0, 0.0, 0.0]),
+        Err(EnvError::NotRunning)
+    ));
+}
+
+#[test]
+fn bad_actions_are_rejected_before_physics() {
+    let mut env = sim(0.3);
+    let s0 = env.reset(4).unwrap();
+    assert_eq!(
+        field_of(env.step(&[f32::NAN, 0.0, 0.0]).unwrap_err()),
+        "action[0] (v_x)"
+    );
+    assert_eq!(
+        field_of(env.step(&[0.0, 1.5, 0.0]).unwrap_err()),
+        "action[1] (v_y)"
+    );
+    assert_eq!(
+        field_of(env.step(&[0.0, 0.0, f32::INFINITY]).unwrap_err()),
+        "action[2] (omega)"
+    );
+    assert_eq!(field_of(env.step(&[0.0, 0.0]).unwrap_err()), "action");
+    // The episode continues untouched after a refused action.
+    assert_eq!(env.state().to_vec(), s0);
+    assert!(env.step(&[0.1, 0.0, 0.0]).is_ok());
+}
+
+#[test]
+fn bad_parameters_are_rejected_with_the_field_named() {
+    use std::f64::consts::FRAC_PI_2;
+    let ok = SimConfig::default();
+    for phi in [FRAC_PI_2, -FRAC_PI_2, 2.0, f64::NAN, f64::INFINITY] {
+        assert_eq!(
+            field_of(PegInHoleSim::new(ok.clone(), phi).unwrap_err()),
+            "phi"
+        );
+    }
+    type Edit = Box<dyn Fn(&mut SimConfig)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (Box::new(|c| c.springs[3].hertz = 0.0), "springs[3].hertz"),
+        (Box::new(|c| c.springs[0].hertz = -4.0), "springs[0].hertz"),
+        (
+            Box::new(|c| c.springs[7].damping_ratio = f32::NAN),
+            "springs[7].damping_ratio",
+        ),
+        (
+            Box::new(|c| c.springs[2].rest_length = 0.0),
+            "springs[2].rest_length",
+        ),
+        (
+            Box::new(|c| c.springs[5].wrist_anchor[1] = f32::NAN),
+            "springs[5].wrist_anchor[1]",
+        ),
+        (Box::new(|c| c.gripper_mass = f32::NAN), "gripper_mass"),
+        (Box::new(|c| c.peg_mass = 0.0), "peg_mass"),
+        (Box::new(|c| c.time_step = 0.0), "time_step"),
+        (Box::new(|c| c.time_step = f32::NAN), "time_step"),
+        (Box::new(|c| c.sub_steps = 0), "sub_steps"),
+        (Box::new(|c| c.friction = -0.1), "friction"),
+        (Box::new(|c| c.hole_clearance = 0.0), "hole_clearance"),
+        (Box::new(|c| c.surface_thickness = 0.3), "surface_thickness"),
+        (
+            Box::new(|c| c.max_linear_speed = f32::INFINITY),
+            "max_linear_speed",
+        ),
+        (Box::new(|c| c.init_height_max = 0.1), "init_height_max"),
+        (Box::new(|c| c.max_steps = 0), "max_steps"),
+    ];
+    for (edit, field) in cases {
+        let mut c = ok.clone();
+        edit(&mut c);
+        assert_eq!(field_of(PegInHoleSim::new(c, 0.0).unwrap_err()), field);
+    }
+}
+
+#[test]
+fn description_round_trips_and_rebuilds_the_instance() {
+    let mut config = SimConfig {
+        friction: 0.45,
+        ..SimConfig::default()
+    };
+    config.springs[1].hertz = 6.5;
+    let mut a = PegInHoleSim::new(config.clone(), -0.6).unwrap();
+    let d = a.describe();
+    assert_eq!(d.driver, "sim");
+    assert_eq!(d.phi, -0.6);
+    assert!(d.params.contains_key("springs") && d.params.contains_key("time_step"));
+    let json = serde_json::to_string(&d).unwrap();
+    let back: transam_env::InstanceDescription = serde_json::from_str(&json).unwrap();
+    let mut b = PegInHoleSim::from_description(&back).unwrap();
+    assert_eq!(b.config(), &config);
+    assert_eq!(a.reset(3).unwrap(), b.reset(3).unwrap());
+    assert_eq!(
+        a.step(&[0.2, -0.3, 0.1]).unwrap(),
+        b.step(&[0.2, -0.3, 0.1]).unwrap()
+    );
+
+    let mut wrong = d.clone();
+    wrong.driver = "ur5".into();
+    assert_eq!(
+        field_of(PegInHoleSim::from_description(&wrong).unwrap_err()),
+        "driver"
+    );
+    let mut bad = d.clone();
+    bad.params
+        .insert("peg_mass".into(), serde_json::json!(-1.0));
+    assert_eq!(
+        field_of(PegInHoleSim::from_description(&bad).unwrap_err()),
+        "peg_mass"
+    );
+    let mut unknown = d;
+    unknown
+        .params
+        .insert("pegmass".into(), serde_json::json!(1.0));
+    assert_eq!(
+        field_of(PegInHoleSim::from_description(&unknown).unwrap_err()),
+        "params"
+    );
+}
+
+#[test]
+fn reward_batch_matches_step_reward_and_success_threshold() {
+    let mut env = sim(0.6);
+    let s0 = env.reset(2).unwrap();
+    let mut states = s0.clone();
+    let mut rewards = Vec::new();
+    let mut next = Vec::new();
+    let mut prev = s0;
+    for k in 0..5 {
+        let step = env.step(&[0.1 * k as f32, -0.2, 0.05]).unwrap();
+        rewards.push(step.reward);
+        next.extend_from_slice(&step.state);
+        if k < 4 {
+            states.extend_from_slice(&step.state);
+        }
+        prev = step.state;
+    }
+    let _ = prev;
+    let mut out = vec![0.0; 5];
+    env.reward_batch(&states, &[0.0; 15], &next, &mut out);
+    assert_eq!(out, rewards);
+    // The goal itself scores zero; rewards are negative elsewhere.
+    let g = env.hole_frame().goal;
+    let n = env.hole_frame().n;
+    let at_goal = [0.0, 0.0, 0.0, 0.0, g[0] + n[0], g[1] + n[1], g[0], g[1]];
+    assert!(env.reward_of(&at_goal).abs() < 1e-6);
+    assert!(rewards.iter().all(|r| *r < -0.5));
+}
+
+#[test]
+fn random_actions_almost_never_succeed() {
+    let mut successes = 0;
+    let mut episodes = 0;
+    for &phi in &[-0.9, 0.0, 0.6] {
+        let mut env = sim(phi);
+        for seed in 0..30 {
+            env.reset(seed).unwrap();
+            let mut policy = RandomPolicy::new(env.spec(), 1000 + seed);
+            let mut a = [0.0f32; 3];
+            loop {
+                policy.act_into(&mut a);
+                let s = env.step(&a).unwrap();
+                if s.done {
+                    successes += usize::from(s.info.success);
+                    break;
+                }
+            }
+            episodes += 1;
+        }
+    }
+    assert!(
+        successes * 50 <= episodes,
+        "{successes}/{episodes} random episodes succeeded"
+    );
+}
