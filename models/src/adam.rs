@@ -115,16 +115,15 @@ impl<T: Float> Adam<T> {
         let eps = T::lit(c.eps.into());
         let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
         let mut finite = true;
-        for (((p, &g), m), v) in params
-            .iter_mut()
-            .zip(grads)
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
-        {
-            *m = b1 * *m + one_b1 * g;
-            *v = b2 * *v + one_b2 * g * g;
-            *p -= step_size * *m / ((*v).sqrt() * inv_sqrt_bias2 + eps);
-            finite &= p.finite();
+        // Equal-length slices: no bounds checks, so the loop vectorises.
+        let len = params.len();
+        let (grads, m, v) = (&grads[..len], &mut self.m[..len], &mut self.v[..len]);
+        for i in 0..len {
+            let g = grads[i];
+            m[i] = b1 * m[i] + one_b1 * g;
+            v[i] = b2 * v[i] + one_b2 * g * g;
+            params[i] -= step_size * m[i] / (v[i].sqrt() * inv_sqrt_bias2 + eps);
+            finite &= params[i].finite();
         }
         finite
     }

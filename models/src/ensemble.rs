@@ -476,7 +476,7 @@ impl Ensemble {
                     break 'members;
                 }
                 member.backward(&ts.grad[..b * d])?;
-                if !member.adam_step() || !member.is_finite() {
+                if !member.adam_step() || !member.stats_finite() {
                     failure = Some(ModelError::NonFinite {
                         what: format!("parameters of member {e} after training step {step}"),
                         index: step,

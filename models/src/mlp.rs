@@ -196,6 +196,13 @@ impl<T: Float> Mlp<T> {
     pub fn adam_config(&self) -> AdamConfig {
         self.adam.config
     }
+    /// `true` when every batch-norm running statistic is finite (the parameters are checked
+    /// by every Adam step; see [`Mlp::adam_step`]).
+    pub fn stats_finite(&self) -> bool {
+        self.running_mean.iter().flatten().all(|v| v.finite())
+            && self.running_var.iter().flatten().all(|v| v.finite())
+    }
+
     /// `true` when every parameter and running statistic is finite.
     pub fn is_finite(&self) -> bool {
         self.params.iter().all(|v| v.finite())
@@ -304,6 +311,10 @@ impl<T: Float> Mlp<T> {
                 .chunks_exact_mut(fan_out)
                 .zip(act.chunks_exact_mut(fan_out))
             {
+                // Equal-length reslices let the compiler drop bounds checks and vectorise.
+                let (zrow, arow) = (&mut zrow[..fan_out], &mut arow[..fan_out]);
+                let (mean, inv_std) = (&mean[..fan_out], &inv_std[..fan_out]);
+                let (gamma, beta) = (&gamma[..fan_out], &beta[..fan_out]);
                 for j in 0..fan_out {
                     let xh = (zrow[j] - mean[j]) * inv_std[j];
                     zrow[j] = xh;
@@ -364,23 +375,45 @@ impl<T: Float> Mlp<T> {
                     .zip(xhat.chunks_exact(fan_out))
                     .zip(act.chunks_exact(fan_out))
                 {
+                    let (grow, xrow, arow) =
+                        (&mut grow[..fan_out], &xrow[..fan_out], &arow[..fan_out]);
+                    let (dgamma, dbeta) = (&mut dgamma[..fan_out], &mut dbeta[..fan_out]);
+                    let (sum1, sum2, gamma) = (
+                        &mut sum1[..fan_out],
+                        &mut sum2[..fan_out],
+                        &gamma[..fan_out],
+                    );
+                    // Three simple passes (each vectorises; one fused loop did not).
                     for j in 0..fan_out {
                         let dy = if arow[j] > T::zero() {
                             grow[j]
                         } else {
                             T::zero()
                         };
-                        dgamma[j] += dy * xrow[j];
-                        dbeta[j] += dy;
-                        let dxh = dy * gamma[j];
+                        grow[j] = dy;
+                    }
+                    for j in 0..fan_out {
+                        dgamma[j] += grow[j] * xrow[j];
+                        dbeta[j] += grow[j];
+                    }
+                    for j in 0..fan_out {
+                        let dxh = grow[j] * gamma[j];
                         grow[j] = dxh;
                         sum1[j] += dxh;
                         sum2[j] += dxh * xrow[j];
                     }
                 }
+                // ∂z = (1/σ)(∂x̂ − mean(∂x̂) − x̂·mean(∂x̂·x̂)); per-column factors first.
+                for j in 0..fan_out {
+                    sum1[j] /= n;
+                    sum2[j] /= n;
+                }
+                let (inv_std, sum1, sum2) =
+                    (&inv_std[..fan_out], &sum1[..fan_out], &sum2[..fan_out]);
                 for (grow, xrow) in g.chunks_exact_mut(fan_out).zip(xhat.chunks_exact(fan_out)) {
+                    let (grow, xrow) = (&mut grow[..fan_out], &xrow[..fan_out]);
                     for j in 0..fan_out {
-                        grow[j] = inv_std[j] / n * (n * grow[j] - sum1[j] - xrow[j] * sum2[j]);
+                        grow[j] = inv_std[j] * (grow[j] - sum1[j] - xrow[j] * sum2[j]);
                     }
                 }
             }
@@ -489,10 +522,10 @@ impl<T: Float> Mlp<T> {
             }
             gemm_nt(dst, prev, &e.weights[l], rows, fan_in, fan_out, T::one());
             if l + 1 < layers {
+                // Unconditional select-and-store vectorises; a conditional store does not
+                // (it cost 60 % of an eval forward at 300 rows).
                 for v in dst.iter_mut() {
-                    if *v < T::zero() {
-                        *v = T::zero();
-                    }
+                    *v = if *v > T::zero() { *v } else { T::zero() };
                 }
                 std::mem::swap(&mut e.buf_a, &mut e.buf_b);
             }
