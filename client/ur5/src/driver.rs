@@ -562,8 +562,10 @@ impl Ur5Env {
             if Instant::now() > deadline {
                 self.stop_arm();
                 return Err(link_err(format!(
-                    "reset did not reach the start pose within {} s",
-                    r.timeout_s
+                    "reset did not reach the start pose {target:?} within {} s (TCP at {:?}, speed {:.4} m/s)",
+                    r.timeout_s,
+                    [p.x, p.y, p.z],
+                    s.tcp_speed
                 )));
             }
             next += period;

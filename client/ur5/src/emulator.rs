@@ -541,13 +541,22 @@ fn physics_tick(st: &mut CellState, cfg: &EmulatorConfig, dt: f64, noise: Option
         } else {
             dv
         };
-        let w = (st.held_orientation * st.orientation.inverse()).scaled_axis() * 2.0;
+        let w =
+            kinematics::small_rotation_vector(&(st.held_orientation * st.orientation.inverse()))
+                * 2.0;
         let v = st.tip_velocity;
         let twist = Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z);
         let dq = kinematics::joint_velocity(&st.q, &twist);
-        for k in 0..6 {
-            st.q[k] += dq[k] * dt;
-            st.qd[k] = dq[k];
+        if dq.iter().all(|x| x.is_finite()) {
+            for k in 0..6 {
+                st.q[k] += dq[k] * dt;
+                st.qd[k] = dq[k];
+            }
+        } else {
+            // A real controller faults rather than moving on garbage.
+            st.safety_mode = safety_mode::PROTECTIVE_STOP;
+            st.halt();
+            st.log("protective stop: joint velocity not finite");
         }
         let (tip, r) = kinematics::forward(&st.q);
         st.tip = tip;

@@ -55,7 +55,7 @@ pub fn jacobian(q: &[f64; 6]) -> Matrix6<f64> {
         let (pp, rp) = forward(&qp);
         let (pm, rm) = forward(&qm);
         let dp = (pp - pm) / (2.0 * H);
-        let dr = (rp * rm.inverse()).scaled_axis() / (2.0 * H);
+        let dr = small_rotation_vector(&(rp * rm.inverse())) / (2.0 * H);
         for row in 0..3 {
             j[(row, k)] = dp[row];
             j[(row + 3, k)] = dr[row];
@@ -87,7 +87,7 @@ pub fn solve_ik(
     for _ in 0..500 {
         let (p, r) = forward(&q);
         let ep = target_p - p;
-        let er = (target_r * r.inverse()).scaled_axis();
+        let er = rotation_vector(&(target_r * r.inverse()));
         if ep.norm() < 1e-9 && er.norm() < 1e-9 {
             break;
         }
@@ -108,8 +108,32 @@ pub fn rotation_from_rotvec(rv: [f64; 3]) -> Rotation3<f64> {
 
 /// The UR rotation vector of a rotation.
 pub fn rotvec(r: &Rotation3<f64>) -> [f64; 3] {
-    let v = r.scaled_axis();
+    let v = rotation_vector(r);
     [v.x, v.y, v.z]
+}
+
+/// Axis × angle of a rotation, through the quaternion with `atan2`, so it stays finite at
+/// angles near 0 and π where `acos` of a rounded trace would give NaN.
+pub fn rotation_vector(r: &Rotation3<f64>) -> Vector3<f64> {
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(r);
+    let (w, v) = (q.w, q.imag());
+    let s = v.norm();
+    if s < 1e-15 {
+        return v * 2.0;
+    }
+    let (w, v) = if w < 0.0 { (-w, -v) } else { (w, v) };
+    v * (2.0 * s.atan2(w) / s)
+}
+
+/// `sin θ · axis` from the skew part of `r`: exact to first order for the small rotations
+/// of velocity control and finite differences, and never NaN.
+pub fn small_rotation_vector(r: &Rotation3<f64>) -> Vector3<f64> {
+    let m = r.matrix();
+    Vector3::new(
+        m[(2, 1)] - m[(1, 2)],
+        m[(0, 2)] - m[(2, 0)],
+        m[(1, 0)] - m[(0, 1)],
+    ) * 0.5
 }
 
 /// Roll, pitch, yaw (X-Y-Z fixed axes, `R = Rz(yaw) Ry(pitch) Rx(roll)`).
@@ -173,6 +197,20 @@ mod tests {
         assert!(err < 1e-6, "error {err}");
         let (p, _) = forward(&q);
         assert!((p - target).norm() < 1e-6);
+    }
+
+    #[test]
+    fn rotation_vectors_stay_finite_at_zero_and_pi() {
+        let id = Rotation3::identity();
+        assert_eq!(rotation_vector(&id), Vector3::zeros());
+        let down = Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let rv = rotation_vector(&down);
+        assert!((rv.norm() - std::f64::consts::PI).abs() < 1e-9, "{rv:?}");
+        // Products of nearly equal rotations: rounding must not produce NaN.
+        let (_, r) = forward(&HOME_Q);
+        let d = r * r.inverse();
+        assert!(rotation_vector(&d).iter().all(|x| x.is_finite()));
+        assert!(small_rotation_vector(&d).iter().all(|x| x.is_finite()));
     }
 
     #[test]
