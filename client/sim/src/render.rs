@@ -137,22 +137,6 @@ pub fn draw_scene(
         pixmap.fill_path(&circle, &rgb(40, 160, 60), FillRule::Winding, id, None);
     }
 
-    // Peg path.
-    let path_paint = rgb(214, 39, 40);
-    if let Some(line) = polyline_path(view, path) {
-        let stroke = Stroke {
-            width: 2.0,
-            ..Stroke::default()
-        };
-        pixmap.stroke_path(&line, &path_paint, &stroke, id, None);
-    }
-    for p in path {
-        let (x, y) = view.px(*p);
-        if let Some(dot) = PathBuilder::from_circle(x, y, 2.5) {
-            pixmap.fill_path(&dot, &path_paint, FillRule::Winding, id, None);
-        }
-    }
-
     // Arm: gripper and peg, springs, wrist on top.
     let edge = rgb(30, 30, 30);
     let peg_fill = if geometry.contact {
@@ -185,6 +169,32 @@ pub fn draw_scene(
         &rgb(86, 180, 233),
         &edge,
     );
+    // Peg path on top, so it stays visible through the arm; a ring marks the start.
+    let path_paint = rgb(214, 39, 40);
+    if let Some(line) = polyline_path(view, path) {
+        let stroke = Stroke {
+            width: 2.0,
+            ..Stroke::default()
+        };
+        pixmap.stroke_path(&line, &path_paint, &stroke, id, None);
+    }
+    for p in path {
+        let (x, y) = view.px(*p);
+        if let Some(dot) = PathBuilder::from_circle(x, y, 2.5) {
+            pixmap.fill_path(&dot, &path_paint, FillRule::Winding, id, None);
+        }
+    }
+
+    if let Some(first) = path.first() {
+        let (x, y) = view.px(*first);
+        if let Some(ring) = PathBuilder::from_circle(x, y, 6.0) {
+            let stroke = Stroke {
+                width: 2.0,
+                ..Stroke::default()
+            };
+            pixmap.stroke_path(&ring, &path_paint, &stroke, id, None);
+        }
+    }
     Ok(pixmap)
 }
 

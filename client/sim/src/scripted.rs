@@ -140,3 +140,32 @@ impl RandomPolicy {
         }
     }
 }
+
+/// A deliberately naive baseline: drives the peg's bottom-centre straight at the hole's
+/// bottom-centre (`v = gain · (p_hole − p_peg)`, clipped) and never turns the wrist. It
+/// shows which instances need the wrist's rotation and a model of the contact.
+#[derive(Debug, Clone)]
+pub struct StraightToHole {
+    goal: [f32; 2],
+    gain: f32,
+    max_linear_speed: f32,
+}
+
+impl StraightToHole {
+    pub fn new(sim: &PegInHoleSim) -> Self {
+        StraightToHole {
+            goal: sim.hole_frame().goal,
+            gain: 4.0,
+            max_linear_speed: sim.config().max_linear_speed,
+        }
+    }
+
+    pub fn act(&self, state: &[f32]) -> [f32; 3] {
+        let v = self.max_linear_speed;
+        [
+            (self.gain * (self.goal[0] - state[6])).clamp(-v, v),
+            (self.gain * (self.goal[1] - state[7])).clamp(-v, v),
+            0.0,
+        ]
+    }
+}

@@ -1,15 +1,374 @@
-//! `transam sim ...`: render the simulator's scene and measure its speed.
+//! `transam sim ...`: render the simulator's scene, measure its speed, and evaluate the
+//! reference policies.
 
-use clap::Subcommand;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use transam_env::{Environment, Termination};
+use transam_sim::render::{Pixmap, View, draw_scene, encode_png, side_by_side, write_gif};
+use transam_sim::{
+    PAPER_PHIS, PegInHoleSim, RandomPolicy, ScriptedController, SimConfig, StraightToHole,
+};
 
 #[derive(Debug, Subcommand)]
 pub enum SimCommand {
-    /// Draw the scene to a PNG or GIF.
-    Render,
+    /// Draw an episode: a PNG of the last frame with the peg's path, or a GIF of every step.
+    Render(RenderArgs),
+    /// Environment steps per second on one thread, and the cost of a reset.
+    Bench(BenchArgs),
+    /// Success rate of a reference policy over many episodes per φ.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PolicyKind {
+    /// The hand-written insertion controller (uses the true state and φ).
+    Scripted,
+    /// Uniform random actions within the bounds.
+    Random,
+    /// Naive: peg straight at the hole, wrist never turned.
+    Straight,
+}
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// Hole orientation(s) φ in rad; several (comma-separated) are drawn side by side.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        default_value = "0.3"
+    )]
+    phi: Vec<f64>,
+    /// Episode seed (initial arm position; the random policy's stream is derived from it).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, value_enum, default_value_t = PolicyKind::Scripted)]
+    policy: PolicyKind,
+    /// Control steps to run at most (default: the episode length).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Output file: `.png` (final frame with the path) or `.gif` (every step).
+    #[arg(long)]
+    out: PathBuf,
+    /// Simulator constants as JSON (a `SimConfig`); default: the built-in defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Hole orientation φ (rad).
+    #[arg(long, default_value_t = 0.3, allow_hyphen_values = true)]
+    phi: f64,
+    /// Environment steps to time (random actions, episodes reset as they end).
+    #[arg(long, default_value_t = 20_000)]
+    steps: usize,
+    /// Resets to time.
+    #[arg(long, default_value_t = 500)]
+    resets: usize,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    #[arg(long, value_enum, default_value_t = PolicyKind::Random)]
+    policy: PolicyKind,
+    /// Episodes per φ (seeds 0..N).
+    #[arg(long, default_value_t = 200)]
+    episodes: u64,
+    /// Hole orientations (rad); default: the paper's seven.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    phi: Vec<f64>,
+    /// Simulator constants as JSON (a `SimConfig`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
 }
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
     match cmd {
-        SimCommand::Render => anyhow::bail!("the simulator renderer is being built"),
+        SimCommand::Render(args) => render(args),
+        SimCommand::Bench(args) => bench(args),
+        SimCommand::Eval(args) => eval(args),
     }
+}
+
+fn load_config(path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
+    match path {
+        None => Ok(SimConfig::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading simulator config {}", p.display()))?;
+            let config: SimConfig = serde_json::from_str(&text)
+                .with_context(|| format!("parsing simulator config {}", p.display()))?;
+            config.validate()?;
+            Ok(config)
+        }
+    }
+}
+
+/// Seed of the random policy's action stream for episode `seed` (kept apart from the
+/// initial-position stream).
+fn policy_seed(seed: u64) -> u64 {
+    seed ^ 0x9e37_79b9_7f4a_7c15
+}
+
+enum Policy {
+    Scripted(ScriptedController),
+    Random(Box<RandomPolicy>),
+    Straight(StraightToHole),
+}
+
+impl Policy {
+    fn new(kind: PolicyKind, sim: &PegInHoleSim, seed: u64) -> Self {
+        match kind {
+            PolicyKind::Scripted => Policy::Scripted(ScriptedController::new(sim)),
+            PolicyKind::Random => {
+                Policy::Random(Box::new(RandomPolicy::new(sim.spec(), policy_seed(seed))))
+            }
+            PolicyKind::Straight => Policy::Straight(StraightToHole::new(sim)),
+        }
+    }
+    fn act(&mut self, state: &[f32]) -> [f32; 3] {
+        match self {
+            Policy::Scripted(c) => c.act(state),
+            Policy::Straight(c) => c.act(state),
+            Policy::Random(r) => {
+                let mut a = [0.0; 3];
+                r.act_into(&mut a);
+                a
+            }
+        }
+    }
+}
+
+fn render(args: RenderArgs) -> anyhow::Result<()> {
+    let config = load_config(args.config.as_ref())?;
+    let ext = args
+        .out
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    let gif = match ext.as_deref() {
+        Some("png") => false,
+        Some("gif") => true,
+        _ => bail!("--out must end in .png or .gif, got {}", args.out.display()),
+    };
+    if args.phi.is_empty() {
+        bail!("--phi needs at least one value");
+    }
+    let view = View::default();
+    // frames[panel][step]
+    let mut panels: Vec<Vec<Pixmap>> = Vec::new();
+    for &phi in &args.phi {
+        let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+        let frame = sim.hole_frame();
+        let mut policy = Policy::new(args.policy, &sim, args.seed);
+        let mut state = sim.reset(args.seed)?;
+        let steps = args.steps.unwrap_or(sim.spec().max_steps);
+        let mut path = vec![[state[6], state[7]]];
+        let mut frames = Vec::new();
+        if gif {
+            frames.push(draw_scene(&view, &sim.geometry()?, &frame, &path)?);
+        }
+        let mut ending = None;
+        for _ in 0..steps {
+            let action = policy.act(&state);
+            let step = sim.step(&action)?;
+            state = step.state;
+            path.push([state[6], state[7]]);
+            if gif {
+                frames.push(draw_scene(&view, &sim.geometry()?, &frame, &path)?);
+            }
+            if step.done {
+                ending = step.info.termination;
+                break;
+            }
+        }
+        if !gif {
+            frames.push(draw_scene(&view, &sim.geometry()?, &frame, &path)?);
+        }
+        eprintln!(
+            "phi {phi:+.2} seed {}: {} steps, ended {}, final peg-to-hole {:.3} su",
+            args.seed,
+            sim.steps_taken(),
+            describe_ending(ending.as_ref()),
+            sim.peg_to_hole(&state)
+        );
+        panels.push(frames);
+    }
+    if gif {
+        // Panels side by side; shorter episodes hold their last frame.
+        let longest = panels.iter().map(Vec::len).max().unwrap_or(0);
+        let mut frames = Vec::with_capacity(longest);
+        for t in 0..longest {
+            let row: Vec<_> = panels
+                .iter()
+                .filter_map(|p| p.get(t).or_else(|| p.last()).cloned())
+                .collect();
+            frames.push(side_by_side(&row)?);
+        }
+        let file = std::fs::File::create(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let delay_cs = (config.control_period() * 100.0)
+            .round()
+            .clamp(1.0, 65535.0) as u16;
+        write_gif(std::io::BufWriter::new(file), &frames, delay_cs)?;
+    } else {
+        let row: Vec<_> = panels.iter().filter_map(|p| p.last().cloned()).collect();
+        let image = side_by_side(&row)?;
+        std::fs::write(&args.out, encode_png(&image)?)
+            .with_context(|| format!("writing {}", args.out.display()))?;
+    }
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+fn describe_ending(t: Option<&Termination>) -> String {
+    match t {
+        None => "not done".into(),
+        Some(Termination::Success) => "in success".into(),
+        Some(Termination::StepLimit) => "at the step limit".into(),
+        Some(Termination::Safety { reason }) => format!("by safety stop ({reason})"),
+    }
+}
+
+fn bench(args: BenchArgs) -> anyhow::Result<()> {
+    if args.steps == 0 || args.resets == 0 {
+        bail!("--steps and --resets must be at least 1");
+    }
+    let mut sim = PegInHoleSim::new(SimConfig::default(), args.phi)?;
+    let mut policy = RandomPolicy::new(sim.spec(), 1);
+    let mut action = [0.0f32; 3];
+    let mut seed = 0u64;
+    sim.reset(seed)?;
+    // Time steps only: resets inside the loop are timed and subtracted.
+    let mut reset_time = 0.0f64;
+    let start = Instant::now();
+    for _ in 0..args.steps {
+        policy.act_into(&mut action);
+        let step = sim.step(&action)?;
+        if step.done {
+            seed += 1;
+            let r = Instant::now();
+            sim.reset(seed)?;
+            reset_time += r.elapsed().as_secs_f64();
+        }
+    }
+    let step_time = start.elapsed().as_secs_f64() - reset_time;
+    let start = Instant::now();
+    for s in 0..args.resets {
+        sim.reset(s as u64)?;
+    }
+    let per_reset = start.elapsed().as_secs_f64() / args.resets as f64;
+    let per_step = step_time / args.steps as f64;
+    let physics_steps = sim.config().physics_steps_per_control;
+    if args.json {
+        let out = serde_json::json!({
+            "phi": args.phi,
+            "steps": args.steps,
+            "steps_per_second": 1.0 / per_step,
+            "step_us": per_step * 1e6,
+            "box2d_steps_per_env_step": physics_steps,
+            "resets": args.resets,
+            "reset_us": per_reset * 1e6,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "phi {:+.2}: {} env steps ({} Box2D steps each) at {:.0} steps/s ({:.1} us/step); reset {:.1} us (mean of {})",
+            args.phi,
+            args.steps,
+            physics_steps,
+            1.0 / per_step,
+            per_step * 1e6,
+            per_reset * 1e6,
+            args.resets
+        );
+    }
+    Ok(())
+}
+
+fn eval(args: EvalArgs) -> anyhow::Result<()> {
+    let config = load_config(args.config.as_ref())?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let phis = if args.phi.is_empty() {
+        PAPER_PHIS.to_vec()
+    } else {
+        args.phi.clone()
+    };
+    let mut rows = Vec::new();
+    for &phi in &phis {
+        let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+        let (mut successes, mut safety, mut contact_episodes, mut steps_to_success) =
+            (0u64, 0u64, 0u64, 0usize);
+        let mut min_distance_sum = 0.0f64;
+        for seed in 0..args.episodes {
+            let mut policy = Policy::new(args.policy, &sim, seed);
+            let mut state = sim.reset(seed)?;
+            let mut touched = false;
+            let mut min_distance = f32::INFINITY;
+            loop {
+                let action = policy.act(&state);
+                let step = sim.step(&action)?;
+                state = step.state;
+                touched |= step.info.contact;
+                min_distance = min_distance.min(sim.peg_to_hole(&state));
+                if step.done {
+                    match step.info.termination {
+                        Some(Termination::Success) => {
+                            successes += 1;
+                            steps_to_success += sim.steps_taken();
+                        }
+                        Some(Termination::Safety { .. }) => safety += 1,
+                        _ => {}
+                    }
+                    break;
+                }
+            }
+            contact_episodes += u64::from(touched);
+            min_distance_sum += f64::from(min_distance);
+        }
+        let n = args.episodes as f64;
+        rows.push(serde_json::json!({
+            "phi": phi,
+            "episodes": args.episodes,
+            "successes": successes,
+            "success_rate": successes as f64 / n,
+            "safety_stops": safety,
+            "episodes_with_contact": contact_episodes,
+            "mean_min_peg_to_hole": min_distance_sum / n,
+            "mean_steps_to_success": if successes > 0 { steps_to_success as f64 / successes as f64 } else { f64::NAN },
+        }));
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        println!(
+            "policy {:?}, {} episodes per phi (seeds 0..{})",
+            args.policy, args.episodes, args.episodes
+        );
+        println!("   phi  success  safety  contact  mean min dist  steps to success");
+        for r in &rows {
+            println!(
+                "{:+6.2}  {:>7}  {:>6}  {:>7}  {:>13.3}  {:>16.1}",
+                r["phi"].as_f64().unwrap_or(f64::NAN),
+                format!("{}/{}", r["successes"], r["episodes"]),
+                r["safety_stops"].as_u64().unwrap_or(0),
+                r["episodes_with_contact"].as_u64().unwrap_or(0),
+                r["mean_min_peg_to_hole"].as_f64().unwrap_or(f64::NAN),
+                r["mean_steps_to_success"].as_f64().unwrap_or(f64::NAN),
+            );
+        }
+    }
+    Ok(())
 }
