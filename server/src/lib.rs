@@ -1,1 +1,231 @@
-//! The TRANS-AM model registry.
+//! The TRANS-AM model registry (SPEC §1, §7): source models and transfer runs over HTTP,
+//! stored in SQLite (WAL) with content-addressed blobs, bearer-token auth with scopes,
+//! RFC 9457 problem details for every error, an OpenAPI document generated from the
+//! handlers, and a server-rendered web view of weight matrices and learning curves.
+//!
+//! Start it in-process with [`spawn`] (tests, `transam demo`) or run it until a signal
+//! with [`serve`]; [`router`] builds the axum router around an [`AppState`].
+
+pub mod api;
+pub mod auth;
+pub mod db;
+pub mod error;
+pub mod models;
+pub mod runs;
+pub mod storage;
+pub mod time;
+pub mod web;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use sqlx::SqlitePool;
+use tokio::net::TcpListener;
+use tokio::sync::oneshot;
+
+pub use error::{ApiError, Problem};
+
+/// Default request size limit: 64 MiB (a hidden-200 ensemble of 7 is about 1.3 MB).
+pub const DEFAULT_MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
+
+/// Service configuration (flags or environment variables of `transam-registry serve`).
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Data directory: `registry.db`, `blobs/`, `tmp/`.
+    pub data_dir: PathBuf,
+    /// Address to listen on; port 0 picks a free port (see [`RunningRegistry::addr`]).
+    pub bind: SocketAddr,
+    /// Largest accepted request body in bytes (413 above).
+    pub max_body_bytes: usize,
+    /// Whether the HTML web view needs a token with `models:read`.
+    pub web_requires_token: bool,
+}
+
+impl Config {
+    pub fn new(data_dir: impl Into<PathBuf>) -> Self {
+        Config {
+            data_dir: data_dir.into(),
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            max_body_bytes: DEFAULT_MAX_BODY_BYTES,
+            web_requires_token: false,
+        }
+    }
+}
+
+/// Shared state handed to every handler.
+#[derive(Clone)]
+pub struct AppState {
+    pub config: Arc<Config>,
+    pub db: SqlitePool,
+    pub blobs: Arc<storage::BlobStore>,
+    pub tokens: Arc<auth::TokenCache>,
+}
+
+/// Why the service could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("data directory {path}: {source}")]
+    DataDir {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    #[error("migrations: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("server: {0}")]
+    Serve(std::io::Error),
+}
+
+/// Creates the data directory if needed, opens SQLite (WAL) and applies migrations. Safe to
+/// run while a server uses the same directory (`migrate`, `token create`).
+pub async fn open_database(data_dir: &std::path::Path) -> Result<SqlitePool, StartError> {
+    std::fs::create_dir_all(data_dir).map_err(|source| StartError::DataDir {
+        path: data_dir.display().to_string(),
+        source,
+    })?;
+    let db = db::open(data_dir).await?;
+    db::migrate(&db).await?;
+    Ok(db)
+}
+
+/// Opens the data directory for serving: [`open_database`], then sweeps leftovers of
+/// interrupted uploads (temp files, unreferenced blobs). Only one server may use a data
+/// directory at a time.
+pub async fn open(config: Config) -> Result<AppState, StartError> {
+    let dir_err = |source| StartError::DataDir {
+        path: config.data_dir.display().to_string(),
+        source,
+    };
+    let db = open_database(&config.data_dir).await?;
+    let blobs = storage::BlobStore::open(&config.data_dir).map_err(dir_err)?;
+    let referenced = db::all_digests(&db).await?;
+    let (tmp, orphans) = blobs.sweep(&referenced).map_err(dir_err)?;
+    if tmp + orphans > 0 {
+        tracing::warn!(
+            temp_files = tmp,
+            orphan_blobs = orphans,
+            "removed leftovers of interrupted uploads"
+        );
+    }
+    Ok(AppState {
+        config: Arc::new(config),
+        db,
+        blobs: Arc::new(blobs),
+        tokens: Arc::new(auth::TokenCache::default()),
+    })
+}
+
+/// The full router: API, OpenAPI document, web view, problem+json for every error.
+pub fn router(state: AppState) -> Router {
+    let limit = state.config.max_body_bytes;
+    let (router, _) = api::openapi_router().split_for_parts();
+    router
+        .fallback(api::unknown_route)
+        .method_not_allowed_fallback(api::method_not_allowed)
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
+        .layer(tower_http::catch_panic::CatchPanicLayer::new())
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .with_state(state)
+}
+
+/// A registry running in the background.
+pub struct RunningRegistry {
+    addr: SocketAddr,
+    state: AppState,
+    stop: Option<oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<Result<(), std::io::Error>>,
+}
+
+impl RunningRegistry {
+    /// The bound address (the real port when the config asked for port 0).
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// `http://ADDR`.
+    pub fn base_url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    pub fn state(&self) -> &AppState {
+        &self.state
+    }
+
+    /// Graceful shutdown: stops accepting, finishes in-flight requests.
+    pub async fn shutdown(mut self) -> Result<(), StartError> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        match self.task.await {
+            Ok(r) => r.map_err(StartError::Serve),
+            Err(e) => Err(StartError::Serve(std::io::Error::other(e))),
+        }
+    }
+}
+
+/// Opens the data directory, binds, and serves in a background task.
+pub async fn spawn(config: Config) -> Result<RunningRegistry, StartError> {
+    let bind = config.bind;
+    let state = open(config).await?;
+    let listener = TcpListener::bind(bind)
+        .await
+        .map_err(|source| StartError::Bind { addr: bind, source })?;
+    let addr = listener
+        .local_addr()
+        .map_err(|source| StartError::Bind { addr: bind, source })?;
+    let (stop, stopped) = oneshot::channel::<()>();
+    let app = router(state.clone());
+    let task = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = stopped.await;
+            })
+            .await
+    });
+    tracing::info!(%addr, "transam-registry listening");
+    Ok(RunningRegistry {
+        addr,
+        state,
+        stop: Some(stop),
+        task,
+    })
+}
+
+/// Runs the registry until SIGINT or SIGTERM. `on_bound` receives the bound address.
+pub async fn serve(config: Config, on_bound: impl FnOnce(SocketAddr)) -> Result<(), StartError> {
+    let running = spawn(config).await?;
+    on_bound(running.addr());
+    shutdown_signal().await;
+    running.shutdown().await
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}

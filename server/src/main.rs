@@ -1,1 +1,141 @@
-fn main() {}
+//! `transam-registry`: serve, migrate, and mint tokens.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth};
+
+#[derive(Parser)]
+#[command(
+    name = "transam-registry",
+    version,
+    about = "The TRANS-AM model registry"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args)]
+struct DataArg {
+    /// Data directory (SQLite database, blobs, temp files).
+    #[arg(long, env = "TRANSAM_DATA", default_value = "./registry-data")]
+    data: PathBuf,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the HTTP service until SIGINT/SIGTERM.
+    Serve {
+        #[command(flatten)]
+        data: DataArg,
+        /// Address to listen on (port 0 picks a free one; the bound address is printed).
+        #[arg(long, env = "TRANSAM_BIND", default_value = "127.0.0.1:8080")]
+        bind: SocketAddr,
+        /// Largest accepted request body in bytes.
+        #[arg(long, env = "TRANSAM_MAX_BODY_BYTES", default_value_t = DEFAULT_MAX_BODY_BYTES)]
+        max_body_bytes: usize,
+        /// Require a token with models:read for the HTML web view.
+        #[arg(long, env = "TRANSAM_WEB_REQUIRES_TOKEN")]
+        web_requires_token: bool,
+    },
+    /// Create or upgrade the database schema, then exit.
+    Migrate {
+        #[command(flatten)]
+        data: DataArg,
+    },
+    /// Manage bearer tokens.
+    Token {
+        #[command(subcommand)]
+        command: TokenCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum TokenCommand {
+    /// Mint a token and print it once (only its sha256 is stored).
+    Create {
+        #[command(flatten)]
+        data: DataArg,
+        /// Comma-separated scopes: models:read, models:write, runs:write, admin.
+        #[arg(long)]
+        scope: String,
+        /// Who the token is for (e.g. the cell or factory line).
+        #[arg(long)]
+        name: String,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let rt = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match rt.block_on(run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Serve {
+            data,
+            bind,
+            max_body_bytes,
+            web_requires_token,
+        } => {
+            let config = Config {
+                data_dir: data.data,
+                bind,
+                max_body_bytes,
+                web_requires_token,
+            };
+            transam_registry::serve(config, |addr| {
+                // Machine-readable line for scripts and tests that bind port 0.
+                println!("listening on http://{addr}");
+            })
+            .await?;
+        }
+        Command::Migrate { data } => {
+            let db = transam_registry::open_database(&data.data).await?;
+            db.close().await;
+            println!("database in {} is up to date", data.data.display());
+        }
+        Command::Token {
+            command: TokenCommand::Create { data, scope, name },
+        } => {
+            let scopes = auth::parse_scopes(&scope).map_err(|e| anyhow::anyhow!("--scope: {e}"))?;
+            let db = transam_registry::open_database(&data.data).await?;
+            let token = auth::create_token(&db, &name, &scopes)
+                .await
+                .map_err(|e| anyhow::anyhow!("--name: {}", e.detail))?;
+            db.close().await;
+            eprintln!(
+                "token {name:?} with scopes [{}] (shown once; only its sha256 is stored):",
+                auth::scopes_to_string(&scopes)
+            );
+            println!("{token}");
+        }
+    }
+    Ok(())
+}

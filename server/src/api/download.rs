@@ -1,0 +1,174 @@
+//! `GET /api/v1/models/{ref}/download`: the bytes, with a strong ETag (the digest),
+//! If-None-Match → 304, a single byte Range → 206 (416 when unsatisfiable or malformed),
+//! Content-Length, and the digest as `Repr-Digest` (RFC 9530) and `X-Content-SHA256`.
+
+use axum::body::Body;
+use axum::extract::State;
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::Response;
+use base64::Engine;
+
+use super::ApiPath;
+use crate::AppState;
+use crate::auth::{Caller, Scope};
+use crate::error::{ApiError, ApiResult, Problem};
+use crate::models::{self, ModelRef};
+use crate::storage::Sha256Hex;
+
+/// True when an `If-None-Match` / `If-Range` list matches the strong tag `etag`.
+fn etag_matches(list: &str, etag: &str, weak_ok: bool) -> bool {
+    list.split(',')
+        .map(str::trim)
+        .any(|t| t == "*" || t == etag || (weak_ok && t.strip_prefix("W/") == Some(etag)))
+}
+
+/// Parses `bytes=a-b`, `bytes=a-`, `bytes=-n` against a length; `Err` → 416.
+pub fn parse_range(value: &str, len: u64) -> Result<(u64, u64), String> {
+    let spec = value
+        .strip_prefix("bytes=")
+        .ok_or_else(|| format!("Range {value:?} must use the bytes unit"))?;
+    if spec.contains(',') {
+        return Err("only a single byte range is supported".into());
+    }
+    let (a, b) = spec
+        .split_once('-')
+        .ok_or_else(|| format!("Range {value:?} is not bytes=first-last"))?;
+    let num = |s: &str| {
+        s.trim()
+            .parse::<u64>()
+            .map_err(|_| format!("Range {value:?} has a bad number {s:?}"))
+    };
+    let (start, end) = match (a.trim().is_empty(), b.trim().is_empty()) {
+        (true, true) => return Err(format!("Range {value:?} has no bounds")),
+        (true, false) => {
+            let n = num(b)?;
+            if n == 0 {
+                return Err("a suffix range of 0 bytes is unsatisfiable".into());
+            }
+            (len.saturating_sub(n), len.saturating_sub(1))
+        }
+        (false, true) => (num(a)?, len.saturating_sub(1)),
+        (false, false) => {
+            let (s, e) = (num(a)?, num(b)?);
+            if e < s {
+                return Err(format!("Range {value:?} ends before it starts"));
+            }
+            (s, e.min(len.saturating_sub(1)))
+        }
+    };
+    if len == 0 || start >= len {
+        return Err(format!("Range {value:?} starts beyond the {len}-byte file"));
+    }
+    Ok((start, end))
+}
+
+/// Download the model file.
+#[utoipa::path(get, path = "/api/v1/models/{ref}/download", tag = "models",
+    params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias"),
+        ("Range" = Option<String>, Header, description = "A single byte range, e.g. bytes=0-1023"),
+        ("If-None-Match" = Option<String>, Header, description = "The ETag from an earlier download")),
+    security(("bearer" = ["models:read"])),
+    responses((status = 200, description = "The safetensors file", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 206, description = "The requested byte range", content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 304, description = "Not modified (ETag matched)"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 416, body = Problem, content_type = "application/problem+json")))]
+pub async fn download_model(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(r): ApiPath<String>,
+    headers: HeaderMap,
+) -> ApiResult<Response> {
+    caller.require(Scope::ModelsRead)?;
+    let digest = match ModelRef::parse(&r)? {
+        // A digest must also be registered: an orphan blob is not a model.
+        ModelRef::Digest(d) => {
+            models::get(&state, &ModelRef::Digest(d.clone())).await?;
+            d
+        }
+        alias => Sha256Hex::of_hex(&models::get(&state, &alias).await?.digest)?,
+    };
+    let etag = format!("\"{digest}\"");
+    let repr_digest = format!(
+        "sha-256=:{}:",
+        base64::engine::general_purpose::STANDARD.encode(digest.to_bytes())
+    );
+    let mut builder = Response::builder()
+        .header(header::ETAG, &etag)
+        .header(header::CACHE_CONTROL, "public, max-age=31536000, immutable")
+        .header(header::ACCEPT_RANGES, "bytes")
+        .header("repr-digest", &repr_digest)
+        .header("x-content-sha256", digest.as_str());
+    if let Some(inm) = headers
+        .get(header::IF_NONE_MATCH)
+        .and_then(|v| v.to_str().ok())
+        && etag_matches(inm, &etag, true)
+    {
+        return builder
+            .status(StatusCode::NOT_MODIFIED)
+            .body(Body::empty())
+            .map_err(|e| ApiError::internal(e.to_string()));
+    }
+    let bytes = state.blobs.read(&digest).await?;
+    let len = bytes.len() as u64;
+    builder = builder.header(header::CONTENT_TYPE, "application/octet-stream");
+    let range = headers
+        .get(header::RANGE)
+        .map(|v| v.to_str().unwrap_or("\u{0}"));
+    let if_range_ok = headers
+        .get(header::IF_RANGE)
+        .and_then(|v| v.to_str().ok())
+        .is_none_or(|v| etag_matches(v, &etag, false));
+    if let Some(range) = range.filter(|_| if_range_ok) {
+        return match parse_range(range, len) {
+            Ok((start, end)) => {
+                let part = bytes[start as usize..=end as usize].to_vec();
+                builder
+                    .status(StatusCode::PARTIAL_CONTENT)
+                    .header(header::CONTENT_RANGE, format!("bytes {start}-{end}/{len}"))
+                    .header(header::CONTENT_LENGTH, part.len())
+                    .body(Body::from(part))
+                    .map_err(|e| ApiError::internal(e.to_string()))
+            }
+            Err(why) => {
+                let mut res = axum::response::IntoResponse::into_response(
+                    ApiError::new(
+                        StatusCode::RANGE_NOT_SATISFIABLE,
+                        "range-not-satisfiable",
+                        why,
+                    )
+                    .field("Range"),
+                );
+                if let Ok(v) = HeaderValue::from_str(&format!("bytes */{len}")) {
+                    res.headers_mut().insert(header::CONTENT_RANGE, v);
+                }
+                Ok(res)
+            }
+        };
+    }
+    builder
+        .status(StatusCode::OK)
+        .header(header::CONTENT_LENGTH, len)
+        .body(Body::from(bytes))
+        .map_err(|e| ApiError::internal(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_range;
+
+    #[test]
+    fn ranges() {
+        assert_eq!(parse_range("bytes=0-9", 100), Ok((0, 9)));
+        assert_eq!(parse_range("bytes=90-", 100), Ok((90, 99)));
+        assert_eq!(parse_range("bytes=-10", 100), Ok((90, 99)));
+        assert_eq!(parse_range("bytes=50-500", 100), Ok((50, 99)));
+        assert!(parse_range("bytes=100-", 100).is_err());
+        assert!(parse_range("bytes=5-1", 100).is_err());
+        assert!(parse_range("bytes=0-1,3-4", 100).is_err());
+        assert!(parse_range("items=0-1", 100).is_err());
+        assert!(parse_range("bytes=-0", 100).is_err());
+        assert!(parse_range("bytes=x-1", 100).is_err());
+    }
+}

@@ -1,0 +1,583 @@
+//! Source models: upload (streamed to a temp file, validated by the strict reader,
+//! content-addressed), listing with filters and keyset pagination, metadata, patching of
+//! the mutable fields (description, tags, aliases).
+
+use std::collections::BTreeMap;
+
+use axum::body::Body;
+use axum::http::StatusCode;
+use base64::Engine;
+use http_body_util::BodyExt;
+use serde::{Deserialize, Serialize};
+use sqlx::sqlite::SqliteRow;
+use sqlx::{QueryBuilder, Row, Sqlite};
+use utoipa::{IntoParams, ToSchema};
+
+use crate::AppState;
+use crate::auth::Caller;
+use crate::error::{ApiError, ApiResult};
+use crate::storage::Sha256Hex;
+
+/// Query parameters of `POST /api/v1/models` (the body is the raw safetensors file).
+#[derive(Debug, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct UploadParams {
+    /// Factory line / cell that trained the model (1–100 printable characters).
+    pub cell: String,
+    /// Free text, at most 4096 characters.
+    pub description: Option<String>,
+    /// Comma-separated tags (each `[A-Za-z0-9][A-Za-z0-9._:-]{0,63}`, at most 32).
+    pub tags: Option<String>,
+}
+
+/// A stored source model version (immutable except description, tags, aliases).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ModelRecord {
+    /// Lowercase hex sha256 of the file: the version's identity.
+    pub digest: String,
+    pub size_bytes: u64,
+    pub cell: String,
+    pub description: String,
+    pub tags: Vec<String>,
+    pub aliases: Vec<String>,
+    /// Environment driver id from `transam.env` (e.g. `sim`, `ur5`).
+    pub driver: String,
+    /// Hole orientation φ (rad) from `transam.env`.
+    pub phi: f64,
+    pub state_dim: u32,
+    pub action_dim: u32,
+    /// Hidden layer widths.
+    pub hidden: Vec<u32>,
+    pub ensemble_size: u32,
+    /// The instance description `{driver, phi, params}` from `transam.env`.
+    #[schema(value_type = Object)]
+    pub environment: serde_json::Value,
+    /// The file's raw `__metadata__` map.
+    pub metadata: BTreeMap<String, String>,
+    /// Name of the token that uploaded it.
+    pub uploaded_by: String,
+    /// Upload time, RFC 3339 UTC.
+    pub created_at: String,
+    /// Path of the bytes.
+    pub download_url: String,
+}
+
+/// A page of models.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct ModelPage {
+    pub models: Vec<ModelRecord>,
+    /// Pass as `page_token` to get the next page; absent on the last page.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_page_token: Option<String>,
+}
+
+/// Filters of `GET /api/v1/models`; all optional, combined with AND.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct ModelFilter {
+    pub driver: Option<String>,
+    /// Smallest φ (inclusive).
+    pub phi_min: Option<f64>,
+    /// Largest φ (inclusive).
+    pub phi_max: Option<f64>,
+    pub state_dim: Option<u32>,
+    pub action_dim: Option<u32>,
+    pub ensemble_size: Option<u32>,
+    /// Models carrying this tag.
+    pub tag: Option<String>,
+    pub cell: Option<String>,
+    /// Page size, 1–500 (default 50).
+    pub limit: Option<u32>,
+    /// `next_page_token` of the previous page.
+    pub page_token: Option<String>,
+}
+
+/// Body of `PATCH /api/v1/models/{ref}`: only these fields can change. Absent fields are
+/// left as they are; `tags` and `aliases` replace the whole set.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ModelPatch {
+    pub description: Option<String>,
+    pub tags: Option<Vec<String>>,
+    /// Aliases to point at this model; an alias held by another model moves here.
+    pub aliases: Option<Vec<String>>,
+}
+
+/// What the strict reader extracted from a valid file.
+#[derive(Debug)]
+pub struct Extracted {
+    pub driver: String,
+    pub phi: f64,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    pub hidden: Vec<usize>,
+    pub ensemble_size: usize,
+    pub environment: serde_json::Value,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// Validates a model file with the `models` crate's strict reader: every safetensors rule,
+/// the typed metadata, metadata/tensor agreement and finiteness.
+pub fn extract(bytes: &[u8]) -> ApiResult<Extracted> {
+    let file = transam_models::format::read_model(bytes).map_err(format_error)?;
+    let meta = &file.metadata;
+    let environment = serde_json::json!({
+        "driver": meta.env.driver,
+        "phi": meta.env.phi,
+        "params": meta.env.params,
+    });
+    let metadata = meta.to_map().map_err(format_error)?;
+    Ok(Extracted {
+        driver: meta.env.driver.clone(),
+        phi: meta.env.phi,
+        state_dim: meta.state_dim,
+        action_dim: meta.action_dim,
+        hidden: meta.hidden.clone(),
+        ensemble_size: meta.ensemble_size,
+        environment,
+        metadata,
+    })
+}
+
+/// A strict-reader rejection as a 422 problem whose type carries the rule's stable code.
+pub fn format_error(e: transam_models::format::FormatError) -> ApiError {
+    ApiError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        format!("format/{}", e.code()),
+        format!("invalid model file: {e}"),
+    )
+    .field("body")
+}
+
+pub fn validate_cell(field: &str, cell: &str) -> ApiResult<()> {
+    if cell.trim().is_empty() || cell.chars().count() > 100 || cell.chars().any(char::is_control) {
+        return Err(ApiError::bad_field(
+            field,
+            format!("{field} must be 1 to 100 printable characters, got {cell:?}"),
+        ));
+    }
+    Ok(())
+}
+
+pub fn validate_description(d: &str) -> ApiResult<()> {
+    if d.chars().count() > 4096 {
+        return Err(ApiError::bad_field(
+            "description",
+            "description is longer than 4096 characters",
+        ));
+    }
+    Ok(())
+}
+
+pub fn validate_tag(field: &str, t: &str) -> ApiResult<()> {
+    let mut chars = t.chars();
+    let ok = t.len() <= 64
+        && chars.next().is_some_and(|c| c.is_ascii_alphanumeric())
+        && chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | ':' | '-'));
+    if !ok {
+        return Err(ApiError::bad_field(
+            field,
+            format!("tag {t:?} must match [A-Za-z0-9][A-Za-z0-9._:-]{{0,63}}"),
+        ));
+    }
+    Ok(())
+}
+
+fn validate_tags(field: &str, tags: &[String]) -> ApiResult<()> {
+    if tags.len() > 32 {
+        return Err(ApiError::bad_field(field, "at most 32 tags"));
+    }
+    tags.iter().try_for_each(|t| validate_tag(field, t))
+}
+
+/// Aliases: `[a-z][a-z0-9_-]{0,63}`, and never 64 hex digits (that would read as a digest).
+pub fn validate_alias(a: &str) -> ApiResult<()> {
+    let mut chars = a.chars();
+    let ok = a.len() <= 64
+        && chars.next().is_some_and(|c| c.is_ascii_lowercase())
+        && chars.all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || matches!(c, '_' | '-'))
+        && Sha256Hex::parse(a).is_none();
+    if !ok {
+        return Err(ApiError::bad_field(
+            "aliases",
+            format!("alias {a:?} must match [a-z][a-z0-9_-]{{0,63}} and not be a digest"),
+        ));
+    }
+    Ok(())
+}
+
+/// A model reference in a path: a 64-hex digest or an alias. Anything else (including
+/// `..` and percent-encoded traversal) is a 400 naming the parameter.
+pub enum ModelRef {
+    Digest(Sha256Hex),
+    Alias(String),
+}
+
+impl ModelRef {
+    pub fn parse(s: &str) -> ApiResult<Self> {
+        if let Some(d) = Sha256Hex::parse(s) {
+            return Ok(ModelRef::Digest(d));
+        }
+        validate_alias(s).map_err(|_| {
+            ApiError::bad_field(
+                "ref",
+                format!("{s:?} is neither a sha256 digest (64 lowercase hex digits) nor an alias"),
+            )
+        })?;
+        Ok(ModelRef::Alias(s.to_string()))
+    }
+}
+
+fn split_tags(tags: Option<&str>) -> Vec<String> {
+    let mut v: Vec<String> = tags
+        .unwrap_or("")
+        .split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(str::to_string)
+        .collect();
+    v.sort();
+    v.dedup();
+    v
+}
+
+const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.description, m.driver, m.phi, \
+     m.state_dim, m.action_dim, m.hidden, m.ensemble_size, m.environment, m.metadata, \
+     m.uploaded_by, m.created_at, \
+     (SELECT group_concat(tag, ',') FROM (SELECT tag FROM model_tags WHERE model_id = m.id ORDER BY tag)) AS tags, \
+     (SELECT group_concat(alias, ',') FROM (SELECT alias FROM model_aliases WHERE model_id = m.id ORDER BY alias)) AS aliases \
+     FROM models m";
+
+fn list_column(row: &SqliteRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
+    let s: Option<String> = row.try_get(col)?;
+    Ok(s.map(|s| s.split(',').map(str::to_string).collect())
+        .unwrap_or_default())
+}
+
+fn record_from_row(row: &SqliteRow) -> ApiResult<ModelRecord> {
+    let digest: String = row.try_get("digest")?;
+    let hidden: String = row.try_get("hidden")?;
+    let environment: String = row.try_get("environment")?;
+    let metadata: String = row.try_get("metadata")?;
+    let corrupt = |what: &str| ApiError::internal(format!("stored {what} of {digest} is corrupt"));
+    Ok(ModelRecord {
+        size_bytes: row.try_get::<i64, _>("size_bytes")? as u64,
+        cell: row.try_get("cell")?,
+        description: row.try_get("description")?,
+        tags: list_column(row, "tags")?,
+        aliases: list_column(row, "aliases")?,
+        driver: row.try_get("driver")?,
+        phi: row.try_get("phi")?,
+        state_dim: row.try_get::<i64, _>("state_dim")? as u32,
+        action_dim: row.try_get::<i64, _>("action_dim")? as u32,
+        hidden: hidden
+            .split(',')
+            .filter(|s| !s.is_empty())
+            .map(|s| s.parse::<u32>().map_err(|_| corrupt("hidden")))
+            .collect::<ApiResult<_>>()?,
+        ensemble_size: row.try_get::<i64, _>("ensemble_size")? as u32,
+        environment: serde_json::from_str(&environment).map_err(|_| corrupt("environment"))?,
+        metadata: serde_json::from_str(&metadata).map_err(|_| corrupt("metadata"))?,
+        uploaded_by: row.try_get("uploaded_by")?,
+        created_at: crate::time::rfc3339(row.try_get("created_at")?),
+        download_url: format!("/api/v1/models/{digest}/download"),
+        digest,
+    })
+}
+
+/// Looks a model up by digest or alias.
+pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
+    let row =
+        match r {
+            ModelRef::Digest(d) => {
+                sqlx::query(sqlx::AssertSqlSafe(format!(
+                    "{SELECT_MODEL} WHERE m.digest = ?"
+                )))
+                .bind(d.as_str())
+                .fetch_optional(&state.db)
+                .await?
+            }
+            ModelRef::Alias(a) => sqlx::query(sqlx::AssertSqlSafe(format!(
+                "{SELECT_MODEL} WHERE m.id = (SELECT model_id FROM model_aliases WHERE alias = ?)"
+            )))
+            .bind(a)
+            .fetch_optional(&state.db)
+            .await?,
+        };
+    match row {
+        Some(row) => record_from_row(&row),
+        None => Err(ApiError::not_found(match r {
+            ModelRef::Digest(d) => format!("no model with digest {d}"),
+            ModelRef::Alias(a) => format!("no model with alias {a:?}"),
+        })
+        .field("ref")),
+    }
+}
+
+/// Streams an upload into a temp file (hashing as it goes), validates it, and stores it.
+/// Returns whether a new version was created (false: these bytes were already stored).
+pub async fn upload(
+    state: &AppState,
+    caller: &Caller,
+    params: UploadParams,
+    content_length: Option<u64>,
+    body: Body,
+) -> ApiResult<(bool, ModelRecord)> {
+    validate_cell("cell", &params.cell)?;
+    let description = params.description.unwrap_or_default();
+    validate_description(&description)?;
+    let tags = split_tags(params.tags.as_deref());
+    validate_tags("tags", &tags)?;
+    let limit = state.config.max_body_bytes as u64;
+    let too_large = || {
+        ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "payload-too-large",
+            format!("the model file exceeds the request size limit of {limit} bytes"),
+        )
+        .field("body")
+    };
+    if content_length.is_some_and(|n| n > limit) {
+        return Err(too_large());
+    }
+
+    let mut upload = state.blobs.begin_upload().await?;
+    let mut bytes = Vec::with_capacity(content_length.unwrap_or(0).min(limit) as usize);
+    let mut body = body;
+    while let Some(frame) = body.frame().await {
+        let frame = frame.map_err(|e| {
+            ApiError::bad_field("body", format!("reading the request body failed: {e}"))
+        })?;
+        if let Ok(chunk) = frame.into_data() {
+            if upload.len() + chunk.len() as u64 > limit {
+                return Err(too_large());
+            }
+            upload.write(&chunk).await?;
+            bytes.extend_from_slice(&chunk);
+        }
+    }
+    let digest = upload.digest();
+    let existing = ModelRef::Digest(digest.clone());
+    if let Ok(record) = get(state, &existing).await {
+        // Idempotent re-upload: same bytes, same version; the temp file is dropped.
+        return Ok((false, record));
+    }
+    let ex = tokio::task::spawn_blocking(move || extract(&bytes).map(|e| (e, bytes.len())))
+        .await
+        .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
+    let (ex, size) = ex;
+    let digest = upload.persist(&state.blobs).await?;
+    let hidden = ex
+        .hidden
+        .iter()
+        .map(|h| h.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    let mut tx = state.db.begin().await?;
+    let inserted = sqlx::query(
+        "INSERT INTO models (digest, size_bytes, cell, description, driver, phi, state_dim, \
+         action_dim, hidden, ensemble_size, environment, metadata, uploaded_by, created_at) \
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (digest) DO NOTHING",
+    )
+    .bind(digest.as_str())
+    .bind(size as i64)
+    .bind(&params.cell)
+    .bind(&description)
+    .bind(&ex.driver)
+    .bind(ex.phi)
+    .bind(ex.state_dim as i64)
+    .bind(ex.action_dim as i64)
+    .bind(hidden)
+    .bind(ex.ensemble_size as i64)
+    .bind(ex.environment.to_string())
+    .bind(serde_json::to_string(&ex.metadata).map_err(|e| ApiError::internal(e.to_string()))?)
+    .bind(&caller.name)
+    .bind(crate::time::now_millis())
+    .execute(&mut *tx)
+    .await?;
+    let created = inserted.rows_affected() == 1;
+    if created {
+        let id = inserted.last_insert_rowid();
+        for t in &tags {
+            sqlx::query("INSERT INTO model_tags (model_id, tag) VALUES (?, ?)")
+                .bind(id)
+                .bind(t)
+                .execute(&mut *tx)
+                .await?;
+        }
+    }
+    tx.commit().await?;
+    Ok((created, get(state, &ModelRef::Digest(digest)).await?))
+}
+
+fn decode_page_token(t: &str) -> ApiResult<i64> {
+    let bad = || ApiError::bad_field("page_token", "page_token is not a token this server issued");
+    let raw = base64::engine::general_purpose::URL_SAFE_NO_PAD
+        .decode(t)
+        .map_err(|_| bad())?;
+    let s = String::from_utf8(raw).map_err(|_| bad())?;
+    s.strip_prefix("id:")
+        .and_then(|n| n.parse::<i64>().ok())
+        .filter(|&n| n > 0)
+        .ok_or_else(bad)
+}
+
+pub fn encode_page_token(id: i64) -> String {
+    base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(format!("id:{id}"))
+}
+
+pub fn page_limit(limit: Option<u32>) -> ApiResult<i64> {
+    match limit.unwrap_or(50) {
+        n @ 1..=500 => Ok(i64::from(n)),
+        n => Err(ApiError::bad_field(
+            "limit",
+            format!("limit must be between 1 and 500, got {n}"),
+        )),
+    }
+}
+
+/// Lists models, newest first, with keyset pagination on the row id.
+pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
+    let limit = page_limit(f.limit)?;
+    for (name, v) in [("phi_min", f.phi_min), ("phi_max", f.phi_max)] {
+        if v.is_some_and(|v| !v.is_finite()) {
+            return Err(ApiError::bad_field(name, format!("{name} must be finite")));
+        }
+    }
+    if let Some(t) = &f.tag {
+        validate_tag("tag", t)?;
+    }
+    let mut q: QueryBuilder<Sqlite> = QueryBuilder::new(SELECT_MODEL);
+    q.push(" WHERE 1 = 1");
+    if let Some(token) = &f.page_token {
+        q.push(" AND m.id < ").push_bind(decode_page_token(token)?);
+    }
+    if let Some(v) = &f.driver {
+        q.push(" AND m.driver = ").push_bind(v.clone());
+    }
+    if let Some(v) = f.phi_min {
+        q.push(" AND m.phi >= ").push_bind(v);
+    }
+    if let Some(v) = f.phi_max {
+        q.push(" AND m.phi <= ").push_bind(v);
+    }
+    if let Some(v) = f.state_dim {
+        q.push(" AND m.state_dim = ").push_bind(i64::from(v));
+    }
+    if let Some(v) = f.action_dim {
+        q.push(" AND m.action_dim = ").push_bind(i64::from(v));
+    }
+    if let Some(v) = f.ensemble_size {
+        q.push(" AND m.ensemble_size = ").push_bind(i64::from(v));
+    }
+    if let Some(v) = &f.cell {
+        q.push(" AND m.cell = ").push_bind(v.clone());
+    }
+    if let Some(v) = &f.tag {
+        q.push(" AND EXISTS (SELECT 1 FROM model_tags t WHERE t.model_id = m.id AND t.tag = ")
+            .push_bind(v.clone())
+            .push(")");
+    }
+    q.push(" ORDER BY m.id DESC LIMIT ").push_bind(limit + 1);
+    let rows = q.build().fetch_all(&state.db).await?;
+    let mut models = Vec::with_capacity(rows.len());
+    let mut last_id = None;
+    for row in rows.iter().take(limit as usize) {
+        last_id = Some(row.try_get::<i64, _>("id")?);
+        models.push(record_from_row(row)?);
+    }
+    let next_page_token = if rows.len() as i64 > limit {
+        last_id.map(encode_page_token)
+    } else {
+        None
+    };
+    Ok(ModelPage {
+        models,
+        next_page_token,
+    })
+}
+
+/// Applies a patch of the mutable fields.
+pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<ModelRecord> {
+    if let Some(d) = &p.description {
+        validate_description(d)?;
+    }
+    let tags = p.tags.map(|mut t| {
+        t.sort();
+        t.dedup();
+        t
+    });
+    if let Some(t) = &tags {
+        validate_tags("tags", t)?;
+    }
+    let aliases = p.aliases.map(|mut a| {
+        a.sort();
+        a.dedup();
+        a
+    });
+    if let Some(a) = &aliases {
+        if a.len() > 32 {
+            return Err(ApiError::bad_field("aliases", "at most 32 aliases"));
+        }
+        a.iter().try_for_each(|a| validate_alias(a))?;
+    }
+    let current = get(state, r).await?;
+    let mut tx = state.db.begin().await?;
+    let id: i64 = sqlx::query("SELECT id FROM models WHERE digest = ?")
+        .bind(&current.digest)
+        .fetch_one(&mut *tx)
+        .await?
+        .try_get("id")?;
+    if let Some(d) = &p.description {
+        sqlx::query("UPDATE models SET description = ? WHERE id = ?")
+            .bind(d)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    if let Some(tags) = &tags {
+        sqlx::query("DELETE FROM model_tags WHERE model_id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        for t in tags {
+            sqlx::query("INSERT INTO model_tags (model_id, tag) VALUES (?, ?)")
+                .bind(id)
+                .bind(t)
+                .execute(&mut *tx)
+                .await?;
+        }
+    }
+    if let Some(aliases) = &aliases {
+        sqlx::query("DELETE FROM model_aliases WHERE model_id = ?")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        for a in aliases {
+            sqlx::query(
+                "INSERT INTO model_aliases (alias, model_id) VALUES (?, ?) \
+                 ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id",
+            )
+            .bind(a)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+        }
+    }
+    tx.commit().await?;
+    get(
+        state,
+        &ModelRef::Digest(Sha256Hex::of_hex(&current.digest)?),
+    )
+    .await
+}
+
+impl Sha256Hex {
+    /// Re-validates a digest read back from the database.
+    pub fn of_hex(s: &str) -> ApiResult<Sha256Hex> {
+        Sha256Hex::parse(s)
+            .ok_or_else(|| ApiError::internal(format!("stored digest {s:?} is corrupt")))
+    }
+}

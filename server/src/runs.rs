@@ -1,0 +1,612 @@
+//! Transfer runs: the reports cells send while and after learning a target instance.
+//! Created with their sources (by digest, in θ_agg row order), appended episode by
+//! episode, completed with θ_agg; a completed run is immutable.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use sqlx::{QueryBuilder, Row, Sqlite};
+use utoipa::{IntoParams, ToSchema};
+
+use crate::AppState;
+use crate::auth::Caller;
+use crate::error::{ApiError, ApiResult};
+use crate::models::{self, ModelRef};
+use crate::storage::Sha256Hex;
+
+/// The values of e for "success rate up to e" (SPEC §5).
+pub const SUCCESS_HORIZONS: [u32; 4] = [5, 10, 15, 20];
+
+pub const METHODS: [&str; 4] = ["transam", "no-aux", "mean-agg", "scratch"];
+
+/// The target instance a run learned.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Instance {
+    pub driver: String,
+    pub phi: f64,
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub params: serde_json::Map<String, serde_json::Value>,
+}
+
+/// Body of `POST /api/v1/runs`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateRun {
+    pub target_cell: String,
+    pub instance: Instance,
+    /// Source model digests in θ_agg row order (empty for `scratch`).
+    pub sources: Vec<String>,
+    /// `transam`, `no-aux`, `mean-agg` or `scratch`.
+    pub method: String,
+    pub client_version: String,
+    /// State dimension D (must equal every source's).
+    pub state_dim: u32,
+}
+
+/// One episode of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Episode {
+    /// 1-based, consecutive.
+    pub index: u32,
+    #[serde(rename = "return")]
+    pub ep_return: f64,
+    pub success: bool,
+    pub steps: u32,
+}
+
+/// Body of `POST /api/v1/runs/{id}/complete`.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CompleteRun {
+    /// θ_agg: K+1 rows (sources in order, then aux) of D finite numbers.
+    pub theta_agg: Vec<Vec<f64>>,
+    /// K+1 labels, one per row.
+    pub row_labels: Vec<String>,
+    /// Optional check: must equal the first successful episode's index.
+    pub first_success: Option<u32>,
+    /// Optional check: e → success indicator (1 if first success ≤ e, else 0) for e in
+    /// 5, 10, 15, 20.
+    pub success_up_to: Option<BTreeMap<String, f64>>,
+}
+
+/// A source of a run as stored.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunSource {
+    pub digest: String,
+    pub cell: String,
+    pub phi: f64,
+    pub driver: String,
+}
+
+/// A transfer run.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunRecord {
+    pub id: i64,
+    pub target_cell: String,
+    pub instance: Instance,
+    pub method: String,
+    pub client_version: String,
+    pub state_dim: u32,
+    /// `running` or `completed`.
+    pub status: String,
+    pub created_by: String,
+    pub created_at: String,
+    pub completed_at: Option<String>,
+    pub sources: Vec<RunSource>,
+    pub episodes: Vec<Episode>,
+    pub theta_agg: Option<Vec<Vec<f64>>>,
+    pub row_labels: Option<Vec<String>>,
+    /// Index of the first successful episode so far.
+    pub first_success: Option<u32>,
+    /// e → 1 if the first success is ≤ e, else 0 (set once completed).
+    pub success_up_to: Option<BTreeMap<String, f64>>,
+}
+
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct RunPage {
+    pub runs: Vec<RunRecord>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_page_token: Option<String>,
+}
+
+/// Filters of `GET /api/v1/runs`.
+#[derive(Debug, Default, Deserialize, IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct RunFilter {
+    pub driver: Option<String>,
+    /// Target φ (matched within 1e-9).
+    pub phi: Option<f64>,
+    pub method: Option<String>,
+    pub target_cell: Option<String>,
+    /// `running` or `completed`.
+    pub status: Option<String>,
+    pub limit: Option<u32>,
+    pub page_token: Option<String>,
+}
+
+fn check_method(field: &str, m: &str) -> ApiResult<()> {
+    if METHODS.contains(&m) {
+        Ok(())
+    } else {
+        Err(ApiError::unprocessable(
+            field,
+            format!("method {m:?} is not one of transam, no-aux, mean-agg, scratch"),
+        ))
+    }
+}
+
+fn check_finite(field: &str, v: f64) -> ApiResult<()> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(ApiError::unprocessable(
+            field,
+            format!("{field} must be a finite number"),
+        ))
+    }
+}
+
+/// Creates a run after checking its sources exist and agree on D.
+pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResult<RunRecord> {
+    models::validate_cell("target_cell", &c.target_cell)?;
+    check_method("method", &c.method)?;
+    if c.instance.driver.is_empty() || c.instance.driver.len() > 64 {
+        return Err(ApiError::unprocessable(
+            "instance.driver",
+            "driver must be 1 to 64 characters",
+        ));
+    }
+    check_finite("instance.phi", c.instance.phi)?;
+    if c.client_version.is_empty() || c.client_version.len() > 64 {
+        return Err(ApiError::unprocessable(
+            "client_version",
+            "client_version must be 1 to 64 characters",
+        ));
+    }
+    if c.state_dim == 0 || c.state_dim > 4096 {
+        return Err(ApiError::unprocessable(
+            "state_dim",
+            "state_dim must be between 1 and 4096",
+        ));
+    }
+    match (c.method.as_str(), c.sources.len()) {
+        ("scratch", 0) => {}
+        ("scratch", _) => {
+            return Err(ApiError::unprocessable(
+                "sources",
+                "a scratch run has no sources",
+            ));
+        }
+        (_, 0) => {
+            return Err(ApiError::unprocessable(
+                "sources",
+                format!("method {} needs at least one source", c.method),
+            ));
+        }
+        (_, n) if n > 64 => return Err(ApiError::unprocessable("sources", "at most 64 sources")),
+        _ => {}
+    }
+    let mut ids = Vec::with_capacity(c.sources.len());
+    let mut action_dim = None;
+    for (i, s) in c.sources.iter().enumerate() {
+        let field = format!("sources[{i}]");
+        let d = Sha256Hex::parse(s).ok_or_else(|| {
+            ApiError::unprocessable(&field, format!("{s:?} is not a sha256 digest"))
+        })?;
+        if c.sources[..i].contains(s) {
+            return Err(ApiError::unprocessable(
+                &field,
+                format!("source {s} is listed twice"),
+            ));
+        }
+        let m = models::get(state, &ModelRef::Digest(d))
+            .await
+            .map_err(|e| {
+                if e.status == axum::http::StatusCode::NOT_FOUND {
+                    ApiError::unprocessable(&field, format!("unknown source digest {s}"))
+                } else {
+                    e
+                }
+            })?;
+        if m.state_dim != c.state_dim {
+            return Err(ApiError::unprocessable(
+                &field,
+                format!(
+                    "source {s} has state_dim {} but the run has {}",
+                    m.state_dim, c.state_dim
+                ),
+            ));
+        }
+        if *action_dim.get_or_insert(m.action_dim) != m.action_dim {
+            return Err(ApiError::unprocessable(
+                &field,
+                format!(
+                    "source {s} has action_dim {} unlike the run's first source",
+                    m.action_dim
+                ),
+            ));
+        }
+        let id: i64 = sqlx::query("SELECT id FROM models WHERE digest = ?")
+            .bind(s)
+            .fetch_one(&state.db)
+            .await?
+            .try_get("id")?;
+        ids.push(id);
+    }
+    let instance =
+        serde_json::to_string(&c.instance).map_err(|e| ApiError::internal(e.to_string()))?;
+    let mut tx = state.db.begin().await?;
+    let run_id = sqlx::query(
+        "INSERT INTO runs (target_cell, driver, phi, instance, method, client_version, state_dim, \
+         status, created_by, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?)",
+    )
+    .bind(&c.target_cell)
+    .bind(&c.instance.driver)
+    .bind(c.instance.phi)
+    .bind(instance)
+    .bind(&c.method)
+    .bind(&c.client_version)
+    .bind(i64::from(c.state_dim))
+    .bind(&caller.name)
+    .bind(crate::time::now_millis())
+    .execute(&mut *tx)
+    .await?
+    .last_insert_rowid();
+    for (pos, id) in ids.iter().enumerate() {
+        sqlx::query("INSERT INTO run_sources (run_id, position, model_id) VALUES (?, ?, ?)")
+            .bind(run_id)
+            .bind(pos as i64)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    tx.commit().await?;
+    get(state, run_id).await
+}
+
+fn row_episode(r: &sqlx::sqlite::SqliteRow) -> Result<Episode, sqlx::Error> {
+    Ok(Episode {
+        index: r.try_get::<i64, _>("idx")? as u32,
+        ep_return: r.try_get("ep_return")?,
+        success: r.try_get::<i64, _>("success")? == 1,
+        steps: r.try_get::<i64, _>("steps")? as u32,
+    })
+}
+
+/// Appends an episode: the next index → created (true); a repeat of the last index with
+/// identical content → not created (false); anything else → 409.
+pub async fn append_episode(
+    state: &AppState,
+    run_id: i64,
+    e: Episode,
+) -> ApiResult<(bool, RunRecord)> {
+    check_finite("return", e.ep_return)?;
+    if e.index == 0 {
+        return Err(ApiError::unprocessable(
+            "index",
+            "episode indices start at 1",
+        ));
+    }
+    let inserted = sqlx::query(
+        "INSERT INTO run_episodes (run_id, idx, ep_return, success, steps) \
+         SELECT ?1, ?2, ?3, ?4, ?5 WHERE \
+         (SELECT status FROM runs WHERE id = ?1) = 'running' AND \
+         (SELECT COALESCE(MAX(idx), 0) FROM run_episodes WHERE run_id = ?1) = ?2 - 1",
+    )
+    .bind(run_id)
+    .bind(i64::from(e.index))
+    .bind(e.ep_return)
+    .bind(i64::from(e.success))
+    .bind(i64::from(e.steps))
+    .execute(&state.db)
+    .await;
+    match inserted {
+        Ok(r) if r.rows_affected() == 1 => return Ok((true, get(state, run_id).await?)),
+        Ok(_) => {}
+        Err(err) if crate::db::is_unique_violation(&err) => {}
+        Err(err) => return Err(err.into()),
+    }
+    // Not inserted: tell why.
+    let run = get(state, run_id).await?;
+    let last = run.episodes.last();
+    if let Some(last) = last
+        && last.index == e.index
+    {
+        if *last == e {
+            return Ok((false, run));
+        }
+        return Err(ApiError::conflict(format!(
+            "episode {} was already recorded with different content",
+            e.index
+        ))
+        .field("index"));
+    }
+    if run.status == "completed" {
+        return Err(ApiError::conflict(format!(
+            "run {run_id} is completed and immutable"
+        )));
+    }
+    let next = last.map_or(1, |l| l.index + 1);
+    Err(ApiError::conflict(format!(
+        "episode index {} is not the next one; expected {next}",
+        e.index
+    ))
+    .field("index"))
+}
+
+fn first_success(episodes: &[Episode]) -> Option<u32> {
+    episodes.iter().find(|e| e.success).map(|e| e.index)
+}
+
+fn success_up_to(first: Option<u32>) -> BTreeMap<String, f64> {
+    SUCCESS_HORIZONS
+        .iter()
+        .map(|&e| {
+            (
+                e.to_string(),
+                if first.is_some_and(|f| f <= e) {
+                    1.0
+                } else {
+                    0.0
+                },
+            )
+        })
+        .collect()
+}
+
+/// Completes a run with θ_agg. Repeating the identical completion is idempotent.
+pub async fn complete(state: &AppState, run_id: i64, c: CompleteRun) -> ApiResult<RunRecord> {
+    let run = get(state, run_id).await?;
+    let k = run.sources.len();
+    let d = run.state_dim as usize;
+    if c.theta_agg.len() != k + 1 {
+        return Err(ApiError::unprocessable(
+            "theta_agg",
+            format!(
+                "theta_agg has {} rows but the run has K = {k} sources, so it needs K + 1 = {} (the last is aux)",
+                c.theta_agg.len(),
+                k + 1
+            ),
+        ));
+    }
+    for (i, row) in c.theta_agg.iter().enumerate() {
+        if row.len() != d {
+            return Err(ApiError::unprocessable(
+                &format!("theta_agg[{i}]"),
+                format!(
+                    "row {i} has {} columns but the state dimension D is {d}",
+                    row.len()
+                ),
+            ));
+        }
+        if let Some(j) = row.iter().position(|v| !v.is_finite()) {
+            return Err(ApiError::unprocessable(
+                &format!("theta_agg[{i}][{j}]"),
+                "every weight must be a finite number",
+            ));
+        }
+    }
+    if c.row_labels.len() != k + 1 {
+        return Err(ApiError::unprocessable(
+            "row_labels",
+            format!(
+                "row_labels has {} entries but theta_agg has {} rows",
+                c.row_labels.len(),
+                k + 1
+            ),
+        ));
+    }
+    if let Some(i) = c
+        .row_labels
+        .iter()
+        .position(|l| l.is_empty() || l.chars().count() > 100)
+    {
+        return Err(ApiError::unprocessable(
+            &format!("row_labels[{i}]"),
+            "a row label must be 1 to 100 characters",
+        ));
+    }
+    let first = first_success(&run.episodes);
+    if let Some(claimed) = c.first_success
+        && Some(claimed) != first
+    {
+        return Err(ApiError::unprocessable(
+            "first_success",
+            format!("first_success is {claimed} but the recorded episodes give {first:?}"),
+        ));
+    }
+    let rates = success_up_to(first);
+    if let Some(claimed) = &c.success_up_to {
+        for (e, v) in claimed {
+            check_finite(&format!("success_up_to.{e}"), *v)?;
+            match rates.get(e) {
+                None => {
+                    return Err(ApiError::unprocessable(
+                        &format!("success_up_to.{e}"),
+                        "keys must be 5, 10, 15 or 20",
+                    ));
+                }
+                Some(r) if (r - v).abs() > 1e-9 => {
+                    return Err(ApiError::unprocessable(
+                        &format!("success_up_to.{e}"),
+                        format!("success_up_to.{e} is {v} but the recorded episodes give {r}"),
+                    ));
+                }
+                _ => {}
+            }
+        }
+    }
+    let theta =
+        serde_json::to_string(&c.theta_agg).map_err(|e| ApiError::internal(e.to_string()))?;
+    let labels =
+        serde_json::to_string(&c.row_labels).map_err(|e| ApiError::internal(e.to_string()))?;
+    let updated = sqlx::query(
+        "UPDATE runs SET status = 'completed', completed_at = ?, theta_agg = ?, row_labels = ?, \
+         first_success = ? WHERE id = ? AND status = 'running'",
+    )
+    .bind(crate::time::now_millis())
+    .bind(&theta)
+    .bind(&labels)
+    .bind(first.map(i64::from))
+    .bind(run_id)
+    .execute(&state.db)
+    .await?;
+    if updated.rows_affected() == 0 {
+        let same = run.theta_agg.as_ref() == Some(&c.theta_agg)
+            && run.row_labels.as_ref() == Some(&c.row_labels);
+        if same {
+            return Ok(run);
+        }
+        return Err(ApiError::conflict(format!(
+            "run {run_id} is completed and immutable"
+        )));
+    }
+    get(state, run_id).await
+}
+
+/// One run with its sources and episodes.
+pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
+    let row = sqlx::query("SELECT * FROM runs WHERE id = ?")
+        .bind(run_id)
+        .fetch_optional(&state.db)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no run with id {run_id}")).field("id"))?;
+    let mut run = run_from_row(&row)?;
+    let sources = sqlx::query(
+        "SELECT m.digest, m.cell, m.phi, m.driver FROM run_sources s JOIN models m ON m.id = s.model_id \
+         WHERE s.run_id = ? ORDER BY s.position",
+    )
+    .bind(run_id)
+    .fetch_all(&state.db)
+    .await?;
+    run.sources = sources
+        .iter()
+        .map(|r| {
+            Ok(RunSource {
+                digest: r.try_get("digest")?,
+                cell: r.try_get("cell")?,
+                phi: r.try_get("phi")?,
+                driver: r.try_get("driver")?,
+            })
+        })
+        .collect::<Result<_, sqlx::Error>>()?;
+    let eps = sqlx::query(
+        "SELECT idx, ep_return, success, steps FROM run_episodes WHERE run_id = ? ORDER BY idx",
+    )
+    .bind(run_id)
+    .fetch_all(&state.db)
+    .await?;
+    run.episodes = eps.iter().map(row_episode).collect::<Result<_, _>>()?;
+    let first = first_success(&run.episodes);
+    run.first_success = first;
+    if run.status == "completed" {
+        run.success_up_to = Some(success_up_to(first));
+    }
+    Ok(run)
+}
+
+fn run_from_row(row: &sqlx::sqlite::SqliteRow) -> ApiResult<RunRecord> {
+    let id: i64 = row.try_get("id")?;
+    let corrupt = |what: &str| ApiError::internal(format!("stored {what} of run {id} is corrupt"));
+    let instance: String = row.try_get("instance")?;
+    let theta: Option<String> = row.try_get("theta_agg")?;
+    let labels: Option<String> = row.try_get("row_labels")?;
+    Ok(RunRecord {
+        id,
+        target_cell: row.try_get("target_cell")?,
+        instance: serde_json::from_str(&instance).map_err(|_| corrupt("instance"))?,
+        method: row.try_get("method")?,
+        client_version: row.try_get("client_version")?,
+        state_dim: row.try_get::<i64, _>("state_dim")? as u32,
+        status: row.try_get("status")?,
+        created_by: row.try_get("created_by")?,
+        created_at: crate::time::rfc3339(row.try_get("created_at")?),
+        completed_at: row
+            .try_get::<Option<i64>, _>("completed_at")?
+            .map(crate::time::rfc3339),
+        sources: Vec::new(),
+        episodes: Vec::new(),
+        theta_agg: theta
+            .map(|t| serde_json::from_str(&t).map_err(|_| corrupt("theta_agg")))
+            .transpose()?,
+        row_labels: labels
+            .map(|t| serde_json::from_str(&t).map_err(|_| corrupt("row_labels")))
+            .transpose()?,
+        first_success: None,
+        success_up_to: None,
+    })
+}
+
+/// Lists runs, newest first (keyset pagination on the id).
+pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
+    let limit = models::page_limit(f.limit)?;
+    let mut q: QueryBuilder<Sqlite> = QueryBuilder::new("SELECT id FROM runs WHERE 1 = 1");
+    if let Some(t) = &f.page_token {
+        let id = decode_run_token(t)?;
+        q.push(" AND id < ").push_bind(id);
+    }
+    if let Some(v) = &f.driver {
+        q.push(" AND driver = ").push_bind(v.clone());
+    }
+    if let Some(v) = f.phi {
+        check_finite("phi", v).map_err(|e| ApiError {
+            status: axum::http::StatusCode::BAD_REQUEST,
+            ..e
+        })?;
+        q.push(" AND abs(phi - ").push_bind(v).push(") < 1e-9");
+    }
+    if let Some(v) = &f.method {
+        check_method("method", v).map_err(|e| ApiError {
+            status: axum::http::StatusCode::BAD_REQUEST,
+            ..e
+        })?;
+        q.push(" AND method = ").push_bind(v.clone());
+    }
+    if let Some(v) = &f.target_cell {
+        q.push(" AND target_cell = ").push_bind(v.clone());
+    }
+    if let Some(v) = &f.status {
+        if v != "running" && v != "completed" {
+            return Err(ApiError::bad_field(
+                "status",
+                "status must be running or completed",
+            ));
+        }
+        q.push(" AND status = ").push_bind(v.clone());
+    }
+    q.push(" ORDER BY id DESC LIMIT ").push_bind(limit + 1);
+    let ids: Vec<i64> = q
+        .build()
+        .fetch_all(&state.db)
+        .await?
+        .iter()
+        .map(|r| r.try_get("id"))
+        .collect::<Result<_, _>>()?;
+    let mut runs = Vec::new();
+    for id in ids.iter().take(limit as usize) {
+        runs.push(get(state, *id).await?);
+    }
+    let next_page_token = (ids.len() as i64 > limit)
+        .then(|| runs.last().map(|r| models::encode_page_token(r.id)))
+        .flatten();
+    Ok(RunPage {
+        runs,
+        next_page_token,
+    })
+}
+
+fn decode_run_token(t: &str) -> ApiResult<i64> {
+    use base64::Engine;
+    base64::engine::general_purpose::URL_SAFE_NO_PAD
+        .decode(t)
+        .ok()
+        .and_then(|raw| String::from_utf8(raw).ok())
+        .and_then(|s| s.strip_prefix("id:").and_then(|n| n.parse().ok()))
+        .ok_or_else(|| {
+            ApiError::bad_field("page_token", "page_token is not a token this server issued")
+        })
+}
