@@ -625,9 +625,16 @@ impl Environment for PegInHoleSim {
             self.running = false;
         }
         let peg_angle_error = obs.gripper_angle - self.phi as f32;
+        // A safety stop charges the rest of the episode at the stopping state's reward, so
+        // an episode cut short never scores better than one that kept trying: returns stay
+        // comparable across episodes and methods (the planner never sees this term).
+        let mut reward = reward_of(c, &self.frame, &obs.state);
+        if termination.as_ref().is_some_and(Termination::is_abort) {
+            reward *= 1.0 + c.max_steps.saturating_sub(self.steps) as f32;
+        }
         Ok(Step {
             state: obs.state.to_vec(),
-            reward: reward_of(c, &self.frame, &obs.state),
+            reward,
             done,
             info: StepInfo {
                 success,
