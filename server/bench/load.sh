@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# Load and memory benchmark of the registry on loopback (see docs/registry.md).
+# 64 wrk connections for DURATION s (32 reading metadata, 32 downloading a ~1 MB model)
+# while 8 curl clients upload distinct models; then checks for 5xx and verifies every
+# uploaded blob against its sha256. Needs wrk and curl. Usage: server/bench/load.sh [DURATION]
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+DURATION=${1:-60}
+TARGET=${CARGO_TARGET_DIR:-target}
+cargo build --release -q -p transam-registry --bin transam-registry --example bench_models
+BIN=$TARGET/release/transam-registry
+WORK=$(mktemp -d)
+trap 'kill $SERVER 2>/dev/null || true; rm -rf "$WORK"' EXIT
+"$TARGET/release/examples/bench_models" "$WORK/models" 161 200   # ~1 MB each (hidden 200, 5 members)
+TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data")
+"$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> "$WORK/serve.err" &
+SERVER=$!
+until grep -q listening "$WORK/serve.out"; do sleep 0.1; done
+BASE=$(sed -n 's/^listening on //p' "$WORK/serve.out")
+up() { curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
+  -H 'Content-Type: application/octet-stream' --data-binary "@$1" "$BASE/api/v1/models?cell=bench"; }
+DIGEST=$(curl -sS -H "Authorization: Bearer $TOKEN" -H 'Content-Type: application/octet-stream' \
+  --data-binary "@$WORK/models/model-0.safetensors" "$BASE/api/v1/models?cell=bench" | sed 's/.*"digest":"\([0-9a-f]*\)".*/\1/')
+SIZE=$(stat -c %s "$WORK/models/model-0.safetensors")
+sleep 1
+rss() { awk '/VmRSS/ {print $2}' /proc/$SERVER/status; }
+IDLE_RSS=$(rss)
+cat > "$WORK/count.lua" <<'LUA'
+local bad = 0
+response = function(status, headers, body) if status >= 500 then bad = bad + 1 end end
+done = function(summary, latency, requests)
+  io.write(string.format("RESULT requests=%d duration_s=%.2f rps=%.1f bytes=%d p50_ms=%.2f p99_ms=%.2f non2xx_or_socket_errors=%d\n",
+    summary.requests, summary.duration / 1e6, summary.requests / (summary.duration / 1e6), summary.bytes,
+    latency:percentile(50) / 1000, latency:percentile(99) / 1000,
+    summary.errors.status + summary.errors.connect + summary.errors.read + summary.errors.write + summary.errors.timeout))
+end
+LUA
+# 8 uploaders, 20 distinct models each (files 1..160), in a loop until wrk ends.
+for c in $(seq 0 7); do
+  ( for i in $(seq 1 20); do up "$WORK/models/model-$((c * 20 + i)).safetensors"; done > "$WORK/up-$c.codes" ) &
+done
+wrk -t1 -c32 -d"${DURATION}s" --latency -s "$WORK/count.lua" -H "Authorization: Bearer $TOKEN" \
+  "$BASE/api/v1/models/$DIGEST" > "$WORK/meta.txt" &
+META=$!
+wrk -t1 -c32 -d"${DURATION}s" --latency -s "$WORK/count.lua" -H "Authorization: Bearer $TOKEN" \
+  "$BASE/api/v1/models/$DIGEST/download" > "$WORK/dl.txt" &
+DL=$!
+PEAK=0
+while kill -0 $META 2>/dev/null; do r=$(rss); [ "$r" -gt "$PEAK" ] && PEAK=$r; sleep 1; done
+wait $META $DL
+wait
+echo "model size: $SIZE bytes"
+echo "metadata GET:  $(grep RESULT "$WORK/meta.txt")"
+echo "download:      $(grep RESULT "$WORK/dl.txt")"
+DLB=$(sed -n 's/.*bytes=\([0-9]*\).*duration_s=.*//p' "$WORK/dl.txt")
+awk -v l="$(grep RESULT "$WORK/dl.txt")" 'BEGIN { split(l, a, " "); for (i in a) { split(a[i], kv, "="); v[kv[1]] = kv[2] }
+  printf "download MB/s: %.1f\n", v["bytes"] / v["duration_s"] / 1e6 }'
+echo "uploads: $(cat "$WORK"/up-*.codes | sort | uniq -c | tr '\n' ' ')"
+echo "idle RSS: $((IDLE_RSS / 1024)) MiB; peak RSS under load: $((PEAK / 1024)) MiB"
+grep -c ' 5[0-9][0-9] ' "$WORK/serve.err" || true
+# Every uploaded model is intact: download and compare sha256.
+BADBLOB=0
+for i in $(seq 0 160); do
+  d=$(sha256sum "$WORK/models/model-$i.safetensors" | cut -d' ' -f1)
+  got=$(curl -sS -H "Authorization: Bearer $TOKEN" "$BASE/api/v1/models/$d/download" | sha256sum | cut -d' ' -f1)
+  [ "$d" = "$got" ] || { echo "blob $i ($d) corrupt or missing"; BADBLOB=$((BADBLOB + 1)); }
+done
+echo "blobs verified: $((161 - BADBLOB))/161 intact"
