@@ -1,15 +1,524 @@
-//! `transam bench ...`: planner and training benchmarks.
+//! `transam bench ...`: planner and training benchmarks at the paper's sizes.
+//!
+//! The numbers these print, and how they compare with mbrl-lib, are in
+//! `docs/performance.md`.
 
-use clap::Subcommand;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use transam_models::Dynamics;
+use transam_models::data::Transitions;
+use transam_models::ensemble::{Ensemble, EnsembleConfig};
+use transam_models::transam::{AggregationMode, TransAm, TransAmConfig};
+use transam_planner::{CemConfig, CemPlanner, Propagation};
+
+/// State and action sizes of the simulated peg-in-hole task (SPEC §4).
+const STATE_DIM: usize = 8;
+const ACTION_DIM: usize = 3;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
-    /// Time one MPC step (act) at the paper's sizes.
-    Planner,
+    /// Time one MPC step (CEM act) over a random-initialised TRANS-AM model.
+    Planner(PlannerArgs),
+    /// Time one training epoch of an ensemble (or of TRANS-AM with --sources).
+    Train(TrainArgs),
 }
 
-pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
+#[derive(Debug, Args)]
+pub struct PlannerArgs {
+    /// Hidden width of every ensemble (two hidden layers).
+    #[arg(long, default_value_t = 200)]
+    pub hidden: usize,
+    /// Source ensembles K; 0 is the plain ensemble (Scratch mode).
+    #[arg(long, default_value_t = 0)]
+    pub sources: usize,
+    /// Members per ensemble.
+    #[arg(long, default_value_t = 5)]
+    pub members: usize,
+    /// Particles per CEM sample.
+    #[arg(long, default_value_t = 1)]
+    pub particles: usize,
+    /// Trajectory sampling: ts1 or ts-inf.
+    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
+    pub propagation: PropagationArg,
+    /// Threads of the rayon pool the step runs in.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Timed act() calls (after the warm-up).
+    #[arg(long, default_value_t = 50)]
+    pub steps: usize,
+    /// Untimed act() calls first (buffers grow, caches warm).
+    #[arg(long, default_value_t = 5)]
+    pub warmup: usize,
+    /// Seed of the model initialisation and the planner.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PropagationArg {
+    Ts1,
+    TsInf,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Transitions in the training set.
+    #[arg(long, default_value_t = 2000)]
+    pub transitions: usize,
+    /// Members of the ensemble.
+    #[arg(long, default_value_t = 5)]
+    pub members: usize,
+    /// Hidden width (two hidden layers).
+    #[arg(long, default_value_t = 200)]
+    pub hidden: usize,
+    /// Source ensembles K; with K > 0 the TRANS-AM model (θ_agg and aux) is trained.
+    #[arg(long, default_value_t = 0)]
+    pub sources: usize,
+    /// Threads of the rayon pool training runs in.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Timed epochs (after the warm-up).
+    #[arg(long, default_value_t = 20)]
+    pub epochs: usize,
+    /// Untimed epochs first.
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    /// Seed of the data, the model and the minibatches.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        BenchCommand::Planner => anyhow::bail!("the planner benchmark is being built"),
+        BenchCommand::Planner(args) => {
+            let pool = thread_pool(args.threads)?;
+            let report = pool.install(|| bench_planner(&args))?;
+            print_report(&report, args.json)
+        }
+        BenchCommand::Train(args) => {
+            let pool = thread_pool(args.threads)?;
+            let report = pool.install(|| bench_train(&args))?;
+            print_report(&report, args.json)
+        }
+    }
+}
+
+/// Median, min and max of a set of timings.
+#[derive(Debug, Clone, Serialize)]
+pub struct Timings {
+    pub median_ms: f64,
+    pub min_ms: f64,
+    pub max_ms: f64,
+    pub runs: usize,
+}
+
+impl Timings {
+    fn from_ms(mut ms: Vec<f64>) -> Result<Self> {
+        if ms.is_empty() {
+            bail!("nothing was timed: --steps/--epochs must be at least 1");
+        }
+        ms.sort_by(f64::total_cmp);
+        let n = ms.len();
+        let median = if n % 2 == 1 {
+            ms[n / 2]
+        } else {
+            0.5 * (ms[n / 2 - 1] + ms[n / 2])
+        };
+        Ok(Timings {
+            median_ms: median,
+            min_ms: ms[0],
+            max_ms: ms[n - 1],
+            runs: n,
+        })
+    }
+}
+
+/// What a benchmark prints: the timings, the configuration, and the machine's state.
+#[derive(Debug, Serialize)]
+pub struct BenchReport {
+    pub bench: &'static str,
+    #[serde(flatten)]
+    pub timings: Timings,
+    pub config: serde_json::Value,
+    /// Peak resident set of the process (VmHWM), MB.
+    pub peak_rss_mb: Option<f64>,
+    /// 1-minute load average when the run ended (other work on the machine skews timings).
+    pub load_avg_1m: Option<f64>,
+    /// Extra measured quantities (e.g. the final training loss).
+    #[serde(skip_serializing_if = "serde_json::Map::is_empty")]
+    pub extra: serde_json::Map<String, serde_json::Value>,
+}
+
+fn print_report(report: &BenchReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
+        return Ok(());
+    }
+    let t = &report.timings;
+    let what = match report.bench {
+        "planner" => "one act()",
+        _ => "one epoch",
+    };
+    println!(
+        "{}: {what} median {:.3} ms, min {:.3} ms, max {:.3} ms over {} runs",
+        report.bench, t.median_ms, t.min_ms, t.max_ms, t.runs
+    );
+    println!("config: {}", report.config);
+    if let Some(rss) = report.peak_rss_mb {
+        println!("peak RSS: {rss:.1} MB");
+    }
+    if let Some(load) = report.load_avg_1m {
+        println!("load average (1 min): {load:.2}");
+    }
+    for (k, v) in &report.extra {
+        println!("{k}: {v}");
+    }
+    Ok(())
+}
+
+fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("building the rayon thread pool")
+}
+
+fn ensemble_config(hidden: usize, members: usize) -> Result<EnsembleConfig> {
+    if hidden == 0 {
+        bail!("--hidden must be at least 1");
+    }
+    if members == 0 {
+        bail!("--members must be at least 1");
+    }
+    Ok(EnsembleConfig {
+        members,
+        hidden: vec![hidden, hidden],
+        ..EnsembleConfig::default()
+    })
+}
+
+/// K random-initialised source ensembles with distinct seeds.
+fn random_sources(
+    k: usize,
+    config: &EnsembleConfig,
+    seed: u64,
+) -> Result<Vec<Box<dyn Dynamics + Send>>> {
+    (0..k)
+        .map(|i| {
+            let e = Ensemble::new(
+                STATE_DIM,
+                ACTION_DIM,
+                config,
+                seed.wrapping_add(1 + i as u64),
+            )
+            .with_context(|| format!("building source ensemble {i}"))?;
+            Ok(Box::new(e) as Box<dyn Dynamics + Send>)
+        })
+        .collect()
+}
+
+fn target_model(k: usize, aux: &EnsembleConfig, seed: u64) -> Result<TransAm> {
+    let sources = random_sources(k, aux, seed)?;
+    let mode = if k == 0 {
+        AggregationMode::Scratch
+    } else {
+        AggregationMode::Full
+    };
+    let config = TransAmConfig {
+        mode,
+        aux: aux.clone(),
+        ..TransAmConfig::default()
+    };
+    TransAm::new(sources, STATE_DIM, ACTION_DIM, &config, seed).context("building the target model")
+}
+
+/// The reward of the mbrl-lib anchor (`shared/anchors/pets_step.py`): −‖peg position‖²,
+/// the hole being at the origin.
+fn peg_distance_reward(_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]) {
+    for (o, n) in out.iter_mut().zip(next.chunks_exact(STATE_DIM)) {
+        *o = -(n[6] * n[6] + n[7] * n[7]);
+    }
+}
+
+fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
+    let aux = ensemble_config(args.hidden, args.members)?;
+    let mut model = target_model(args.sources, &aux, args.seed)?;
+    let config = CemConfig {
+        particles: args.particles,
+        propagation: match args.propagation {
+            PropagationArg::Ts1 => Propagation::Ts1,
+            PropagationArg::TsInf => Propagation::TsInf,
+        },
+        seed: args.seed,
+        ..CemConfig::default()
+    };
+    let mut planner = CemPlanner::new(config.clone(), &[-1.0; ACTION_DIM], &[1.0; ACTION_DIM])?;
+    // The anchor plans from the zero state every step; so do we.
+    let state = [0.0f32; STATE_DIM];
+    for _ in 0..args.warmup {
+        planner.act(&mut model, &state, peg_distance_reward)?;
+    }
+    let mut ms = Vec::with_capacity(args.steps);
+    let mut checksum = 0.0f64;
+    for _ in 0..args.steps {
+        let t = Instant::now();
+        let action = planner.act(&mut model, &state, peg_distance_reward)?;
+        ms.push(t.elapsed().as_secs_f64() * 1e3);
+        checksum += f64::from(action[0]);
+    }
+    let timings = Timings::from_ms(ms)?;
+    let mut extra = serde_json::Map::new();
+    // Printed so the optimiser cannot drop the work, and as a determinism fingerprint.
+    extra.insert("action_checksum".into(), serde_json::json!(checksum));
+    Ok(BenchReport {
+        bench: "planner",
+        timings,
+        config: serde_json::json!({
+            "state_dim": STATE_DIM,
+            "action_dim": ACTION_DIM,
+            "hidden": args.hidden,
+            "sources": args.sources,
+            "members": args.members,
+            "threads": args.threads,
+            "warmup": args.warmup,
+            "planner": config,
+        }),
+        peak_rss_mb: peak_rss_mb(),
+        load_avg_1m: load_avg_1m(),
+        extra,
+    })
+}
+
+/// A training set from a smooth nonlinear system (s' = s + 0.1·tanh(W s + B a)) over
+/// uniformly random states and actions, seeded.
+fn synthetic_transitions(n: usize, seed: u64) -> Result<Transitions> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let w: Vec<f32> = (0..STATE_DIM * STATE_DIM)
+        .map(|_| rng.random_range(-0.5..0.5))
+        .collect();
+    let b: Vec<f32> = (0..STATE_DIM * ACTION_DIM)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let mut data = Transitions::new(STATE_DIM, ACTION_DIM);
+    let (mut s, mut a, mut next) = (
+        [0.0f32; STATE_DIM],
+        [0.0f32; ACTION_DIM],
+        [0.0f32; STATE_DIM],
+    );
+    for _ in 0..n {
+        s.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
+        a.iter_mut().for_each(|x| *x = rng.random_range(-1.0..1.0));
+        for i in 0..STATE_DIM {
+            let mut z = 0.0;
+            for j in 0..STATE_DIM {
+                z += w[i * STATE_DIM + j] * s[j];
+            }
+            for j in 0..ACTION_DIM {
+                z += b[i * ACTION_DIM + j] * a[j];
+            }
+            next[i] = s[i] + 0.1 * z.tanh();
+        }
+        data.push(&s, &a, &next)?;
+    }
+    Ok(data)
+}
+
+fn bench_train(args: &TrainArgs) -> Result<BenchReport> {
+    if args.transitions == 0 {
+        bail!("--transitions must be at least 1");
+    }
+    let config = ensemble_config(args.hidden, args.members)?;
+    let data = synthetic_transitions(args.transitions, args.seed)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed.wrapping_add(17));
+    let mut ms = Vec::with_capacity(args.epochs);
+    let mut loss = f32::NAN;
+    let what;
+    if args.sources == 0 {
+        what = "Ensemble::train_epoch (normalisers fitted once, before timing)";
+        let mut model = Ensemble::new(STATE_DIM, ACTION_DIM, &config, args.seed)?;
+        model.fit_normalizers(&data)?;
+        for _ in 0..args.warmup {
+            model.train_epoch(&data, &mut rng)?;
+        }
+        for _ in 0..args.epochs {
+            let t = Instant::now();
+            loss = model.train_epoch(&data, &mut rng)?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    } else {
+        what = "TransAm::train with 1 epoch (includes the sources' predictions on the data)";
+        let mut model = target_model(args.sources, &config, args.seed)?;
+        for _ in 0..args.warmup {
+            model.train(&data, 1, &mut rng)?;
+        }
+        for _ in 0..args.epochs {
+            let t = Instant::now();
+            let report = model.train(&data, 1, &mut rng)?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            loss = report.final_loss;
+        }
+    }
+    let timings = Timings::from_ms(ms)?;
+    let mut extra = serde_json::Map::new();
+    extra.insert("timed".into(), serde_json::json!(what));
+    extra.insert("final_loss".into(), serde_json::json!(loss));
+    Ok(BenchReport {
+        bench: "train",
+        timings,
+        config: serde_json::json!({
+            "state_dim": STATE_DIM,
+            "action_dim": ACTION_DIM,
+            "transitions": args.transitions,
+            "hidden": args.hidden,
+            "members": args.members,
+            "sources": args.sources,
+            "threads": args.threads,
+            "warmup": args.warmup,
+            "batch_size": config.batch_size,
+            "lr": config.lr,
+        }),
+        peak_rss_mb: peak_rss_mb(),
+        load_avg_1m: load_avg_1m(),
+        extra,
+    })
+}
+
+/// Peak resident set size (VmHWM in /proc/self/status), in MB; `None` off Linux.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    parse_vm_hwm_kb(&status).map(|kb| kb as f64 / 1024.0)
+}
+
+fn parse_vm_hwm_kb(status: &str) -> Option<u64> {
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.trim_start_matches("VmHWM:")
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()
+}
+
+fn load_avg_1m() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_vm_hwm() {
+        let status = "Name:\ttransam\nVmPeak:\t  123456 kB\nVmHWM:\t   20480 kB\nVmRSS:\t 1 kB\n";
+        assert_eq!(parse_vm_hwm_kb(status), Some(20480));
+        assert_eq!(parse_vm_hwm_kb("VmRSS: 5 kB\n"), None);
+    }
+
+    #[test]
+    fn timings_take_the_middle() {
+        let t = Timings::from_ms(vec![3.0, 1.0, 2.0]).unwrap();
+        assert_eq!(
+            (t.median_ms, t.min_ms, t.max_ms, t.runs),
+            (2.0, 1.0, 3.0, 3)
+        );
+        let t = Timings::from_ms(vec![4.0, 1.0, 2.0, 3.0]).unwrap();
+        assert_eq!(t.median_ms, 2.5);
+        assert!(Timings::from_ms(vec![]).is_err());
+    }
+
+    #[test]
+    fn synthetic_data_is_seeded_and_moves() {
+        let a = synthetic_transitions(10, 3).unwrap();
+        let b = synthetic_transitions(10, 3).unwrap();
+        assert_eq!(a.next_states, b.next_states);
+        assert_ne!(a.states, a.next_states);
+        assert_ne!(a.states, synthetic_transitions(10, 4).unwrap().states);
+    }
+
+    #[test]
+    fn planner_bench_runs_small_and_reports_memory() {
+        let args = PlannerArgs {
+            hidden: 8,
+            sources: 2,
+            members: 2,
+            particles: 2,
+            propagation: PropagationArg::TsInf,
+            threads: 1,
+            steps: 3,
+            warmup: 1,
+            seed: 1,
+            json: true,
+        };
+        let report = bench_planner(&args).unwrap();
+        assert_eq!(report.timings.runs, 3);
+        assert!(report.timings.min_ms > 0.0 && report.timings.min_ms <= report.timings.max_ms);
+        assert!(report.peak_rss_mb.is_some_and(|m| m > 0.0));
+        let json = serde_json::to_value(&report).unwrap();
+        assert!(json["median_ms"].is_number());
+        assert_eq!(json["config"]["sources"], 2);
+        assert_eq!(json["config"]["planner"]["samples"], 300);
+        // Same seed, same actions.
+        let again = bench_planner(&args).unwrap();
+        assert_eq!(
+            report.extra["action_checksum"],
+            again.extra["action_checksum"]
+        );
+    }
+
+    #[test]
+    fn train_bench_runs_small() {
+        for sources in [0, 1] {
+            let args = TrainArgs {
+                transitions: 64,
+                members: 2,
+                hidden: 8,
+                sources,
+                threads: 1,
+                epochs: 2,
+                warmup: 1,
+                seed: 0,
+                json: false,
+            };
+            let report = bench_train(&args).unwrap();
+            assert_eq!(report.timings.runs, 2);
+            assert!(
+                report.extra["final_loss"]
+                    .as_f64()
+                    .is_some_and(f64::is_finite)
+            );
+        }
+    }
+
+    #[test]
+    fn bad_sizes_are_refused_by_name() {
+        let err = ensemble_config(0, 5).unwrap_err().to_string();
+        assert!(err.contains("--hidden"), "{err}");
+        let err = ensemble_config(5, 0).unwrap_err().to_string();
+        assert!(err.contains("--members"), "{err}");
+        assert!(
+            thread_pool(0)
+                .unwrap_err()
+                .to_string()
+                .contains("--threads")
+        );
     }
 }
