@@ -6,6 +6,7 @@ pub mod envs;
 pub mod experiment;
 pub mod mbrl;
 pub mod plots;
+pub mod registry;
 pub mod sources;
 pub mod stats;
 pub mod training;

@@ -4,7 +4,12 @@ use clap::{Parser, Subcommand};
 
 pub mod bench;
 pub mod common;
+pub mod demo;
 pub mod experiment;
+pub mod models;
+pub mod pull;
+pub mod push;
+pub mod report;
 pub mod run;
 pub mod source;
 pub mod sim;
@@ -39,6 +44,17 @@ pub enum Command {
     /// UR5 bridge tools: step-timing jitter against the emulator or a cell.
     #[command(subcommand)]
     Ur5(ur5::Ur5Command),
+    /// Upload a source model to the registry.
+    Push(push::PushArgs),
+    /// Query the registry's source models.
+    #[command(subcommand)]
+    Models(models::ModelsCommand),
+    /// Choose K source models for a target from the registry and cache them, verified.
+    Pull(pull::PullArgs),
+    /// Send the reports a `run --report` could not deliver.
+    Report(report::ReportArgs),
+    /// The whole loop on one machine: registry, two source cells, a transfer, its report.
+    Demo(demo::DemoArgs),
 }
 
 /// Runs a parsed command line.
@@ -51,5 +67,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Sim(cmd) => sim::run(cmd),
         Command::Ur5Emulator(args) => ur5::run_emulator(args),
         Command::Ur5(cmd) => ur5::run(cmd),
+        Command::Push(args) => push::run(args),
+        Command::Models(cmd) => models::run(cmd),
+        Command::Pull(args) => pull::run(args),
+        Command::Report(args) => report::run(args),
+        Command::Demo(args) => demo::run(args),
     }
 }

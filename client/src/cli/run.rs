@@ -6,9 +6,12 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::cli::common::SessionArgs;
+use crate::cli::push::RegistryArgs;
+use crate::cli::report::{Reporter, RunHeader, unsent_error};
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
-use crate::experiment::run::{Progress, RunSpec, run_sessions};
+use crate::experiment::run::{Progress, RunSpec, run_sessions_with};
+use crate::registry::outbox::{Backoff, Delivery};
 use crate::mbrl::Method;
 use crate::sources::load_for_target;
 
@@ -43,12 +46,50 @@ pub struct RunArgs {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub session: SessionArgs,
+    /// Stream every session to the registry as a run (needs --registry and a token with
+    /// runs:write); reports queue in OUT/report and are retried if the network is lost.
+    #[arg(long)]
+    pub report: bool,
+    #[command(flatten)]
+    pub registry: RegistryArgs,
+    /// This cell's name in reports.
+    #[arg(long, env = "TRANSAM_CELL", default_value = "cell")]
+    pub target_cell: String,
+    /// Seconds to keep retrying unsent reports after the sessions end.
+    #[arg(long, default_value_t = 30.0)]
+    pub report_grace: f64,
+    /// A best-fit ranking from `transam pull --select best-fit`, copied into OUT/selection.json.
+    #[arg(long)]
+    pub selection: Option<PathBuf>,
+}
+
+/// What `transam run` produced.
+pub struct RunOutcome {
+    pub summary: Summary,
+    /// Session seed → registry run id (with --report).
+    pub runs: std::collections::BTreeMap<u64, i64>,
+    /// How reporting ended (with --report).
+    pub delivery: Option<Delivery>,
 }
 
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let out = args.out.clone();
+    let outcome = execute(args)?;
+    if let Some(delivery) = &outcome.delivery
+        && let Some(e) = unsent_error(&out, delivery)
+    {
+        return Err(e);
+    }
+    Ok(())
+}
+
+/// Runs the sessions, writes the results and (with --report) delivers the reports.
+pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
     let env = EnvChoice { kind: args.env, phi: args.phi };
     let probe = env.build()?;
-    let sources = load_for_target(&args.sources, probe.spec(), &probe.describe())?;
+    let instance = probe.describe();
+    let state_dim = probe.spec().state_dim;
+    let sources = load_for_target(&args.sources, probe.spec(), &instance)?;
     drop(probe);
     if args.method.uses_sources() && sources.is_empty() {
         anyhow::bail!("--method {} needs --sources FILE[,FILE...]", args.method.name());
@@ -71,14 +112,39 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         .num_threads(args.threads.unwrap_or(0))
         .build()
         .context("starting the worker threads")?;
-    let results = pool.install(|| run_sessions(&spec, &progress))?;
+    let reporter = if args.report {
+        let client = args.registry.client()?;
+        let header = RunHeader { target_cell: &args.target_cell, instance: &instance, sources: &sources, method: args.method, state_dim };
+        let seeds: Vec<u64> = (0..args.seeds as u64).map(|i| args.first_seed + i).collect();
+        let backoff = Backoff { grace: std::time::Duration::from_secs_f64(args.report_grace.max(0.0)), ..Backoff::default() };
+        Some(Reporter::start(&args.out, client, args.resume, &header, &seeds, backoff)?)
+    } else {
+        None
+    };
+    let queue_failed = std::sync::atomic::AtomicBool::new(false);
+    let on_episode = |seed: u64, record: &crate::mbrl::EpisodeRecord| {
+        if let Some(r) = &reporter
+            && let Err(e) = r.episode(seed, record)
+            && !queue_failed.swap(true, std::sync::atomic::Ordering::Relaxed)
+        {
+            eprintln!("warning: could not queue a report: {e:#}");
+        }
+    };
+    let results = pool.install(|| run_sessions_with(&spec, &progress, &on_episode))?;
     progress.finish();
-    let infos = sources
+    let infos: Vec<SourceInfo> = sources
         .iter()
         .map(|s| SourceInfo { label: s.label(), phi: s.file.metadata.env.phi, digest: s.digest.clone() })
         .collect();
     let summary = Summary::new(args.method, env.kind.driver(), args.phi, infos, &results);
     write_outputs(&args.out, &summary, &results)?;
+    if let Some(path) = &args.selection {
+        let dest = args.out.join("selection.json");
+        std::fs::copy(path, &dest).with_context(|| format!("copying the selection {} into {}", path.display(), dest.display()))?;
+    }
+    if let Some(r) = &reporter {
+        r.complete(&results, &summary.weight_rows)?;
+    }
     println!(
         "{} on {} φ={:+.2}: {} sessions, first success {} (mean ± s.d. over {} that succeeded), never {}",
         args.method.name(),
@@ -96,5 +162,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         println!("  weight {label}: {m:.3} ± {se:.3} (mean over state dims; ± s.e. over sessions)");
     }
     println!("results in {}", args.out.display());
-    Ok(())
+    let (runs, delivery) = match reporter {
+        Some(r) => {
+            let (delivery, runs) = r.finish()?;
+            (runs, Some(delivery))
+        }
+        None => (std::collections::BTreeMap::new(), None),
+    };
+    Ok(RunOutcome { summary, runs, delivery })
 }

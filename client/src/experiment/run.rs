@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use crate::envs::EnvChoice;
-use crate::mbrl::{SessionConfig, SessionResult, run_session};
+use crate::mbrl::{EpisodeRecord, SessionConfig, SessionResult, run_session};
 use crate::sources::LoadedSource;
 
 /// One setting, run for `seeds` sessions with session seeds `first_seed..first_seed+seeds`.
@@ -77,6 +77,16 @@ impl Progress {
 
 /// Runs every session of `spec` on the current rayon pool; results are in seed order.
 pub fn run_sessions(spec: &RunSpec<'_>, progress: &Progress) -> Result<Vec<SessionResult>> {
+    run_sessions_with(spec, progress, &|_, _| {})
+}
+
+/// [`run_sessions`] with a hook called after every finished episode with the session seed
+/// (streaming reports to the registry).
+pub fn run_sessions_with(
+    spec: &RunSpec<'_>,
+    progress: &Progress,
+    on_episode: &(dyn Fn(u64, &EpisodeRecord) + Sync),
+) -> Result<Vec<SessionResult>> {
     if let Some(dir) = &spec.checkpoint_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -92,7 +102,8 @@ pub fn run_sessions(spec: &RunSpec<'_>, progress: &Progress) -> Result<Vec<Sessi
                 .collect::<Result<Vec<_>>>()?;
             let config = SessionConfig { seed, ..spec.session.clone() };
             let ckpt = spec.checkpoint_dir.as_deref().map(|d| checkpoint_path(d, seed));
-            let result = run_session(env.as_mut(), sources, &config, ckpt.as_deref(), spec.resume, &mut |_| {
+            let result = run_session(env.as_mut(), sources, &config, ckpt.as_deref(), spec.resume, &mut |record| {
+                on_episode(seed, record);
                 progress.episode()
             })
             .with_context(|| format!("{}: session seed {seed}", spec.name))?

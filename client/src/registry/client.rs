@@ -1,0 +1,438 @@
+//! A blocking HTTP client for the registry's `/api/v1` (reqwest). Every failure becomes a
+//! [`RegistryError`] that says whether retrying can help (network, 5xx) or not (4xx, a
+//! server that is not the registry), with the server's problem+json detail when there is one.
+
+use std::fmt;
+use std::time::Duration;
+
+use reqwest::StatusCode;
+use reqwest::blocking::{Client, RequestBuilder, Response};
+use reqwest::header::{CONTENT_TYPE, ETAG, IF_NONE_MATCH};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use transam_registry::models::{ModelPage, ModelRecord};
+use transam_registry::runs::{Episode, Instance, RunPage, RunRecord};
+
+/// Whether a failed request may succeed when repeated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// No connection, timeout, 5xx: retry later.
+    Transient,
+    /// The request itself is refused (bad token, missing scope, invalid body, not the registry).
+    Permanent,
+}
+
+/// A failed registry request.
+#[derive(Debug, Clone)]
+pub struct RegistryError {
+    pub kind: ErrorKind,
+    /// HTTP status when the server answered.
+    pub status: Option<u16>,
+    pub message: String,
+}
+
+impl fmt::Display for RegistryError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for RegistryError {}
+
+impl RegistryError {
+    pub fn is_transient(&self) -> bool {
+        self.kind == ErrorKind::Transient
+    }
+}
+
+/// Body of `POST /api/v1/runs` (the server's `CreateRun` only derives `Deserialize`; this
+/// is its wire twin).
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
+pub struct NewRun {
+    pub target_cell: String,
+    pub instance: Instance,
+    pub sources: Vec<String>,
+    pub method: String,
+    pub client_version: String,
+    pub state_dim: u32,
+}
+
+/// Body of `POST /api/v1/runs/{id}/complete` (wire twin of the server's `CompleteRun`).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct CompletedRun {
+    pub theta_agg: Vec<Vec<f64>>,
+    pub row_labels: Vec<String>,
+    pub first_success: Option<u32>,
+    pub success_up_to: Option<std::collections::BTreeMap<String, f64>>,
+}
+
+/// Filters of `GET /api/v1/models` (the server's `ModelFilter`, as query pairs).
+#[derive(Debug, Clone, Default)]
+pub struct ModelQuery {
+    pub driver: Option<String>,
+    pub phi_min: Option<f64>,
+    pub phi_max: Option<f64>,
+    pub state_dim: Option<usize>,
+    pub action_dim: Option<usize>,
+    pub tag: Option<String>,
+    pub cell: Option<String>,
+}
+
+/// What a conditional download found.
+pub enum Download {
+    /// The cached copy with this ETag is current (304).
+    NotModified,
+    /// Fresh bytes and the digest the server claims for them.
+    Bytes {
+        bytes: Vec<u8>,
+        claimed_digest: Option<String>,
+    },
+}
+
+/// A registry at `base` (e.g. `http://127.0.0.1:8080`), with an optional bearer token.
+#[derive(Clone)]
+pub struct RegistryClient {
+    base: String,
+    token: Option<String>,
+    http: Client,
+}
+
+impl RegistryClient {
+    pub fn new(base: &str, token: Option<&str>) -> Result<RegistryClient, RegistryError> {
+        let base = base.trim().trim_end_matches('/').to_string();
+        if !(base.starts_with("http://") || base.starts_with("https://")) {
+            return Err(RegistryError {
+                kind: ErrorKind::Permanent,
+                status: None,
+                message: format!("--registry {base:?} is not an http:// URL"),
+            });
+        }
+        let http = Client::builder()
+            .connect_timeout(Duration::from_secs(5))
+            .timeout(Duration::from_secs(60))
+            .build()
+            .map_err(|e| RegistryError {
+                kind: ErrorKind::Permanent,
+                status: None,
+                message: format!("building the HTTP client: {e}"),
+            })?;
+        Ok(RegistryClient {
+            base,
+            token: token.map(str::to_string),
+            http,
+        })
+    }
+
+    pub fn base_url(&self) -> &str {
+        &self.base
+    }
+
+    /// The web page of a run.
+    pub fn run_page_url(&self, id: i64) -> String {
+        format!("{}/runs/{id}", self.base)
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("{}/api/v1{path}", self.base)
+    }
+
+    fn auth(&self, req: RequestBuilder) -> RequestBuilder {
+        match &self.token {
+            Some(t) => req.bearer_auth(t),
+            None => req,
+        }
+    }
+
+    fn send(&self, what: &str, req: RequestBuilder) -> Result<Response, RegistryError> {
+        self.auth(req).send().map_err(|e| RegistryError {
+            kind: ErrorKind::Transient,
+            status: None,
+            message: format!(
+                "{what}: cannot reach the registry at {}: {}",
+                self.base,
+                error_chain(&e)
+            ),
+        })
+    }
+
+    /// Turns a non-success response into an error naming what went wrong.
+    fn check(&self, what: &str, res: Response) -> Result<Response, RegistryError> {
+        let status = res.status();
+        if status.is_success() || status == StatusCode::NOT_MODIFIED {
+            return Ok(res);
+        }
+        let content_type = res
+            .headers()
+            .get(CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+            .to_string();
+        let body = res.text().unwrap_or_default();
+        let kind = if status.is_server_error() || status == StatusCode::TOO_MANY_REQUESTS {
+            ErrorKind::Transient
+        } else {
+            ErrorKind::Permanent
+        };
+        let message = if content_type.starts_with("application/problem+json") {
+            let problem: serde_json::Value = serde_json::from_str(&body).unwrap_or_default();
+            let detail = problem["detail"].as_str().unwrap_or("").to_string();
+            let field = problem["field"]
+                .as_str()
+                .map(|f| format!(" (field {f})"))
+                .unwrap_or_default();
+            let hint = match status {
+                StatusCode::UNAUTHORIZED => " — check --token / TRANSAM_TOKEN",
+                StatusCode::FORBIDDEN => " — the token lacks the scope this needs",
+                _ => "",
+            };
+            format!("{what}: the registry answered {status}: {detail}{field}{hint}")
+        } else {
+            let snippet: String = body.chars().take(80).collect();
+            format!(
+                "{what}: {} does not look like a TRANS-AM registry (HTTP {status}, content type {:?}, body {:?}); \
+                 check --registry / TRANSAM_REGISTRY",
+                self.base, content_type, snippet
+            )
+        };
+        Err(RegistryError {
+            kind,
+            status: Some(status.as_u16()),
+            message,
+        })
+    }
+
+    fn json<T: DeserializeOwned>(&self, what: &str, res: Response) -> Result<T, RegistryError> {
+        let res = self.check(what, res)?;
+        let text = res.text().map_err(|e| RegistryError {
+            kind: ErrorKind::Transient,
+            status: None,
+            message: format!("{what}: reading the response: {}", error_chain(&e)),
+        })?;
+        serde_json::from_str(&text).map_err(|e| RegistryError {
+            kind: ErrorKind::Permanent,
+            status: None,
+            message: format!(
+                "{what}: {} answered something that is not a registry response ({e}); check --registry",
+                self.base
+            ),
+        })
+    }
+
+    /// `GET /health`: proves the URL is a registry.
+    pub fn health(&self) -> Result<(), RegistryError> {
+        let what = "checking the registry";
+        let res = self.send(what, self.http.get(format!("{}/health", self.base)))?;
+        let v: serde_json::Value = self.json(what, res)?;
+        if v.get("status").is_none() {
+            return Err(RegistryError {
+                kind: ErrorKind::Permanent,
+                status: None,
+                message: format!(
+                    "{what}: {} answered /health without a status; not a TRANS-AM registry",
+                    self.base
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// `POST /models`: returns the record and whether the bytes were new (201) or known (200).
+    pub fn upload(
+        &self,
+        bytes: Vec<u8>,
+        cell: &str,
+        description: Option<&str>,
+        tags: &[String],
+    ) -> Result<(ModelRecord, bool), RegistryError> {
+        let what = "uploading the model";
+        let mut query: Vec<(&str, String)> = vec![("cell", cell.to_string())];
+        if let Some(d) = description {
+            query.push(("description", d.to_string()));
+        }
+        if !tags.is_empty() {
+            query.push(("tags", tags.join(",")));
+        }
+        let req = self
+            .http
+            .post(self.url("/models"))
+            .query(&query)
+            .header(CONTENT_TYPE, "application/octet-stream")
+            .body(bytes);
+        let res = self.send(what, req)?;
+        let created = res.status() == StatusCode::CREATED;
+        Ok((self.json(what, res)?, created))
+    }
+
+    /// `GET /models` with filters, following `next_page_token` to the end.
+    pub fn list_models(&self, q: &ModelQuery) -> Result<Vec<ModelRecord>, RegistryError> {
+        let what = "listing models";
+        let mut pairs: Vec<(&str, String)> = Vec::new();
+        if let Some(v) = &q.driver {
+            pairs.push(("driver", v.clone()));
+        }
+        if let Some(v) = q.phi_min {
+            pairs.push(("phi_min", v.to_string()));
+        }
+        if let Some(v) = q.phi_max {
+            pairs.push(("phi_max", v.to_string()));
+        }
+        if let Some(v) = q.state_dim {
+            pairs.push(("state_dim", v.to_string()));
+        }
+        if let Some(v) = q.action_dim {
+            pairs.push(("action_dim", v.to_string()));
+        }
+        if let Some(v) = &q.tag {
+            pairs.push(("tag", v.clone()));
+        }
+        if let Some(v) = &q.cell {
+            pairs.push(("cell", v.clone()));
+        }
+        pairs.push(("limit", "500".into()));
+        let mut out = Vec::new();
+        let mut token: Option<String> = None;
+        loop {
+            let mut page_pairs = pairs.clone();
+            if let Some(t) = &token {
+                page_pairs.push(("page_token", t.clone()));
+            }
+            let res = self.send(what, self.http.get(self.url("/models")).query(&page_pairs))?;
+            let page: ModelPage = self.json(what, res)?;
+            out.extend(page.models);
+            match page.next_page_token {
+                Some(t) if Some(&t) != token.as_ref() => token = Some(t),
+                _ => break,
+            }
+        }
+        Ok(out)
+    }
+
+    /// `GET /models/{ref}`.
+    pub fn get_model(&self, reference: &str) -> Result<ModelRecord, RegistryError> {
+        let what = format!("looking up model {reference}");
+        let res = self.send(
+            &what,
+            self.http.get(self.url(&format!("/models/{reference}"))),
+        )?;
+        self.json(&what, res)
+    }
+
+    /// `GET /models/{digest}/download`, conditional on `etag` when a cached copy exists.
+    pub fn download(&self, digest: &str, etag: Option<&str>) -> Result<Download, RegistryError> {
+        let what = format!("downloading model {digest}");
+        let mut req = self
+            .http
+            .get(self.url(&format!("/models/{digest}/download")));
+        if let Some(tag) = etag {
+            req = req.header(IF_NONE_MATCH, tag);
+        }
+        let res = self.check(&what, self.send(&what, req)?)?;
+        if res.status() == StatusCode::NOT_MODIFIED {
+            return Ok(Download::NotModified);
+        }
+        let claimed_digest = res
+            .headers()
+            .get("x-content-sha256")
+            .or_else(|| res.headers().get(ETAG))
+            .and_then(|v| v.to_str().ok())
+            .map(|s| s.trim_matches('"').to_string());
+        let bytes = res.bytes().map_err(|e| RegistryError {
+            kind: ErrorKind::Transient,
+            status: None,
+            message: format!("{what}: reading the body: {}", error_chain(&e)),
+        })?;
+        Ok(Download::Bytes {
+            bytes: bytes.to_vec(),
+            claimed_digest,
+        })
+    }
+
+    /// `POST /runs`.
+    pub fn create_run(&self, run: &NewRun) -> Result<RunRecord, RegistryError> {
+        let what = "creating the run";
+        let res = self.send(what, self.http.post(self.url("/runs")).json(run))?;
+        self.json(what, res)
+    }
+
+    /// `GET /runs/{id}`.
+    pub fn get_run(&self, id: i64) -> Result<RunRecord, RegistryError> {
+        let what = format!("reading run {id}");
+        let res = self.send(&what, self.http.get(self.url(&format!("/runs/{id}"))))?;
+        self.json(&what, res)
+    }
+
+    /// `GET /runs` filtered by target cell, driver, φ and method, every page.
+    pub fn find_runs(
+        &self,
+        target_cell: &str,
+        driver: &str,
+        phi: f64,
+        method: &str,
+    ) -> Result<Vec<RunRecord>, RegistryError> {
+        let what = "listing runs";
+        let pairs = [
+            ("target_cell", target_cell.to_string()),
+            ("driver", driver.to_string()),
+            ("phi", phi.to_string()),
+            ("method", method.to_string()),
+            ("limit", "500".to_string()),
+        ];
+        let mut out = Vec::new();
+        let mut token: Option<String> = None;
+        loop {
+            let mut page_pairs = pairs.to_vec();
+            if let Some(t) = &token {
+                page_pairs.push(("page_token", t.clone()));
+            }
+            let res = self.send(what, self.http.get(self.url("/runs")).query(&page_pairs))?;
+            let page: RunPage = self.json(what, res)?;
+            out.extend(page.runs);
+            match page.next_page_token {
+                Some(t) if Some(&t) != token.as_ref() => token = Some(t),
+                _ => break,
+            }
+        }
+        Ok(out)
+    }
+
+    /// `POST /runs/{id}/episodes`: true if recorded now, false if it was already there.
+    pub fn append_episode(&self, id: i64, episode: &Episode) -> Result<bool, RegistryError> {
+        let what = format!("reporting episode {} of run {id}", episode.index);
+        let res = self.send(
+            &what,
+            self.http
+                .post(self.url(&format!("/runs/{id}/episodes")))
+                .json(episode),
+        )?;
+        let created = res.status() == StatusCode::CREATED;
+        let _: serde_json::Value = self.json(&what, res)?;
+        Ok(created)
+    }
+
+    /// `POST /runs/{id}/complete`.
+    pub fn complete_run(&self, id: i64, body: &CompletedRun) -> Result<RunRecord, RegistryError> {
+        let what = format!("completing run {id}");
+        let res = self.send(
+            &what,
+            self.http
+                .post(self.url(&format!("/runs/{id}/complete")))
+                .json(body),
+        )?;
+        self.json(&what, res)
+    }
+}
+
+/// An error with its causes, e.g. "error sending request: connection refused".
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut cur = e.source();
+    while let Some(c) = cur {
+        let text = c.to_string();
+        if !s.contains(&text) {
+            s.push_str(": ");
+            s.push_str(&text);
+        }
+        cur = c.source();
+    }
+    s
+}
