@@ -1,10 +1,14 @@
 //! Building environment drivers from the command line's choice.
 
-use anyhow::{Context, Result};
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
 use transam_env::Environment;
 
 /// The environment drivers the client can run against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum EnvKind {
     /// The built-in Box2D soft-robot simulator.
@@ -27,6 +31,9 @@ impl EnvKind {
 pub struct EnvChoice {
     pub kind: EnvKind,
     pub phi: f64,
+    /// The cell configuration (TOML) of a UR5 cell; unused by the simulator.
+    #[serde(default)]
+    pub cell: Option<PathBuf>,
 }
 
 impl EnvChoice {
@@ -35,11 +42,30 @@ impl EnvChoice {
     pub fn build(&self) -> Result<Box<dyn Environment>> {
         match self.kind {
             EnvKind::Sim => {
-                let sim = transam_sim::PegInHoleSim::new(transam_sim::SimConfig::default(), self.phi)
-                    .with_context(|| format!("building the simulator for φ = {}", self.phi))?;
+                let sim =
+                    transam_sim::PegInHoleSim::new(transam_sim::SimConfig::default(), self.phi)
+                        .with_context(|| format!("building the simulator for φ = {}", self.phi))?;
                 Ok(Box::new(sim))
             }
-            EnvKind::Ur5 => anyhow::bail!("--env ur5 needs --cell CELL.toml (see docs/ur5.md)"),
+            EnvKind::Ur5 => {
+                let Some(path) = &self.cell else {
+                    bail!("--env ur5 needs --cell CELL.toml (see docs/ur5.md)");
+                };
+                let config = transam_ur5::config::CellConfig::load(path)
+                    .with_context(|| format!("cell configuration {}", path.display()))?;
+                if (config.hole.phi - self.phi).abs() > 1e-9 {
+                    bail!(
+                        "--phi {} does not match hole.phi = {} in {}; the cell's hole orientation is \
+                         set in its configuration",
+                        self.phi,
+                        config.hole.phi,
+                        path.display()
+                    );
+                }
+                let env = transam_ur5::Ur5Env::connect(config)
+                    .with_context(|| format!("connecting to the cell of {}", path.display()))?;
+                Ok(Box::new(env))
+            }
         }
     }
 }

@@ -155,7 +155,10 @@ pub fn run_session(
     let (d, a) = (spec.state_dim, spec.action_dim);
     let k = sources.len();
     if config.method.uses_sources() && k == 0 {
-        bail!("method {} needs at least one source model", config.method.name());
+        bail!(
+            "method {} needs at least one source model",
+            config.method.name()
+        );
     }
     if !config.method.uses_sources() && k > 0 {
         bail!("method scratch takes no source models, got {k}");
@@ -283,7 +286,11 @@ pub fn run_session(
         weight_cols,
         timing,
     };
-    Ok(SessionOutcome { result, model, buffer })
+    Ok(SessionOutcome {
+        result,
+        model,
+        buffer,
+    })
 }
 
 /// A hash of everything that determines a session, so a checkpoint is never resumed into
@@ -317,7 +324,8 @@ impl Checkpoint {
     /// kill leaves either the old or the new checkpoint.
     fn save(&self, path: &Path) -> Result<()> {
         let body = serde_json::to_vec(self)?;
-        let mut bytes = format!("{CHECKPOINT_MAGIC} {}\n", hex(&Sha256::digest(&body))).into_bytes();
+        let mut bytes =
+            format!("{CHECKPOINT_MAGIC} {}\n", hex(&Sha256::digest(&body))).into_bytes();
         bytes.extend_from_slice(&body);
         let tmp: PathBuf = path.with_extension("tmp");
         std::fs::write(&tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))?;
@@ -326,15 +334,20 @@ impl Checkpoint {
     }
 
     fn load(path: &Path) -> Result<Checkpoint> {
-        let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading checkpoint {}", path.display()))?;
         let corrupt = |why: &str| {
             anyhow::anyhow!(
                 "checkpoint {} is corrupt ({why}); refusing to resume — delete it to start the session over",
                 path.display()
             )
         };
-        let newline = bytes.iter().position(|&b| b == b'\n').ok_or_else(|| corrupt("no header line"))?;
-        let header = std::str::from_utf8(&bytes[..newline]).map_err(|_| corrupt("header is not text"))?;
+        let newline = bytes
+            .iter()
+            .position(|&b| b == b'\n')
+            .ok_or_else(|| corrupt("no header line"))?;
+        let header =
+            std::str::from_utf8(&bytes[..newline]).map_err(|_| corrupt("header is not text"))?;
         let digest = header
             .strip_prefix(CHECKPOINT_MAGIC)
             .map(str::trim)

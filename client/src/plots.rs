@@ -39,7 +39,12 @@ fn padded_range(lo: f64, hi: f64) -> (f64, f64) {
 
 /// Mean ± standard error of episodic return against episode (1-based), one band per curve.
 pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
-    let episodes = curves.iter().map(|c| c.points.len()).max().unwrap_or(1).max(1);
+    let episodes = curves
+        .iter()
+        .map(|c| c.points.len())
+        .max()
+        .unwrap_or(1)
+        .max(1);
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for (m, se) in curves.iter().flat_map(|c| c.points.iter()) {
         lo = lo.min(m - se);
@@ -76,14 +81,22 @@ pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
                 .map(|(e, (m, s))| (e as f64 + 1.0, m - s))
                 .collect();
             let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
-            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.18).filled())))?;
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                color.mix(0.18).filled(),
+            )))?;
             chart
                 .draw_series(LineSeries::new(
-                    c.points.iter().enumerate().map(|(e, (m, _))| (e as f64 + 1.0, *m)),
+                    c.points
+                        .iter()
+                        .enumerate()
+                        .map(|(e, (m, _))| (e as f64 + 1.0, *m)),
                     color.stroke_width(2),
                 ))?
                 .label(c.label.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()
@@ -94,7 +107,9 @@ pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
         root.present()?;
         Ok(())
     };
-    draw().map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("drawing {}", path.display()))
+    draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("drawing {}", path.display()))
 }
 
 /// Fig. 5: for each aggregation row (sources, then aux), the learned weight averaged over
@@ -150,7 +165,9 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
         root.present()?;
         Ok(())
     };
-    draw().map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("drawing {}", path.display()))
+    draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("drawing {}", path.display()))
 }
 
 /// A labelled series of (x, mean, s.e.) points with an optional fixed colour.
@@ -175,8 +192,14 @@ mod tests {
             &p,
             "test",
             &[
-                Curve { label: "scratch".into(), points: vec![(-5.0, 1.0), (-3.0, 0.5)] },
-                Curve { label: "transam".into(), points: vec![(-2.0, 0.3), (-1.0, 0.2)] },
+                Curve {
+                    label: "scratch".into(),
+                    points: vec![(-5.0, 1.0), (-3.0, 0.5)],
+                },
+                Curve {
+                    label: "transam".into(),
+                    points: vec![(-2.0, 0.3), (-1.0, 0.2)],
+                },
             ],
         )
         .unwrap();
@@ -187,8 +210,16 @@ mod tests {
             &p,
             "weights",
             &[
-                Curve3 { label: "φ=-0.6".into(), color: None, points: vec![(0.0, 0.4, 0.05)] },
-                Curve3 { label: "aux".into(), color: Some(AUX_COLOR), points: vec![(0.0, 0.1, 0.02)] },
+                Curve3 {
+                    label: "φ=-0.6".into(),
+                    color: None,
+                    points: vec![(0.0, 0.4, 0.05)],
+                },
+                Curve3 {
+                    label: "aux".into(),
+                    color: Some(AUX_COLOR),
+                    points: vec![(0.0, 0.1, 0.02)],
+                },
             ],
         )
         .unwrap();

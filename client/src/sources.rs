@@ -22,8 +22,11 @@ pub struct LoadedSource {
 impl LoadedSource {
     /// Reads and validates a model file.
     pub fn load(path: &Path) -> Result<LoadedSource> {
-        let bytes = std::fs::read(path).with_context(|| format!("reading source model {}", path.display()))?;
-        let file = read_model(&bytes).with_context(|| format!("source model {} is not a valid model file", path.display()))?;
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("reading source model {}", path.display()))?;
+        let file = read_model(&bytes).with_context(|| {
+            format!("source model {} is not a valid model file", path.display())
+        })?;
         Ok(LoadedSource {
             path: path.to_path_buf(),
             digest: hex(&Sha256::digest(&bytes)),
@@ -50,7 +53,11 @@ impl LoadedSource {
 
 /// Loads every file and checks each against the target before anything runs: same driver,
 /// same state and action dimensions. The error names the file and the mismatch.
-pub fn load_for_target(paths: &[PathBuf], spec: &EnvSpec, target: &InstanceDescription) -> Result<Vec<LoadedSource>> {
+pub fn load_for_target(
+    paths: &[PathBuf],
+    spec: &EnvSpec,
+    target: &InstanceDescription,
+) -> Result<Vec<LoadedSource>> {
     let mut out = Vec::with_capacity(paths.len());
     for path in paths {
         let src = LoadedSource::load(path)?;

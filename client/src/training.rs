@@ -4,7 +4,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use transam_models::format::{EnvironmentMeta, ModelFile, ModelMetadata, timestamp_rfc3339, write_model_file};
+use transam_models::format::{
+    EnvironmentMeta, ModelFile, ModelMetadata, timestamp_rfc3339, write_model_file,
+};
 
 use crate::envs::EnvChoice;
 use crate::mbrl::{Method, SessionConfig, run_session};
@@ -21,13 +23,28 @@ pub struct SourceTraining {
 }
 
 /// Runs the source session and returns the model file (not yet written).
-pub fn train_source(env: &EnvChoice, training: &SourceTraining) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
+pub fn train_source(
+    env: &EnvChoice,
+    training: &SourceTraining,
+) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
     let mut driver = env.build()?;
     let instance = driver.describe();
-    let config = SessionConfig { method: Method::Scratch, ..training.session.clone() };
-    let mut outcome = run_session(driver.as_mut(), Vec::new(), &config, None, false, &mut |_| {})?;
+    let config = SessionConfig {
+        method: Method::Scratch,
+        ..training.session.clone()
+    };
+    let mut outcome = run_session(
+        driver.as_mut(),
+        Vec::new(),
+        &config,
+        None,
+        false,
+        &mut |_| {},
+    )?;
     if training.final_epochs > 0 {
-        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(crate::mbrl::derive_seed(config.seed, usize::MAX, 9));
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(
+            crate::mbrl::derive_seed(config.seed, usize::MAX, 9),
+        );
         outcome
             .model
             .train(&outcome.buffer, training.final_epochs, &mut rng)
@@ -41,7 +58,10 @@ pub fn train_source(env: &EnvChoice, training: &SourceTraining) -> Result<(Model
     extra.insert("transitions".into(), outcome.buffer.len().to_string());
     extra.insert(
         "first_success".into(),
-        outcome.result.first_success.map_or("none".into(), |f| f.to_string()),
+        outcome
+            .result
+            .first_success
+            .map_or("none".into(), |f| f.to_string()),
     );
     let metadata = ModelMetadata {
         format_version: transam_models::format::FORMAT_VERSION,
@@ -49,8 +69,16 @@ pub fn train_source(env: &EnvChoice, training: &SourceTraining) -> Result<(Model
         action_dim: params.action_dim,
         hidden: params.hidden_sizes(),
         ensemble_size: params.members.len(),
-        bn_eps: params.members.first().and_then(|m| m.norms.first()).map_or(1e-5, |n| n.eps),
-        env: EnvironmentMeta { driver: instance.driver.clone(), phi: instance.phi, params: instance.params.clone() },
+        bn_eps: params
+            .members
+            .first()
+            .and_then(|m| m.norms.first())
+            .map_or(1e-5, |n| n.eps),
+        env: EnvironmentMeta {
+            driver: instance.driver.clone(),
+            phi: instance.phi,
+            params: instance.params.clone(),
+        },
         created_at: timestamp_rfc3339(std::time::SystemTime::now())?,
         trainer: format!(
             "transam {} source train seed={} episodes={} epochs={}+{}",
@@ -66,7 +94,11 @@ pub fn train_source(env: &EnvChoice, training: &SourceTraining) -> Result<(Model
 }
 
 /// Trains a source model and writes it atomically to `path`.
-pub fn train_source_file(env: &EnvChoice, training: &SourceTraining, path: &Path) -> Result<crate::mbrl::SessionResult> {
+pub fn train_source_file(
+    env: &EnvChoice,
+    training: &SourceTraining,
+    path: &Path,
+) -> Result<crate::mbrl::SessionResult> {
     let (file, result) = train_source(env, training)?;
     write_model_file(path, &file).with_context(|| format!("writing {}", path.display()))?;
     Ok(result)

@@ -2,12 +2,17 @@
 //! command gives the same numbers, a killed run resumes to the uninterrupted result, a
 //! corrupt checkpoint is refused, and mismatched sources are refused before anything runs.
 
+// Test helpers: a failed set-up should panic with its cause.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use transam_models::ensemble::{Ensemble, EnsembleConfig};
-use transam_models::format::{EnvironmentMeta, FORMAT_VERSION, ModelFile, ModelMetadata, write_model_file};
+use transam_models::format::{
+    EnvironmentMeta, FORMAT_VERSION, ModelFile, ModelMetadata, write_model_file,
+};
 
 fn transam() -> Command {
     Command::new(env!("CARGO_BIN_EXE_transam"))
@@ -15,12 +20,28 @@ fn transam() -> Command {
 
 /// Small sessions so the test stays quick: the loop, not the learning, is under test.
 const SMALL: &[&str] = &[
-    "--episodes", "4", "--hidden", "16", "--members", "2", "--samples", "40", "--elites", "10",
-    "--iterations", "2", "--train-epochs", "2",
+    "--episodes",
+    "4",
+    "--hidden",
+    "16",
+    "--members",
+    "2",
+    "--samples",
+    "40",
+    "--elites",
+    "10",
+    "--iterations",
+    "2",
+    "--train-epochs",
+    "2",
 ];
 
 fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str) -> PathBuf {
-    let config = EnsembleConfig { members: 2, hidden: vec![16, 16], ..EnsembleConfig::default() };
+    let config = EnsembleConfig {
+        members: 2,
+        hidden: vec![16, 16],
+        ..EnsembleConfig::default()
+    };
     let params = Ensemble::new(state_dim, 3, &config, 7).unwrap().to_params();
     let metadata = ModelMetadata {
         format_version: FORMAT_VERSION,
@@ -29,7 +50,11 @@ fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str)
         hidden: vec![16, 16],
         ensemble_size: 2,
         bn_eps: 1e-5,
-        env: EnvironmentMeta { driver: driver.into(), phi, params: Default::default() },
+        env: EnvironmentMeta {
+            driver: driver.into(),
+            phi,
+            params: Default::default(),
+        },
         created_at: "2026-12-14T00:00:00Z".into(),
         trainer: "test".into(),
         extra: Default::default(),
@@ -41,7 +66,17 @@ fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str)
 
 fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
     transam()
-        .args(["run", "--phi", "0.0", "--method", "transam", "--seeds", "2", "--threads", "1"])
+        .args([
+            "run",
+            "--phi",
+            "0.0",
+            "--method",
+            "transam",
+            "--seeds",
+            "2",
+            "--threads",
+            "1",
+        ])
         .arg("--sources")
         .arg(sources)
         .arg("--out")
@@ -63,12 +98,24 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
 
     let a = dir.path().join("a");
     let out = run(&a, &src, &[]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let b = dir.path().join("b");
     let out = run(&b, &src, &[]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for f in ["episodes.csv", "sessions.csv", "sessions.json"] {
-        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} differs between identical runs");
+        assert_eq!(
+            read(&a.join(f)),
+            read(&b.join(f)),
+            "{f} differs between identical runs"
+        );
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("weight aux"), "{stdout}");
@@ -76,7 +123,17 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     // Kill a run once its first checkpoint exists, then resume it.
     let c = dir.path().join("c");
     let mut child = transam()
-        .args(["run", "--phi", "0.0", "--method", "transam", "--seeds", "2", "--threads", "1"])
+        .args([
+            "run",
+            "--phi",
+            "0.0",
+            "--method",
+            "transam",
+            "--seeds",
+            "2",
+            "--threads",
+            "1",
+        ])
         .arg("--sources")
         .arg(&src)
         .arg("--out")
@@ -94,11 +151,22 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     child.kill().unwrap();
     child.wait().unwrap();
     assert!(ckpt.exists(), "no checkpoint was written");
-    assert!(!c.join("sessions.json").exists(), "the run finished before it could be killed");
+    assert!(
+        !c.join("sessions.json").exists(),
+        "the run finished before it could be killed"
+    );
     let out = run(&c, &src, &["--resume"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for f in ["episodes.csv", "sessions.csv", "sessions.json"] {
-        assert_eq!(read(&a.join(f)), read(&c.join(f)), "{f}: resumed run differs from uninterrupted run");
+        assert_eq!(
+            read(&a.join(f)),
+            read(&c.join(f)),
+            "{f}: resumed run differs from uninterrupted run"
+        );
     }
 
     // A corrupt checkpoint is refused, never silently restarted.
@@ -110,7 +178,10 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     let out = run(&a, &src, &["--resume"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("corrupt") && err.contains("session-1.ckpt"), "{err}");
+    assert!(
+        err.contains("corrupt") && err.contains("session-1.ckpt"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -120,12 +191,20 @@ fn mismatched_sources_are_refused_naming_the_file() {
     let out = run(&dir.path().join("x"), &wrong_dim, &[]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("five.safetensors") && err.contains("state dim 5") && err.contains("state dim 8"), "{err}");
+    assert!(
+        err.contains("five.safetensors")
+            && err.contains("state dim 5")
+            && err.contains("state dim 8"),
+        "{err}"
+    );
 
     let wrong_driver = source_file(dir.path(), "ur5.safetensors", 0.3, 8, "ur5");
     let out = run(&dir.path().join("y"), &wrong_driver, &[]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("ur5.safetensors") && err.contains("\"ur5\"") && err.contains("\"sim\""), "{err}");
+    assert!(
+        err.contains("ur5.safetensors") && err.contains("\"ur5\"") && err.contains("\"sim\""),
+        "{err}"
+    );
     assert!(!dir.path().join("x").join("sessions.json").exists());
 }

@@ -110,6 +110,7 @@ fn push_pull_run_report_and_read_back() {
     let env = transam::envs::EnvChoice {
         kind: transam::envs::EnvKind::Sim,
         phi: 0.3,
+        cell: None,
     };
     let again = transam::cli::pull::pull(
         &client,

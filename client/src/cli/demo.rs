@@ -186,6 +186,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 &EnvChoice {
                     kind: EnvKind::Sim,
                     phi,
+                    cell: None,
                 },
                 &training,
                 &path,
@@ -237,6 +238,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let target = EnvChoice {
         kind: EnvKind::Sim,
         phi: args.target_phi,
+        cell: None,
     };
     let pulled = pull(
         &cell,
@@ -267,6 +269,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let run_args = RunArgs {
         env: EnvKind::Sim,
         phi: args.target_phi,
+        cell: None,
         sources: pulled.paths.clone(),
         method: Method::Transam,
         seeds: args.sessions,

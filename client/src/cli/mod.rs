@@ -11,8 +11,8 @@ pub mod pull;
 pub mod push;
 pub mod report;
 pub mod run;
-pub mod source;
 pub mod sim;
+pub mod source;
 pub mod ur5;
 
 /// TRANS-AM: learn a new contact-rich assembly task in a few episodes by aggregating

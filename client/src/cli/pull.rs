@@ -217,6 +217,7 @@ pub fn run(args: PullArgs) -> Result<()> {
     let env = EnvChoice {
         kind: args.env,
         phi: args.phi,
+        cell: None,
     };
     let pulled = pull(&client, &env, args.k, &selection, &cache_dir)?;
     if let Some(r) = &pulled.ranking {

@@ -11,8 +11,8 @@ use crate::cli::report::{Reporter, RunHeader, unsent_error};
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
 use crate::experiment::run::{Progress, RunSpec, run_sessions_with};
-use crate::registry::outbox::{Backoff, Delivery};
 use crate::mbrl::Method;
+use crate::registry::outbox::{Backoff, Delivery};
 use crate::sources::load_for_target;
 
 #[derive(Debug, Args)]
@@ -23,6 +23,9 @@ pub struct RunArgs {
     /// Hole orientation φ of the target instance (rad).
     #[arg(long, allow_hyphen_values = true)]
     pub phi: f64,
+    /// Cell configuration of a UR5 cell (with --env ur5; see client/ur5/cell.example.toml).
+    #[arg(long)]
+    pub cell: Option<PathBuf>,
     /// Source model files, comma-separated, in row order of θ_agg.
     #[arg(long, value_delimiter = ',')]
     pub sources: Vec<PathBuf>,
@@ -85,14 +88,21 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 
 /// Runs the sessions, writes the results and (with --report) delivers the reports.
 pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
-    let env = EnvChoice { kind: args.env, phi: args.phi };
+    let env = EnvChoice {
+        kind: args.env,
+        phi: args.phi,
+        cell: args.cell.clone(),
+    };
     let probe = env.build()?;
     let instance = probe.describe();
     let state_dim = probe.spec().state_dim;
     let sources = load_for_target(&args.sources, probe.spec(), &instance)?;
     drop(probe);
     if args.method.uses_sources() && sources.is_empty() {
-        anyhow::bail!("--method {} needs --sources FILE[,FILE...]", args.method.name());
+        anyhow::bail!(
+            "--method {} needs --sources FILE[,FILE...]",
+            args.method.name()
+        );
     }
     if !args.method.uses_sources() && !sources.is_empty() {
         anyhow::bail!("--method scratch learns without sources; drop --sources");
@@ -107,17 +117,43 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
         resume: args.resume,
         name: args.method.name().to_string(),
     };
-    let progress = Progress::new((args.seeds * args.session.episodes) as u64, args.method.name());
+    let progress = Progress::new(
+        (args.seeds * args.session.episodes) as u64,
+        args.method.name(),
+    );
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
+        // One arm runs one session at a time.
+        .num_threads(if args.env == EnvKind::Ur5 {
+            1
+        } else {
+            args.threads.unwrap_or(0)
+        })
         .build()
         .context("starting the worker threads")?;
     let reporter = if args.report {
         let client = args.registry.client()?;
-        let header = RunHeader { target_cell: &args.target_cell, instance: &instance, sources: &sources, method: args.method, state_dim };
-        let seeds: Vec<u64> = (0..args.seeds as u64).map(|i| args.first_seed + i).collect();
-        let backoff = Backoff { grace: std::time::Duration::from_secs_f64(args.report_grace.max(0.0)), ..Backoff::default() };
-        Some(Reporter::start(&args.out, client, args.resume, &header, &seeds, backoff)?)
+        let header = RunHeader {
+            target_cell: &args.target_cell,
+            instance: &instance,
+            sources: &sources,
+            method: args.method,
+            state_dim,
+        };
+        let seeds: Vec<u64> = (0..args.seeds as u64)
+            .map(|i| args.first_seed + i)
+            .collect();
+        let backoff = Backoff {
+            grace: std::time::Duration::from_secs_f64(args.report_grace.max(0.0)),
+            ..Backoff::default()
+        };
+        Some(Reporter::start(
+            &args.out,
+            client,
+            args.resume,
+            &header,
+            &seeds,
+            backoff,
+        )?)
     } else {
         None
     };
@@ -134,13 +170,23 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
     progress.finish();
     let infos: Vec<SourceInfo> = sources
         .iter()
-        .map(|s| SourceInfo { label: s.label(), phi: s.file.metadata.env.phi, digest: s.digest.clone() })
+        .map(|s| SourceInfo {
+            label: s.label(),
+            phi: s.file.metadata.env.phi,
+            digest: s.digest.clone(),
+        })
         .collect();
     let summary = Summary::new(args.method, env.kind.driver(), args.phi, infos, &results);
     write_outputs(&args.out, &summary, &results)?;
     if let Some(path) = &args.selection {
         let dest = args.out.join("selection.json");
-        std::fs::copy(path, &dest).with_context(|| format!("copying the selection {} into {}", path.display(), dest.display()))?;
+        std::fs::copy(path, &dest).with_context(|| {
+            format!(
+                "copying the selection {} into {}",
+                path.display(),
+                dest.display()
+            )
+        })?;
     }
     if let Some(r) = &reporter {
         r.complete(&results, &summary.weight_rows)?;
@@ -158,7 +204,11 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
     for (e, rate) in &summary.success_rate {
         println!("  success rate up to e={e}: {rate:.2}");
     }
-    for (label, (m, se)) in summary.weight_rows.iter().zip(summary.row_weight_mean.iter().zip(&summary.row_weight_se)) {
+    for (label, (m, se)) in summary
+        .weight_rows
+        .iter()
+        .zip(summary.row_weight_mean.iter().zip(&summary.row_weight_se))
+    {
         println!("  weight {label}: {m:.3} ± {se:.3} (mean over state dims; ± s.e. over sessions)");
     }
     println!("results in {}", args.out.display());
@@ -169,5 +219,9 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
         }
         None => (std::collections::BTreeMap::new(), None),
     };
-    Ok(RunOutcome { summary, runs, delivery })
+    Ok(RunOutcome {
+        summary,
+        runs,
+        delivery,
+    })
 }

@@ -47,9 +47,15 @@ pub fn run(cmd: SourceCommand) -> anyhow::Result<()> {
                 final_epochs: args.final_epochs,
                 cell: args.cell.clone(),
             };
-            let env = EnvChoice { kind: args.env, phi: args.phi };
+            let env = EnvChoice {
+                kind: args.env,
+                phi: args.phi,
+                cell: None,
+            };
             let result = train_source_file(&env, &training, &args.out)?;
-            let first = result.first_success.map_or("never".to_string(), |f| f.to_string());
+            let first = result
+                .first_success
+                .map_or("never".to_string(), |f| f.to_string());
             println!(
                 "wrote {} (φ = {:+.2}, {} episodes, first success {first})",
                 args.out.display(),

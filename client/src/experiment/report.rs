@@ -56,14 +56,23 @@ pub struct Summary {
 }
 
 impl Summary {
-    pub fn new(method: Method, driver: &str, target_phi: f64, sources: Vec<SourceInfo>, results: &[SessionResult]) -> Summary {
+    pub fn new(
+        method: Method,
+        driver: &str,
+        target_phi: f64,
+        sources: Vec<SourceInfo>,
+        results: &[SessionResult],
+    ) -> Summary {
         let episodes = results.iter().map(|r| r.episodes.len()).max().unwrap_or(0);
         let first_success: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
         let succeeded: Vec<f64> = first_success.iter().flatten().map(|&f| f as f64).collect();
         let mut return_mean = Vec::with_capacity(episodes);
         let mut return_se = Vec::with_capacity(episodes);
         for e in 0..episodes {
-            let rets: Vec<f64> = results.iter().filter_map(|r| r.episodes.get(e).map(|x| x.ret)).collect();
+            let rets: Vec<f64> = results
+                .iter()
+                .filter_map(|r| r.episodes.get(e).map(|x| x.ret))
+                .collect();
             return_mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
             return_se.push(stats::std_err(&rets).unwrap_or(0.0));
         }
@@ -144,7 +153,11 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
             let term = serde_json::to_value(&e.termination)?;
             let term = match term.get("reason").and_then(|v| v.as_str()) {
                 Some(reason) => format!("safety: {reason}"),
-                None => term.get("kind").and_then(|v| v.as_str()).unwrap_or("").to_string(),
+                None => term
+                    .get("kind")
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("")
+                    .to_string(),
             };
             writeln!(
                 episodes,
@@ -167,9 +180,18 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
     }
     sessions.push('\n');
     for r in results {
-        write!(sessions, "{},{}", r.seed, r.first_success.map_or(String::new(), |f| f.to_string()))?;
+        write!(
+            sessions,
+            "{},{}",
+            r.seed,
+            r.first_success.map_or(String::new(), |f| f.to_string())
+        )?;
         for (e, _) in &summary.success_rate {
-            write!(sessions, ",{}", r.first_success.is_some_and(|f| f <= *e) as u8)?;
+            write!(
+                sessions,
+                ",{}",
+                r.first_success.is_some_and(|f| f <= *e) as u8
+            )?;
         }
         sessions.push('\n');
     }
@@ -189,7 +211,12 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
         &title,
         &[Curve {
             label: summary.method.name().to_string(),
-            points: summary.return_mean.iter().copied().zip(summary.return_se.iter().copied()).collect(),
+            points: summary
+                .return_mean
+                .iter()
+                .copied()
+                .zip(summary.return_se.iter().copied())
+                .collect(),
         }],
     )?;
     let rows: Vec<Curve3> = summary
@@ -199,10 +226,18 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
         .map(|(i, label)| Curve3 {
             label: label.clone(),
             color: (i + 1 == summary.weight_rows.len()).then_some(AUX_COLOR),
-            points: vec![(summary.target_phi, summary.row_weight_mean[i], summary.row_weight_se[i])],
+            points: vec![(
+                summary.target_phi,
+                summary.row_weight_mean[i],
+                summary.row_weight_se[i],
+            )],
         })
         .collect();
-    plots::weights_vs_target(&dir.join("weights.svg"), &format!("learned θ_agg — {title}"), &rows)?;
+    plots::weights_vs_target(
+        &dir.join("weights.svg"),
+        &format!("learned θ_agg — {title}"),
+        &rows,
+    )?;
     Ok(())
 }
 

@@ -49,7 +49,12 @@ impl Progress {
             bar.set_prefix(label.to_string());
             bar
         };
-        Progress { bar, plain, done: Mutex::new(0), total: total_episodes }
+        Progress {
+            bar,
+            plain,
+            done: Mutex::new(0),
+            total: total_episodes,
+        }
     }
 
     /// Counts one finished episode.
@@ -59,8 +64,13 @@ impl Progress {
 
     /// Reports one finished session.
     pub fn session(&self, name: &str, result: &SessionResult) {
-        let first = result.first_success.map_or("never".to_string(), |f| f.to_string());
-        let line = format!("{name}: session seed {} done, first success {first}", result.seed);
+        let first = result
+            .first_success
+            .map_or("never".to_string(), |f| f.to_string());
+        let line = format!(
+            "{name}: session seed {} done, first success {first}",
+            result.seed
+        );
         if self.plain {
             let mut done = self.done.lock().unwrap_or_else(|e| e.into_inner());
             *done += result.episodes.len() as u64;
@@ -100,12 +110,25 @@ pub fn run_sessions_with(
                 .iter()
                 .map(LoadedSource::instantiate)
                 .collect::<Result<Vec<_>>>()?;
-            let config = SessionConfig { seed, ..spec.session.clone() };
-            let ckpt = spec.checkpoint_dir.as_deref().map(|d| checkpoint_path(d, seed));
-            let result = run_session(env.as_mut(), sources, &config, ckpt.as_deref(), spec.resume, &mut |record| {
-                on_episode(seed, record);
-                progress.episode()
-            })
+            let config = SessionConfig {
+                seed,
+                ..spec.session.clone()
+            };
+            let ckpt = spec
+                .checkpoint_dir
+                .as_deref()
+                .map(|d| checkpoint_path(d, seed));
+            let result = run_session(
+                env.as_mut(),
+                sources,
+                &config,
+                ckpt.as_deref(),
+                spec.resume,
+                &mut |record| {
+                    on_episode(seed, record);
+                    progress.episode()
+                },
+            )
             .with_context(|| format!("{}: session seed {seed}", spec.name))?
             .result;
             progress.session(&spec.name, &result);

@@ -77,20 +77,40 @@ pub struct Row {
 }
 
 fn phi_key(phi: f64) -> String {
-    format!("{phi:+.1}").replace('+', "p").replace('-', "m").replace('.', "")
+    format!("{phi:+.1}")
+        .replace('+', "p")
+        .replace('-', "m")
+        .replace('.', "")
 }
 
 fn phis_key(phis: &[f64]) -> String {
-    phis.iter().map(|&p| phi_key(p)).collect::<Vec<_>>().join("_")
+    phis.iter()
+        .map(|&p| phi_key(p))
+        .collect::<Vec<_>>()
+        .join("_")
 }
 
 /// Trains (or reuses) the source model for `phi`; returns it loaded.
 fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
-    let path = cfg.out.join("sources").join(format!("sim-{}.safetensors", phi_key(phi)));
+    let path = cfg
+        .out
+        .join("sources")
+        .join(format!("sim-{}.safetensors", phi_key(phi)));
     if !path.exists() {
         std::fs::create_dir_all(path.parent().unwrap_or(Path::new(".")))?;
-        eprintln!("training source model for φ = {phi:+.1} → {}", path.display());
-        train_source_file(&EnvChoice { kind: EnvKind::Sim, phi }, &cfg.source_training, &path)?;
+        eprintln!(
+            "training source model for φ = {phi:+.1} → {}",
+            path.display()
+        );
+        train_source_file(
+            &EnvChoice {
+                kind: EnvKind::Sim,
+                phi,
+                cell: None,
+            },
+            &cfg.source_training,
+            &path,
+        )?;
     }
     LoadedSource::load(&path)
 }
@@ -103,12 +123,28 @@ fn setting(
     source_phis: &[f64],
     target: f64,
 ) -> Result<Vec<SessionResult>> {
-    let name = format!("{}-{}-t{}", method.name(), if source_phis.is_empty() { "none".into() } else { phis_key(source_phis) }, phi_key(target));
+    let name = format!(
+        "{}-{}-t{}",
+        method.name(),
+        if source_phis.is_empty() {
+            "none".into()
+        } else {
+            phis_key(source_phis)
+        },
+        phi_key(target)
+    );
     let dir = cfg.out.join("runs").join(&name);
     let spec = RunSpec {
-        env: EnvChoice { kind: EnvKind::Sim, phi: target },
+        env: EnvChoice {
+            kind: EnvKind::Sim,
+            phi: target,
+            cell: None,
+        },
         sources,
-        session: SessionConfig { method, ..cfg.session.clone() },
+        session: SessionConfig {
+            method,
+            ..cfg.session.clone()
+        },
         first_seed: 0,
         seeds: cfg.seeds,
         checkpoint_dir: Some(dir.join("checkpoints")),
@@ -120,7 +156,11 @@ fn setting(
     progress.finish();
     let infos = sources
         .iter()
-        .map(|s| SourceInfo { label: s.label(), phi: s.file.metadata.env.phi, digest: s.digest.clone() })
+        .map(|s| SourceInfo {
+            label: s.label(),
+            phi: s.file.metadata.env.phi,
+            digest: s.digest.clone(),
+        })
         .collect();
     let summary = Summary::new(method, "sim", target, infos, &results);
     write_outputs(&dir, &summary, &results)?;
@@ -128,20 +168,35 @@ fn setting(
 }
 
 fn censored(results: &[&SessionResult], episodes: usize) -> Vec<f64> {
-    results.iter().map(|r| r.first_success.unwrap_or(episodes + 1) as f64).collect()
+    results
+        .iter()
+        .map(|r| r.first_success.unwrap_or(episodes + 1) as f64)
+        .collect()
 }
 
-fn row_from(name: &str, method: Method, k: usize, results: &[&SessionResult], baseline: Option<&[&SessionResult]>, episodes: usize) -> Row {
+fn row_from(
+    name: &str,
+    method: Method,
+    k: usize,
+    results: &[&SessionResult],
+    baseline: Option<&[&SessionResult]>,
+    episodes: usize,
+) -> Row {
     let firsts: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
     let succeeded: Vec<f64> = firsts.iter().flatten().map(|&f| f as f64).collect();
     let mut return_mean = Vec::new();
     let mut return_se = Vec::new();
     for e in 0..episodes {
-        let rets: Vec<f64> = results.iter().filter_map(|r| r.episodes.get(e).map(|x| x.ret)).collect();
+        let rets: Vec<f64> = results
+            .iter()
+            .filter_map(|r| r.episodes.get(e).map(|x| x.ret))
+            .collect();
         return_mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
         return_se.push(stats::std_err(&rets).unwrap_or(0.0));
     }
-    let p_value = baseline.and_then(|b| stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes))).map(|t| t.p_value);
+    let p_value = baseline
+        .and_then(|b| stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes)))
+        .map(|t| t.p_value);
     Row {
         name: name.to_string(),
         method,
@@ -150,7 +205,11 @@ fn row_from(name: &str, method: Method, k: usize, results: &[&SessionResult], ba
         first_success_mean: stats::mean(&succeeded),
         first_success_sd: stats::std_dev(&succeeded),
         never: firsts.iter().filter(|f| f.is_none()).count(),
-        success_rate: SUCCESS_RATE_AT.iter().filter(|&&e| e <= episodes).map(|&e| (e, stats::success_rate_up_to(&firsts, e))).collect(),
+        success_rate: SUCCESS_RATE_AT
+            .iter()
+            .filter(|&&e| e <= episodes)
+            .map(|&e| (e, stats::success_rate_up_to(&firsts, e)))
+            .collect(),
         p_value,
         return_mean,
         return_se,
@@ -160,7 +219,10 @@ fn row_from(name: &str, method: Method, k: usize, results: &[&SessionResult], ba
 /// Markdown in the paper's layout, plus the session count, never-succeeded count and p.
 pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
     let mut s = format!("### {title}\n\n| | First success | ");
-    let es: Vec<usize> = rows.first().map(|r| r.success_rate.iter().map(|(e, _)| *e).collect()).unwrap_or_default();
+    let es: Vec<usize> = rows
+        .first()
+        .map(|r| r.success_rate.iter().map(|(e, _)| *e).collect())
+        .unwrap_or_default();
     for e in &es {
         let _ = write!(s, "e = {e} | ");
     }
@@ -178,7 +240,13 @@ pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
         for (_, rate) in &r.success_rate {
             let _ = write!(s, "{rate:.2} | ");
         }
-        let p = r.p_value.map_or("—".into(), |p| if p < 1e-4 { format!("{p:.1e}") } else { format!("{p:.4}") });
+        let p = r.p_value.map_or("—".into(), |p| {
+            if p < 1e-4 {
+                format!("{p:.1e}")
+            } else {
+                format!("{p:.4}")
+            }
+        });
         let _ = writeln!(s, "{} | {} | {p} |", r.never, r.sessions);
     }
     s.push_str(
@@ -204,7 +272,11 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     for &phi in &needed {
         sources.insert(phi_key(phi), source_for(cfg, phi)?);
     }
-    let pick = |phis: &[f64]| -> Vec<LoadedSource> { phis.iter().filter_map(|p| sources.get(&phi_key(*p)).cloned()).collect() };
+    let pick = |phis: &[f64]| -> Vec<LoadedSource> {
+        phis.iter()
+            .filter_map(|p| sources.get(&phi_key(*p)).cloned())
+            .collect()
+    };
 
     // Baseline on every target.
     let mut baseline: BTreeMap<String, Vec<SessionResult>> = BTreeMap::new();
@@ -228,24 +300,51 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
 
     let mut rows = Vec::new();
     let all_base: Vec<&SessionResult> = baseline.values().flatten().collect();
-    rows.push(row_from("Baseline", Method::Scratch, 0, &all_base, None, episodes));
+    rows.push(row_from(
+        "Baseline",
+        Method::Scratch,
+        0,
+        &all_base,
+        None,
+        episodes,
+    ));
     let mut weight_plots: Vec<(String, Vec<f64>, Vec<f64>, Summary)> = Vec::new();
 
     let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match cfg.table {
-        Table::Table1 => table1_source_sets().into_iter().map(|(k, sets)| (k, sets, vec![Method::Transam])).collect(),
-        Table::Table2 => vec![(2, table2_source_sets(), vec![Method::Transam, Method::NoAux, Method::MeanAgg])],
+        Table::Table1 => table1_source_sets()
+            .into_iter()
+            .map(|(k, sets)| (k, sets, vec![Method::Transam]))
+            .collect(),
+        Table::Table2 => vec![(
+            2,
+            table2_source_sets(),
+            vec![Method::Transam, Method::NoAux, Method::MeanAgg],
+        )],
     };
-    let mut curves = vec![Curve { label: "baseline".into(), points: zip(&rows[0].return_mean, &rows[0].return_se) }];
+    let mut curves = vec![Curve {
+        label: "baseline".into(),
+        points: zip(&rows[0].return_mean, &rows[0].return_se),
+    }];
     for (k, sets, methods) in &groups {
         for &method in methods {
             let mut all: Vec<SessionResult> = Vec::new();
             let mut targets_used = Vec::new();
             for set in sets {
                 let srcs = pick(set);
-                for &t in PHIS.iter().filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9)) {
+                for &t in PHIS
+                    .iter()
+                    .filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9))
+                {
                     let results = setting(cfg, method, &srcs, set, t)?;
                     if *k == 2 && method == Method::Transam {
-                        let infos = srcs.iter().map(|s| SourceInfo { label: s.label(), phi: s.file.metadata.env.phi, digest: s.digest.clone() }).collect();
+                        let infos = srcs
+                            .iter()
+                            .map(|s| SourceInfo {
+                                label: s.label(),
+                                phi: s.file.metadata.env.phi,
+                                digest: s.digest.clone(),
+                            })
+                            .collect();
                         let summary = Summary::new(method, "sim", t, infos, &results);
                         weight_plots.push((phis_key(set), set.clone(), vec![t], summary));
                     }
@@ -262,39 +361,65 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
                 (Table::Table2, _) => "w/o adaptive agg.".into(),
             };
             let row = row_from(&name, method, *k, &refs, Some(&base), episodes);
-            curves.push(Curve { label: name.clone(), points: zip(&row.return_mean, &row.return_se) });
+            curves.push(Curve {
+                label: name.clone(),
+                points: zip(&row.return_mean, &row.return_se),
+            });
             rows.push(row);
         }
     }
 
     let (file, title) = match cfg.table {
-        Table::Table1 => ("table1", "Table I — results of simulation experiments (our simulator)"),
+        Table::Table1 => (
+            "table1",
+            "Table I — results of simulation experiments (our simulator)",
+        ),
         Table::Table2 => ("table2", "Table II — ablation study, K = 2 (our simulator)"),
     };
-    plots::return_curves(&cfg.out.join(format!("{file}-returns.svg")), "Episodic return (Fig. 4 style)", &curves)?;
+    plots::return_curves(
+        &cfg.out.join(format!("{file}-returns.svg")),
+        "Episodic return (Fig. 4 style)",
+        &curves,
+    )?;
     // Fig. 5: per K=2 source set, each row's weight against the target φ.
     let mut by_set: BTreeMap<String, Vec<&Summary>> = BTreeMap::new();
     for (key, _, _, summary) in &weight_plots {
         by_set.entry(key.clone()).or_default().push(summary);
     }
     for (key, summaries) in &by_set {
-        let labels = summaries.first().map(|s| s.weight_rows.clone()).unwrap_or_default();
+        let labels = summaries
+            .first()
+            .map(|s| s.weight_rows.clone())
+            .unwrap_or_default();
         let series: Vec<Curve3> = labels
             .iter()
             .enumerate()
             .map(|(i, label)| Curve3 {
                 label: label.clone(),
                 color: (i + 1 == labels.len()).then_some(AUX_COLOR),
-                points: summaries.iter().map(|s| (s.target_phi, s.row_weight_mean[i], s.row_weight_se[i])).collect(),
+                points: summaries
+                    .iter()
+                    .map(|s| (s.target_phi, s.row_weight_mean[i], s.row_weight_se[i]))
+                    .collect(),
             })
             .collect();
-        plots::weights_vs_target(&cfg.out.join(format!("{file}-weights-{key}.svg")), &format!("learned weights, sources {key} (Fig. 5 style)"), &series)?;
+        plots::weights_vs_target(
+            &cfg.out.join(format!("{file}-weights-{key}.svg")),
+            &format!("learned weights, sources {key} (Fig. 5 style)"),
+            &series,
+        )?;
     }
     let wall = started.elapsed().as_secs_f64();
     let md = markdown(title, &rows, episodes);
     std::fs::write(cfg.out.join(format!("{file}.md")), &md)?;
-    std::fs::write(cfg.out.join(format!("{file}-rows.json")), serde_json::to_vec_pretty(&rows)?)?;
-    std::fs::write(cfg.out.join(format!("{file}-wall-seconds.txt")), format!("{wall:.1}\n"))?;
+    std::fs::write(
+        cfg.out.join(format!("{file}-rows.json")),
+        serde_json::to_vec_pretty(&rows)?,
+    )?;
+    std::fs::write(
+        cfg.out.join(format!("{file}-wall-seconds.txt")),
+        format!("{wall:.1}\n"),
+    )?;
     Ok(md)
 }
 

@@ -1,0 +1,85 @@
+//! `transam run --env ur5` against the controller emulator on loopback: the same MBRL loop
+//! as on the simulator, through the RTDE bridge.
+
+// Test set-up: a failed set-up should panic with its cause.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::process::Command;
+
+use transam_ur5::emulator::{Emulator, EmulatorConfig};
+
+#[test]
+fn a_short_scratch_session_runs_against_the_emulator() {
+    let mut cfg = EmulatorConfig {
+        rtde_port: 0,
+        secondary_port: 0,
+        ft_port: 0,
+        seed: 7,
+        ..EmulatorConfig::default()
+    };
+    cfg.peg.hole_phi = 0.0;
+    let emu = Emulator::start(cfg).unwrap();
+    let p = emu.ports();
+    let hole = transam_ur5::peg::PegModel::default().hole_position;
+    let dir = tempfile::tempdir().unwrap();
+    let cell = dir.path().join("cell.toml");
+    let log = dir.path().join("steps.jsonl");
+    std::fs::write(
+        &cell,
+        format!(
+            "log_path = {log:?}\n[controller]\nhost = \"127.0.0.1\"\nrtde_port = {}\nsecondary_port = {}\n\
+             [ft300]\nport = {}\n[hole]\nposition = [{}, {}, {}]\nphi = 0.0\n[limits]\nmax_steps = 4\n",
+            p.rtde, p.secondary, p.ft, hole[0], hole[1], hole[2]
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let run = |phi: &str| {
+        Command::new(env!("CARGO_BIN_EXE_transam"))
+            .args([
+                "run", "--env", "ur5", "--phi", phi, "--method", "scratch", "--seeds", "1",
+            ])
+            .arg("--cell")
+            .arg(&cell)
+            .arg("--out")
+            .arg(&out)
+            .args([
+                "--episodes",
+                "2",
+                "--hidden",
+                "16",
+                "--members",
+                "2",
+                "--samples",
+                "40",
+            ])
+            .args(["--elites", "10", "--iterations", "2", "--train-epochs", "2"])
+            .output()
+            .unwrap()
+    };
+    let res = run("0.0");
+    assert!(
+        res.status.success(),
+        "{}",
+        String::from_utf8_lossy(&res.stderr)
+    );
+    let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
+    // Header + one row per episode, each at most max_steps = 4 steps.
+    let rows: Vec<&str> = episodes.lines().skip(1).collect();
+    assert_eq!(rows.len(), 2, "{episodes}");
+    for row in rows {
+        let steps: usize = row.split(',').nth(4).unwrap().parse().unwrap();
+        assert!((1..=4).contains(&steps), "{row}");
+    }
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        logged.lines().count() >= 2,
+        "one JSONL row per step: {logged}"
+    );
+
+    // A φ that disagrees with the cell's configuration is refused before the arm moves.
+    let res = run("0.2");
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("does not match hole.phi"), "{err}");
+}
