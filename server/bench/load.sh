@@ -15,7 +15,7 @@ trap 'kill $SERVER 2>/dev/null || true; rm -rf "$WORK"' EXIT
 TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data")
 "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> "$WORK/serve.err" &
 SERVER=$!
-until grep -q listening "$WORK/serve.out"; do sleep 0.1; done
+until grep -qs listening "$WORK/serve.out"; do kill -0 $SERVER 2>/dev/null || { cat "$WORK/serve.err"; exit 1; }; sleep 0.1; done
 BASE=$(sed -n 's/^listening on //p' "$WORK/serve.out")
 up() { curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
   -H 'Content-Type: application/octet-stream' --data-binary "@$1" "$BASE/api/v1/models?cell=bench"; }
