@@ -36,8 +36,10 @@ done = function(summary, latency, requests)
 end
 LUA
 # 8 uploaders, 20 distinct models each (files 1..160), in a loop until wrk ends.
+UPLOADERS=()
 for c in $(seq 0 7); do
   ( for i in $(seq 1 20); do up "$WORK/models/model-$((c * 20 + i)).safetensors"; done > "$WORK/up-$c.codes" ) &
+  UPLOADERS+=($!)
 done
 wrk -t1 -c32 -d"${DURATION}s" --latency -s "$WORK/count.lua" -H "Authorization: Bearer $TOKEN" \
   "$BASE/api/v1/models/$DIGEST" > "$WORK/meta.txt" &
@@ -48,7 +50,7 @@ DL=$!
 PEAK=0
 while kill -0 $META 2>/dev/null; do r=$(rss); [ "$r" -gt "$PEAK" ] && PEAK=$r; sleep 1; done
 wait $META $DL
-wait
+wait "${UPLOADERS[@]}"   # not a bare `wait`: that would wait for the server too
 echo "model size: $SIZE bytes"
 echo "metadata GET:  $(grep RESULT "$WORK/meta.txt")"
 echo "download:      $(grep RESULT "$WORK/dl.txt")"
