@@ -66,16 +66,7 @@ impl Summary {
         let episodes = results.iter().map(|r| r.episodes.len()).max().unwrap_or(0);
         let first_success: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
         let succeeded: Vec<f64> = first_success.iter().flatten().map(|&f| f as f64).collect();
-        let mut return_mean = Vec::with_capacity(episodes);
-        let mut return_se = Vec::with_capacity(episodes);
-        for e in 0..episodes {
-            let rets: Vec<f64> = results
-                .iter()
-                .filter_map(|r| r.episodes.get(e).map(|x| x.ret))
-                .collect();
-            return_mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
-            return_se.push(stats::std_err(&rets).unwrap_or(0.0));
-        }
+        let (return_mean, return_se) = return_curve(results.iter(), episodes);
         let mut weight_rows: Vec<String> = sources.iter().map(|s| s.label.clone()).collect();
         weight_rows.push("aux".into());
         let cols = results.first().map_or(0, |r| r.weight_cols);
@@ -133,6 +124,25 @@ impl Summary {
             _ => "—".into(),
         }
     }
+}
+
+/// Per episode (0-based up to `episodes`): mean and standard error of the episodic return
+/// over the sessions that have that episode.
+pub fn return_curve<'a>(
+    results: impl Iterator<Item = &'a SessionResult> + Clone,
+    episodes: usize,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut mean = Vec::with_capacity(episodes);
+    let mut se = Vec::with_capacity(episodes);
+    for e in 0..episodes {
+        let rets: Vec<f64> = results
+            .clone()
+            .filter_map(|r| r.episodes.get(e).map(|x| x.ret))
+            .collect();
+        mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
+        se.push(stats::std_err(&rets).unwrap_or(0.0));
+    }
+    (mean, se)
 }
 
 fn csv_field(s: &str) -> String {

@@ -17,7 +17,9 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use crate::envs::{EnvChoice, EnvKind};
-use crate::experiment::report::{SUCCESS_RATE_AT, SourceInfo, Summary, write_outputs};
+use crate::experiment::report::{
+    SUCCESS_RATE_AT, SourceInfo, Summary, return_curve, write_outputs,
+};
 use crate::experiment::run::{Progress, RunSpec, run_sessions};
 use crate::mbrl::{Method, SessionConfig, SessionResult};
 use crate::plots::{self, AUX_COLOR, Curve, Curve3};
@@ -184,16 +186,7 @@ fn row_from(
 ) -> Row {
     let firsts: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
     let succeeded: Vec<f64> = firsts.iter().flatten().map(|&f| f as f64).collect();
-    let mut return_mean = Vec::new();
-    let mut return_se = Vec::new();
-    for e in 0..episodes {
-        let rets: Vec<f64> = results
-            .iter()
-            .filter_map(|r| r.episodes.get(e).map(|x| x.ret))
-            .collect();
-        return_mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
-        return_se.push(stats::std_err(&rets).unwrap_or(0.0));
-    }
+    let (return_mean, return_se) = return_curve(results.iter().copied(), episodes);
     let p_value = baseline
         .and_then(|b| stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes)))
         .map(|t| t.p_value);
