@@ -30,8 +30,8 @@ pub struct Instance {
     pub params: serde_json::Map<String, serde_json::Value>,
 }
 
-/// Body of `POST /api/v1/runs`.
-#[derive(Debug, Deserialize, ToSchema)]
+/// Body of `POST /api/v1/runs` (also serialised by the cell client).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CreateRun {
     pub target_cell: String,
@@ -57,8 +57,8 @@ pub struct Episode {
     pub steps: u32,
 }
 
-/// Body of `POST /api/v1/runs/{id}/complete`.
-#[derive(Debug, Clone, Deserialize, ToSchema)]
+/// Body of `POST /api/v1/runs/{id}/complete` (also serialised by the cell client).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CompleteRun {
     /// θ_agg: K+1 rows (sources in order, then aux) of D finite numbers.

@@ -8,10 +8,9 @@ use std::time::Duration;
 use reqwest::StatusCode;
 use reqwest::blocking::{Client, RequestBuilder, Response};
 use reqwest::header::{CONTENT_TYPE, ETAG, IF_NONE_MATCH};
-use serde::Serialize;
 use serde::de::DeserializeOwned;
 use transam_registry::models::{ModelPage, ModelRecord};
-use transam_registry::runs::{Episode, Instance, RunPage, RunRecord};
+use transam_registry::runs::{Episode, RunPage, RunRecord};
 
 /// Whether a failed request may succeed when repeated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,26 +44,8 @@ impl RegistryError {
     }
 }
 
-/// Body of `POST /api/v1/runs` (the server's `CreateRun` only derives `Deserialize`; this
-/// is its wire twin).
-#[derive(Debug, Clone, Serialize, serde::Deserialize)]
-pub struct NewRun {
-    pub target_cell: String,
-    pub instance: Instance,
-    pub sources: Vec<String>,
-    pub method: String,
-    pub client_version: String,
-    pub state_dim: u32,
-}
-
-/// Body of `POST /api/v1/runs/{id}/complete` (wire twin of the server's `CompleteRun`).
-#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
-pub struct CompletedRun {
-    pub theta_agg: Vec<Vec<f64>>,
-    pub row_labels: Vec<String>,
-    pub first_success: Option<u32>,
-    pub success_up_to: Option<std::collections::BTreeMap<String, f64>>,
-}
+/// Request bodies of the runs API: the registry's own types, so the two cannot drift.
+pub use transam_registry::runs::{CompleteRun as CompletedRun, CreateRun as NewRun};
 
 /// Filters of `GET /api/v1/models` (the server's `ModelFilter`, as query pairs).
 #[derive(Debug, Clone, Default)]
