@@ -1,6 +1,7 @@
 //! The web view in a real headless Chromium (Debian's `chromium`): pages load, the
 //! expected elements are in the rendered DOM, user text is escaped, screenshots are
-//! written (one of each page is copied to docs/img/registry-*.png).
+//! written (with TRANSAM_UPDATE_DOC_IMAGES=1, one of each page is copied to
+//! docs/img/registry-*.png).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -193,8 +194,10 @@ async fn pages_render_in_headless_chromium() {
     }
 
     let shots = tempfile::tempdir().unwrap();
-    let docs_img = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/img");
-    std::fs::create_dir_all(&docs_img).unwrap();
+    // Tests never write into the source tree unless asked: set TRANSAM_UPDATE_DOC_IMAGES=1
+    // to refresh docs/img/registry-*.png from this run's screenshots.
+    let docs_img = std::env::var_os("TRANSAM_UPDATE_DOC_IMAGES")
+        .map(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/img"));
 
     // Model list with filter form.
     let dom = dump_dom(reg.url("/")).await;
@@ -258,7 +261,9 @@ async fn pages_render_in_headless_chromium() {
     ] {
         let file = shots.path().join(format!("registry-{name}.png"));
         screenshot(reg.url(&path), file.clone(), size).await;
-        std::fs::copy(&file, docs_img.join(format!("registry-{name}.png"))).unwrap();
+        if let Some(dir) = &docs_img {
+            std::fs::copy(&file, dir.join(format!("registry-{name}.png"))).unwrap();
+        }
     }
 }
 
