@@ -29,8 +29,10 @@ pub struct SpringConfig {
 
 /// Every constant of the peg-in-hole cell. `Default` is the documented, tuned setting
 /// (`docs/simulator.md` says why each value is what it is).
+///
+/// In JSON, fields left out keep their defaults, so a file can override a few constants.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
     // --- World and integration ---------------------------------------------------------
     /// Gravity magnitude along world −y (su/s²). The cell is vertical, as the real one.

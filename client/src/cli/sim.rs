@@ -4,8 +4,12 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use crate::cli::common::SessionArgs;
+use crate::experiment::run::Progress;
+use crate::mbrl::{Method, run_session};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
+use rayon::prelude::*;
 use transam_env::{Environment, Termination};
 use transam_sim::render::{Pixmap, View, draw_scene, encode_png, side_by_side, write_gif};
 use transam_sim::{
@@ -20,6 +24,10 @@ pub enum SimCommand {
     Bench(BenchArgs),
     /// Success rate of a reference policy over many episodes per φ.
     Eval(EvalArgs),
+    /// How hard the task is for learning: the scratch baseline's first-success episode per
+    /// φ (real MBRL sessions) and the random policy's success rate — the tuning check of
+    /// docs/simulator.md.
+    Difficulty(DifficultyArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -92,11 +100,36 @@ pub struct EvalArgs {
     json: bool,
 }
 
+#[derive(Debug, Args)]
+pub struct DifficultyArgs {
+    /// Hole orientations (rad); default: the paper's seven.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    phi: Vec<f64>,
+    /// Scratch sessions per φ (session seeds 0..N, as the experiments' baseline).
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Random-policy episodes per φ (seeds 0..N).
+    #[arg(long, default_value_t = 200)]
+    random_trials: u64,
+    /// Simulator constants as JSON (a `SimConfig`).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Worker threads for parallel sessions (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[command(flatten)]
+    session: SessionArgs,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
 pub fn run(cmd: SimCommand) -> anyhow::Result<()> {
     match cmd {
         SimCommand::Render(args) => render(args),
         SimCommand::Bench(args) => bench(args),
         SimCommand::Eval(args) => eval(args),
+        SimCommand::Difficulty(args) => difficulty(args),
     }
 }
 
@@ -370,5 +403,141 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+/// Random-policy episodes out of `trials` that succeed at `phi`.
+fn random_successes(config: &SimConfig, phi: f64, trials: u64) -> anyhow::Result<u64> {
+    let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+    let mut successes = 0;
+    for seed in 0..trials {
+        let mut policy = Policy::new(PolicyKind::Random, &sim, seed);
+        let mut state = sim.reset(seed)?;
+        loop {
+            let step = sim.step(&policy.act(&state))?;
+            state = step.state;
+            if step.done {
+                successes += u64::from(step.info.success);
+                break;
+            }
+        }
+    }
+    Ok(successes)
+}
+
+/// The band the tuning requirement asks the scratch baseline's first success to fall in
+/// (issue 3: "typically between episodes 4 and 12 of 20").
+const TARGET_BAND: std::ops::RangeInclusive<usize> = 4..=12;
+
+fn difficulty(args: DifficultyArgs) -> anyhow::Result<()> {
+    let config = load_config(args.config.as_ref())?;
+    if args.seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    let phis = if args.phi.is_empty() {
+        PAPER_PHIS.to_vec()
+    } else {
+        args.phi.clone()
+    };
+    for &phi in &phis {
+        transam_sim::check_phi(phi)?;
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()
+        .context("starting the worker threads")?;
+    let jobs: Vec<(f64, u64)> = phis
+        .iter()
+        .flat_map(|&phi| (0..args.seeds).map(move |seed| (phi, seed)))
+        .collect();
+    let progress = Progress::new(
+        jobs.len() as u64 * args.session.episodes as u64,
+        "difficulty",
+    );
+    let firsts: Vec<Option<usize>> = pool.install(|| {
+        jobs.par_iter()
+            .map(|&(phi, seed)| {
+                let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+                let session = args.session.to_config(Method::Scratch, seed);
+                let result = run_session(&mut sim, Vec::new(), &session, None, false, &mut |_| {
+                    progress.episode()
+                })
+                .with_context(|| format!("scratch session seed {seed} at phi {phi}"))?
+                .result;
+                progress.session(&format!("phi {phi:+.2}"), &result);
+                Ok(result.first_success)
+            })
+            .collect::<anyhow::Result<Vec<_>>>()
+    })?;
+    progress.finish();
+    let randoms = phis
+        .par_iter()
+        .map(|&phi| random_successes(&config, phi, args.random_trials))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+
+    let summarise = |fs: &[Option<usize>]| {
+        let succeeded: Vec<f64> = fs.iter().flatten().map(|&f| f as f64).collect();
+        serde_json::json!({
+            "first_success": fs,
+            "mean_first_success": crate::stats::mean(&succeeded),
+            "never": fs.iter().filter(|f| f.is_none()).count(),
+            "in_band": fs.iter().flatten().filter(|f| TARGET_BAND.contains(f)).count(),
+            "before_band": fs.iter().flatten().filter(|f| **f < *TARGET_BAND.start()).count(),
+            "sessions": fs.len(),
+        })
+    };
+    let per_seed = args.seeds as usize;
+    let rows: Vec<serde_json::Value> = phis
+        .iter()
+        .enumerate()
+        .map(|(i, &phi)| {
+            let mut row = summarise(&firsts[i * per_seed..(i + 1) * per_seed]);
+            row["phi"] = phi.into();
+            row["random_successes"] = randoms[i].into();
+            row["random_trials"] = args.random_trials.into();
+            row
+        })
+        .collect();
+    let mut all = summarise(&firsts);
+    all["random_successes"] = randoms.iter().sum::<u64>().into();
+    all["random_trials"] = (args.random_trials * phis.len() as u64).into();
+    if args.json {
+        let out = serde_json::json!({ "per_phi": rows, "all": all, "config": config });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+    let text = |f: &Option<usize>| f.map_or("-".to_string(), |f| f.to_string());
+    println!(
+        "scratch baseline, {} sessions per phi, {} episodes ({} random); band {}..={}",
+        args.seeds,
+        args.session.episodes,
+        args.session.random_episodes,
+        TARGET_BAND.start(),
+        TARGET_BAND.end()
+    );
+    println!("   phi  first successes               mean  <band  band  never  random");
+    let line = |label: String, r: &serde_json::Value, fs: &[Option<usize>]| {
+        let list: Vec<String> = fs.iter().map(text).collect();
+        let count = |key: &str| r[key].as_u64().unwrap_or(0);
+        let mean = r["mean_first_success"]
+            .as_f64()
+            .map_or("-".to_string(), |m| format!("{m:.1}"));
+        let random = format!("{}/{}", count("random_successes"), count("random_trials"));
+        println!(
+            "{label:>6}  {:<28}  {mean:>4}  {:>5}  {:>4}  {:>5}  {random}",
+            list.join(" "),
+            count("before_band"),
+            count("in_band"),
+            count("never"),
+        );
+    };
+    for (i, (&phi, r)) in phis.iter().zip(&rows).enumerate() {
+        line(
+            format!("{phi:+.2}"),
+            r,
+            &firsts[i * per_seed..(i + 1) * per_seed],
+        );
+    }
+    line("all".to_string(), &all, &[]);
     Ok(())
 }

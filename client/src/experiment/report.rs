@@ -77,19 +77,8 @@ impl Summary {
                 *m += f64::from(*w) / results.len() as f64;
             }
         }
-        let mut row_weight_mean = Vec::with_capacity(rows);
-        let mut row_weight_se = Vec::with_capacity(rows);
-        for row in 0..rows {
-            let per_session: Vec<f64> = results
-                .iter()
-                .map(|r| {
-                    let slice = &r.weights[row * cols..(row + 1) * cols];
-                    slice.iter().map(|&w| f64::from(w)).sum::<f64>() / cols.max(1) as f64
-                })
-                .collect();
-            row_weight_mean.push(stats::mean(&per_session).unwrap_or(f64::NAN));
-            row_weight_se.push(stats::std_err(&per_session).unwrap_or(0.0));
-        }
+        let all_dims: Vec<usize> = (0..cols).collect();
+        let (row_weight_mean, row_weight_se) = row_weights_over(results, rows, &all_dims);
         Summary {
             method,
             driver: driver.to_string(),
@@ -124,6 +113,36 @@ impl Summary {
             _ => "—".into(),
         }
     }
+}
+
+/// Per row of θ_agg (`rows` of them): each session's mean weight over the state dimensions
+/// `dims`, then the mean and standard error of that over sessions.
+pub fn row_weights_over(
+    results: &[SessionResult],
+    rows: usize,
+    dims: &[usize],
+) -> (Vec<f64>, Vec<f64>) {
+    let mut means = Vec::with_capacity(rows);
+    let mut ses = Vec::with_capacity(rows);
+    for row in 0..rows {
+        let per_session: Vec<f64> = results
+            .iter()
+            .filter_map(|r| {
+                let weights = r
+                    .weights
+                    .get(row * r.weight_cols..(row + 1) * r.weight_cols)?;
+                let sum: f64 = dims
+                    .iter()
+                    .filter_map(|&d| weights.get(d))
+                    .map(|&w| f64::from(w))
+                    .sum();
+                Some(sum / dims.len().max(1) as f64)
+            })
+            .collect();
+        means.push(stats::mean(&per_session).unwrap_or(f64::NAN));
+        ses.push(stats::std_err(&per_session).unwrap_or(0.0));
+    }
+    (means, ses)
 }
 
 /// Per episode (0-based up to `episodes`): mean and standard error of the episodic return

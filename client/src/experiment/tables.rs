@@ -18,10 +18,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{
-    SUCCESS_RATE_AT, SourceInfo, Summary, return_curve, write_outputs,
+    SUCCESS_RATE_AT, SourceInfo, Summary, return_curve, row_weights_over, write_outputs,
 };
 use crate::experiment::run::{Progress, RunSpec, run_sessions};
-use crate::mbrl::{Method, SessionConfig, SessionResult};
+use crate::mbrl::{Method, SessionConfig, SessionResult, Timing};
 use crate::plots::{self, AUX_COLOR, Curve, Curve3};
 use crate::sources::LoadedSource;
 use crate::stats;
@@ -265,6 +265,15 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     for &phi in &needed {
         sources.insert(phi_key(phi), source_for(cfg, phi)?);
     }
+    let source_wall = started.elapsed().as_secs_f64();
+    let mut session_time = Timing::default();
+    let mut add_time = |results: &[SessionResult]| {
+        for r in results {
+            session_time.plan_s += r.timing.plan_s;
+            session_time.train_s += r.timing.train_s;
+            session_time.env_s += r.timing.env_s;
+        }
+    };
     let pick = |phis: &[f64]| -> Vec<LoadedSource> {
         phis.iter()
             .filter_map(|p| sources.get(&phi_key(*p)).cloned())
@@ -274,7 +283,9 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     // Baseline on every target.
     let mut baseline: BTreeMap<String, Vec<SessionResult>> = BTreeMap::new();
     for &t in &PHIS {
-        baseline.insert(phi_key(t), setting(cfg, Method::Scratch, &[], &[], t)?);
+        let results = setting(cfg, Method::Scratch, &[], &[], t)?;
+        add_time(&results);
+        baseline.insert(phi_key(t), results);
     }
     let baseline_on = |targets: &[f64]| -> Vec<&SessionResult> {
         let mut seen: Vec<String> = Vec::new();
@@ -301,7 +312,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         None,
         episodes,
     ));
-    let mut weight_plots: Vec<(String, Vec<f64>, Vec<f64>, Summary)> = Vec::new();
+    let mut weight_plots: Vec<WeightPoint> = Vec::new();
 
     let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match cfg.table {
         Table::Table1 => table1_source_sets()
@@ -329,17 +340,20 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
                     .filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9))
                 {
                     let results = setting(cfg, method, &srcs, set, t)?;
+                    add_time(&results);
                     if *k == 2 && method == Method::Transam {
-                        let infos = srcs
-                            .iter()
-                            .map(|s| SourceInfo {
-                                label: s.label(),
-                                phi: s.file.metadata.env.phi,
-                                digest: s.digest.clone(),
-                            })
-                            .collect();
-                        let summary = Summary::new(method, "sim", t, infos, &results);
-                        weight_plots.push((phis_key(set), set.clone(), vec![t], summary));
+                        let mut labels: Vec<String> =
+                            srcs.iter().map(LoadedSource::label).collect();
+                        labels.push("aux".into());
+                        let (mean, se) =
+                            row_weights_over(&results, labels.len(), &compliant_dims());
+                        weight_plots.push(WeightPoint {
+                            set: phis_key(set),
+                            target: t,
+                            labels,
+                            mean,
+                            se,
+                        });
                     }
                     targets_used.push(t);
                     all.extend(results);
@@ -375,30 +389,29 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         &curves,
     )?;
     // Fig. 5: per K=2 source set, each row's weight against the target φ.
-    let mut by_set: BTreeMap<String, Vec<&Summary>> = BTreeMap::new();
-    for (key, _, _, summary) in &weight_plots {
-        by_set.entry(key.clone()).or_default().push(summary);
+    let mut by_set: BTreeMap<&str, Vec<_>> = BTreeMap::new();
+    for point in &weight_plots {
+        by_set.entry(point.set.as_str()).or_default().push(point);
     }
-    for (key, summaries) in &by_set {
-        let labels = summaries
-            .first()
-            .map(|s| s.weight_rows.clone())
-            .unwrap_or_default();
+    for (key, points) in &by_set {
+        let labels = points.first().map(|p| p.labels.clone()).unwrap_or_default();
         let series: Vec<Curve3> = labels
             .iter()
             .enumerate()
             .map(|(i, label)| Curve3 {
                 label: label.clone(),
                 color: (i + 1 == labels.len()).then_some(AUX_COLOR),
-                points: summaries
+                points: points
                     .iter()
-                    .map(|s| (s.target_phi, s.row_weight_mean[i], s.row_weight_se[i]))
+                    .map(|p| (p.target, p.mean[i], p.se[i]))
                     .collect(),
             })
             .collect();
         plots::weights_vs_target(
             &cfg.out.join(format!("{file}-weights-{key}.svg")),
-            &format!("learned weights, sources {key} (Fig. 5 style)"),
+            &format!(
+                "learned weights over the gripper and peg dimensions, sources {key} (Fig. 5 style)"
+            ),
             &series,
         )?;
     }
@@ -413,7 +426,49 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         cfg.out.join(format!("{file}-wall-seconds.txt")),
         format!("{wall:.1}\n"),
     )?;
+    std::fs::write(
+        cfg.out.join(format!("{file}-timing.json")),
+        serde_json::to_vec_pretty(&time_split(wall, source_wall, &session_time))?,
+    )?;
     Ok(md)
+}
+
+/// One point per row of a Fig. 5 plot: the K = 2 sessions of one source set on one target,
+/// each row's weight averaged over the compliant dimensions.
+struct WeightPoint {
+    set: String,
+    target: f64,
+    labels: Vec<String>,
+    mean: Vec<f64>,
+    se: Vec<f64>,
+}
+
+/// The state dimensions of the bodies behind the springs (gripper, peg): the ones contact
+/// changes. The wrist is kinematic — it follows the commanded velocity identically in every
+/// instance — so its weights are unidentifiable and stay near their initial value; averaging
+/// them in would only dilute Fig. 5.
+fn compliant_dims() -> Vec<usize> {
+    transam_sim::STATE_NAMES
+        .iter()
+        .enumerate()
+        .filter(|(_, name)| !name.starts_with("wrist"))
+        .map(|(i, _)| i)
+        .collect()
+}
+
+/// Where a table's time went. Session times are summed over sessions that ran in
+/// parallel (so they add up to about `threads × wall`); sessions restored complete from
+/// their checkpoints count zero.
+fn time_split(wall_s: f64, source_wall_s: f64, t: &Timing) -> serde_json::Value {
+    let total = t.plan_s + t.train_s + t.env_s;
+    let share = |x: f64| if total > 0.0 { x / total } else { 0.0 };
+    serde_json::json!({
+        "wall_s": wall_s,
+        "source_training_wall_s": source_wall_s,
+        "sessions_wall_s": wall_s - source_wall_s,
+        "session_thread_s": { "plan": t.plan_s, "train": t.train_s, "env": t.env_s },
+        "session_share": { "plan": share(t.plan_s), "train": share(t.train_s), "env": share(t.env_s) },
+    })
 }
 
 fn zip(a: &[f64], b: &[f64]) -> Vec<(f64, f64)> {
