@@ -1,6 +1,6 @@
 //! Building environment drivers from the command line's choice.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use transam_env::Environment;
@@ -37,6 +37,43 @@ pub struct EnvChoice {
 }
 
 impl EnvChoice {
+    /// The choice a command line makes with `--env`, `--phi` and `--cell`: the simulator
+    /// needs `--phi`; a UR5 cell needs `--cell`, and its φ is the cell configuration's
+    /// `hole.phi` (a `--phi` given as well must agree with it — a guard against running
+    /// the wrong cell file, checked before the arm moves).
+    pub fn from_flags(kind: EnvKind, phi: Option<f64>, cell: Option<&Path>) -> Result<EnvChoice> {
+        match kind {
+            EnvKind::Sim => {
+                let Some(phi) = phi else {
+                    bail!("--env sim needs --phi (the hole orientation of the instance, rad)");
+                };
+                if !phi.is_finite() {
+                    bail!("--phi must be a finite angle in rad, got {phi}");
+                }
+                Ok(EnvChoice {
+                    kind,
+                    phi,
+                    cell: None,
+                })
+            }
+            EnvKind::Ur5 => {
+                let Some(path) = cell else {
+                    bail!("--env ur5 needs --cell CELL.toml (see docs/ur5.md)");
+                };
+                let config = load_cell(path)?;
+                let choice = EnvChoice {
+                    kind,
+                    phi: config.hole.phi,
+                    cell: Some(path.to_path_buf()),
+                };
+                if let Some(phi) = phi {
+                    check_phi(phi, &config, path)?;
+                }
+                Ok(choice)
+            }
+        }
+    }
+
     /// Builds a fresh driver. Simulator worlds are not `Send`, so every session builds its
     /// own on the thread that runs it.
     pub fn build(&self) -> Result<Box<dyn Environment>> {
@@ -51,21 +88,29 @@ impl EnvChoice {
                 let Some(path) = &self.cell else {
                     bail!("--env ur5 needs --cell CELL.toml (see docs/ur5.md)");
                 };
-                let config = transam_ur5::config::CellConfig::load(path)
-                    .with_context(|| format!("cell configuration {}", path.display()))?;
-                if (config.hole.phi - self.phi).abs() > 1e-9 {
-                    bail!(
-                        "--phi {} does not match hole.phi = {} in {}; the cell's hole orientation is \
-                         set in its configuration",
-                        self.phi,
-                        config.hole.phi,
-                        path.display()
-                    );
-                }
+                let config = load_cell(path)?;
+                check_phi(self.phi, &config, path)?;
                 let env = transam_ur5::Ur5Env::connect(config)
                     .with_context(|| format!("connecting to the cell of {}", path.display()))?;
                 Ok(Box::new(env))
             }
         }
     }
+}
+
+fn load_cell(path: &Path) -> Result<transam_ur5::CellConfig> {
+    transam_ur5::CellConfig::load(path)
+        .with_context(|| format!("cell configuration {}", path.display()))
+}
+
+fn check_phi(phi: f64, config: &transam_ur5::CellConfig, path: &Path) -> Result<()> {
+    if (config.hole.phi - phi).abs() > 1e-9 {
+        bail!(
+            "--phi {phi} does not match hole.phi = {} in {}; the cell's hole orientation is \
+             set in its configuration",
+            config.hole.phi,
+            path.display()
+        );
+    }
+    Ok(())
 }

@@ -1,6 +1,7 @@
-//! `transam source train`: learn a source model on a source instance.
+//! `transam source train`: learn a source model on a source instance — a simulator
+//! instance (`--phi`) or a UR5 cell (`--cell CELL.toml`, real or emulated).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use clap::{Args, Subcommand};
 
@@ -20,18 +21,24 @@ pub struct TrainArgs {
     /// Environment driver.
     #[arg(long, value_enum, default_value_t = EnvKind::Sim)]
     pub env: EnvKind,
-    /// Hole orientation φ of the source instance (rad).
+    /// Hole orientation φ of the source instance (rad). Required with --env sim; with
+    /// --env ur5 the cell configuration's hole.phi is used and a --phi given must match it.
     #[arg(long, allow_hyphen_values = true)]
-    pub phi: f64,
+    pub phi: Option<f64>,
     /// Session seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Output model file (.safetensors).
     #[arg(long)]
     pub out: PathBuf,
-    /// Cell or factory-line name recorded in the metadata.
+    /// With --env ur5: the cell configuration (TOML) of the cell to learn on (see
+    /// client/ur5/cell.example.toml). With --env sim: the cell or factory-line name
+    /// recorded in the metadata (the same as --cell-name).
     #[arg(long)]
     pub cell: Option<String>,
+    /// Cell or factory-line name recorded in the metadata.
+    #[arg(long)]
+    pub cell_name: Option<String>,
     /// Extra training epochs over all data after the last episode.
     #[arg(long, default_value_t = 50)]
     pub final_epochs: usize,
@@ -39,27 +46,51 @@ pub struct TrainArgs {
     pub session: SessionArgs,
 }
 
+impl TrainArgs {
+    /// The source instance and the cell name for the metadata, from the flags.
+    fn resolve(&self) -> anyhow::Result<(EnvChoice, Option<String>)> {
+        match self.env {
+            EnvKind::Sim => {
+                let name = match (&self.cell, &self.cell_name) {
+                    (Some(a), Some(b)) if a != b => anyhow::bail!(
+                        "--cell {a:?} and --cell-name {b:?} disagree; with --env sim both name the \
+                         cell in the metadata, give one"
+                    ),
+                    (Some(cell), _) if cell.ends_with(".toml") => anyhow::bail!(
+                        "--cell {cell}: a cell configuration file is for --env ur5; with --env sim \
+                         --cell is only the name recorded in the metadata"
+                    ),
+                    (a, b) => a.clone().or_else(|| b.clone()),
+                };
+                Ok((EnvChoice::from_flags(self.env, self.phi, None)?, name))
+            }
+            EnvKind::Ur5 => {
+                let cell = self.cell.as_deref().map(Path::new);
+                let env = EnvChoice::from_flags(self.env, self.phi, cell)?;
+                Ok((env, self.cell_name.clone()))
+            }
+        }
+    }
+}
+
 pub fn run(cmd: SourceCommand) -> anyhow::Result<()> {
     match cmd {
         SourceCommand::Train(args) => {
+            let (env, cell_name) = args.resolve()?;
             let training = SourceTraining {
                 session: args.session.to_config(Method::Scratch, args.seed),
                 final_epochs: args.final_epochs,
-                cell: args.cell.clone(),
-            };
-            let env = EnvChoice {
-                kind: args.env,
-                phi: args.phi,
-                cell: None,
+                cell: cell_name,
             };
             let result = train_source_file(&env, &training, &args.out)?;
             let first = result
                 .first_success
                 .map_or("never".to_string(), |f| f.to_string());
             println!(
-                "wrote {} (φ = {:+.2}, {} episodes, first success {first})",
+                "wrote {} ({} φ = {:+.4}, {} episodes, first success {first})",
                 args.out.display(),
-                args.phi,
+                env.kind.driver(),
+                env.phi,
                 result.episodes.len()
             );
             Ok(())

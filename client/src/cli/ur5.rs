@@ -1,5 +1,6 @@
 //! `transam ur5-emulator`: run the UR5 controller emulator for tests and rehearsals, and
-//! `transam ur5 ...`: tools for the UR5 bridge (step-timing jitter).
+//! `transam ur5 ...`: tools for the UR5 bridge (step-timing jitter, with a busy stand-in
+//! for the planner or with the real planner in the loop).
 
 use std::io::BufRead;
 use std::net::{IpAddr, SocketAddr};
@@ -8,8 +9,15 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
+use transam_env::Environment;
+use transam_models::ensemble::EnsembleConfig;
+use transam_models::transam::{TransAm, TransAmConfig};
+use transam_planner::{CemConfig, CemPlanner};
 use transam_ur5::emulator::{Emulator, EmulatorConfig, Event};
 use transam_ur5::{CellConfig, Ur5Env};
+
+use crate::mbrl::Method;
+use crate::sources::load_for_target;
 
 #[derive(Debug, Args)]
 pub struct EmulatorArgs {
@@ -104,7 +112,9 @@ pub fn run_emulator(args: EmulatorArgs) -> anyhow::Result<()> {
 
 #[derive(Debug, Subcommand)]
 pub enum Ur5Command {
-    /// Step-timing jitter at the control rate: p50/p99 of the period between commands.
+    /// Step-timing jitter at the control rate: p50/p99/max of the period between commands
+    /// and of the compute per step, with a busy stand-in (--compute-ms) or the real
+    /// planner (--sources, --method) choosing the actions.
     Jitter(JitterArgs),
 }
 
@@ -116,11 +126,39 @@ pub struct JitterArgs {
     /// Step periods to measure.
     #[arg(long, default_value_t = 200)]
     pub steps: usize,
-    /// Busy compute before each step, standing in for planning (ms).
-    #[arg(long, default_value_t = 20.0)]
-    pub compute_ms: f64,
+    /// Stand-in mode (the default): busy compute before each step in place of planning
+    /// (ms), then a small random action.
+    #[arg(long, conflicts_with_all = ["sources", "method"])]
+    pub compute_ms: Option<f64>,
+    /// Planning mode: the CEM-MPC planner over TRANS-AM with these UR5 source models
+    /// (comma-separated) chooses every action, as in `transam run`.
+    #[arg(long, value_delimiter = ',')]
+    pub sources: Vec<PathBuf>,
+    /// Planning mode's method (default transam; scratch plans with the auxiliary model
+    /// alone and takes no --sources).
+    #[arg(long, value_enum)]
+    pub method: Option<Method>,
+    #[command(flatten)]
+    pub planner: PlannerArgs,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+}
+
+/// The planner of planning mode; the defaults are the paper's (SPEC §3).
+#[derive(Debug, Args)]
+pub struct PlannerArgs {
+    /// MPC horizon.
+    #[arg(long, default_value_t = CemConfig::default().horizon)]
+    pub horizon: usize,
+    /// CEM samples per iteration.
+    #[arg(long, default_value_t = CemConfig::default().samples)]
+    pub samples: usize,
+    /// CEM elites.
+    #[arg(long, default_value_t = CemConfig::default().elites)]
+    pub elites: usize,
+    /// CEM iterations per step.
+    #[arg(long, default_value_t = CemConfig::default().iterations)]
+    pub iterations: usize,
 }
 
 pub fn run(cmd: Ur5Command) -> anyhow::Result<()> {
@@ -129,22 +167,42 @@ pub fn run(cmd: Ur5Command) -> anyhow::Result<()> {
     }
 }
 
+/// The default stand-in compute: 20 ms per step.
+const DEFAULT_COMPUTE_MS: f64 = 20.0;
+
 fn jitter(a: JitterArgs) -> anyhow::Result<()> {
-    if !(a.compute_ms.is_finite() && a.compute_ms >= 0.0) {
-        anyhow::bail!("--compute-ms must be >= 0");
-    }
     if a.steps == 0 {
         anyhow::bail!("--steps must be > 0");
     }
+    let planning = a.method.is_some() || !a.sources.is_empty();
+    let method = a.method.unwrap_or(Method::Transam);
+    if planning && method.uses_sources() && a.sources.is_empty() {
+        anyhow::bail!(
+            "--method {} needs --sources FILE[,FILE...] (UR5 source models)",
+            method.name()
+        );
+    }
+    if planning && !method.uses_sources() && !a.sources.is_empty() {
+        anyhow::bail!("--method scratch plans without sources; drop --sources");
+    }
+    let compute_ms = a.compute_ms.unwrap_or(DEFAULT_COMPUTE_MS);
+    if !(compute_ms.is_finite() && compute_ms >= 0.0) {
+        anyhow::bail!("--compute-ms must be >= 0, got {compute_ms}");
+    }
     let (_emulator, config) = match &a.cell {
-        Some(path) => (None, CellConfig::load(path)?),
+        Some(path) => (
+            None,
+            CellConfig::load(path)
+                .with_context(|| format!("cell configuration {}", path.display()))?,
+        ),
         None => {
             let emu = Emulator::start(EmulatorConfig {
                 rtde_port: 0,
                 secondary_port: 0,
                 ft_port: 0,
                 ..EmulatorConfig::default()
-            })?;
+            })
+            .context("starting the in-process UR5 emulator")?;
             let p = emu.ports();
             let h = transam_ur5::peg::PegModel::default().hole_position;
             let text = format!(
@@ -154,25 +212,132 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
             (Some(emu), CellConfig::from_toml(&text)?)
         }
     };
-    let mut env = Ur5Env::connect(config)?;
-    let report = transam_ur5::driver::measure_jitter(
-        &mut env,
-        a.steps,
-        Duration::from_secs_f64(a.compute_ms / 1e3),
-        a.seed,
-    )?;
+    let mut env = Ur5Env::connect(config).context("connecting to the cell")?;
+    let report = if planning {
+        let mut planner = PlanningPolicy::new(&env, &a.sources, method, &a.planner, a.seed)?;
+        let name = planner.name.clone();
+        transam_ur5::driver::measure_jitter_with(&mut env, a.steps, a.seed, &name, |k, s, out| {
+            planner.act(k, s, out)
+        })?
+    } else {
+        transam_ur5::driver::measure_jitter(
+            &mut env,
+            a.steps,
+            Duration::from_secs_f64(compute_ms / 1e3),
+            a.seed,
+        )?
+    };
     println!("{}", serde_json::to_string(&report)?);
     eprintln!(
-        "step period over {} steps ({} episodes, {:.0} ms compute stand-in): p50 {:.2} ms, p99 {:.2} ms (target {:.0} ms), min {:.2}, max {:.2}, overruns {}",
+        "step period over {} steps ({} episodes, {}): p50 {:.2} ms, p99 {:.2} ms, min {:.2}, max {:.2} \
+         (target {:.0} ± {:.0} ms; {} outside), overruns {}; compute p50 {:.2} ms, p99 {:.2}, max {:.2}",
         report.steps,
         report.episodes,
-        report.compute_ms,
+        report.policy,
         report.p50_ms,
         report.p99_ms,
-        report.target_ms,
         report.min_ms,
         report.max_ms,
-        report.overruns
+        report.target_ms,
+        report.tolerance_ms,
+        report.outside_tolerance,
+        report.overruns,
+        report.compute_p50_ms,
+        report.compute_p99_ms,
+        report.compute_max_ms,
     );
     Ok(())
+}
+
+/// The action choice of `transam run` at one step: CEM-MPC over the TRANS-AM model of the
+/// sources (θ_agg and the auxiliary model at their initial values — planning costs the
+/// same whatever their values; training happens between episodes, off the control loop).
+struct PlanningPolicy {
+    model: TransAm,
+    planner: CemPlanner,
+    seed: u64,
+    episode: u64,
+    name: String,
+}
+
+impl PlanningPolicy {
+    fn new(
+        env: &Ur5Env,
+        paths: &[PathBuf],
+        method: Method,
+        args: &PlannerArgs,
+        seed: u64,
+    ) -> anyhow::Result<PlanningPolicy> {
+        let spec = env.spec();
+        let sources = load_for_target(paths, spec, &env.describe())?;
+        // The auxiliary model has the sources' architecture (paper §III-B).
+        let aux = match sources.first() {
+            Some(s) => EnsembleConfig {
+                members: s.file.metadata.ensemble_size,
+                hidden: s.file.metadata.hidden.clone(),
+                ..EnsembleConfig::default()
+            },
+            None => EnsembleConfig::default(),
+        };
+        let models = sources
+            .iter()
+            .map(|s| s.instantiate())
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let config = TransAmConfig {
+            mode: method.mode(),
+            aux: aux.clone(),
+            ..TransAmConfig::default()
+        };
+        let model = TransAm::new(models, spec.state_dim, spec.action_dim, &config, seed)
+            .context("building the TRANS-AM model")?;
+        let cem = CemConfig {
+            horizon: args.horizon,
+            samples: args.samples,
+            elites: args.elites,
+            iterations: args.iterations,
+            seed,
+            ..CemConfig::default()
+        };
+        let planner = CemPlanner::new(cem.clone(), &spec.action_low, &spec.action_high)
+            .context("building the planner")?;
+        let name = format!(
+            "{} K={} (aux {}x{:?}), CEM horizon {} samples {} elites {} iterations {}",
+            method.name(),
+            sources.len(),
+            aux.members,
+            aux.hidden,
+            cem.horizon,
+            cem.samples,
+            cem.elites,
+            cem.iterations
+        );
+        Ok(PlanningPolicy {
+            model,
+            planner,
+            seed,
+            episode: 0,
+            name,
+        })
+    }
+
+    fn act(&mut self, step: usize, state: &[f32], action: &mut [f32]) -> anyhow::Result<()> {
+        if step == 0 {
+            // A new episode: forget the warm start, as the MBRL loop does.
+            self.planner.reset();
+            self.planner.reseed(crate::mbrl::derive_seed(
+                self.seed,
+                self.episode as usize,
+                3,
+            ));
+            self.episode += 1;
+        }
+        let planned = self
+            .planner
+            .act(&mut self.model, state, |_, _, next, out| {
+                transam_ur5::driver::reward_batch(next, out)
+            })
+            .context("planning")?;
+        action.copy_from_slice(planned);
+        Ok(())
+    }
 }

@@ -653,14 +653,33 @@ pub fn reward_of_state(s: &[f32]) -> f32 {
     -p - f
 }
 
+/// [`reward_of_state`] of every row of `next_states` (row-major, [`STATE_DIM`] wide):
+/// `Ur5Env::reward_batch`, usable while the driver is borrowed.
+pub fn reward_batch(next_states: &[f32], out: &mut [f32]) {
+    for (row, o) in next_states.chunks_exact(STATE_DIM).zip(out.iter_mut()) {
+        *o = reward_of_state(row);
+    }
+}
+
 impl Environment for Ur5Env {
     fn spec(&self) -> &EnvSpec {
         &self.spec
     }
 
+    /// The task instance: hole, limits, reset, scaling and where the gripper pose comes
+    /// from. Addresses, ports and the log path are left out: they say where the cell is,
+    /// not what task it poses, and they must not end up in a published model's metadata
+    /// (nor make a checkpoint unusable because an emulator got another port).
     fn describe(&self) -> InstanceDescription {
-        let params = match serde_json::to_value(&self.config) {
-            Ok(serde_json::Value::Object(m)) => m,
+        let c = &self.config;
+        let params = match json!({
+            "hole": c.hole,
+            "limits": c.limits,
+            "reset": c.reset,
+            "scaling": c.scaling,
+            "gripper": {"source": c.gripper.source, "offset": c.gripper.offset},
+        }) {
+            serde_json::Value::Object(m) => m,
             _ => serde_json::Map::new(),
         };
         InstanceDescription {
@@ -862,9 +881,7 @@ impl Environment for Ur5Env {
         next_states: &[f32],
         out: &mut [f32],
     ) {
-        for (row, o) in next_states.chunks_exact(STATE_DIM).zip(out.iter_mut()) {
-            *o = reward_of_state(row);
-        }
+        reward_batch(next_states, out);
     }
 }
 
@@ -887,19 +904,35 @@ pub fn percentile(values: &[f64], p: f64) -> f64 {
     v[rank.min(v.len()) - 1]
 }
 
-/// Step-period statistics of a jitter run.
+/// Step-period and compute-time statistics of a jitter run.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct JitterReport {
+    /// Periods measured (between successive commands within an episode).
     pub steps: usize,
     pub episodes: usize,
-    pub compute_ms: f64,
+    /// What computed the actions (the busy stand-in or the planner).
+    pub policy: String,
+    /// The busy stand-in's compute per step (ms); `None` when a real policy ran.
+    pub compute_ms: Option<f64>,
+    /// The control period, `1000 / limits.control_hz` (ms).
     pub target_ms: f64,
     pub p50_ms: f64,
     pub p99_ms: f64,
     pub min_ms: f64,
     pub max_ms: f64,
+    /// Periods farther than [`JITTER_TOLERANCE_MS`] from the target.
+    pub outside_tolerance: usize,
+    pub tolerance_ms: f64,
+    /// Commands sent after their tick: the compute took longer than the period.
     pub overruns: usize,
+    /// Time the policy took per step (ms), measured around each call.
+    pub compute_p50_ms: f64,
+    pub compute_p99_ms: f64,
+    pub compute_max_ms: f64,
 }
+
+/// The jitter target: p99 of the period within ±10 ms of the control period.
+pub const JITTER_TOLERANCE_MS: f64 = 10.0;
 
 /// Busy-computes for `d` (a stand-in for the planner: it occupies a core like planning).
 pub fn busy_compute(d: Duration) -> u64 {
@@ -925,18 +958,56 @@ pub fn measure_jitter(
 ) -> Result<JitterReport, EnvError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let bound = f64::from(env.spec().action_high[0]) * 0.3;
+    let mut report = measure_jitter_with(
+        env,
+        steps,
+        seed,
+        &format!(
+            "busy {:.1} ms + random actions",
+            compute.as_secs_f64() * 1e3
+        ),
+        |_, _, action: &mut [f32]| {
+            busy_compute(compute);
+            // Small random motion: a random walk that rarely reaches the surface.
+            for v in action.iter_mut() {
+                *v = rng.random_range(-bound..=bound) as f32;
+            }
+            Ok::<(), EnvError>(())
+        },
+    )?;
+    report.compute_ms = Some(compute.as_secs_f64() * 1e3);
+    Ok(report)
+}
+
+/// Runs episodes with `policy(step_in_episode, state, action)` choosing every action
+/// (step 0 follows a reset) until `steps` step periods are measured; reports the period
+/// between commands and the time `policy` took. Episode `i` resets with `seed + i`.
+pub fn measure_jitter_with<E, P>(
+    env: &mut Ur5Env,
+    steps: usize,
+    seed: u64,
+    policy_name: &str,
+    mut policy: P,
+) -> Result<JitterReport, E>
+where
+    E: From<EnvError>,
+    P: FnMut(usize, &[f32], &mut [f32]) -> Result<(), E>,
+{
     let mut periods = Vec::with_capacity(steps);
+    let mut compute = Vec::with_capacity(steps + 1);
+    let mut action = vec![0.0f32; env.spec().action_dim];
     let mut episodes = 0;
     let overruns_before = env.overruns();
     while periods.len() < steps {
-        env.reset(seed.wrapping_add(episodes as u64))?;
+        let mut state = env.reset(seed.wrapping_add(episodes as u64))?;
         episodes += 1;
         let from = env.step_periods().len();
-        loop {
-            busy_compute(compute);
-            // Small random motion: a random walk that rarely reaches the surface.
-            let a: [f32; 3] = std::array::from_fn(|_| rng.random_range(-bound..=bound) as f32);
-            let s = env.step(&a)?;
+        for k in 0.. {
+            let t = Instant::now();
+            policy(k, &state, &mut action)?;
+            compute.push(t.elapsed().as_secs_f64() * 1e3);
+            let s = env.step(&action)?;
+            state = s.state;
             if s.done || env.step_periods().len() - from + periods.len() >= steps {
                 break;
             }
@@ -945,15 +1016,25 @@ pub fn measure_jitter(
     }
     periods.truncate(steps);
     let ms: Vec<f64> = periods.iter().map(|p| p * 1e3).collect();
+    let target_ms = 1e3 / env.config().limits.control_hz;
     Ok(JitterReport {
         steps: ms.len(),
         episodes,
-        compute_ms: compute.as_secs_f64() * 1e3,
-        target_ms: 1e3 / env.config().limits.control_hz,
+        policy: policy_name.to_string(),
+        compute_ms: None,
+        target_ms,
         p50_ms: percentile(&ms, 50.0),
         p99_ms: percentile(&ms, 99.0),
         min_ms: ms.iter().copied().fold(f64::INFINITY, f64::min),
         max_ms: ms.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        outside_tolerance: ms
+            .iter()
+            .filter(|p| (*p - target_ms).abs() > JITTER_TOLERANCE_MS)
+            .count(),
+        tolerance_ms: JITTER_TOLERANCE_MS,
         overruns: env.overruns() - overruns_before,
+        compute_p50_ms: percentile(&compute, 50.0),
+        compute_p99_ms: percentile(&compute, 99.0),
+        compute_max_ms: compute.iter().copied().fold(0.0, f64::max),
     })
 }

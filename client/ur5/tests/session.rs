@@ -15,7 +15,13 @@ fn two_random_episodes_and_a_scripted_insertion() {
     let log = dir.path().join("steps.jsonl");
     let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, Some(&log))).unwrap();
     assert_eq!(env.spec().state_dim, STATE_DIM);
-    assert_eq!(env.describe().driver, "ur5");
+    let instance = env.describe();
+    assert_eq!(instance.driver, "ur5");
+    // The instance is the task (hole, limits, ...), not where the cell is on the network.
+    assert_eq!(instance.params["hole"]["phi"], 0.0);
+    assert!(instance.params["limits"]["max_steps"].is_u64());
+    assert!(!instance.params.contains_key("controller"), "{instance:?}");
+    assert!(!instance.params.contains_key("log_path"), "{instance:?}");
 
     // Two episodes of random actions, at most 8 steps each to keep the test short.
     let mut rng = ChaCha8Rng::seed_from_u64(1);
