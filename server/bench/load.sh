@@ -3,6 +3,7 @@
 # 64 wrk connections for DURATION s (32 reading metadata, 32 downloading a ~1 MB model)
 # while 8 curl clients upload distinct models; then checks for 5xx and verifies every
 # uploaded blob against its sha256. Needs wrk and curl. Usage: server/bench/load.sh [DURATION]
+# The server's environment applies (e.g. TRANSAM_BLOB_CACHE_BYTES=0 serves every download from disk).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 DURATION=${1:-60}
@@ -41,6 +42,11 @@ for c in $(seq 0 7); do
   ( for i in $(seq 1 20); do up "$WORK/models/model-$((c * 20 + i)).safetensors"; done > "$WORK/up-$c.codes" ) &
   UPLOADERS+=($!)
 done
+# Server CPU time (user + system, clock ticks) over the load window: a figure that, unlike
+# throughput, does not depend much on what else shares the cores.
+cpu() { awk '{print $14 + $15}' /proc/$SERVER/stat; }
+LOAD_BEFORE=$(cut -d' ' -f1-3 /proc/loadavg)
+CPU0=$(cpu)
 wrk -t1 -c32 -d"${DURATION}s" --latency -s "$WORK/count.lua" -H "Authorization: Bearer $TOKEN" \
   "$BASE/api/v1/models/$DIGEST" > "$WORK/meta.txt" &
 META=$!
@@ -50,15 +56,18 @@ DL=$!
 PEAK=0
 while kill -0 $META 2>/dev/null; do r=$(rss); [ "$r" -gt "$PEAK" ] && PEAK=$r; sleep 1; done
 wait $META $DL
+CPU1=$(cpu)
 wait "${UPLOADERS[@]}"   # not a bare `wait`: that would wait for the server too
 echo "model size: $SIZE bytes"
 echo "metadata GET:  $(grep RESULT "$WORK/meta.txt")"
 echo "download:      $(grep RESULT "$WORK/dl.txt")"
-DLB=$(sed -n 's/.*bytes=\([0-9]*\).*duration_s=.*//p' "$WORK/dl.txt")
 awk -v l="$(grep RESULT "$WORK/dl.txt")" 'BEGIN { split(l, a, " "); for (i in a) { split(a[i], kv, "="); v[kv[1]] = kv[2] }
   printf "download MB/s: %.1f\n", v["bytes"] / v["duration_s"] / 1e6 }'
 echo "uploads: $(cat "$WORK"/up-*.codes | sort | uniq -c | tr '\n' ' ')"
 echo "idle RSS: $((IDLE_RSS / 1024)) MiB; peak RSS under load: $((PEAK / 1024)) MiB"
+awk -v t="$((CPU1 - CPU0))" -v hz="$(getconf CLK_TCK)" -v d="$DURATION" \
+  'BEGIN { printf "server CPU during the load: %.1f s (%.0f%% of 2 cores)\n", t / hz, 100 * t / hz / d / 2 }'
+echo "load average before the load: $LOAD_BEFORE; after: $(cut -d' ' -f1-3 /proc/loadavg)"
 grep -c ' 5[0-9][0-9] ' "$WORK/serve.err" || true
 # Every uploaded model is intact: download and compare sha256.
 BADBLOB=0

@@ -8,6 +8,7 @@
 
 pub mod api;
 pub mod auth;
+pub mod blob_cache;
 pub mod db;
 pub mod error;
 pub mod models;
@@ -21,6 +22,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use axum::Router;
+use axum::body::Bytes;
 use axum::extract::DefaultBodyLimit;
 use sqlx::SqlitePool;
 use tokio::net::TcpListener;
@@ -42,6 +44,8 @@ pub struct Config {
     pub max_body_bytes: usize,
     /// Whether the HTML web view needs a token with `models:read`.
     pub web_requires_token: bool,
+    /// Bound of the in-memory blob cache for downloads, in bytes (0 disables it).
+    pub blob_cache_bytes: usize,
 }
 
 impl Config {
@@ -51,6 +55,7 @@ impl Config {
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             web_requires_token: false,
+            blob_cache_bytes: blob_cache::DEFAULT_BLOB_CACHE_BYTES,
         }
     }
 }
@@ -62,6 +67,26 @@ pub struct AppState {
     pub db: SqlitePool,
     pub blobs: Arc<storage::BlobStore>,
     pub tokens: Arc<auth::TokenCache>,
+    pub blob_cache: Arc<blob_cache::BlobCache>,
+}
+
+impl AppState {
+    /// The bytes of a registered model's blob, from the cache or else from disk (then
+    /// cached). Callers must have checked that `digest` is a registered model: the cache
+    /// relies on holding nothing else.
+    pub async fn model_blob(&self, digest: &storage::Sha256Hex) -> std::io::Result<Bytes> {
+        match self.blob_cache.get(digest) {
+            Some(bytes) => Ok(bytes),
+            None => self.load_blob(digest).await,
+        }
+    }
+
+    /// Reads a registered model's blob from disk and caches it (after a cache miss).
+    pub async fn load_blob(&self, digest: &storage::Sha256Hex) -> std::io::Result<Bytes> {
+        let bytes = Bytes::from(self.blobs.read(digest).await?);
+        self.blob_cache.insert(digest.clone(), bytes.clone());
+        Ok(bytes)
+    }
 }
 
 /// Why the service could not start.
@@ -117,10 +142,11 @@ pub async fn open(config: Config) -> Result<AppState, StartError> {
         );
     }
     Ok(AppState {
-        config: Arc::new(config),
         db,
         blobs: Arc::new(blobs),
         tokens: Arc::new(auth::TokenCache::default()),
+        blob_cache: Arc::new(blob_cache::BlobCache::new(config.blob_cache_bytes)),
+        config: Arc::new(config),
     })
 }
 

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
+use transam_registry::blob_cache::DEFAULT_BLOB_CACHE_BYTES;
 use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth};
 
 #[derive(Parser)]
@@ -40,6 +41,10 @@ enum Command {
         /// Require a token with models:read for the HTML web view.
         #[arg(long, env = "TRANSAM_WEB_REQUIRES_TOKEN")]
         web_requires_token: bool,
+        /// Bound of the in-memory cache of model blobs for downloads, in bytes (filled on
+        /// demand, least recently used evicted; 0 disables it).
+        #[arg(long, env = "TRANSAM_BLOB_CACHE_BYTES", default_value_t = DEFAULT_BLOB_CACHE_BYTES)]
+        blob_cache_bytes: usize,
     },
     /// Create or upgrade the database schema, then exit.
     Migrate {
@@ -103,12 +108,14 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             bind,
             max_body_bytes,
             web_requires_token,
+            blob_cache_bytes,
         } => {
             let config = Config {
                 data_dir: data.data,
                 bind,
                 max_body_bytes,
                 web_requires_token,
+                blob_cache_bytes,
             };
             transam_registry::serve(config, |addr| {
                 // Machine-readable line for scripts and tests that bind port 0.

@@ -316,6 +316,36 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
     }
 }
 
+/// Resolves a reference to the digest of a registered model with one indexed lookup (the
+/// download path needs neither tags nor aliases). 404 naming `ref` when there is none.
+pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha256Hex> {
+    let row = match r {
+        ModelRef::Digest(d) => {
+            sqlx::query("SELECT digest FROM models WHERE digest = ?")
+                .bind(d.as_str())
+                .fetch_optional(&state.db)
+                .await?
+        }
+        ModelRef::Alias(a) => {
+            sqlx::query(
+                "SELECT m.digest FROM model_aliases a JOIN models m ON m.id = a.model_id \
+                 WHERE a.alias = ?",
+            )
+            .bind(a)
+            .fetch_optional(&state.db)
+            .await?
+        }
+    };
+    match row {
+        Some(row) => Sha256Hex::of_hex(&row.try_get::<String, _>("digest")?),
+        None => Err(ApiError::not_found(match r {
+            ModelRef::Digest(d) => format!("no model with digest {d}"),
+            ModelRef::Alias(a) => format!("no model with alias {a:?}"),
+        })
+        .field("ref")),
+    }
+}
+
 /// Streams an upload into a temp file (hashing as it goes), validates it, and stores it.
 /// Returns whether a new version was created (false: these bytes were already stored).
 pub async fn upload(

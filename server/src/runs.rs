@@ -19,6 +19,12 @@ pub const SUCCESS_HORIZONS: [u32; 4] = [5, 10, 15, 20];
 
 pub const METHODS: [&str; 4] = ["transam", "no-aux", "mean-agg", "scratch"];
 
+/// How a run's sources may have been chosen (`transam pull --select`).
+pub const SELECTION_METHODS: [&str; 3] = ["nearest", "best-fit", "explicit"];
+
+/// At most this many candidates in a selection.
+pub const MAX_SELECTION_CANDIDATES: usize = 1000;
+
 /// The target instance a run learned.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -43,6 +49,66 @@ pub struct CreateRun {
     pub client_version: String,
     /// State dimension D (must equal every source's).
     pub state_dim: u32,
+    /// How the sources were chosen (optional): every run source must be one of its
+    /// candidates.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selection: Option<SourceSelection>,
+}
+
+/// How a run's sources were chosen, as the cell reports it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSelection {
+    /// `nearest` (closest φ), `best-fit` (lowest one-step prediction error on the
+    /// target's first, random-action episode) or `explicit` (digests chosen by hand).
+    pub method: String,
+    /// best-fit (required there, absent otherwise): seed of the random-action episode,
+    /// at most 2^63 − 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// best-fit (required there, absent otherwise): transitions the errors were measured on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transitions: Option<u32>,
+    /// Every candidate considered, best first (at most 1000, registered models, each once).
+    pub candidates: Vec<SelectionCandidate>,
+}
+
+/// One candidate of a [`SourceSelection`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SelectionCandidate {
+    /// 1-based and consecutive in list order.
+    pub rank: u32,
+    /// sha256 digest of a registered model.
+    pub digest: String,
+    /// best-fit (required there, absent otherwise): mean squared one-step prediction
+    /// error, finite and ≥ 0, non-decreasing with the rank.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub one_step_error: Option<f64>,
+}
+
+/// A run's source selection as stored, with each candidate's cell and φ.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RunSelection {
+    /// `nearest`, `best-fit` or `explicit`.
+    pub method: String,
+    pub seed: Option<u64>,
+    pub transitions: Option<u32>,
+    /// Best first.
+    pub candidates: Vec<RankedCandidate>,
+}
+
+/// One stored candidate of a [`RunSelection`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RankedCandidate {
+    pub rank: u32,
+    pub digest: String,
+    pub cell: String,
+    pub phi: f64,
+    pub one_step_error: Option<f64>,
+    /// The candidate's row in θ_agg (0-based position among the run's sources), if the
+    /// run used it.
+    pub source_position: Option<u32>,
 }
 
 /// One episode of a run.
@@ -103,6 +169,9 @@ pub struct RunRecord {
     pub first_success: Option<u32>,
     /// e → 1 if the first success is ≤ e, else 0 (set once completed).
     pub success_up_to: Option<BTreeMap<String, f64>>,
+    /// How the sources were chosen, if the cell reported it.
+    #[serde(default)]
+    pub selection: Option<RunSelection>,
 }
 
 #[derive(Debug, Serialize, Deserialize, ToSchema)]
@@ -148,6 +217,172 @@ fn check_finite(field: &str, v: f64) -> ApiResult<()> {
             format!("{field} must be a finite number"),
         ))
     }
+}
+
+/// A selection after validation, ready to store: candidates as (rank, model id, error).
+struct CheckedSelection {
+    method: String,
+    seed: Option<i64>,
+    transitions: Option<i64>,
+    candidates: Vec<(i64, i64, Option<f64>)>,
+}
+
+/// Validates a run's source selection: a known method; seed and transitions exactly for
+/// best-fit; ranks 1, 2, … in list order; registered, distinct digests; for best-fit a
+/// finite, non-negative error per candidate, non-decreasing with the rank; every run
+/// source among the candidates. Errors are 422 naming the field.
+async fn check_selection(
+    state: &AppState,
+    sel: &SourceSelection,
+    run_method: &str,
+    sources: &[String],
+) -> ApiResult<CheckedSelection> {
+    if !SELECTION_METHODS.contains(&sel.method.as_str()) {
+        return Err(ApiError::unprocessable(
+            "selection.method",
+            format!(
+                "selection method {:?} is not one of nearest, best-fit, explicit",
+                sel.method
+            ),
+        ));
+    }
+    if run_method == "scratch" {
+        return Err(ApiError::unprocessable(
+            "selection",
+            "a scratch run has no sources, so nothing was selected",
+        ));
+    }
+    let best_fit = sel.method == "best-fit";
+    let only_best_fit = |field: &str| {
+        ApiError::unprocessable(
+            field,
+            format!(
+                "{field} belongs to best-fit selections only (this one is {})",
+                sel.method
+            ),
+        )
+    };
+    let seed = match (best_fit, sel.seed) {
+        (true, None) => {
+            return Err(ApiError::unprocessable(
+                "selection.seed",
+                "a best-fit selection needs the seed of its random-action episode",
+            ));
+        }
+        (true, Some(seed)) => Some(i64::try_from(seed).map_err(|_| {
+            ApiError::unprocessable(
+                "selection.seed",
+                format!("selection.seed {seed} is larger than {}", i64::MAX),
+            )
+        })?),
+        (false, Some(_)) => return Err(only_best_fit("selection.seed")),
+        (false, None) => None,
+    };
+    let transitions = match (best_fit, sel.transitions) {
+        (true, None) | (true, Some(0)) => {
+            return Err(ApiError::unprocessable(
+                "selection.transitions",
+                "a best-fit selection needs the number (≥ 1) of transitions its errors were measured on",
+            ));
+        }
+        (true, Some(t)) => Some(i64::from(t)),
+        (false, Some(_)) => return Err(only_best_fit("selection.transitions")),
+        (false, None) => None,
+    };
+    if sel.candidates.is_empty() || sel.candidates.len() > MAX_SELECTION_CANDIDATES {
+        return Err(ApiError::unprocessable(
+            "selection.candidates",
+            format!(
+                "a selection has 1 to {MAX_SELECTION_CANDIDATES} candidates, got {}",
+                sel.candidates.len()
+            ),
+        ));
+    }
+    let mut candidates = Vec::with_capacity(sel.candidates.len());
+    let mut previous: Option<f64> = None;
+    for (i, c) in sel.candidates.iter().enumerate() {
+        let field = |name: &str| format!("selection.candidates[{i}].{name}");
+        if c.rank as usize != i + 1 {
+            return Err(ApiError::unprocessable(
+                &field("rank"),
+                format!(
+                    "ranks are 1, 2, … in list order: candidate {i} must have rank {}, not {}",
+                    i + 1,
+                    c.rank
+                ),
+            ));
+        }
+        let digest = Sha256Hex::parse(&c.digest).ok_or_else(|| {
+            ApiError::unprocessable(
+                &field("digest"),
+                format!(
+                    "{:?} is not a sha256 digest (64 lowercase hex digits)",
+                    c.digest
+                ),
+            )
+        })?;
+        if sel.candidates[..i].iter().any(|o| o.digest == c.digest) {
+            return Err(ApiError::unprocessable(
+                &field("digest"),
+                format!("candidate {} is listed twice", c.digest),
+            ));
+        }
+        match (best_fit, c.one_step_error) {
+            (true, None) => {
+                return Err(ApiError::unprocessable(
+                    &field("one_step_error"),
+                    "every candidate of a best-fit selection needs its one-step error",
+                ));
+            }
+            (true, Some(e)) if !e.is_finite() || e < 0.0 => {
+                return Err(ApiError::unprocessable(
+                    &field("one_step_error"),
+                    format!("a one-step error is a finite number ≥ 0, got {e}"),
+                ));
+            }
+            (true, Some(e)) => {
+                if let Some(p) = previous
+                    && e < p
+                {
+                    return Err(ApiError::unprocessable(
+                        &field("one_step_error"),
+                        format!(
+                            "error {e} is smaller than rank {i}'s {p}: candidates are best (lowest error) first"
+                        ),
+                    ));
+                }
+                previous = Some(e);
+            }
+            (false, Some(_)) => return Err(only_best_fit(&field("one_step_error"))),
+            (false, None) => {}
+        }
+        let id: Option<i64> = sqlx::query("SELECT id FROM models WHERE digest = ?")
+            .bind(digest.as_str())
+            .fetch_optional(&state.db)
+            .await?
+            .map(|r| r.try_get("id"))
+            .transpose()?;
+        let id = id.ok_or_else(|| {
+            ApiError::unprocessable(&field("digest"), format!("unknown model digest {digest}"))
+        })?;
+        candidates.push((i as i64 + 1, id, c.one_step_error));
+    }
+    if let Some((j, s)) = sources
+        .iter()
+        .enumerate()
+        .find(|(_, s)| !sel.candidates.iter().any(|c| &c.digest == *s))
+    {
+        return Err(ApiError::unprocessable(
+            "selection.candidates",
+            format!("sources[{j}] ({s}) is not among the selection's candidates"),
+        ));
+    }
+    Ok(CheckedSelection {
+        method: sel.method.clone(),
+        seed,
+        transitions,
+        candidates,
+    })
 }
 
 /// Creates a run after checking its sources exist and agree on D.
@@ -237,6 +472,10 @@ pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResul
             .try_get("id")?;
         ids.push(id);
     }
+    let selection = match &c.selection {
+        Some(sel) => Some(check_selection(state, sel, &c.method, &c.sources).await?),
+        None => None,
+    };
     let instance =
         serde_json::to_string(&c.instance).map_err(|e| ApiError::internal(e.to_string()))?;
     let mut tx = state.db.begin().await?;
@@ -263,6 +502,29 @@ pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResul
             .bind(id)
             .execute(&mut *tx)
             .await?;
+    }
+    if let Some(sel) = &selection {
+        sqlx::query(
+            "INSERT INTO run_selections (run_id, method, seed, transitions) VALUES (?, ?, ?, ?)",
+        )
+        .bind(run_id)
+        .bind(&sel.method)
+        .bind(sel.seed)
+        .bind(sel.transitions)
+        .execute(&mut *tx)
+        .await?;
+        for (rank, model_id, error) in &sel.candidates {
+            sqlx::query(
+                "INSERT INTO run_selection_candidates (run_id, rank, model_id, one_step_error) \
+                 VALUES (?, ?, ?, ?)",
+            )
+            .bind(run_id)
+            .bind(rank)
+            .bind(model_id)
+            .bind(error)
+            .execute(&mut *tx)
+            .await?;
+        }
     }
     tx.commit().await?;
     get(state, run_id).await
@@ -501,12 +763,63 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
     .fetch_all(&state.db)
     .await?;
     run.episodes = eps.iter().map(row_episode).collect::<Result<_, _>>()?;
+    run.selection = get_selection(state, &run).await?;
     let first = first_success(&run.episodes);
     run.first_success = first;
     if run.status == "completed" {
         run.success_up_to = Some(success_up_to(first));
     }
     Ok(run)
+}
+
+/// The stored selection of a run (after its sources are loaded), if any.
+async fn get_selection(state: &AppState, run: &RunRecord) -> ApiResult<Option<RunSelection>> {
+    let Some(row) =
+        sqlx::query("SELECT method, seed, transitions FROM run_selections WHERE run_id = ?")
+            .bind(run.id)
+            .fetch_optional(&state.db)
+            .await?
+    else {
+        return Ok(None);
+    };
+    let corrupt = || ApiError::internal(format!("stored selection of run {} is corrupt", run.id));
+    let rows = sqlx::query(
+        "SELECT c.rank, c.one_step_error, m.digest, m.cell, m.phi FROM run_selection_candidates c \
+         JOIN models m ON m.id = c.model_id WHERE c.run_id = ? ORDER BY c.rank",
+    )
+    .bind(run.id)
+    .fetch_all(&state.db)
+    .await?;
+    let mut candidates = Vec::with_capacity(rows.len());
+    for r in &rows {
+        let digest: String = r.try_get("digest")?;
+        let source_position = run
+            .sources
+            .iter()
+            .position(|s| s.digest == digest)
+            .map(|p| u32::try_from(p).map_err(|_| corrupt()))
+            .transpose()?;
+        candidates.push(RankedCandidate {
+            rank: u32::try_from(r.try_get::<i64, _>("rank")?).map_err(|_| corrupt())?,
+            cell: r.try_get("cell")?,
+            phi: r.try_get("phi")?,
+            one_step_error: r.try_get("one_step_error")?,
+            source_position,
+            digest,
+        });
+    }
+    Ok(Some(RunSelection {
+        method: row.try_get("method")?,
+        seed: row
+            .try_get::<Option<i64>, _>("seed")?
+            .map(|s| u64::try_from(s).map_err(|_| corrupt()))
+            .transpose()?,
+        transitions: row
+            .try_get::<Option<i64>, _>("transitions")?
+            .map(|t| u32::try_from(t).map_err(|_| corrupt()))
+            .transpose()?,
+        candidates,
+    }))
 }
 
 fn run_from_row(row: &sqlx::sqlite::SqliteRow) -> ApiResult<RunRecord> {
@@ -538,6 +851,7 @@ fn run_from_row(row: &sqlx::sqlite::SqliteRow) -> ApiResult<RunRecord> {
             .transpose()?,
         first_success: None,
         success_up_to: None,
+        selection: None,
     })
 }
 

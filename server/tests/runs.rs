@@ -297,3 +297,200 @@ async fn run_creation_validation() {
         .await;
     assert_eq!(s, 404);
 }
+
+fn best_fit(candidates: &[(&str, f64)]) -> Value {
+    json!({
+        "method": "best-fit",
+        "seed": 7,
+        "transitions": 99,
+        "candidates": candidates
+            .iter()
+            .enumerate()
+            .map(|(i, (d, e))| json!({"rank": i + 1, "digest": d, "one_step_error": e}))
+            .collect::<Vec<_>>()
+    })
+}
+
+#[tokio::test]
+async fn a_source_selection_is_stored_returned_and_validated() {
+    let reg = TestRegistry::start().await;
+    let a = upload(&reg, 1, -0.3, 8).await;
+    let b = upload(&reg, 2, 0.3, 8).await;
+    let c = upload(&reg, 3, 0.9, 8).await;
+
+    // Accepted and returned: every candidate with its cell, φ, error, and θ_agg row.
+    let mut body = create_body(&[b.clone(), a.clone()], "transam");
+    body["selection"] = best_fit(&[(&a, 0.0125), (&b, 0.02), (&c, 0.5)]);
+    let (s, run) = reg
+        .send_json(Method::POST, "/api/v1/runs", &reg.cell, &body)
+        .await;
+    assert_eq!(s, 201, "{run}");
+    let id = run["id"].as_i64().unwrap();
+    let (s, got) = reg.get_json(&format!("/api/v1/runs/{id}"), &reg.cell).await;
+    assert_eq!(s, 200);
+    let sel = &got["selection"];
+    assert_eq!(sel["method"], "best-fit");
+    assert_eq!(
+        (sel["seed"].as_u64(), sel["transitions"].as_u64()),
+        (Some(7), Some(99))
+    );
+    let cands = sel["candidates"].as_array().unwrap();
+    assert_eq!(cands.len(), 3);
+    assert_eq!(
+        cands
+            .iter()
+            .map(|c| c["digest"].as_str().unwrap())
+            .collect::<Vec<_>>(),
+        [a.as_str(), b.as_str(), c.as_str()]
+    );
+    assert_eq!(cands[0]["rank"], 1);
+    assert_eq!(cands[0]["one_step_error"], 0.0125);
+    assert_eq!(cands[0]["cell"], "line-1");
+    assert_eq!(cands[1]["phi"], 0.3);
+    // b is θ_agg row 0, a row 1, c unused.
+    assert_eq!(cands[0]["source_position"], 1);
+    assert_eq!(cands[1]["source_position"], 0);
+    assert_eq!(cands[2]["source_position"], Value::Null);
+    // Listing returns it too; a run without one has none.
+    let (_, plain) = reg
+        .send_json(
+            Method::POST,
+            "/api/v1/runs",
+            &reg.cell,
+            &create_body(std::slice::from_ref(&a), "transam"),
+        )
+        .await;
+    assert_eq!(plain["selection"], Value::Null);
+    let (_, page) = reg.get_json("/api/v1/runs", &reg.cell).await;
+    assert_eq!(page["runs"][1]["selection"]["candidates"][2]["digest"], c);
+    // nearest and explicit carry no errors.
+    let mut near = create_body(std::slice::from_ref(&b), "no-aux");
+    near["selection"] = json!({"method": "nearest", "candidates": [
+        {"rank": 1, "digest": b}, {"rank": 2, "digest": a}]});
+    let (s, r) = reg
+        .send_json(Method::POST, "/api/v1/runs", &reg.cell, &near)
+        .await;
+    assert_eq!(s, 201, "{r}");
+    assert_eq!(r["selection"]["method"], "nearest");
+    assert_eq!(
+        r["selection"]["candidates"][1]["one_step_error"],
+        Value::Null
+    );
+
+    // Bad values: 422 problem+json naming the field, and nothing stored.
+    let unknown = "ab".repeat(32);
+    let with = |sources: &[String], method: &str, selection: Value| {
+        let mut body = create_body(sources, method);
+        body["selection"] = selection;
+        body
+    };
+    let two = [b.clone(), a.clone()];
+    let mut cases: Vec<(Value, &str)> = vec![
+        (
+            with(&two, "transam", best_fit(&[(&a, 0.1), (&b, -0.5)])),
+            "selection.candidates[1].one_step_error",
+        ),
+        (
+            with(&two, "transam", best_fit(&[(&a, 0.3), (&b, 0.2)])),
+            "selection.candidates[1].one_step_error",
+        ),
+        (
+            with(&two, "transam", best_fit(&[(&a, 0.1), ("ABC", 0.2)])),
+            "selection.candidates[1].digest",
+        ),
+        (
+            with(
+                &two,
+                "transam",
+                best_fit(&[(&a, 0.1), (&b, 0.2), (&unknown, 0.3)]),
+            ),
+            "selection.candidates[2].digest",
+        ),
+        (
+            with(&two, "transam", best_fit(&[(&a, 0.1), (&a, 0.2)])),
+            "selection.candidates[1].digest",
+        ),
+        (
+            with(&two, "transam", best_fit(&[(&a, 0.1), (&c, 0.2)])),
+            "selection.candidates",
+        ),
+        (with(&two, "transam", best_fit(&[])), "selection.candidates"),
+        (with(&[], "scratch", best_fit(&[(&a, 0.1)])), "selection"),
+    ];
+    let mut gap = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    gap["candidates"][1]["rank"] = json!(3);
+    cases.push((with(&two, "transam", gap), "selection.candidates[1].rank"));
+    let mut no_error = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    no_error["candidates"][0]
+        .as_object_mut()
+        .unwrap()
+        .remove("one_step_error");
+    cases.push((
+        with(&two, "transam", no_error),
+        "selection.candidates[0].one_step_error",
+    ));
+    let mut method = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    method["method"] = json!("lucky");
+    cases.push((with(&two, "transam", method), "selection.method"));
+    let mut no_seed = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    no_seed.as_object_mut().unwrap().remove("seed");
+    cases.push((with(&two, "transam", no_seed), "selection.seed"));
+    let mut huge_seed = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    huge_seed["seed"] = json!(u64::MAX);
+    cases.push((with(&two, "transam", huge_seed), "selection.seed"));
+    let mut zero = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    zero["transitions"] = json!(0);
+    cases.push((with(&two, "transam", zero), "selection.transitions"));
+    cases.push((
+        with(
+            &two,
+            "transam",
+            json!({"method": "nearest", "candidates": [
+                {"rank": 1, "digest": b, "one_step_error": 0.1}, {"rank": 2, "digest": a}]}),
+        ),
+        "selection.candidates[0].one_step_error",
+    ));
+    cases.push((
+        with(
+            &two,
+            "transam",
+            json!({"method": "explicit", "seed": 3, "candidates": [
+                {"rank": 1, "digest": b}, {"rank": 2, "digest": a}]}),
+        ),
+        "selection.seed",
+    ));
+    let (_, before) = reg.get_json("/api/v1/runs?limit=500", &reg.cell).await;
+    for (body, field) in cases {
+        let r = reg
+            .http
+            .post(reg.url("/api/v1/runs"))
+            .bearer_auth(&reg.cell)
+            .json(&body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 422, "{body}");
+        assert_eq!(r.headers()["content-type"], "application/problem+json");
+        let p: Value = r.json().await.unwrap();
+        assert_eq!(p["field"], field, "{body}: {p}");
+        assert_eq!(p["type"], "urn:transam:problem:invalid-field");
+    }
+    // An unknown key inside the selection is refused like any other.
+    let mut extra = best_fit(&[(&a, 0.1), (&b, 0.2)]);
+    extra["colour"] = json!("red");
+    let (s, _) = reg
+        .send_json(
+            Method::POST,
+            "/api/v1/runs",
+            &reg.cell,
+            &with(&two, "transam", extra),
+        )
+        .await;
+    assert_eq!(s, 422);
+    let (_, after) = reg.get_json("/api/v1/runs?limit=500", &reg.cell).await;
+    assert_eq!(
+        before["runs"].as_array().unwrap().len(),
+        after["runs"].as_array().unwrap().len(),
+        "a refused run is not stored"
+    );
+}

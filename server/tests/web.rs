@@ -146,8 +146,15 @@ async fn pages_render_in_headless_chromium() {
     .into_iter()
     .enumerate()
     {
-        let body = json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
+        let mut body = json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
             "sources": srcs, "method": method, "client_version": "transam 0.1.0", "state_dim": 8});
+        if n == 0 {
+            // The first run's sources came from a best-fit ranking of all four models.
+            let ranked = [(2, 0.0123), (1, 0.0456), (3, 0.2), (0, 0.9)];
+            body["selection"] = json!({"method": "best-fit", "seed": 7, "transitions": 99,
+                "candidates": ranked.iter().enumerate().map(|(r, (i, e))| json!({
+                    "rank": r + 1, "digest": digests[*i], "one_step_error": e})).collect::<Vec<_>>()});
+        }
         let (s, run) = reg
             .send_json(Method::POST, "/api/v1/runs", &reg.cell, &body)
             .await;
@@ -233,10 +240,23 @@ async fn pages_render_in_headless_chromium() {
     assert!(dom.contains("id=\"return-curve\""));
     assert_eq!(dom.matches("class=\"success\"").count(), 3); // episodes 7, 9, 11
     assert!(!dom.contains("http-equiv=\"refresh\""));
+    // Its source selection: the best-fit ranking, the two used candidates marked.
+    assert!(dom.contains("id=\"selection\""), "{dom}");
+    assert!(dom.contains(
+        "Source selection: best-fit by one-step error on episode 1 (random actions, seed 7, 99 transitions)"
+    ));
+    assert_eq!(dom.matches("class=\"candidate").count(), 4);
+    assert_eq!(dom.matches("class=\"candidate chosen\"").count(), 2);
+    assert!(dom.contains(">0.012300<") && dom.contains(">0.900000<"));
+    assert!(dom.contains("source row 2") && dom.contains("source row 1"));
     // Running run: live refresh, no heatmap yet.
     let dom = dump_dom(reg.url(&format!("/runs/{}", run_ids[2]))).await;
     assert!(dom.contains("http-equiv=\"refresh\""));
     assert!(dom.contains("id=\"theta-pending\""));
+    assert!(
+        !dom.contains("id=\"selection\""),
+        "no selection was reported for this run"
+    );
     assert!(dom.contains("class=\"status-running\""));
 
     // Target comparison.
@@ -244,6 +264,9 @@ async fn pages_render_in_headless_chromium() {
     assert_eq!(dom.matches("class=\"run\"").count(), 3);
     assert_eq!(dom.matches("class=\"group\"").count(), 2);
     assert!(dom.contains("id=\"mean-heatmap-0\""));
+    // Sources in row order are ranks 2 and 1 of the four candidates.
+    assert!(dom.contains("best-fit (rank 2, 1 of 4)"), "{dom}");
+    assert_eq!(dom.matches("class=\"selected-by\"").count(), 3);
     assert!(
         dom.contains("6.00 ± 1.41"),
         "first successes 7 and 5 → 6.00 ± 1.41: {dom}"
@@ -252,7 +275,7 @@ async fn pages_render_in_headless_chromium() {
     for (name, path, size) in [
         ("models", "/".to_string(), "1300,700"),
         ("model", format!("/models/{}", digests[0]), "1300,1400"),
-        ("run", format!("/runs/{}", run_ids[0]), "1300,1250"),
+        ("run", format!("/runs/{}", run_ids[0]), "1300,1450"),
         (
             "target",
             "/targets?driver=sim&phi=0.0".to_string(),

@@ -152,17 +152,38 @@ fn push_pull_run_report_and_read_back() {
         serde_json::from_str(&std::fs::read_to_string(&ranking_path).unwrap()).unwrap();
     assert_eq!(on_disk["candidates"].as_array().unwrap().len(), 2);
 
-    // Run 3 episodes with live reports.
+    // The same ranking from the command line, as a cell would make it.
+    let cli_ranking = tmp.path().join("rank-cli.json");
+    transam(&[
+        "pull",
+        "--registry",
+        &url,
+        "--token",
+        &token,
+        "--phi",
+        "0.3",
+        "--k",
+        "1",
+        "--select",
+        "best-fit",
+        "--seed",
+        "7",
+        "--ranking",
+        cli_ranking.to_str().unwrap(),
+        "--cache",
+        cache_text,
+    ])
+    .unwrap();
+    let from_cli: transam::registry::select::Ranking =
+        serde_json::from_str(&std::fs::read_to_string(&cli_ranking).unwrap()).unwrap();
+    assert_eq!(&from_cli, ranking, "same seed, same target, same ranking");
+
+    // Run 3 episodes with live reports; the best-fit ranking goes into the report.
     let out = tmp.path().join("out");
     let sources = format!("{},{}", pb.display(), pa.display());
-    transam(&run_args(
-        out.to_str().unwrap(),
-        &sources,
-        "3",
-        &url,
-        &token,
-    ))
-    .unwrap();
+    let mut args = run_args(out.to_str().unwrap(), &sources, "3", &url, &token);
+    args.extend_from_slice(&["--selection", cli_ranking.to_str().unwrap()]);
+    transam(&args).unwrap();
 
     let state = outbox::load_state(&outbox::report_dir(&out)).unwrap();
     assert_eq!(
@@ -213,6 +234,31 @@ fn push_pull_run_report_and_read_back() {
     }
     let up_to = run.success_up_to.as_ref().unwrap();
     assert_eq!(up_to["5"], if local_first.is_some() { 1.0 } else { 0.0 });
+
+    // The run as read back carries the ranking: every candidate, best first, with its
+    // one-step error, and which θ_agg row each became.
+    let selection = run.selection.as_ref().expect("the ranking was reported");
+    assert_eq!(selection.method, "best-fit");
+    assert_eq!(selection.seed, Some(7));
+    assert_eq!(selection.transitions, Some(ranking.transitions as u32));
+    assert_eq!(selection.candidates.len(), ranking.candidates.len());
+    for (i, (got, want)) in selection
+        .candidates
+        .iter()
+        .zip(&ranking.candidates)
+        .enumerate()
+    {
+        assert_eq!(got.rank as usize, i + 1);
+        assert_eq!(got.digest, want.digest);
+        assert_eq!(got.one_step_error, Some(want.error));
+        assert_eq!(got.cell, want.cell);
+        let row = [db.as_str(), da.as_str()]
+            .iter()
+            .position(|d| *d == want.digest)
+            .map(|p| p as u32);
+        assert_eq!(got.source_position, row);
+    }
+    assert!(out.join("selection.json").exists());
 }
 
 #[test]
@@ -509,4 +555,46 @@ fn bad_input_is_refused_clearly() {
         "one lookup, two downloads"
     );
     assert!(!cache::cached_path(&liar_cache, &da).exists());
+
+    // A malformed or mismatched --selection file: refused before the run starts, naming
+    // the file; nothing is run, written or reported.
+    let sources = format!(
+        "{},{}",
+        tmp.path().join("source-line-a.safetensors").display(),
+        tmp.path().join("source-line-b.safetensors").display()
+    );
+    let broken = tmp.path().join("broken-ranking.json");
+    std::fs::write(&broken, "{\"candidates\": \"not a list\"").unwrap();
+    let other_target = tmp.path().join("other-target.json");
+    std::fs::write(
+        &other_target,
+        serde_json::to_string(&transam::registry::select::Ranking {
+            target_driver: "sim".into(),
+            target_phi: -1.2,
+            seed: 0,
+            transitions: 10,
+            candidates: vec![],
+        })
+        .unwrap(),
+    )
+    .unwrap();
+    for (file, why) in [(&broken, "not a ranking"), (&other_target, "target_phi")] {
+        let out = tmp.path().join("bad-selection");
+        let mut args = run_args(out.to_str().unwrap(), &sources, "2", &url, &token);
+        args.extend_from_slice(&["--selection", file.to_str().unwrap()]);
+        let text = format!("{:#}", transam(&args).unwrap_err());
+        assert!(
+            text.contains(file.file_name().unwrap().to_str().unwrap()) && text.contains(why),
+            "{text}"
+        );
+        assert!(!out.join("summary.json").exists(), "nothing ran");
+        assert!(!outbox::report_dir(&out).exists(), "nothing queued");
+    }
+    assert!(
+        client
+            .find_runs("cell-under-test", "sim", 0.3, "transam")
+            .unwrap()
+            .is_empty(),
+        "nothing reported"
+    );
 }

@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Result, bail};
 use clap::Args;
 use transam_env::InstanceDescription;
-use transam_registry::runs::{Episode, Instance};
+use transam_registry::runs::{Episode, Instance, SourceSelection};
 
 use crate::cli::push::RegistryArgs;
 use crate::mbrl::{EpisodeRecord, Method, SessionResult};
@@ -36,6 +36,8 @@ pub struct RunHeader<'a> {
     pub sources: &'a [LoadedSource],
     pub method: Method,
     pub state_dim: usize,
+    /// How the sources were chosen (`run --selection`), reported with every session.
+    pub selection: Option<&'a SourceSelection>,
 }
 
 /// Streams a run's sessions to the registry through the outbox of OUT.
@@ -76,6 +78,7 @@ impl Reporter {
                 method: header.method.name().to_string(),
                 client_version: client_version(),
                 state_dim: u32::try_from(header.state_dim)?,
+                selection: header.selection.cloned(),
             };
             outbox.push(&Line {
                 session: seed,

@@ -61,7 +61,9 @@ pub struct RunArgs {
     /// Seconds to keep retrying unsent reports after the sessions end.
     #[arg(long, default_value_t = 30.0)]
     pub report_grace: f64,
-    /// A best-fit ranking from `transam pull --select best-fit`, copied into OUT/selection.json.
+    /// A best-fit ranking from `transam pull --select best-fit`: checked against this run
+    /// (target, sources) before it starts, copied into OUT/selection.json, and sent with
+    /// the --report runs.
     #[arg(long)]
     pub selection: Option<PathBuf>,
 }
@@ -98,6 +100,19 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
     let state_dim = probe.spec().state_dim;
     let sources = load_for_target(&args.sources, probe.spec(), &instance)?;
     drop(probe);
+    // A selection file is checked against this run before anything runs.
+    let selection = match &args.selection {
+        Some(path) => {
+            let digests: Vec<String> = sources.iter().map(|s| s.digest.clone()).collect();
+            Some(crate::registry::select::load_selection(
+                path,
+                &instance.driver,
+                args.phi,
+                &digests,
+            )?)
+        }
+        None => None,
+    };
     if args.method.uses_sources() && sources.is_empty() {
         anyhow::bail!(
             "--method {} needs --sources FILE[,FILE...]",
@@ -138,6 +153,7 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
             sources: &sources,
             method: args.method,
             state_dim,
+            selection: selection.as_ref(),
         };
         let seeds: Vec<u64> = (0..args.seeds as u64)
             .map(|i| args.first_seed + i)

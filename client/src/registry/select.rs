@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use transam_env::Environment;
 use transam_models::data::Transitions;
 use transam_registry::models::ModelRecord;
+use transam_registry::runs::{SelectionCandidate, SourceSelection};
 
 use crate::sources::LoadedSource;
 
@@ -165,6 +166,115 @@ pub fn write_ranking(path: &Path, ranking: &Ranking) -> Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing the ranking {}", path.display()))
 }
 
+/// Reads a best-fit ranking written by `transam pull --select best-fit` and turns it into
+/// the `selection` of the run report, after checking it against the run: the same target
+/// (driver and φ), well-formed digests, finite non-negative errors in ranking order, and
+/// every source of the run among the ranked candidates. Every error names the file.
+pub fn load_selection(
+    path: &Path,
+    target_driver: &str,
+    target_phi: f64,
+    sources: &[String],
+) -> Result<SourceSelection> {
+    let name = path.display();
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("--selection {name}: cannot read the ranking"))?;
+    let ranking: Ranking = serde_json::from_str(&text).with_context(|| {
+        format!("--selection {name}: not a ranking written by `transam pull --select best-fit`")
+    })?;
+    selection_from_ranking(&ranking, target_driver, target_phi, sources)
+        .with_context(|| format!("--selection {name}"))
+}
+
+/// The checks of [`load_selection`] on a parsed ranking (errors name the JSON field).
+pub fn selection_from_ranking(
+    ranking: &Ranking,
+    target_driver: &str,
+    target_phi: f64,
+    sources: &[String],
+) -> Result<SourceSelection> {
+    if ranking.target_driver != target_driver {
+        bail!(
+            "target_driver is {:?} but this run's target is {target_driver:?}",
+            ranking.target_driver
+        );
+    }
+    if !ranking.target_phi.is_finite() || (ranking.target_phi - target_phi).abs() > 1e-9 {
+        bail!(
+            "target_phi is {} but this run's target has φ = {target_phi}",
+            ranking.target_phi
+        );
+    }
+    if ranking.candidates.is_empty() {
+        bail!("candidates is empty");
+    }
+    if i64::try_from(ranking.seed).is_err() {
+        bail!("seed {} is larger than {}", ranking.seed, i64::MAX);
+    }
+    let transitions = u32::try_from(ranking.transitions)
+        .ok()
+        .filter(|&t| t > 0)
+        .with_context(|| {
+            format!(
+                "transitions must be between 1 and {}, got {}",
+                u32::MAX,
+                ranking.transitions
+            )
+        })?;
+    let mut candidates = Vec::with_capacity(ranking.candidates.len());
+    let mut previous = 0.0f64;
+    for (i, c) in ranking.candidates.iter().enumerate() {
+        let well_formed = c.digest.len() == 64
+            && c.digest
+                .bytes()
+                .all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'));
+        if !well_formed {
+            bail!(
+                "candidates[{i}].digest {:?} is not a sha256 digest (64 lowercase hex digits)",
+                c.digest
+            );
+        }
+        if ranking.candidates[..i].iter().any(|o| o.digest == c.digest) {
+            bail!("candidates[{i}].digest {} is listed twice", c.digest);
+        }
+        if !c.error.is_finite() || c.error < 0.0 {
+            bail!(
+                "candidates[{i}].error is {}; a one-step error is a finite number ≥ 0",
+                c.error
+            );
+        }
+        if c.error < previous {
+            bail!(
+                "candidates[{i}].error {} is smaller than the error before it ({previous}): the candidates must be best first",
+                c.error
+            );
+        }
+        previous = c.error;
+        candidates.push(SelectionCandidate {
+            rank: u32::try_from(i + 1)?,
+            digest: c.digest.clone(),
+            one_step_error: Some(c.error),
+        });
+    }
+    if let Some((i, s)) = sources
+        .iter()
+        .enumerate()
+        .find(|(_, s)| !ranking.candidates.iter().any(|c| &c.digest == *s))
+    {
+        bail!(
+            "source {} (--sources entry {}) is not among the ranked candidates: the ranking belongs to another pull",
+            s,
+            i + 1
+        );
+    }
+    Ok(SourceSelection {
+        method: "best-fit".into(),
+        seed: Some(ranking.seed),
+        transitions: Some(transitions),
+        candidates,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,5 +321,88 @@ mod tests {
         assert!(err.contains("only 1 matching"), "{err}");
         assert!(err.contains("aaaa"), "{err}");
         assert!(nearest(&all, 0.0, 0).is_err());
+    }
+
+    fn ranking(errors: &[f64]) -> Ranking {
+        Ranking {
+            target_driver: "sim".into(),
+            target_phi: 0.3,
+            seed: 7,
+            transitions: 99,
+            candidates: errors
+                .iter()
+                .enumerate()
+                .map(|(i, &error)| Ranked {
+                    digest: format!("{:064x}", i + 1),
+                    phi: 0.1 * i as f64,
+                    cell: format!("line-{i}"),
+                    error,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_ranking_becomes_the_reported_selection() {
+        let r = ranking(&[0.01, 0.02, 0.5]);
+        let sources = vec![
+            r.candidates[1].digest.clone(),
+            r.candidates[0].digest.clone(),
+        ];
+        let s = selection_from_ranking(&r, "sim", 0.3, &sources).unwrap();
+        assert_eq!(s.method, "best-fit");
+        assert_eq!((s.seed, s.transitions), (Some(7), Some(99)));
+        let ranks: Vec<u32> = s.candidates.iter().map(|c| c.rank).collect();
+        assert_eq!(ranks, [1, 2, 3]);
+        assert_eq!(s.candidates[2].one_step_error, Some(0.5));
+        assert_eq!(s.candidates[0].digest, r.candidates[0].digest);
+    }
+
+    #[test]
+    fn a_ranking_that_does_not_fit_the_run_is_refused_naming_the_field() {
+        let ok = ranking(&[0.01, 0.02]);
+        let src = vec![ok.candidates[0].digest.clone()];
+        let err = |r: &Ranking, driver: &str, phi: f64, s: &[String]| {
+            selection_from_ranking(r, driver, phi, s)
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err(&ok, "ur5", 0.3, &src).contains("target_driver"));
+        assert!(err(&ok, "sim", 0.0, &src).contains("target_phi"));
+        assert!(err(&ok, "sim", 0.3, &["f".repeat(64)]).contains("not among the ranked"));
+        let mut bad = ok.clone();
+        bad.candidates[1].error = -1.0;
+        assert!(err(&bad, "sim", 0.3, &src).contains("candidates[1].error"));
+        let mut bad = ok.clone();
+        bad.candidates[1].error = f64::NAN;
+        assert!(err(&bad, "sim", 0.3, &src).contains("candidates[1].error"));
+        let unsorted = ranking(&[0.5, 0.1]);
+        assert!(err(&unsorted, "sim", 0.3, &src).contains("best first"));
+        let mut bad = ok.clone();
+        bad.candidates[0].digest = "ABC".into();
+        assert!(err(&bad, "sim", 0.3, &[]).contains("candidates[0].digest"));
+        let mut bad = ok.clone();
+        bad.candidates[1].digest = bad.candidates[0].digest.clone();
+        assert!(err(&bad, "sim", 0.3, &[]).contains("twice"));
+        let mut bad = ok.clone();
+        bad.transitions = 0;
+        assert!(err(&bad, "sim", 0.3, &src).contains("transitions"));
+        let empty = ranking(&[]);
+        assert!(err(&empty, "sim", 0.3, &[]).contains("empty"));
+    }
+
+    #[test]
+    fn a_malformed_file_is_refused_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("rank.json");
+        std::fs::write(&path, "{\"candidates\": 3}").unwrap();
+        let e = format!("{:#}", load_selection(&path, "sim", 0.3, &[]).unwrap_err());
+        assert!(e.contains("rank.json"), "{e}");
+        let missing = dir.path().join("missing.json");
+        let e = format!(
+            "{:#}",
+            load_selection(&missing, "sim", 0.3, &[]).unwrap_err()
+        );
+        assert!(e.contains("missing.json"), "{e}");
     }
 }

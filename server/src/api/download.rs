@@ -13,7 +13,6 @@ use crate::AppState;
 use crate::auth::{Caller, Scope};
 use crate::error::{ApiError, ApiResult, Problem};
 use crate::models::{self, ModelRef};
-use crate::storage::Sha256Hex;
 
 /// True when an `If-None-Match` / `If-Range` list matches the strong tag `etag`.
 fn etag_matches(list: &str, etag: &str, weak_ok: bool) -> bool {
@@ -81,13 +80,23 @@ pub async fn download_model(
     headers: HeaderMap,
 ) -> ApiResult<Response> {
     caller.require(Scope::ModelsRead)?;
-    let digest = match ModelRef::parse(&r)? {
-        // A digest must also be registered: an orphan blob is not a model.
+    // A cached blob is a registered model's (only those are inserted, and models are
+    // never deleted), so a hit by digest needs no database round trip. An alias can move,
+    // so it is always resolved; an orphan blob on disk is never served.
+    let model_ref = ModelRef::parse(&r)?;
+    let (digest, cached) = match &model_ref {
         ModelRef::Digest(d) => {
-            models::get(&state, &ModelRef::Digest(d.clone())).await?;
-            d
+            let cached = state.blob_cache.get(d);
+            if cached.is_none() {
+                models::registered_digest(&state, &model_ref).await?;
+            }
+            (d.clone(), cached)
         }
-        alias => Sha256Hex::of_hex(&models::get(&state, &alias).await?.digest)?,
+        ModelRef::Alias(_) => {
+            let d = models::registered_digest(&state, &model_ref).await?;
+            let cached = state.blob_cache.get(&d);
+            (d, cached)
+        }
     };
     let etag = format!("\"{digest}\"");
     let repr_digest = format!(
@@ -110,7 +119,10 @@ pub async fn download_model(
             .body(Body::empty())
             .map_err(|e| ApiError::internal(e.to_string()));
     }
-    let bytes = state.blobs.read(&digest).await?;
+    let bytes = match cached {
+        Some(bytes) => bytes,
+        None => state.load_blob(&digest).await?,
+    };
     let len = bytes.len() as u64;
     builder = builder.header(header::CONTENT_TYPE, "application/octet-stream");
     let range = headers
@@ -123,7 +135,8 @@ pub async fn download_model(
     if let Some(range) = range.filter(|_| if_range_ok) {
         return match parse_range(range, len) {
             Ok((start, end)) => {
-                let part = bytes[start as usize..=end as usize].to_vec();
+                // A view of the same memory: no copy of the cached blob.
+                let part = bytes.slice(start as usize..=end as usize);
                 builder
                     .status(StatusCode::PARTIAL_CONTENT)
                     .header(header::CONTENT_RANGE, format!("bytes {start}-{end}/{len}"))

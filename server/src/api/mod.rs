@@ -290,7 +290,7 @@ async fn list_runs(
         (status = 400, body = Problem, content_type = "application/problem+json"),
         (status = 401, body = Problem, content_type = "application/problem+json"),
         (status = 403, body = Problem, content_type = "application/problem+json"),
-        (status = 422, body = Problem, content_type = "application/problem+json", description = "Unknown source digest, D mismatch, bad method")))]
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "Unknown source digest, D mismatch, bad method, bad selection (the field is named)")))]
 async fn create_run(
     State(state): State<AppState>,
     caller: Caller,

@@ -21,7 +21,7 @@ use crate::api::{ApiPath, ApiQuery};
 use crate::auth::WebViewer;
 use crate::error::{ApiResult, Problem};
 use crate::models::{self, ModelFilter, ModelRef};
-use crate::runs::{self, RunFilter, RunRecord, SUCCESS_HORIZONS};
+use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
 
 pub fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -68,7 +68,8 @@ td.num{text-align:right;font-variant-numeric:tabular-nums}code{font-size:13px}\
 form.filters{display:flex;flex-wrap:wrap;gap:8px;align-items:end;background:#fff;padding:10px;border:1px solid #d5d9e0}\
 form.filters label{display:flex;flex-direction:column;font-size:12px}form.filters input{width:110px}\
 .status-running{color:#b35c00;font-weight:bold}.status-completed{color:#1a7f37;font-weight:bold}\
-svg{background:#fff;border:1px solid #d5d9e0}.muted{color:#6b7280}";
+svg{background:#fff;border:1px solid #d5d9e0}.muted{color:#6b7280}\
+caption{text-align:left;font-weight:600;padding:4px 0}tr.chosen{background:#eef6ee}";
 
 fn page(title: &str, refresh: bool, body: &str) -> Response {
     let refresh = if refresh {
@@ -255,7 +256,7 @@ async fn model_page(
 ) -> ApiResult<Response> {
     let m = models::get(&state, &ModelRef::parse(&r)?).await?;
     let digest = crate::storage::Sha256Hex::of_hex(&m.digest)?;
-    let bytes = state.blobs.read(&digest).await?;
+    let bytes = state.model_blob(&digest).await?;
     let listing = transam_models::format::inspect(&bytes).map_err(models::format_error)?;
     let mut b = String::new();
     let _ = write!(
@@ -341,6 +342,65 @@ fn row_labels(run: &RunRecord) -> Vec<String> {
         .collect()
 }
 
+/// The run's source selection: every candidate by rank, with its one-step error for
+/// best-fit, and which θ_agg row it became.
+fn selection_table(sel: &RunSelection) -> String {
+    let best_fit = sel.method == "best-fit";
+    let caption = match sel.method.as_str() {
+        "best-fit" => format!(
+            "Source selection: best-fit by one-step error on episode 1 (random actions, seed {}, {} transitions)",
+            sel.seed.map_or("?".into(), |s| s.to_string()),
+            sel.transitions.map_or("?".into(), |t| t.to_string()),
+        ),
+        "nearest" => "Source selection: nearest φ to the target".into(),
+        other => format!("Source selection: {other}"),
+    };
+    let mut b = String::new();
+    let _ = write!(
+        b,
+        "<table id=\"selection\"><caption>{}</caption><thead><tr><th>rank</th><th>model</th>\
+         <th>cell</th><th>φ</th>{}<th>used as</th></tr></thead><tbody>",
+        esc(&caption),
+        if best_fit {
+            "<th>one-step MSE</th>"
+        } else {
+            ""
+        }
+    );
+    for c in &sel.candidates {
+        let _ = write!(
+            b,
+            "<tr class=\"candidate{chosen}\"><td class=\"num\">{rank}</td><td><a href=\"/models/{d}\"><code>{s}</code></a></td>\
+             <td>{cell}</td><td class=\"num\">{phi}</td>",
+            chosen = if c.source_position.is_some() {
+                " chosen"
+            } else {
+                ""
+            },
+            rank = c.rank,
+            d = esc(&c.digest),
+            s = esc(short(&c.digest)),
+            cell = esc(&c.cell),
+            phi = fmt_phi(c.phi),
+        );
+        if best_fit {
+            let _ = write!(
+                b,
+                "<td class=\"num\">{}</td>",
+                c.one_step_error.map_or("—".into(), |e| format!("{e:.6}"))
+            );
+        }
+        let _ = write!(
+            b,
+            "<td>{}</td></tr>",
+            c.source_position
+                .map_or("—".into(), |p| format!("source row {}", p + 1))
+        );
+    }
+    b.push_str("</tbody></table>");
+    b
+}
+
 /// One run: θ_agg heatmap, return curve, episodes; refreshes while the run is open.
 #[utoipa::path(get, path = "/runs/{id}", tag = "web",
     params(("id" = i64, Path, description = "Run id")),
@@ -379,6 +439,9 @@ async fn run_page(
             .first_success
             .map_or("none yet".to_string(), |f| format!("episode {f}")),
     );
+    if let Some(sel) = &run.selection {
+        b.push_str(&selection_table(sel));
+    }
     b.push_str("<h2>Aggregation weights θ<sub>agg</sub></h2>");
     match &run.theta_agg {
         Some(theta) => {
@@ -419,6 +482,27 @@ async fn run_page(
     }
     b.push_str("</tbody></table>");
     Ok(page(&format!("Run {id}"), running, &b))
+}
+
+/// "best-fit (ranks 1, 2 of 5)" for the target page's run table; "—" without a selection.
+fn selected_by(r: &RunRecord) -> String {
+    match &r.selection {
+        None => "—".into(),
+        Some(sel) => {
+            let ranks: Vec<String> = r
+                .sources
+                .iter()
+                .filter_map(|s| sel.candidates.iter().find(|c| c.digest == s.digest))
+                .map(|c| c.rank.to_string())
+                .collect();
+            format!(
+                "{} (rank {} of {})",
+                sel.method,
+                ranks.join(", "),
+                sel.candidates.len()
+            )
+        }
+    }
 }
 
 #[derive(Debug, Deserialize, IntoParams)]
@@ -576,7 +660,7 @@ async fn targets_page(
     }
     b.push_str(
         "<h2>Runs</h2><table id=\"runs\"><thead><tr><th>run</th><th>method</th><th>sources</th>\
-        <th>status</th><th>episodes</th><th>first success</th><th>cell</th></tr></thead><tbody>",
+        <th>selected by</th><th>status</th><th>episodes</th><th>first success</th><th>cell</th></tr></thead><tbody>",
     );
     for r in &all {
         let srcs: Vec<String> = r
@@ -586,10 +670,11 @@ async fn targets_page(
             .collect();
         let _ = write!(
             b,
-            "<tr class=\"run\"><td><a href=\"/runs/{id}\">{id}</a></td><td>{}</td><td>{}</td><td class=\"status-{st}\">{st}</td>\
-             <td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
+            "<tr class=\"run\"><td><a href=\"/runs/{id}\">{id}</a></td><td>{}</td><td>{}</td><td class=\"selected-by\">{}</td>\
+             <td class=\"status-{st}\">{st}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
             esc(&r.method),
             esc(&srcs.join("; ")),
+            esc(&selected_by(r)),
             r.episodes.len(),
             r.first_success.map_or("—".into(), |f| f.to_string()),
             esc(&r.target_cell),
