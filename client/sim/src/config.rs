@@ -145,7 +145,7 @@ impl Default for SimConfig {
             springs,
             hole_clearance: 0.04,
             hole_depth: 0.5,
-            hole_chamfer: 0.05,
+            hole_chamfer: 0.0,
             surface_block_length: 3.0,
             surface_thickness: 1.0,
             friction: 0.3,

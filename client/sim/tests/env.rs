@@ -115,21 +115,24 @@ fn same_action_differs_across_phi_only_in_contact() {
             assert_eq!(r[t].0, runs[0][t].0, "step {t} differs before contact");
         }
     }
-    // One step after the first contact, tilted instances are measurably apart (su).
-    let t = first_contact + 1;
+    // Within three steps of the first contact, the instances are measurably apart (su):
+    // without a chamfer the first touch is a graze, the push that follows is what differs.
     for i in 0..phis.len() {
         for j in (i + 1)..phis.len() {
-            let (a, b) = (
-                &runs[i][t.min(runs[i].len() - 1)].0,
-                &runs[j][t.min(runs[j].len() - 1)].0,
-            );
-            let diff = a
-                .iter()
-                .zip(b)
-                .map(|(x, y)| (x - y).abs())
+            let diff = (first_contact + 1..=first_contact + 3)
+                .map(|t| {
+                    let (a, b) = (
+                        &runs[i][t.min(runs[i].len() - 1)].0,
+                        &runs[j][t.min(runs[j].len() - 1)].0,
+                    );
+                    a.iter()
+                        .zip(b)
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max)
+                })
                 .fold(0.0f32, f32::max);
             eprintln!(
-                "phi {} vs {}: max |difference| {diff:.4} su at step {t}",
+                "phi {} vs {}: max |difference| {diff:.4} su within 3 steps of contact",
                 phis[i], phis[j]
             );
             assert!(
