@@ -1,0 +1,1 @@
+for c in "$@"; do transam sim difficulty --seeds 3 --threads 1 --config $c.json > $c.out 2> $c.err; done
