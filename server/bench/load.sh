@@ -26,9 +26,11 @@ SIZE=$(stat -c %s "$WORK/models/model-0.safetensors")
 sleep 1
 rss() { awk '/VmRSS/ {print $2}' /proc/$SERVER/status; }
 IDLE_RSS=$(rss)
+# No `response` callback: with one, wrk copies every body into a Lua string, which on a
+# 1 MB download costs the shared cores more than the server does (measured in
+# docs/registry.md). wrk counts every status >= 400 in errors.status anyway, and the
+# server log is searched for 5xx below.
 cat > "$WORK/count.lua" <<'LUA'
-local bad = 0
-response = function(status, headers, body) if status >= 500 then bad = bad + 1 end end
 done = function(summary, latency, requests)
   io.write(string.format("RESULT requests=%d duration_s=%.2f rps=%.1f bytes=%d p50_ms=%.2f p99_ms=%.2f non2xx_or_socket_errors=%d\n",
     summary.requests, summary.duration / 1e6, summary.requests / (summary.duration / 1e6), summary.bytes,
