@@ -22,10 +22,30 @@ pub struct SourceTraining {
     pub cell: Option<String>,
 }
 
+/// Where a source session keeps its progress so a failed one can continue.
+#[derive(Debug, Clone, Copy)]
+pub struct Checkpointing<'a> {
+    /// Rewritten after every episode.
+    pub path: &'a Path,
+    /// Continue from `path` if it exists (it must belong to the same session).
+    pub resume: bool,
+}
+
 /// Runs the source session and returns the model file (not yet written).
 pub fn train_source(
     env: &EnvChoice,
     training: &SourceTraining,
+) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
+    train_source_checkpointed(env, training, None)
+}
+
+/// [`train_source`] with a checkpoint after every episode: a session on a real cell runs
+/// for many minutes, and an episode that ends in an error (a lost link at reset, an
+/// operator's stop) must not cost the episodes before it.
+pub fn train_source_checkpointed(
+    env: &EnvChoice,
+    training: &SourceTraining,
+    checkpoint: Option<Checkpointing<'_>>,
 ) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
     let mut driver = env.build()?;
     let instance = driver.describe();
@@ -37,9 +57,17 @@ pub fn train_source(
         driver.as_mut(),
         Vec::new(),
         &config,
-        None,
-        false,
-        &mut |_| {},
+        checkpoint.map(|c| c.path),
+        checkpoint.is_some_and(|c| c.resume),
+        &mut |r| {
+            if env.kind == crate::envs::EnvKind::Ur5 {
+                // A session on an arm is slow: say where it is.
+                eprintln!(
+                    "episode {}: return {:.2}, {} steps, {:?}",
+                    r.episode, r.ret, r.steps, r.termination
+                );
+            }
+        },
     )?;
     if training.final_epochs > 0 {
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(
@@ -99,7 +127,27 @@ pub fn train_source_file(
     training: &SourceTraining,
     path: &Path,
 ) -> Result<crate::mbrl::SessionResult> {
-    let (file, result) = train_source(env, training)?;
+    train_source_file_checkpointed(env, training, path, None)
+}
+
+/// [`train_source_file`] with a checkpoint after every episode; the checkpoint is removed
+/// once the model file is written.
+pub fn train_source_file_checkpointed(
+    env: &EnvChoice,
+    training: &SourceTraining,
+    path: &Path,
+    checkpoint: Option<Checkpointing<'_>>,
+) -> Result<crate::mbrl::SessionResult> {
+    let (file, result) = train_source_checkpointed(env, training, checkpoint)?;
     write_model_file(path, &file).with_context(|| format!("writing {}", path.display()))?;
+    if let Some(c) = checkpoint
+        && let Err(e) = std::fs::remove_file(c.path)
+        && e.kind() != std::io::ErrorKind::NotFound
+    {
+        eprintln!(
+            "warning: could not remove the checkpoint {}: {e}",
+            c.path.display()
+        );
+    }
     Ok(result)
 }

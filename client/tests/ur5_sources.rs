@@ -376,3 +376,72 @@ fn the_stand_in_mode_measures_against_an_in_process_emulator() {
         "{err}"
     );
 }
+
+#[test]
+fn a_source_session_stopped_by_the_cell_resumes_from_its_checkpoint() {
+    use transam_ur5::emulator::Event;
+    let dir = tempfile::tempdir().unwrap();
+    let emu = emulator(PHI);
+    let cell = cell_file(dir.path(), "cell", &emu, PHI);
+    let out = dir.path().join("src.safetensors");
+    let checkpoint = dir.path().join("src.safetensors.checkpoint");
+    let args = |resume: bool| {
+        let mut v: Vec<String> = [
+            "source",
+            "train",
+            "--env",
+            "ur5",
+            "--cell",
+            s(&cell),
+            "--out",
+            s(&out),
+            "--episodes",
+            "3",
+            "--final-epochs",
+            "1",
+        ]
+        .map(String::from)
+        .to_vec();
+        v.extend(TINY.map(String::from));
+        if resume {
+            v.push("--resume".into());
+        }
+        v
+    };
+    let child = Command::new(env!("CARGO_BIN_EXE_transam"))
+        .args(args(false))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // After the first episode's checkpoint, a protective stop: the session cannot go on
+    // until the operator clears it.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !checkpoint.exists() {
+        assert!(std::time::Instant::now() < deadline, "no checkpoint");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    emu.trigger(Event::ProtectiveStop);
+    let res = child.wait_with_output().unwrap();
+    let err = failed(&res);
+    assert!(err.contains("rerun with --resume"), "{err}");
+    assert!(err.contains("protective stop"), "{err}");
+    assert!(checkpoint.exists() && !out.exists());
+
+    emu.trigger(Event::ClearProtectiveStop);
+    let strings = args(true);
+    let argv: Vec<&str> = strings.iter().map(String::as_str).collect();
+    let res = transam(&argv);
+    if !res.status.success() {
+        eprintln!("{:#?}", emu.events());
+    }
+    let stdout = ok(&res);
+    assert!(stdout.contains("3 episodes"), "{stdout}");
+    assert!(out.exists());
+    assert!(
+        !checkpoint.exists(),
+        "the checkpoint is removed once the model is written"
+    );
+    let file = read_model(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(file.metadata.env.driver, "ur5");
+}

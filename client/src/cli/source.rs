@@ -3,12 +3,13 @@
 
 use std::path::{Path, PathBuf};
 
+use anyhow::Context;
 use clap::{Args, Subcommand};
 
 use crate::cli::common::SessionArgs;
 use crate::envs::{EnvChoice, EnvKind};
 use crate::mbrl::Method;
-use crate::training::{SourceTraining, train_source_file};
+use crate::training::{Checkpointing, SourceTraining, train_source_file_checkpointed};
 
 #[derive(Debug, Subcommand)]
 pub enum SourceCommand {
@@ -42,6 +43,10 @@ pub struct TrainArgs {
     /// Extra training epochs over all data after the last episode.
     #[arg(long, default_value_t = 50)]
     pub final_epochs: usize,
+    /// Continue a session that stopped (an error, a kill) from its checkpoint
+    /// OUT.checkpoint, rewritten after every episode and removed when OUT is written.
+    #[arg(long)]
+    pub resume: bool,
     #[command(flatten)]
     pub session: SessionArgs,
 }
@@ -82,7 +87,26 @@ pub fn run(cmd: SourceCommand) -> anyhow::Result<()> {
                 final_epochs: args.final_epochs,
                 cell: cell_name,
             };
-            let result = train_source_file(&env, &training, &args.out)?;
+            let checkpoint = checkpoint_path(&args.out);
+            let result = train_source_file_checkpointed(
+                &env,
+                &training,
+                &args.out,
+                Some(Checkpointing {
+                    path: &checkpoint,
+                    resume: args.resume,
+                }),
+            )
+            .with_context(|| {
+                if checkpoint.exists() {
+                    format!(
+                        "the finished episodes are in {}; rerun with --resume to continue",
+                        checkpoint.display()
+                    )
+                } else {
+                    "source training failed".to_string()
+                }
+            })?;
             let first = result
                 .first_success
                 .map_or("never".to_string(), |f| f.to_string());
@@ -96,4 +120,11 @@ pub fn run(cmd: SourceCommand) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// OUT.checkpoint, next to the model file.
+fn checkpoint_path(out: &Path) -> PathBuf {
+    let mut name = out.as_os_str().to_os_string();
+    name.push(".checkpoint");
+    PathBuf::from(name)
 }

@@ -215,9 +215,10 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
     let mut env = Ur5Env::connect(config).context("connecting to the cell")?;
     let report = if planning {
         let mut planner = PlanningPolicy::new(&env, &a.sources, method, &a.planner, a.seed)?;
+        let reward = env.reward();
         let name = planner.name.clone();
         transam_ur5::driver::measure_jitter_with(&mut env, a.steps, a.seed, &name, |k, s, out| {
-            planner.act(k, s, out)
+            planner.act(k, s, &reward, out)
         })?
     } else {
         transam_ur5::driver::measure_jitter(
@@ -320,7 +321,13 @@ impl PlanningPolicy {
         })
     }
 
-    fn act(&mut self, step: usize, state: &[f32], action: &mut [f32]) -> anyhow::Result<()> {
+    fn act(
+        &mut self,
+        step: usize,
+        state: &[f32],
+        reward: &transam_ur5::driver::Reward,
+        action: &mut [f32],
+    ) -> anyhow::Result<()> {
         if step == 0 {
             // A new episode: forget the warm start, as the MBRL loop does.
             self.planner.reset();
@@ -334,7 +341,7 @@ impl PlanningPolicy {
         let planned = self
             .planner
             .act(&mut self.model, state, |_, _, next, out| {
-                transam_ur5::driver::reward_batch(next, out)
+                reward.batch(next, out)
             })
             .context("planning")?;
         action.copy_from_slice(planned);

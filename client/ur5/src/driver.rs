@@ -6,7 +6,8 @@
 //! `scaling.position`; `f` (3) biased wrist force divided by `scaling.force`.
 //! Action: tip velocity `[v_X, v_Y, v_Z]` (m/s, base frame) within ±`limits.action_bound`,
 //! clamped to `limits.max_speed` in norm (the URScript program clamps the same way).
-//! Reward (Eq. 6) on the scaled quantities: `r = −‖p̃_grp‖² − ‖f̃‖²`.
+//! Reward (Eq. 6) on the scaled quantities: `r = −‖p̃_grp − p̃_rest‖² − ‖f̃‖²`, zero with
+//! the peg at rest on the hole's bottom ([`Reward`]).
 //!
 //! Timing: a deadline clock at `limits.control_hz`. `step` sends its command at once (it
 //! holds until the next step's command), sleeps until the next tick of the clock and
@@ -92,6 +93,7 @@ pub struct Ur5Env {
     last_send: Option<Instant>,
     periods: Vec<f64>,
     overruns: usize,
+    reward: Reward,
     log: Option<BufWriter<std::fs::File>>,
 }
 
@@ -161,6 +163,7 @@ impl Ur5Env {
             )),
             None => None,
         };
+        let reward = Reward::of_config(&config);
         let mut env = Ur5Env {
             config,
             spec,
@@ -174,6 +177,7 @@ impl Ur5Env {
             last_send: None,
             periods: Vec::new(),
             overruns: 0,
+            reward,
             log,
         };
         env.reconnect()?;
@@ -197,6 +201,11 @@ impl Ur5Env {
 
     pub fn config(&self) -> &CellConfig {
         &self.config
+    }
+
+    /// The reward function of this cell (what `reward_batch` computes).
+    pub fn reward(&self) -> Reward {
+        self.reward
     }
 
     fn timeout(&self) -> Duration {
@@ -381,23 +390,8 @@ impl Ur5Env {
 
     /// Why the episode must end for safety, if it must.
     fn safety_reason(&self, obs: &Observation) -> Option<String> {
-        let s = &obs.sample;
-        if s.safety_mode != safety_mode::NORMAL {
-            let what = match s.safety_mode {
-                safety_mode::PROTECTIVE_STOP => "protective stop",
-                6 | safety_mode::ROBOT_EMERGENCY_STOP => "emergency stop",
-                _ => "not normal",
-            };
-            return Some(format!("safety mode {} ({what})", s.safety_mode));
-        }
-        if s.robot_mode != robot_mode::RUNNING {
-            return Some(format!("robot mode {} (not running)", s.robot_mode));
-        }
-        if s.runtime_state != runtime_state::PLAYING {
-            return Some(format!(
-                "runtime state {} (control program not playing)",
-                s.runtime_state
-            ));
+        if let Some(problem) = mode_problem(&obs.sample) {
+            return Some(problem);
         }
         if let Some(f) = &obs.fault {
             return Some(f.clone());
@@ -518,11 +512,41 @@ impl Ur5Env {
                     .send_inputs(&link.inputs, &stop_values(seq))
                     .map_err(link_err)?;
             }
-            if self.sample().map_err(link_err)?.runtime_state == runtime_state::PLAYING {
+            let s = self.sample().map_err(link_err)?;
+            if s.runtime_state == runtime_state::PLAYING {
                 return Ok(());
             }
+            // The controller refuses programs in a stop: say so rather than time out.
+            if let Some(problem) = arm_problem(&s) {
+                return Err(link_err(format!(
+                    "the control program cannot start: {problem}; check the cell and clear it at \
+                     the pendant, then call reset again"
+                )));
+            }
             if Instant::now() > deadline {
-                return Err(link_err("the control program did not start within 3 s"));
+                return Err(link_err(format!(
+                    "the control program did not start within 3 s (runtime state {})",
+                    s.runtime_state
+                )));
+            }
+        }
+    }
+
+    /// A sample no older than the link timeout, waiting up to the connect timeout for one;
+    /// only for when the arm is still (a stale link while moving is a fault at once).
+    fn fresh_sample(&self) -> Result<Sample, EnvError> {
+        let deadline = Instant::now() + self.timeout();
+        loop {
+            match self.sample() {
+                Ok(s) => return Ok(s),
+                // Only lateness is waited out, never a broken connection.
+                Err(e)
+                    if Instant::now() > deadline
+                        || self.link.as_ref().is_none_or(|l| l.rtde.error().is_some()) =>
+                {
+                    return Err(link_err(e));
+                }
+                Err(_) => std::thread::sleep(Duration::from_millis(5)),
             }
         }
     }
@@ -535,7 +559,22 @@ impl Ur5Env {
         let period = Duration::from_millis(40);
         let mut next = Instant::now();
         loop {
-            let s = self.sample().map_err(link_err)?;
+            let s = match self.sample() {
+                Ok(s) => s,
+                Err(e) => {
+                    // The reset motion is under way: stop it before reporting.
+                    let failed = self.stop_arm();
+                    let tail = if failed.is_empty() {
+                        String::new()
+                    } else {
+                        format!(
+                            "; stop not delivered ({}): the controller's RTDE watchdog stops the arm",
+                            failed.join("; ")
+                        )
+                    };
+                    return Err(link_err(format!("reset interrupted: {e}{tail}")));
+                }
+            };
             if let Some(reason) = mode_problem(&s) {
                 self.stop_arm();
                 return Err(link_err(format!("reset interrupted: {reason}")));
@@ -621,14 +660,28 @@ fn stop_values(seq: i32) -> [Value; 5] {
 }
 
 fn mode_problem(s: &Sample) -> Option<String> {
+    arm_problem(s).or_else(|| {
+        (s.runtime_state != runtime_state::PLAYING).then(|| {
+            format!(
+                "runtime state {} (control program not playing)",
+                s.runtime_state
+            )
+        })
+    })
+}
+
+/// Why the arm cannot move whatever the program does: its safety or robot mode.
+fn arm_problem(s: &Sample) -> Option<String> {
     if s.safety_mode != safety_mode::NORMAL {
-        return Some(format!("safety mode {}", s.safety_mode));
+        let what = match s.safety_mode {
+            safety_mode::PROTECTIVE_STOP => "protective stop",
+            6 | safety_mode::ROBOT_EMERGENCY_STOP => "emergency stop",
+            _ => "not normal",
+        };
+        return Some(format!("safety mode {} ({what})", s.safety_mode));
     }
     if s.robot_mode != robot_mode::RUNNING {
-        return Some(format!("robot mode {}", s.robot_mode));
-    }
-    if s.runtime_state != runtime_state::PLAYING {
-        return Some(format!("runtime state {}", s.runtime_state));
+        return Some(format!("robot mode {} (not running)", s.robot_mode));
     }
     None
 }
@@ -646,18 +699,47 @@ fn unix_time() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// The reward of Eq. (6) on a scaled state: `−‖p̃_grp‖² − ‖f̃‖²`.
-pub fn reward_of_state(s: &[f32]) -> f32 {
-    let p: f32 = s[0..3].iter().map(|x| x * x).sum();
-    let f: f32 = s[12..15].iter().map(|x| x * x).sum();
-    -p - f
+/// The reward of Eq. (6), `r = −‖p̃_grp − p̃_rest‖² − ‖f̃‖²`, on a scaled state. The
+/// state's positions are relative to the hole entry; the reward's are relative to the
+/// rest point, the centre of the hole's bottom (`hole.depth` along its axis), so it
+/// "reaches zero when the peg comes to rest in the hole" (paper §V-B) and insertion
+/// raises it. (Relative to the entry, the best reward would be a peg hovering over the
+/// hole, and inserting would lower it.)
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reward {
+    /// The rest point relative to the hole entry, in state units.
+    pub rest: [f32; 3],
 }
 
-/// [`reward_of_state`] of every row of `next_states` (row-major, [`STATE_DIM`] wide):
-/// `Ur5Env::reward_batch`, usable while the driver is borrowed.
-pub fn reward_batch(next_states: &[f32], out: &mut [f32]) {
-    for (row, o) in next_states.chunks_exact(STATE_DIM).zip(out.iter_mut()) {
-        *o = reward_of_state(row);
+impl Reward {
+    /// The reward of the cell described by `config`.
+    pub fn of_config(config: &CellConfig) -> Reward {
+        let h = &config.hole;
+        let axis = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), h.phi)
+            * Vector3::new(0.0, 0.0, -h.depth);
+        let s = config.scaling.position;
+        Reward {
+            rest: [
+                (axis.x / s) as f32,
+                (axis.y / s) as f32,
+                (axis.z / s) as f32,
+            ],
+        }
+    }
+
+    /// The reward of one scaled state.
+    pub fn of_state(&self, s: &[f32]) -> f32 {
+        let p: f32 = (0..3).map(|k| (s[k] - self.rest[k]).powi(2)).sum();
+        let f: f32 = s[12..15].iter().map(|x| x * x).sum();
+        -p - f
+    }
+
+    /// [`Reward::of_state`] of every row of `next_states` (row-major, [`STATE_DIM`] wide):
+    /// `Ur5Env::reward_batch`, usable while the driver is borrowed.
+    pub fn batch(&self, next_states: &[f32], out: &mut [f32]) {
+        for (row, o) in next_states.chunks_exact(STATE_DIM).zip(out.iter_mut()) {
+            *o = self.of_state(row);
+        }
     }
 }
 
@@ -696,7 +778,9 @@ impl Environment for Ur5Env {
         if !healthy {
             self.reconnect()?;
         }
-        let s = self.sample().map_err(link_err)?;
+        // Nothing moves yet: a late package (a stall of the controller or of this machine,
+        // which is what ended the last episode) may be waited out for the connect timeout.
+        let s = self.fresh_sample()?;
         if s.safety_mode == 6 || s.safety_mode == safety_mode::ROBOT_EMERGENCY_STOP {
             return Err(link_err(format!(
                 "emergency stop active (safety mode {}): TRANS-AM never resets an emergency stop. \
@@ -834,7 +918,7 @@ impl Environment for Ur5Env {
         let state = obs
             .as_ref()
             .map_or_else(|| vec![0.0; STATE_DIM], |o| o.state.clone());
-        let reward = reward_of_state(&state);
+        let reward = self.reward.of_state(&state);
         if let Some(o) = &obs {
             info.contact = Vector3::from(o.force).norm() > 1.0;
             info.raw = vec![
@@ -881,7 +965,7 @@ impl Environment for Ur5Env {
         next_states: &[f32],
         out: &mut [f32],
     ) {
-        reward_batch(next_states, out);
+        self.reward.batch(next_states, out);
     }
 }
 
@@ -1037,4 +1121,43 @@ where
         compute_p99_ms: percentile(&compute, 99.0),
         compute_max_ms: compute.iter().copied().fold(0.0, f64::max),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state_at(p: [f32; 3], f: [f32; 3]) -> Vec<f32> {
+        let mut s = vec![0.0; STATE_DIM];
+        s[0..3].copy_from_slice(&p);
+        s[12..15].copy_from_slice(&f);
+        s
+    }
+
+    #[test]
+    fn the_reward_is_zero_at_rest_in_the_hole_and_lower_at_the_entry() {
+        let mut config = CellConfig::from_toml(
+            "[controller]\nhost = \"127.0.0.1\"\n[hole]\nposition = [0.0, 0.0, 0.0]\nphi = 0.0\n",
+        )
+        .unwrap();
+        let r = Reward::of_config(&config);
+        // depth 10 mm = 1 unit straight down.
+        assert_eq!(r.rest, [0.0, 0.0, -1.0]);
+        assert_eq!(r.of_state(&state_at([0.0, 0.0, -1.0], [0.0; 3])), 0.0);
+        assert_eq!(r.of_state(&state_at([0.0, 0.0, 0.0], [0.0; 3])), -1.0);
+        assert_eq!(
+            r.of_state(&state_at([0.0, 0.0, -1.0], [0.0, 0.0, 2.0])),
+            -4.0
+        );
+        // A tilted hole: the bottom lies along the tilted axis.
+        config.hole.phi = 0.5;
+        let r = Reward::of_config(&config);
+        assert!((r.rest[0] + 0.5f32.sin()).abs() < 1e-6, "{:?}", r.rest);
+        assert!((r.rest[2] + 0.5f32.cos()).abs() < 1e-6, "{:?}", r.rest);
+        let mut out = [0.0; 2];
+        let rows = [state_at(r.rest, [0.0; 3]), state_at([0.0; 3], [0.0; 3])].concat();
+        r.batch(&rows, &mut out);
+        assert_eq!(out[0], 0.0);
+        assert!((out[1] + 1.0).abs() < 1e-6);
+    }
 }

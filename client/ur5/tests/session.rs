@@ -60,6 +60,9 @@ fn two_random_episodes_and_a_scripted_insertion() {
     // A scripted insertion: centre over the hole, then descend.
     let mut state = env.reset(5).unwrap();
     let mut outcome = None;
+    let reward = env.reward();
+    let start_reward = reward.of_state(&state);
+    let mut last_reward = f32::NAN;
     for _ in 0..100 {
         // State positions are in cm (scaling.position = 0.01 m).
         let (ex, ey) = (-state[0] * 0.01, -state[1] * 0.01);
@@ -72,12 +75,24 @@ fn two_random_episodes_and_a_scripted_insertion() {
         ];
         let step = env.step(&a).unwrap();
         state = step.state;
+        last_reward = step.reward;
         if step.done {
             outcome = step.info.termination.clone();
             break;
         }
     }
     assert_eq!(outcome, Some(Termination::Success), "scripted insertion");
+    // Eq. (6) is highest in the hole: the inserted peg scores better than the start pose
+    // (1.5 cm above the entry, 2.5 cm from the rest point on the bottom) and better than
+    // a peg hovering at the entry (1 cm = 1 unit from the rest point: reward −1).
+    assert!(
+        last_reward > -0.2 && last_reward > start_reward,
+        "inserted {last_reward}, start {start_reward}"
+    );
+    assert!(
+        (start_reward + 2.5f32.powi(2)).abs() < 0.3,
+        "start {start_reward}"
+    );
     assert!(emu.status().inserted_depth > 0.007);
 
     // One JSONL row per step plus one per reset, each a JSON object.
