@@ -225,6 +225,8 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
     }
     assert!(report["p50_ms"].as_f64().unwrap() <= report["max_ms"].as_f64().unwrap());
     assert!(report["overruns"].is_u64() && report["outside_tolerance"].is_u64());
+    assert!(report["late"].is_u64(), "{report}");
+    assert_eq!(report["compute_budget_ms"], 60.0, "{report}");
     let stderr = String::from_utf8_lossy(&res.stderr);
     assert!(stderr.contains("compute p50"), "{stderr}");
     // The planner's actions reached the controller.
@@ -344,7 +346,16 @@ fn wrong_flags_and_foreign_sources_are_refused_naming_the_cause() {
 
 #[test]
 fn the_stand_in_mode_measures_against_an_in_process_emulator() {
-    let res = transam(&["ur5", "jitter", "--steps", "3", "--compute-ms", "2"]);
+    let res = transam(&[
+        "ur5",
+        "jitter",
+        "--steps",
+        "3",
+        "--compute-ms",
+        "2",
+        "--compute-budget-ms",
+        "0",
+    ]);
     let report: serde_json::Value = serde_json::from_str(ok(&res).trim()).unwrap();
     assert_eq!(report["steps"], 3, "{report}");
     assert_eq!(report["compute_ms"], 2.0, "{report}");
@@ -361,6 +372,17 @@ fn the_stand_in_mode_measures_against_an_in_process_emulator() {
         "{report}"
     );
     assert_eq!(report["target_ms"], 200.0);
+    assert_eq!(report["compute_budget_ms"], 0.0);
+    // A budget the period cannot hold is refused naming the setting.
+    let err = failed(&transam(&[
+        "ur5",
+        "jitter",
+        "--steps",
+        "3",
+        "--compute-budget-ms",
+        "250",
+    ]));
+    assert!(err.contains("limits.compute_budget_ms"), "{err}");
 
     // One mode at a time.
     let err = failed(&transam(&[

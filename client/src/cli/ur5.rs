@@ -140,6 +140,10 @@ pub struct JitterArgs {
     pub method: Option<Method>,
     #[command(flatten)]
     pub planner: PlannerArgs,
+    /// Override the cell's limits.compute_budget_ms (0 sends each command as soon as the
+    /// policy returns: the period then varies with the compute time).
+    #[arg(long)]
+    pub compute_budget_ms: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -212,6 +216,10 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
             (Some(emu), CellConfig::from_toml(&text)?)
         }
     };
+    let mut config = config;
+    if let Some(budget) = a.compute_budget_ms {
+        config.limits.compute_budget_ms = budget;
+    }
     let mut env = Ur5Env::connect(config).context("connecting to the cell")?;
     let report = if planning {
         let mut planner = PlanningPolicy::new(&env, &a.sources, method, &a.planner, a.seed)?;
@@ -231,7 +239,8 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
     println!("{}", serde_json::to_string(&report)?);
     eprintln!(
         "step period over {} steps ({} episodes, {}): p50 {:.2} ms, p99 {:.2} ms, min {:.2}, max {:.2} \
-         (target {:.0} ± {:.0} ms; {} outside), overruns {}; compute p50 {:.2} ms, p99 {:.2}, max {:.2}",
+         (target {:.0} ± {:.0} ms; {} outside), overruns {}; compute p50 {:.2} ms, p99 {:.2}, max {:.2} \
+         (budget {:.0} ms; {} late)",
         report.steps,
         report.episodes,
         report.policy,
@@ -246,6 +255,8 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
         report.compute_p50_ms,
         report.compute_p99_ms,
         report.compute_max_ms,
+        report.compute_budget_ms,
+        report.late,
     );
     Ok(())
 }

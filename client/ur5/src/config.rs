@@ -145,6 +145,12 @@ pub struct LimitsConfig {
     pub watchdog_hz: f64,
     pub max_steps: usize,
     pub control_hz: f64,
+    /// Each step's command goes out this long after the tick at which the state it was
+    /// planned from was sampled (ms): the planner's compute budget. A fixed offset keeps
+    /// the command period at the tick period and the state-to-command latency constant
+    /// whatever the compute takes, as long as it fits; 0 sends each command as soon as
+    /// `step` is called (the period then varies with the compute time).
+    pub compute_budget_ms: f64,
 }
 
 impl Default for LimitsConfig {
@@ -159,6 +165,7 @@ impl Default for LimitsConfig {
             watchdog_hz: 2.0,
             max_steps: 100,
             control_hz: 5.0,
+            compute_budget_ms: 60.0,
         }
     }
 }
@@ -394,6 +401,19 @@ impl CellConfig {
         if l.max_steps == 0 {
             return Err(bad("limits.max_steps", "must be > 0"));
         }
+        let period_ms = 1e3 / l.control_hz;
+        if !(l.compute_budget_ms.is_finite()
+            && l.compute_budget_ms >= 0.0
+            && l.compute_budget_ms < period_ms)
+        {
+            return Err(bad(
+                "limits.compute_budget_ms",
+                format!(
+                    "{} ms must be >= 0 and below the {period_ms} ms control period",
+                    l.compute_budget_ms
+                ),
+            ));
+        }
         let r = &self.reset;
         positive("reset.height", r.height)?;
         if r.height >= l.distance_limit {
@@ -484,6 +504,8 @@ phi = 0.1745
             err_of("[gripper]\nsource = \"natnet\"\nnatnet_version = \"9.9\"\n")
                 .contains("gripper.natnet_version")
         );
+        let budget = err_of("[limits]\ncompute_budget_ms = 200.0\n");
+        assert!(budget.contains("limits.compute_budget_ms"), "{budget}");
         let unknown = err_of("[limits]\nforce_limt = 3.0\n");
         assert!(unknown.contains("force_limt"), "{unknown}");
         let bad_phi = CellConfig::from_toml(&MINIMAL.replace("0.1745", "2.0"))

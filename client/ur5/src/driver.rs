@@ -9,11 +9,13 @@
 //! Reward (Eq. 6) on the scaled quantities: `r = −‖p̃_grp − p̃_rest‖² − ‖f̃‖²`, zero with
 //! the peg at rest on the hole's bottom ([`Reward`]).
 //!
-//! Timing: a deadline clock at `limits.control_hz`. `step` sends its command at once (it
-//! holds until the next step's command), sleeps until the next tick of the clock and
-//! returns the state sampled there; the planner's compute happens between the return and
-//! the next call, so the period between two commands is the tick period whatever the
-//! compute takes, as long as it fits.
+//! Timing: a deadline clock at `limits.control_hz`. `step` returns the state sampled at a
+//! tick; the planner computes; the next `step` sends its command `limits.compute_budget_ms`
+//! after that tick (it holds until the next step's command), sleeps until the next tick
+//! and returns the state sampled there. The period between two commands is the tick
+//! period and the state-to-command latency is the budget, whatever the compute takes, as
+//! long as it fits the budget (a later command goes out at once and is counted late; one
+//! later than the whole period re-bases the clock and is counted as an overrun).
 
 use std::io::{BufWriter, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -34,6 +36,9 @@ use crate::kinematics;
 use crate::mocap::NatNetGripper;
 use crate::rtde::{self, Recipe, RtdeClient, RtdeStream, Value};
 use crate::urscript::{self, ScriptParams};
+
+/// A command this much after its send time counts as late (sleep granularity).
+const LATE_MARGIN: Duration = Duration::from_millis(1);
 
 /// State dimension (Eq. 4).
 pub const STATE_DIM: usize = 15;
@@ -93,6 +98,7 @@ pub struct Ur5Env {
     last_send: Option<Instant>,
     periods: Vec<f64>,
     overruns: usize,
+    late: usize,
     reward: Reward,
     log: Option<BufWriter<std::fs::File>>,
 }
@@ -177,6 +183,7 @@ impl Ur5Env {
             last_send: None,
             periods: Vec::new(),
             overruns: 0,
+            late: 0,
             reward,
             log,
         };
@@ -197,6 +204,12 @@ impl Ur5Env {
     /// Steps whose command was sent after its tick (compute took longer than a period).
     pub fn overruns(&self) -> usize {
         self.overruns
+    }
+
+    /// Steps whose command went out late, after `limits.compute_budget_ms` but within the
+    /// period (the compute took longer than its budget).
+    pub fn late_commands(&self) -> usize {
+        self.late
     }
 
     pub fn config(&self) -> &CellConfig {
@@ -861,6 +874,17 @@ impl Environment for Ur5Env {
             commanded
         };
         let period = Duration::from_secs_f64(1.0 / self.config.limits.control_hz);
+        let budget = Duration::from_secs_f64(self.config.limits.compute_budget_ms / 1e3);
+        // The command goes out `budget` after the tick its state was sampled at, so the
+        // command period is the tick period whatever the compute took (if it fit).
+        let state_tick = self.next_tick - period;
+        let send_at = state_tick + budget;
+        let called = Instant::now();
+        if called < send_at {
+            sleep_until(send_at);
+        } else if called > send_at + LATE_MARGIN && called <= self.next_tick {
+            self.late += 1;
+        }
 
         // Checks before moving: a fault that appeared during the planner's compute ends the
         // episode without a motion command.
@@ -870,6 +894,9 @@ impl Environment for Ur5Env {
             Err(e) => Some(e.clone()),
         };
         let now = Instant::now();
+        // From the sample the command was planned on to the command (the budget, or the
+        // compute time when that was longer).
+        let latency_ms = now.saturating_duration_since(state_tick).as_secs_f64() * 1e3;
         let (obs, reason) = if let Some(reason) = pre_reason {
             (pre.ok(), Some(reason))
         } else {
@@ -884,7 +911,7 @@ impl Environment for Ur5Env {
                 if now > self.next_tick {
                     // The compute overran the period: re-base the clock on this command.
                     self.overruns += 1;
-                    self.next_tick = now + period;
+                    self.next_tick = now + period - budget;
                 }
                 sleep_until(self.next_tick);
                 self.next_tick += period;
@@ -937,7 +964,7 @@ impl Environment for Ur5Env {
         info.termination = termination.clone();
         let row = json!({
             "event": "step", "episode": self.episode, "step": self.steps, "time": unix_time(),
-            "commanded": commanded, "clamped": clamped,
+            "commanded": commanded, "clamped": clamped, "command_latency_ms": latency_ms,
             "controller_time": obs.as_ref().map(|o| o.sample.time),
             "tcp_pose": obs.as_ref().map(|o| o.sample.tcp),
             "gripper_position": obs.as_ref().map(|o| o.p_grp),
@@ -1009,6 +1036,10 @@ pub struct JitterReport {
     pub tolerance_ms: f64,
     /// Commands sent after their tick: the compute took longer than the period.
     pub overruns: usize,
+    /// Commands sent after `limits.compute_budget_ms` (but within the period).
+    pub late: usize,
+    /// The compute budget of the cell (ms).
+    pub compute_budget_ms: f64,
     /// Time the policy took per step (ms), measured around each call.
     pub compute_p50_ms: f64,
     pub compute_p99_ms: f64,
@@ -1082,6 +1113,7 @@ where
     let mut action = vec![0.0f32; env.spec().action_dim];
     let mut episodes = 0;
     let overruns_before = env.overruns();
+    let late_before = env.late_commands();
     while periods.len() < steps {
         let mut state = env.reset(seed.wrapping_add(episodes as u64))?;
         episodes += 1;
@@ -1117,6 +1149,8 @@ where
             .count(),
         tolerance_ms: JITTER_TOLERANCE_MS,
         overruns: env.overruns() - overruns_before,
+        late: env.late_commands() - late_before,
+        compute_budget_ms: env.config().limits.compute_budget_ms,
         compute_p50_ms: percentile(&compute, 50.0),
         compute_p99_ms: percentile(&compute, 99.0),
         compute_max_ms: compute.iter().copied().fold(0.0, f64::max),

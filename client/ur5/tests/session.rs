@@ -106,6 +106,16 @@ fn two_random_episodes_and_a_scripted_insertion() {
     let last = rows.last().unwrap();
     assert_eq!(last["termination"]["kind"], "success");
     assert!(last["clamped"].is_array() && last["safety_mode"] == 1);
+    // Every command waited for the compute budget after the sample it was planned on (the
+    // random actions here take no time), so the latency is the budget, never less.
+    let budget = env.config().limits.compute_budget_ms;
+    for r in rows.iter().filter(|r| r["event"] == "step") {
+        let latency = r["command_latency_ms"].as_f64().unwrap();
+        assert!(
+            latency >= budget - 0.5,
+            "command {latency} ms after its sample: {r}"
+        );
+    }
 }
 
 #[test]
