@@ -28,7 +28,7 @@ cpu() { awk '{print $14 + $15}' "/proc/$SERVER/stat"; }
 HZ=$(getconf CLK_TCK)
 echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
 for cache in 0 default; do
-  rm -rf "$WORK/data"
+  rm -rf "$WORK/data" "$WORK/serve.out"   # no stale "listening" line from the last server
   TOKEN=$("$BIN" token create --scope admin --name ab --data "$WORK/data" 2> /dev/null)
   if [ "$cache" = 0 ]; then export TRANSAM_BLOB_CACHE_BYTES=0; else unset TRANSAM_BLOB_CACHE_BYTES; fi
   "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> /dev/null &
