@@ -142,10 +142,13 @@ pub struct SessionOutcome {
 ///
 /// `checkpoint`, when given, is rewritten after every episode; with `resume` the session
 /// continues from it (a missing file starts fresh, a corrupt one is an error).
+/// `source_ids` name the sources (their file digests) in row order; they go into the
+/// checkpoint's fingerprint, so a checkpoint is never resumed with other source models.
 /// `on_episode` is called after every finished episode (progress, streaming reports).
 pub fn run_session(
     env: &mut dyn Environment,
     sources: Vec<Box<dyn Dynamics + Send>>,
+    source_ids: &[String],
     config: &SessionConfig,
     checkpoint: Option<&Path>,
     resume: bool,
@@ -162,6 +165,12 @@ pub fn run_session(
     }
     if !config.method.uses_sources() && k > 0 {
         bail!("method scratch takes no source models, got {k}");
+    }
+    if source_ids.len() != k {
+        bail!(
+            "{k} source models but {} source ids; every source needs its digest",
+            source_ids.len()
+        );
     }
     let model_config = TransAmConfig {
         mode: config.method.mode(),
@@ -180,7 +189,7 @@ pub fn run_session(
         .context("building the planner")?;
     let mut buffer = Transitions::new(d, a);
     let mut records: Vec<EpisodeRecord> = Vec::new();
-    let fingerprint = fingerprint(config, &env.describe(), k)?;
+    let fingerprint = fingerprint(config, &env.describe(), source_ids)?;
 
     if resume
         && let Some(path) = checkpoint
@@ -298,7 +307,7 @@ pub fn run_session(
 fn fingerprint(
     config: &SessionConfig,
     instance: &transam_env::InstanceDescription,
-    sources: usize,
+    sources: &[String],
 ) -> Result<String> {
     let text = serde_json::to_string(&(config, instance, sources))?;
     Ok(hex(&Sha256::digest(text.as_bytes())))

@@ -56,6 +56,7 @@ pub fn train_source_checkpointed(
     let mut outcome = run_session(
         driver.as_mut(),
         Vec::new(),
+        &[],
         &config,
         checkpoint.map(|c| c.path),
         checkpoint.is_some_and(|c| c.resume),

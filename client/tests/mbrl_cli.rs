@@ -169,6 +169,13 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
         );
     }
 
+    // Resuming with other source models (same count, other bytes) is refused.
+    let other = source_file(dir.path(), "other.safetensors", 0.6, 8, "sim");
+    let out = run(&a, &other, &["--resume"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("different session"), "{err}");
+
     // A corrupt checkpoint is refused, never silently restarted.
     let ckpt = a.join("checkpoints").join("session-1.ckpt");
     let mut bytes = std::fs::read(&ckpt).unwrap();

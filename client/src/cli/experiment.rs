@@ -21,8 +21,10 @@ pub struct ExperimentArgs {
     /// Output directory; sources and finished sessions in it are reused.
     #[arg(long, default_value = "experiment")]
     pub out: PathBuf,
-    /// Episodes of the MBRL session that learns each source model.
-    #[arg(long, default_value_t = 20)]
+    /// Episodes of the MBRL session that learns each source model. A source stands for a
+    /// line that has run its task for a while: at 20 episodes some source sessions had not
+    /// yet inserted once (docs/results/README.md).
+    #[arg(long, default_value_t = 50)]
     pub source_episodes: usize,
     /// Extra epochs over all data after a source's last episode.
     #[arg(long, default_value_t = 50)]

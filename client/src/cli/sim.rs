@@ -459,9 +459,15 @@ fn difficulty(args: DifficultyArgs) -> anyhow::Result<()> {
             .map(|&(phi, seed)| {
                 let mut sim = PegInHoleSim::new(config.clone(), phi)?;
                 let session = args.session.to_config(Method::Scratch, seed);
-                let result = run_session(&mut sim, Vec::new(), &session, None, false, &mut |_| {
-                    progress.episode()
-                })
+                let result = run_session(
+                    &mut sim,
+                    Vec::new(),
+                    &[],
+                    &session,
+                    None,
+                    false,
+                    &mut |_| progress.episode(),
+                )
                 .with_context(|| format!("scratch session seed {seed} at phi {phi}"))?
                 .result;
                 progress.session(&format!("phi {phi:+.2}"), &result);

@@ -100,6 +100,7 @@ pub fn run_sessions_with(
     if let Some(dir) = &spec.checkpoint_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    let source_ids: Vec<String> = spec.sources.iter().map(|s| s.digest.clone()).collect();
     (0..spec.seeds)
         .into_par_iter()
         .map(|i| {
@@ -121,6 +122,7 @@ pub fn run_sessions_with(
             let result = run_session(
                 env.as_mut(),
                 sources,
+                &source_ids,
                 &config,
                 ckpt.as_deref(),
                 spec.resume,
