@@ -147,6 +147,15 @@ fn load_config(path: Option<&PathBuf>) -> anyhow::Result<SimConfig> {
     }
 }
 
+/// The φ list given on the command line, or the paper's seven.
+fn phis_or_paper(given: &[f64]) -> Vec<f64> {
+    if given.is_empty() {
+        PAPER_PHIS.to_vec()
+    } else {
+        given.to_vec()
+    }
+}
+
 /// Seed of the random policy's action stream for episode `seed` (kept apart from the
 /// initial-position stream).
 fn policy_seed(seed: u64) -> u64 {
@@ -334,11 +343,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let phis = if args.phi.is_empty() {
-        PAPER_PHIS.to_vec()
-    } else {
-        args.phi.clone()
-    };
+    let phis = phis_or_paper(&args.phi);
     let mut rows = Vec::new();
     for &phi in &phis {
         let mut sim = PegInHoleSim::new(config.clone(), phi)?;
@@ -434,11 +439,7 @@ fn difficulty(args: DifficultyArgs) -> anyhow::Result<()> {
     if args.seeds == 0 {
         bail!("--seeds must be at least 1");
     }
-    let phis = if args.phi.is_empty() {
-        PAPER_PHIS.to_vec()
-    } else {
-        args.phi.clone()
-    };
+    let phis = phis_or_paper(&args.phi);
     for &phi in &phis {
         transam_sim::check_phi(phi)?;
     }
