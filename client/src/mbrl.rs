@@ -76,6 +76,10 @@ pub struct SessionConfig {
     pub aux: EnsembleConfig,
     pub planner: CemConfig,
     pub seed: u64,
+    /// Adam learning rate of θ_agg; `None`: the auxiliary model's. (Left out of the
+    /// serialised form when `None`, so older checkpoints keep their fingerprint.)
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub agg_lr: Option<f32>,
 }
 
 /// The outcome of one episode.
@@ -175,6 +179,7 @@ pub fn run_session(
     let model_config = TransAmConfig {
         mode: config.method.mode(),
         aux: config.aux.clone(),
+        agg_lr: config.agg_lr,
         ..TransAmConfig::default()
     };
     let mut model = TransAm::new(

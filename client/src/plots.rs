@@ -137,7 +137,7 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
         chart
             .configure_mesh()
             .x_desc("target hole orientation φ (rad)")
-            .y_desc("aggregation weight (mean over state dims)")
+            .y_desc("aggregation weight (row mean, ± s.e.)")
             .draw()?;
         let n = rows.len().max(1) as f64;
         for (i, r) in rows.iter().enumerate() {

@@ -27,6 +27,9 @@ pub struct SessionArgs {
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f32,
+    /// Adam learning rate of the aggregation weights θ_agg (default: --lr).
+    #[arg(long)]
+    pub agg_lr: Option<f32>,
     /// MPC horizon.
     #[arg(long, default_value_t = 3)]
     pub horizon: usize,
@@ -82,6 +85,7 @@ impl SessionArgs {
             aux,
             planner,
             seed,
+            agg_lr: self.agg_lr,
         }
     }
 }

@@ -72,6 +72,7 @@ pub fn demo_session(episodes: usize) -> SessionArgs {
         hidden: 100,
         members: 5,
         lr: 1e-3,
+        agg_lr: None,
         horizon: 3,
         samples: 300,
         elites: 100,
