@@ -79,6 +79,14 @@ fn table2_writes_every_output_and_reuses_its_cache() {
     for r in &rows[1..] {
         assert_eq!(r["sessions"], 15, "{r}");
         assert!(r["p_value"].as_f64().is_some(), "{r}");
+        // The p-value says which way: earlier or later than the baseline.
+        let earlier = r["earlier_than_baseline"].as_bool().expect("a direction");
+        let word = if earlier { "(earlier)" } else { "(later)" };
+        let line = md
+            .lines()
+            .find(|l| l.starts_with(&format!("| {} |", r["name"].as_str().unwrap())))
+            .unwrap();
+        assert!(line.contains(word), "{line}");
     }
 
     // Sources trained once per φ, plots for Fig. 4 and Fig. 5 (one per source set).

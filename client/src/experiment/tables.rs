@@ -74,6 +74,9 @@ pub struct Row {
     pub success_rate: Vec<(usize, f64)>,
     /// Two-sided Mann–Whitney U p-value against the baseline on the same targets.
     pub p_value: Option<f64>,
+    /// Which way the row differs from the baseline (Mann–Whitney's U below or above half).
+    #[serde(default)]
+    pub earlier_than_baseline: Option<bool>,
     pub return_mean: Vec<f64>,
     pub return_se: Vec<f64>,
 }
@@ -187,9 +190,13 @@ fn row_from(
     let firsts: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
     let succeeded: Vec<f64> = firsts.iter().flatten().map(|&f| f as f64).collect();
     let (return_mean, return_se) = return_curve(results.iter().copied(), episodes);
-    let p_value = baseline
-        .and_then(|b| stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes)))
-        .map(|t| t.p_value);
+    let test = baseline.and_then(|b| {
+        let test = stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes))?;
+        // U counts the (row, baseline) pairs in which the row's session is later: below
+        // half of all pairs, the row tends to succeed earlier.
+        let earlier = test.u < (results.len() * b.len()) as f64 / 2.0;
+        Some((test.p_value, earlier))
+    });
     Row {
         name: name.to_string(),
         method,
@@ -203,7 +210,8 @@ fn row_from(
             .filter(|&&e| e <= episodes)
             .map(|&e| (e, stats::success_rate_up_to(&firsts, e)))
             .collect(),
-        p_value,
+        p_value: test.map(|t| t.0),
+        earlier_than_baseline: test.map(|t| t.1),
         return_mean,
         return_se,
     }
@@ -234,10 +242,15 @@ pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
             let _ = write!(s, "{rate:.2} | ");
         }
         let p = r.p_value.map_or("—".into(), |p| {
+            let way = match r.earlier_than_baseline {
+                Some(true) => " (earlier)",
+                Some(false) => " (later)",
+                None => "",
+            };
             if p < 1e-4 {
-                format!("{p:.1e}")
+                format!("{p:.1e}{way}")
             } else {
-                format!("{p:.4}")
+                format!("{p:.4}{way}")
             }
         });
         let _ = writeln!(s, "{} | {} | {p} |", r.never, r.sessions);
@@ -246,7 +259,7 @@ pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
         "\nFirst success: mean ± sample standard deviation of the first successful episode over the \
          sessions that succeeded; e = n: fraction of sessions whose first success is ≤ n; never: \
          sessions without a success; p: two-sided Mann–Whitney U against the baseline sessions on \
-         the same targets, never-succeeded sessions counted as episode ",
+         the same targets (earlier/later: which way the row's first successes lie), never-succeeded sessions counted as episode ",
     );
     let _ = writeln!(s, "{}.", episodes + 1);
     s
