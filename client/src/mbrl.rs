@@ -80,6 +80,9 @@ pub struct SessionConfig {
     /// serialised form when `None`, so older checkpoints keep their fingerprint.)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub agg_lr: Option<f32>,
+    /// Initial auxiliary row of θ_agg; `None`: the model's default (0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aux_init: Option<f32>,
 }
 
 /// The outcome of one episode.
@@ -180,6 +183,7 @@ pub fn run_session(
         mode: config.method.mode(),
         aux: config.aux.clone(),
         agg_lr: config.agg_lr,
+        aux_init: config.aux_init.unwrap_or(TransAmConfig::default().aux_init),
         ..TransAmConfig::default()
     };
     let mut model = TransAm::new(

@@ -30,6 +30,10 @@ pub struct SessionArgs {
     /// Adam learning rate of the aggregation weights θ_agg (default: --lr).
     #[arg(long)]
     pub agg_lr: Option<f32>,
+    /// Initial weight of the auxiliary model's row of θ_agg (default 0: start as the
+    /// source mean; 1: start as "w/o adaptive agg.", source mean plus residual).
+    #[arg(long, allow_hyphen_values = true)]
+    pub aux_init: Option<f32>,
     /// MPC horizon.
     #[arg(long, default_value_t = 3)]
     pub horizon: usize,
@@ -86,6 +90,7 @@ impl SessionArgs {
             planner,
             seed,
             agg_lr: self.agg_lr,
+            aux_init: self.aux_init,
         }
     }
 }
