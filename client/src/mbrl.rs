@@ -184,7 +184,6 @@ pub fn run_session(
         aux: config.aux.clone(),
         agg_lr: config.agg_lr,
         aux_init: config.aux_init.unwrap_or(TransAmConfig::default().aux_init),
-        ..TransAmConfig::default()
     };
     let mut model = TransAm::new(
         sources,
