@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 /// One curve: a label and, per episode, (mean, standard error).
@@ -37,6 +38,54 @@ fn padded_range(lo: f64, hi: f64) -> (f64, f64) {
     (lo - 0.05 * span, hi + 0.05 * span)
 }
 
+/// The frame every plot shares: a titled 720×460 SVG with described axes and a legend.
+struct Frame<'a> {
+    title: &'a str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    x_desc: &'a str,
+    y_desc: &'a str,
+    legend: SeriesLabelPosition,
+}
+
+type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+type DrawResult<'b> = Result<(), Box<dyn std::error::Error + 'b>>;
+
+/// Draws `frame` into `path`, with `series` adding the data between the mesh and the legend.
+fn draw_svg(
+    path: &Path,
+    frame: Frame<'_>,
+    series: impl for<'a, 'b> FnOnce(&mut Chart<'a, 'b>) -> DrawResult<'b>,
+) -> Result<()> {
+    let root = SVGBackend::new(path, (720, 460)).into_drawing_area();
+    let draw = || -> DrawResult<'_> {
+        root.fill(&WHITE)?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(frame.title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(frame.x.clone(), frame.y.clone())?;
+        chart
+            .configure_mesh()
+            .x_desc(frame.x_desc)
+            .y_desc(frame.y_desc)
+            .draw()?;
+        series(&mut chart)?;
+        chart
+            .configure_series_labels()
+            .position(frame.legend)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+        root.present()?;
+        Ok(())
+    };
+    draw()
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("drawing {}", path.display()))
+}
+
 /// Mean ± standard error of episodic return against episode (1-based), one band per curve.
 pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
     let episodes = curves
@@ -51,36 +100,29 @@ pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
         hi = hi.max(m + se);
     }
     let (lo, hi) = padded_range(lo, hi);
-    let root = SVGBackend::new(path, (720, 460)).into_drawing_area();
-    let draw = || -> Result<(), Box<dyn std::error::Error + '_>> {
-        root.fill(&WHITE)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.5f64..episodes as f64 + 0.5, lo..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("episode")
-            .y_desc("episodic return (mean ± s.e.)")
-            .draw()?;
+    let frame = Frame {
+        title,
+        x: 0.5..episodes as f64 + 0.5,
+        y: lo..hi,
+        x_desc: "episode",
+        y_desc: "episodic return (mean ± s.e.)",
+        legend: SeriesLabelPosition::LowerRight,
+    };
+    draw_svg(path, frame, |chart| {
         for (i, c) in curves.iter().enumerate() {
             let color = series_color(i);
-            let upper: Vec<(f64, f64)> = c
+            let upper = c
                 .points
                 .iter()
                 .enumerate()
-                .map(|(e, (m, s))| (e as f64 + 1.0, m + s))
-                .collect();
-            let lower: Vec<(f64, f64)> = c
+                .map(|(e, (m, s))| (e as f64 + 1.0, m + s));
+            let lower = c
                 .points
                 .iter()
                 .enumerate()
                 .rev()
-                .map(|(e, (m, s))| (e as f64 + 1.0, m - s))
-                .collect();
-            let band: Vec<(f64, f64)> = upper.into_iter().chain(lower).collect();
+                .map(|(e, (m, s))| (e as f64 + 1.0, m - s));
+            let band: Vec<(f64, f64)> = upper.chain(lower).collect();
             chart.draw_series(std::iter::once(Polygon::new(
                 band,
                 color.mix(0.18).filled(),
@@ -98,18 +140,8 @@ pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
                     PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
-        root.present()?;
         Ok(())
-    };
-    draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("drawing {}", path.display()))
+    })
 }
 
 /// Fig. 5: for each aggregation row (sources, then aux), the learned weight averaged over
@@ -125,20 +157,15 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
     }
     let (xlo, xhi) = padded_range(xlo - 0.1, xhi + 0.1);
     let (lo, hi) = padded_range(lo, hi);
-    let root = SVGBackend::new(path, (720, 460)).into_drawing_area();
-    let draw = || -> Result<(), Box<dyn std::error::Error + '_>> {
-        root.fill(&WHITE)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(xlo..xhi, lo..hi)?;
-        chart
-            .configure_mesh()
-            .x_desc("target hole orientation φ (rad)")
-            .y_desc("aggregation weight (row mean, ± s.e.)")
-            .draw()?;
+    let frame = Frame {
+        title,
+        x: xlo..xhi,
+        y: lo..hi,
+        x_desc: "target hole orientation φ (rad)",
+        y_desc: "aggregation weight (row mean, ± s.e.)",
+        legend: SeriesLabelPosition::UpperRight,
+    };
+    draw_svg(path, frame, |chart| {
         let n = rows.len().max(1) as f64;
         for (i, r) in rows.iter().enumerate() {
             let color = r.color.unwrap_or_else(|| series_color(i));
@@ -156,18 +183,8 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
                 .label(r.label.clone())
                 .legend(move |(x, y)| Circle::new((x + 10, y), 5, color.filled()));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .draw()?;
-        root.present()?;
         Ok(())
-    };
-    draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("drawing {}", path.display()))
+    })
 }
 
 /// A labelled series of (x, mean, s.e.) points with an optional fixed colour.
