@@ -604,7 +604,9 @@ fn first_success(episodes: &[Episode]) -> Option<u32> {
     episodes.iter().find(|e| e.success).map(|e| e.index)
 }
 
-fn success_up_to(first: Option<u32>) -> BTreeMap<String, f64> {
+/// Per horizon e of [`SUCCESS_HORIZONS`]: 1 if the first success is at or before e, else 0
+/// (one session's success rate; cells send it, the registry checks it with this).
+pub fn success_up_to(first: Option<u32>) -> BTreeMap<String, f64> {
     SUCCESS_HORIZONS
         .iter()
         .map(|&e| {

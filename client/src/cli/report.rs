@@ -146,19 +146,7 @@ pub fn completion(r: &SessionResult, row_labels: &[String]) -> Result<CompletedR
         .map(|row| row.iter().map(|&w| f64::from(w)).collect())
         .collect();
     let first = r.first_success.map(u32::try_from).transpose()?;
-    let success_up_to = transam_registry::runs::SUCCESS_HORIZONS
-        .iter()
-        .map(|&e| {
-            (
-                e.to_string(),
-                if first.is_some_and(|f| f <= e) {
-                    1.0
-                } else {
-                    0.0
-                },
-            )
-        })
-        .collect();
+    let success_up_to = transam_registry::runs::success_up_to(first);
     Ok(CompletedRun {
         theta_agg,
         row_labels: row_labels.to_vec(),
