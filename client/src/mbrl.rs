@@ -80,9 +80,10 @@ pub struct SessionConfig {
     /// serialised form when `None`, so older checkpoints keep their fingerprint.)
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub agg_lr: Option<f32>,
-    /// Initial auxiliary row of θ_agg; `None`: the model's default (0).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub aux_init: Option<f32>,
+    /// Initial auxiliary row of θ_agg (see [`TransAmConfig::aux_init`]). Always part of
+    /// the fingerprint: a checkpoint written before the default became 1 lacks the field,
+    /// so it is not mistaken for a session started at 1.
+    pub aux_init: f32,
 }
 
 /// The outcome of one episode.
@@ -183,7 +184,7 @@ pub fn run_session(
         mode: config.method.mode(),
         aux: config.aux.clone(),
         agg_lr: config.agg_lr,
-        aux_init: config.aux_init.unwrap_or(TransAmConfig::default().aux_init),
+        aux_init: config.aux_init,
     };
     let mut model = TransAm::new(
         sources,

@@ -446,48 +446,49 @@ impl Ensemble {
         }
         let batch = self.config.batch_size;
         let (mut total, mut batches) = (0.0f64, 0usize);
-        let mut failure = None;
-        'members: for (e, (member, rows)) in self
-            .members
-            .iter_mut()
-            .zip(resamples.iter_mut())
-            .enumerate()
-        {
-            shuffle(rows, rng);
-            for (step, chunk) in rows.chunks(batch).enumerate() {
-                // A trailing minibatch of one row cannot be batch-normalised: skip it.
-                if chunk.len() < 2 {
-                    continue;
+        // Any failure, the loss hook's included, restores every member to the epoch's start.
+        let mut run = || -> Result<(), ModelError> {
+            for (e, (member, rows)) in self
+                .members
+                .iter_mut()
+                .zip(resamples.iter_mut())
+                .enumerate()
+            {
+                shuffle(rows, rng);
+                for (step, chunk) in rows.chunks(batch).enumerate() {
+                    // A trailing minibatch of one row cannot be batch-normalised: skip it.
+                    if chunk.len() < 2 {
+                        continue;
+                    }
+                    let b = chunk.len();
+                    ensure_len(&mut ts.xb, b * width);
+                    for (dst, &r) in ts.xb.chunks_exact_mut(width).zip(chunk) {
+                        let r = r as usize;
+                        dst.copy_from_slice(&ts.set.x[r * width..(r + 1) * width]);
+                    }
+                    let out = member.forward_train(&ts.xb[..b * width], b)?;
+                    ensure_len(&mut ts.grad, b * d);
+                    let l = loss(&ts.set, e, chunk, out, &mut ts.grad[..b * d])?;
+                    if !l.is_finite() {
+                        return Err(ModelError::NonFinite {
+                            what: format!("training loss of member {e} at step {step}"),
+                            index: step,
+                        });
+                    }
+                    member.backward(&ts.grad[..b * d])?;
+                    if !member.adam_step() || !member.stats_finite() {
+                        return Err(ModelError::NonFinite {
+                            what: format!("parameters of member {e} after training step {step}"),
+                            index: step,
+                        });
+                    }
+                    total += f64::from(l);
+                    batches += 1;
                 }
-                let b = chunk.len();
-                ensure_len(&mut ts.xb, b * width);
-                for (dst, &r) in ts.xb.chunks_exact_mut(width).zip(chunk) {
-                    let r = r as usize;
-                    dst.copy_from_slice(&ts.set.x[r * width..(r + 1) * width]);
-                }
-                let out = member.forward_train(&ts.xb[..b * width], b)?;
-                ensure_len(&mut ts.grad, b * d);
-                let l = loss(&ts.set, e, chunk, out, &mut ts.grad[..b * d])?;
-                if !l.is_finite() {
-                    failure = Some(ModelError::NonFinite {
-                        what: format!("training loss of member {e} at step {step}"),
-                        index: step,
-                    });
-                    break 'members;
-                }
-                member.backward(&ts.grad[..b * d])?;
-                if !member.adam_step() || !member.stats_finite() {
-                    failure = Some(ModelError::NonFinite {
-                        what: format!("parameters of member {e} after training step {step}"),
-                        index: step,
-                    });
-                    break 'members;
-                }
-                total += f64::from(l);
-                batches += 1;
             }
-        }
-        if let Some(err) = failure {
+            Ok(())
+        };
+        if let Err(err) = run() {
             for (m, s) in self.members.iter_mut().zip(&self.train.snapshots) {
                 m.load_state(s);
             }

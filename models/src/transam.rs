@@ -13,14 +13,14 @@
 //!   θ = 0 is "do nothing", a weight only scales *motion*, and the auxiliary model predicts
 //!   a residual motion — the same targets the sources' ensembles were trained on.
 //! - **Initialisation.** Source rows start at 1/K (the plain mean of the sources: the best
-//!   guess before any target data), the auxiliary row at 0 (the aggregate starts as exactly
-//!   the source mean, unperturbed by an untrained network). Consequence for learning: the
-//!   gradient reaching the auxiliary *network* is `∂L/∂out ∝ θ_aux`, so it is zero at the
-//!   start; the auxiliary *row* still gets `∂L/∂θ_aux ∝ Σ e ⊙ Δ_aux`, which is non-zero
-//!   because `Δ_aux` includes the fitted mean delta `μ_Δ` plus the network's output. θ_aux
-//!   leaves 0 on the first step (Adam moves it by ≈ lr regardless of scale) and the network
-//!   then learns. `docs/method.md` has the measurement comparing this to starting the row
-//!   at 1/(K+1) ([`TransAmConfig::aux_init`] exposes the choice).
+//!   guess before any target data), the auxiliary row at 1 ([`TransAmConfig::aux_init`]):
+//!   the aggregate starts as the source mean plus the residual model. Why not 0 (exactly
+//!   the source mean): the gradient reaching the auxiliary *network* is
+//!   `∂L/∂out ∝ θ_aux`, so with the row at 0 the network learns only as fast as the row
+//!   leaves 0. On a fixed data set that costs little (the row moves by ≈ lr per Adam step),
+//!   but in the MBRL loop, with 10 epochs after each short episode, the row stayed within
+//!   ±0.07 over 20 episodes and far-side targets transferred negatively. `docs/method.md`
+//!   has both measurements and the Table I/II results at each start.
 //! - **Which source member trains θ.** The sources' predictions on the training set are the
 //!   mean over their members, computed once per [`TransAm::train`] call (frozen sources do
 //!   not change). At planning time row member `m` uses member `m mod E_k` of source `k` and
@@ -75,8 +75,9 @@ pub struct TransAmConfig {
     pub aux: EnsembleConfig,
     /// Adam learning rate of θ_agg; `None` uses `aux.lr`.
     pub agg_lr: Option<f32>,
-    /// Initial auxiliary-row weight in [`AggregationMode::Full`] (default 0: start at the
-    /// plain source mean).
+    /// Initial auxiliary-row weight in [`AggregationMode::Full`] (default 1: start as the
+    /// source mean plus the residual model, like [`AggregationMode::MeanAgg`]; 0 starts at
+    /// the plain source mean but traps the row near 0 in the MBRL loop — docs/method.md).
     pub aux_init: f32,
 }
 
@@ -86,7 +87,7 @@ impl Default for TransAmConfig {
             mode: AggregationMode::Full,
             aux: EnsembleConfig::default(),
             agg_lr: None,
-            aux_init: 0.0,
+            aux_init: 1.0,
         }
     }
 }

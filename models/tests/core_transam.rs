@@ -76,8 +76,19 @@ fn config(mode: AggregationMode) -> TransAmConfig {
 }
 
 #[test]
+fn default_aux_row_starts_at_one() {
+    assert_eq!(TransAmConfig::default().aux_init, 1.0);
+    let m = TransAm::new(sources(), 2, 1, &config(AggregationMode::Full), 1).unwrap();
+    assert_eq!(m.weight_matrix().2, &[0.5, 0.5, 0.5, 0.5, 1.0, 1.0]);
+}
+
+#[test]
 fn initial_model_is_the_source_mean_in_delta_space() {
-    let mut m = TransAm::new(sources(), 2, 1, &config(AggregationMode::Full), 1).unwrap();
+    let cfg = TransAmConfig {
+        aux_init: 0.0,
+        ..config(AggregationMode::Full)
+    };
+    let mut m = TransAm::new(sources(), 2, 1, &cfg, 1).unwrap();
     let (rows, cols, w) = m.weight_matrix();
     assert_eq!((rows, cols), (3, 2));
     assert_eq!(w, &[0.5, 0.5, 0.5, 0.5, 0.0, 0.0]);
@@ -353,15 +364,16 @@ fn snapshot_restores_exactly_through_json() {
     );
 }
 
-/// Measures whether starting the aux row at 0 slows learning versus 1/(K+1) on a target
-/// with a residual no source explains (numbers quoted in docs/method.md; run with
+/// Measures whether starting the aux row at 0 slows learning versus 1/(K+1) and 1 (the
+/// default) on a target with a residual no source explains, on a fixed data set (numbers
+/// quoted in docs/method.md; run with
 /// `cargo test -p transam-models --release --test core_transam aux_init -- --nocapture`).
 #[test]
 fn aux_init_zero_does_not_trap_learning() {
     let data = dataset(1000, 20, 0.1);
     let test = dataset(300, 21, 0.1);
     let mut results = Vec::new();
-    for aux_init in [0.0f32, 1.0 / 3.0] {
+    for aux_init in [0.0f32, 1.0 / 3.0, 1.0] {
         let cfg = TransAmConfig {
             aux_init,
             ..config(AggregationMode::Full)
@@ -389,8 +401,14 @@ fn aux_init_zero_does_not_trap_learning() {
         );
         results.push(curve);
     }
-    let (zero, third) = (&results[0], &results[1]);
-    // No trap: from 0 the model ends at least as well as (within 50 % of) the other start.
+    let (zero, third, one) = (&results[0], &results[1], &results[2]);
+    // No trap on a fixed data set: from 0 the model ends within 50 % of the other starts.
     assert!(zero[5] < 1.5 * third[5], "0: {zero:?} vs 1/3: {third:?}");
-    assert!(zero[5] < 0.1 * zero[0], "learning must progress: {zero:?}");
+    assert!(zero[5] < 1.5 * one[5], "0: {zero:?} vs 1: {one:?}");
+    for curve in &results {
+        assert!(
+            curve[5] < 0.1 * curve[0],
+            "learning must progress: {curve:?}"
+        );
+    }
 }

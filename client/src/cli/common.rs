@@ -2,6 +2,7 @@
 
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
+use transam_models::transam::TransAmConfig;
 use transam_planner::{CemConfig, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
@@ -30,10 +31,11 @@ pub struct SessionArgs {
     /// Adam learning rate of the aggregation weights θ_agg (default: --lr).
     #[arg(long)]
     pub agg_lr: Option<f32>,
-    /// Initial weight of the auxiliary model's row of θ_agg (default 0: start as the
-    /// source mean; 1: start as "w/o adaptive agg.", source mean plus residual).
-    #[arg(long, allow_hyphen_values = true)]
-    pub aux_init: Option<f32>,
+    /// Initial weight of the auxiliary model's row of θ_agg (default 1: start as "w/o
+    /// adaptive agg.", source mean plus residual; 0: start as the plain source mean, which
+    /// traps the row near 0 in the loop — docs/method.md).
+    #[arg(long, allow_hyphen_values = true, default_value_t = TransAmConfig::default().aux_init)]
+    pub aux_init: f32,
     /// MPC horizon.
     #[arg(long, default_value_t = 3)]
     pub horizon: usize,

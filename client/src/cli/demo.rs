@@ -73,7 +73,7 @@ pub fn demo_session(episodes: usize) -> SessionArgs {
         members: 5,
         lr: 1e-3,
         agg_lr: None,
-        aux_init: None,
+        aux_init: transam_models::transam::TransAmConfig::default().aux_init,
         horizon: 3,
         samples: 300,
         elites: 100,

@@ -258,11 +258,15 @@ pub fn deliver(outbox: &Outbox, client: &RegistryClient, backoff: Backoff) -> Re
     let mut finished_at: Option<Instant> = None;
     loop {
         let sent = outbox.state().sent;
+        // Read `finished` before the log: the producer pushes its last line before it
+        // finishes, so a log read after seeing `finished` holds every line. (Checked the
+        // other way round, a line pushed between the read and the check was never sent.)
+        let finished = outbox.is_finished();
         if sent >= lines.len() {
             lines = read_lines(&outbox.dir)?;
         }
         if sent >= lines.len() {
-            if outbox.is_finished() {
+            if finished {
                 return Ok(Delivery::Complete);
             }
             outbox.wait(Duration::from_millis(200));
