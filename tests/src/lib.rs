@@ -138,7 +138,7 @@ pub fn tiny_source(dir: &Path, phi: f64, cell: &str) -> PathBuf {
         &phi_text,
         "--out",
         path.to_str().unwrap(),
-        "--cell",
+        "--cell-name",
         cell,
         "--episodes",
         "2",
@@ -204,4 +204,102 @@ impl FakeServer {
     pub fn url(&self) -> String {
         format!("http://{}", self.addr)
     }
+}
+
+/// An HTTP/1.1 pass-through to `upstream` that forwards the first `allow` request/response
+/// exchanges and then cuts: every later request has its connection closed (a transient
+/// failure to the client) until [`CutProxy::restore`]. Makes "the registry went away after
+/// the run's creation" deterministic however fast the run is. Bodies must carry
+/// Content-Length (the client's requests and the registry's responses do).
+pub struct CutProxy {
+    pub addr: SocketAddr,
+    allowed: Arc<AtomicUsize>,
+    forwarded: Arc<AtomicUsize>,
+}
+
+impl CutProxy {
+    pub fn start(upstream: SocketAddr, allow: usize) -> CutProxy {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = listener.local_addr().unwrap();
+        let allowed = Arc::new(AtomicUsize::new(allow));
+        let forwarded = Arc::new(AtomicUsize::new(0));
+        let (a, f) = (Arc::clone(&allowed), Arc::clone(&forwarded));
+        std::thread::spawn(move || {
+            for client in listener.incoming() {
+                let Ok(client) = client else { continue };
+                let (a, f) = (Arc::clone(&a), Arc::clone(&f));
+                std::thread::spawn(move || proxy_connection(client, upstream, &a, &f));
+            }
+        });
+        CutProxy {
+            addr,
+            allowed,
+            forwarded,
+        }
+    }
+
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Exchanges forwarded so far.
+    pub fn forwarded(&self) -> usize {
+        self.forwarded.load(Ordering::SeqCst)
+    }
+
+    /// Forwards everything from now on.
+    pub fn restore(&self) {
+        self.allowed.store(usize::MAX, Ordering::SeqCst);
+    }
+}
+
+fn proxy_connection(
+    mut client: std::net::TcpStream,
+    upstream: SocketAddr,
+    allowed: &AtomicUsize,
+    forwarded: &AtomicUsize,
+) {
+    let mut server: Option<std::net::TcpStream> = None;
+    while let Some(request) = read_message(&mut client) {
+        // Claim a slot before forwarding, so exactly `allow` exchanges get through.
+        let slot = forwarded.fetch_add(1, Ordering::SeqCst);
+        if slot >= allowed.load(Ordering::SeqCst) {
+            forwarded.fetch_sub(1, Ordering::SeqCst);
+            return; // dropping `client` closes the connection
+        }
+        if server.is_none() {
+            server = std::net::TcpStream::connect(upstream).ok();
+        }
+        let Some(up) = server.as_mut() else { return };
+        if up.write_all(&request).is_err() {
+            return;
+        }
+        let Some(response) = read_message(up) else {
+            return;
+        };
+        if client.write_all(&response).is_err() {
+            return;
+        }
+    }
+}
+
+/// One HTTP/1.1 message (head and Content-Length body), or None at end of stream.
+fn read_message(stream: &mut std::net::TcpStream) -> Option<Vec<u8>> {
+    let mut message = Vec::new();
+    let mut byte = [0u8; 1];
+    while !message.ends_with(b"\r\n\r\n") {
+        match stream.read(&mut byte) {
+            Ok(1) => message.push(byte[0]),
+            _ => return None,
+        }
+    }
+    let head = String::from_utf8_lossy(&message).to_ascii_lowercase();
+    let length = head
+        .lines()
+        .find_map(|l| l.strip_prefix("content-length:"))
+        .map_or(0, |v| v.trim().parse::<usize>().unwrap());
+    let start = message.len();
+    message.resize(start + length, 0);
+    stream.read_exact(&mut message[start..]).ok()?;
+    Some(message)
 }

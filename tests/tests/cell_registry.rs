@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use transam::registry::cache::{self, Fetched};
 use transam::registry::outbox;
-use transam_e2e::{FakeServer, Registry, TINY, digest_of, tiny_source, transam};
+use transam_e2e::{CutProxy, FakeServer, Registry, TINY, digest_of, tiny_source, transam};
 use transam_registry::auth::Scope;
 
 /// Two pushed tiny sources (φ = −0.6 on line-a, 0.6 on line-b); returns their digests.
@@ -266,7 +266,6 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let mut reg = Registry::start(&tmp.path().join("registry"));
     let token = reg.cell_token("cell");
-    let url = reg.url();
     let (da, db) = push_two(&reg, tmp.path(), &token);
     let dir = tmp.path().to_path_buf();
     let sources = format!(
@@ -276,42 +275,42 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     );
     let out = tmp.path().join("out");
     let out_text = out.to_str().unwrap().to_string();
-    let (url2, token2) = (url.clone(), token.clone());
+    // The run reports through a proxy that lets three exchanges through — the lookup of an
+    // earlier run with the session's key, the creation, the first episode — and then cuts,
+    // however fast the run is; the registry also restarts meanwhile.
+    let proxy = CutProxy::start(reg.addr, 3);
+    let (url2, token2) = (proxy.url(), token.clone());
     let runner =
         std::thread::spawn(move || transam(&run_args(&out_text, &sources, "6", &url2, &token2)));
 
-    // Take the registry away once the run's creation and first episode arrived.
+    // Wait until the run queued something the registry has not seen.
     let report = outbox::report_dir(&out);
     let deadline = Instant::now() + Duration::from_secs(120);
     loop {
-        if let Ok(s) = outbox::load_state(&report)
-            && s.sent >= 2
+        if let (Ok(lines), Ok(state)) = (outbox::read_lines(&report), outbox::load_state(&report))
+            && state.sent == 2
+            && lines.len() > state.sent
         {
             break;
         }
         assert!(
             Instant::now() < deadline,
-            "the run never reported its first episode"
+            "nothing was queued during the outage: state {:?}, {:?} lines, {} exchanges forwarded",
+            outbox::load_state(&report).map(|s| s.sent),
+            outbox::read_lines(&report).map(|l| l.len()),
+            proxy.forwarded()
         );
         std::thread::sleep(Duration::from_millis(5));
     }
+    assert_eq!(
+        proxy.forwarded(),
+        3,
+        "lookup, creation and episode 1 got through"
+    );
     reg.stop();
-    // Wait until the run queued something the registry has not seen.
-    let deadline = Instant::now() + Duration::from_secs(120);
-    loop {
-        let lines = outbox::read_lines(&report).unwrap().len();
-        let sent = outbox::load_state(&report).unwrap().sent;
-        if lines > sent {
-            break;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "nothing was queued during the outage"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    }
     std::thread::sleep(Duration::from_millis(1500));
     reg.restart();
+    proxy.restore();
     runner.join().unwrap().unwrap();
 
     let state = outbox::load_state(&report).unwrap();

@@ -351,30 +351,17 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
             (0u64, 0u64, 0u64, 0usize);
         let mut min_distance_sum = 0.0f64;
         for seed in 0..args.episodes {
-            let mut policy = Policy::new(args.policy, &sim, seed);
-            let mut state = sim.reset(seed)?;
-            let mut touched = false;
-            let mut min_distance = f32::INFINITY;
-            loop {
-                let action = policy.act(&state);
-                let step = sim.step(&action)?;
-                state = step.state;
-                touched |= step.info.contact;
-                min_distance = min_distance.min(sim.peg_to_hole(&state));
-                if step.done {
-                    match step.info.termination {
-                        Some(Termination::Success) => {
-                            successes += 1;
-                            steps_to_success += sim.steps_taken();
-                        }
-                        Some(Termination::Safety { .. }) => safety += 1,
-                        _ => {}
-                    }
-                    break;
+            let outcome = policy_episode(&mut sim, args.policy, seed)?;
+            match outcome.termination {
+                Some(Termination::Success) => {
+                    successes += 1;
+                    steps_to_success += outcome.steps;
                 }
+                Some(Termination::Safety { .. }) => safety += 1,
+                _ => {}
             }
-            contact_episodes += u64::from(touched);
-            min_distance_sum += f64::from(min_distance);
+            contact_episodes += u64::from(outcome.touched);
+            min_distance_sum += f64::from(outcome.min_distance);
         }
         let n = args.episodes as f64;
         rows.push(serde_json::json!({
@@ -411,21 +398,49 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How one scripted- or random-policy episode went.
+struct PolicyEpisode {
+    /// The success condition held at the last step.
+    success: bool,
+    termination: Option<Termination>,
+    steps: usize,
+    touched: bool,
+    min_distance: f32,
+}
+
+/// Runs one episode of `kind` from episode seed `seed` to its end.
+fn policy_episode(
+    sim: &mut PegInHoleSim,
+    kind: PolicyKind,
+    seed: u64,
+) -> anyhow::Result<PolicyEpisode> {
+    let mut policy = Policy::new(kind, sim, seed);
+    let mut state = sim.reset(seed)?;
+    let (mut touched, mut min_distance) = (false, f32::INFINITY);
+    loop {
+        let step = sim.step(&policy.act(&state))?;
+        state = step.state;
+        touched |= step.info.contact;
+        min_distance = min_distance.min(sim.peg_to_hole(&state));
+        if step.done {
+            return Ok(PolicyEpisode {
+                success: step.info.success,
+                termination: step.info.termination,
+                steps: sim.steps_taken(),
+                touched,
+                min_distance,
+            });
+        }
+    }
+}
+
 /// Random-policy episodes out of `trials` that succeed at `phi`.
 fn random_successes(config: &SimConfig, phi: f64, trials: u64) -> anyhow::Result<u64> {
     let mut sim = PegInHoleSim::new(config.clone(), phi)?;
     let mut successes = 0;
     for seed in 0..trials {
-        let mut policy = Policy::new(PolicyKind::Random, &sim, seed);
-        let mut state = sim.reset(seed)?;
-        loop {
-            let step = sim.step(&policy.act(&state))?;
-            state = step.state;
-            if step.done {
-                successes += u64::from(step.info.success);
-                break;
-            }
-        }
+        let outcome = policy_episode(&mut sim, PolicyKind::Random, seed)?;
+        successes += u64::from(outcome.success);
     }
     Ok(successes)
 }

@@ -32,11 +32,10 @@ pub struct TrainArgs {
     /// Output model file (.safetensors).
     #[arg(long)]
     pub out: PathBuf,
-    /// With --env ur5: the cell configuration (TOML) of the cell to learn on (see
-    /// client/ur5/cell.example.toml). With --env sim: the cell or factory-line name
-    /// recorded in the metadata (the same as --cell-name).
+    /// The cell configuration (TOML) of the arm to learn on, with --env ur5 (see
+    /// client/ur5/cell.example.toml).
     #[arg(long)]
-    pub cell: Option<String>,
+    pub cell: Option<PathBuf>,
     /// Cell or factory-line name recorded in the metadata.
     #[arg(long)]
     pub cell_name: Option<String>,
@@ -54,27 +53,17 @@ pub struct TrainArgs {
 impl TrainArgs {
     /// The source instance and the cell name for the metadata, from the flags.
     fn resolve(&self) -> anyhow::Result<(EnvChoice, Option<String>)> {
-        match self.env {
-            EnvKind::Sim => {
-                let name = match (&self.cell, &self.cell_name) {
-                    (Some(a), Some(b)) if a != b => anyhow::bail!(
-                        "--cell {a:?} and --cell-name {b:?} disagree; with --env sim both name the \
-                         cell in the metadata, give one"
-                    ),
-                    (Some(cell), _) if cell.ends_with(".toml") => anyhow::bail!(
-                        "--cell {cell}: a cell configuration file is for --env ur5; with --env sim \
-                         --cell is only the name recorded in the metadata"
-                    ),
-                    (a, b) => a.clone().or_else(|| b.clone()),
-                };
-                Ok((EnvChoice::from_flags(self.env, self.phi, None)?, name))
-            }
-            EnvKind::Ur5 => {
-                let cell = self.cell.as_deref().map(Path::new);
-                let env = EnvChoice::from_flags(self.env, self.phi, cell)?;
-                Ok((env, self.cell_name.clone()))
-            }
+        if self.env == EnvKind::Sim
+            && let Some(cell) = &self.cell
+        {
+            anyhow::bail!(
+                "--cell {}: a cell configuration file is for --env ur5; name the cell in the \
+                 metadata with --cell-name",
+                cell.display()
+            );
         }
+        let env = EnvChoice::from_flags(self.env, self.phi, self.cell.as_deref())?;
+        Ok((env, self.cell_name.clone()))
     }
 }
 
