@@ -6,7 +6,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use transam_models::ensemble::{Ensemble, EnsembleConfig};
@@ -14,27 +14,10 @@ use transam_models::format::{
     EnvironmentMeta, FORMAT_VERSION, ModelFile, ModelMetadata, write_model_file,
 };
 
-fn transam() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_transam"))
-}
+mod common;
 
-/// Small sessions so the test stays quick: the loop, not the learning, is under test.
-const SMALL: &[&str] = &[
-    "--episodes",
-    "4",
-    "--hidden",
-    "16",
-    "--members",
-    "2",
-    "--samples",
-    "40",
-    "--elites",
-    "10",
-    "--iterations",
-    "2",
-    "--train-epochs",
-    "2",
-];
+/// Short sessions: four episodes of the tiny size.
+const EPISODES: [&str; 2] = ["--episodes", "4"];
 
 fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str) -> PathBuf {
     let config = EnsembleConfig {
@@ -65,7 +48,7 @@ fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str)
 }
 
 fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
-    transam()
+    common::command()
         .args([
             "run",
             "--phi",
@@ -81,7 +64,8 @@ fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
         .arg(sources)
         .arg("--out")
         .arg(out)
-        .args(SMALL)
+        .args(EPISODES)
+        .args(common::TINY)
         .args(extra)
         .output()
         .unwrap()
@@ -122,7 +106,7 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
 
     // Kill a run once its first checkpoint exists, then resume it.
     let c = dir.path().join("c");
-    let mut child = transam()
+    let mut child = common::command()
         .args([
             "run",
             "--phi",
@@ -138,7 +122,8 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
         .arg(&src)
         .arg("--out")
         .arg(&c)
-        .args(SMALL)
+        .args(EPISODES)
+        .args(common::TINY)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

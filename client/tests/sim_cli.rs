@@ -2,14 +2,10 @@
 //! policies' success counts, the JSON they print, determinism, and bad flags named.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn transam(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_transam"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::transam;
 
 fn json(out: &Output) -> serde_json::Value {
     assert!(
@@ -58,7 +54,7 @@ fn eval_counts_what_each_reference_policy_achieves() {
 
 #[test]
 fn difficulty_reports_sessions_and_random_trials_per_phi() {
-    let args = [
+    let mut args = vec![
         "sim",
         "difficulty",
         "--phi",
@@ -71,20 +67,9 @@ fn difficulty_reports_sessions_and_random_trials_per_phi() {
         "2",
         "--random-episodes",
         "1",
-        "--hidden",
-        "16",
-        "--members",
-        "2",
-        "--samples",
-        "40",
-        "--elites",
-        "8",
-        "--iterations",
-        "2",
-        "--train-epochs",
-        "2",
         "--json",
     ];
+    args.extend_from_slice(&common::TINY);
     let report = json(&transam(&args));
     let text = report.to_string();
     let row = &report["per_phi"][0];

@@ -6,29 +6,15 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use transam_models::format::read_model;
 use transam_ur5::emulator::{Emulator, EmulatorConfig};
 
+mod common;
+use common::{TINY, failed, ok, transam};
+
 /// The paper's ±10° hole tilt of the two source cells.
 const PHI: f64 = 0.1745;
-
-/// Small models and planner so a session takes seconds.
-const TINY: [&str; 12] = [
-    "--hidden",
-    "16",
-    "--members",
-    "2",
-    "--samples",
-    "40",
-    "--elites",
-    "10",
-    "--iterations",
-    "2",
-    "--train-epochs",
-    "2",
-];
 
 fn emulator(phi: f64) -> Emulator {
     let mut cfg = EmulatorConfig {
@@ -57,32 +43,6 @@ fn cell_file(dir: &Path, name: &str, emu: &Emulator, phi: f64) -> PathBuf {
     )
     .unwrap();
     path
-}
-
-fn transam(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_transam"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn failed(out: &Output) -> String {
-    assert!(
-        !out.status.success(),
-        "expected a failure, got stdout: {}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
 fn s(p: &Path) -> &str {
@@ -430,7 +390,7 @@ fn a_source_session_stopped_by_the_cell_resumes_from_its_checkpoint() {
         }
         v
     };
-    let child = Command::new(env!("CARGO_BIN_EXE_transam"))
+    let child = common::command()
         .args(args(false))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

@@ -45,9 +45,6 @@ pub struct PlannerArgs {
     /// Trajectory sampling: ts1 or ts-inf.
     #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
     pub propagation: PropagationArg,
-    /// Threads of the rayon pool the step runs in.
-    #[arg(long, default_value_t = 1)]
-    pub threads: usize,
     /// Timed act() calls (after the warm-up).
     #[arg(long, default_value_t = 50)]
     pub steps: usize,
@@ -82,9 +79,6 @@ pub struct TrainArgs {
     /// Source ensembles K; with K > 0 the TRANS-AM model (θ_agg and aux) is trained.
     #[arg(long, default_value_t = 0)]
     pub sources: usize,
-    /// Threads of the rayon pool training runs in.
-    #[arg(long, default_value_t = 1)]
-    pub threads: usize,
     /// Timed epochs (after the warm-up).
     #[arg(long, default_value_t = 20)]
     pub epochs: usize,
@@ -101,16 +95,10 @@ pub struct TrainArgs {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        BenchCommand::Planner(args) => {
-            let pool = thread_pool(args.threads)?;
-            let report = pool.install(|| bench_planner(&args))?;
-            print_report(&report, args.json)
-        }
-        BenchCommand::Train(args) => {
-            let pool = thread_pool(args.threads)?;
-            let report = pool.install(|| bench_train(&args))?;
-            print_report(&report, args.json)
-        }
+        // One thread: neither act() nor an epoch is parallel inside (sessions are what runs
+        // in parallel, one per core), so the figures are per-core costs.
+        BenchCommand::Planner(args) => print_report(&bench_planner(&args)?, args.json),
+        BenchCommand::Train(args) => print_report(&bench_train(&args)?, args.json),
     }
 }
 
@@ -185,16 +173,6 @@ fn print_report(report: &BenchReport, json: bool) -> Result<()> {
         println!("{k}: {v}");
     }
     Ok(())
-}
-
-fn thread_pool(threads: usize) -> Result<rayon::ThreadPool> {
-    if threads == 0 {
-        bail!("--threads must be at least 1");
-    }
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("building the rayon thread pool")
 }
 
 fn ensemble_config(hidden: usize, members: usize) -> Result<EnsembleConfig> {
@@ -293,7 +271,7 @@ fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
             "hidden": args.hidden,
             "sources": args.sources,
             "members": args.members,
-            "threads": args.threads,
+            "threads": 1,
             "warmup": args.warmup,
             "planner": config,
         }),
@@ -386,7 +364,7 @@ fn bench_train(args: &TrainArgs) -> Result<BenchReport> {
             "hidden": args.hidden,
             "members": args.members,
             "sources": args.sources,
-            "threads": args.threads,
+            "threads": 1,
             "warmup": args.warmup,
             "batch_size": config.batch_size,
             "lr": config.lr,
@@ -462,7 +440,6 @@ mod tests {
             members: 2,
             particles: 2,
             propagation: PropagationArg::TsInf,
-            threads: 1,
             steps: 3,
             warmup: 1,
             seed: 1,
@@ -492,7 +469,6 @@ mod tests {
                 members: 2,
                 hidden: 8,
                 sources,
-                threads: 1,
                 epochs: 2,
                 warmup: 1,
                 seed: 0,
@@ -514,11 +490,5 @@ mod tests {
         assert!(err.contains("--hidden"), "{err}");
         let err = ensemble_config(5, 0).unwrap_err().to_string();
         assert!(err.contains("--members"), "{err}");
-        assert!(
-            thread_pool(0)
-                .unwrap_err()
-                .to_string()
-                .contains("--threads")
-        );
     }
 }
