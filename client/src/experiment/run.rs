@@ -1,4 +1,5 @@
-//! Running the sessions of one setting (target instance, sources, method) in parallel.
+//! Running the sessions of a setting (target instance, sources, method), or of many
+//! settings at once, in parallel.
 
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -97,46 +98,81 @@ pub fn run_sessions_with(
     progress: &Progress,
     on_episode: &(dyn Fn(u64, &EpisodeRecord) + Sync),
 ) -> Result<Vec<SessionResult>> {
+    create_checkpoint_dir(spec)?;
+    (0..spec.seeds as u64)
+        .into_par_iter()
+        .map(|i| run_one(spec, spec.first_seed + i, progress, on_episode))
+        .collect()
+}
+
+/// The sessions of several settings as one pool of work, so no core idles while the last
+/// sessions of a setting finish (an experiment's settings are independent, and a session
+/// does not depend on what ran beside it). Results per spec, in seed order.
+pub fn run_many(specs: &[RunSpec<'_>], progress: &Progress) -> Result<Vec<Vec<SessionResult>>> {
+    for spec in specs {
+        create_checkpoint_dir(spec)?;
+    }
+    let jobs: Vec<(usize, u64)> = specs
+        .iter()
+        .enumerate()
+        .flat_map(|(i, spec)| (0..spec.seeds as u64).map(move |s| (i, spec.first_seed + s)))
+        .collect();
+    let mut results = jobs
+        .into_par_iter()
+        .map(|(i, seed)| run_one(&specs[i], seed, progress, &|_, _| {}))
+        .collect::<Result<Vec<_>>>()?
+        .into_iter();
+    Ok(specs
+        .iter()
+        .map(|spec| results.by_ref().take(spec.seeds).collect())
+        .collect())
+}
+
+fn create_checkpoint_dir(spec: &RunSpec<'_>) -> Result<()> {
     if let Some(dir) = &spec.checkpoint_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
+    Ok(())
+}
+
+/// One session of `spec` with session seed `seed`.
+fn run_one(
+    spec: &RunSpec<'_>,
+    seed: u64,
+    progress: &Progress,
+    on_episode: &(dyn Fn(u64, &EpisodeRecord) + Sync),
+) -> Result<SessionResult> {
     let source_ids: Vec<String> = spec.sources.iter().map(|s| s.digest.clone()).collect();
-    (0..spec.seeds)
-        .into_par_iter()
-        .map(|i| {
-            let seed = spec.first_seed + i as u64;
-            let mut env = spec.env.build()?;
-            let sources = spec
-                .sources
-                .iter()
-                .map(LoadedSource::instantiate)
-                .collect::<Result<Vec<_>>>()?;
-            let config = SessionConfig {
-                seed,
-                ..spec.session.clone()
-            };
-            let ckpt = spec
-                .checkpoint_dir
-                .as_deref()
-                .map(|d| checkpoint_path(d, seed));
-            let result = run_session(
-                env.as_mut(),
-                sources,
-                &source_ids,
-                &config,
-                ckpt.as_deref(),
-                spec.resume,
-                &mut |record| {
-                    on_episode(seed, record);
-                    progress.episode()
-                },
-            )
-            .with_context(|| format!("{}: session seed {seed}", spec.name))?
-            .result;
-            progress.session(&spec.name, &result);
-            Ok(result)
-        })
-        .collect()
+    let mut env = spec.env.build()?;
+    let sources = spec
+        .sources
+        .iter()
+        .map(LoadedSource::instantiate)
+        .collect::<Result<Vec<_>>>()?;
+    let config = SessionConfig {
+        seed,
+        ..spec.session.clone()
+    };
+    let ckpt = spec
+        .checkpoint_dir
+        .as_deref()
+        .map(|d| checkpoint_path(d, seed));
+    let result = run_session(
+        env.as_mut(),
+        sources,
+        &source_ids,
+        &config,
+        ckpt.as_deref(),
+        spec.resume,
+        &mut |record| {
+            on_episode(seed, record);
+            progress.episode()
+        },
+    )
+    .with_context(|| format!("{}: session seed {seed}", spec.name))?
+    .result;
+    progress.session(&spec.name, &result);
+    Ok(result)
 }
 
 pub fn checkpoint_path(dir: &Path, seed: u64) -> PathBuf {

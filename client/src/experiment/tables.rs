@@ -14,13 +14,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{
     SUCCESS_RATE_AT, SourceInfo, Summary, return_curve, row_weights_over, write_outputs,
 };
-use crate::experiment::run::{Progress, RunSpec, run_sessions};
+use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::mbrl::{Method, SessionConfig, SessionResult, Timing};
 use crate::plots::{self, AUX_COLOR, Curve, Curve3};
 use crate::sources::LoadedSource;
@@ -120,56 +121,67 @@ fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
     LoadedSource::load(&path)
 }
 
-/// All sessions of one (method, source set, target) setting, cached under `out/runs/`.
-fn setting(
-    cfg: &ExperimentConfig,
+/// One (method, source set, target) setting: its sources and where its sessions are
+/// cached (`out/runs/NAME/`).
+struct Setting {
     method: Method,
-    sources: &[LoadedSource],
-    source_phis: &[f64],
+    sources: Vec<LoadedSource>,
+    source_phis: Vec<f64>,
     target: f64,
-) -> Result<Vec<SessionResult>> {
-    let name = format!(
-        "{}-{}-t{}",
-        method.name(),
-        if source_phis.is_empty() {
-            "none".into()
-        } else {
-            phis_key(source_phis)
-        },
-        phi_key(target)
-    );
-    let dir = cfg.out.join("runs").join(&name);
-    let spec = RunSpec {
-        env: EnvChoice {
-            kind: EnvKind::Sim,
-            phi: target,
-            cell: None,
-        },
-        sources,
-        session: SessionConfig {
-            method,
-            ..cfg.session.clone()
-        },
-        first_seed: 0,
-        seeds: cfg.seeds,
-        checkpoint_dir: Some(dir.join("checkpoints")),
-        resume: true,
-        name: name.clone(),
-    };
-    let progress = Progress::new((cfg.seeds * cfg.session.episodes) as u64, &name);
-    let results = run_sessions(&spec, &progress)?;
-    progress.finish();
-    let infos = sources
-        .iter()
-        .map(|s| SourceInfo {
-            label: s.label(),
-            phi: s.file.metadata.env.phi,
-            digest: s.digest.clone(),
-        })
-        .collect();
-    let summary = Summary::new(method, "sim", target, infos, &results);
-    write_outputs(&dir, &summary, &results)?;
-    Ok(results)
+}
+
+impl Setting {
+    fn name(&self) -> String {
+        format!(
+            "{}-{}-t{}",
+            self.method.name(),
+            if self.source_phis.is_empty() {
+                "none".into()
+            } else {
+                phis_key(&self.source_phis)
+            },
+            phi_key(self.target)
+        )
+    }
+
+    fn dir(&self, cfg: &ExperimentConfig) -> PathBuf {
+        cfg.out.join("runs").join(self.name())
+    }
+
+    fn spec(&self, cfg: &ExperimentConfig) -> RunSpec<'_> {
+        RunSpec {
+            env: EnvChoice {
+                kind: EnvKind::Sim,
+                phi: self.target,
+                cell: None,
+            },
+            sources: &self.sources,
+            session: SessionConfig {
+                method: self.method,
+                ..cfg.session.clone()
+            },
+            first_seed: 0,
+            seeds: cfg.seeds,
+            checkpoint_dir: Some(self.dir(cfg).join("checkpoints")),
+            resume: true,
+            name: self.name(),
+        }
+    }
+
+    /// Writes the setting's summary, CSVs and plots.
+    fn write(&self, cfg: &ExperimentConfig, results: &[SessionResult]) -> Result<()> {
+        let infos = self
+            .sources
+            .iter()
+            .map(|s| SourceInfo {
+                label: s.label(),
+                phi: s.file.metadata.env.phi,
+                digest: s.digest.clone(),
+            })
+            .collect();
+        let summary = Summary::new(self.method, "sim", self.target, infos, results);
+        write_outputs(&self.dir(cfg), &summary, results)
+    }
 }
 
 fn censored(results: &[&SessionResult], episodes: usize) -> Vec<f64> {
@@ -274,32 +286,93 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         Table::Table1 => vec![-0.6, -0.3, 0.0, 0.3, 0.6],
         Table::Table2 => vec![-0.6, -0.3, 0.3, 0.6],
     };
-    let mut sources: BTreeMap<String, LoadedSource> = BTreeMap::new();
-    for &phi in &needed {
-        sources.insert(phi_key(phi), source_for(cfg, phi)?);
-    }
+    // The sources are independent sessions too: learn them in parallel.
+    let loaded = needed
+        .par_iter()
+        .map(|&phi| source_for(cfg, phi))
+        .collect::<Result<Vec<_>>>()?;
+    let sources: BTreeMap<String, LoadedSource> =
+        needed.iter().map(|&phi| phi_key(phi)).zip(loaded).collect();
     let source_wall = started.elapsed().as_secs_f64();
-    let mut session_time = Timing::default();
-    let mut add_time = |results: &[SessionResult]| {
-        for r in results {
-            session_time.plan_s += r.timing.plan_s;
-            session_time.train_s += r.timing.train_s;
-            session_time.env_s += r.timing.env_s;
-        }
-    };
     let pick = |phis: &[f64]| -> Vec<LoadedSource> {
         phis.iter()
             .filter_map(|p| sources.get(&phi_key(*p)).cloned())
             .collect()
     };
 
-    // Baseline on every target.
-    let mut baseline: BTreeMap<String, Vec<SessionResult>> = BTreeMap::new();
-    for &t in &PHIS {
-        let results = setting(cfg, Method::Scratch, &[], &[], t)?;
-        add_time(&results);
-        baseline.insert(phi_key(t), results);
+    // Every setting of the table — the baseline on every target, then each row's (method,
+    // source set, target) — planned first and run as one pool of sessions.
+    let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match cfg.table {
+        Table::Table1 => table1_source_sets()
+            .into_iter()
+            .map(|(k, sets)| (k, sets, vec![Method::Transam]))
+            .collect(),
+        Table::Table2 => vec![(
+            2,
+            table2_source_sets(),
+            vec![Method::Transam, Method::NoAux, Method::MeanAgg],
+        )],
+    };
+    let mut settings: Vec<Setting> = PHIS
+        .iter()
+        .map(|&target| Setting {
+            method: Method::Scratch,
+            sources: Vec::new(),
+            source_phis: Vec::new(),
+            target,
+        })
+        .collect();
+    // (row name, K, method, indices into `settings`)
+    let mut row_plans: Vec<(String, usize, Method, Vec<usize>)> = Vec::new();
+    for (k, sets, methods) in &groups {
+        for &method in methods {
+            let mut members = Vec::new();
+            for set in sets {
+                for &target in PHIS
+                    .iter()
+                    .filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9))
+                {
+                    members.push(settings.len());
+                    settings.push(Setting {
+                        method,
+                        sources: pick(set),
+                        source_phis: set.clone(),
+                        target,
+                    });
+                }
+            }
+            let name = match (cfg.table, method) {
+                (Table::Table1, _) => format!("TRANS-AM (K = {k})"),
+                (Table::Table2, Method::Transam) => "TRANS-AM (K = 2)".into(),
+                (Table::Table2, Method::NoAux) => "w/o aux".into(),
+                (Table::Table2, _) => "w/o adaptive agg.".into(),
+            };
+            row_plans.push((name, *k, method, members));
+        }
     }
+    let specs: Vec<RunSpec<'_>> = settings.iter().map(|st| st.spec(cfg)).collect();
+    let label = match cfg.table {
+        Table::Table1 => "table1",
+        Table::Table2 => "table2",
+    };
+    let progress = Progress::new((specs.len() * cfg.seeds * episodes) as u64, label);
+    let results = run_many(&specs, &progress)?;
+    progress.finish();
+    let mut session_time = Timing::default();
+    for (setting, rs) in settings.iter().zip(&results) {
+        setting.write(cfg, rs)?;
+        for r in rs {
+            session_time.plan_s += r.timing.plan_s;
+            session_time.train_s += r.timing.train_s;
+            session_time.env_s += r.timing.env_s;
+        }
+    }
+
+    let baseline: BTreeMap<String, &[SessionResult]> = PHIS
+        .iter()
+        .zip(&results)
+        .map(|(&t, rs)| (phi_key(t), rs.as_slice()))
+        .collect();
     let baseline_on = |targets: &[f64]| -> Vec<&SessionResult> {
         let mut seen: Vec<String> = Vec::new();
         let mut out = Vec::new();
@@ -316,7 +389,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     };
 
     let mut rows = Vec::new();
-    let all_base: Vec<&SessionResult> = baseline.values().flatten().collect();
+    let all_base: Vec<&SessionResult> = baseline.values().flat_map(|rs| rs.iter()).collect();
     rows.push(row_from(
         "Baseline",
         Method::Scratch,
@@ -326,67 +399,38 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         episodes,
     ));
     let mut weight_plots: Vec<WeightPoint> = Vec::new();
-
-    let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match cfg.table {
-        Table::Table1 => table1_source_sets()
-            .into_iter()
-            .map(|(k, sets)| (k, sets, vec![Method::Transam]))
-            .collect(),
-        Table::Table2 => vec![(
-            2,
-            table2_source_sets(),
-            vec![Method::Transam, Method::NoAux, Method::MeanAgg],
-        )],
-    };
     let mut curves = vec![Curve {
         label: "baseline".into(),
         points: zip(&rows[0].return_mean, &rows[0].return_se),
     }];
-    for (k, sets, methods) in &groups {
-        for &method in methods {
-            let mut all: Vec<SessionResult> = Vec::new();
-            let mut targets_used = Vec::new();
-            for set in sets {
-                let srcs = pick(set);
-                for &t in PHIS
-                    .iter()
-                    .filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9))
-                {
-                    let results = setting(cfg, method, &srcs, set, t)?;
-                    add_time(&results);
-                    if *k == 2 && method == Method::Transam {
-                        let mut labels: Vec<String> =
-                            srcs.iter().map(LoadedSource::label).collect();
-                        labels.push("aux".into());
-                        let (mean, se) =
-                            row_weights_over(&results, labels.len(), &compliant_dims());
-                        weight_plots.push(WeightPoint {
-                            set: phis_key(set),
-                            target: t,
-                            labels,
-                            mean,
-                            se,
-                        });
-                    }
-                    targets_used.push(t);
-                    all.extend(results);
-                }
+    for (name, k, method, members) in &row_plans {
+        let mut refs: Vec<&SessionResult> = Vec::new();
+        let mut targets_used = Vec::new();
+        for &i in members {
+            let setting = &settings[i];
+            if *k == 2 && *method == Method::Transam {
+                let mut labels: Vec<String> =
+                    setting.sources.iter().map(LoadedSource::label).collect();
+                labels.push("aux".into());
+                let (mean, se) = row_weights_over(&results[i], labels.len(), &compliant_dims());
+                weight_plots.push(WeightPoint {
+                    set: phis_key(&setting.source_phis),
+                    target: setting.target,
+                    labels,
+                    mean,
+                    se,
+                });
             }
-            let refs: Vec<&SessionResult> = all.iter().collect();
-            let base = baseline_on(&targets_used);
-            let name = match (cfg.table, method) {
-                (Table::Table1, _) => format!("TRANS-AM (K = {k})"),
-                (Table::Table2, Method::Transam) => "TRANS-AM (K = 2)".into(),
-                (Table::Table2, Method::NoAux) => "w/o aux".into(),
-                (Table::Table2, _) => "w/o adaptive agg.".into(),
-            };
-            let row = row_from(&name, method, *k, &refs, Some(&base), episodes);
-            curves.push(Curve {
-                label: name.clone(),
-                points: zip(&row.return_mean, &row.return_se),
-            });
-            rows.push(row);
+            targets_used.push(setting.target);
+            refs.extend(results[i].iter());
         }
+        let base = baseline_on(&targets_used);
+        let row = row_from(name, *method, *k, &refs, Some(&base), episodes);
+        curves.push(Curve {
+            label: name.clone(),
+            points: zip(&row.return_mean, &row.return_se),
+        });
+        rows.push(row);
     }
 
     let (file, title) = match cfg.table {
