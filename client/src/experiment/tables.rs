@@ -123,14 +123,15 @@ fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
 
 /// One (method, source set, target) setting: its sources and where its sessions are
 /// cached (`out/runs/NAME/`).
-struct Setting {
+struct Setting<'a> {
     method: Method,
-    sources: Vec<LoadedSource>,
+    /// Shared by the set's targets (a model file is ~1 MB; one copy per set, not per setting).
+    sources: &'a [LoadedSource],
     source_phis: Vec<f64>,
     target: f64,
 }
 
-impl Setting {
+impl Setting<'_> {
     fn name(&self) -> String {
         format!(
             "{}-{}-t{}",
@@ -155,7 +156,7 @@ impl Setting {
                 phi: self.target,
                 cell: None,
             },
-            sources: &self.sources,
+            sources: self.sources,
             session: SessionConfig {
                 method: self.method,
                 ..cfg.session.clone()
@@ -313,21 +314,25 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             vec![Method::Transam, Method::NoAux, Method::MeanAgg],
         )],
     };
-    let mut settings: Vec<Setting> = PHIS
+    let set_sources: Vec<Vec<Vec<LoadedSource>>> = groups
+        .iter()
+        .map(|(_, sets, _)| sets.iter().map(|set| pick(set)).collect())
+        .collect();
+    let mut settings: Vec<Setting<'_>> = PHIS
         .iter()
         .map(|&target| Setting {
             method: Method::Scratch,
-            sources: Vec::new(),
+            sources: &[],
             source_phis: Vec::new(),
             target,
         })
         .collect();
     // (row name, K, method, indices into `settings`)
     let mut row_plans: Vec<(String, usize, Method, Vec<usize>)> = Vec::new();
-    for (k, sets, methods) in &groups {
+    for ((k, sets, methods), sources) in groups.iter().zip(&set_sources) {
         for &method in methods {
             let mut members = Vec::new();
-            for set in sets {
+            for (set, set_sources) in sets.iter().zip(sources) {
                 for &target in PHIS
                     .iter()
                     .filter(|t| !set.iter().any(|s| (s - *t).abs() < 1e-9))
@@ -335,7 +340,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
                     members.push(settings.len());
                     settings.push(Setting {
                         method,
-                        sources: pick(set),
+                        sources: set_sources,
                         source_phis: set.clone(),
                         target,
                     });
