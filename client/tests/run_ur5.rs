@@ -4,9 +4,9 @@
 // Test set-up: a failed set-up should panic with its cause.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::process::Command;
-
 use transam_ur5::emulator::{Emulator, EmulatorConfig};
+
+mod common;
 
 #[test]
 fn a_short_scratch_session_runs_against_the_emulator() {
@@ -35,7 +35,7 @@ fn a_short_scratch_session_runs_against_the_emulator() {
     .unwrap();
     let out = dir.path().join("out");
     let run = |phi: &str| {
-        Command::new(env!("CARGO_BIN_EXE_transam"))
+        common::command()
             .args([
                 "run", "--env", "ur5", "--phi", phi, "--method", "scratch", "--seeds", "1",
             ])
@@ -43,17 +43,8 @@ fn a_short_scratch_session_runs_against_the_emulator() {
             .arg(&cell)
             .arg("--out")
             .arg(&out)
-            .args([
-                "--episodes",
-                "2",
-                "--hidden",
-                "16",
-                "--members",
-                "2",
-                "--samples",
-                "40",
-            ])
-            .args(["--elites", "10", "--iterations", "2", "--train-epochs", "2"])
+            .args(["--episodes", "2"])
+            .args(common::TINY)
             .output()
             .unwrap()
     };

@@ -184,14 +184,7 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
     };
     let results = pool.install(|| run_sessions_with(&spec, &progress, &on_episode))?;
     progress.finish();
-    let infos: Vec<SourceInfo> = sources
-        .iter()
-        .map(|s| SourceInfo {
-            label: s.label(),
-            phi: s.file.metadata.env.phi,
-            digest: s.digest.clone(),
-        })
-        .collect();
+    let infos: Vec<SourceInfo> = sources.iter().map(SourceInfo::of).collect();
     let summary = Summary::new(args.method, env.kind.driver(), args.phi, infos, &results);
     write_outputs(&args.out, &summary, &results)?;
     if let Some(path) = &args.selection {

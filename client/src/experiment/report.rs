@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::mbrl::{Method, SessionResult};
 use crate::plots::{self, AUX_COLOR, Curve, Curve3};
+use crate::sources::LoadedSource;
 use crate::stats;
 
 /// Episodes at which the success rate is reported (SPEC §5).
@@ -20,6 +21,17 @@ pub struct SourceInfo {
     pub label: String,
     pub phi: f64,
     pub digest: String,
+}
+
+impl SourceInfo {
+    /// How `source` appears in reports.
+    pub fn of(source: &LoadedSource) -> SourceInfo {
+        SourceInfo {
+            label: source.label(),
+            phi: source.file.metadata.env.phi,
+            digest: source.digest.clone(),
+        }
+    }
 }
 
 /// Aggregate statistics of the sessions of one setting.

@@ -127,7 +127,7 @@ struct Setting<'a> {
     method: Method,
     /// Shared by the set's targets (a model file is ~1 MB; one copy per set, not per setting).
     sources: &'a [LoadedSource],
-    source_phis: Vec<f64>,
+    source_phis: &'a [f64],
     target: f64,
 }
 
@@ -139,7 +139,7 @@ impl Setting<'_> {
             if self.source_phis.is_empty() {
                 "none".into()
             } else {
-                phis_key(&self.source_phis)
+                phis_key(self.source_phis)
             },
             phi_key(self.target)
         )
@@ -171,15 +171,7 @@ impl Setting<'_> {
 
     /// Writes the setting's summary, CSVs and plots.
     fn write(&self, cfg: &ExperimentConfig, results: &[SessionResult]) -> Result<()> {
-        let infos = self
-            .sources
-            .iter()
-            .map(|s| SourceInfo {
-                label: s.label(),
-                phi: s.file.metadata.env.phi,
-                digest: s.digest.clone(),
-            })
-            .collect();
+        let infos = self.sources.iter().map(SourceInfo::of).collect();
         let summary = Summary::new(self.method, "sim", self.target, infos, results);
         write_outputs(&self.dir(cfg), &summary, results)
     }
@@ -323,7 +315,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         .map(|&target| Setting {
             method: Method::Scratch,
             sources: &[],
-            source_phis: Vec::new(),
+            source_phis: &[],
             target,
         })
         .collect();
@@ -341,7 +333,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
                     settings.push(Setting {
                         method,
                         sources: set_sources,
-                        source_phis: set.clone(),
+                        source_phis: set,
                         target,
                     });
                 }
@@ -419,7 +411,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
                 labels.push("aux".into());
                 let (mean, se) = row_weights_over(&results[i], labels.len(), &compliant_dims());
                 weight_plots.push(WeightPoint {
-                    set: phis_key(&setting.source_phis),
+                    set: phis_key(setting.source_phis),
                     target: setting.target,
                     labels,
                     mean,
