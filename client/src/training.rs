@@ -9,7 +9,7 @@ use transam_models::format::{
 };
 
 use crate::envs::EnvChoice;
-use crate::mbrl::{Method, SessionConfig, run_session};
+use crate::mbrl::{EpisodeRecord, Method, SessionConfig, run_session};
 
 /// How a source model is learned.
 #[derive(Debug, Clone)]
@@ -47,6 +47,25 @@ pub fn train_source_checkpointed(
     training: &SourceTraining,
     checkpoint: Option<Checkpointing<'_>>,
 ) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
+    train_source_observed(env, training, checkpoint, &mut |r| {
+        if env.kind == crate::envs::EnvKind::Ur5 {
+            // A session on an arm is slow: say where it is.
+            eprintln!(
+                "episode {}: return {:.2}, {} steps, {:?}",
+                r.episode, r.ret, r.steps, r.termination
+            );
+        }
+    })
+}
+
+/// [`train_source_checkpointed`] with a hook called after every finished episode
+/// (progress display).
+pub fn train_source_observed(
+    env: &EnvChoice,
+    training: &SourceTraining,
+    checkpoint: Option<Checkpointing<'_>>,
+    on_episode: &mut dyn FnMut(&EpisodeRecord),
+) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
     let mut driver = env.build()?;
     let instance = driver.describe();
     let config = SessionConfig {
@@ -60,15 +79,7 @@ pub fn train_source_checkpointed(
         &config,
         checkpoint.map(|c| c.path),
         checkpoint.is_some_and(|c| c.resume),
-        &mut |r| {
-            if env.kind == crate::envs::EnvKind::Ur5 {
-                // A session on an arm is slow: say where it is.
-                eprintln!(
-                    "episode {}: return {:.2}, {} steps, {:?}",
-                    r.episode, r.ret, r.steps, r.termination
-                );
-            }
-        },
+        on_episode,
     )?;
     if training.final_epochs > 0 {
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(

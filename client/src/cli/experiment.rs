@@ -10,6 +10,30 @@ use crate::experiment::tables::{ExperimentConfig, Table, run_table};
 use crate::mbrl::Method;
 use crate::training::SourceTraining;
 
+/// Episodes of an experiment's source sessions (default of --source-episodes).
+pub const SOURCE_EPISODES: usize = 50;
+/// Extra epochs after a source's last episode (default of --source-final-epochs).
+pub const SOURCE_FINAL_EPOCHS: usize = 50;
+/// Session seed of every source an experiment learns.
+pub const SOURCE_SEED: u64 = 1000;
+
+/// How an experiment learns its sources: a scratch session with the experiment's session
+/// settings and `episodes` episodes (seed [`SOURCE_SEED`]), then `final_epochs` epochs.
+pub fn source_training(
+    session: &SessionArgs,
+    episodes: usize,
+    final_epochs: usize,
+    cell: &str,
+) -> SourceTraining {
+    let mut source_session = session.to_config(Method::Scratch, SOURCE_SEED);
+    source_session.episodes = episodes;
+    SourceTraining {
+        session: source_session,
+        final_epochs,
+        cell: Some(cell.into()),
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
     /// Which table.
@@ -24,10 +48,10 @@ pub struct ExperimentArgs {
     /// Episodes of the MBRL session that learns each source model. A source stands for a
     /// line that has run its task for a while: at 20 episodes some source sessions had not
     /// yet inserted once (docs/results/README.md).
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = SOURCE_EPISODES)]
     pub source_episodes: usize,
     /// Extra epochs over all data after a source's last episode.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = SOURCE_FINAL_EPOCHS)]
     pub source_final_epochs: usize,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -38,17 +62,16 @@ pub struct ExperimentArgs {
 
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let session = args.session.to_config(Method::Transam, 0);
-    let mut source_session = args.session.to_config(Method::Scratch, 1000);
-    source_session.episodes = args.source_episodes;
     let cfg = ExperimentConfig {
         table: args.table,
         seeds: args.seeds,
         session,
-        source_training: SourceTraining {
-            session: source_session,
-            final_epochs: args.source_final_epochs,
-            cell: Some("sim-line".into()),
-        },
+        source_training: source_training(
+            &args.session,
+            args.source_episodes,
+            args.source_final_epochs,
+            "sim-line",
+        ),
         out: args.out.clone(),
     };
     let pool = rayon::ThreadPoolBuilder::new()

@@ -121,9 +121,23 @@ impl Reporter {
     /// Waits for delivery to end; prints the runs' pages on success. Returns how it ended
     /// and the registry run id of every session created so far.
     pub fn finish(self) -> Result<(Delivery, std::collections::BTreeMap<u64, i64>)> {
+        self.finish_listing(true)
+    }
+
+    /// [`Reporter::finish`] without the list of run pages (failures are still printed).
+    pub fn finish_quiet(self) -> Result<(Delivery, std::collections::BTreeMap<u64, i64>)> {
+        self.finish_listing(false)
+    }
+
+    fn finish_listing(
+        self,
+        list_runs: bool,
+    ) -> Result<(Delivery, std::collections::BTreeMap<u64, i64>)> {
         let delivery = self.sender.finish()?;
         let state = self.outbox.state();
-        print_delivery(&self.client, &state, &delivery);
+        if list_runs || !matches!(delivery, Delivery::Complete) {
+            print_delivery(&self.client, &state, &delivery);
+        }
         Ok((delivery, state.runs))
     }
 }

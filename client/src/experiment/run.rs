@@ -81,6 +81,15 @@ impl Progress {
         }
     }
 
+    /// Prints a line to stderr without breaking the bar.
+    pub fn println(&self, line: &str) {
+        if self.plain {
+            eprintln!("{line}");
+        } else {
+            self.bar.println(line);
+        }
+    }
+
     pub fn finish(&self) {
         self.bar.finish_and_clear();
     }
@@ -109,6 +118,16 @@ pub fn run_sessions_with(
 /// sessions of a setting finish (an experiment's settings are independent, and a session
 /// does not depend on what ran beside it). Results per spec, in seed order.
 pub fn run_many(specs: &[RunSpec<'_>], progress: &Progress) -> Result<Vec<Vec<SessionResult>>> {
+    run_many_with(specs, progress, &|_, _, _| {})
+}
+
+/// [`run_many`] with a hook called after every finished episode with the index of the
+/// spec and the session seed (streaming reports of several methods to the registry).
+pub fn run_many_with(
+    specs: &[RunSpec<'_>],
+    progress: &Progress,
+    on_episode: &(dyn Fn(usize, u64, &EpisodeRecord) + Sync),
+) -> Result<Vec<Vec<SessionResult>>> {
     for spec in specs {
         create_checkpoint_dir(spec)?;
     }
@@ -119,7 +138,11 @@ pub fn run_many(specs: &[RunSpec<'_>], progress: &Progress) -> Result<Vec<Vec<Se
         .collect();
     let mut results = jobs
         .into_par_iter()
-        .map(|(i, seed)| run_one(&specs[i], seed, progress, &|_, _| {}))
+        .map(|(i, seed)| {
+            run_one(&specs[i], seed, progress, &|seed, record| {
+                on_episode(i, seed, record)
+            })
+        })
         .collect::<Result<Vec<_>>>()?
         .into_iter();
     Ok(specs

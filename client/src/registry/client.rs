@@ -217,6 +217,75 @@ impl RegistryClient {
         Ok(())
     }
 
+    /// Whether the token holds `scope` (or admin), found with a request that changes
+    /// nothing: the registry has no endpoint that reports a token's scopes, so each scope
+    /// is probed by a request that the server authorises before it fails for another
+    /// reason — `GET /models?limit=1` (models:read), an upload with the wrong content type
+    /// (models:write; refused with 415 before the body is read), the completion of run 0
+    /// with an empty θ_agg (runs:write; no run has id 0). 403 means the scope is missing;
+    /// 401 (unknown token) and answers that are not the registry's are errors.
+    pub fn has_scope(&self, scope: transam_registry::auth::Scope) -> Result<bool, RegistryError> {
+        use transam_registry::auth::Scope;
+        let what = format!("checking that the token holds {}", scope.as_str());
+        let req = match scope {
+            Scope::ModelsRead => self.http.get(self.url("/models")).query(&[("limit", "1")]),
+            Scope::ModelsWrite => self
+                .http
+                .post(self.url("/models"))
+                .query(&[("cell", "scope-probe")])
+                .header(CONTENT_TYPE, "text/plain")
+                .body(Vec::new()),
+            Scope::RunsWrite => self
+                .http
+                .post(self.url("/runs/0/complete"))
+                .json(&CompletedRun {
+                    theta_agg: Vec::new(),
+                    row_labels: Vec::new(),
+                    first_success: None,
+                    success_up_to: None,
+                }),
+            Scope::Admin => {
+                return Err(RegistryError {
+                    kind: ErrorKind::Permanent,
+                    status: None,
+                    message: format!("{what}: no harmless request probes the admin scope"),
+                });
+            }
+        };
+        let res = self.send(&what, req)?;
+        let status = res.status();
+        let problem = res
+            .headers()
+            .get(CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|t| t.starts_with("application/problem+json"));
+        let authorised = match scope {
+            Scope::ModelsRead => status.is_success(),
+            Scope::ModelsWrite => status == StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            _ => matches!(
+                status,
+                StatusCode::NOT_FOUND | StatusCode::CONFLICT | StatusCode::UNPROCESSABLE_ENTITY
+            ),
+        };
+        if authorised && (problem || status.is_success()) {
+            return Ok(true);
+        }
+        if status == StatusCode::FORBIDDEN && problem {
+            return Ok(false);
+        }
+        // 401, 5xx, or an answer that is not the registry's: the usual error.
+        self.check(&what, res)?;
+        Err(RegistryError {
+            kind: ErrorKind::Permanent,
+            status: Some(status.as_u16()),
+            message: format!(
+                "{what}: {} answered HTTP {status}, which the registry does not send to this probe; \
+                 check --registry / TRANSAM_REGISTRY",
+                self.base
+            ),
+        })
+    }
+
     /// `POST /models`: returns the record and whether the bytes were new (201) or known (200).
     pub fn upload(
         &self,

@@ -1,0 +1,247 @@
+//! `transam demo` over loopback: what it refuses before learning anything (a URL that is
+//! not a registry, a closed port, a token without the scopes, a port already taken), and
+//! that a cached source failing verification is learned again instead of used.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+
+use clap::Parser;
+use transam::cli::demo::{self, DemoArgs, SourceOrigin};
+use transam::cli::{Cli, Command};
+use transam_e2e::{FakeServer, Registry, transam};
+use transam_registry::auth::Scope;
+
+/// `transam demo ARGS` parsed.
+fn demo_args(args: &[&str]) -> DemoArgs {
+    let mut argv = vec!["transam", "demo"];
+    argv.extend_from_slice(args);
+    match Cli::try_parse_from(argv).unwrap().command {
+        Command::Demo(a) => a,
+        _ => unreachable!(),
+    }
+}
+
+/// The e2e tests' tiny MBRL settings (see `transam_e2e::TINY`).
+fn tiny_session() -> transam::cli::common::SessionArgs {
+    let mut s = demo::default_session_args().unwrap();
+    s.members = 2;
+    s.samples = 40;
+    s.elites = 8;
+    s.iterations = 2;
+    s.train_epochs = 3;
+    s.horizon = 2;
+    s
+}
+
+/// Source files (learned or cached) under a demo cache.
+fn cached_sources(cache: &Path) -> Vec<std::path::PathBuf> {
+    let dir = cache.join("demo");
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let mut files: Vec<_> = entries
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// `transam demo` against `registry` with `token`: the error text. Nothing may be learned.
+fn refused(cache: &Path, registry: &str, token: &str) -> String {
+    let err = transam(&[
+        "demo",
+        "--no-serve",
+        "--registry",
+        registry,
+        "--token",
+        token,
+        "--cache",
+        cache.to_str().unwrap(),
+    ])
+    .unwrap_err();
+    assert!(
+        cached_sources(cache).is_empty(),
+        "nothing is learned before the registry is checked"
+    );
+    format!("{err:#}")
+}
+
+#[test]
+fn a_url_that_is_not_a_registry_is_refused_before_learning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let html = FakeServer::start(|_| {
+        (
+            "404 Not Found".into(),
+            "text/html".into(),
+            b"<html>no registry here</html>".to_vec(),
+        )
+    });
+    let text = refused(&cache, &html.url(), "tam_anything");
+    assert!(text.contains(&html.url()), "{text}");
+    assert!(
+        text.contains("does not look like a TRANS-AM registry"),
+        "{text}"
+    );
+
+    // A closed port.
+    let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let dead_url = format!("http://{}", dead.local_addr().unwrap());
+    drop(dead);
+    let text = refused(&cache, &dead_url, "tam_anything");
+    assert!(text.contains(&dead_url), "{text}");
+    assert!(text.contains("cannot reach"), "{text}");
+}
+
+#[test]
+fn a_token_without_the_scopes_is_refused_before_learning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let reg = Registry::start(&tmp.path().join("registry"));
+
+    let reader = reg.token("reader", &[Scope::ModelsRead]);
+    let text = refused(&cache, &reg.url(), &reader);
+    assert!(
+        text.contains("lacks the scope(s) models:write, runs:write"),
+        "{text}"
+    );
+    assert!(text.contains(&reg.url()), "{text}");
+
+    let line = reg.token("line", &[Scope::ModelsRead, Scope::ModelsWrite]);
+    let text = refused(&cache, &reg.url(), &line);
+    assert!(text.contains("lacks the scope(s) runs:write"), "{text}");
+
+    let cell = reg.token("cell", &[Scope::ModelsRead, Scope::RunsWrite]);
+    let text = refused(&cache, &reg.url(), &cell);
+    assert!(text.contains("lacks the scope(s) models:write"), "{text}");
+
+    let text = refused(&cache, &reg.url(), "tam_not-a-real-token");
+    assert!(text.contains("401"), "{text}");
+
+    // The probes changed nothing on the registry.
+    let admin = reg.token("admin", &[Scope::Admin]);
+    let client = reg.client(&admin);
+    assert!(client.list_models(&Default::default()).unwrap().is_empty());
+    for scope in demo::NEEDED_SCOPES {
+        assert!(client.has_scope(scope).unwrap(), "admin holds {scope:?}");
+    }
+}
+
+#[test]
+fn a_port_in_use_is_named_with_a_hint() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let bind = format!("127.0.0.1:{port}");
+    let err = transam(&[
+        "demo",
+        "--no-serve",
+        "--bind",
+        &bind,
+        "--cache",
+        cache.to_str().unwrap(),
+    ])
+    .unwrap_err();
+    let text = format!("{err:#}");
+    assert!(text.contains(&format!("port {port}")), "{text}");
+    assert!(text.contains("already in use"), "{text}");
+    assert!(text.contains("--bind"), "{text}");
+    assert!(cached_sources(&cache).is_empty());
+    drop(taken);
+}
+
+/// A tiny demo run with a fixed cache.
+fn tiny_demo(cache: &Path, out: &Path) -> demo::DemoOutcome {
+    let args = demo_args(&[
+        "--no-serve",
+        "--bind",
+        "127.0.0.1:0",
+        "--cache",
+        cache.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--sessions",
+        "1",
+        "--episodes",
+        "2",
+        "--source-episodes",
+        "2",
+        "--hidden",
+        "16",
+    ]);
+    demo::run_with(args, &tiny_session()).unwrap()
+}
+
+#[test]
+fn a_cached_source_failing_verification_is_relearned_never_used() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cache = tmp.path().join("cache");
+    let out = tmp.path().join("out");
+
+    let first = tiny_demo(&cache, &out);
+    assert_eq!(
+        first.sources,
+        vec![SourceOrigin::Trained, SourceOrigin::Trained]
+    );
+    // demo.json holds both methods, paired on the same seeds, each reported as a run.
+    let json: demo::DemoResult =
+        serde_json::from_slice(&std::fs::read(&first.json).unwrap()).unwrap();
+    assert_eq!(json, first.result);
+    assert_eq!(json.seeds, vec![0]);
+    assert_eq!(json.never_counts_as, 3);
+    for method in ["scratch", "transam"] {
+        let m = &json.methods[method];
+        assert_eq!(m.first_success.len(), 1, "{method}");
+        assert_eq!(m.runs.len(), 1, "{method} reported");
+    }
+    assert_eq!(json.methods["transam"].weight_rows.len(), 3);
+    assert!(json.methods["scratch"].weight_rows.is_empty());
+    assert!(
+        json.target_page.ends_with("/targets?driver=sim&phi=0.3"),
+        "{}",
+        json.target_page
+    );
+
+    // Same settings: the cache is used.
+    let again = tiny_demo(&cache, &out);
+    assert_eq!(
+        again.sources,
+        vec![SourceOrigin::Reused, SourceOrigin::Reused]
+    );
+    // Deterministic: the same sources and seeds give the same first successes.
+    assert_eq!(again.result.methods, {
+        let mut m = first.result.methods.clone();
+        for (name, r) in &mut m {
+            r.runs = again.result.methods[name].runs.clone();
+        }
+        m
+    });
+
+    // One file truncated, one with a flipped byte that still parses as a model file.
+    let files = cached_sources(&cache);
+    assert_eq!(files.len(), 2, "{files:?}");
+    let bytes = std::fs::read(&files[0]).unwrap();
+    std::fs::write(&files[0], &bytes[..bytes.len() / 2]).unwrap();
+    let mut bytes = std::fs::read(&files[1]).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x01;
+    std::fs::write(&files[1], &bytes).unwrap();
+
+    let relearned = tiny_demo(&cache, &out);
+    for origin in &relearned.sources {
+        match origin {
+            SourceOrigin::Relearned(reason) => {
+                assert!(reason.contains("sha256"), "{reason}");
+            }
+            other => panic!("expected a relearned source, got {other:?}"),
+        }
+    }
+    // The relearned files are whole again, and used next time.
+    let fourth = tiny_demo(&cache, &out);
+    assert_eq!(
+        fourth.sources,
+        vec![SourceOrigin::Reused, SourceOrigin::Reused]
+    );
+}
