@@ -107,6 +107,152 @@ async fn screenshot(url: String, file: PathBuf, size: &str) {
     );
 }
 
+/// One seeded run: its method, (return, success) per episode, and whether it completes.
+struct SeedRun {
+    method: &'static str,
+    episodes: Vec<(f64, bool)>,
+    completed: bool,
+}
+
+impl SeedRun {
+    fn first(&self) -> Option<u32> {
+        self.episodes.iter().position(|e| e.1).map(|i| i as u32 + 1)
+    }
+}
+
+/// Runs at one target with known first successes; returns rise faster with sources, and a
+/// successful episode earns more.
+fn seeded_runs() -> Vec<SeedRun> {
+    let plan: [(&str, Option<u32>, usize, bool); 9] = [
+        ("transam", Some(6), 15, true),
+        ("transam", Some(4), 15, true),
+        ("transam", Some(5), 15, true),
+        ("no-aux", Some(7), 15, true),
+        ("no-aux", None, 15, true),
+        ("scratch", Some(9), 15, true),
+        ("scratch", Some(12), 15, true),
+        ("scratch", None, 15, true),
+        ("mean-agg", None, 5, false),
+    ];
+    plan.iter()
+        .enumerate()
+        .map(|(k, &(method, first, n, completed))| {
+            let tau = match method {
+                "transam" => 3.0,
+                "no-aux" => 4.5,
+                "mean-agg" => 4.0,
+                _ => 7.0,
+            };
+            let episodes = (1..=n as u32)
+                .map(|e| {
+                    let success = first
+                        .is_some_and(|f| e == f || (e > f && !(e + k as u32).is_multiple_of(4)));
+                    let jitter = f64::from((k as u32 * 7 + e * 13) % 9) * 0.8 - 3.2;
+                    let ret = -62.0 + 46.0 * (1.0 - (-f64::from(e) / tau).exp()) + jitter;
+                    let ret = ret + if success { 6.0 } else { 0.0 };
+                    ((ret * 1000.0).round() / 1000.0, success)
+                })
+                .collect();
+            let run = SeedRun {
+                method,
+                episodes,
+                completed,
+            };
+            assert_eq!(run.first(), first);
+            run
+        })
+        .collect()
+}
+
+fn r4(v: f64) -> f64 {
+    (v * 1e4).round() / 1e4
+}
+
+/// The value of attribute `name` in the first start tag of `tag` (e.g. `<rect class="plot-area"`).
+fn attr<'a>(s: &'a str, tag: &str, name: &str) -> &'a str {
+    let start = s.find(tag).unwrap_or_else(|| panic!("no {tag} in {s}"));
+    let open = &s[start..start + s[start..].find('>').unwrap()];
+    let key = format!(" {name}=\"");
+    let at = open
+        .find(&key)
+        .unwrap_or_else(|| panic!("no {name} in {open}"))
+        + key.len();
+    &open[at..at + open[at..].find('"').unwrap()]
+}
+
+fn num(s: &str, tag: &str, name: &str) -> f64 {
+    attr(s, tag, name).parse().unwrap()
+}
+
+/// A line chart from the DOM: its markup and the geometry of its plot area.
+struct Chart<'a> {
+    svg: &'a str,
+    left: f64,
+    top: f64,
+    width: f64,
+    height: f64,
+    y_min: f64,
+    y_max: f64,
+}
+
+fn svg_by_id<'a>(dom: &'a str, id: &str) -> Chart<'a> {
+    let start = dom
+        .find(&format!("<svg id=\"{id}\""))
+        .unwrap_or_else(|| panic!("no chart {id}: {dom}"));
+    let svg = &dom[start..start + dom[start..].find("</svg>").unwrap()];
+    let plot = "<rect class=\"plot-area\"";
+    Chart {
+        svg,
+        left: num(svg, plot, "x"),
+        top: num(svg, plot, "y"),
+        width: num(svg, plot, "width"),
+        height: num(svg, plot, "height"),
+        y_min: num(svg, "<svg", "data-y-min"),
+        y_max: num(svg, "<svg", "data-y-max"),
+    }
+}
+
+/// One method's line as served: its data attributes and drawn points.
+struct ChartSeries {
+    method: String,
+    runs: usize,
+    colour: String,
+    values: Vec<Option<f64>>,
+    /// (cx, cy) of the point markers, one per episode.
+    points: Vec<(f64, f64)>,
+    polyline_points: usize,
+}
+
+fn chart_series(c: &Chart<'_>) -> Vec<ChartSeries> {
+    c.svg
+        .split("<g class=\"series\"")
+        .skip(1)
+        .map(|rest| {
+            let g = format!("<g{}", &rest[..rest.find("</g>").unwrap()]);
+            let values = attr(&g, "<g", "data-values")
+                .split(',')
+                .map(|v| (!v.is_empty()).then(|| v.parse::<f64>().unwrap()))
+                .collect();
+            let points = g
+                .split("<circle")
+                .skip(1)
+                .map(|c| {
+                    let c = format!("<circle{c}");
+                    (num(&c, "<circle", "cx"), num(&c, "<circle", "cy"))
+                })
+                .collect();
+            ChartSeries {
+                method: attr(&g, "<g", "data-method").to_string(),
+                runs: attr(&g, "<g", "data-runs").parse().unwrap(),
+                colour: attr(&g, "<g", "data-colour").to_string(),
+                values,
+                points,
+                polyline_points: attr(&g, "<polyline", "points").split(' ').count(),
+            }
+        })
+        .collect()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn pages_render_in_headless_chromium() {
     let _ = chromium(); // fail early with the install hint
@@ -136,70 +282,78 @@ async fn pages_render_in_headless_chromium() {
         .await
         .unwrap();
 
-    // Two completed transfer runs and one still running, all for target sim φ=0.
+    // A small experiment at target sim φ=0, 15 episodes per run: three TRANS-AM runs (the
+    // first reported its best-fit source ranking), two without the aux row (one never
+    // succeeded), three from scratch (one never succeeded), all completed; one mean-agg run
+    // still running (not in the method charts yet).
+    let seeded = seeded_runs();
     let mut run_ids = Vec::new();
-    for (n, (srcs, method)) in [
-        (vec![digests[1].clone(), digests[2].clone()], "transam"),
-        (vec![digests[1].clone(), digests[2].clone()], "transam"),
-        (vec![], "scratch"),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (k, run) in seeded.iter().enumerate() {
+        let srcs: Vec<String> = if run.method == "scratch" {
+            vec![]
+        } else {
+            vec![digests[1].clone(), digests[2].clone()]
+        };
         let mut body = json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
-            "sources": srcs, "method": method, "client_version": "transam 0.1.0", "state_dim": 8});
-        if n == 0 {
+            "sources": srcs, "method": run.method, "client_version": "transam 0.1.0", "state_dim": 8});
+        if k == 0 {
             // The first run's sources came from a best-fit ranking of all four models.
             let ranked = [(2, 0.0123), (1, 0.0456), (3, 0.2), (0, 0.9)];
             body["selection"] = json!({"method": "best-fit", "seed": 7, "transitions": 99,
                 "candidates": ranked.iter().enumerate().map(|(r, (i, e))| json!({
                     "rank": r + 1, "digest": digests[*i], "one_step_error": e})).collect::<Vec<_>>()});
         }
-        let (s, run) = reg
+        let (s, created) = reg
             .send_json(Method::POST, "/api/v1/runs", &reg.cell, &body)
             .await;
-        assert_eq!(s, 201, "{run}");
-        let id = run["id"].as_i64().unwrap();
-        for i in 1..=12u32 {
-            let ret = -60.0 + 4.5 * f64::from(i) + f64::from(n as u32);
-            let success = i >= 7 - 2 * n as u32 && i % 2 == 1;
+        assert_eq!(s, 201, "{created}");
+        let id = created["id"].as_i64().unwrap();
+        for (i, (ret, success)) in run.episodes.iter().enumerate() {
             let (s, _) = reg
                 .send_json(
                     Method::POST,
                     &format!("/api/v1/runs/{id}/episodes"),
                     &reg.cell,
-                    &json!({"index": i, "return": ret, "success": success, "steps": 80}),
+                    &json!({"index": i + 1, "return": ret, "success": success, "steps": 80}),
                 )
                 .await;
             assert_eq!(s, 201);
         }
-        if n < 2 {
-            let theta: Vec<Vec<f64>> = (0..3)
+        if run.completed {
+            let rows = if run.method == "scratch" { 1 } else { 3 };
+            let theta: Vec<Vec<f64>> = (0..rows)
                 .map(|r| {
                     (0..8)
                         .map(|c| {
-                            if r == 2 {
-                                0.1 * (c as f64 - 3.5)
+                            if r == rows - 1 {
+                                0.1 * (c as f64 - 3.5) + 0.02 * k as f64
                             } else {
-                                0.5 + 0.05 * (r as f64) - 0.02 * c as f64 + 0.01 * n as f64
+                                0.5 + 0.05 * (r as f64) - 0.02 * c as f64 + 0.01 * k as f64
                             }
                         })
                         .collect()
                 })
                 .collect();
+            let labels: Vec<&str> = ["line-2", "line-3", "aux"][3 - rows..].to_vec();
             let (s, b) = reg
                 .send_json(
                     Method::POST,
                     &format!("/api/v1/runs/{id}/complete"),
                     &reg.cell,
-                    &json!({"theta_agg": theta, "row_labels": ["line-2", "line-3", "aux"]}),
+                    &json!({"theta_agg": theta, "row_labels": labels}),
                 )
                 .await;
             assert_eq!(s, 200, "{b}");
         }
         run_ids.push(id);
     }
-
+    let run_id = |method: &str, first: Option<u32>, completed: bool| {
+        let k = seeded
+            .iter()
+            .position(|r| r.method == method && r.first() == first && r.completed == completed)
+            .unwrap();
+        run_ids[k]
+    };
     let shots = tempfile::tempdir().unwrap();
     // Tests never write into the source tree unless asked: set TRANSAM_UPDATE_DOC_IMAGES=1
     // to refresh docs/img/registry-*.png from this run's screenshots.
@@ -238,7 +392,10 @@ async fn pages_render_in_headless_chromium() {
     );
     assert!(dom.contains("class=\"legend\""));
     assert!(dom.contains("id=\"return-curve\""));
-    assert_eq!(dom.matches("class=\"success\"").count(), 3); // episodes 7, 9, 11
+    let successes = seeded[0].episodes.iter().filter(|e| e.1).count();
+    assert_eq!(successes, 8, "episodes 6, 7, 9, 10, 11, 13, 14, 15");
+    assert_eq!(dom.matches("class=\"success\"").count(), successes);
+    assert!(dom.contains("id=\"first-success\">episode 6<"), "{dom}");
     assert!(!dom.contains("http-equiv=\"refresh\""));
     // Its source selection: the best-fit ranking, the two used candidates marked.
     assert!(dom.contains("id=\"selection\""), "{dom}");
@@ -249,8 +406,17 @@ async fn pages_render_in_headless_chromium() {
     assert_eq!(dom.matches("class=\"candidate chosen\"").count(), 2);
     assert!(dom.contains(">0.012300<") && dom.contains(">0.900000<"));
     assert!(dom.contains("source row 2") && dom.contains("source row 1"));
-    // Running run: live refresh, no heatmap yet.
-    let dom = dump_dom(reg.url(&format!("/runs/{}", run_ids[2]))).await;
+    // A completed run that never succeeded says so, with its episode count.
+    let never = run_id("scratch", None, true);
+    let dom = dump_dom(reg.url(&format!("/runs/{never}"))).await;
+    assert!(
+        dom.contains("id=\"first-success\">never (15 episodes)<"),
+        "{dom}"
+    );
+    assert!(!dom.contains("none yet"));
+    // Running run: live refresh, no heatmap yet, no success yet.
+    let running = run_id("mean-agg", None, false);
+    let dom = dump_dom(reg.url(&format!("/runs/{running}"))).await;
     assert!(dom.contains("http-equiv=\"refresh\""));
     assert!(dom.contains("id=\"theta-pending\""));
     assert!(
@@ -258,20 +424,153 @@ async fn pages_render_in_headless_chromium() {
         "no selection was reported for this run"
     );
     assert!(dom.contains("class=\"status-running\""));
+    assert!(dom.contains("id=\"first-success\">none yet<"), "{dom}");
+    assert!(!dom.contains("never ("));
 
     // Target comparison.
     let dom = dump_dom(reg.url("/targets?driver=sim&phi=0.0")).await;
-    assert_eq!(dom.matches("class=\"run\"").count(), 3);
-    assert_eq!(dom.matches("class=\"group\"").count(), 2);
+    assert_eq!(dom.matches("class=\"run\"").count(), seeded.len());
+    assert_eq!(dom.matches("class=\"group\"").count(), 4);
     assert!(dom.contains("id=\"mean-heatmap-0\""));
     // Sources in row order are ranks 2 and 1 of the four candidates.
     assert!(dom.contains("best-fit (rank 2, 1 of 4)"), "{dom}");
-    assert_eq!(dom.matches("class=\"selected-by\"").count(), 3);
+    assert_eq!(dom.matches("class=\"selected-by\"").count(), seeded.len());
     assert!(
-        dom.contains("6.00 ± 1.41"),
-        "first successes 7 and 5 → 6.00 ± 1.41: {dom}"
+        dom.contains("5.00 ± 1.00"),
+        "transam first successes 6, 4, 5 → 5.00 ± 1.00: {dom}"
     );
+    // The run table: completed runs without a success say "never (15 episodes)".
+    let cells: Vec<&str> = dom
+        .split("class=\"num first-success\">")
+        .skip(1)
+        .map(|s| &s[..s.find('<').unwrap()])
+        .collect();
+    assert_eq!(cells.len(), seeded.len());
+    assert_eq!(
+        cells
+            .iter()
+            .filter(|c| **c == "never (15 episodes)")
+            .count(),
+        2,
+        "{cells:?}"
+    );
+    assert_eq!(cells.iter().filter(|c| **c == "none yet").count(), 1);
+    assert!(dom.contains("1 running run(s) are not included yet."));
 
+    // Methods compared: success by episode, per method over its completed runs.
+    let chart = svg_by_id(&dom, "success-by-episode");
+    let series = chart_series(&chart);
+    let methods: Vec<&str> = series.iter().map(|s| s.method.as_str()).collect();
+    assert_eq!(
+        methods,
+        ["transam", "no-aux", "scratch"],
+        "the running mean-agg run is not charted"
+    );
+    let expected_firsts: [(&str, &[Option<u32>]); 3] = [
+        ("transam", &[Some(6), Some(4), Some(5)]),
+        ("no-aux", &[Some(7), None]),
+        ("scratch", &[Some(9), Some(12), None]),
+    ];
+    for ((method, firsts), s) in expected_firsts.iter().zip(&series) {
+        assert_eq!(&s.method, method);
+        assert_eq!(s.runs, firsts.len(), "{method}");
+        let expect: Vec<f64> = (1..=15u32)
+            .map(|e| {
+                firsts.iter().filter(|f| f.is_some_and(|f| f <= e)).count() as f64
+                    / firsts.len() as f64
+            })
+            .collect();
+        assert_eq!(s.values.len(), 15, "{method}");
+        for (e, (got, want)) in s.values.iter().zip(&expect).enumerate() {
+            assert!(
+                (got.unwrap() - want).abs() < 1e-4,
+                "{method}: success ≤ {} is {got:?}, expected {want}",
+                e + 1
+            );
+        }
+        // The drawn points sit at those fractions (y axis 0..1 over the plot area).
+        assert_eq!(s.points.len(), 15);
+        for (e, ((x, y), want)) in s.points.iter().zip(&expect).enumerate() {
+            let want_y = chart.top + (1.0 - want) * chart.height;
+            assert!(
+                (y - want_y).abs() < 0.11,
+                "{method} e={}: y {y} vs {want_y}",
+                e + 1
+            );
+            let want_x = chart.left + e as f64 / 14.0 * chart.width;
+            assert!((x - want_x).abs() < 0.11, "{method} e={}: x {x}", e + 1);
+        }
+        assert_eq!(s.polyline_points, 2 * 15 - 1, "a step curve");
+    }
+    // Spot checks against hand-computed fractions.
+    assert_eq!(
+        series[0].values[3..6],
+        [Some(r4(1.0 / 3.0)), Some(r4(2.0 / 3.0)), Some(1.0)]
+    );
+    assert_eq!(series[1].values[14], Some(0.5));
+    assert_eq!(
+        series[2].values[10..12],
+        [Some(r4(1.0 / 3.0)), Some(r4(2.0 / 3.0))]
+    );
+    for (method, n) in [("transam", 3), ("no-aux", 2), ("scratch", 3)] {
+        let label = format!(">{method} (n = {n})<");
+        assert_eq!(
+            dom.matches(&label).count(),
+            2,
+            "legend {label} in both charts"
+        );
+    }
+
+    // Methods compared: mean return per episode.
+    let rchart = svg_by_id(&dom, "mean-return");
+    let rseries = chart_series(&rchart);
+    assert_eq!(
+        rseries
+            .iter()
+            .map(|s| s.method.as_str())
+            .collect::<Vec<_>>(),
+        methods
+    );
+    for (s, sr) in series.iter().zip(&rseries) {
+        assert_eq!(
+            s.colour, sr.colour,
+            "{}: one colour on both charts",
+            s.method
+        );
+        assert_eq!(s.runs, sr.runs);
+        let runs: Vec<&SeedRun> = seeded
+            .iter()
+            .filter(|r| r.method == s.method && r.completed)
+            .collect();
+        assert_eq!(runs.len(), sr.runs);
+        for e in 0..15 {
+            let want = runs.iter().map(|r| r.episodes[e].0).sum::<f64>() / runs.len() as f64;
+            let got = sr.values[e].unwrap();
+            assert!(
+                (got - want).abs() < 1e-4,
+                "{} e={}: {got} vs {want}",
+                s.method,
+                e + 1
+            );
+            let (lo, hi) = (rchart.y_min, rchart.y_max);
+            let want_y = rchart.top + (hi - want) / (hi - lo) * rchart.height;
+            assert!(
+                (sr.points[e].1 - want_y).abs() < 0.11,
+                "{} e={}",
+                s.method,
+                e + 1
+            );
+        }
+        assert_eq!(sr.polyline_points, 15, "a plain line");
+    }
+    let mut colours: Vec<&str> = series.iter().map(|s| s.colour.as_str()).collect();
+    colours.dedup();
+    assert_eq!(colours.len(), 3, "one colour per method");
+    assert_eq!(
+        rchart.svg.matches("class=\"band\"").count(),
+        3,
+        "± se bands"
+    );
     for (name, path, size) in [
         ("models", "/".to_string(), "1300,700"),
         ("model", format!("/models/{}", digests[0]), "1300,1400"),
@@ -279,7 +578,7 @@ async fn pages_render_in_headless_chromium() {
         (
             "target",
             "/targets?driver=sim&phi=0.0".to_string(),
-            "1300,1000",
+            "1300,2000",
         ),
     ] {
         let file = shots.path().join(format!("registry-{name}.png"));

@@ -3,6 +3,7 @@
 //! `Config::web_requires_token` (then `Authorization: Bearer` or a `transam_token`
 //! cookie with `models:read`).
 
+mod compare;
 mod svg;
 
 use std::collections::BTreeMap;
@@ -69,6 +70,7 @@ form.filters{display:flex;flex-wrap:wrap;gap:8px;align-items:end;background:#fff
 form.filters label{display:flex;flex-direction:column;font-size:12px}form.filters input{width:110px}\
 .status-running{color:#b35c00;font-weight:bold}.status-completed{color:#1a7f37;font-weight:bold}\
 svg{background:#fff;border:1px solid #d5d9e0}.muted{color:#6b7280}\
+div.charts{display:flex;flex-wrap:wrap;gap:16px}\
 caption{text-align:left;font-weight:600;padding:4px 0}tr.chosen{background:#eef6ee}";
 
 fn page(title: &str, refresh: bool, body: &str) -> Response {
@@ -89,6 +91,17 @@ fn page(title: &str, refresh: bool, body: &str) -> Response {
 
 fn fmt_phi(phi: f64) -> String {
     format!("{phi:+.2}")
+}
+
+/// A run's first success for the pages: "episode 4" (or "4" with `bare`); a completed run
+/// that never succeeded reads "never (N episodes)", a running one "none yet".
+fn first_success_text(run: &RunRecord, bare: bool) -> String {
+    match run.first_success {
+        Some(f) if bare => f.to_string(),
+        Some(f) => format!("episode {f}"),
+        None if run.status == "completed" => format!("never ({} episodes)", run.episodes.len()),
+        None => "none yet".into(),
+    }
 }
 
 fn short(digest: &str) -> &str {
@@ -435,9 +448,7 @@ async fn run_page(
         method = esc(&run.method),
         client = esc(&run.client_version),
         n = run.episodes.len(),
-        first = run
-            .first_success
-            .map_or("none yet".to_string(), |f| format!("episode {f}")),
+        first = esc(&first_success_text(&run, false)),
     );
     if let Some(sel) = &run.selection {
         b.push_str(&selection_table(sel));
@@ -564,6 +575,7 @@ async fn targets_page(
         fmt_phi(q.phi),
         all.len()
     );
+    b.push_str(&methods_comparison(&all));
     // Group by method + sources (row order matters for θ_agg).
     let mut groups: BTreeMap<(String, Vec<String>), Vec<&RunRecord>> = BTreeMap::new();
     for r in &all {
@@ -671,12 +683,12 @@ async fn targets_page(
         let _ = write!(
             b,
             "<tr class=\"run\"><td><a href=\"/runs/{id}\">{id}</a></td><td>{}</td><td>{}</td><td class=\"selected-by\">{}</td>\
-             <td class=\"status-{st}\">{st}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td>{}</td></tr>",
+             <td class=\"status-{st}\">{st}</td><td class=\"num\">{}</td><td class=\"num first-success\">{}</td><td>{}</td></tr>",
             esc(&r.method),
             esc(&srcs.join("; ")),
             esc(&selected_by(r)),
             r.episodes.len(),
-            r.first_success.map_or("—".into(), |f| f.to_string()),
+            esc(&first_success_text(r, true)),
             esc(&r.target_cell),
             id = r.id,
             st = esc(&r.status),
@@ -688,6 +700,117 @@ async fn targets_page(
         false,
         &b,
     ))
+}
+
+/// The target page's comparison of methods over their completed runs: success by episode
+/// (step curves) and mean return per episode (± standard error), one colour per method.
+fn methods_comparison(all: &[RunRecord]) -> String {
+    let groups = compare::by_method(all);
+    let n = compare::episode_count(&groups);
+    let running = all.iter().filter(|r| r.status != "completed").count();
+    let mut b = String::from("<h2>Methods compared</h2>");
+    if groups.is_empty() || n == 0 {
+        b.push_str(
+            "<p class=\"muted\" id=\"compare-pending\">Shown once a run at this target has completed.</p>",
+        );
+        return b;
+    }
+    let _ = write!(
+        b,
+        "<p>Over each method's completed runs (n = number of runs), episodes 1 to {n}. \
+         Success by episode e: the fraction of runs whose first success is at most e \
+         (a run that never succeeded counts as not succeeded at every e). \
+         Return: mean over the runs with that episode, band ± one standard error.{}</p>",
+        if running > 0 {
+            format!(" {running} running run(s) are not included yet.")
+        } else {
+            String::new()
+        }
+    );
+    let mut success = Vec::new();
+    let mut returns = Vec::new();
+    for g in &groups {
+        let (colour, dash) = compare::style(g.method);
+        let label = format!("{} (n = {})", g.method, g.runs.len());
+        let firsts: Vec<Option<u32>> = g.runs.iter().map(|r| r.first_success).collect();
+        let frac = compare::success_by_episode(&firsts, n);
+        let fmt = |v: &[String]| v.join(",");
+        success.push(svg::Series {
+            label: label.clone(),
+            colour,
+            dash,
+            points: frac
+                .iter()
+                .enumerate()
+                .map(|(i, &f)| (i as f64 + 1.0, f))
+                .collect(),
+            band: Vec::new(),
+            data: vec![
+                ("method", g.method.to_string()),
+                ("runs", g.runs.len().to_string()),
+                (
+                    "values",
+                    fmt(&frac.iter().map(|f| format!("{f:.4}")).collect::<Vec<_>>()),
+                ),
+            ],
+        });
+        let eps: Vec<&[runs::Episode]> = g.runs.iter().map(|r| r.episodes.as_slice()).collect();
+        let stats = compare::mean_return_by_episode(&eps, n);
+        let present: Vec<(f64, compare::EpisodeStat)> = stats
+            .iter()
+            .enumerate()
+            .filter_map(|(i, st)| st.map(|st| (i as f64 + 1.0, st)))
+            .collect();
+        returns.push(svg::Series {
+            label,
+            colour,
+            dash,
+            points: present.iter().map(|(e, st)| (*e, st.mean)).collect(),
+            band: present
+                .iter()
+                .filter_map(|(e, st)| st.se.map(|se| (*e, st.mean - se, st.mean + se)))
+                .collect(),
+            data: vec![
+                ("method", g.method.to_string()),
+                ("runs", g.runs.len().to_string()),
+                (
+                    "values",
+                    fmt(&stats
+                        .iter()
+                        .map(|st| st.map_or("".into(), |st| format!("{:.4}", st.mean)))
+                        .collect::<Vec<_>>()),
+                ),
+                (
+                    "counts",
+                    fmt(&stats
+                        .iter()
+                        .map(|st| st.map_or(0, |st| st.count).to_string())
+                        .collect::<Vec<_>>()),
+                ),
+            ],
+        });
+    }
+    b.push_str("<div class=\"charts\">");
+    b.push_str(&svg::line_chart(&svg::LineChart {
+        id: "success-by-episode",
+        title: "Success by episode: fraction of runs with first success ≤ e",
+        y_label: "fraction of runs",
+        x_max: n,
+        y_range: Some((0.0, 1.0)),
+        step: true,
+        series: &success,
+    }));
+    b.push_str(&svg::line_chart(&svg::LineChart {
+        id: "mean-return",
+        title: "Mean episodic return (± standard error)",
+        y_label: "return",
+        x_max: n,
+        y_range: None,
+        step: false,
+        series: &returns,
+    }));
+    b.push_str("</div>");
+    b
 }
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
 //! Inline SVG: the θ_agg heatmap (diverging colour scale centred on 0, values printed in
-//! the cells, legend) and the return curve with successful episodes marked.
+//! the cells, legend), the return curve with successful episodes marked, and the
+//! per-method line charts of the target page ([`line_chart`]).
 
 use std::fmt::Write;
 
@@ -253,6 +254,205 @@ pub fn return_curve(id: &str, eps: &[Episode]) -> String {
     s
 }
 
+/// One line of a [`line_chart`]: points (x = episode, y), optionally a band (x, low,
+/// high) drawn under it, and `data-*` attributes for the series' group.
+pub struct Series {
+    /// Legend text, e.g. "transam (n = 5)".
+    pub label: String,
+    pub colour: &'static str,
+    /// SVG `stroke-dasharray`; empty for a solid line.
+    pub dash: &'static str,
+    pub points: Vec<(f64, f64)>,
+    pub band: Vec<(f64, f64, f64)>,
+    pub data: Vec<(&'static str, String)>,
+}
+
+/// What a [`line_chart`] shows.
+pub struct LineChart<'a> {
+    pub id: &'a str,
+    pub title: &'a str,
+    pub y_label: &'a str,
+    /// Episodes 1..=x_max on the x axis.
+    pub x_max: u32,
+    /// Fixed y range (e.g. 0..1 for fractions); `None` fits the data (and bands).
+    pub y_range: Option<(f64, f64)>,
+    /// Step curve: the value of episode e holds until episode e + 1.
+    pub step: bool,
+    pub series: &'a [Series],
+}
+
+/// A chart of several series over episodes with a legend below the plot. The plot area is
+/// the `rect.plot-area`; the svg carries `data-y-min`/`data-y-max`, so y values can be read
+/// back from the drawn points.
+pub fn line_chart(c: &LineChart<'_>) -> String {
+    let (w, l, r, t, plot_h) = (560.0, 64.0, 16.0, 34.0, 230.0);
+    let (legend_col, legend_row) = (160.0, 18.0);
+    let cols = (((w - l - r) / legend_col) as usize).max(1);
+    let rows = c.series.len().div_ceil(cols).max(1);
+    let h = t + plot_h + 44.0 + legend_row * rows as f64 + 8.0;
+    let n = f64::from(c.x_max.max(2));
+    let (lo, hi, step) = match c.y_range {
+        Some((lo, hi)) => (lo, hi, tick_step(hi - lo)),
+        None => {
+            let (mut lo, mut hi) = c
+                .series
+                .iter()
+                .flat_map(|s| {
+                    s.points
+                        .iter()
+                        .map(|p| (p.1, p.1))
+                        .chain(s.band.iter().map(|b| (b.1, b.2)))
+                })
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), (x, y)| {
+                    (a.min(x), b.max(y))
+                });
+            if !lo.is_finite() || !hi.is_finite() {
+                (lo, hi) = (0.0, 1.0);
+            }
+            if (hi - lo).abs() < 1e-9 {
+                lo -= 1.0;
+                hi += 1.0;
+            }
+            let step = tick_step(hi - lo);
+            ((lo / step).floor() * step, (hi / step).ceil() * step, step)
+        }
+    };
+    let px = |i: f64| l + (i - 1.0) / (n - 1.0) * (w - l - r);
+    let py = |v: f64| t + (hi - v) / (hi - lo) * plot_h;
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        "<svg id=\"{}\" class=\"line-chart\" xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{h}\" \
+         viewBox=\"0 0 {w} {h}\" font-family=\"system-ui,sans-serif\" font-size=\"12\" data-y-min=\"{lo}\" data-y-max=\"{hi}\">\
+         <text x=\"{l}\" y=\"20\" font-size=\"14\" font-weight=\"600\">{}</text>\
+         <rect class=\"plot-area\" x=\"{l}\" y=\"{t}\" width=\"{pw}\" height=\"{plot_h}\" fill=\"none\" stroke=\"none\"/>",
+        esc(c.id),
+        esc(c.title),
+        pw = w - l - r,
+    );
+    let bottom = t + plot_h;
+    let mut v = lo;
+    while v <= hi + step * 0.5 {
+        let y = py(v);
+        let _ = write!(
+            s,
+            "<line x1=\"{l}\" y1=\"{y}\" x2=\"{}\" y2=\"{y}\" stroke=\"#e5e7eb\"/><text x=\"{}\" y=\"{}\" text-anchor=\"end\">{}</text>",
+            w - r,
+            l - 6.0,
+            y + 4.0,
+            format_tick(v, step)
+        );
+        v += step;
+    }
+    let _ = write!(
+        s,
+        "<line x1=\"{l}\" y1=\"{bottom}\" x2=\"{}\" y2=\"{bottom}\" stroke=\"#333\"/>\
+         <line x1=\"{l}\" y1=\"{t}\" x2=\"{l}\" y2=\"{bottom}\" stroke=\"#333\"/>",
+        w - r
+    );
+    let xstep = tick_step(n - 1.0).max(1.0).round();
+    let mut i = 1.0;
+    while i <= n + 1e-9 {
+        let _ = write!(
+            s,
+            "<line x1=\"{x}\" y1=\"{bottom}\" x2=\"{x}\" y2=\"{}\" stroke=\"#333\"/><text x=\"{x}\" y=\"{}\" text-anchor=\"middle\">{i}</text>",
+            bottom + 4.0,
+            bottom + 16.0,
+            x = px(i),
+        );
+        i += xstep;
+    }
+    let _ = write!(
+        s,
+        "<text x=\"{}\" y=\"{}\" text-anchor=\"middle\">episode</text>\
+         <text x=\"14\" y=\"{my}\" text-anchor=\"middle\" transform=\"rotate(-90 14 {my})\">{}</text>",
+        (l + w - r) / 2.0,
+        bottom + 32.0,
+        esc(c.y_label),
+        my = t + plot_h / 2.0,
+    );
+    let dash = |d: &str| {
+        if d.is_empty() {
+            String::new()
+        } else {
+            format!(" stroke-dasharray=\"{d}\"")
+        }
+    };
+    // Bands first, so that no band covers another method's line.
+    for se in c.series {
+        if se.band.len() < 2 {
+            continue;
+        }
+        let upper = se.band.iter().map(|b| (b.0, b.2));
+        let lower = se.band.iter().rev().map(|b| (b.0, b.1));
+        let pts: Vec<String> = upper
+            .chain(lower)
+            .map(|(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+            .collect();
+        let _ = write!(
+            s,
+            "<polygon class=\"band\" points=\"{}\" fill=\"{}\" fill-opacity=\"0.13\" stroke=\"none\"/>",
+            pts.join(" "),
+            se.colour
+        );
+    }
+    for se in c.series {
+        let mut g = String::from("<g class=\"series\"");
+        for (k, v) in &se.data {
+            let _ = write!(g, " data-{k}=\"{}\"", esc(v));
+        }
+        let _ = write!(g, " data-colour=\"{}\">", se.colour);
+        s.push_str(&g);
+        let mut line: Vec<(f64, f64)> = Vec::with_capacity(se.points.len() * 2);
+        for (k, &(x, y)) in se.points.iter().enumerate() {
+            if c.step && k > 0 {
+                line.push((x, se.points[k - 1].1));
+            }
+            line.push((x, y));
+        }
+        let pts: Vec<String> = line
+            .iter()
+            .map(|&(x, y)| format!("{:.1},{:.1}", px(x), py(y)))
+            .collect();
+        let _ = write!(
+            s,
+            "<polyline fill=\"none\" stroke=\"{}\" stroke-width=\"2.2\"{} points=\"{}\"/>",
+            se.colour,
+            dash(se.dash),
+            pts.join(" ")
+        );
+        for &(x, y) in &se.points {
+            let _ = write!(
+                s,
+                "<circle cx=\"{:.1}\" cy=\"{:.1}\" r=\"2.6\" fill=\"{}\"><title>{}: episode {x}: {y:.3}</title></circle>",
+                px(x),
+                py(y),
+                se.colour,
+                esc(&se.label)
+            );
+        }
+        s.push_str("</g>");
+    }
+    s.push_str("<g class=\"legend\">");
+    for (k, se) in c.series.iter().enumerate() {
+        let x = l + legend_col * (k % cols) as f64;
+        let y = bottom + 50.0 + legend_row * (k / cols) as f64;
+        let _ = write!(
+            s,
+            "<line x1=\"{x}\" y1=\"{y}\" x2=\"{}\" y2=\"{y}\" stroke=\"{}\" stroke-width=\"2.2\"{}/>\
+             <text class=\"legend-entry\" x=\"{}\" y=\"{}\">{}</text>",
+            x + 26.0,
+            se.colour,
+            dash(se.dash),
+            x + 32.0,
+            y + 4.0,
+            esc(&se.label)
+        );
+    }
+    s.push_str("</g></svg>");
+    s
+}
+
 fn format_tick(v: f64, step: f64) -> String {
     let decimals = if step >= 1.0 {
         0
@@ -285,6 +485,62 @@ mod tests {
         assert_eq!(svg.matches("class=\"cell\"").count(), 4);
         assert!(svg.contains("&lt;a&gt;"));
         assert!(svg.contains(">-0.25<"));
+    }
+
+    #[test]
+    fn step_chart_holds_each_value_until_the_next_episode() {
+        let series = [Series {
+            label: "a <b> (n = 2)".into(),
+            colour: "#000000",
+            dash: "",
+            points: vec![(1.0, 0.0), (2.0, 0.5), (3.0, 1.0)],
+            band: Vec::new(),
+            data: vec![("method", "a".into())],
+        }];
+        let svg = line_chart(&LineChart {
+            id: "c",
+            title: "t",
+            y_label: "y",
+            x_max: 3,
+            y_range: Some((0.0, 1.0)),
+            step: true,
+            series: &series,
+        });
+        // x: 64 + (e − 1) / 2 × 480; y: 34 + (1 − v) × 230.
+        assert!(
+            svg.contains("points=\"64.0,264.0 304.0,264.0 304.0,149.0 544.0,149.0 544.0,34.0\""),
+            "{svg}"
+        );
+        assert!(svg.contains("a &lt;b&gt; (n = 2)"));
+        assert!(svg.contains("data-method=\"a\""));
+        assert_eq!(svg.matches("<circle").count(), 3);
+    }
+
+    #[test]
+    fn fitted_range_includes_the_band() {
+        let series = [Series {
+            label: "m".into(),
+            colour: "#000000",
+            dash: "2 3",
+            points: vec![(1.0, -10.0), (2.0, -5.0)],
+            band: vec![(1.0, -14.0, -6.0), (2.0, -6.0, -4.0)],
+            data: Vec::new(),
+        }];
+        let svg = line_chart(&LineChart {
+            id: "c",
+            title: "t",
+            y_label: "y",
+            x_max: 2,
+            y_range: None,
+            step: false,
+            series: &series,
+        });
+        assert!(
+            svg.contains("data-y-min=\"-14\" data-y-max=\"-4\""),
+            "{svg}"
+        );
+        assert_eq!(svg.matches("class=\"band\"").count(), 1);
+        assert!(svg.contains("stroke-dasharray=\"2 3\""));
     }
 
     #[test]
