@@ -245,3 +245,78 @@ fn a_cached_source_failing_verification_is_relearned_never_used() {
         vec![SourceOrigin::Reused, SourceOrigin::Reused]
     );
 }
+
+/// GET `url` (http://host:port/path) over a plain socket: (status line, body).
+fn http_get(url: &str) -> (String, String) {
+    use std::io::{Read, Write};
+    let rest = url.strip_prefix("http://").unwrap();
+    let (host, path) = rest.split_at(rest.find('/').unwrap());
+    let mut stream = std::net::TcpStream::connect(host).unwrap();
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut text = String::new();
+    stream.read_to_string(&mut text).unwrap();
+    let status = text.lines().next().unwrap_or("").to_string();
+    (status, text)
+}
+
+#[test]
+fn against_a_running_registry_both_methods_are_reported_and_compared() {
+    let tmp = tempfile::tempdir().unwrap();
+    let reg = Registry::start(&tmp.path().join("registry"));
+    let token = reg.cell_token("demo");
+    let url = reg.url();
+    let args = demo_args(&[
+        "--no-serve",
+        "--registry",
+        &url,
+        "--token",
+        &token,
+        "--cache",
+        tmp.path().join("cache").to_str().unwrap(),
+        "--out",
+        tmp.path().join("out").to_str().unwrap(),
+        "--sessions",
+        "2",
+        "--episodes",
+        "2",
+        "--source-episodes",
+        "2",
+        "--hidden",
+        "16",
+    ]);
+    let outcome = demo::run_with(args, &tiny_session()).unwrap();
+    let client = reg.client(&token);
+    for method in ["scratch", "transam"] {
+        let runs = client
+            .find_runs(demo::TARGET_CELL, "sim", 0.3, method)
+            .unwrap();
+        assert_eq!(runs.len(), 2, "{method}: one run per seed");
+        for r in &runs {
+            assert_eq!(r.status, "completed", "{method}");
+            assert_eq!(r.episodes.len(), 2, "{method}");
+        }
+        let mut ids: Vec<i64> = runs.iter().map(|r| r.id).collect();
+        ids.sort();
+        let mut reported: Vec<i64> = outcome.result.methods[method]
+            .runs
+            .values()
+            .copied()
+            .collect();
+        reported.sort();
+        assert_eq!(ids, reported, "{method}: demo.json names the runs");
+    }
+    assert_eq!(
+        outcome.result.target_page,
+        format!("{url}/targets?driver=sim&phi=0.3")
+    );
+    let (status, page) = http_get(&outcome.result.target_page);
+    assert!(status.contains("200"), "{status}");
+    assert!(
+        page.contains("scratch") && page.contains("transam"),
+        "the target page compares both methods"
+    );
+}
