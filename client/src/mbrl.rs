@@ -21,7 +21,7 @@ use transam_models::Dynamics;
 use transam_models::data::Transitions;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
-use transam_planner::{CemConfig, CemPlanner};
+use transam_planner::{CemConfig, CemPlanner, Terminating};
 
 /// The four methods of the paper's tables.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -97,6 +97,13 @@ pub struct EpisodeRecord {
     pub termination: Termination,
     /// Mean one-step training loss after this episode's training.
     pub train_loss: f64,
+    /// Prequential model error: the mean squared one-step error (state units², over rows
+    /// and state dimensions) of the model this episode was planned with — trained on
+    /// episodes 1..e−1 only — on this episode's own transitions, with the ensemble's mean
+    /// prediction. Separates model quality from the planner. `None` in results written
+    /// before it was recorded.
+    #[serde(default)]
+    pub model_error: Option<f64>,
 }
 
 /// Wall-clock split of a session (not part of the deterministic results).
@@ -198,7 +205,9 @@ pub fn run_session(
         .context("building the planner")?;
     let mut buffer = Transitions::new(d, a);
     let mut records: Vec<EpisodeRecord> = Vec::new();
-    let fingerprint = fingerprint(config, &env.describe(), source_ids)?;
+    let instance = env.describe();
+    let driver = instance.driver.clone();
+    let fingerprint = fingerprint(config, &instance, source_ids)?;
 
     if resume
         && let Some(path) = checkpoint
@@ -240,9 +249,23 @@ pub fn run_session(
             } else {
                 let t = Instant::now();
                 let env_ref: &dyn Environment = env;
-                let planned = planner.act(&mut model, &state, |s, act, n, out| {
-                    env_ref.reward_batch(s, act, n, out)
-                })?;
+                let objective = Terminating {
+                    reward: |s: &[f32], act: &[f32], n: &[f32], out: &mut [f32]| {
+                        env_ref.reward_batch(s, act, n, out)
+                    },
+                    ends: |s: &[f32],
+                           act: &[f32],
+                           n: &[f32],
+                           h: usize,
+                           ends: &mut [Option<f32>]| {
+                        env_ref
+                            .termination_batch(s, act, n, steps + h + 1, ends)
+                            .map_err(|e| e.to_string())
+                    },
+                };
+                let planned = planner
+                    .act(&mut model, &state, objective)
+                    .with_context(|| format!("planning with the {driver} driver"))?;
                 action.copy_from_slice(planned);
                 timing.plan_s += t.elapsed().as_secs_f64();
             }
@@ -265,6 +288,8 @@ pub fn run_session(
         if success && !matches!(termination, Termination::Success) {
             termination = Termination::Success;
         }
+        let model_error = one_step_error(&mut model, &buffer, buffer.len() - steps)
+            .with_context(|| format!("scoring the model on episode {}", e + 1))?;
         let t = Instant::now();
         let mut train_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_TRAIN));
         let report = model
@@ -278,6 +303,7 @@ pub fn run_session(
             steps,
             termination,
             train_loss: f64::from(report.final_loss),
+            model_error,
         };
         on_episode(&record);
         records.push(record);
@@ -311,9 +337,28 @@ pub fn run_session(
     })
 }
 
+/// Mean squared one-step error of `model`'s mean prediction on the buffer's rows from
+/// `from` on (`None` when there are none).
+fn one_step_error(model: &mut TransAm, buffer: &Transitions, from: usize) -> Result<Option<f64>> {
+    let (d, a) = (buffer.state_dim, buffer.action_dim);
+    let n = buffer.len().saturating_sub(from);
+    if n == 0 {
+        return Ok(None);
+    }
+    let states = &buffer.states[from * d..];
+    let mut predicted = vec![0.0f32; n * d];
+    model.predict(states, &buffer.actions[from * a..], &[], &mut predicted)?;
+    let sum: f64 = predicted
+        .iter()
+        .zip(&buffer.next_states[from * d..])
+        .map(|(&p, &t)| (f64::from(p) - f64::from(t)).powi(2))
+        .sum();
+    Ok(Some(sum / (n * d) as f64))
+}
+
 /// A hash of everything that determines a session, so a checkpoint is never resumed into
 /// a different one.
-fn fingerprint(
+pub fn fingerprint(
     config: &SessionConfig,
     instance: &transam_env::InstanceDescription,
     sources: &[String],
@@ -335,7 +380,11 @@ struct Checkpoint {
     model: TransAmState,
 }
 
-const CHECKPOINT_MAGIC: &str = "transam-checkpoint-v1";
+/// v2: planning sees the driver's termination predicate, member m of the target model
+/// pairs with member m of each source in training too, and episodes record the
+/// prequential model error. A v1 checkpoint came from other dynamics and is refused.
+const CHECKPOINT_MAGIC: &str = "transam-checkpoint-v2";
+const OLDER_MAGICS: [&str; 1] = ["transam-checkpoint-v1"];
 
 impl Checkpoint {
     /// Writes `magic sha256\n{json}` to a temporary file and renames it into place, so a
@@ -366,6 +415,14 @@ impl Checkpoint {
             .ok_or_else(|| corrupt("no header line"))?;
         let header =
             std::str::from_utf8(&bytes[..newline]).map_err(|_| corrupt("header is not text"))?;
+        if let Some(old) = OLDER_MAGICS.iter().find(|m| header.starts_with(*m)) {
+            bail!(
+                "checkpoint {} was written by an older transam ({old}): its session planned \
+                 without the termination predicate and trained another model, so it cannot be \
+                 continued. Delete it (or the run's checkpoints directory) to start the session over",
+                path.display()
+            );
+        }
         let digest = header
             .strip_prefix(CHECKPOINT_MAGIC)
             .map(str::trim)

@@ -21,11 +21,18 @@
 //!   but in the MBRL loop, with 10 epochs after each short episode, the row stayed within
 //!   ±0.07 over 20 episodes and far-side targets transferred negatively. `docs/method.md`
 //!   has both measurements and the Table I/II results at each start.
-//! - **Which source member trains θ.** The sources' predictions on the training set are the
-//!   mean over their members, computed once per [`TransAm::train`] call (frozen sources do
-//!   not change). At planning time row member `m` uses member `m mod E_k` of source `k` and
-//!   member `m` of the auxiliary ensemble, so trajectory sampling still sees the sources'
-//!   spread.
+//! - **One model for training and planning: member m pairs with member m.** Member `m`
+//!   of the target model is `s + Σ_k θ_k ⊙ Δ_k^(m mod E_k) + θ_aux ⊙ Δ_aux^(m)`: source
+//!   `k`'s member `m mod E_k` and auxiliary member `m`. Planning (trajectory sampling)
+//!   propagates a row with member `m`, and training fits exactly that model: auxiliary
+//!   member `m`'s minibatches are scored against the same source members, so the
+//!   auxiliary member learns the residual of the sources it is paired with. (The
+//!   alternative, pairing every auxiliary member with the source *mean*, would let the
+//!   planner see the sources' spread only if it used a model the loss never saw; pairing
+//!   with the mean at planning time too would discard that spread.) Without an auxiliary
+//!   model (w/o aux) the loss is the mean over the members `m < max_k E_k` of member
+//!   `m`'s loss. The frozen sources' per-member predictions on the training set are
+//!   computed once per [`TransAm::train`] call.
 //! - **Loss.** Mean squared error of the predicted delta divided by the target-delta std
 //!   per dimension (the auxiliary ensemble's fitted target normaliser), so dimensions count
 //!   equally whatever their units; for [`AggregationMode::Scratch`] this is exactly the
@@ -118,8 +125,10 @@ pub struct TransAm {
     src_members: Vec<u32>,
     src_out: Vec<f32>,
     aux_delta: Vec<f32>,
-    // Training scratch: source deltas (K × N × D) and true deltas (N × D).
+    // Training scratch: every source member's deltas (Σ_k E_k × N × D, source-major),
+    // where each source's block starts, and true deltas (N × D).
     train_src: Vec<f32>,
+    train_src_start: Vec<usize>,
     train_delta: Vec<f32>,
     agg_grad: Vec<f32>,
     perm: Vec<u32>,
@@ -229,6 +238,7 @@ impl TransAm {
             src_out: Vec::new(),
             aux_delta: Vec::new(),
             train_src: Vec::new(),
+            train_src_start: Vec::new(),
             train_delta: Vec::new(),
             perm: Vec::new(),
         })
@@ -286,14 +296,29 @@ impl TransAm {
             return self.aux.train(data, epochs, rng);
         }
         let (d, k, n) = (self.state_dim, self.sources.len(), data.len());
-        // Frozen sources: their mean predicted deltas on the training set, once.
-        ensure_len(&mut self.train_src, k * n * d);
+        // Frozen sources: every member's predicted deltas on the training set, once.
+        let sizes: Vec<usize> = self.sources.iter().map(|s| s.ensemble_size()).collect();
+        self.train_src_start.clear();
+        let mut total = 0usize;
+        for &e in &sizes {
+            self.train_src_start.push(total);
+            total += e * n * d;
+        }
+        ensure_len(&mut self.train_src, total);
+        let mut members = Vec::with_capacity(n);
         for (i, src) in self.sources.iter_mut().enumerate() {
-            let out = &mut self.train_src[i * n * d..(i + 1) * n * d];
-            src.predict(&data.states, &data.actions, &[], out)?;
-            ModelError::check_finite(&format!("source {i} predictions"), out)?;
-            for (o, &s) in out.iter_mut().zip(&data.states) {
-                *o -= s;
+            for j in 0..sizes[i] {
+                let start = self.train_src_start[i] + j * n * d;
+                let out = &mut self.train_src[start..start + n * d];
+                members.clear();
+                if sizes[i] > 1 {
+                    members.resize(n, j as u32);
+                }
+                src.predict(&data.states, &data.actions, &members, out)?;
+                ModelError::check_finite(&format!("source {i} member {j} predictions"), out)?;
+                for (o, &s) in out.iter_mut().zip(&data.states) {
+                    *o -= s;
+                }
             }
         }
         self.train_delta.clear();
@@ -317,14 +342,19 @@ impl TransAm {
                 let start_adam = self.agg_adam.clone();
                 shuffle(&mut self.perm, rng);
                 let (mut total, mut batches) = (0.0f64, 0usize);
+                // Every member of the aggregate (m < max E_k) scores every minibatch.
+                let members = sizes.iter().copied().max().unwrap_or(1);
+                let offsets: Vec<usize> = (0..members)
+                    .flat_map(|m| member_offsets(&self.train_src_start, &sizes, n, d, m))
+                    .collect();
                 for chunk in self.perm.chunks(batch) {
                     let l = agg_step(
                         AggInputs {
                             d,
                             k,
-                            n,
                             rows: chunk,
                             src: &self.train_src,
+                            src_offsets: &offsets,
                             delta: &self.train_delta,
                             std: &std,
                             aux: None,
@@ -368,22 +398,24 @@ impl TransAm {
                 agg_grad,
                 agg_adam,
                 train_src,
+                train_src_start,
                 train_delta,
                 ..
             } = self;
             let mut hook = |_set: &crate::ensemble::TrainSet,
-                            _member: usize,
+                            member: usize,
                             rows: &[u32],
                             out: &[f32],
                             grad: &mut [f32]|
              -> Result<f32, ModelError> {
+                let offsets = member_offsets(train_src_start, &sizes, n, d, member);
                 agg_step(
                     AggInputs {
                         d,
                         k,
-                        n,
                         rows,
                         src: train_src,
+                        src_offsets: &offsets,
                         delta: train_delta,
                         std: &std,
                         aux: Some((&mean, out)),
@@ -468,14 +500,44 @@ fn with_epoch(e: ModelError, epoch: usize) -> ModelError {
     }
 }
 
+/// Where member `m`'s source deltas start in the training scratch: source `k`'s member
+/// `m mod E_k` (the pairing [`Dynamics::predict`] uses).
+fn member_offsets(starts: &[usize], sizes: &[usize], n: usize, d: usize, m: usize) -> Vec<usize> {
+    starts
+        .iter()
+        .zip(sizes)
+        .map(|(&start, &e)| start + (m % e.max(1)) * n * d)
+        .collect()
+}
+
+/// `Σ_k θ_k,j Δ_k,j` of row `r` from the training scratch, for the source blocks at
+/// `offsets` (one member's): the part of a training prediction the sources make.
+#[inline]
+fn source_part(
+    weights: &[f32],
+    src: &[f32],
+    offsets: &[usize],
+    d: usize,
+    r: usize,
+    j: usize,
+) -> f32 {
+    let mut pred = 0.0f32;
+    for (s, &off) in offsets.iter().enumerate() {
+        pred += weights[s * d + j] * src[off + r * d + j];
+    }
+    pred
+}
+
 /// The read-only inputs of one aggregation minibatch.
 struct AggInputs<'a> {
     d: usize,
     k: usize,
-    n: usize,
     rows: &'a [u32],
-    /// Source deltas, `K × N × D`.
+    /// Every source member's deltas (`N × D` blocks).
     src: &'a [f32],
+    /// Start of the block of source `k` for each scored member: `M × K` (`M` members of the
+    /// aggregate scored on these rows; with an auxiliary model `M = 1`).
+    src_offsets: &'a [usize],
     /// True deltas, `N × D`.
     delta: &'a [f32],
     /// Per-dimension loss scale (target-delta std).
@@ -484,8 +546,8 @@ struct AggInputs<'a> {
     aux: Option<(&'a [f32], &'a [f32])>,
 }
 
-/// Loss of one minibatch, `L = mean_{rows, j} ((Δ̂_j − Δ_j) / σ_j)²` with
-/// `Δ̂ = Σ_k θ_k ⊙ Δ_k + θ_aux ⊙ (μ + σ ⊙ out)`; writes `∂L/∂out` into `aux_grad` and
+/// Loss of one minibatch, `L = mean_{members, rows, j} ((Δ̂_j − Δ_j) / σ_j)²` with
+/// `Δ̂ = Σ_k θ_k ⊙ Δ_k^(m) + θ_aux ⊙ (μ + σ ⊙ out)`; writes `∂L/∂out` into `aux_grad` and
 /// steps Adam on the trained rows of θ_agg.
 fn agg_step(
     inp: AggInputs<'_>,
@@ -498,41 +560,41 @@ fn agg_step(
     let AggInputs {
         d,
         k,
-        n,
         rows,
         src,
+        src_offsets,
         delta,
         std,
         aux,
     } = inp;
     let b = rows.len();
-    let scale = 1.0 / (b * d) as f32;
+    let views = (src_offsets.len() / k.max(1)).max(1);
+    let scale = 1.0 / (b * d * views) as f32;
     grad.fill(0.0);
     let mut sum = 0.0f32;
     let mut aux_grad = aux_grad;
-    for (q, &r) in rows.iter().enumerate() {
-        let r = r as usize;
-        for j in 0..d {
-            let mut pred = 0.0f32;
-            for s in 0..k {
-                pred += weights[s * d + j] * src[(s * n + r) * d + j];
-            }
-            let aux_delta = aux.map(|(mean, out)| mean[j] + std[j] * out[q * d + j]);
-            if let Some(a) = aux_delta {
-                pred += weights[k * d + j] * a;
-            }
-            let e = (pred - delta[r * d + j]) / std[j];
-            sum += e * e;
-            // ∂L/∂Δ̂_j = 2 e / (σ_j B D).
-            let g = 2.0 * e * scale / std[j];
-            for s in 0..k {
-                grad[s * d + j] += g * src[(s * n + r) * d + j];
-            }
-            if let Some(a) = aux_delta {
-                grad[k * d + j] += g * a;
-                if let Some(ag) = aux_grad.as_deref_mut() {
-                    // ∂Δ̂_j/∂out_j = θ_aux,j σ_j.
-                    ag[q * d + j] = g * weights[k * d + j] * std[j];
+    for offsets in src_offsets.chunks_exact(k) {
+        for (q, &r) in rows.iter().enumerate() {
+            let r = r as usize;
+            for j in 0..d {
+                let mut pred = source_part(weights, src, offsets, d, r, j);
+                let aux_delta = aux.map(|(mean, out)| mean[j] + std[j] * out[q * d + j]);
+                if let Some(a) = aux_delta {
+                    pred += weights[k * d + j] * a;
+                }
+                let e = (pred - delta[r * d + j]) / std[j];
+                sum += e * e;
+                // ∂L/∂Δ̂_j = 2 e / (σ_j B D M).
+                let g = 2.0 * e * scale / std[j];
+                for (s, &off) in offsets.iter().enumerate().take(k) {
+                    grad[s * d + j] += g * src[off + r * d + j];
+                }
+                if let Some(a) = aux_delta {
+                    grad[k * d + j] += g * a;
+                    if let Some(ag) = aux_grad.as_deref_mut() {
+                        // ∂Δ̂_j/∂out_j = θ_aux,j σ_j.
+                        ag[q * d + j] = g * weights[k * d + j] * std[j];
+                    }
                 }
             }
         }
@@ -639,5 +701,99 @@ impl Dynamics for TransAm {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
+mod tests {
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    fn ensemble(members: usize, seed: u64) -> Box<dyn Dynamics + Send> {
+        let config = EnsembleConfig {
+            members,
+            hidden: vec![16],
+            ..EnsembleConfig::default()
+        };
+        Box::new(Ensemble::new(2, 1, &config, seed).unwrap())
+    }
+
+    fn data(rows: usize) -> Transitions {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut t = Transitions::new(2, 1);
+        for _ in 0..rows {
+            let s = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            let a = [rng.random_range(-1.0..1.0)];
+            let next = [s[0] + 0.1 * a[0], s[1] - 0.2 * s[0]];
+            t.push(&s, &a, &next).unwrap();
+        }
+        t
+    }
+
+    /// The prediction a minibatch's loss is computed on (its source part, from the
+    /// training scratch) equals what `predict` gives for the same rows and member, less
+    /// the auxiliary term (whose network runs with batch statistics in training).
+    fn check_training_matches_prediction(mode: AggregationMode) {
+        let (d, n) = (2, 40);
+        let config = TransAmConfig {
+            mode,
+            aux: EnsembleConfig {
+                members: 3,
+                hidden: vec![16],
+                ..EnsembleConfig::default()
+            },
+            ..TransAmConfig::default()
+        };
+        // Sources of 2 and 3 members: member 2 wraps to member 0 of the first.
+        let sources = vec![ensemble(2, 10), ensemble(3, 20)];
+        let mut model = TransAm::new(sources, 2, 1, &config, 1).unwrap();
+        let t = data(n);
+        model
+            .train(&t, 1, &mut ChaCha8Rng::seed_from_u64(4))
+            .unwrap();
+        let sizes = [2, 3];
+        let rows: Vec<usize> = (0..n).step_by(3).collect();
+        let states: Vec<f32> = rows
+            .iter()
+            .flat_map(|&r| t.states[r * d..(r + 1) * d].to_vec())
+            .collect();
+        let actions: Vec<f32> = rows.iter().map(|&r| t.actions[r]).collect();
+        let k = model.source_count();
+        for m in 0..model.ensemble_size() {
+            let members = vec![m as u32; rows.len()];
+            let mut next = vec![0.0; states.len()];
+            model
+                .predict(&states, &actions, &members, &mut next)
+                .unwrap();
+            let mut aux = vec![0.0; states.len()];
+            if model.uses_aux() {
+                model
+                    .aux
+                    .predict_deltas(&states, &actions, &members, &mut aux)
+                    .unwrap();
+            }
+            let offsets = member_offsets(&model.train_src_start, &sizes, n, d, m);
+            for (q, &r) in rows.iter().enumerate() {
+                for j in 0..d {
+                    let trained = source_part(&model.weights, &model.train_src, &offsets, d, r, j);
+                    let predicted = next[q * d + j]
+                        - states[q * d + j]
+                        - model.weights[k * d + j] * aux[q * d + j];
+                    assert!(
+                        (trained - predicted).abs() < 1e-5,
+                        "{mode:?} member {m} row {r} dim {j}: loss saw {trained}, predict gives {predicted}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn training_and_planning_use_the_same_member_pairing() {
+        check_training_matches_prediction(AggregationMode::Full);
+        check_training_matches_prediction(AggregationMode::NoAux);
     }
 }

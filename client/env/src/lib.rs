@@ -123,6 +123,43 @@ pub trait Environment {
     /// the same function `step` uses, so the planner can score imagined trajectories.
     /// `out` has one entry per row.
     fn reward_batch(&self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]);
+    /// Which of `n` predicted transitions would end the episode, and what ending there
+    /// costs beyond the step's own reward: the predicate `step` applies, computed from the
+    /// states alone, so the planner can stop an imagined trajectory where the real one
+    /// would stop (mbrl-lib's `termination_fn`). `steps_after` is the episode's step count
+    /// after these transitions. `ends[r]` becomes `None` (the episode goes on) or
+    /// `Some(charge)`: the episode ends and its return gains `charge` (0 for a success or
+    /// the step limit; for a safety stop, what `step` charges for the steps never taken).
+    /// Rows of the wrong width are refused.
+    fn termination_batch(
+        &self,
+        states: &[f32],
+        actions: &[f32],
+        next_states: &[f32],
+        steps_after: usize,
+        ends: &mut [Option<f32>],
+    ) -> Result<(), EnvError>;
+}
+
+/// Checks that `next_states` holds `ends.len()` rows of `state_dim` values: the shape
+/// contract of [`Environment::termination_batch`].
+pub fn check_rows(
+    driver: &str,
+    state_dim: usize,
+    next_states: &[f32],
+    ends: &[Option<f32>],
+) -> Result<(), EnvError> {
+    if next_states.len() != ends.len() * state_dim {
+        return Err(EnvError::invalid(
+            "next_states",
+            format!(
+                "{driver} termination predicate got {} values for {} rows of {state_dim}",
+                next_states.len(),
+                ends.len()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Checks an action against a spec: right length, finite, within bounds.

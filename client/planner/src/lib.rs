@@ -31,6 +31,12 @@
 //!   at every horizon step; [`Propagation::TsInf`] draws one per row at the start of each CEM
 //!   iteration and keeps it for the whole horizon. A single-member model gets an empty
 //!   `members` slice.
+//! - **Termination.** An [`Objective`] may say which predicted transitions end the
+//!   episode and what ending there costs (mbrl-lib's `termination_fn`; for the drivers,
+//!   `Environment::termination_batch`): a row that ends adds that charge to its return
+//!   and nothing after it, and its state is frozen for the rest of the horizon. A row
+//!   whose prediction is non-finite ends too, at −∞. A plain reward closure never ends a
+//!   row.
 //! - **Update.** The `elites` best sequences give the elite mean and (biased, population)
 //!   variance; with momentum `alpha` the new parameters are
 //!   `alpha · old + (1 − alpha) · elite` — mbrl-lib's `alpha` (default 0.1: the elites
@@ -49,6 +55,64 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use transam_models::{Dynamics, ModelError};
+
+/// What the planner maximises: the reward of imagined transitions and, optionally, where
+/// they would end the episode. A closure with the signature of
+/// `Environment::reward_batch` is an objective that never ends a trajectory;
+/// [`Terminating`] adds a termination predicate.
+pub trait Objective {
+    /// Scores `n` transitions (row-major); `out` has one entry per row.
+    fn reward(&mut self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]);
+    /// Marks the rows whose transition would end the episode: `ends[r] = Some(charge)`
+    /// adds `charge` to the row's return and ends it; `None` goes on. `step` is the
+    /// 0-based horizon step of these transitions. `ends` arrives filled with `None`.
+    fn ends(
+        &mut self,
+        _states: &[f32],
+        _actions: &[f32],
+        _next_states: &[f32],
+        _step: usize,
+        _ends: &mut [Option<f32>],
+    ) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+impl<F> Objective for F
+where
+    F: FnMut(&[f32], &[f32], &[f32], &mut [f32]),
+{
+    fn reward(&mut self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]) {
+        self(states, actions, next_states, out)
+    }
+}
+
+/// A reward closure plus a termination predicate `ends(states, actions, next_states, step,
+/// ends) -> Result<(), String>` (see [`Objective::ends`]).
+pub struct Terminating<R, T> {
+    pub reward: R,
+    pub ends: T,
+}
+
+impl<R, T> Objective for Terminating<R, T>
+where
+    R: FnMut(&[f32], &[f32], &[f32], &mut [f32]),
+    T: FnMut(&[f32], &[f32], &[f32], usize, &mut [Option<f32>]) -> Result<(), String>,
+{
+    fn reward(&mut self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]) {
+        (self.reward)(states, actions, next_states, out)
+    }
+    fn ends(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        next_states: &[f32],
+        step: usize,
+        ends: &mut [Option<f32>],
+    ) -> Result<(), String> {
+        (self.ends)(states, actions, next_states, step, ends)
+    }
+}
 
 /// How predicted rollouts choose ensemble members (PETS §4.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
@@ -168,6 +232,9 @@ pub enum PlannerError {
          in CEM iteration {iteration}: the model or the reward function is diverging"
     )]
     NoFiniteReturn { iteration: usize, samples: usize },
+    /// The termination predicate failed or charged a non-finite amount.
+    #[error("termination predicate: {0}")]
+    Termination(String),
     /// The dynamics model refused the batch.
     #[error("dynamics model: {0}")]
     Model(#[from] ModelError),
@@ -213,6 +280,9 @@ pub struct CemPlanner {
     step_actions: Vec<f32>,
     members: Vec<u32>,
     rewards: Vec<f32>,
+    ends: Vec<Option<f32>>,
+    /// Rows still running (not ended by the predicate or a non-finite prediction).
+    alive: Vec<bool>,
 }
 
 impl CemPlanner {
@@ -292,6 +362,8 @@ impl CemPlanner {
             step_actions: vec![0.0; config.samples * config.particles * a],
             members: vec![0; config.samples * config.particles],
             rewards: vec![0.0; config.samples * config.particles],
+            ends: vec![None; config.samples * config.particles],
+            alive: vec![true; config.samples * config.particles],
             config,
         })
     }
@@ -331,18 +403,18 @@ impl CemPlanner {
 
     /// Plans from `state` over `model` and returns the first action of the plan.
     ///
-    /// `reward(states, actions, next_states, out)` scores `n` transitions at once
-    /// (row-major, `out` has one entry per row) — the signature of
-    /// `transam_env::Environment::reward_batch`.
-    pub fn act<M, R>(
+    /// `objective` scores imagined transitions and may end them (see [`Objective`]); a
+    /// closure `reward(states, actions, next_states, out)` — the signature of
+    /// `transam_env::Environment::reward_batch` — is one.
+    pub fn act<M, O>(
         &mut self,
         model: &mut M,
         state: &[f32],
-        mut reward: R,
+        mut objective: O,
     ) -> Result<&[f32], PlannerError>
     where
         M: Dynamics + ?Sized,
-        R: FnMut(&[f32], &[f32], &[f32], &mut [f32]),
+        O: Objective,
     {
         let d = model.state_dim();
         let a = self.action_dim();
@@ -403,6 +475,7 @@ impl CemPlanner {
                 row_state.copy_from_slice(state);
             }
             self.returns.fill(0.0);
+            self.alive.fill(true);
             for h in 0..horizon {
                 for s in 0..samples {
                     let src = &self.population[s * ha + h * a..s * ha + (h + 1) * a];
@@ -421,21 +494,58 @@ impl CemPlanner {
                     members,
                     &mut self.next_states,
                 )?;
-                reward(
+                // Ended rows stay where they ended (finite), so the model never sees a
+                // diverged state.
+                for r in 0..rows {
+                    let alive = self.alive[r];
+                    let next = &self.next_states[r * d..(r + 1) * d];
+                    if !alive || !next.iter().all(|v| v.is_finite()) {
+                        self.next_states[r * d..(r + 1) * d]
+                            .copy_from_slice(&self.states[r * d..(r + 1) * d]);
+                        if alive {
+                            self.alive[r] = false;
+                            self.returns[r / particles] = f32::NEG_INFINITY;
+                        }
+                    }
+                }
+                objective.reward(
                     &self.states,
                     &self.step_actions,
                     &self.next_states,
                     &mut self.rewards,
                 );
-                for (r, (&rew, next)) in self
-                    .rewards
-                    .iter()
-                    .zip(self.next_states.chunks_exact(d))
-                    .enumerate()
-                {
-                    let finite = rew.is_finite() && next.iter().all(|v| v.is_finite());
-                    // −∞ absorbs every later finite reward; +∞ is never added.
-                    self.returns[r / particles] += if finite { rew } else { f32::NEG_INFINITY };
+                self.ends.fill(None);
+                objective
+                    .ends(
+                        &self.states,
+                        &self.step_actions,
+                        &self.next_states,
+                        h,
+                        &mut self.ends,
+                    )
+                    .map_err(PlannerError::Termination)?;
+                for r in 0..rows {
+                    if !self.alive[r] {
+                        continue;
+                    }
+                    let rew = self.rewards[r];
+                    if !rew.is_finite() {
+                        // −∞ absorbs every later finite reward; +∞ is never added.
+                        self.alive[r] = false;
+                        self.returns[r / particles] = f32::NEG_INFINITY;
+                        continue;
+                    }
+                    self.returns[r / particles] += rew;
+                    if let Some(charge) = self.ends[r] {
+                        if !charge.is_finite() {
+                            return Err(PlannerError::Termination(format!(
+                                "charged {charge} for ending row {r} at horizon step {h}; \
+                                 a charge must be finite"
+                            )));
+                        }
+                        self.returns[r / particles] += charge;
+                        self.alive[r] = false;
+                    }
                 }
                 std::mem::swap(&mut self.states, &mut self.next_states);
             }

@@ -3,7 +3,7 @@
 
 use transam_models::dynamics::{FnDynamics, check_batch};
 use transam_models::{Dynamics, ModelError};
-use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation};
+use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation, Terminating};
 
 const DT: f32 = 0.1;
 
@@ -616,4 +616,103 @@ fn particles_average_over_members() {
     // Many particles: the return is the member average, maximal at 0.
     let many = plan(32);
     assert!(many.abs() < 0.2, "32 particles chose {many}");
+}
+
+/// A "wall" just ahead of the start, between it and the goal: the predicate ends every
+/// trajectory that enters it, at a large charge (like a safety stop).
+fn in_wall(s: &[f32]) -> bool {
+    s[0] > 0.1 && s[1] < 0.05
+}
+
+fn wall_ends(
+    charge: f32,
+) -> impl FnMut(&[f32], &[f32], &[f32], usize, &mut [Option<f32>]) -> Result<(), String> {
+    move |_s: &[f32], _a: &[f32], next: &[f32], _h: usize, ends: &mut [Option<f32>]| {
+        for (e, n) in ends.iter_mut().zip(next.chunks_exact(2)) {
+            if in_wall(n) {
+                *e = Some(charge);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Rolls the planner's whole planned sequence through the integrator from the origin.
+fn plan_enters_wall(p: &CemPlanner) -> bool {
+    let mut s = [0.0f32, 0.0];
+    p.last_plan().chunks_exact(2).any(|a| {
+        s = [s[0] + DT * a[0], s[1] + DT * a[1]];
+        in_wall(&s)
+    })
+}
+
+#[test]
+fn the_planner_avoids_what_the_termination_predicate_flags() {
+    let config = CemConfig {
+        seed: 3,
+        ..CemConfig::default()
+    };
+    // Without the predicate the best plan runs straight at the goal, through the wall.
+    let mut blind = planner(config.clone(), 2);
+    blind
+        .act(&mut integrator(), &[0.0, 0.0], goal_reward([0.3, 0.0]))
+        .unwrap();
+    assert!(plan_enters_wall(&blind), "{:?}", blind.last_plan());
+
+    let mut seeing = planner(config, 2);
+    let objective = Terminating {
+        reward: goal_reward([0.3, 0.0]),
+        ends: wall_ends(-100.0),
+    };
+    seeing
+        .act(&mut integrator(), &[0.0, 0.0], objective)
+        .unwrap();
+    assert!(!plan_enters_wall(&seeing), "{:?}", seeing.last_plan());
+}
+
+#[test]
+fn an_ended_row_earns_nothing_after_its_charge() {
+    // The reward is +1 per step, so a row that ends at step 0 with charge 0 scores 1, one
+    // that never ends scores 3: the planner must prefer not ending (a[0] ≤ 0 stays out).
+    let reward = |_s: &[f32], _a: &[f32], _n: &[f32], out: &mut [f32]| out.fill(1.0);
+    let ends = |_s: &[f32], _a: &[f32], next: &[f32], _h: usize, ends: &mut [Option<f32>]| {
+        for (e, n) in ends.iter_mut().zip(next.chunks_exact(2)) {
+            if n[0] > 0.0 {
+                *e = Some(0.0);
+            }
+        }
+        Ok(())
+    };
+    let mut p = planner(CemConfig::default(), 2);
+    p.act(&mut integrator(), &[0.0, 0.0], Terminating { reward, ends })
+        .unwrap();
+    let mut x = 0.0f32;
+    for a in p.last_plan().chunks_exact(2) {
+        x += DT * a[0];
+        assert!(x <= 0.0, "the plan ends early: {:?}", p.last_plan());
+    }
+}
+
+#[test]
+fn a_non_finite_charge_or_a_failing_predicate_is_an_error() {
+    let mut p = planner(CemConfig::default(), 2);
+    let objective = Terminating {
+        reward: goal_reward([0.3, 0.0]),
+        ends: wall_ends(f32::NAN),
+    };
+    let err = p
+        .act(&mut integrator(), &[0.0, 0.0], objective)
+        .unwrap_err();
+    assert!(
+        matches!(&err, PlannerError::Termination(m) if m.contains("NaN") && m.contains("finite")),
+        "{err}"
+    );
+    let failing = Terminating {
+        reward: goal_reward([0.3, 0.0]),
+        ends: |_s: &[f32], _a: &[f32], _n: &[f32], _h: usize, _e: &mut [Option<f32>]| {
+            Err("the sim driver's predicate got rows of 7 values".to_string())
+        },
+    };
+    let err = p.act(&mut integrator(), &[0.0, 0.0], failing).unwrap_err();
+    assert!(err.to_string().contains("sim driver"), "{err}");
 }

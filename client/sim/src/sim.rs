@@ -293,8 +293,6 @@ struct Observation {
     state: [f32; STATE_DIM],
     wrist_angle: f32,
     gripper_angle: f32,
-    max_deflection: f32,
-    max_deflection_spring: usize,
 }
 
 /// The soft-robot peg-in-hole simulator of paper §IV-A as an [`Environment`].
@@ -491,31 +489,95 @@ fn reward_of(config: &SimConfig, frame: &HoleFrame, s: &[f32]) -> f32 {
     -config.reward_scale * (distance + config.alignment_weight * axis_offset)
 }
 
+/// How a state ends an episode, judged from the state alone (so that `step` and the
+/// planner's predicate, [`Environment::termination_batch`], apply the same rule).
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Ending {
+    Success,
+    /// Spring `spring` is `deflection` su from its rest length, above the limit.
+    Spring {
+        spring: usize,
+        deflection: f32,
+    },
+    /// The peg's bottom is `distance` su from the hole's entrance, above the limit.
+    Distance {
+        distance: f32,
+    },
+}
+
+/// The pose of a rigid body from two of its points: `centre` and `below`, the point
+/// `depth` below the centre in the body's frame.
+fn pose_from_points(centre: [f32; 2], below: [f32; 2]) -> Pose {
+    let (dx, dy) = (below[0] - centre[0], below[1] - centre[1]);
+    let len = (dx * dx + dy * dy).sqrt();
+    if len > 0.0 && len.is_finite() {
+        // below − centre = R(θ)·(0, −depth) = depth·(sin θ, −cos θ).
+        Pose {
+            p: centre,
+            s: dx / len,
+            c: -dy / len,
+        }
+    } else {
+        Pose {
+            p: centre,
+            s: 0.0,
+            c: 1.0,
+        }
+    }
+}
+
+/// The largest spring deflection (su from rest) in state `s`, and which spring.
+fn max_deflection(config: &SimConfig, s: &[f32]) -> (usize, f32) {
+    let wrist = pose_from_points([s[0], s[1]], [s[2], s[3]]);
+    let gripper = pose_from_points([s[4], s[5]], [s[6], s[7]]);
+    let mut worst = (0, 0.0f32);
+    for (i, spring) in config.springs.iter().enumerate() {
+        let a = wrist.apply(spring.wrist_anchor);
+        let b = gripper.apply(spring.gripper_anchor);
+        let len = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
+        let d = (len - spring.rest_length).abs();
+        if d > worst.1 {
+            worst = (i, d);
+        }
+    }
+    worst
+}
+
+/// Whether arriving in state `s` ends the episode (success first, then the safety limits).
+fn ending_of(config: &SimConfig, frame: &HoleFrame, s: &[f32]) -> Option<Ending> {
+    if peg_to_goal(frame, s) < config.success_threshold {
+        return Some(Ending::Success);
+    }
+    let (spring, deflection) = max_deflection(config, s);
+    // `!(x <= limit)` also stops a non-finite (diverged) prediction.
+    if !(deflection <= config.max_spring_deflection) {
+        return Some(Ending::Spring { spring, deflection });
+    }
+    let distance = (s[6] * s[6] + s[7] * s[7]).sqrt();
+    if !(distance <= config.max_peg_distance) {
+        return Some(Ending::Distance { distance });
+    }
+    None
+}
+
+/// What a safety stop after `steps` steps adds to the return: the rest of the episode at
+/// the stopping state's reward, so an episode cut short never scores better than one that
+/// kept trying.
+fn stop_charge(config: &SimConfig, reward: f32, steps: usize) -> f32 {
+    reward * config.max_steps.saturating_sub(steps) as f32
+}
+
 fn observe(scene: &mut Scene, config: &SimConfig) -> Result<Observation, EnvError> {
     let wp = scene.pose(scene.wrist)?;
     let gp = scene.pose(scene.gripper)?;
     let btm = wp.apply([0.0, -config.wrist_half_height]);
     let peg = gp.apply([0.0, -config.gripper_half_height - config.peg_length]);
-    let mut max_deflection = 0.0f32;
-    let mut max_deflection_spring = 0;
-    for (i, s) in config.springs.iter().enumerate() {
-        let a = wp.apply(s.wrist_anchor);
-        let b = gp.apply(s.gripper_anchor);
-        let len = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-        let d = (len - s.rest_length).abs();
-        if d > max_deflection {
-            max_deflection = d;
-            max_deflection_spring = i;
-        }
-    }
     Ok(Observation {
         state: [
             wp.p[0], wp.p[1], btm[0], btm[1], gp.p[0], gp.p[1], peg[0], peg[1],
         ],
         wrist_angle: wp.angle(),
         gripper_angle: gp.angle(),
-        max_deflection,
-        max_deflection_spring,
     })
 }
 
@@ -597,40 +659,35 @@ impl Environment for PegInHoleSim {
         }
 
         let distance = peg_to_goal(&self.frame, &obs.state);
-        let success = distance < c.success_threshold;
-        let peg_from_entrance = (obs.state[6].powi(2) + obs.state[7].powi(2)).sqrt();
-        let termination = if success {
-            Some(Termination::Success)
-        } else if obs.max_deflection > c.max_spring_deflection {
-            Some(Termination::Safety {
+        let ending = ending_of(c, &self.frame, &obs.state);
+        let success = ending == Some(Ending::Success);
+        let termination = match ending {
+            Some(Ending::Success) => Some(Termination::Success),
+            Some(Ending::Spring { spring, deflection }) => Some(Termination::Safety {
                 reason: format!(
-                    "spring {} deflected {:.3} su from rest (limit {})",
-                    obs.max_deflection_spring, obs.max_deflection, c.max_spring_deflection
+                    "spring {spring} deflected {deflection:.3} su from rest (limit {})",
+                    c.max_spring_deflection
                 ),
-            })
-        } else if peg_from_entrance > c.max_peg_distance {
-            Some(Termination::Safety {
+            }),
+            Some(Ending::Distance { distance }) => Some(Termination::Safety {
                 reason: format!(
-                    "peg {peg_from_entrance:.3} su from the hole (limit {})",
+                    "peg {distance:.3} su from the hole (limit {})",
                     c.max_peg_distance
                 ),
-            })
-        } else if self.steps >= c.max_steps {
-            Some(Termination::StepLimit)
-        } else {
-            None
+            }),
+            None if self.steps >= c.max_steps => Some(Termination::StepLimit),
+            None => None,
         };
         let done = termination.is_some();
         if done {
             self.running = false;
         }
         let peg_angle_error = obs.gripper_angle - self.phi as f32;
-        // A safety stop charges the rest of the episode at the stopping state's reward, so
-        // an episode cut short never scores better than one that kept trying: returns stay
-        // comparable across episodes and methods (the planner never sees this term).
+        // A safety stop charges the rest of the episode (`stop_charge`); the planner's
+        // predicate charges the same.
         let mut reward = reward_of(c, &self.frame, &obs.state);
         if termination.as_ref().is_some_and(Termination::is_abort) {
-            reward *= 1.0 + c.max_steps.saturating_sub(self.steps) as f32;
+            reward += stop_charge(c, reward, self.steps);
         }
         Ok(Step {
             state: obs.state.to_vec(),
@@ -647,7 +704,7 @@ impl Environment for PegInHoleSim {
                     ("max_spring_force".into(), f64::from(max_spring_force)),
                     (
                         "max_spring_deflection".into(),
-                        f64::from(obs.max_deflection),
+                        f64::from(max_deflection(c, &obs.state).1),
                     ),
                     ("wrist_angle".into(), f64::from(obs.wrist_angle)),
                     ("gripper_angle".into(), f64::from(obs.gripper_angle)),
@@ -667,5 +724,28 @@ impl Environment for PegInHoleSim {
         for (r, s) in out.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
             *r = reward_of(&self.config, &self.frame, s);
         }
+    }
+
+    fn termination_batch(
+        &self,
+        _states: &[f32],
+        _actions: &[f32],
+        next_states: &[f32],
+        steps_after: usize,
+        ends: &mut [Option<f32>],
+    ) -> Result<(), EnvError> {
+        transam_env::check_rows(DRIVER, STATE_DIM, next_states, ends)?;
+        let c = &self.config;
+        for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
+            *end = match ending_of(c, &self.frame, s) {
+                Some(Ending::Success) => Some(0.0),
+                Some(Ending::Spring { .. } | Ending::Distance { .. }) => {
+                    Some(stop_charge(c, reward_of(c, &self.frame, s), steps_after))
+                }
+                None if steps_after >= c.max_steps => Some(0.0),
+                None => None,
+            };
+        }
+        Ok(())
     }
 }

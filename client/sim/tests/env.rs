@@ -339,3 +339,69 @@ fn random_actions_almost_never_succeed() {
         "{successes}/{episodes} random episodes succeeded"
     );
 }
+
+/// The planner's predicate applied to the states `step` returned ends exactly the episodes
+/// `step` ended, and charges what `step` charged beyond the state's reward.
+#[test]
+fn termination_batch_agrees_with_step() {
+    let (mut safety, mut goes_on) = (0, 0);
+    for (i, &phi) in PAPER_PHIS.iter().enumerate() {
+        let mut env = sim(phi);
+        for seed in 0..6u64 {
+            let mut state = env.reset(seed).unwrap();
+            let mut policy = RandomPolicy::new(env.spec(), 100 + seed + 10 * i as u64);
+            let mut a = [0.0f32; 3];
+            let down = env.spec().action_low[1];
+            for t in 1..=env.spec().max_steps {
+                policy.act_into(&mut a);
+                // Pressing down half the time drives the peg into the surface: springs
+                // deflect and stop the episode.
+                if (seed + t as u64) % 2 == 0 {
+                    a[1] = down;
+                }
+                let step = env.step(&a).unwrap();
+                let mut ends = [None];
+                env.termination_batch(&state, &a, &step.state, t, &mut ends)
+                    .unwrap();
+                let mut r = [0.0f32];
+                env.reward_batch(&state, &a, &step.state, &mut r);
+                match (&step.info.termination, ends[0]) {
+                    (None, None) => goes_on += 1,
+                    (Some(Termination::Safety { .. }), Some(charge)) => {
+                        safety += 1;
+                        assert!(charge <= 0.0, "a safety stop never pays, got {charge}");
+                        assert!((r[0] + charge - step.reward).abs() <= 1e-4 * step.reward.abs());
+                    }
+                    (Some(Termination::Success | Termination::StepLimit), Some(charge)) => {
+                        assert_eq!(charge, 0.0);
+                        assert_eq!(r[0], step.reward);
+                    }
+                    (real, predicted) => panic!(
+                        "φ={phi} seed {seed} step {t}: step ended {real:?}, predicate said {predicted:?}"
+                    ),
+                }
+                state = step.state;
+                if step.done {
+                    break;
+                }
+            }
+        }
+    }
+    assert!(
+        safety > 10 && goes_on > 100,
+        "{safety} safety stops, {goes_on} steps"
+    );
+}
+
+#[test]
+fn termination_batch_refuses_rows_of_the_wrong_width() {
+    let env = sim(0.0);
+    let mut ends = [None; 2];
+    let err = env
+        .termination_batch(&[0.0; 16], &[0.0; 6], &[0.0; 14], 1, &mut ends)
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("sim termination predicate"),
+        "{err}"
+    );
+}

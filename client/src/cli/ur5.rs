@@ -351,9 +351,11 @@ impl PlanningPolicy {
         }
         let planned = self
             .planner
-            .act(&mut self.model, state, |_, _, next, out| {
-                reward.batch(next, out)
-            })
+            .act(
+                &mut self.model,
+                state,
+                |_: &[f32], _: &[f32], next: &[f32], out: &mut [f32]| reward.batch(next, out),
+            )
             .context("planning")?;
         action.copy_from_slice(planned);
         Ok(())

@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use crate::envs::EnvChoice;
-use crate::mbrl::{EpisodeRecord, SessionConfig, SessionResult, run_session};
+use crate::mbrl::{EpisodeRecord, SessionConfig, SessionResult, fingerprint, run_session};
 use crate::sources::LoadedSource;
 
 /// One setting, run for `seeds` sessions with session seeds `first_seed..first_seed+seeds`.
@@ -20,7 +20,9 @@ pub struct RunSpec<'a> {
     pub session: SessionConfig,
     pub first_seed: u64,
     pub seeds: usize,
-    /// Directory for per-session checkpoints (`session-<seed>.ckpt`); none disables them.
+    /// Directory for per-session checkpoints (`session-<seed>.ckpt`, replaced by the
+    /// compact `session-<seed>.result.json` once the session has finished); none disables
+    /// them.
     pub checkpoint_dir: Option<PathBuf>,
     pub resume: bool,
     /// Short name shown on the progress line.
@@ -180,6 +182,19 @@ fn run_one(
         .checkpoint_dir
         .as_deref()
         .map(|d| checkpoint_path(d, seed));
+    let finished = spec
+        .checkpoint_dir
+        .as_deref()
+        .map(|d| finished_path(d, seed));
+    let print = fingerprint(&config, &env.describe(), &source_ids)?;
+    if spec.resume
+        && let Some(path) = &finished
+        && path.exists()
+    {
+        let result = FinishedSession::load(path, &print)?;
+        progress.session(&spec.name, &result);
+        return Ok(result);
+    }
     let result = run_session(
         env.as_mut(),
         sources,
@@ -194,8 +209,71 @@ fn run_one(
     )
     .with_context(|| format!("{}: session seed {seed}", spec.name))?
     .result;
+    if let (Some(path), Some(ckpt)) = (&finished, &ckpt) {
+        FinishedSession {
+            format: FINISHED_FORMAT.into(),
+            fingerprint: print,
+            result: result.clone(),
+        }
+        .save(path)?;
+        // The result is all a finished session is resumed for; the checkpoint (replay
+        // buffer and model state, ~9 MB) goes.
+        if ckpt.exists() {
+            std::fs::remove_file(ckpt).with_context(|| format!("removing {}", ckpt.display()))?;
+        }
+    }
     progress.session(&spec.name, &result);
     Ok(result)
+}
+
+const FINISHED_FORMAT: &str = "transam-finished-session-v1";
+
+/// What a finished session keeps: its result and the fingerprint of the session that made
+/// it (the same as its checkpoint's), so it is never taken for another session's.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct FinishedSession {
+    format: String,
+    fingerprint: String,
+    result: SessionResult,
+}
+
+impl FinishedSession {
+    fn save(&self, path: &Path) -> Result<()> {
+        let tmp = path.with_extension("tmp");
+        std::fs::write(&tmp, serde_json::to_vec(self)?)
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))
+    }
+
+    fn load(path: &Path, fingerprint: &str) -> Result<SessionResult> {
+        let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+        let finished: FinishedSession = serde_json::from_slice(&bytes).map_err(|e| {
+            anyhow::anyhow!(
+                "{} is corrupt ({e}); delete it to run the session again",
+                path.display()
+            )
+        })?;
+        if finished.format != FINISHED_FORMAT {
+            anyhow::bail!(
+                "{} is a {:?} file, this transam reads {FINISHED_FORMAT:?}; delete it to run the session again",
+                path.display(),
+                finished.format
+            );
+        }
+        if finished.fingerprint != fingerprint {
+            anyhow::bail!(
+                "{} belongs to a different session (other config, instance or sources); \
+                 remove it or run without --resume",
+                path.display()
+            );
+        }
+        Ok(finished.result)
+    }
+}
+
+/// Where a finished session's result is kept.
+pub fn finished_path(dir: &Path, seed: u64) -> PathBuf {
+    dir.join(format!("session-{seed}.result.json"))
 }
 
 pub fn checkpoint_path(dir: &Path, seed: u64) -> PathBuf {

@@ -393,14 +393,6 @@ impl Ur5Env {
         })
     }
 
-    /// Peg depth along the hole axis and radial offset from it (m).
-    fn hole_coordinates(&self, p: &[f64; 3]) -> (f64, f64) {
-        let h = &self.config.hole;
-        let rh = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), h.phi);
-        let q = rh.inverse() * (Vector3::from(*p) - Vector3::from(h.position));
-        (-q.z, (q.x * q.x + q.y * q.y).sqrt())
-    }
-
     /// Why the episode must end for safety, if it must.
     fn safety_reason(&self, obs: &Observation) -> Option<String> {
         if let Some(problem) = mode_problem(&obs.sample) {
@@ -428,7 +420,7 @@ impl Ur5Env {
     }
 
     fn inserted(&self, obs: &Observation) -> bool {
-        let (depth, radial) = self.hole_coordinates(&obs.p_grp);
+        let (depth, radial) = hole_coordinates(&self.config, &obs.p_grp);
         depth >= self.config.hole.insert_depth
             && radial <= self.config.hole.capture_radius
             && Vector3::from(obs.force).norm() < self.config.hole.success_force_max
@@ -756,6 +748,53 @@ impl Reward {
     }
 }
 
+/// How a (scaled) state ends an episode, judged from the state alone: the part of the
+/// driver's rules the planner can apply to predicted states. (Robot and safety modes,
+/// stale sensors and lost links are not in the state.)
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum StateEnding {
+    Inserted,
+    Unsafe,
+}
+
+fn state_ending(config: &CellConfig, s: &[f32]) -> Option<StateEnding> {
+    let (ps, fs) = (config.scaling.position, config.scaling.force);
+    let h = config.hole.position;
+    let p = [0, 1, 2].map(|k| f64::from(s[k]) * ps + h[k]);
+    let force = (12..15)
+        .map(|k| (f64::from(s[k]) * fs).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let distance = (0..3).map(|k| (p[k] - h[k]).powi(2)).sum::<f64>().sqrt();
+    // `!(x <= limit)` also stops a non-finite (diverged) prediction.
+    if !(force <= config.limits.force_limit) || !(distance <= config.limits.distance_limit) {
+        return Some(StateEnding::Unsafe);
+    }
+    let (depth, radial) = hole_coordinates(config, &p);
+    if depth >= config.hole.insert_depth
+        && radial <= config.hole.capture_radius
+        && force < config.hole.success_force_max
+    {
+        return Some(StateEnding::Inserted);
+    }
+    None
+}
+
+/// Peg depth along the hole axis and radial offset from it (m).
+fn hole_coordinates(config: &CellConfig, p: &[f64; 3]) -> (f64, f64) {
+    let h = &config.hole;
+    let rh = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), h.phi);
+    let q = rh.inverse() * (Vector3::from(*p) - Vector3::from(h.position));
+    (-q.z, (q.x * q.x + q.y * q.y).sqrt())
+}
+
+/// What a safety stop after `steps` steps adds to the return: the rest of the episode at
+/// the stopping state's reward (as the simulator charges), so that a trajectory cut
+/// short never scores better than one that kept going.
+fn stop_charge(config: &CellConfig, reward: f32, steps: usize) -> f32 {
+    reward * config.limits.max_steps.saturating_sub(steps) as f32
+}
+
 impl Environment for Ur5Env {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -945,7 +984,10 @@ impl Environment for Ur5Env {
         let state = obs
             .as_ref()
             .map_or_else(|| vec![0.0; STATE_DIM], |o| o.state.clone());
-        let reward = self.reward.of_state(&state);
+        let mut reward = self.reward.of_state(&state);
+        if termination.as_ref().is_some_and(Termination::is_abort) {
+            reward += stop_charge(&self.config, reward, self.steps);
+        }
         if let Some(o) = &obs {
             info.contact = Vector3::from(o.force).norm() > 1.0;
             info.raw = vec![
@@ -993,6 +1035,29 @@ impl Environment for Ur5Env {
         out: &mut [f32],
     ) {
         self.reward.batch(next_states, out);
+    }
+
+    fn termination_batch(
+        &self,
+        _states: &[f32],
+        _actions: &[f32],
+        next_states: &[f32],
+        steps_after: usize,
+        ends: &mut [Option<f32>],
+    ) -> Result<(), EnvError> {
+        transam_env::check_rows("ur5", STATE_DIM, next_states, ends)?;
+        let c = &self.config;
+        for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
+            *end = match state_ending(c, s) {
+                Some(StateEnding::Inserted) => Some(0.0),
+                Some(StateEnding::Unsafe) => {
+                    Some(stop_charge(c, self.reward.of_state(s), steps_after))
+                }
+                None if steps_after >= c.limits.max_steps => Some(0.0),
+                None => None,
+            };
+        }
+        Ok(())
     }
 }
 
