@@ -53,7 +53,8 @@ pub enum Command {
     Pull(pull::PullArgs),
     /// Send the reports a `run --report` could not deliver.
     Report(report::ReportArgs),
-    /// The whole loop on one machine: registry, two source cells, a transfer, its report.
+    /// The whole loop on one machine: registry, two source lines, TRANS-AM against scratch on
+    /// the same seeds, their reports and the comparison page.
     Demo(demo::DemoArgs),
 }
 
