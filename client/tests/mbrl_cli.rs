@@ -103,6 +103,38 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     }
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("weight aux"), "{stdout}");
+    // Every episode records the prequential error of the model it was planned with.
+    let sessions: serde_json::Value =
+        serde_json::from_str(&read(&a.join("sessions.json"))).unwrap();
+    let episodes = sessions[0]["episodes"].as_array().unwrap();
+    assert!(
+        episodes.iter().all(|e| e["model_error"]
+            .as_f64()
+            .is_some_and(|x| x.is_finite() && x >= 0.0)),
+        "{episodes:?}"
+    );
+    // A finished session keeps only its compact result, not its checkpoint.
+    let kept: Vec<String> = std::fs::read_dir(a.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    let mut kept_sorted = kept.clone();
+    kept_sorted.sort();
+    assert_eq!(
+        kept_sorted,
+        ["session-0.result.json", "session-1.result.json"],
+        "{kept:?}"
+    );
+    // Resuming a finished run reruns nothing and gives the same files.
+    let out = run(&a, &src, &["--resume"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in ["episodes.csv", "sessions.csv"] {
+        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} after resume");
+    }
 
     // Kill a run once its first checkpoint exists, then resume it.
     let c = dir.path().join("c");
@@ -161,17 +193,39 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("different session"), "{err}");
 
-    // A corrupt checkpoint is refused, never silently restarted.
-    let ckpt = a.join("checkpoints").join("session-1.ckpt");
-    let mut bytes = std::fs::read(&ckpt).unwrap();
-    let last = bytes.len() - 2;
-    bytes[last] ^= 0x01;
-    std::fs::write(&ckpt, &bytes).unwrap();
+    // A corrupt finished result is refused, never silently rerun.
+    let finished = a.join("checkpoints").join("session-1.result.json");
+    let bytes = std::fs::read(&finished).unwrap();
+    std::fs::write(&finished, &bytes[..bytes.len() / 2]).unwrap();
     let out = run(&a, &src, &["--resume"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
+        err.contains("corrupt") && err.contains("session-1.result.json"),
+        "{err}"
+    );
+
+    // So is a corrupt checkpoint of an unfinished session.
+    std::fs::remove_file(&finished).unwrap();
+    let ckpt = c.join("checkpoints").join("session-1.ckpt");
+    std::fs::remove_file(c.join("checkpoints").join("session-1.result.json")).unwrap();
+    std::fs::write(&ckpt, b"transam-checkpoint-v2 00\n{}").unwrap();
+    let out = run(&c, &src, &["--resume"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
         err.contains("corrupt") && err.contains("session-1.ckpt"),
+        "{err}"
+    );
+
+    // A checkpoint written before termination-aware planning (format v1) is refused with
+    // the reason, never mixed into a session of today's model.
+    std::fs::write(&ckpt, b"transam-checkpoint-v1 00\n{}").unwrap();
+    let out = run(&c, &src, &["--resume"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("older transam") && err.contains("session-1.ckpt"),
         "{err}"
     );
 }

@@ -14,11 +14,18 @@ use crate::training::SourceTraining;
 pub const SOURCE_EPISODES: usize = 50;
 /// Extra epochs after a source's last episode (default of --source-final-epochs).
 pub const SOURCE_FINAL_EPOCHS: usize = 50;
-/// Session seed of every source an experiment learns.
+/// Base of the session seeds of the sources an experiment learns ([`source_seed`]).
 pub const SOURCE_SEED: u64 = 1000;
 
+/// The session seed of the source learned for orientation `phi`: each source line has its
+/// own (all sources once shared seed 1000, so their episodes shared every random draw).
+pub fn source_seed(phi: f64) -> u64 {
+    crate::mbrl::derive_seed(SOURCE_SEED, 0, phi.to_bits())
+}
+
 /// How an experiment learns its sources: a scratch session with the experiment's session
-/// settings and `episodes` episodes (seed [`SOURCE_SEED`]), then `final_epochs` epochs.
+/// settings and `episodes` episodes (the seed is set per source by [`source_seed`]), then
+/// `final_epochs` epochs.
 pub fn source_training(
     session: &SessionArgs,
     episodes: usize,
