@@ -439,6 +439,10 @@ async fn pages_render_in_headless_chromium() {
         dom.contains("5.00 ± 1.00"),
         "transam first successes 6, 4, 5 → 5.00 ± 1.00: {dom}"
     );
+    assert!(
+        dom.contains(">7.00 (1 run)<") && !dom.contains("± 0.00"),
+        "no-aux: one run succeeded (at 7), no sd: {dom}"
+    );
     // The run table: completed runs without a success say "never (15 episodes)".
     let cells: Vec<&str> = dom
         .split("class=\"num first-success\">")

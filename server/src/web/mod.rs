@@ -608,7 +608,12 @@ async fn targets_page(
             .iter()
             .filter(|r| r.first_success.is_none() && r.status == "completed")
             .count();
-        let ms = mean_std(&fs).map_or("—".to_string(), |(m, s)| format!("{m:.2} ± {s:.2}"));
+        // One success has no sample sd: say so rather than print ± 0.00.
+        let ms = match mean_std(&fs) {
+            None => "—".to_string(),
+            Some((m, _)) if fs.len() == 1 => format!("{m:.2} (1 run)"),
+            Some((m, s)) => format!("{m:.2} ± {s:.2}"),
+        };
         let _ = write!(
             b,
             "<tr class=\"group\"><td>{}</td><td>{}</td><td class=\"num\">{}</td><td class=\"num\">{ms}</td><td class=\"num\">{never}</td>",
