@@ -63,7 +63,7 @@ fn two_random_episodes_and_a_scripted_insertion() {
     let reward = env.reward();
     let start_reward = reward.of_state(&state);
     let mut last_reward = f32::NAN;
-    for _ in 0..100 {
+    for t in 1..=100 {
         // State positions are in cm (scaling.position = 0.01 m).
         let (ex, ey) = (-state[0] * 0.01, -state[1] * 0.01);
         let lateral = (ex * ex + ey * ey).sqrt();
@@ -74,6 +74,16 @@ fn two_random_episodes_and_a_scripted_insertion() {
             vz,
         ];
         let step = env.step(&a).unwrap();
+        // The planner's predicate on the state the arm reached agrees with the driver:
+        // it goes on while the arm does and sees the insertion when the driver does.
+        let mut ends = [None];
+        env.termination_batch(&state, &a, &step.state, t, &mut ends)
+            .unwrap();
+        match &step.info.termination {
+            None => assert_eq!(ends[0], None, "step {t}: {:?}", step.state),
+            Some(Termination::Success) => assert_eq!(ends[0], Some(0.0)),
+            Some(other) => panic!("scripted insertion ended {other:?}"),
+        }
         state = step.state;
         last_reward = step.reward;
         if step.done {
@@ -159,4 +169,47 @@ fn gripper_pose_from_natnet_motion_capture() {
         }
         other => panic!("expected a stale-sensor ending, got {other:?}"),
     }
+}
+
+#[test]
+fn the_termination_predicate_flags_what_the_state_shows_unsafe() {
+    let emu = common::emulator(0.0);
+    let env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let limits = env.config().limits.clone();
+    let scaling = env.config().scaling.clone();
+    // Row 0: 1.5 cm above the hole, no force (goes on). Row 1: force above the limit.
+    // Row 2: gripper beyond the distance limit.
+    let mut rows = vec![0.0f32; 3 * STATE_DIM];
+    for r in 0..3 {
+        rows[r * STATE_DIM + 2] = 1.5;
+    }
+    rows[STATE_DIM + 14] = (1.5 * limits.force_limit / scaling.force) as f32;
+    rows[2 * STATE_DIM] = (1.5 * limits.distance_limit / scaling.position) as f32;
+    let mut ends = [None; 3];
+    env.termination_batch(&[], &[], &rows, 1, &mut ends)
+        .unwrap();
+    assert_eq!(ends[0], None);
+    let reward = env.reward();
+    for r in 1..3 {
+        let charge = ends[r].unwrap_or_else(|| panic!("row {r} not flagged"));
+        let expected = reward.of_state(&rows[r * STATE_DIM..(r + 1) * STATE_DIM])
+            * (limits.max_steps - 1) as f32;
+        assert!(
+            (charge - expected).abs() <= 1e-4 * expected.abs(),
+            "row {r}: {charge} vs {expected}"
+        );
+    }
+    // At the step limit every row ends, at no extra charge.
+    let mut ends = [None; 3];
+    env.termination_batch(&[], &[], &rows, limits.max_steps, &mut ends)
+        .unwrap();
+    assert_eq!(ends[0], Some(0.0));
+    // Rows of another width are refused, naming the driver.
+    let err = env
+        .termination_batch(&[], &[], &rows[..40], 1, &mut [None; 3])
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("ur5 termination predicate"),
+        "{err}"
+    );
 }
