@@ -1,10 +1,12 @@
-//! SVG plots of experiment results: episodic-return curves (paper Fig. 4) and learned
-//! aggregation weights (Fig. 5). SVG needs no fonts at render time, so plots look the same
-//! on every machine.
+//! SVG plots of experiment results: episodic-return curves (paper Fig. 4), learned
+//! aggregation weights (Fig. 5), success-by-episode step curves (Kaplan–Meier style) and the
+//! prequential model error (log scale). SVG needs no fonts at render time, so plots look the
+//! same on every machine.
 
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use plotters::coord::ranged1d::{AsRangedCoord, ValueFormatter};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
@@ -38,25 +40,33 @@ fn padded_range(lo: f64, hi: f64) -> (f64, f64) {
     (lo - 0.05 * span, hi + 0.05 * span)
 }
 
-/// The frame every plot shares: a titled 720×460 SVG with described axes and a legend.
-struct Frame<'a> {
+/// The frame every plot shares: a titled 720×460 SVG with described axes and a legend. The
+/// y axis is linear (`Range<f64>`) or logarithmic (`LogRangeExt<f64>`).
+struct Frame<'a, Y = std::ops::Range<f64>> {
     title: &'a str,
     x: std::ops::Range<f64>,
-    y: std::ops::Range<f64>,
+    y: Y,
     x_desc: &'a str,
     y_desc: &'a str,
     legend: SeriesLabelPosition,
+    /// How y tick labels are written (default: plotters' own).
+    y_format: Option<fn(&f64) -> String>,
 }
 
-type Chart<'a, 'b> = ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+type Chart<'a, 'b, Y = RangedCoordf64> =
+    ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, Y>>;
 type DrawResult<'b> = Result<(), Box<dyn std::error::Error + 'b>>;
 
 /// Draws `frame` into `path`, with `series` adding the data between the mesh and the legend.
-fn draw_svg(
+fn draw_svg<Y>(
     path: &Path,
-    frame: Frame<'_>,
-    series: impl for<'a, 'b> FnOnce(&mut Chart<'a, 'b>) -> DrawResult<'b>,
-) -> Result<()> {
+    frame: Frame<'_, Y>,
+    series: impl for<'a, 'b> FnOnce(&mut Chart<'a, 'b, Y::CoordDescType>) -> DrawResult<'b>,
+) -> Result<()>
+where
+    Y: AsRangedCoord<Value = f64> + Clone,
+    Y::CoordDescType: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
     let root = SVGBackend::new(path, (720, 460)).into_drawing_area();
     let draw = || -> DrawResult<'_> {
         root.fill(&WHITE)?;
@@ -66,11 +76,12 @@ fn draw_svg(
             .x_label_area_size(40)
             .y_label_area_size(60)
             .build_cartesian_2d(frame.x.clone(), frame.y.clone())?;
-        chart
-            .configure_mesh()
-            .x_desc(frame.x_desc)
-            .y_desc(frame.y_desc)
-            .draw()?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc(frame.x_desc).y_desc(frame.y_desc);
+        if let Some(format) = &frame.y_format {
+            mesh.y_label_formatter(format);
+        }
+        mesh.draw()?;
         series(&mut chart)?;
         chart
             .configure_series_labels()
@@ -107,6 +118,7 @@ pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
         x_desc: "episode",
         y_desc: "episodic return (mean ± s.e.)",
         legend: SeriesLabelPosition::LowerRight,
+        y_format: None,
     };
     draw_svg(path, frame, |chart| {
         for (i, c) in curves.iter().enumerate() {
@@ -164,6 +176,7 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
         x_desc: "target hole orientation φ (rad)",
         y_desc: "aggregation weight (row mean, ± s.e.)",
         legend: SeriesLabelPosition::UpperRight,
+        y_format: None,
     };
     draw_svg(path, frame, |chart| {
         let n = rows.len().max(1) as f64;
@@ -185,6 +198,129 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
         }
         Ok(())
     })
+}
+
+/// One step curve: a label and its value after each episode 1..=N.
+pub struct StepCurve {
+    pub label: String,
+    pub values: Vec<f64>,
+}
+
+/// Kaplan–Meier style success-by-episode curves: for each curve the fraction of sessions
+/// whose first success is ≤ e, as a right-continuous step function from 0 before episode 1.
+pub fn success_curves(path: &Path, title: &str, curves: &[StepCurve]) -> Result<()> {
+    let episodes = curves
+        .iter()
+        .map(|c| c.values.len())
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let frame = Frame {
+        title,
+        x: 0.0..episodes as f64 + 0.5,
+        y: -0.02..1.02,
+        x_desc: "episode e",
+        y_desc: "fraction with first success ≤ e",
+        legend: SeriesLabelPosition::LowerRight,
+        y_format: None,
+    };
+    draw_svg(path, frame, |chart| {
+        for (i, c) in curves.iter().enumerate() {
+            let color = series_color(i);
+            let mut points = vec![(0.0, 0.0)];
+            let mut last = 0.0;
+            for (e, &v) in c.values.iter().enumerate() {
+                let x = e as f64 + 1.0;
+                points.push((x, last));
+                points.push((x, v));
+                last = v;
+            }
+            points.push((episodes as f64 + 0.5, last));
+            chart
+                .draw_series(LineSeries::new(points, color.stroke_width(2)))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+        Ok(())
+    })
+}
+
+/// A curve with gaps: per episode, (mean, standard error) or nothing (no data).
+pub struct GapCurve {
+    pub label: String,
+    pub points: Vec<Option<(f64, f64)>>,
+}
+
+/// Prequential model error by episode, mean ± s.e. per curve, on a log y axis (errors span
+/// orders of magnitude between the first episodes and the last). Episodes without a value
+/// (or with a non-positive one) are left out; a band's lower edge is clipped at a tenth of
+/// the mean.
+pub fn model_error_curves(path: &Path, title: &str, curves: &[GapCurve]) -> Result<()> {
+    let episodes = curves
+        .iter()
+        .map(|c| c.points.len())
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    let valid = |p: &Option<(f64, f64)>| -> Option<(f64, f64)> {
+        p.filter(|(m, s)| m.is_finite() && *m > 0.0 && s.is_finite())
+    };
+    let lower = |m: f64, s: f64| (m - s).max(m / 10.0);
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (m, s) in curves
+        .iter()
+        .flat_map(|c| c.points.iter().filter_map(valid))
+    {
+        lo = lo.min(lower(m, s));
+        hi = hi.max(m + s);
+    }
+    if !(lo.is_finite() && hi.is_finite()) {
+        (lo, hi) = (1e-3, 1.0);
+    }
+    let frame = Frame {
+        title,
+        x: 0.5..episodes as f64 + 0.5,
+        y: (lo / 1.5..hi * 1.5).log_scale(),
+        x_desc: "episode (model trained on the episodes before it)",
+        y_desc: "one-step MSE on the episode (mean ± s.e.)",
+        legend: SeriesLabelPosition::UpperRight,
+        y_format: Some(log_tick),
+    };
+    draw_svg(path, frame, |chart| {
+        for (i, c) in curves.iter().enumerate() {
+            let color = series_color(i);
+            let pts: Vec<(f64, f64, f64)> = c
+                .points
+                .iter()
+                .enumerate()
+                .filter_map(|(e, p)| valid(p).map(|(m, s)| (e as f64 + 1.0, m, s)))
+                .collect();
+            chart.draw_series(pts.iter().map(|&(x, m, s)| {
+                ErrorBar::new_vertical(x, lower(m, s), m, m + s, color.mix(0.6).filled(), 4)
+            }))?;
+            chart
+                .draw_series(LineSeries::new(
+                    pts.iter().map(|&(x, m, _)| (x, m)),
+                    color.stroke_width(2),
+                ))?
+                .label(c.label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+        }
+        Ok(())
+    })
+}
+
+/// A log-axis tick as "2e-3" (plotters' own label is the raw f64, "0.010000000000001").
+fn log_tick(v: &f64) -> String {
+    let short = format!("{v:.0e}");
+    match short.parse::<f64>() {
+        Ok(r) if (r - v).abs() <= 1e-6 * v.abs() => short,
+        _ => format!("{v:.1e}"),
+    }
 }
 
 /// A labelled series of (x, mean, s.e.) points with an optional fixed colour.
@@ -242,5 +378,56 @@ mod tests {
         .unwrap();
         let svg = std::fs::read_to_string(&p).unwrap();
         assert!(svg.contains("aux") && svg.contains("φ=-0.6"));
+    }
+
+    #[test]
+    fn success_and_model_error_plots_are_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("success.svg");
+        success_curves(
+            &p,
+            "success",
+            &[
+                StepCurve {
+                    label: "baseline".into(),
+                    values: vec![0.0, 0.2, 0.5, 0.5],
+                },
+                StepCurve {
+                    label: "TRANS-AM".into(),
+                    values: vec![0.3, 0.6, 0.8, 0.9],
+                },
+            ],
+        )
+        .unwrap();
+        let svg = std::fs::read_to_string(&p).unwrap();
+        assert!(
+            svg.contains("baseline") && svg.contains("TRANS-AM") && svg.contains("first success")
+        );
+        let p = dir.path().join("err.svg");
+        model_error_curves(
+            &p,
+            "model error",
+            &[
+                GapCurve {
+                    label: "scratch".into(),
+                    points: vec![
+                        None,
+                        Some((0.5, 0.1)),
+                        Some((0.05, 0.08)),
+                        Some((0.01, 0.0)),
+                    ],
+                },
+                // No data at all still draws a frame.
+                GapCurve {
+                    label: "empty".into(),
+                    points: vec![None, None],
+                },
+            ],
+        )
+        .unwrap();
+        let svg = std::fs::read_to_string(&p).unwrap();
+        assert!(svg.contains("scratch") && svg.contains("MSE"));
+        assert_eq!(log_tick(&0.010_000_000_000_001), "1e-2");
+        assert_eq!(log_tick(&0.0025), "2.5e-3");
     }
 }

@@ -1,7 +1,8 @@
 //! `transam experiment table2` end to end at toy sizes through the real binary and the real
 //! simulator: the sources are trained and cached, every output the protocol names is
-//! written (table, rows, plots, wall time, time split), and a second invocation reuses the
-//! cached sources and sessions instead of recomputing them.
+//! written (table, rows, the paired and censored tests, the decisive comparison, plots,
+//! model errors, wall time, time split) and consistent with the sessions, and a second
+//! invocation reuses the cached sources and sessions instead of recomputing them.
 
 // Test helpers: a failed set-up should panic with its cause.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -79,21 +80,156 @@ fn table2_writes_every_output_and_reuses_its_cache() {
     for r in &rows[1..] {
         assert_eq!(r["sessions"], 15, "{r}");
         assert!(r["p_value"].as_f64().is_some(), "{r}");
-        // The p-value says which way: earlier or later than the baseline.
-        let earlier = r["earlier_than_baseline"].as_bool().expect("a direction");
-        let word = if earlier { "(earlier)" } else { "(later)" };
+        // The p-value says which way: earlier or later than the baseline — or neither, when
+        // U is exactly half the pairs (toy sessions often all fail).
         let line = md
             .lines()
             .find(|l| l.starts_with(&format!("| {} |", r["name"].as_str().unwrap())))
             .unwrap();
-        assert!(line.contains(word), "{line}");
+        // Cells: "", name, first success, SD, one per e, never, sessions, Mann–Whitney p.
+        let mw_column = 6 + r["success_rate"].as_array().unwrap().len();
+        let mw_cell = line.split('|').map(str::trim).nth(mw_column).unwrap();
+        assert!(
+            mw_cell.starts_with(&format!("{:.4}", r["p_value"].as_f64().unwrap()))
+                || mw_cell.contains('e'),
+            "{line}"
+        );
+        match r["earlier_than_baseline"].as_bool() {
+            Some(true) => assert!(mw_cell.ends_with("(earlier)"), "{line}"),
+            Some(false) => assert!(mw_cell.ends_with("(later)"), "{line}"),
+            None => assert!(!mw_cell.ends_with(')'), "{line}"),
+        }
+    }
+
+    // Paired, censored statistics beside Mann–Whitney's, consistent with the sessions.
+    let episodes = 2;
+    for r in &rows[1..] {
+        let sessions = r["sessions"].as_u64().unwrap() as f64;
+        let never = r["never"].as_u64().unwrap() as f64;
+        if r["first_success_mean"].is_f64() {
+            assert!(r["first_success_se"].as_f64().unwrap() >= 0.0, "{r}");
+        }
+        // One pair per (target, seed): the row's three source sets cover all 7 targets.
+        let paired = &r["paired_vs_baseline"];
+        let pairs = paired["pairs"].as_u64().unwrap();
+        assert_eq!(pairs, 7, "{r}");
+        let counts: u64 = ["earlier", "tied", "later"]
+            .iter()
+            .map(|k| paired[k].as_u64().unwrap())
+            .sum();
+        assert_eq!(counts, pairs, "{r}");
+        let w = &paired["wilcoxon"];
+        assert_eq!(
+            w["nonzero"].as_u64().unwrap() + w["zeros"].as_u64().unwrap(),
+            pairs
+        );
+        assert_eq!(w["zeros"], paired["tied"]);
+        let p = w["p_value"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&p), "{r}");
+        let lr = r["logrank_vs_baseline"]["p_value"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&lr), "{r}");
+        // The success curve ends at the fraction that ever succeeded.
+        let curve = r["success_curve"].as_array().unwrap();
+        assert_eq!(curve.len(), episodes);
+        let last = curve[episodes - 1].as_f64().unwrap();
+        assert!((last - (1.0 - never / sessions)).abs() < 1e-12, "{r}");
+        assert_eq!(r["model_error_mean"].as_array().unwrap().len(), episodes);
+        assert_eq!(r["model_error_se"].as_array().unwrap().len(), episodes);
+    }
+    for header in [
+        "First success (mean ± SE)",
+        "| SD |",
+        "p Wilcoxon (paired)",
+        "p log-rank",
+        "standard error",
+        "Pre-registered decisive comparison: TRANS-AM (K = 2) vs w/o adaptive agg.",
+    ] {
+        assert!(md.contains(header), "missing {header} in\n{md}");
+    }
+    // The decisive comparison: one pair per (source set, target, seed) = 3 × 5 × 1.
+    let decisive: serde_json::Value =
+        serde_json::from_str(&read(&out.join("table2-decisive.json"))).unwrap();
+    let paired = &decisive["paired"];
+    assert_eq!(paired["pairs"], 15, "{decisive}");
+    let counts: u64 = ["earlier", "tied", "later"]
+        .iter()
+        .map(|k| paired[k].as_u64().unwrap())
+        .sum();
+    assert_eq!(counts, 15);
+    let line = md
+        .lines()
+        .find(|l| l.starts_with("| TRANS-AM (K = 2) vs w/o adaptive agg. |"))
+        .expect("the decisive comparison's row");
+    let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+    assert_eq!(cells[2], "15", "{line}");
+    assert_eq!(cells[3], paired["earlier"].to_string(), "{line}");
+    assert_eq!(cells[5], paired["later"].to_string(), "{line}");
+
+    // Every setting's episodes carry the prequential model error, and its summary the
+    // per-episode mean ± s.e.; the baseline row's mean is the mean over its settings.
+    let mut baseline_errors = vec![Vec::new(); episodes];
+    for entry in std::fs::read_dir(out.join("runs")).unwrap() {
+        let dir = entry.unwrap().path();
+        let csv = read(&dir.join("episodes.csv"));
+        let mut lines = csv.lines();
+        assert!(
+            lines.next().unwrap().ends_with(",train_loss,model_error"),
+            "{}",
+            dir.display()
+        );
+        // Empty where an episode has no model error; the toy sessions score every episode.
+        let errors: Vec<f64> = lines
+            .map(|l| {
+                l.rsplit(',')
+                    .next()
+                    .unwrap()
+                    .parse()
+                    .expect("a model error")
+            })
+            .collect();
+        assert_eq!(errors.len(), episodes, "{}", dir.display());
+        assert!(
+            errors.iter().all(|e| e.is_finite() && *e >= 0.0),
+            "{errors:?}"
+        );
+        let summary: serde_json::Value =
+            serde_json::from_str(&read(&dir.join("summary.json"))).unwrap();
+        let means = summary["model_error_mean"].as_array().unwrap();
+        assert_eq!(means.len(), episodes, "{}", dir.display());
+        assert_eq!(
+            summary["model_error_se"].as_array().unwrap().len(),
+            episodes
+        );
+        assert_eq!(summary["success_curve"].as_array().unwrap().len(), episodes);
+        let name = dir.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with("scratch-") {
+            for (e, m) in means.iter().enumerate() {
+                baseline_errors[e].push(m.as_f64().unwrap());
+            }
+        }
+    }
+    assert_eq!(baseline_errors[0].len(), 7);
+    for (e, errs) in baseline_errors.iter().enumerate() {
+        let mean = errs.iter().sum::<f64>() / errs.len() as f64;
+        let row = rows[0]["model_error_mean"][e].as_f64().unwrap();
+        assert!(
+            (row - mean).abs() <= 1e-9 * mean.abs().max(1.0),
+            "episode {e}: {row} vs {mean}"
+        );
     }
 
     // Sources trained once per φ, plots for Fig. 4 and Fig. 5 (one per source set).
     for phi in ["m06", "m03", "p03", "p06"] {
         assert!(out.join(format!("sources/sim-{phi}.safetensors")).exists());
     }
-    assert!(read(&out.join("table2-returns.svg")).starts_with("<svg"));
+    for plot in ["returns", "success", "model-error"] {
+        let svg = read(&out.join(format!("table2-{plot}.svg")));
+        assert!(svg.starts_with("<svg"), "table2-{plot}.svg");
+        assert!(
+            svg.contains("w/o aux"),
+            "table2-{plot}.svg has no w/o aux curve"
+        );
+    }
     for set in ["m06_p06", "m03_p03", "m06_m03"] {
         let svg = read(&out.join(format!("table2-weights-{set}.svg")));
         assert!(svg.contains("aux"), "weights plot {set} has no aux row");

@@ -1,5 +1,5 @@
 //! Results of one setting on disk: per-episode and per-session CSV, a JSON summary, and
-//! the plots (return curve, learned weights).
+//! the plots (return curve, learned weights, success by episode, prequential model error).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -50,13 +50,27 @@ pub struct Summary {
     /// Mean and sample standard deviation of first success over the sessions that succeeded.
     pub first_success_mean: Option<f64>,
     pub first_success_sd: Option<f64>,
+    /// Standard error of that mean (`sd / √succeeded`): the paper's "±".
+    #[serde(default)]
+    pub first_success_se: Option<f64>,
     /// Sessions that never succeeded.
     pub never: usize,
     /// (e, fraction of sessions whose first success is ≤ e).
     pub success_rate: Vec<(usize, f64)>,
+    /// Success by episode e = 1..=episodes (Kaplan–Meier, a session that never succeeded
+    /// censored after the last episode; here the fraction with first success ≤ e).
+    #[serde(default)]
+    pub success_curve: Vec<f64>,
     /// Per episode: mean and standard error of the episodic return over sessions.
     pub return_mean: Vec<f64>,
     pub return_se: Vec<f64>,
+    /// Per episode: mean and standard error over sessions of the prequential model error
+    /// (one-step MSE of the model the episode was planned with on that episode's own
+    /// transitions; `None` where no session recorded one).
+    #[serde(default)]
+    pub model_error_mean: Vec<Option<f64>>,
+    #[serde(default)]
+    pub model_error_se: Vec<Option<f64>>,
     /// Labels of the rows of θ_agg: each source, then "aux".
     pub weight_rows: Vec<String>,
     pub weight_cols: usize,
@@ -77,8 +91,9 @@ impl Summary {
     ) -> Summary {
         let episodes = results.iter().map(|r| r.episodes.len()).max().unwrap_or(0);
         let first_success: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
-        let succeeded: Vec<f64> = first_success.iter().flatten().map(|&f| f as f64).collect();
+        let fs = stats::first_success_summary(&first_success);
         let (return_mean, return_se) = return_curve(results.iter(), episodes);
+        let (model_error_mean, model_error_se) = model_error_curve(results.iter(), episodes);
         let mut weight_rows: Vec<String> = sources.iter().map(|s| s.label.clone()).collect();
         weight_rows.push("aux".into());
         let cols = results.first().map_or(0, |r| r.weight_cols);
@@ -99,17 +114,21 @@ impl Summary {
             sessions: results.len(),
             episodes,
             seeds: results.iter().map(|r| r.seed).collect(),
-            never: first_success.iter().filter(|f| f.is_none()).count(),
+            never: fs.never,
             success_rate: SUCCESS_RATE_AT
                 .iter()
                 .filter(|&&e| e <= episodes)
                 .map(|&e| (e, stats::success_rate_up_to(&first_success, e)))
                 .collect(),
-            first_success_mean: stats::mean(&succeeded),
-            first_success_sd: stats::std_dev(&succeeded),
+            success_curve: stats::success_curve(&first_success, episodes),
+            first_success_mean: fs.mean,
+            first_success_sd: fs.sd,
+            first_success_se: fs.se,
             first_success,
             return_mean,
             return_se,
+            model_error_mean,
+            model_error_se,
             weight_rows,
             weight_cols: cols,
             weights_mean,
@@ -125,6 +144,25 @@ impl Summary {
             _ => "—".into(),
         }
     }
+}
+
+/// Per episode (0-based up to `episodes`): mean and standard error of the prequential model
+/// error over the sessions that recorded one for that episode (`None` where none did; the
+/// standard error of a single value is 0).
+pub fn model_error_curve<'a>(
+    results: impl Iterator<Item = &'a SessionResult> + Clone,
+    episodes: usize,
+) -> (Vec<Option<f64>>, Vec<Option<f64>>) {
+    (0..episodes)
+        .map(|e| {
+            let errs: Vec<f64> = results
+                .clone()
+                .filter_map(|r| r.episodes.get(e).and_then(|x| x.model_error))
+                .filter(|x| x.is_finite())
+                .collect();
+            (stats::mean(&errs), stats::std_err(&errs))
+        })
+        .unzip()
 }
 
 /// Per row of θ_agg (`rows` of them): each session's mean weight over the state dimensions
@@ -185,10 +223,12 @@ fn csv_field(s: &str) -> String {
 }
 
 /// Writes `episodes.csv`, `sessions.csv`, `sessions.json`, `summary.json`, `returns.svg`
-/// and `weights.svg` into `dir`.
+/// and `weights.svg` into `dir`. `episodes.csv`'s `model_error` is the prequential one-step
+/// MSE (empty when the episode has none).
 pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut episodes = String::from("seed,episode,return,success,steps,termination,train_loss\n");
+    let mut episodes =
+        String::from("seed,episode,return,success,steps,termination,train_loss,model_error\n");
     for r in results {
         for e in &r.episodes {
             let term = serde_json::to_value(&e.termination)?;
@@ -202,14 +242,15 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
             };
             writeln!(
                 episodes,
-                "{},{},{:.6},{},{},{},{:.6e}",
+                "{},{},{:.6},{},{},{},{:.6e},{}",
                 r.seed,
                 e.episode,
                 e.ret,
                 e.success,
                 e.steps,
                 csv_field(&term),
-                e.train_loss
+                e.train_loss,
+                e.model_error.map_or(String::new(), |m| format!("{m:.6e}"))
             )?;
         }
     }

@@ -3,10 +3,25 @@
 //! Protocol (SPEC §4–5): one source model per φ, trained once by MBRL from scratch and
 //! cached; for every source set of a row, every target φ of the seven except the set's
 //! own; `seeds` sessions per (source set, target); the scratch baseline on every target.
-//! A row's first-success sample pools its sessions over source sets and targets. It is
-//! compared with the baseline sessions on the same targets (each target once) by a
-//! two-sided Mann–Whitney U test in which a session that never succeeded counts as
-//! episode `episodes + 1` (ranked after every success).
+//! A row's first-success sample pools its sessions over source sets and targets.
+//!
+//! Each row is compared with the baseline three ways (every test two-sided):
+//! - **Mann–Whitney U**, unpaired: the row's sessions against the baseline sessions on the
+//!   same targets (each target once), a session that never succeeded counted as episode
+//!   `episodes + 1` (ranked after every success).
+//! - **Wilcoxon signed-rank**, paired: sessions with the same target and seed share every
+//!   episode's initial condition and random streams (`mbrl::derive_seed`), so the row and
+//!   the baseline are compared within each (target, seed). A row that pools several source
+//!   sets has several sessions on one (target, seed); their censored first successes
+//!   (never = `episodes + 1`) are averaged into one value per (target, seed) before pairing
+//!   with that baseline session. Pairing each of them with the same baseline session instead
+//!   would count that baseline session up to three times, and the Wilcoxon variance assumes
+//!   independent differences: the (target, seed) block is the independent unit.
+//! - **Log-rank**, censored: the same two samples as Mann–Whitney's, a session that never
+//!   succeeded censored after episode `episodes` (not counted as a success at N + 1).
+//!
+//! Table II adds the pre-registered decisive comparison, TRANS-AM against "w/o adaptive
+//! agg." (the fixed mean): paired on (source set, target, seed), one pair per session.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -19,11 +34,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{
-    SUCCESS_RATE_AT, SourceInfo, Summary, return_curve, row_weights_over, write_outputs,
+    SUCCESS_RATE_AT, SourceInfo, Summary, model_error_curve, return_curve, row_weights_over,
+    write_outputs,
 };
 use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::mbrl::{Method, SessionConfig, SessionResult, Timing};
-use crate::plots::{self, AUX_COLOR, Curve, Curve3};
+use crate::plots::{self, AUX_COLOR, Curve, Curve3, GapCurve, StepCurve};
 use crate::sources::LoadedSource;
 use crate::stats;
 use crate::training::{SourceTraining, train_source_file};
@@ -62,24 +78,101 @@ pub struct ExperimentConfig {
     pub out: PathBuf,
 }
 
-/// One row of a results table.
+/// One row of a results table. Fields added after the first tables were written carry
+/// `#[serde(default)]`, so older `*-rows.json` files still read.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Row {
     pub name: String,
     pub method: Method,
     pub k: usize,
     pub sessions: usize,
+    /// Mean first-success episode over the sessions that succeeded.
     pub first_success_mean: Option<f64>,
+    /// Sample standard deviation over the same sessions.
     pub first_success_sd: Option<f64>,
+    /// Standard error of the mean (`sd / √succeeded`): the paper's "±".
+    #[serde(default)]
+    pub first_success_se: Option<f64>,
     pub never: usize,
     pub success_rate: Vec<(usize, f64)>,
     /// Two-sided Mann–Whitney U p-value against the baseline on the same targets.
     pub p_value: Option<f64>,
-    /// Which way the row differs from the baseline (Mann–Whitney's U below or above half).
+    /// Which way the row differs from the baseline (Mann–Whitney's U below or above half;
+    /// `None` at exactly half).
     #[serde(default)]
     pub earlier_than_baseline: Option<bool>,
+    /// Paired comparison with the baseline (one pair per (target, seed), the row's sessions
+    /// on it averaged over source sets).
+    #[serde(default)]
+    pub paired_vs_baseline: Option<Paired>,
+    /// Log-rank test against the same baseline sessions as Mann–Whitney's.
+    #[serde(default)]
+    pub logrank_vs_baseline: Option<stats::LogRank>,
+    /// Success by episode e = 1..=episodes (Kaplan–Meier; never-succeeded sessions censored
+    /// after the last episode).
+    #[serde(default)]
+    pub success_curve: Vec<f64>,
     pub return_mean: Vec<f64>,
     pub return_se: Vec<f64>,
+    /// Per episode: mean and standard error over the row's sessions of the prequential
+    /// model error (one-step MSE, state units², of the model the episode was planned with, on
+    /// that episode's transitions); `None` where no session recorded one.
+    #[serde(default)]
+    pub model_error_mean: Vec<Option<f64>>,
+    #[serde(default)]
+    pub model_error_se: Vec<Option<f64>>,
+}
+
+/// A paired comparison of censored first successes (never = `episodes + 1`), A against B:
+/// the pairs, which way each went, and the Wilcoxon signed-rank test on the differences
+/// A − B (`stats::wilcoxon_signed_rank`: zero differences dropped, tie-corrected normal
+/// approximation).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Paired {
+    pub pairs: usize,
+    /// Pairs in which A's first success is earlier, the same (both never included), later.
+    pub earlier: usize,
+    pub tied: usize,
+    pub later: usize,
+    pub wilcoxon: stats::Wilcoxon,
+}
+
+impl Paired {
+    /// From the exact differences A − B of the pairs.
+    fn of(differences: &[f64]) -> Option<Paired> {
+        if differences.is_empty() {
+            return None;
+        }
+        Some(Paired {
+            pairs: differences.len(),
+            earlier: differences.iter().filter(|&&d| d < 0.0).count(),
+            tied: differences.iter().filter(|&&d| d == 0.0).count(),
+            later: differences.iter().filter(|&&d| d > 0.0).count(),
+            wilcoxon: stats::wilcoxon_of_differences(differences),
+        })
+    }
+}
+
+/// Table II's pre-registered decisive comparison: method A against method B, paired on
+/// (source set, target, seed).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Decisive {
+    pub a: String,
+    pub b: String,
+    /// Mean first success over all sessions with never counted as `episodes + 1`.
+    pub a_censored_mean: Option<f64>,
+    pub b_censored_mean: Option<f64>,
+    pub paired: Option<Paired>,
+    /// Log-rank test of A's sessions against B's (unpaired, censored after the last episode).
+    pub logrank: Option<stats::LogRank>,
+}
+
+/// A session with the setting it belongs to: its source set (key) and target (key).
+#[derive(Clone, Copy)]
+struct Tagged<'a> {
+    set: &'a str,
+    target: &'a str,
+    result: &'a SessionResult,
 }
 
 fn phi_key(phi: f64) -> String {
@@ -108,13 +201,15 @@ fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
             "training source model for φ = {phi:+.1} → {}",
             path.display()
         );
+        let mut training = cfg.source_training.clone();
+        training.session.seed = crate::cli::experiment::source_seed(phi);
         train_source_file(
             &EnvChoice {
                 kind: EnvKind::Sim,
                 phi,
                 cell: None,
             },
-            &cfg.source_training,
+            &training,
             &path,
         )?;
     }
@@ -177,54 +272,162 @@ impl Setting<'_> {
     }
 }
 
+/// First success with never counted as `episodes + 1` (ranked after every success).
+fn censored_episode(r: &SessionResult, episodes: usize) -> i64 {
+    r.first_success.unwrap_or(episodes + 1) as i64
+}
+
 fn censored(results: &[&SessionResult], episodes: usize) -> Vec<f64> {
     results
         .iter()
-        .map(|r| r.first_success.unwrap_or(episodes + 1) as f64)
+        .map(|r| censored_episode(r, episodes) as f64)
         .collect()
 }
 
+fn times(results: &[&SessionResult], episodes: usize) -> Vec<stats::TimeToEvent> {
+    results
+        .iter()
+        .map(|r| stats::time_to_first_success(r.first_success, episodes))
+        .collect()
+}
+
+/// The row's sessions paired with the baseline's on the same (target, seed): per (target,
+/// seed), the mean over the row's sessions there (one per source set) minus the baseline
+/// session's value, computed as one exact division so equal differences tie exactly.
+/// (target, seed) without a baseline session are left out.
+fn paired_with_baseline(row: &[Tagged<'_>], baseline: &[Tagged<'_>], episodes: usize) -> Vec<f64> {
+    let base: BTreeMap<(&str, u64), i64> = baseline
+        .iter()
+        .map(|t| {
+            (
+                (t.target, t.result.seed),
+                censored_episode(t.result, episodes),
+            )
+        })
+        .collect();
+    let mut sums: BTreeMap<(&str, u64), (i64, i64)> = BTreeMap::new();
+    for t in row {
+        let e = sums.entry((t.target, t.result.seed)).or_insert((0, 0));
+        e.0 += censored_episode(t.result, episodes);
+        e.1 += 1;
+    }
+    sums.iter()
+        .filter_map(|(key, &(sum, n))| {
+            let b = base.get(key)?;
+            Some((sum - n * b) as f64 / n as f64)
+        })
+        .collect()
+}
+
+/// Table II's decisive comparison: `a`'s sessions against `b`'s on the same (source set,
+/// target, seed).
+fn decisive(
+    (a_name, a): (&str, &[Tagged<'_>]),
+    (b_name, b): (&str, &[Tagged<'_>]),
+    episodes: usize,
+) -> Decisive {
+    let b_by: BTreeMap<(&str, &str, u64), i64> = b
+        .iter()
+        .map(|t| {
+            (
+                (t.set, t.target, t.result.seed),
+                censored_episode(t.result, episodes),
+            )
+        })
+        .collect();
+    let mut keyed: Vec<((&str, &str, u64), f64)> = a
+        .iter()
+        .filter_map(|t| {
+            let key = (t.set, t.target, t.result.seed);
+            let other = b_by.get(&key)?;
+            Some((key, (censored_episode(t.result, episodes) - other) as f64))
+        })
+        .collect();
+    keyed.sort_by(|x, y| x.0.cmp(&y.0));
+    let differences: Vec<f64> = keyed.into_iter().map(|(_, d)| d).collect();
+    let a_res: Vec<&SessionResult> = a.iter().map(|t| t.result).collect();
+    let b_res: Vec<&SessionResult> = b.iter().map(|t| t.result).collect();
+    Decisive {
+        a: a_name.to_string(),
+        b: b_name.to_string(),
+        a_censored_mean: stats::mean(&censored(&a_res, episodes)),
+        b_censored_mean: stats::mean(&censored(&b_res, episodes)),
+        paired: Paired::of(&differences),
+        logrank: stats::logrank(&times(&a_res, episodes), &times(&b_res, episodes)),
+    }
+}
+
+/// A row's statistics. `baseline`: the baseline sessions on the row's targets (each target
+/// once) for the unpaired tests; `paired`: the exact differences against the baseline per
+/// (target, seed).
 fn row_from(
     name: &str,
     method: Method,
     k: usize,
     results: &[&SessionResult],
-    baseline: Option<&[&SessionResult]>,
+    baseline: Option<(&[&SessionResult], &[f64])>,
     episodes: usize,
 ) -> Row {
     let firsts: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
-    let succeeded: Vec<f64> = firsts.iter().flatten().map(|&f| f as f64).collect();
+    let fs = stats::first_success_summary(&firsts);
     let (return_mean, return_se) = return_curve(results.iter().copied(), episodes);
-    let test = baseline.and_then(|b| {
+    let (model_error_mean, model_error_se) = model_error_curve(results.iter().copied(), episodes);
+    let test = baseline.and_then(|(b, _)| {
         let test = stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes))?;
         // U counts the (row, baseline) pairs in which the row's session is later: below
-        // half of all pairs, the row tends to succeed earlier.
-        let earlier = test.u < (results.len() * b.len()) as f64 / 2.0;
-        Some((test.p_value, earlier))
+        // half of all pairs, the row tends to succeed earlier; at exactly half, neither.
+        let half = (results.len() * b.len()) as f64 / 2.0;
+        Some((test.p_value, (test.u != half).then_some(test.u < half)))
     });
     Row {
         name: name.to_string(),
         method,
         k,
         sessions: results.len(),
-        first_success_mean: stats::mean(&succeeded),
-        first_success_sd: stats::std_dev(&succeeded),
-        never: firsts.iter().filter(|f| f.is_none()).count(),
+        first_success_mean: fs.mean,
+        first_success_sd: fs.sd,
+        first_success_se: fs.se,
+        never: fs.never,
         success_rate: SUCCESS_RATE_AT
             .iter()
             .filter(|&&e| e <= episodes)
             .map(|&e| (e, stats::success_rate_up_to(&firsts, e)))
             .collect(),
         p_value: test.map(|t| t.0),
-        earlier_than_baseline: test.map(|t| t.1),
+        earlier_than_baseline: test.and_then(|t| t.1),
+        paired_vs_baseline: baseline.and_then(|(_, d)| Paired::of(d)),
+        logrank_vs_baseline: baseline
+            .and_then(|(b, _)| stats::logrank(&times(results, episodes), &times(b, episodes))),
+        success_curve: stats::success_curve(&firsts, episodes),
         return_mean,
         return_se,
+        model_error_mean,
+        model_error_se,
     }
 }
 
-/// Markdown in the paper's layout, plus the session count, never-succeeded count and p.
-pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
-    let mut s = format!("### {title}\n\n| | First success | ");
+/// "0.0123 (earlier)", "3.2e-5 (later)" or "—".
+fn p_text(p: Option<f64>, earlier: Option<bool>) -> String {
+    p.map_or("—".into(), |p| {
+        let way = match earlier {
+            Some(true) => " (earlier)",
+            Some(false) => " (later)",
+            None => "",
+        };
+        if p < 1e-4 {
+            format!("{p:.1e}{way}")
+        } else {
+            format!("{p:.4}{way}")
+        }
+    })
+}
+
+/// Markdown in the paper's layout — first success as mean ± standard error over the
+/// sessions that succeeded, its s.d., the success rates — plus the never-succeeded and
+/// session counts and the three tests against the baseline, and, when given, Table II's
+/// decisive comparison.
+pub fn markdown(title: &str, rows: &[Row], decisive: Option<&Decisive>, episodes: usize) -> String {
+    let mut s = format!("### {title}\n\n| | First success (mean ± SE) | SD | ");
     let es: Vec<usize> = rows
         .first()
         .map(|r| r.success_rate.iter().map(|(e, _)| *e).collect())
@@ -232,41 +435,101 @@ pub fn markdown(title: &str, rows: &[Row], episodes: usize) -> String {
     for e in &es {
         let _ = write!(s, "e = {e} | ");
     }
-    s.push_str("never | sessions | p vs baseline |\n|---|---|");
+    s.push_str(
+        "never | sessions | p Mann–Whitney | p Wilcoxon (paired) | pairs earlier/tied/later | p log-rank |\n|---|---|---|",
+    );
     for _ in &es {
         s.push_str("---|");
     }
-    s.push_str("---|---|---|\n");
+    s.push_str("---|---|---|---|---|---|\n");
     for r in rows {
-        let fs = match (r.first_success_mean, r.first_success_sd) {
-            (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
+        let fs = match (r.first_success_mean, r.first_success_se) {
+            (Some(m), Some(se)) => format!("{m:.2} ± {se:.2}"),
             _ => "—".into(),
         };
-        let _ = write!(s, "| {} | {fs} | ", r.name);
+        let sd = r
+            .first_success_sd
+            .map_or("—".into(), |sd| format!("{sd:.2}"));
+        let _ = write!(s, "| {} | {fs} | {sd} | ", r.name);
         for (_, rate) in &r.success_rate {
             let _ = write!(s, "{rate:.2} | ");
         }
-        let p = r.p_value.map_or("—".into(), |p| {
-            let way = match r.earlier_than_baseline {
-                Some(true) => " (earlier)",
-                Some(false) => " (later)",
-                None => "",
-            };
-            if p < 1e-4 {
-                format!("{p:.1e}{way}")
-            } else {
-                format!("{p:.4}{way}")
-            }
+        let mw = p_text(r.p_value, r.earlier_than_baseline);
+        let (wx, counts) = r.paired_vs_baseline.map_or(("—".into(), "—".into()), |p| {
+            (
+                p_text(Some(p.wilcoxon.p_value), p.wilcoxon.earlier),
+                format!("{}/{}/{}", p.earlier, p.tied, p.later),
+            )
         });
-        let _ = writeln!(s, "{} | {} | {p} |", r.never, r.sessions);
+        let lr = r
+            .logrank_vs_baseline
+            .map_or("—".into(), |l| p_text(Some(l.p_value), l.earlier));
+        let _ = writeln!(
+            s,
+            "{} | {} | {mw} | {wx} | {counts} | {lr} |",
+            r.never, r.sessions
+        );
     }
-    s.push_str(
-        "\nFirst success: mean ± sample standard deviation of the first successful episode over the \
-         sessions that succeeded; e = n: fraction of sessions whose first success is ≤ n; never: \
-         sessions without a success; p: two-sided Mann–Whitney U against the baseline sessions on \
-         the same targets (earlier/later: which way the row's first successes lie), never-succeeded sessions counted as episode ",
+    let n1 = episodes + 1;
+    let _ = write!(
+        s,
+        "\nFirst success: mean ± standard error (SE = SD/√n) of the first successful episode over \
+         the n sessions that succeeded, as in the paper; SD: their sample standard deviation; \
+         e = k: fraction of all sessions whose first success is ≤ k; never: sessions without a \
+         success in {episodes} episodes (left out of the mean). Tests against the baseline, all \
+         two-sided, with the direction the row lies (earlier/later): Mann–Whitney U, unpaired, \
+         against the baseline sessions on the row's targets (each target once), never counted \
+         as episode {n1}; Wilcoxon signed-rank, paired: each (target, seed) is one pair, the \
+         row's sessions on it (one per source set) averaged and compared with the baseline \
+         session with the same seed, which met the same initial conditions — never counted as \
+         {n1}, tied pairs dropped, normal approximation with tie correction; pairs \
+         earlier/tied/later: how many pairs went each way; log-rank: the same samples as \
+         Mann–Whitney's as times to first success, a session that never succeeded censored \
+         after episode {episodes}.\n"
     );
-    let _ = writeln!(s, "{}.", episodes + 1);
+    if let Some(d) = decisive {
+        let _ = write!(
+            s,
+            "\n#### Pre-registered decisive comparison: {} vs {}\n\n\
+             | | pairs | {} earlier | tied | {} later | p Wilcoxon (paired) | p log-rank | mean, never = {n1} |\n\
+             |---|---|---|---|---|---|---|---|\n",
+            d.a, d.b, d.a, d.a
+        );
+        let (pairs, e, t, l, wx) = d.paired.map_or(
+            ("0".into(), "—".into(), "—".into(), "—".into(), "—".into()),
+            |p| {
+                (
+                    p.pairs.to_string(),
+                    p.earlier.to_string(),
+                    p.tied.to_string(),
+                    p.later.to_string(),
+                    p_text(Some(p.wilcoxon.p_value), p.wilcoxon.earlier),
+                )
+            },
+        );
+        let lr = d
+            .logrank
+            .map_or("—".into(), |l| p_text(Some(l.p_value), l.earlier));
+        let means = match (d.a_censored_mean, d.b_censored_mean) {
+            (Some(a), Some(b)) => format!("{a:.2} vs {b:.2}"),
+            _ => "—".into(),
+        };
+        let _ = writeln!(
+            s,
+            "| {} vs {} | {pairs} | {e} | {t} | {l} | {wx} | {lr} | {means} |",
+            d.a, d.b
+        );
+        let _ = writeln!(
+            s,
+            "\nOne pair per (source set, target, seed): the two methods' sessions with the same \
+             sources, target and seed; earlier/tied/later count the pairs by which of the two \
+             first succeeded earlier (both never: tied). Wilcoxon signed-rank on the paired \
+             differences (never = {n1}, tied pairs dropped, tie-corrected normal approximation) \
+             and log-rank on the two methods' sessions (never censored after episode \
+             {episodes}), both two-sided; the direction is {}'s. Printed whatever it shows.",
+            d.a
+        );
+    }
     s
 }
 
@@ -385,6 +648,24 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         out
     };
 
+    // Every session with its setting's (source set, target), for the paired tests.
+    let keys: Vec<(String, String)> = settings
+        .iter()
+        .map(|st| (phis_key(st.source_phis), phi_key(st.target)))
+        .collect();
+    let tagged = |i: usize| -> Vec<Tagged<'_>> {
+        results[i]
+            .iter()
+            .map(|result| Tagged {
+                set: &keys[i].0,
+                target: &keys[i].1,
+                result,
+            })
+            .collect()
+    };
+    let baseline_tagged: Vec<Tagged<'_>> = (0..PHIS.len()).flat_map(tagged).collect();
+    let mut row_tagged: Vec<(String, Method, Vec<Tagged<'_>>)> = Vec::new();
+
     let mut rows = Vec::new();
     let all_base: Vec<&SessionResult> = baseline.values().flat_map(|rs| rs.iter()).collect();
     rows.push(row_from(
@@ -422,7 +703,10 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             refs.extend(results[i].iter());
         }
         let base = baseline_on(&targets_used);
-        let row = row_from(name, *method, *k, &refs, Some(&base), episodes);
+        let members_tagged: Vec<Tagged<'_>> = members.iter().flat_map(|&i| tagged(i)).collect();
+        let paired = paired_with_baseline(&members_tagged, &baseline_tagged, episodes);
+        row_tagged.push((name.clone(), *method, members_tagged));
+        let row = row_from(name, *method, *k, &refs, Some((&base, &paired)), episodes);
         curves.push(Curve {
             label: name.clone(),
             points: zip(&row.return_mean, &row.return_se),
@@ -442,6 +726,46 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         "Episodic return (Fig. 4 style)",
         &curves,
     )?;
+    plots::success_curves(
+        &cfg.out.join(format!("{file}-success.svg")),
+        "Success by episode (Kaplan–Meier; never censored after the last episode)",
+        &rows
+            .iter()
+            .map(|r| StepCurve {
+                label: r.name.clone(),
+                values: r.success_curve.clone(),
+            })
+            .collect::<Vec<_>>(),
+    )?;
+    plots::model_error_curves(
+        &cfg.out.join(format!("{file}-model-error.svg")),
+        "Prequential one-step model error (model of episodes 1..e−1 on episode e)",
+        &rows
+            .iter()
+            .map(|r| GapCurve {
+                label: r.name.clone(),
+                points: r
+                    .model_error_mean
+                    .iter()
+                    .zip(&r.model_error_se)
+                    .map(|(m, s)| m.zip(*s))
+                    .collect(),
+            })
+            .collect::<Vec<_>>(),
+    )?;
+    // Table II's pre-registered decisive comparison: TRANS-AM against the fixed mean.
+    let decisive = match cfg.table {
+        Table::Table1 => None,
+        Table::Table2 => {
+            let find = |m: Method| row_tagged.iter().find(|(_, method, _)| *method == m);
+            match (find(Method::Transam), find(Method::MeanAgg)) {
+                (Some((a_name, _, a)), Some((b_name, _, b))) => {
+                    Some(decisive((a_name, a), (b_name, b), episodes))
+                }
+                _ => None,
+            }
+        }
+    };
     // Fig. 5: per K=2 source set, each row's weight against the target φ.
     let mut by_set: BTreeMap<&str, Vec<_>> = BTreeMap::new();
     for point in &weight_plots {
@@ -470,12 +794,18 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         )?;
     }
     let wall = started.elapsed().as_secs_f64();
-    let md = markdown(title, &rows, episodes);
+    let md = markdown(title, &rows, decisive.as_ref(), episodes);
     std::fs::write(cfg.out.join(format!("{file}.md")), &md)?;
     std::fs::write(
         cfg.out.join(format!("{file}-rows.json")),
         serde_json::to_vec_pretty(&rows)?,
     )?;
+    if let Some(d) = &decisive {
+        std::fs::write(
+            cfg.out.join(format!("{file}-decisive.json")),
+            serde_json::to_vec_pretty(d)?,
+        )?;
+    }
     std::fs::write(
         cfg.out.join(format!("{file}-wall-seconds.txt")),
         format!("{wall:.1}\n"),
@@ -527,4 +857,141 @@ fn time_split(wall_s: f64, source_wall_s: f64, t: &Timing) -> serde_json::Value 
 
 fn zip(a: &[f64], b: &[f64]) -> Vec<(f64, f64)> {
     a.iter().copied().zip(b.iter().copied()).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn session(seed: u64, first_success: Option<usize>) -> SessionResult {
+        SessionResult {
+            seed,
+            method: Method::Transam,
+            episodes: Vec::new(),
+            first_success,
+            weights: Vec::new(),
+            weight_rows: 0,
+            weight_cols: 0,
+            timing: Timing::default(),
+        }
+    }
+
+    fn tag<'a>(set: &'a str, target: &'a str, result: &'a SessionResult) -> Tagged<'a> {
+        Tagged {
+            set,
+            target,
+            result,
+        }
+    }
+
+    #[test]
+    fn pairs_average_a_rows_source_sets_per_target_and_seed() {
+        let n = 20;
+        let (b0, b1, b2) = (session(0, Some(5)), session(1, None), session(0, Some(9)));
+        let baseline = [
+            tag("none", "p00", &b0),
+            tag("none", "p00", &b1),
+            tag("none", "p03", &b2),
+        ];
+        // Two source sets on p00 (seeds 0, 1), one on p03, and a target without a baseline.
+        let rs = [
+            session(0, Some(3)),
+            session(0, Some(4)),
+            session(1, Some(8)),
+            session(1, None),
+            session(0, Some(9)),
+            session(0, Some(2)),
+        ];
+        let row = [
+            tag("a", "p00", &rs[0]),
+            tag("b", "p00", &rs[1]),
+            tag("a", "p00", &rs[2]),
+            tag("b", "p00", &rs[3]),
+            tag("a", "p03", &rs[4]),
+            tag("a", "p09", &rs[5]),
+        ];
+        // (p00, 0): (3 + 4)/2 − 5; (p00, 1): (8 + 21)/2 − 21; (p03, 0): 9 − 9.
+        let d = paired_with_baseline(&row, &baseline, n);
+        assert_eq!(d, vec![-1.5, -6.5, 0.0]);
+        let p = Paired::of(&d).unwrap();
+        assert_eq!((p.pairs, p.earlier, p.tied, p.later), (3, 2, 1, 0));
+        assert_eq!((p.wilcoxon.nonzero, p.wilcoxon.zeros), (2, 1));
+        assert_eq!(p.wilcoxon.earlier, Some(true));
+        assert!(Paired::of(&[]).is_none());
+    }
+
+    #[test]
+    fn decisive_pairs_on_set_target_and_seed() {
+        let n = 20;
+        let a: Vec<SessionResult> = [Some(3), None, Some(7), Some(4)]
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| session(i as u64 % 2, f))
+            .collect();
+        let b: Vec<SessionResult> = [Some(5), None, Some(6), Some(4)]
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| session(i as u64 % 2, f))
+            .collect();
+        let sets = ["x", "x", "y", "y"];
+        let ta: Vec<Tagged<'_>> = a.iter().zip(sets).map(|(r, s)| tag(s, "p00", r)).collect();
+        // B's sessions in another order: pairing goes by key, not position.
+        let tb: Vec<Tagged<'_>> = b
+            .iter()
+            .zip(sets)
+            .rev()
+            .map(|(r, s)| tag(s, "p00", r))
+            .collect();
+        let d = decisive(("A", &ta), ("B", &tb), n);
+        let p = d.paired.unwrap();
+        // 3 − 5 earlier, never/never tied, 7 − 6 later, 4 − 4 tied.
+        assert_eq!((p.pairs, p.earlier, p.tied, p.later), (4, 1, 2, 1));
+        assert_eq!(d.a_censored_mean, Some((3.0 + 21.0 + 7.0 + 4.0) / 4.0));
+        assert_eq!(d.b_censored_mean, Some((5.0 + 21.0 + 6.0 + 4.0) / 4.0));
+        assert!(d.logrank.is_some());
+        let md = markdown("t", &[], Some(&d), n);
+        assert!(
+            md.contains("Pre-registered decisive comparison: A vs B"),
+            "{md}"
+        );
+        assert!(md.contains("| A vs B | 4 | 1 | 2 | 1 |"), "{md}");
+        assert!(md.contains("8.75 vs 9.00"), "{md}");
+    }
+
+    #[test]
+    fn rows_written_before_the_paired_tests_still_read() {
+        // A row of docs/results/table2-10seeds-aux1/table2-rows.json (returns shortened).
+        let old = r#"{"name": "TRANS-AM (K = 2)", "method": "transam", "k": 2, "sessions": 150,
+            "first_success_mean": 6.008264462809917, "first_success_sd": 3.7538777012768088,
+            "never": 29, "success_rate": [[5, 0.46], [10, 0.6866666666666666]],
+            "p_value": 0.0014848224333363974, "earlier_than_baseline": true,
+            "return_mean": [-104.5, -37.9], "return_se": [2.67, 0.98]}"#;
+        let row: Row = serde_json::from_str(old).unwrap();
+        assert_eq!(row.never, 29);
+        assert!(row.first_success_se.is_none() && row.paired_vs_baseline.is_none());
+        assert!(row.success_curve.is_empty() && row.model_error_mean.is_empty());
+        // And the new fields round-trip.
+        let results = [session(0, Some(2)), session(1, None), session(2, Some(4))];
+        let refs: Vec<&SessionResult> = results.iter().collect();
+        let mut new = row_from(
+            "r",
+            Method::Transam,
+            2,
+            &refs,
+            Some((&refs, &[0.0, 1.0])),
+            5,
+        );
+        // Sessions without episodes have NaN returns (JSON null); not what is under test.
+        new.return_mean.clear();
+        new.return_se.clear();
+        assert_eq!(new.success_curve.len(), 5);
+        assert_eq!(new.first_success_se, Some((2f64).sqrt() / (2f64).sqrt()));
+        let back: Row = serde_json::from_str(&serde_json::to_string(&new).unwrap()).unwrap();
+        assert_eq!(back.paired_vs_baseline, new.paired_vs_baseline);
+        assert_eq!(back.logrank_vs_baseline, new.logrank_vs_baseline);
+        // The same samples: no evidence, no direction.
+        assert_eq!(new.earlier_than_baseline, None);
+        let md = markdown("t", &[new], None, 5);
+        assert!(md.contains("| r | 3.00 ± 1.00 | 1.41 |"), "{md}");
+    }
 }
