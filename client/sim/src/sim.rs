@@ -549,12 +549,14 @@ fn ending_of(config: &SimConfig, frame: &HoleFrame, s: &[f32]) -> Option<Ending>
         return Some(Ending::Success);
     }
     let (spring, deflection) = max_deflection(config, s);
-    // `!(x <= limit)` also stops a non-finite (diverged) prediction.
-    if !(deflection <= config.max_spring_deflection) {
+    // Written as "within", so that a non-finite (diverged) prediction is not within.
+    let springs_within = deflection <= config.max_spring_deflection;
+    if !springs_within {
         return Some(Ending::Spring { spring, deflection });
     }
     let distance = (s[6] * s[6] + s[7] * s[7]).sqrt();
-    if !(distance <= config.max_peg_distance) {
+    let peg_within = distance <= config.max_peg_distance;
+    if !peg_within {
         return Some(Ending::Distance { distance });
     }
     None

@@ -356,7 +356,7 @@ fn termination_batch_agrees_with_step() {
                 policy.act_into(&mut a);
                 // Pressing down half the time drives the peg into the surface: springs
                 // deflect and stop the episode.
-                if (seed + t as u64) % 2 == 0 {
+                if (seed + t as u64).is_multiple_of(2) {
                     a[1] = down;
                 }
                 let step = env.step(&a).unwrap();

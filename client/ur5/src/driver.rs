@@ -766,8 +766,9 @@ fn state_ending(config: &CellConfig, s: &[f32]) -> Option<StateEnding> {
         .sum::<f64>()
         .sqrt();
     let distance = (0..3).map(|k| (p[k] - h[k]).powi(2)).sum::<f64>().sqrt();
-    // `!(x <= limit)` also stops a non-finite (diverged) prediction.
-    if !(force <= config.limits.force_limit) || !(distance <= config.limits.distance_limit) {
+    // Written as "within", so that a non-finite (diverged) prediction is not within.
+    let within = force <= config.limits.force_limit && distance <= config.limits.distance_limit;
+    if !within {
         return Some(StateEnding::Unsafe);
     }
     let (depth, radial) = hole_coordinates(config, &p);
