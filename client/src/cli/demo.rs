@@ -58,8 +58,9 @@ pub struct Defaults {
 }
 
 /// The defaults. Sources are learned as `transam experiment` learns them (its episodes,
-/// final epochs and seed, and the session settings of `transam run`/`experiment`, hidden
-/// width 200 included), so the demo's sources are the experiment's.
+/// final epochs and per-orientation seed, and the session settings of `transam
+/// run`/`experiment`, hidden width 200 included), so the demo's sources are the
+/// experiment's.
 pub const DEFAULTS: Defaults = Defaults {
     sessions: 10,
     episodes: 20,
@@ -308,12 +309,14 @@ pub fn run_with(args: DemoArgs, base: &SessionArgs) -> Result<DemoOutcome> {
     for (i, &phi) in args.source_phis.iter().enumerate() {
         let letter = char::from(b'a' + u8::try_from(i)?);
         let cell = format!("line-{letter}");
-        let training = experiment::source_training(
+        let mut training = experiment::source_training(
             &session,
             args.source_episodes,
             DEFAULTS.source_final_epochs,
             &cell,
         );
+        // The seed the experiment learns this orientation's source with.
+        training.session.seed = experiment::source_seed(phi);
         let env = EnvChoice {
             kind: EnvKind::Sim,
             phi,
