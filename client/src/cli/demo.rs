@@ -61,9 +61,16 @@ pub struct Defaults {
 /// final epochs and per-orientation seed, and the session settings of `transam
 /// run`/`experiment`, hidden width 200 included), so the demo's sources are the
 /// experiment's.
+///
+/// 8 paired sessions × 12 episodes (Table I has 10 × 20): the demo's whole session budget
+/// is about 90 s of CPU time, ≈ 45 s on 2 free cores, inside the 60 s a warm run may take;
+/// 12 episodes is where the two methods' success curves have separated (scratch's mean
+/// first success in Table I is ≈ 8, TRANS-AM's K = 2 ≈ 4–6), and 8 seeds make the
+/// comparison more than one lucky seed. Target φ = +0.3 between the lines at ±0.6, as
+/// in Table I's first K = 2 source set (README, "The demo").
 pub const DEFAULTS: Defaults = Defaults {
-    sessions: 10,
-    episodes: 20,
+    sessions: 8,
+    episodes: 12,
     target_phi: 0.3,
     source_phis: [-0.6, 0.6],
     source_episodes: experiment::SOURCE_EPISODES,
