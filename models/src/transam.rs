@@ -337,16 +337,14 @@ impl TransAm {
             self.perm.clear();
             self.perm.extend(0..n as u32);
             let batch = self.aux.config().batch_size;
+            // Every member of the aggregate (m < max E_k) scores every minibatch.
+            let members = sizes.iter().copied().max().unwrap_or(1);
+            let offsets = member_table(&self.train_src_start, &sizes, n, d, members);
             for epoch in 0..epochs {
                 let start_w = self.weights.clone();
                 let start_adam = self.agg_adam.clone();
                 shuffle(&mut self.perm, rng);
                 let (mut total, mut batches) = (0.0f64, 0usize);
-                // Every member of the aggregate (m < max E_k) scores every minibatch.
-                let members = sizes.iter().copied().max().unwrap_or(1);
-                let offsets: Vec<usize> = (0..members)
-                    .flat_map(|m| member_offsets(&self.train_src_start, &sizes, n, d, m))
-                    .collect();
                 for chunk in self.perm.chunks(batch) {
                     let l = agg_step(
                         AggInputs {
@@ -389,6 +387,14 @@ impl TransAm {
         // its bootstrap resample); the loss hook aggregates and steps θ_agg.
         self.aux.prepare(data)?;
         let mut resamples = self.aux.draw_resamples(n, rng);
+        // Member m's source blocks: `table[m·K..(m+1)·K]`, built once, not per minibatch.
+        let table = member_table(
+            &self.train_src_start,
+            &sizes,
+            n,
+            d,
+            self.aux.ensemble_size(),
+        );
         for epoch in 0..epochs {
             let start_w = self.weights.clone();
             let start_adam = self.agg_adam.clone();
@@ -398,7 +404,6 @@ impl TransAm {
                 agg_grad,
                 agg_adam,
                 train_src,
-                train_src_start,
                 train_delta,
                 ..
             } = self;
@@ -408,14 +413,14 @@ impl TransAm {
                             out: &[f32],
                             grad: &mut [f32]|
              -> Result<f32, ModelError> {
-                let offsets = member_offsets(train_src_start, &sizes, n, d, member);
+                let offsets = &table[member * k..(member + 1) * k];
                 agg_step(
                     AggInputs {
                         d,
                         k,
                         rows,
                         src: train_src,
-                        src_offsets: &offsets,
+                        src_offsets: offsets,
                         delta: train_delta,
                         std: &std,
                         aux: Some((&mean, out)),
@@ -526,6 +531,19 @@ fn source_part(
         pred += weights[s * d + j] * src[off + r * d + j];
     }
     pred
+}
+
+/// [`member_offsets`] of members `0..members`, flat (`members × K`).
+fn member_table(
+    starts: &[usize],
+    sizes: &[usize],
+    n: usize,
+    d: usize,
+    members: usize,
+) -> Vec<usize> {
+    (0..members)
+        .flat_map(|m| member_offsets(starts, sizes, n, d, m))
+        .collect()
 }
 
 /// The read-only inputs of one aggregation minibatch.
