@@ -84,6 +84,16 @@ pub struct SessionConfig {
     /// the fingerprint: a checkpoint written before the default became 1 lacks the field,
     /// so it is not mistaken for a session started at 1.
     pub aux_init: f32,
+    /// The planner's caution about safety stops: its termination predicate judges each
+    /// safety limit at L·(1 − margin) (`Environment::termination_batch`). Left out of the
+    /// serialised form when 0, so sessions planned with the driver's own limits keep their
+    /// fingerprint.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub safety_margin: f32,
+}
+
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
 }
 
 /// The outcome of one episode.
@@ -249,6 +259,7 @@ pub fn run_session(
             } else {
                 let t = Instant::now();
                 let env_ref: &dyn Environment = env;
+                let safety_margin = config.safety_margin;
                 let objective = Terminating {
                     reward: |s: &[f32], act: &[f32], n: &[f32], out: &mut [f32]| {
                         env_ref.reward_batch(s, act, n, out)
@@ -259,7 +270,7 @@ pub fn run_session(
                            h: usize,
                            ends: &mut [Option<f32>]| {
                         env_ref
-                            .termination_batch(s, act, n, steps + h + 1, ends)
+                            .termination_batch(s, act, n, steps + h + 1, safety_margin, ends)
                             .map_err(|e| e.to_string())
                     },
                 };

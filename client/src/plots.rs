@@ -167,6 +167,10 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
         lo = lo.min(m - s);
         hi = hi.max(m + s);
     }
+    for start in rows.iter().filter_map(|r| r.start) {
+        lo = lo.min(start);
+        hi = hi.max(start);
+    }
     let (xlo, xhi) = padded_range(xlo - 0.1, xhi + 0.1);
     let (lo, hi) = padded_range(lo, hi);
     let frame = Frame {
@@ -184,6 +188,14 @@ pub fn weights_vs_target(path: &Path, title: &str, rows: &[Curve3]) -> Result<()
             let color = r.color.unwrap_or_else(|| series_color(i));
             // Offset the rows a little so error bars do not overlap.
             let dx = (i as f64 - (n - 1.0) / 2.0) * 0.025;
+            if let Some(start) = r.start {
+                chart.draw_series(DashedLineSeries::new(
+                    [(xlo, start), (xhi, start)],
+                    8,
+                    5,
+                    color.stroke_width(1),
+                ))?;
+            }
             chart.draw_series(r.points.iter().map(|(x, m, s)| {
                 ErrorBar::new_vertical(x + dx, m - s, *m, m + s, color.filled(), 6)
             }))?;
@@ -328,6 +340,8 @@ pub struct Curve3 {
     pub label: String,
     pub color: Option<RGBColor>,
     pub points: Vec<(f64, f64, f64)>,
+    /// Where the row's weight started (drawn as a dashed line in its colour).
+    pub start: Option<f64>,
 }
 
 /// The colour of the auxiliary row in weight plots.
@@ -367,17 +381,21 @@ mod tests {
                     label: "φ=-0.6".into(),
                     color: None,
                     points: vec![(0.0, 0.4, 0.05)],
+                    start: Some(0.5),
                 },
                 Curve3 {
                     label: "aux".into(),
                     color: Some(AUX_COLOR),
                     points: vec![(0.0, 0.1, 0.02)],
+                    start: Some(1.0),
                 },
             ],
         )
         .unwrap();
         let svg = std::fs::read_to_string(&p).unwrap();
         assert!(svg.contains("aux") && svg.contains("φ=-0.6"));
+        // The two start lines are dashed: a dashed series is many short segments.
+        assert!(svg.matches("<polyline").count() > 10, "{svg}");
     }
 
     #[test]

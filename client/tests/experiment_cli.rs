@@ -262,3 +262,82 @@ fn table2_writes_every_output_and_reuses_its_cache() {
         serde_json::from_str(&read(&out.join("table2-timing.json"))).unwrap();
     assert_eq!(timing["session_thread_s"]["plan"], 0.0, "{timing}");
 }
+
+/// `transam experiment selection`: every selector on every target, pairs drawn from the
+/// pool less the target's own source, each row compared with the baseline and the
+/// selectors with each other paired on (target, seed); a second run restores everything.
+#[test]
+fn selection_compares_three_selectors_on_the_same_targets_and_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sel");
+    let run = || {
+        Command::new(env!("CARGO_BIN_EXE_transam"))
+            .args(["experiment", "selection"])
+            .args(TOY)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    let first = run();
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let md = read(&out.join("selection.md"));
+    for needle in [
+        "| Baseline |",
+        "| TRANS-AM (K = 2), nearest |",
+        "| TRANS-AM (K = 2), best-fit |",
+        "| TRANS-AM (K = 2), random pair |",
+        "#### Paired comparison: TRANS-AM (K = 2), best-fit vs TRANS-AM (K = 2), nearest",
+        ": TRANS-AM (K = 2), random pair vs TRANS-AM (K = 2), nearest",
+        "One pair per (target, seed)",
+        "#### Pairs chosen",
+        "best-fit chose the nearest pair in",
+    ] {
+        assert!(md.contains(needle), "missing {needle} in\n{md}");
+    }
+    let (rows, comparisons): (serde_json::Value, serde_json::Value) =
+        serde_json::from_str(&read(&out.join("selection-rows.json"))).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    for r in rows {
+        // One session per target and seed: 7 targets × 1 seed.
+        assert_eq!(r["sessions"], 7, "{r}");
+    }
+    for c in comparisons.as_array().unwrap() {
+        assert_eq!(c["paired"]["pairs"], 7, "{c}");
+    }
+    let csv = read(&out.join("selection-choices.csv"));
+    let lines: Vec<&str> = csv.lines().skip(1).collect();
+    assert_eq!(lines.len(), 3 * 7);
+    for line in &lines {
+        let cells: Vec<&str> = line.split(',').collect();
+        let (target, pair) = (cells[1], cells[3]);
+        let key = target.replace('+', "p").replace('-', "m").replace('.', "");
+        let members: Vec<&str> = pair.split('_').collect();
+        assert_eq!(members.len(), 2, "{line}");
+        assert_ne!(members[0], members[1], "{line}");
+        assert!(
+            !members.contains(&key.as_str()),
+            "own source chosen: {line}"
+        );
+    }
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("nearest,-0.9,0,m06_m03,")),
+        "{csv}"
+    );
+    assert!(out.join("selection-success.svg").exists());
+    assert!(out.join("selection-model-error.svg").exists());
+
+    // Everything is restored the second time: the same table.
+    let second = run();
+    assert!(second.status.success());
+    assert_eq!(read(&out.join("selection.md")), md);
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(!err.contains("training source model"), "{err}");
+}

@@ -254,3 +254,20 @@ fn mismatched_sources_are_refused_naming_the_file() {
     );
     assert!(!dir.path().join("x").join("sessions.json").exists());
 }
+
+#[test]
+fn a_safety_margin_outside_0_to_1_is_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
+    for margin in ["1", "-0.1", "NaN", "half"] {
+        let out = run(
+            &dir.path().join("x"),
+            &source,
+            &[&format!("--safety-margin={margin}")],
+        );
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--safety-margin"), "{margin}: {err}");
+    }
+    assert!(!dir.path().join("x").exists());
+}

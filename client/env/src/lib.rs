@@ -130,13 +130,17 @@ pub trait Environment {
     /// after these transitions. `ends[r]` becomes `None` (the episode goes on) or
     /// `Some(charge)`: the episode ends and its return gains `charge` (0 for a success or
     /// the step limit; for a safety stop, what `step` charges for the steps never taken).
-    /// Rows of the wrong width are refused.
+    /// `safety_margin` in `[0, 1)` is the planner's caution: each safety limit L is judged
+    /// at L·(1 − safety_margin), so a model that predicts a limit late still stops short
+    /// of it; 0 is exactly the rule `step` applies. Success and the step limit are never
+    /// tightened. Rows of the wrong width are refused.
     fn termination_batch(
         &self,
         states: &[f32],
         actions: &[f32],
         next_states: &[f32],
         steps_after: usize,
+        safety_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError>;
 }
@@ -160,6 +164,19 @@ pub fn check_rows(
         ));
     }
     Ok(())
+}
+
+/// The factor a safety margin puts on every safety limit (`1 − margin`), or an error if
+/// the margin is outside `[0, 1)`: the contract of [`Environment::termination_batch`].
+pub fn limit_scale(driver: &str, safety_margin: f32) -> Result<f32, EnvError> {
+    if (0.0..1.0).contains(&safety_margin) {
+        Ok(1.0 - safety_margin)
+    } else {
+        Err(EnvError::invalid(
+            "safety_margin",
+            format!("{driver} termination predicate got {safety_margin}; it must be in [0, 1)"),
+        ))
+    }
 }
 
 /// Checks an action against a spec: right length, finite, within bounds.

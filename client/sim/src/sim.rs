@@ -543,19 +543,21 @@ fn max_deflection(config: &SimConfig, s: &[f32]) -> (usize, f32) {
     worst
 }
 
-/// Whether arriving in state `s` ends the episode (success first, then the safety limits).
-fn ending_of(config: &SimConfig, frame: &HoleFrame, s: &[f32]) -> Option<Ending> {
+/// Whether arriving in state `s` ends the episode (success first, then the safety limits,
+/// each scaled by `limit_scale`: 1 in `step`, 1 − the planner's safety margin in the
+/// predicate).
+fn ending_of(config: &SimConfig, frame: &HoleFrame, s: &[f32], limit_scale: f32) -> Option<Ending> {
     if peg_to_goal(frame, s) < config.success_threshold {
         return Some(Ending::Success);
     }
     let (spring, deflection) = max_deflection(config, s);
     // Written as "within", so that a non-finite (diverged) prediction is not within.
-    let springs_within = deflection <= config.max_spring_deflection;
+    let springs_within = deflection <= config.max_spring_deflection * limit_scale;
     if !springs_within {
         return Some(Ending::Spring { spring, deflection });
     }
     let distance = (s[6] * s[6] + s[7] * s[7]).sqrt();
-    let peg_within = distance <= config.max_peg_distance;
+    let peg_within = distance <= config.max_peg_distance * limit_scale;
     if !peg_within {
         return Some(Ending::Distance { distance });
     }
@@ -661,7 +663,7 @@ impl Environment for PegInHoleSim {
         }
 
         let distance = peg_to_goal(&self.frame, &obs.state);
-        let ending = ending_of(c, &self.frame, &obs.state);
+        let ending = ending_of(c, &self.frame, &obs.state, 1.0);
         let success = ending == Some(Ending::Success);
         let termination = match ending {
             Some(Ending::Success) => Some(Termination::Success),
@@ -734,12 +736,14 @@ impl Environment for PegInHoleSim {
         _actions: &[f32],
         next_states: &[f32],
         steps_after: usize,
+        safety_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError> {
         transam_env::check_rows(DRIVER, STATE_DIM, next_states, ends)?;
+        let limit_scale = transam_env::limit_scale(DRIVER, safety_margin)?;
         let c = &self.config;
         for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
-            *end = match ending_of(c, &self.frame, s) {
+            *end = match ending_of(c, &self.frame, s, limit_scale) {
                 Some(Ending::Success) => Some(0.0),
                 Some(Ending::Spring { .. } | Ending::Distance { .. }) => {
                     Some(stop_charge(c, reward_of(c, &self.frame, s), steps_after))

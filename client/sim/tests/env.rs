@@ -344,7 +344,14 @@ fn random_actions_almost_never_succeed() {
 /// `step` ended, and charges what `step` charged beyond the state's reward.
 #[test]
 fn termination_batch_agrees_with_step() {
-    let (mut safety, mut goes_on) = (0, 0);
+    let (mut safety, mut goes_on, mut near_stops) = (0, 0, 0);
+    // What a safety stop in state `s` after `t` steps charges: the rest of the episode at
+    // the state's reward.
+    let r_stop = |env: &PegInHoleSim, s: &[f32], t: usize| {
+        let mut r = [0.0f32];
+        env.reward_batch(s, &[0.0; 3], s, &mut r);
+        r[0] * (env.spec().max_steps - t) as f32
+    };
     for (i, &phi) in PAPER_PHIS.iter().enumerate() {
         let mut env = sim(phi);
         for seed in 0..6u64 {
@@ -361,10 +368,36 @@ fn termination_batch_agrees_with_step() {
                 }
                 let step = env.step(&a).unwrap();
                 let mut ends = [None];
-                env.termination_batch(&state, &a, &step.state, t, &mut ends)
+                env.termination_batch(&state, &a, &step.state, t, 0.0, &mut ends)
                     .unwrap();
                 let mut r = [0.0f32];
                 env.reward_batch(&state, &a, &step.state, &mut r);
+                // With a safety margin m the predicate ends the same states plus those
+                // within a factor 1 − m of a limit, at the same charge.
+                let mut cautious = [None];
+                env.termination_batch(&state, &a, &step.state, t, 0.25, &mut cautious)
+                    .unwrap();
+                let deflection = step
+                    .info
+                    .raw
+                    .iter()
+                    .find(|(k, _)| k == "max_spring_deflection")
+                    .map(|(_, v)| *v as f32)
+                    .unwrap();
+                let peg = (step.state[6].powi(2) + step.state[7].powi(2)).sqrt();
+                let near_limit = deflection > 0.2 * 0.75 || peg > 3.0 * 0.75;
+                if step.info.termination.is_none() {
+                    assert_eq!(cautious[0].is_some(), near_limit, "deflection {deflection}");
+                    if let Some(charge) = cautious[0] {
+                        near_stops += 1;
+                        assert!(charge < 0.0);
+                        assert!(
+                            (charge - r_stop(&env, &step.state, t)).abs() <= 1e-4 * charge.abs()
+                        );
+                    }
+                } else {
+                    assert!(cautious[0].is_some());
+                }
                 match (&step.info.termination, ends[0]) {
                     (None, None) => goes_on += 1,
                     (Some(Termination::Safety { .. }), Some(charge)) => {
@@ -388,9 +421,21 @@ fn termination_batch_agrees_with_step() {
         }
     }
     assert!(
-        safety > 10 && goes_on > 100,
-        "{safety} safety stops, {goes_on} steps"
+        safety > 10 && goes_on > 100 && near_stops > 5,
+        "{safety} safety stops, {goes_on} steps, {near_stops} within the margin"
     );
+}
+
+#[test]
+fn termination_batch_refuses_a_margin_outside_0_to_1() {
+    let env = sim(0.0);
+    let state = [0.0f32; 8];
+    for margin in [-0.1, 1.0, f32::NAN] {
+        let err = env
+            .termination_batch(&state, &[0.0; 3], &state, 1, margin, &mut [None])
+            .unwrap_err();
+        assert!(err.to_string().contains("safety_margin"), "{err}");
+    }
 }
 
 #[test]
@@ -398,7 +443,7 @@ fn termination_batch_refuses_rows_of_the_wrong_width() {
     let env = sim(0.0);
     let mut ends = [None; 2];
     let err = env
-        .termination_batch(&[0.0; 16], &[0.0; 6], &[0.0; 14], 1, &mut ends)
+        .termination_batch(&[0.0; 16], &[0.0; 6], &[0.0; 14], 1, 0.0, &mut ends)
         .unwrap_err();
     assert!(
         err.to_string().contains("sim termination predicate"),

@@ -54,6 +54,25 @@ pub struct SessionArgs {
     /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
     #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
     pub propagation: PropagationArg,
+    /// The planner's caution about safety stops, in [0, 1): its termination predicate
+    /// judges every safety limit L at L·(1 − margin), so a model that foresees a stop late
+    /// still steers clear of it (the driver's own limits never change).
+    #[arg(long, default_value_t = 0.0, value_parser = parse_safety_margin)]
+    pub safety_margin: f32,
+}
+
+/// `--safety-margin`: a fraction in [0, 1) (1 would forbid every state).
+fn parse_safety_margin(text: &str) -> Result<f32, String> {
+    let m: f32 = text
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number"))?;
+    if (0.0..1.0).contains(&m) {
+        Ok(m)
+    } else {
+        Err(format!(
+            "{m} is outside [0, 1): 0 plans with the driver's own limits, 0.25 judges each at 75 % of it"
+        ))
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -93,6 +112,7 @@ impl SessionArgs {
             seed,
             agg_lr: self.agg_lr,
             aux_init: self.aux_init,
+            safety_margin: self.safety_margin,
         }
     }
 }

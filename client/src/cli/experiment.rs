@@ -1,4 +1,5 @@
-//! `transam experiment table1|table2`: the paper's simulation study.
+//! `transam experiment table1|table2|selection`: the paper's simulation study and the
+//! registry's source-selection study.
 
 use std::path::PathBuf;
 

@@ -1,6 +1,7 @@
 //! Experiments: many seeded sessions of one setting in parallel (`run`), their results on
-//! disk and as plots (`report`), and the paper's tables (`tables`).
+//! disk and as plots (`report`), the paper's tables (`tables`) and which sources to pull (`selection`).
 
 pub mod report;
 pub mod run;
+pub mod selection;
 pub mod tables;

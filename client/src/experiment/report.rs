@@ -313,6 +313,7 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
                 summary.row_weight_mean[i],
                 summary.row_weight_se[i],
             )],
+            start: None,
         })
         .collect();
     plots::weights_vs_target(

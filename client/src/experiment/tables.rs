@@ -67,6 +67,9 @@ pub fn table2_source_sets() -> Vec<Vec<f64>> {
 pub enum Table {
     Table1,
     Table2,
+    /// Which sources to pull: nearest, best-fit and a random pair at K = 2
+    /// (`experiment::selection`).
+    Selection,
 }
 
 /// Settings shared by every session of an experiment.
@@ -169,20 +172,20 @@ pub struct Decisive {
 
 /// A session with the setting it belongs to: its source set (key) and target (key).
 #[derive(Clone, Copy)]
-struct Tagged<'a> {
-    set: &'a str,
-    target: &'a str,
-    result: &'a SessionResult,
+pub(crate) struct Tagged<'a> {
+    pub set: &'a str,
+    pub target: &'a str,
+    pub result: &'a SessionResult,
 }
 
-fn phi_key(phi: f64) -> String {
+pub(crate) fn phi_key(phi: f64) -> String {
     format!("{phi:+.1}")
         .replace('+', "p")
         .replace('-', "m")
         .replace('.', "")
 }
 
-fn phis_key(phis: &[f64]) -> String {
+pub(crate) fn phis_key(phis: &[f64]) -> String {
     phis.iter()
         .map(|&p| phi_key(p))
         .collect::<Vec<_>>()
@@ -190,7 +193,7 @@ fn phis_key(phis: &[f64]) -> String {
 }
 
 /// Trains (or reuses) the source model for `phi`; returns it loaded.
-fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
+pub(crate) fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
     let path = cfg
         .out
         .join("sources")
@@ -218,12 +221,12 @@ fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
 
 /// One (method, source set, target) setting: its sources and where its sessions are
 /// cached (`out/runs/NAME/`).
-struct Setting<'a> {
-    method: Method,
+pub(crate) struct Setting<'a> {
+    pub method: Method,
     /// Shared by the set's targets (a model file is ~1 MB; one copy per set, not per setting).
-    sources: &'a [LoadedSource],
-    source_phis: &'a [f64],
-    target: f64,
+    pub sources: &'a [LoadedSource],
+    pub source_phis: &'a [f64],
+    pub target: f64,
 }
 
 impl Setting<'_> {
@@ -244,7 +247,7 @@ impl Setting<'_> {
         cfg.out.join("runs").join(self.name())
     }
 
-    fn spec(&self, cfg: &ExperimentConfig) -> RunSpec<'_> {
+    pub(crate) fn spec(&self, cfg: &ExperimentConfig) -> RunSpec<'_> {
         RunSpec {
             env: EnvChoice {
                 kind: EnvKind::Sim,
@@ -295,7 +298,11 @@ fn times(results: &[&SessionResult], episodes: usize) -> Vec<stats::TimeToEvent>
 /// seed), the mean over the row's sessions there (one per source set) minus the baseline
 /// session's value, computed as one exact division so equal differences tie exactly.
 /// (target, seed) without a baseline session are left out.
-fn paired_with_baseline(row: &[Tagged<'_>], baseline: &[Tagged<'_>], episodes: usize) -> Vec<f64> {
+pub(crate) fn paired_with_baseline(
+    row: &[Tagged<'_>],
+    baseline: &[Tagged<'_>],
+    episodes: usize,
+) -> Vec<f64> {
     let base: BTreeMap<(&str, u64), i64> = baseline
         .iter()
         .map(|t| {
@@ -321,7 +328,7 @@ fn paired_with_baseline(row: &[Tagged<'_>], baseline: &[Tagged<'_>], episodes: u
 
 /// Table II's decisive comparison: `a`'s sessions against `b`'s on the same (source set,
 /// target, seed).
-fn decisive(
+pub(crate) fn decisive(
     (a_name, a): (&str, &[Tagged<'_>]),
     (b_name, b): (&str, &[Tagged<'_>]),
     episodes: usize,
@@ -360,7 +367,7 @@ fn decisive(
 /// A row's statistics. `baseline`: the baseline sessions on the row's targets (each target
 /// once) for the unpaired tests; `paired`: the exact differences against the baseline per
 /// (target, seed).
-fn row_from(
+pub(crate) fn row_from(
     name: &str,
     method: Method,
     k: usize,
@@ -488,59 +495,69 @@ pub fn markdown(title: &str, rows: &[Row], decisive: Option<&Decisive>, episodes
          after episode {episodes}.\n"
     );
     if let Some(d) = decisive {
-        let _ = write!(
-            s,
-            "\n#### Pre-registered decisive comparison: {} vs {}\n\n\
-             | | pairs | {} earlier | tied | {} later | p Wilcoxon (paired) | p log-rank | mean, never = {n1} |\n\
-             |---|---|---|---|---|---|---|---|\n",
-            d.a, d.b, d.a, d.a
-        );
-        let (pairs, e, t, l, wx) = d.paired.map_or(
-            ("0".into(), "—".into(), "—".into(), "—".into(), "—".into()),
-            |p| {
-                (
-                    p.pairs.to_string(),
-                    p.earlier.to_string(),
-                    p.tied.to_string(),
-                    p.later.to_string(),
-                    p_text(Some(p.wilcoxon.p_value), p.wilcoxon.earlier),
-                )
-            },
-        );
-        let lr = d
-            .logrank
-            .map_or("—".into(), |l| p_text(Some(l.p_value), l.earlier));
-        let means = match (d.a_censored_mean, d.b_censored_mean) {
-            (Some(a), Some(b)) => format!("{a:.2} vs {b:.2}"),
-            _ => "—".into(),
-        };
-        let _ = writeln!(
-            s,
-            "| {} vs {} | {pairs} | {e} | {t} | {l} | {wx} | {lr} | {means} |",
-            d.a, d.b
-        );
-        let _ = writeln!(
-            s,
-            "\nOne pair per (source set, target, seed): the two methods' sessions with the same \
-             sources, target and seed; earlier/tied/later count the pairs by which of the two \
-             first succeeded earlier (both never: tied). Wilcoxon signed-rank on the paired \
-             differences (never = {n1}, tied pairs dropped, tie-corrected normal approximation) \
-             and log-rank on the two methods' sessions (never censored after episode \
-             {episodes}), both two-sided; the direction is {}'s. Printed whatever it shows.",
-            d.a
-        );
+        s.push_str("\n#### Pre-registered decisive comparison");
+        comparison_markdown(&mut s, d, "source set, target, seed", episodes);
     }
     s
 }
 
+/// A paired comparison of two rows as a markdown block: a heading's tail (": A vs B"), the
+/// table and how it was computed; `unit` names what one pair shares.
+pub(crate) fn comparison_markdown(s: &mut String, d: &Decisive, unit: &str, episodes: usize) {
+    let n1 = episodes + 1;
+    let _ = write!(
+        s,
+        ": {} vs {}\n\n\
+         | | pairs | {} earlier | tied | {} later | p Wilcoxon (paired) | p log-rank | mean, never = {n1} |\n\
+         |---|---|---|---|---|---|---|---|\n",
+        d.a, d.b, d.a, d.a
+    );
+    let (pairs, e, t, l, wx) = d.paired.map_or(
+        ("0".into(), "—".into(), "—".into(), "—".into(), "—".into()),
+        |p| {
+            (
+                p.pairs.to_string(),
+                p.earlier.to_string(),
+                p.tied.to_string(),
+                p.later.to_string(),
+                p_text(Some(p.wilcoxon.p_value), p.wilcoxon.earlier),
+            )
+        },
+    );
+    let lr = d
+        .logrank
+        .map_or("—".into(), |l| p_text(Some(l.p_value), l.earlier));
+    let means = match (d.a_censored_mean, d.b_censored_mean) {
+        (Some(a), Some(b)) => format!("{a:.2} vs {b:.2}"),
+        _ => "—".into(),
+    };
+    let _ = writeln!(
+        s,
+        "| {} vs {} | {pairs} | {e} | {t} | {l} | {wx} | {lr} | {means} |",
+        d.a, d.b
+    );
+    let _ = writeln!(
+        s,
+        "\nOne pair per ({unit}): the two rows' sessions with the same {unit}; earlier/tied/later count the pairs by which of the two \
+         first succeeded earlier (both never: tied). Wilcoxon signed-rank on the paired \
+         differences (never = {n1}, tied pairs dropped, tie-corrected normal approximation) \
+         and log-rank on the two methods' sessions (never censored after episode \
+         {episodes}), both two-sided; the direction is {}'s. Printed whatever it shows.",
+        d.a
+    );
+}
+
 /// Runs a whole table; writes `table1.md`/`table2.md`, `rows.json` and plots into `out`.
 pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
+    if cfg.table == Table::Selection {
+        return crate::experiment::selection::run_selection(cfg);
+    }
     let started = Instant::now();
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let episodes = cfg.session.episodes;
     let needed: Vec<f64> = match cfg.table {
         Table::Table1 => vec![-0.6, -0.3, 0.0, 0.3, 0.6],
-        Table::Table2 => vec![-0.6, -0.3, 0.3, 0.6],
+        Table::Table2 | Table::Selection => vec![-0.6, -0.3, 0.3, 0.6],
     };
     // The sources are independent sessions too: learn them in parallel.
     let loaded = needed
@@ -563,7 +580,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             .into_iter()
             .map(|(k, sets)| (k, sets, vec![Method::Transam]))
             .collect(),
-        Table::Table2 => vec![(
+        Table::Table2 | Table::Selection => vec![(
             2,
             table2_source_sets(),
             vec![Method::Transam, Method::NoAux, Method::MeanAgg],
@@ -603,9 +620,9 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             }
             let name = match (cfg.table, method) {
                 (Table::Table1, _) => format!("TRANS-AM (K = {k})"),
-                (Table::Table2, Method::Transam) => "TRANS-AM (K = 2)".into(),
-                (Table::Table2, Method::NoAux) => "w/o aux".into(),
-                (Table::Table2, _) => "w/o adaptive agg.".into(),
+                (Table::Table2 | Table::Selection, Method::Transam) => "TRANS-AM (K = 2)".into(),
+                (Table::Table2 | Table::Selection, Method::NoAux) => "w/o aux".into(),
+                (Table::Table2 | Table::Selection, _) => "w/o adaptive agg.".into(),
             };
             row_plans.push((name, *k, method, members));
         }
@@ -613,7 +630,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     let specs: Vec<RunSpec<'_>> = settings.iter().map(|st| st.spec(cfg)).collect();
     let label = match cfg.table {
         Table::Table1 => "table1",
-        Table::Table2 => "table2",
+        Table::Table2 | Table::Selection => "table2",
     };
     let progress = Progress::new((specs.len() * cfg.seeds * episodes) as u64, label);
     let results = run_many(&specs, &progress)?;
@@ -719,7 +736,9 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             "table1",
             "Table I — results of simulation experiments (our simulator)",
         ),
-        Table::Table2 => ("table2", "Table II — ablation study, K = 2 (our simulator)"),
+        Table::Table2 | Table::Selection => {
+            ("table2", "Table II — ablation study, K = 2 (our simulator)")
+        }
     };
     plots::return_curves(
         &cfg.out.join(format!("{file}-returns.svg")),
@@ -756,7 +775,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     // Table II's pre-registered decisive comparison: TRANS-AM against the fixed mean.
     let decisive = match cfg.table {
         Table::Table1 => None,
-        Table::Table2 => {
+        Table::Table2 | Table::Selection => {
             let find = |m: Method| row_tagged.iter().find(|(_, method, _)| *method == m);
             match (find(Method::Transam), find(Method::MeanAgg)) {
                 (Some((a_name, _, a)), Some((b_name, _, b))) => {
@@ -779,6 +798,13 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             .map(|(i, label)| Curve3 {
                 label: label.clone(),
                 color: (i + 1 == labels.len()).then_some(AUX_COLOR),
+                // Fig. 5's reference: source rows start at the plain mean 1/K, the
+                // auxiliary row at --aux-init.
+                start: Some(if i + 1 == labels.len() {
+                    f64::from(cfg.session.aux_init)
+                } else {
+                    1.0 / (labels.len() - 1).max(1) as f64
+                }),
                 points: points
                     .iter()
                     .map(|p| (p.target, p.mean[i], p.se[i]))
@@ -787,9 +813,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
             .collect();
         plots::weights_vs_target(
             &cfg.out.join(format!("{file}-weights-{key}.svg")),
-            &format!(
-                "learned weights over the gripper and peg dimensions, sources {key} (Fig. 5 style)"
-            ),
+            &format!("Fig. 5: weights over gripper and peg dims, sources {key} (dashed: start)"),
             &series,
         )?;
     }

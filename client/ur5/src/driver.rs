@@ -757,7 +757,9 @@ enum StateEnding {
     Unsafe,
 }
 
-fn state_ending(config: &CellConfig, s: &[f32]) -> Option<StateEnding> {
+/// `limit_scale` multiplies the force and distance limits (1 in `step`, 1 − the planner's
+/// safety margin in the predicate).
+fn state_ending(config: &CellConfig, s: &[f32], limit_scale: f64) -> Option<StateEnding> {
     let (ps, fs) = (config.scaling.position, config.scaling.force);
     let h = config.hole.position;
     let p = [0, 1, 2].map(|k| f64::from(s[k]) * ps + h[k]);
@@ -767,7 +769,8 @@ fn state_ending(config: &CellConfig, s: &[f32]) -> Option<StateEnding> {
         .sqrt();
     let distance = (0..3).map(|k| (p[k] - h[k]).powi(2)).sum::<f64>().sqrt();
     // Written as "within", so that a non-finite (diverged) prediction is not within.
-    let within = force <= config.limits.force_limit && distance <= config.limits.distance_limit;
+    let within = force <= config.limits.force_limit * limit_scale
+        && distance <= config.limits.distance_limit * limit_scale;
     if !within {
         return Some(StateEnding::Unsafe);
     }
@@ -1044,12 +1047,14 @@ impl Environment for Ur5Env {
         _actions: &[f32],
         next_states: &[f32],
         steps_after: usize,
+        safety_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError> {
         transam_env::check_rows("ur5", STATE_DIM, next_states, ends)?;
+        let limit_scale = f64::from(transam_env::limit_scale("ur5", safety_margin)?);
         let c = &self.config;
         for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
-            *end = match state_ending(c, s) {
+            *end = match state_ending(c, s, limit_scale) {
                 Some(StateEnding::Inserted) => Some(0.0),
                 Some(StateEnding::Unsafe) => {
                     Some(stop_charge(c, self.reward.of_state(s), steps_after))

@@ -77,7 +77,7 @@ fn two_random_episodes_and_a_scripted_insertion() {
         // The planner's predicate on the state the arm reached agrees with the driver:
         // it goes on while the arm does and sees the insertion when the driver does.
         let mut ends = [None];
-        env.termination_batch(&state, &a, &step.state, t, &mut ends)
+        env.termination_batch(&state, &a, &step.state, t, 0.0, &mut ends)
             .unwrap();
         match &step.info.termination {
             None => assert_eq!(ends[0], None, "step {t}: {:?}", step.state),
@@ -186,7 +186,7 @@ fn the_termination_predicate_flags_what_the_state_shows_unsafe() {
     rows[STATE_DIM + 14] = (1.5 * limits.force_limit / scaling.force) as f32;
     rows[2 * STATE_DIM] = (1.5 * limits.distance_limit / scaling.position) as f32;
     let mut ends = [None; 3];
-    env.termination_batch(&[], &[], &rows, 1, &mut ends)
+    env.termination_batch(&[], &[], &rows, 1, 0.0, &mut ends)
         .unwrap();
     assert_eq!(ends[0], None);
     let reward = env.reward();
@@ -199,14 +199,31 @@ fn the_termination_predicate_flags_what_the_state_shows_unsafe() {
             "row {r}: {charge} vs {expected}"
         );
     }
+    // A safety margin m judges the limits at (1 − m)·limit: 0.9 of the force limit goes
+    // on with the driver's own rule and ends with m = 0.2; margins outside [0, 1) are
+    // refused.
+    let mut near = vec![0.0f32; STATE_DIM];
+    near[2] = 1.5;
+    near[14] = (0.9 * limits.force_limit / scaling.force) as f32;
+    let mut ends = [None];
+    env.termination_batch(&[], &[], &near, 1, 0.0, &mut ends)
+        .unwrap();
+    assert_eq!(ends[0], None);
+    env.termination_batch(&[], &[], &near, 1, 0.2, &mut ends)
+        .unwrap();
+    assert!(ends[0].is_some_and(|c| c < 0.0), "{:?}", ends[0]);
+    let err = env
+        .termination_batch(&[], &[], &near, 1, 1.0, &mut ends)
+        .unwrap_err();
+    assert!(err.to_string().contains("safety_margin"), "{err}");
     // At the step limit every row ends, at no extra charge.
     let mut ends = [None; 3];
-    env.termination_batch(&[], &[], &rows, limits.max_steps, &mut ends)
+    env.termination_batch(&[], &[], &rows, limits.max_steps, 0.0, &mut ends)
         .unwrap();
     assert_eq!(ends[0], Some(0.0));
     // Rows of another width are refused, naming the driver.
     let err = env
-        .termination_batch(&[], &[], &rows[..40], 1, &mut [None; 3])
+        .termination_batch(&[], &[], &rows[..40], 1, 0.0, &mut [None; 3])
         .unwrap_err();
     assert!(
         err.to_string().contains("ur5 termination predicate"),
