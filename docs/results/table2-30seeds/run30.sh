@@ -1,0 +1,20 @@
+#!/bin/sh
+# Seeds 10-29 of TRANS-AM and "w/o adaptive agg." on the four Table II settings where the
+# two differed most over seeds 0-9 (|difference of the censored means|: 3.3, then a tie of
+# three at 1.7).
+set -e
+B=/work/exp/transam-t2
+S=/work/exp/t1/sources
+X=/work/exp/t1/extra
+for setting in "m06_m03 0.0" "m06_m03 0.3" "m06_m03 0.6" "m06_p06 0.9"; do
+  set -- $setting
+  case $1 in
+    m06_m03) src=$S/sim-m06.safetensors,$S/sim-m03.safetensors ;;
+    m06_p06) src=$S/sim-m06.safetensors,$S/sim-p06.safetensors ;;
+  esac
+  t=$(python3 -c "print(('%+.1f' % $2).replace('+','p').replace('-','m').replace('.',''))")
+  for method in transam mean-agg; do
+    $B run --method $method --phi $2 --sources $src --first-seed 10 --seeds 20 --threads 2 \
+      --out $X/$method-$1-t$t
+  done
+done
