@@ -27,10 +27,9 @@ use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::experiment::tables::{
     Decisive, ExperimentConfig, PHIS, Row, Setting, Tagged, comparison_markdown, decisive,
-    markdown, paired_with_baseline, phi_key, phis_key, row_from, source_for,
+    markdown, paired_with_baseline, phi_key, phis_key, row_from, row_plots, source_for,
 };
 use crate::mbrl::{Method, SessionResult, derive_seed};
-use crate::plots::{self, GapCurve, StepCurve};
 use crate::registry::select;
 use crate::sources::LoadedSource;
 
@@ -184,15 +183,7 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
     for c in &choices {
         jobs.insert((phis_key(&c.pair), phi_key(c.target), c.seed), c.target);
     }
-    let scratch: Vec<Setting<'_>> = PHIS
-        .iter()
-        .map(|&target| Setting {
-            method: Method::Scratch,
-            sources: &[],
-            source_phis: &[],
-            target,
-        })
-        .collect();
+    let scratch = Setting::baseline_on_every_target();
     let transam: Vec<(Setting<'_>, u64)> = jobs
         .iter()
         .filter_map(|((pair, _, seed), &target)| {
@@ -338,33 +329,7 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
         );
     }
     std::fs::write(cfg.out.join("selection-choices.csv"), csv)?;
-    plots::success_curves(
-        &cfg.out.join("selection-success.svg"),
-        "Success by episode per selection (Kaplan–Meier; never censored after the last episode)",
-        &rows
-            .iter()
-            .map(|r| StepCurve {
-                label: r.name.clone(),
-                values: r.success_curve.clone(),
-            })
-            .collect::<Vec<_>>(),
-    )?;
-    plots::model_error_curves(
-        &cfg.out.join("selection-model-error.svg"),
-        "Prequential one-step model error per selection",
-        &rows
-            .iter()
-            .map(|r| GapCurve {
-                label: r.name.clone(),
-                points: r
-                    .model_error_mean
-                    .iter()
-                    .zip(&r.model_error_se)
-                    .map(|(m, s)| m.zip(*s))
-                    .collect(),
-            })
-            .collect::<Vec<_>>(),
-    )?;
+    row_plots(&cfg.out, "selection", &rows)?;
     std::fs::write(cfg.out.join("selection.md"), &md)?;
     std::fs::write(
         cfg.out.join("selection-rows.json"),

@@ -230,6 +230,18 @@ pub(crate) struct Setting<'a> {
 }
 
 impl Setting<'_> {
+    /// The scratch baseline on each of the seven targets, in `PHIS` order.
+    pub(crate) fn baseline_on_every_target() -> Vec<Setting<'static>> {
+        PHIS.iter()
+            .map(|&target| Setting {
+                method: Method::Scratch,
+                sources: &[],
+                source_phis: &[],
+                target,
+            })
+            .collect()
+    }
+
     fn name(&self) -> String {
         format!(
             "{}-{}-t{}",
@@ -590,15 +602,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         .iter()
         .map(|(_, sets, _)| sets.iter().map(|set| pick(set)).collect())
         .collect();
-    let mut settings: Vec<Setting<'_>> = PHIS
-        .iter()
-        .map(|&target| Setting {
-            method: Method::Scratch,
-            sources: &[],
-            source_phis: &[],
-            target,
-        })
-        .collect();
+    let mut settings: Vec<Setting<'_>> = Setting::baseline_on_every_target();
     // (row name, K, method, indices into `settings`)
     let mut row_plans: Vec<(String, usize, Method, Vec<usize>)> = Vec::new();
     for ((k, sets, methods), sources) in groups.iter().zip(&set_sources) {
@@ -745,33 +749,7 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         "Episodic return (Fig. 4 style)",
         &curves,
     )?;
-    plots::success_curves(
-        &cfg.out.join(format!("{file}-success.svg")),
-        "Success by episode (Kaplan–Meier; never censored after the last episode)",
-        &rows
-            .iter()
-            .map(|r| StepCurve {
-                label: r.name.clone(),
-                values: r.success_curve.clone(),
-            })
-            .collect::<Vec<_>>(),
-    )?;
-    plots::model_error_curves(
-        &cfg.out.join(format!("{file}-model-error.svg")),
-        "Prequential one-step model error (model of episodes 1..e−1 on episode e)",
-        &rows
-            .iter()
-            .map(|r| GapCurve {
-                label: r.name.clone(),
-                points: r
-                    .model_error_mean
-                    .iter()
-                    .zip(&r.model_error_se)
-                    .map(|(m, s)| m.zip(*s))
-                    .collect(),
-            })
-            .collect::<Vec<_>>(),
-    )?;
+    row_plots(&cfg.out, file, &rows)?;
     // Table II's pre-registered decisive comparison: TRANS-AM against the fixed mean.
     let decisive = match cfg.table {
         Table::Table1 => None,
@@ -839,6 +817,38 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         serde_json::to_vec_pretty(&time_split(wall, source_wall, &session_time))?,
     )?;
     Ok(md)
+}
+
+/// The plots every study draws of its rows: `{prefix}-success.svg` (success by episode) and
+/// `{prefix}-model-error.svg` (prequential model error), one curve per row.
+pub(crate) fn row_plots(out: &Path, prefix: &str, rows: &[Row]) -> Result<()> {
+    plots::success_curves(
+        &out.join(format!("{prefix}-success.svg")),
+        "Success by episode (Kaplan–Meier; never censored after the last episode)",
+        &rows
+            .iter()
+            .map(|r| StepCurve {
+                label: r.name.clone(),
+                values: r.success_curve.clone(),
+            })
+            .collect::<Vec<_>>(),
+    )?;
+    plots::model_error_curves(
+        &out.join(format!("{prefix}-model-error.svg")),
+        "Prequential one-step model error (model of episodes 1..e−1 on episode e)",
+        &rows
+            .iter()
+            .map(|r| GapCurve {
+                label: r.name.clone(),
+                points: r
+                    .model_error_mean
+                    .iter()
+                    .zip(&r.model_error_se)
+                    .map(|(m, s)| m.zip(*s))
+                    .collect(),
+            })
+            .collect::<Vec<_>>(),
+    )
 }
 
 /// One point per row of a Fig. 5 plot: the K = 2 sessions of one source set on one target,
