@@ -442,7 +442,7 @@ pub async fn upload(
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
 }
 
-fn decode_page_token(t: &str) -> ApiResult<i64> {
+pub fn decode_page_token(t: &str) -> ApiResult<i64> {
     let bad = || ApiError::bad_field("page_token", "page_token is not a token this server issued");
     let raw = base64::engine::general_purpose::URL_SAFE_NO_PAD
         .decode(t)

@@ -862,7 +862,8 @@ pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
     let limit = models::page_limit(f.limit)?;
     let mut q: QueryBuilder<Sqlite> = QueryBuilder::new("SELECT id FROM runs WHERE 1 = 1");
     if let Some(t) = &f.page_token {
-        let id = decode_run_token(t)?;
+        // The same keyset token as the model listing's (ids are positive).
+        let id = models::decode_page_token(t)?;
         q.push(" AND id < ").push_bind(id);
     }
     if let Some(v) = &f.driver {
@@ -913,16 +914,4 @@ pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
         runs,
         next_page_token,
     })
-}
-
-fn decode_run_token(t: &str) -> ApiResult<i64> {
-    use base64::Engine;
-    base64::engine::general_purpose::URL_SAFE_NO_PAD
-        .decode(t)
-        .ok()
-        .and_then(|raw| String::from_utf8(raw).ok())
-        .and_then(|s| s.strip_prefix("id:").and_then(|n| n.parse().ok()))
-        .ok_or_else(|| {
-            ApiError::bad_field("page_token", "page_token is not a token this server issued")
-        })
 }
