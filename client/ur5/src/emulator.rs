@@ -13,7 +13,7 @@ use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::net::{IpAddr, Shutdown, SocketAddr, TcpListener, TcpStream, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -26,6 +26,7 @@ use serde::Serialize;
 use crate::kinematics::{self, HOME_Q};
 use crate::peg::{Contact, PegModel};
 use crate::rtde::{self, DataType, FrameDecoder, Value, kind};
+use crate::sync::lock;
 use crate::urscript::{self, ScriptParams};
 
 /// UR robot modes used here.
@@ -248,10 +249,6 @@ struct Shared {
     links: Mutex<Vec<TcpStream>>,
     next_conn: AtomicU64,
     natnet_target: Mutex<Option<SocketAddr>>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl Shared {

@@ -10,6 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::sync::lock;
+
 /// Extracts every complete frame from `buf`, leaving an incomplete tail in it. Text that is
 /// not a well-formed frame of six numbers is skipped.
 pub fn parse_frames(buf: &mut Vec<u8>, out: &mut Vec<[f64; 6]>) {
@@ -195,10 +197,6 @@ impl Drop for Ft300Stream {
             let _ = t.join();
         }
     }
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 #[cfg(test)]

@@ -15,6 +15,7 @@ pub mod kinematics;
 pub mod mocap;
 pub mod peg;
 pub mod rtde;
+mod sync;
 pub mod urscript;
 
 pub use config::CellConfig;

@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Quaternion, UnitQuaternion};
 
+use crate::sync::lock;
+
 /// A gripper pose sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GripperPose {
@@ -141,10 +143,6 @@ impl Drop for NatNetGripper {
             let _ = t.join();
         }
     }
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 #[cfg(test)]

@@ -12,6 +12,8 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use crate::sync::lock;
+
 /// Default RTDE port of a UR controller.
 pub const RTDE_PORT: u16 = 30004;
 /// The protocol version this client asks for.
@@ -738,10 +740,6 @@ pub struct RtdeStream {
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
-fn lock_latest(m: &std::sync::Mutex<StreamLatest>) -> std::sync::MutexGuard<'_, StreamLatest> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 impl RtdeClient {
     /// Hands the (started) connection to a reader thread.
     pub fn into_stream(self) -> Result<RtdeStream, RtdeError> {
@@ -754,13 +752,13 @@ impl RtdeClient {
             while !st.load(std::sync::atomic::Ordering::Relaxed) {
                 match client.receive(Duration::from_millis(50)) {
                     Ok(p) => {
-                        let mut g = lock_latest(&sh);
+                        let mut g = lock(&sh);
                         g.latest = Some(p);
                         g.packages += 1;
                     }
                     Err(RtdeError::Timeout { .. }) => {}
                     Err(e) => {
-                        lock_latest(&sh).error = Some(e.to_string());
+                        lock(&sh).error = Some(e.to_string());
                         return;
                     }
                 }
@@ -778,17 +776,17 @@ impl RtdeClient {
 impl RtdeStream {
     /// The newest output package.
     pub fn latest(&self) -> Option<DataPackage> {
-        lock_latest(&self.shared).latest.clone()
+        lock(&self.shared).latest.clone()
     }
 
     /// Why the reader stopped, if it did (connection closed, protocol error).
     pub fn error(&self) -> Option<String> {
-        lock_latest(&self.shared).error.clone()
+        lock(&self.shared).error.clone()
     }
 
     /// Output packages received so far.
     pub fn packages(&self) -> u64 {
-        lock_latest(&self.shared).packages
+        lock(&self.shared).packages
     }
 
     /// Writes an input package; the value types must match the recipe.
