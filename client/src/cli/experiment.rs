@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::cli::common::SessionArgs;
+use crate::experiment::selection::run_selection;
 use crate::experiment::tables::{ExperimentConfig, Table, run_table};
 use crate::mbrl::Method;
 use crate::training::SourceTraining;
@@ -42,11 +43,23 @@ pub fn source_training(
     }
 }
 
+/// The studies `transam experiment` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Study {
+    /// The paper's Table I: K = 1–4 against scratch.
+    Table1,
+    /// The paper's Table II: the ablations at K = 2.
+    Table2,
+    /// Which sources to pull: nearest, best-fit and a random pair at K = 2 from a pool
+    /// of five (`experiment::selection`).
+    Selection,
+}
+
 #[derive(Debug, Args)]
 pub struct ExperimentArgs {
-    /// Which table.
+    /// Which study.
     #[arg(value_enum)]
-    pub table: Table,
+    pub table: Study,
     /// Sessions per (source set, target).
     #[arg(long, default_value_t = 10)]
     pub seeds: usize,
@@ -71,7 +84,6 @@ pub struct ExperimentArgs {
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let session = args.session.to_config(Method::Transam, 0);
     let cfg = ExperimentConfig {
-        table: args.table,
         seeds: args.seeds,
         session,
         source_training: source_training(
@@ -86,7 +98,11 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         .num_threads(args.threads.unwrap_or(0))
         .build()
         .context("starting the worker threads")?;
-    let md = pool.install(|| run_table(&cfg))?;
+    let md = pool.install(|| match args.table {
+        Study::Table1 => run_table(&cfg, Table::Table1),
+        Study::Table2 => run_table(&cfg, Table::Table2),
+        Study::Selection => run_selection(&cfg),
+    })?;
     println!("{md}");
     println!("results in {}", args.out.display());
     Ok(())

@@ -133,6 +133,15 @@ struct Choice {
     pair: Vec<f64>,
 }
 
+/// A session's key: (pair, target, seed), each a key string as in the setting names.
+type Job = (String, String, u64);
+
+impl Choice {
+    fn job(&self) -> Job {
+        (phis_key(&self.pair), phi_key(self.target), self.seed)
+    }
+}
+
 /// Runs the selection study; writes `selection.md`, `selection-rows.json`,
 /// `selection-choices.csv` and plots into `cfg.out`.
 pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
@@ -179,30 +188,27 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
             (c.pair.clone(), picked)
         });
     }
-    let mut jobs: BTreeMap<(String, String, u64), f64> = BTreeMap::new();
-    for c in &choices {
-        jobs.insert((phis_key(&c.pair), phi_key(c.target), c.seed), c.target);
-    }
+    let jobs: BTreeMap<Job, f64> = choices.iter().map(|c| (c.job(), c.target)).collect();
     let scratch = Setting::baseline_on_every_target();
-    let transam: Vec<(Setting<'_>, u64)> = jobs
+    let transam: Vec<(&Job, Setting<'_>)> = jobs
         .iter()
-        .filter_map(|((pair, _, seed), &target)| {
-            let (phis, srcs) = pair_sources.get(pair)?;
+        .filter_map(|(job, &target)| {
+            let (phis, srcs) = pair_sources.get(&job.0)?;
             Some((
+                job,
                 Setting {
                     method: Method::Transam,
                     sources: srcs,
                     source_phis: phis,
                     target,
                 },
-                *seed,
             ))
         })
         .collect();
     let mut specs: Vec<RunSpec<'_>> = scratch.iter().map(|st| st.spec(cfg)).collect();
-    for (setting, seed) in &transam {
+    for (job, setting) in &transam {
         specs.push(RunSpec {
-            first_seed: *seed,
+            first_seed: job.2,
             seeds: 1,
             ..setting.spec(cfg)
         });
@@ -214,19 +220,11 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
     let results = run_many(&specs, &progress)?;
     progress.finish();
 
-    let mut by_job: BTreeMap<(String, String, u64), &SessionResult> = BTreeMap::new();
-    for ((setting, seed), rs) in transam.iter().zip(&results[PHIS.len()..]) {
-        if let Some(r) = rs.first() {
-            by_job.insert(
-                (
-                    phis_key(setting.source_phis),
-                    phi_key(setting.target),
-                    *seed,
-                ),
-                r,
-            );
-        }
-    }
+    let by_job: BTreeMap<&Job, &SessionResult> = transam
+        .iter()
+        .zip(&results[PHIS.len()..])
+        .filter_map(|((job, _), rs)| Some((*job, rs.first()?)))
+        .collect();
     let base_keys: Vec<String> = scratch.iter().map(|st| phi_key(st.target)).collect();
     let baseline_tagged: Vec<Tagged<'_>> = base_keys
         .iter()
@@ -240,21 +238,17 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
         })
         .collect();
     // Keys outlive the tagged views: collect them first.
-    let choice_keys: Vec<(Selector, String, String, u64)> = choices
-        .iter()
-        .map(|c| (c.selector, phis_key(&c.pair), phi_key(c.target), c.seed))
-        .collect();
+    let choice_jobs: Vec<(Selector, Job)> = choices.iter().map(|c| (c.selector, c.job())).collect();
     let tagged_of = |selector: Selector| -> Vec<Tagged<'_>> {
-        choice_keys
+        choice_jobs
             .iter()
-            .filter(|k| k.0 == selector)
-            .filter_map(|(_, pair, target, seed)| {
-                let result = by_job.get(&(pair.clone(), target.clone(), *seed))?;
+            .filter(|(s, _)| *s == selector)
+            .filter_map(|(_, job)| {
                 Some(Tagged {
                     // Selectors are paired on (target, seed): the pair is what differs.
                     set: "",
-                    target,
-                    result,
+                    target: &job.1,
+                    result: by_job.get(job)?,
                 })
             })
             .collect()
@@ -316,7 +310,7 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
     let mut csv = String::from("selector,target_phi,seed,pair,first_success\n");
     for c in &choices {
         let first = by_job
-            .get(&(phis_key(&c.pair), phi_key(c.target), c.seed))
+            .get(&c.job())
             .and_then(|r| r.first_success)
             .map_or("never".to_string(), |f| f.to_string());
         let _ = writeln!(

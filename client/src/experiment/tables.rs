@@ -63,18 +63,14 @@ pub fn table2_source_sets() -> Vec<Vec<f64>> {
 }
 
 /// Which table to produce.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Table {
     Table1,
     Table2,
-    /// Which sources to pull: nearest, best-fit and a random pair at K = 2
-    /// (`experiment::selection`).
-    Selection,
 }
 
 /// Settings shared by every session of an experiment.
 pub struct ExperimentConfig {
-    pub table: Table,
     pub seeds: usize,
     pub session: SessionConfig,
     pub source_training: SourceTraining,
@@ -553,23 +549,20 @@ pub(crate) fn comparison_markdown(s: &mut String, d: &Decisive, unit: &str, epis
         "\nOne pair per ({unit}): the two rows' sessions with the same {unit}; earlier/tied/later count the pairs by which of the two \
          first succeeded earlier (both never: tied). Wilcoxon signed-rank on the paired \
          differences (never = {n1}, tied pairs dropped, tie-corrected normal approximation) \
-         and log-rank on the two methods' sessions (never censored after episode \
+         and log-rank on the two rows' sessions (never censored after episode \
          {episodes}), both two-sided; the direction is {}'s. Printed whatever it shows.",
         d.a
     );
 }
 
 /// Runs a whole table; writes `table1.md`/`table2.md`, `rows.json` and plots into `out`.
-pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
-    if cfg.table == Table::Selection {
-        return crate::experiment::selection::run_selection(cfg);
-    }
+pub fn run_table(cfg: &ExperimentConfig, table: Table) -> Result<String> {
     let started = Instant::now();
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let episodes = cfg.session.episodes;
-    let needed: Vec<f64> = match cfg.table {
+    let needed: Vec<f64> = match table {
         Table::Table1 => vec![-0.6, -0.3, 0.0, 0.3, 0.6],
-        Table::Table2 | Table::Selection => vec![-0.6, -0.3, 0.3, 0.6],
+        Table::Table2 => vec![-0.6, -0.3, 0.3, 0.6],
     };
     // The sources are independent sessions too: learn them in parallel.
     let loaded = needed
@@ -587,12 +580,12 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
 
     // Every setting of the table — the baseline on every target, then each row's (method,
     // source set, target) — planned first and run as one pool of sessions.
-    let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match cfg.table {
+    let groups: Vec<(usize, Vec<Vec<f64>>, Vec<Method>)> = match table {
         Table::Table1 => table1_source_sets()
             .into_iter()
             .map(|(k, sets)| (k, sets, vec![Method::Transam]))
             .collect(),
-        Table::Table2 | Table::Selection => vec![(
+        Table::Table2 => vec![(
             2,
             table2_source_sets(),
             vec![Method::Transam, Method::NoAux, Method::MeanAgg],
@@ -622,19 +615,19 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
                     });
                 }
             }
-            let name = match (cfg.table, method) {
+            let name = match (table, method) {
                 (Table::Table1, _) => format!("TRANS-AM (K = {k})"),
-                (Table::Table2 | Table::Selection, Method::Transam) => "TRANS-AM (K = 2)".into(),
-                (Table::Table2 | Table::Selection, Method::NoAux) => "w/o aux".into(),
-                (Table::Table2 | Table::Selection, _) => "w/o adaptive agg.".into(),
+                (Table::Table2, Method::Transam) => "TRANS-AM (K = 2)".into(),
+                (Table::Table2, Method::NoAux) => "w/o aux".into(),
+                (Table::Table2, _) => "w/o adaptive agg.".into(),
             };
             row_plans.push((name, *k, method, members));
         }
     }
     let specs: Vec<RunSpec<'_>> = settings.iter().map(|st| st.spec(cfg)).collect();
-    let label = match cfg.table {
+    let label = match table {
         Table::Table1 => "table1",
-        Table::Table2 | Table::Selection => "table2",
+        Table::Table2 => "table2",
     };
     let progress = Progress::new((specs.len() * cfg.seeds * episodes) as u64, label);
     let results = run_many(&specs, &progress)?;
@@ -735,14 +728,12 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
         rows.push(row);
     }
 
-    let (file, title) = match cfg.table {
+    let (file, title) = match table {
         Table::Table1 => (
             "table1",
             "Table I — results of simulation experiments (our simulator)",
         ),
-        Table::Table2 | Table::Selection => {
-            ("table2", "Table II — ablation study, K = 2 (our simulator)")
-        }
+        Table::Table2 => ("table2", "Table II — ablation study, K = 2 (our simulator)"),
     };
     plots::return_curves(
         &cfg.out.join(format!("{file}-returns.svg")),
@@ -751,9 +742,9 @@ pub fn run_table(cfg: &ExperimentConfig) -> Result<String> {
     )?;
     row_plots(&cfg.out, file, &rows)?;
     // Table II's pre-registered decisive comparison: TRANS-AM against the fixed mean.
-    let decisive = match cfg.table {
+    let decisive = match table {
         Table::Table1 => None,
-        Table::Table2 | Table::Selection => {
+        Table::Table2 => {
             let find = |m: Method| row_tagged.iter().find(|(_, method, _)| *method == m);
             match (find(Method::Transam), find(Method::MeanAgg)) {
                 (Some((a_name, _, a)), Some((b_name, _, b))) => {
