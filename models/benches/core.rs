@@ -1,7 +1,7 @@
 //! Hot paths of the learning core at the paper's sizes (D = 8, A = 3, hidden 200×200,
 //! 5 members): the planner's batched forward, TRANS-AM with K = 4 sources, one training
 //! epoch over 2,000 transitions, and the matrix product behind them (nalgebra's
-//! matrixmultiply vs a hand-written kernel).
+//! matrixmultiply vs the packed inference kernel).
 //!
 //! `CARGO_TARGET_DIR=/work/target-core cargo bench -p transam-models --bench core`
 //! (single thread; numbers in docs/method.md).
@@ -21,6 +21,7 @@ use transam_models::Dynamics;
 use transam_models::data::Transitions;
 use transam_models::ensemble::{Ensemble, EnsembleConfig};
 use transam_models::linalg::gemm_nt;
+use transam_models::packed::PackedDense;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig};
 
 /// CPU time of the calling thread in nanoseconds (`CLOCK_THREAD_CPUTIME_ID`).
@@ -156,55 +157,13 @@ fn training<M: Measurement + 'static>(c: &mut Criterion<M>) {
     g.finish();
 }
 
-/// `c = a · wtᵀᵀ`: `a` is `m × k`, `wt` is the weight matrix transposed (`k × n`), four
-/// rows at a time so each weight row is loaded once per four outputs.
-fn hand_gemm(c: &mut [f32], a: &[f32], wt: &[f32], m: usize, k: usize, n: usize) {
-    let mut i = 0;
-    while i + 4 <= m {
-        let block = &mut c[i * n..(i + 4) * n];
-        block.fill(0.0);
-        let (c0, rest) = block.split_at_mut(n);
-        let (c1, rest) = rest.split_at_mut(n);
-        let (c2, c3) = rest.split_at_mut(n);
-        for p in 0..k {
-            let (a0, a1, a2, a3) = (
-                a[i * k + p],
-                a[(i + 1) * k + p],
-                a[(i + 2) * k + p],
-                a[(i + 3) * k + p],
-            );
-            let w = &wt[p * n..(p + 1) * n];
-            for j in 0..n {
-                c0[j] += a0 * w[j];
-                c1[j] += a1 * w[j];
-                c2[j] += a2 * w[j];
-                c3[j] += a3 * w[j];
-            }
-        }
-        i += 4;
-    }
-    for r in i..m {
-        let row = &mut c[r * n..(r + 1) * n];
-        row.fill(0.0);
-        for p in 0..k {
-            let ap = a[r * k + p];
-            for (cj, &wj) in row.iter_mut().zip(&wt[p * n..(p + 1) * n]) {
-                *cj += ap * wj;
-            }
-        }
-    }
-}
-
 fn matmul<M: Measurement + 'static>(c: &mut Criterion<M>) {
     let mut rng = ChaCha8Rng::seed_from_u64(8);
     let (k, n) = (200usize, 200usize);
     let w: Vec<f32> = (0..n * k).map(|_| rng.random_range(-0.1..0.1)).collect();
-    let mut wt = vec![0.0f32; k * n];
-    for o in 0..n {
-        for i in 0..k {
-            wt[i * n + o] = w[o * k + i];
-        }
-    }
+    let b: Vec<f32> = (0..n).map(|_| rng.random_range(-0.1..0.1)).collect();
+    let mut packed = PackedDense::default();
+    packed.pack(&w, &b, k, n);
     let mut g = c.benchmark_group("matmul_200x200");
     for m in [60usize, 300] {
         let x: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -215,8 +174,8 @@ fn matmul<M: Measurement + 'static>(c: &mut Criterion<M>) {
         g.bench_function(format!("nalgebra_beta1_{m}_rows"), |b| {
             b.iter(|| gemm_nt(&mut out, black_box(&x), &w, m, k, n, 1.0))
         });
-        g.bench_function(format!("hand_{m}_rows"), |b| {
-            b.iter(|| hand_gemm(&mut out, black_box(&x), &wt, m, k, n))
+        g.bench_function(format!("packed_{m}_rows"), |bench| {
+            bench.iter(|| packed.forward(black_box(&x), m, &mut out, false))
         });
     }
     g.finish();
@@ -229,6 +188,12 @@ fn matmul<M: Measurement + 'static>(c: &mut Criterion<M>) {
         let mut out = vec![0.0f32; m * n];
         g.bench_function(format!("nalgebra_{k}_to_{n}"), |b| {
             b.iter(|| gemm_nt(&mut out, black_box(&x), &w, m, k, n, 0.0))
+        });
+        let b: Vec<f32> = vec![0.0; n];
+        let mut packed = PackedDense::default();
+        packed.pack(&w, &b, k, n);
+        g.bench_function(format!("packed_{k}_to_{n}"), |bench| {
+            bench.iter(|| packed.forward(black_box(&x), m, &mut out, false))
         });
     }
     g.finish();

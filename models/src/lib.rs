@@ -11,6 +11,7 @@ pub mod error;
 pub mod format;
 pub mod linalg;
 pub mod mlp;
+pub mod packed;
 pub mod params;
 pub mod transam;
 

@@ -8,6 +8,8 @@
 
 use nalgebra::{DMatrixView, DMatrixViewMut, RealField};
 
+use crate::packed::{self, Kernel, PackedDense};
+
 /// A floating-point scalar the networks compute in.
 pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 'static {
     /// Converts a literal or statistic into this type.
@@ -16,9 +18,27 @@ pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 's
     fn to_f64(self) -> f64;
     /// `true` unless NaN or ±∞.
     fn finite(self) -> bool;
+    /// `self · b + c` rounded once (a fused multiply-add, in hardware where the caller's
+    /// target has it, else in software: the same bits either way).
+    fn fma(self, b: Self, c: Self) -> Self;
+    /// Runs a packed dense layer on `kernel` ([`crate::packed`]; f32 has an AVX-512 copy).
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<Self>,
+        x: &[Self],
+        out: &mut [Self],
+        relu: bool,
+    );
 }
 
 impl Float for f32 {
+    fn packed_forward(k: Kernel, l: &PackedDense<f32>, x: &[f32], out: &mut [f32], relu: bool) {
+        packed::f32_forward(k, l, x, out, relu);
+    }
+    #[inline(always)]
+    fn fma(self, b: Self, c: Self) -> Self {
+        self.mul_add(b, c)
+    }
     #[inline]
     fn lit(x: f64) -> Self {
         x as f32
@@ -34,6 +54,13 @@ impl Float for f32 {
 }
 
 impl Float for f64 {
+    fn packed_forward(k: Kernel, l: &PackedDense<f64>, x: &[f64], out: &mut [f64], relu: bool) {
+        packed::generic_forward(k, l, x, out, relu);
+    }
+    #[inline(always)]
+    fn fma(self, b: Self, c: Self) -> Self {
+        self.mul_add(b, c)
+    }
     #[inline]
     fn lit(x: f64) -> Self {
         x

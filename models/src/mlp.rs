@@ -7,7 +7,8 @@
 //!   [`Mlp::backward`] then gives exact gradients through the batch statistics.
 //! - **eval** ([`Mlp::forward_eval`]): batch norm uses the running statistics, and is folded
 //!   into the preceding dense layer (`W' = diag(γ/√(σ²+ε)) W`, `b' = (b − μ)·γ/√(σ²+ε) + β`),
-//!   so inference is three matrix products and two ReLUs.
+//!   so inference is three matrix products and two ReLUs, on weights packed once after each
+//!   change ([`crate::packed`]).
 //!
 //! Parameters live in one flat vector (per dense layer `W` then `b`; per hidden layer `γ`
 //! then `β`), which makes Adam, finiteness checks and snapshots single loops. All batch
@@ -18,6 +19,7 @@ use rand::{Rng, RngExt};
 use crate::ModelError;
 use crate::adam::{Adam, AdamConfig};
 use crate::linalg::{Float, ensure_len, gemm_nn, gemm_nt, gemm_tn};
+use crate::packed::PackedDense;
 use crate::params::{BatchNormParams, DenseParams, MlpParams};
 
 /// Batch-norm ε (PyTorch's default).
@@ -55,12 +57,15 @@ struct TrainCache<T> {
     sum2: Vec<T>,
 }
 
-/// Batch norm folded into the dense layers, rebuilt lazily after any parameter change.
+/// Batch norm folded into the dense layers and the result packed for the inference kernel,
+/// rebuilt lazily after any parameter change (every mutating method clears `valid`, so a
+/// forward never sees weights older than the parameters).
 #[derive(Debug, Clone, Default)]
 struct EvalCache<T> {
     valid: bool,
-    weights: Vec<Vec<T>>,
-    biases: Vec<Vec<T>>,
+    layers: Vec<PackedDense<T>>,
+    fold_w: Vec<T>,
+    fold_b: Vec<T>,
     buf_a: Vec<T>,
     buf_b: Vec<T>,
 }
@@ -462,19 +467,15 @@ impl<T: Float> Mlp<T> {
         }
         let layers = self.dense.len();
         let e = &mut self.eval;
-        e.weights.resize_with(layers, Vec::new);
-        e.biases.resize_with(layers, Vec::new);
+        e.layers.resize_with(layers, PackedDense::default);
         for l in 0..layers {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
             let slot = self.dense[l];
-            let w = &self.params[slot.w..slot.b];
-            let b = &self.params[slot.b..slot.b + fan_out];
-            let fw = &mut e.weights[l];
-            let fb = &mut e.biases[l];
+            let (fw, fb) = (&mut e.fold_w, &mut e.fold_b);
             fw.clear();
-            fw.extend_from_slice(w);
+            fw.extend_from_slice(&self.params[slot.w..slot.b]);
             fb.clear();
-            fb.extend_from_slice(b);
+            fb.extend_from_slice(&self.params[slot.b..slot.b + fan_out]);
             if l + 1 < layers {
                 let ns = self.norms[l];
                 for j in 0..fan_out {
@@ -486,12 +487,13 @@ impl<T: Float> Mlp<T> {
                     fb[j] = (fb[j] - self.running_mean[l][j]) * scale + self.params[ns.beta + j];
                 }
             }
+            e.layers[l].pack(fw, fb, fan_in, fan_out);
         }
         e.valid = true;
     }
 
-    /// Eval-mode forward pass (running statistics, batch norm folded) of `rows` rows of `x`
-    /// into `out` (`rows × outputs`).
+    /// Eval-mode forward pass (running statistics, batch norm folded, weights packed) of
+    /// `rows` rows of `x` into `out` (`rows × outputs`).
     pub fn forward_eval(&mut self, x: &[T], rows: usize, out: &mut [T]) -> Result<(), ModelError> {
         self.check_rows("inference batch", x, rows)?;
         if out.len() != rows * self.outputs() {
@@ -508,25 +510,13 @@ impl<T: Float> Mlp<T> {
         let e = &mut self.eval;
         ensure_len(&mut e.buf_a, rows * max_width);
         ensure_len(&mut e.buf_b, rows * max_width);
-        for l in 0..layers {
-            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
-            let prev: &[T] = if l == 0 { x } else { &e.buf_a[..rows * fan_in] };
-            let dst: &mut [T] = if l + 1 == layers {
-                &mut *out
+        for (l, layer) in e.layers.iter().enumerate() {
+            let prev: &[T] = if l == 0 { x } else { &e.buf_a };
+            if l + 1 == layers {
+                layer.forward(prev, rows, out, false);
             } else {
-                &mut e.buf_b[..rows * fan_out]
-            };
-            let b = &e.biases[l];
-            for row in dst.chunks_exact_mut(fan_out) {
-                row.copy_from_slice(b);
-            }
-            gemm_nt(dst, prev, &e.weights[l], rows, fan_in, fan_out, T::one());
-            if l + 1 < layers {
-                // Unconditional select-and-store vectorises; a conditional store does not
-                // (it cost 60 % of an eval forward at 300 rows).
-                for v in dst.iter_mut() {
-                    *v = if *v > T::zero() { *v } else { T::zero() };
-                }
+                // ReLU fused into the product's store.
+                layer.forward(prev, rows, &mut e.buf_b, true);
                 std::mem::swap(&mut e.buf_a, &mut e.buf_b);
             }
         }
@@ -815,6 +805,43 @@ mod tests {
         assert!(worst < 1e-5);
     }
 
+    /// Eval mode computed from the parameters as written, in f64: dense →
+    /// (z − μ_run)/√(σ²_run + ε) · γ + β → ReLU, nothing folded or packed.
+    fn explicit_eval<T: Float>(m: &Mlp<T>, x: &[T], rows: usize) -> Vec<f64> {
+        let layers = m.dense.len();
+        let p = |i: usize| m.params[i].to_f64();
+        let mut out = Vec::new();
+        for r in 0..rows {
+            let inputs = m.inputs();
+            let mut a: Vec<f64> = x[r * inputs..(r + 1) * inputs]
+                .iter()
+                .map(|v| v.to_f64())
+                .collect();
+            for l in 0..layers {
+                let (fi, fo) = (m.sizes[l], m.sizes[l + 1]);
+                let slot = m.dense[l];
+                let mut z: Vec<f64> = (0..fo)
+                    .map(|j| {
+                        p(slot.b + j) + (0..fi).map(|i| p(slot.w + j * fi + i) * a[i]).sum::<f64>()
+                    })
+                    .collect();
+                if l + 1 < layers {
+                    let ns = m.norms[l];
+                    for j in 0..fo {
+                        let y = (z[j] - m.running_mean[l][j].to_f64())
+                            / (m.running_var[l][j].to_f64() + m.bn_eps.to_f64()).sqrt()
+                            * p(ns.gamma + j)
+                            + p(ns.beta + j);
+                        z[j] = y.max(0.0);
+                    }
+                }
+                a = z;
+            }
+            out.extend(a);
+        }
+        out
+    }
+
     #[test]
     fn eval_mode_with_folded_norm_matches_explicit_running_stats() {
         let sizes = [3, 8, 8, 2];
@@ -826,35 +853,43 @@ mod tests {
         let x = batch(5, 3, 99);
         let mut folded = vec![0.0; 10];
         m.forward_eval(&x, 5, &mut folded).unwrap();
-        // Explicit eval: dense → (z − μ_run)/√(σ²_run + ε) · γ + β → ReLU.
-        for r in 0..5 {
-            let mut a: Vec<f64> = x[r * 3..(r + 1) * 3].to_vec();
-            for l in 0..3 {
-                let (fi, fo) = (sizes[l], sizes[l + 1]);
-                let slot = m.dense[l];
-                let mut z: Vec<f64> = (0..fo)
-                    .map(|j| {
-                        m.params[slot.b + j]
-                            + (0..fi)
-                                .map(|i| m.params[slot.w + j * fi + i] * a[i])
-                                .sum::<f64>()
-                    })
-                    .collect();
-                if l < 2 {
-                    let ns = m.norms[l];
-                    for j in 0..fo {
-                        let y = (z[j] - m.running_mean[l][j])
-                            / (m.running_var[l][j] + m.bn_eps).sqrt()
-                            * m.params[ns.gamma + j]
-                            + m.params[ns.beta + j];
-                        z[j] = y.max(0.0);
-                    }
-                }
-                a = z;
+        for (a, b) in explicit_eval(&m, &x, 5).iter().zip(&folded) {
+            assert!((a - b).abs() < 1e-10);
+        }
+    }
+
+    /// The packed weights can never be older than the parameters: after every Adam step
+    /// (and every training forward, which moves the running statistics) the next eval
+    /// forward equals the explicit computation from the parameters of that moment.
+    #[test]
+    fn packed_eval_follows_every_training_step() {
+        let sizes = [11, 40, 40, 8];
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let mut m = Mlp::<f32>::new(&sizes, AdamConfig::default(), &mut rng).unwrap();
+        let f32s = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<f32>>();
+        let x = f32s(batch(13, 11, 5));
+        let mut before = vec![0.0f32; 13 * 8];
+        m.forward_eval(&x, 13, &mut before).unwrap();
+        for step in 0..5 {
+            let xb = f32s(batch(32, 11, 100 + step));
+            let out = m.forward_train(&xb, 32).unwrap().to_vec();
+            // ∂L/∂out = out: pulls every output towards zero, so the weights move.
+            m.backward(&out).unwrap();
+            assert!(m.adam_step());
+            let mut got = vec![0.0f32; 13 * 8];
+            m.forward_eval(&x, 13, &mut got).unwrap();
+            let want = explicit_eval(&m, &x, 13);
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (f64::from(*g) - w).abs() < 1e-4 * (1.0 + w.abs()),
+                    "step {step}: {g} vs {w}"
+                );
             }
-            for j in 0..2 {
-                assert!((a[j] - folded[r * 2 + j]).abs() < 1e-10);
-            }
+            assert_ne!(
+                got, before,
+                "step {step} changed nothing the eval pass sees"
+            );
+            before = got;
         }
     }
 

@@ -262,6 +262,18 @@ fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
     let mut extra = serde_json::Map::new();
     // Printed so the optimiser cannot drop the work, and as a determinism fingerprint.
     extra.insert("action_checksum".into(), serde_json::json!(checksum));
+    let flop = act_flop(args, &config);
+    let probe = gemm_probe();
+    let achieved = flop / (timings.median_ms * 1e-3) / 1e9;
+    let floor_ms = flop / (probe.peak_gflops * 1e9) * 1e3;
+    extra.insert("act_gflop".into(), serde_json::json!(flop / 1e9));
+    extra.insert("achieved_gflops".into(), serde_json::json!(achieved));
+    extra.insert("gemm_probe".into(), serde_json::to_value(&probe)?);
+    extra.insert("floor_ms".into(), serde_json::json!(floor_ms));
+    extra.insert(
+        "median_over_floor".into(),
+        serde_json::json!(timings.median_ms / floor_ms),
+    );
     Ok(BenchReport {
         bench: "planner",
         timings,
@@ -279,6 +291,85 @@ fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
         load_avg_1m: load_avg_1m(),
         extra,
     })
+}
+
+/// Floating-point operations of one act(): every CEM iteration predicts `horizon` steps
+/// for `samples × particles` rows, each through one member of each of the K + 1 models
+/// (TS1 and TS∞ both send a row through a single member); a dense layer costs 2·in·out
+/// per row. The aggregation's own arithmetic (O(K·D) per row) is left out.
+fn act_flop(args: &PlannerArgs, config: &CemConfig) -> f64 {
+    let widths = [STATE_DIM + ACTION_DIM, args.hidden, args.hidden, STATE_DIM];
+    let per_row: usize = widths.windows(2).map(|w| 2 * w[0] * w[1]).sum();
+    let rows = config.iterations * config.horizon * config.samples * config.particles;
+    (rows * (args.sources + 1) * per_row) as f64
+}
+
+/// Single-thread matrix-product throughput on this machine right now, measured beside the
+/// act() timings so "fraction of peak" compares like with like on a noisy machine.
+#[derive(Debug, Serialize)]
+struct GemmProbe {
+    /// matrixmultiply (through nalgebra) at 512 × 512 × 512: a tuned third-party kernel.
+    matrixmultiply_512_gflops: f64,
+    /// The packed inference kernel at the same size.
+    packed_512_gflops: f64,
+    /// The packed kernel at the planner's shape (60 rows × 200 → 200).
+    packed_60x200x200_gflops: f64,
+    /// The larger of the two 512 figures: the peak the floor is computed from.
+    peak_gflops: f64,
+    /// Which compiled copy of the packed kernel this CPU runs.
+    kernel: String,
+}
+
+fn gemm_probe() -> GemmProbe {
+    use transam_models::packed::{Kernel, PackedDense};
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let mut random =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+    // Best of several timed repetitions, each long enough (≥ 20 ms) to swamp timer noise.
+    let best_gflops = |flop: f64, f: &mut dyn FnMut()| -> f64 {
+        f();
+        let mut best = f64::INFINITY;
+        for _ in 0..5 {
+            let t = Instant::now();
+            let mut reps = 0u32;
+            while t.elapsed().as_secs_f64() < 0.02 {
+                f();
+                reps += 1;
+            }
+            best = best.min(t.elapsed().as_secs_f64() / f64::from(reps));
+        }
+        flop / best / 1e9
+    };
+    let n = 512;
+    let (a, w, b) = (random(n * n), random(n * n), random(n));
+    let mut c = vec![0.0f32; n * n];
+    let flop = 2.0 * (n * n * n) as f64;
+    let mm = best_gflops(flop, &mut || {
+        transam_models::linalg::gemm_nt(&mut c, &a, &w, n, n, n, 0.0);
+        std::hint::black_box(&c);
+    });
+    let mut layer = PackedDense::default();
+    layer.pack(&w, &b, n, n);
+    let packed = best_gflops(flop, &mut || {
+        layer.forward(&a, n, &mut c, false);
+        std::hint::black_box(&c);
+    });
+    let (rows, h) = (60, 200);
+    let (x, w2, b2) = (random(rows * h), random(h * h), random(h));
+    let mut small = PackedDense::default();
+    small.pack(&w2, &b2, h, h);
+    let mut y = vec![0.0f32; rows * h];
+    let planner_shape = best_gflops(2.0 * (rows * h * h) as f64, &mut || {
+        small.forward(&x, rows, &mut y, true);
+        std::hint::black_box(&y);
+    });
+    GemmProbe {
+        matrixmultiply_512_gflops: mm,
+        packed_512_gflops: packed,
+        packed_60x200x200_gflops: planner_shape,
+        peak_gflops: mm.max(packed),
+        kernel: format!("{:?}", Kernel::best()),
+    }
 }
 
 /// A training set from a smooth nonlinear system (s' = s + 0.1·tanh(W s + B a)) over

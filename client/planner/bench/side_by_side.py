@@ -1,0 +1,126 @@
+#!/usr/bin/env python3
+"""Our act() against mbrl-lib's PETS act(), side by side on this machine, now.
+
+Runs `transam bench planner --json` and `shared/anchors/pets_step.py` alternately (the
+order flips every round), N rounds of each configuration, and prints every round's ratio
+(mbrl-lib time / ours) and their median. The machine is shared and noisy: a figure from
+another run is not a ratio, so only ratios measured here, round by round, are quoted.
+
+    python3 client/planner/bench/side_by_side.py --rounds 5 --out docs/results/side-by-side
+
+Installs mbrl-lib 0.2.0 and PyTorch into a venv ($XDG_CACHE_HOME/transam/mbrl-venv, or
+--venv) when it is missing; builds nothing: pass --binary or build
+`cargo build --release -p transam` first. Both sides run on one thread.
+"""
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+ANCHOR = ROOT.parent / "shared" / "anchors" / "pets_step.py"
+
+
+def venv_python(venv: Path) -> Path:
+    python = venv / "bin" / "python"
+    probe = [str(python), "-c", "import mbrl, torch, hydra, omegaconf, gymnasium"]
+    if python.exists() and subprocess.run(probe, capture_output=True).returncode == 0:
+        return python
+    print(f"installing mbrl-lib 0.2.0 and torch into {venv} (once)", file=sys.stderr)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    pip = [str(python), "-m", "pip", "install", "-q"]
+    # Two steps: mbrl 0.2.0 pins an old omegaconf, which the anchor's hydra then upgrades.
+    subprocess.run(pip + ["torch", "mbrl==0.2.0", "gymnasium"], check=True)
+    subprocess.run(pip + ["hydra-core>=1.3", "omegaconf>=2.3"], check=True)
+    return python
+
+
+def ours(binary: str, sources: int, particles: int, steps: int) -> dict:
+    cmd = [binary, "bench", "planner", "--json", "--sources", str(sources),
+           "--particles", str(particles), "--steps", str(steps)]
+    if particles > 1:
+        cmd += ["--propagation", "ts-inf"]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def theirs(python: Path, models: int, particles: int, steps: int) -> float:
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    cmd = [str(python), str(ANCHOR), "--models", str(models), "--particles", str(particles),
+           "--steps", str(steps), "--threads", "1"]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env).stdout
+    return float(out.strip().splitlines()[-1]) * 1e3
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--steps", type=int, default=20, help="timed act() calls per run, each side")
+    p.add_argument("--binary", default=str(ROOT / "target" / "release" / "transam"))
+    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    p.add_argument("--venv", type=Path, default=cache / "transam" / "mbrl-venv")
+    p.add_argument("--configs", default="0x1,4x1",
+                   help="comma-separated KxPARTICLES (K sources; particles > 1 use TS-inf)")
+    p.add_argument("--out", type=Path, help="directory for rounds.json and summary.md")
+    args = p.parse_args()
+    if args.rounds < 1 or args.steps < 1:
+        sys.exit("--rounds and --steps must be at least 1")
+    if not Path(args.binary).exists():
+        sys.exit(f"no binary at {args.binary}: run `cargo build --release -p transam` or pass --binary")
+    configs = []
+    for c in args.configs.split(","):
+        try:
+            k, parts = (int(v) for v in c.split("x"))
+        except ValueError:
+            sys.exit(f"--configs: '{c}' is not KxPARTICLES (e.g. 4x1)")
+        configs.append((k, parts))
+    python = venv_python(args.venv)
+    rows = []
+    for r in range(args.rounds):
+        for k, parts in configs:
+            order = ["ours", "theirs"] if r % 2 == 0 else ["theirs", "ours"]
+            got = {}
+            for side in order:
+                if side == "ours":
+                    got["ours"] = ours(args.binary, k, parts, args.steps)
+                else:
+                    got["theirs"] = theirs(python, k + 1, parts, args.steps)
+            o = got["ours"]
+            row = {
+                "round": r, "sources": k, "particles": parts, "first": order[0],
+                "ours_ms": o["median_ms"], "mbrl_ms": got["theirs"],
+                "ratio": got["theirs"] / o["median_ms"],
+                "ours_over_floor": o.get("median_over_floor"),
+                "gemm_peak_gflops": o.get("gemm_probe", {}).get("peak_gflops"),
+                "load_avg_1m": o.get("load_avg_1m"),
+            }
+            rows.append(row)
+            print(f"round {r} K={k} particles={parts}: ours {row['ours_ms']:.2f} ms, "
+                  f"mbrl-lib {row['mbrl_ms']:.2f} ms, ratio {row['ratio']:.2f}x "
+                  f"(ours {row['ours_over_floor']:.2f}x its floor)", flush=True)
+    lines = ["| K | particles | rounds | per-round ratio (mbrl-lib / ours) | median ratio | ours / floor (median) |",
+             "|---|---|---|---|---|---|"]
+    for k, parts in configs:
+        sel = [x for x in rows if x["sources"] == k and x["particles"] == parts]
+        ratios = [x["ratio"] for x in sel]
+        floors = [x["ours_over_floor"] for x in sel]
+        lines.append(f"| {k} | {parts} | {len(sel)} | {', '.join(f'{v:.2f}' for v in ratios)} | "
+                     f"**{statistics.median(ratios):.2f}×** | {statistics.median(floors):.2f} |")
+    summary = "\n".join(lines)
+    print(summary)
+    if args.out:
+        args.out.mkdir(parents=True, exist_ok=True)
+        meta = {"when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "machine": platform.processor() or platform.machine(),
+                "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:])}
+        (args.out / "rounds.json").write_text(json.dumps({"meta": meta, "rounds": rows}, indent=1) + "\n")
+        (args.out / "summary.md").write_text(summary + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,523 @@
+//! Dense layers packed once for inference: `y = x Wᵀ + b` (optionally ReLU) with `W`
+//! rearranged into 16-column panels after each training, so the planner's many small
+//! products (≈ 60 rows per member) never re-pack the 200×200 weights.
+//!
+//! Why hand-written: matrixmultiply (through nalgebra) packs `W` again on every call, which
+//! cost ≈ 15 % of an act() and held its products at ≈ 105 GFLOP/s at 60 rows
+//! (`docs/performance.md` has the measurements). The `gemm` crate's pre-packed API is
+//! `unsafe`. The kernel below is safe Rust over fixed-size arrays, compiled three times
+//! (AVX-512, AVX2, baseline); the only `unsafe` is the call into a `#[target_feature]`
+//! copy after the CPU was checked to have that feature ([`dispatch`]).
+//!
+//! **Every path gives the same bits.** Each output is `b_j`, then one fused multiply-add
+//! per input in order `p = 0, 1, …, k−1`; SIMD width only changes how many outputs run side
+//! by side, never the order of one output's operations, and `mul_add` is correctly rounded
+//! in hardware and in software. So inference does not depend on which copy a CPU runs
+//! (a test checks every path this CPU has against the definition, bit for bit); training
+//! still goes through matrixmultiply, whose kernels do differ by CPU.
+
+use crate::linalg::Float;
+
+/// Outputs per panel: one AVX-512 register of f32, two of AVX2.
+pub const LANES: usize = 16;
+/// Rows per tile (60 and 300 rows, the planner's usual batches, are multiples of 6).
+const ROWS: usize = 6;
+
+/// One dense layer's weights in panel order, with its bias padded to whole panels.
+#[derive(Debug, Clone, Default)]
+pub struct PackedDense<T> {
+    inputs: usize,
+    outputs: usize,
+    /// Panel `q` holds columns `16q..16q+16`, zero-padded. Panels come in pairs, interleaved
+    /// by input (input `p`: panel 2s's 16 weights, then panel 2s+1's), so the AVX-512 tile
+    /// reads one contiguous 128-byte stream (97 → 131 GFLOP/s at 6 × 200 × 32).
+    panels: Vec<T>,
+    bias: Vec<T>,
+}
+
+/// Which compiled copy of the kernel runs (see [`PackedDense::forward_with`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// The baseline target (SSE2 on x86-64; `mul_add` in software without FMA).
+    Portable,
+    /// AVX2 + FMA: the portable tiles compiled for those features.
+    Avx2,
+    /// AVX-512F (f32 only): six rows × two panels per tile, in intrinsics.
+    Avx512,
+}
+
+impl Kernel {
+    /// The fastest copy this CPU can run.
+    pub fn best() -> Kernel {
+        if Kernel::Avx512.available() {
+            Kernel::Avx512
+        } else if Kernel::Avx2.available() {
+            Kernel::Avx2
+        } else {
+            Kernel::Portable
+        }
+    }
+
+    /// `true` when this CPU has the instructions the copy was compiled for.
+    pub fn available(self) -> bool {
+        match self {
+            Kernel::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+}
+
+impl<T: Float> PackedDense<T> {
+    /// Input width.
+    pub fn inputs(&self) -> usize {
+        self.inputs
+    }
+    /// Output width.
+    pub fn outputs(&self) -> usize {
+        self.outputs
+    }
+
+    /// Packs `weight` (`outputs × inputs`, row-major, as a dense layer stores it) and
+    /// `bias`, reusing this layer's allocation.
+    pub fn pack(&mut self, weight: &[T], bias: &[T], inputs: usize, outputs: usize) {
+        debug_assert_eq!(weight.len(), inputs * outputs);
+        debug_assert_eq!(bias.len(), outputs);
+        let panels = outputs.div_ceil(LANES);
+        self.inputs = inputs;
+        self.outputs = outputs;
+        self.panels.clear();
+        self.panels
+            .resize(panels.div_ceil(2) * 2 * inputs * LANES, T::zero());
+        self.bias.clear();
+        self.bias.resize(panels * LANES, T::zero());
+        self.bias[..outputs].copy_from_slice(bias);
+        for (j, row) in weight.chunks_exact(inputs).enumerate() {
+            let (q, lane) = (j / LANES, j % LANES);
+            let pair = &mut self.panels[(q / 2) * 2 * inputs * LANES..][..2 * inputs * LANES];
+            for (p, &w) in row.iter().enumerate() {
+                pair[(2 * p + q % 2) * LANES + lane] = w;
+            }
+        }
+    }
+
+    /// Panel `q`'s pair as 16-lane rows (`2 · inputs` of them) and its half: input `p` of
+    /// panel `q` is row `2p + half`.
+    #[inline(always)]
+    fn panel(&self, q: usize) -> (&[[T; LANES]], usize) {
+        let k = self.inputs;
+        let pair = &self.panels[(q / 2) * 2 * k * LANES..(q / 2 + 1) * 2 * k * LANES];
+        (pair.as_chunks::<LANES>().0, q % 2)
+    }
+
+    /// `out (rows × outputs) = x (rows × inputs) · Wᵀ + b`, then ReLU when `relu`, on the
+    /// fastest kernel this CPU has. Slice lengths are the caller's invariant (checked in
+    /// debug builds); [`crate::mlp::Mlp::forward_eval`] checks user-facing shapes.
+    pub fn forward(&self, x: &[T], rows: usize, out: &mut [T], relu: bool) {
+        self.forward_with(Kernel::best(), x, rows, out, relu);
+    }
+
+    /// [`PackedDense::forward`] on a chosen kernel; one this CPU lacks (or that has no copy
+    /// for `T`: AVX-512 is f32-only) runs the next one down.
+    pub fn forward_with(&self, kernel: Kernel, x: &[T], rows: usize, out: &mut [T], relu: bool) {
+        debug_assert!(x.len() >= rows * self.inputs);
+        debug_assert!(out.len() >= rows * self.outputs);
+        let x = &x[..rows * self.inputs];
+        let out = &mut out[..rows * self.outputs];
+        T::packed_forward(kernel, self, x, out, relu);
+    }
+}
+
+/// The f32 entry: AVX-512 intrinsics when asked for and present, else [`generic_forward`].
+pub(crate) fn f32_forward(
+    kernel: Kernel,
+    layer: &PackedDense<f32>,
+    x: &[f32],
+    out: &mut [f32],
+    relu: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if kernel == Kernel::Avx512 && avx512::forward(layer, x, out, relu) {
+        return;
+    }
+    generic_forward(kernel, layer, x, out, relu);
+}
+
+/// Any [`Float`]: the portable tiles, compiled for AVX2 + FMA when asked for and present.
+pub(crate) fn generic_forward<T: Float>(
+    kernel: Kernel,
+    layer: &PackedDense<T>,
+    x: &[T],
+    out: &mut [T],
+    relu: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if kernel != Kernel::Portable && avx2::forward(layer, x, out, relu) {
+        return;
+    }
+    let _ = kernel;
+    forward_tiles::<T>(layer, x, out, relu);
+}
+
+/// AVX2 + FMA: the portable tiles recompiled with those features (LLVM vectorises them).
+///
+/// The narrow exception to `unsafe_code = "deny"`: calling a `#[target_feature]` function is
+/// `unsafe` because running it on a CPU without the feature is undefined; the call sits
+/// behind the runtime check for exactly the features it was compiled with.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use super::{PackedDense, forward_tiles};
+    use crate::linalg::Float;
+
+    /// Runs the layer and returns `true`, or returns `false` when the CPU lacks AVX2 or FMA.
+    pub(super) fn forward<T: Float>(
+        layer: &PackedDense<T>,
+        x: &[T],
+        out: &mut [T],
+        relu: bool,
+    ) -> bool {
+        if !(std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma"))
+        {
+            return false;
+        }
+        // SAFETY: the CPU has avx2 and fma (checked above), the features `sweep` is
+        // compiled with; its body is safe code.
+        unsafe { sweep(layer, x, out, relu) };
+        true
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    fn sweep<T: Float>(layer: &PackedDense<T>, x: &[T], out: &mut [T], relu: bool) {
+        forward_tiles::<T>(layer, x, out, relu);
+    }
+}
+
+/// AVX-512F, f32: explicit intrinsics, because LLVM's vectorisation of the portable tiles
+/// at this width came and went with unrelated edits (60 → 18 GFLOP/s) while these hold
+/// 12 accumulators in registers by construction. Bits equal the portable path's: one
+/// `vfmadd` per input per output, in input order, starting from the bias.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx512 {
+    use std::arch::x86_64::{
+        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_set1_ps, _mm512_setzero_ps,
+        _mm512_storeu_ps,
+    };
+
+    use super::{LANES, PackedDense};
+
+    /// Runs the layer and returns `true`, or returns `false` when the CPU lacks AVX-512F.
+    pub(super) fn forward(
+        layer: &PackedDense<f32>,
+        x: &[f32],
+        out: &mut [f32],
+        relu: bool,
+    ) -> bool {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return false;
+        }
+        // SAFETY: the CPU has avx512f (checked above), the only feature `sweep` and the
+        // functions it calls are compiled with.
+        unsafe { sweep(layer, x, out, relu) };
+        true
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn load(v: &[f32; LANES]) -> __m512 {
+        // SAFETY: reads exactly the 16 f32 that `&[f32; 16]` guarantees are there.
+        unsafe { _mm512_loadu_ps(v.as_ptr()) }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn store(v: __m512, dst: &mut [f32; LANES]) {
+        // SAFETY: writes exactly the 16 f32 that `&mut [f32; 16]` guarantees are there.
+        unsafe { _mm512_storeu_ps(dst.as_mut_ptr(), v) }
+    }
+
+    /// Two panels (32 outputs) × 6 rows per tile, 12 rows on a lone last panel; the last
+    /// rows in tiles of 4, 2 and 1.
+    #[target_feature(enable = "avx512f")]
+    fn sweep(layer: &PackedDense<f32>, x: &[f32], out: &mut [f32], relu: bool) {
+        let rows = x.len() / layer.inputs.max(1);
+        let panels = layer.outputs.div_ceil(LANES);
+        let mut q = 0;
+        while q < panels {
+            let mut i = 0;
+            if panels - q >= 2 {
+                while i + 6 <= rows {
+                    tile::<6, 2>(layer, x, i, q, out, relu);
+                    i += 6;
+                }
+                while i + 4 <= rows {
+                    tile::<4, 2>(layer, x, i, q, out, relu);
+                    i += 4;
+                }
+                while i + 2 <= rows {
+                    tile::<2, 2>(layer, x, i, q, out, relu);
+                    i += 2;
+                }
+                while i < rows {
+                    tile::<1, 2>(layer, x, i, q, out, relu);
+                    i += 1;
+                }
+                q += 2;
+            } else {
+                while i + 12 <= rows {
+                    tile::<12, 1>(layer, x, i, q, out, relu);
+                    i += 12;
+                }
+                while i + 4 <= rows {
+                    tile::<4, 1>(layer, x, i, q, out, relu);
+                    i += 4;
+                }
+                while i < rows {
+                    tile::<1, 1>(layer, x, i, q, out, relu);
+                    i += 1;
+                }
+                q += 1;
+            }
+        }
+    }
+
+    /// Rows `i0..i0+R` × panels `q0..q0+P`, `R·P` accumulators in registers.
+    #[target_feature(enable = "avx512f")]
+    fn tile<const R: usize, const P: usize>(
+        layer: &PackedDense<f32>,
+        x: &[f32],
+        i0: usize,
+        q0: usize,
+        out: &mut [f32],
+        relu: bool,
+    ) {
+        let (k, n) = (layer.inputs, layer.outputs);
+        // Plain loops, not `array::from_fn`: its closures are not inlined into a
+        // `#[target_feature]` function and cost 5 % of an act() as calls.
+        let mut a: [&[f32]; R] = [&[]; R];
+        for (r, row) in a.iter_mut().enumerate() {
+            *row = &x[(i0 + r) * k..(i0 + r + 1) * k];
+        }
+        let mut w: [&[[f32; LANES]]; P] = [&[]; P];
+        let mut half = [0usize; P];
+        for q in 0..P {
+            (w[q], half[q]) = layer.panel(q0 + q);
+        }
+        let (bias, _) = layer.bias[q0 * LANES..(q0 + P) * LANES].as_chunks::<LANES>();
+        // Lengths the loop below can trust, so LLVM drops its per-input bounds checks
+        // (they took the branch port the FMAs share: 61 → 80 GFLOP/s at 60 × 200 × 200).
+        if a.iter().any(|s| s.len() != k) || w.iter().any(|s| s.len() != 2 * k) {
+            return;
+        }
+        let mut acc = [[_mm512_setzero_ps(); P]; R];
+        for row in acc.iter_mut() {
+            for (v, b) in row.iter_mut().zip(bias) {
+                *v = load(b);
+            }
+        }
+        for p in 0..k {
+            let mut wp = [_mm512_setzero_ps(); P];
+            for q in 0..P {
+                wp[q] = load(&w[q][2 * p + half[q]]);
+            }
+            for r in 0..R {
+                let ar = _mm512_set1_ps(a[r][p]);
+                for q in 0..P {
+                    acc[r][q] = _mm512_fmadd_ps(ar, wp[q], acc[r][q]);
+                }
+            }
+        }
+        let zero = _mm512_setzero_ps();
+        for (r, row) in acc.iter().enumerate() {
+            let dst = &mut out[(i0 + r) * n..(i0 + r + 1) * n];
+            for (q, &v) in row.iter().enumerate() {
+                // max(v, 0) returns its second operand for NaN: 0, as the portable path.
+                let v = if relu { _mm512_max_ps(v, zero) } else { v };
+                let j0 = (q0 + q) * LANES;
+                match dst[j0..].first_chunk_mut::<LANES>() {
+                    Some(d) => store(v, d),
+                    None => {
+                        let mut last = [0.0f32; LANES];
+                        store(v, &mut last);
+                        let width = n - j0;
+                        dst[j0..].copy_from_slice(&last[..width]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The portable sweep: panels one at a time, tiles of 6 rows (then 4, 2, 1).
+#[inline(always)]
+fn forward_tiles<T: Float>(layer: &PackedDense<T>, x: &[T], out: &mut [T], relu: bool) {
+    let rows = x.len() / layer.inputs.max(1);
+    let panels = layer.outputs.div_ceil(LANES);
+    for q in 0..panels {
+        let mut i = 0;
+        while i + ROWS <= rows {
+            tile::<T, ROWS, 1>(layer, x, i, q, out, relu);
+            i += ROWS;
+        }
+        while i + 4 <= rows {
+            tile::<T, 4, 1>(layer, x, i, q, out, relu);
+            i += 4;
+        }
+        while i + 2 <= rows {
+            tile::<T, 2, 1>(layer, x, i, q, out, relu);
+            i += 2;
+        }
+        while i < rows {
+            tile::<T, 1, 1>(layer, x, i, q, out, relu);
+            i += 1;
+        }
+    }
+}
+
+/// Rows `i0..i0+R` × panels `q0..q0+P`: `R·P` accumulators of 16 lanes stay in registers
+/// while `p` runs over the inputs.
+#[inline(always)]
+fn tile<T: Float, const R: usize, const P: usize>(
+    layer: &PackedDense<T>,
+    x: &[T],
+    i0: usize,
+    q0: usize,
+    out: &mut [T],
+    relu: bool,
+) {
+    let k = layer.inputs;
+    let n = layer.outputs;
+    let a: [&[T]; R] = std::array::from_fn(|r| &x[(i0 + r) * k..(i0 + r + 1) * k]);
+    let w: [(&[[T; LANES]], usize); P] = std::array::from_fn(|q| layer.panel(q0 + q));
+    let (bias, _) = layer.bias[q0 * LANES..(q0 + P) * LANES].as_chunks::<LANES>();
+    if a.iter().any(|s| s.len() != k) || w.iter().any(|s| s.0.len() != 2 * k) {
+        return; // never: lets LLVM drop the bounds checks inside the loop
+    }
+    let mut acc = [[[T::zero(); LANES]; P]; R];
+    for row in acc.iter_mut() {
+        row.copy_from_slice(&bias[..P]);
+    }
+    // Indexed on purpose: this is the shape LLVM vectorises (see below).
+    #[allow(clippy::needless_range_loop)]
+    for p in 0..k {
+        // Operands first, then pure register arithmetic: LLVM keeps `acc` in registers and
+        // turns each 16-lane row into one vector FMA only in this shape.
+        let wp: [[T; LANES]; P] = std::array::from_fn(|q| w[q].0[2 * p + w[q].1]);
+        let ap: [T; R] = std::array::from_fn(|r| a[r][p]);
+        for r in 0..R {
+            for q in 0..P {
+                for l in 0..LANES {
+                    acc[r][q][l] = ap[r].fma(wp[q][l], acc[r][q][l]);
+                }
+            }
+        }
+    }
+    for (r, row) in acc.iter().enumerate() {
+        let dst = &mut out[(i0 + r) * n..(i0 + r + 1) * n];
+        for (q, lanes) in row.iter().enumerate() {
+            let j0 = (q0 + q) * LANES;
+            let y: [T; LANES] = std::array::from_fn(|l| {
+                let v = lanes[l];
+                // NaN → 0, as AVX-512's max(v, 0) does.
+                if !relu || v > T::zero() { v } else { T::zero() }
+            });
+            if n - j0 >= LANES {
+                // A whole panel: one vector store (a loop of dynamic length stays scalar).
+                dst[j0..j0 + LANES].copy_from_slice(&y);
+            } else {
+                dst[j0..].copy_from_slice(&y[..n - j0]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random(len: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+    }
+
+    /// The definition: `b_j`, then one fused multiply-add per input, in input order.
+    fn reference(x: &[f32], w: &[f32], b: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
+        let mut y = vec![0.0; rows * n];
+        for i in 0..rows {
+            for j in 0..n {
+                let mut s = b[j];
+                for p in 0..k {
+                    s = x[i * k + p].mul_add(w[j * k + p], s);
+                }
+                y[i * n + j] = s;
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn every_kernel_gives_the_definitions_bits_at_every_shape() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
+            .into_iter()
+            .filter(|k| k.available())
+            .collect();
+        // Row counts around the 6-row tile, widths around 16 and 32 lanes, tiny and wide k.
+        for (rows, k, n) in [
+            (1, 1, 1),
+            (5, 11, 200),
+            (6, 200, 200),
+            (7, 200, 16),
+            (60, 11, 200),
+            (13, 3, 33),
+            (300, 200, 48),
+            (2, 17, 15),
+        ] {
+            let (x, w, b) = (
+                random(rows * k, &mut rng),
+                random(n * k, &mut rng),
+                random(n, &mut rng),
+            );
+            let want = reference(&x, &w, &b, rows, k, n);
+            let mut layer = PackedDense::default();
+            layer.pack(&w, &b, k, n);
+            for &kernel in &kernels {
+                for relu in [false, true] {
+                    let mut got = vec![f32::NAN; rows * n];
+                    layer.forward_with(kernel, &x, rows, &mut got, relu);
+                    for (idx, (g, &v)) in got.iter().zip(&want).enumerate() {
+                        let v = if !relu || v > 0.0 { v } else { 0.0 };
+                        assert_eq!(
+                            g.to_bits(),
+                            v.to_bits(),
+                            "{kernel:?} rows {rows} k {k} n {n} relu {relu} at {idx}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn repacking_reuses_the_layer_and_forgets_the_old_weights() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let mut layer = PackedDense::default();
+        let (w, b) = (random(40 * 9, &mut rng), random(40, &mut rng));
+        layer.pack(&w, &b, 9, 40);
+        // A narrower layer packed into the same allocation: no stale panel may leak in.
+        let (w2, b2) = (random(5 * 9, &mut rng), random(5, &mut rng));
+        layer.pack(&w2, &b2, 9, 5);
+        let x = random(4 * 9, &mut rng);
+        let mut got = vec![0.0; 4 * 5];
+        layer.forward(&x, 4, &mut got, false);
+        assert_eq!(got, reference(&x, &w2, &b2, 4, 9, 5));
+    }
+}
