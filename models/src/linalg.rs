@@ -78,7 +78,7 @@ impl Float for f64 {
 /// nalgebra hands products with a side ≤ 5 to its own strided gemv fallback, which
 /// mis-indexes strided views (it panics on them); such small products take a plain loop here.
 #[inline]
-fn is_small(m: usize, k: usize, n: usize) -> bool {
+pub(crate) fn is_small(m: usize, k: usize, n: usize) -> bool {
     m <= 5 || k <= 5 || n <= 5
 }
 

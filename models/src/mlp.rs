@@ -18,7 +18,7 @@ use rand::{Rng, RngExt};
 
 use crate::ModelError;
 use crate::adam::{Adam, AdamConfig};
-use crate::linalg::{Float, ensure_len, gemm_nn, gemm_nt, gemm_tn};
+use crate::linalg::{Float, ensure_len, gemm_nn, gemm_nt, gemm_tn, is_small};
 use crate::packed::PackedDense;
 use crate::params::{BatchNormParams, DenseParams, MlpParams};
 
@@ -63,9 +63,10 @@ struct TrainCache<T> {
 #[derive(Debug, Clone, Default)]
 struct EvalCache<T> {
     valid: bool,
+    /// Folded weights and biases, row-major (`outputs × inputs`), for small batches.
+    weights: Vec<Vec<T>>,
+    biases: Vec<Vec<T>>,
     layers: Vec<PackedDense<T>>,
-    fold_w: Vec<T>,
-    fold_b: Vec<T>,
     buf_a: Vec<T>,
     buf_b: Vec<T>,
 }
@@ -468,10 +469,12 @@ impl<T: Float> Mlp<T> {
         let layers = self.dense.len();
         let e = &mut self.eval;
         e.layers.resize_with(layers, PackedDense::default);
+        e.weights.resize_with(layers, Vec::new);
+        e.biases.resize_with(layers, Vec::new);
         for l in 0..layers {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
             let slot = self.dense[l];
-            let (fw, fb) = (&mut e.fold_w, &mut e.fold_b);
+            let (fw, fb) = (&mut e.weights[l], &mut e.biases[l]);
             fw.clear();
             fw.extend_from_slice(&self.params[slot.w..slot.b]);
             fb.clear();
@@ -510,13 +513,32 @@ impl<T: Float> Mlp<T> {
         let e = &mut self.eval;
         ensure_len(&mut e.buf_a, rows * max_width);
         ensure_len(&mut e.buf_b, rows * max_width);
-        for (l, layer) in e.layers.iter().enumerate() {
-            let prev: &[T] = if l == 0 { x } else { &e.buf_a };
-            if l + 1 == layers {
-                layer.forward(prev, rows, out, false);
+        for l in 0..layers {
+            let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
+            let prev: &[T] = if l == 0 { x } else { &e.buf_a[..rows * fan_in] };
+            let last = l + 1 == layers;
+            let dst: &mut [T] = if last {
+                &mut *out
+            } else {
+                &mut e.buf_b[..rows * fan_out]
+            };
+            if is_small(rows, fan_in, fan_out) {
+                // Products with a side ≤ 5 (a short episode's transitions) keep the plain
+                // loop they always had, so recorded sessions replay bit for bit.
+                for row in dst.chunks_exact_mut(fan_out) {
+                    row.copy_from_slice(&e.biases[l]);
+                }
+                gemm_nt(dst, prev, &e.weights[l], rows, fan_in, fan_out, T::one());
+                if !last {
+                    for v in dst.iter_mut() {
+                        *v = if *v > T::zero() { *v } else { T::zero() };
+                    }
+                }
             } else {
                 // ReLU fused into the product's store.
-                layer.forward(prev, rows, &mut e.buf_b, true);
+                e.layers[l].forward(prev, rows, dst, !last);
+            }
+            if !last {
                 std::mem::swap(&mut e.buf_a, &mut e.buf_b);
             }
         }

@@ -9,12 +9,14 @@
 //! (AVX-512, AVX2, baseline); the only `unsafe` is the call into a `#[target_feature]`
 //! copy after the CPU was checked to have that feature ([`dispatch`]).
 //!
-//! **Every path gives the same bits.** Each output is `b_j`, then one fused multiply-add
-//! per input in order `p = 0, 1, …, k−1`; SIMD width only changes how many outputs run side
-//! by side, never the order of one output's operations, and `mul_add` is correctly rounded
-//! in hardware and in software. So inference does not depend on which copy a CPU runs
-//! (a test checks every path this CPU has against the definition, bit for bit); training
-//! still goes through matrixmultiply, whose kernels do differ by CPU.
+//! **Every path gives the same bits, and the same as before.** Each output is one fused
+//! multiply-add per input, in order `p = 0, 1, …, k−1`, starting from zero, then one add of
+//! the bias: exactly what matrixmultiply's FMA kernels compute for `X Wᵀ + 1·C` with C
+//! holding the bias and k ≤ 256 (one k-block), which is how the layers ran before. SIMD
+//! width only changes how many outputs run side by side, never the order of one output's
+//! operations, and `mul_add` is correctly rounded in hardware and in software. So inference
+//! does not depend on which copy a CPU runs, and sessions recorded before the packed
+//! kernel replay byte for byte (tests check both).
 
 use crate::linalg::Float;
 
@@ -204,13 +206,13 @@ mod avx2 {
 /// AVX-512F, f32: explicit intrinsics, because LLVM's vectorisation of the portable tiles
 /// at this width came and went with unrelated edits (60 → 18 GFLOP/s) while these hold
 /// 12 accumulators in registers by construction. Bits equal the portable path's: one
-/// `vfmadd` per input per output, in input order, starting from the bias.
+/// `vfmadd` per input per output, in input order, from zero, then the bias added.
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx512 {
     use std::arch::x86_64::{
-        __m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_set1_ps, _mm512_setzero_ps,
-        _mm512_storeu_ps,
+        __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_set1_ps,
+        _mm512_setzero_ps, _mm512_storeu_ps,
     };
 
     use super::{LANES, PackedDense};
@@ -317,11 +319,6 @@ mod avx512 {
             return;
         }
         let mut acc = [[_mm512_setzero_ps(); P]; R];
-        for row in acc.iter_mut() {
-            for (v, b) in row.iter_mut().zip(bias) {
-                *v = load(b);
-            }
-        }
         for p in 0..k {
             let mut wp = [_mm512_setzero_ps(); P];
             for q in 0..P {
@@ -338,6 +335,7 @@ mod avx512 {
         for (r, row) in acc.iter().enumerate() {
             let dst = &mut out[(i0 + r) * n..(i0 + r + 1) * n];
             for (q, &v) in row.iter().enumerate() {
+                let v = _mm512_add_ps(v, load(&bias[q]));
                 // max(v, 0) returns its second operand for NaN: 0, as the portable path.
                 let v = if relu { _mm512_max_ps(v, zero) } else { v };
                 let j0 = (q0 + q) * LANES;
@@ -401,9 +399,6 @@ fn tile<T: Float, const R: usize, const P: usize>(
         return; // never: lets LLVM drop the bounds checks inside the loop
     }
     let mut acc = [[[T::zero(); LANES]; P]; R];
-    for row in acc.iter_mut() {
-        row.copy_from_slice(&bias[..P]);
-    }
     // Indexed on purpose: this is the shape LLVM vectorises (see below).
     #[allow(clippy::needless_range_loop)]
     for p in 0..k {
@@ -424,7 +419,7 @@ fn tile<T: Float, const R: usize, const P: usize>(
         for (q, lanes) in row.iter().enumerate() {
             let j0 = (q0 + q) * LANES;
             let y: [T; LANES] = std::array::from_fn(|l| {
-                let v = lanes[l];
+                let v = lanes[l] + bias[q][l];
                 // NaN → 0, as AVX-512's max(v, 0) does.
                 if !relu || v > T::zero() { v } else { T::zero() }
             });
@@ -448,19 +443,48 @@ mod tests {
         (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect()
     }
 
-    /// The definition: `b_j`, then one fused multiply-add per input, in input order.
+    /// The definition: one fused multiply-add per input, in input order, from zero; then
+    /// the bias added.
     fn reference(x: &[f32], w: &[f32], b: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
         let mut y = vec![0.0; rows * n];
         for i in 0..rows {
             for j in 0..n {
-                let mut s = b[j];
+                let mut s = 0.0f32;
                 for p in 0..k {
                     s = x[i * k + p].mul_add(w[j * k + p], s);
                 }
-                y[i * n + j] = s;
+                y[i * n + j] = s + b[j];
             }
         }
         y
+    }
+
+    /// The bits the layers had before this kernel: matrixmultiply through
+    /// [`crate::linalg::gemm_nt`] onto the bias, at the planner's shapes.
+    #[test]
+    fn packed_layers_give_matrixmultiplys_bits() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for (rows, k, n) in [(60, 11, 200), (60, 200, 200), (57, 200, 8), (300, 200, 200)] {
+            let (x, w, b) = (
+                random(rows * k, &mut rng),
+                random(n * k, &mut rng),
+                random(n, &mut rng),
+            );
+            let mut want = Vec::with_capacity(rows * n);
+            for _ in 0..rows {
+                want.extend_from_slice(&b);
+            }
+            crate::linalg::gemm_nt(&mut want, &x, &w, rows, k, n, 1.0);
+            let mut layer = PackedDense::default();
+            layer.pack(&w, &b, k, n);
+            let mut got = vec![0.0; rows * n];
+            layer.forward(&x, rows, &mut got, false);
+            let same = got
+                .iter()
+                .zip(&want)
+                .filter(|(g, w)| g.to_bits() == w.to_bits());
+            assert_eq!(same.count(), rows * n, "rows {rows} k {k} n {n}");
+        }
     }
 
     #[test]
