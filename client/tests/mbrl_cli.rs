@@ -271,3 +271,26 @@ fn a_safety_margin_outside_0_to_1_is_refused_naming_the_flag() {
     }
     assert!(!dir.path().join("x").exists());
 }
+
+#[test]
+fn bad_particle_and_propagation_flags_are_refused_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
+    // Zero particles, text, and an unknown propagation: clap names the flag.
+    for (flags, flag) in [
+        (vec!["--particles", "0"], "--particles"),
+        (vec!["--particles", "two"], "--particles"),
+        (vec!["--propagation", "ts-2"], "--propagation"),
+    ] {
+        let out = run(&dir.path().join("x"), &source, &flags);
+        assert!(!out.status.success(), "{flags:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(flag), "{flags:?}: {err}");
+    }
+    // More particles than the 40 sampled sequences of TINY: the planner's check names it.
+    let out = run(&dir.path().join("x"), &source, &["--particles", "41"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("particles") && err.contains("41"), "{err}");
+    assert!(!dir.path().join("x").exists());
+}

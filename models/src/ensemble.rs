@@ -24,6 +24,7 @@
 //! mean prediction over members.
 
 use rand::{Rng, RngExt};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{AdamConfig, AdamState};
@@ -167,7 +168,8 @@ struct PredictScratch {
     cursor: Vec<usize>,
     order: Vec<u32>,
     xg: Vec<f32>,
-    zg: Vec<f32>,
+    /// One output block per member, so the members can run on different cores.
+    zg: Vec<Vec<f32>>,
 }
 
 /// Reusable buffers of training.
@@ -639,7 +641,7 @@ impl Ensemble {
         }
         ensure_len(&mut p.order, n);
         ensure_len(&mut p.xg, n * width);
-        ensure_len(&mut p.zg, n * d);
+        p.zg.resize_with(e_count, Vec::new);
         // counts[e] is now the start of member e's block; place rows with a cursor each.
         p.cursor.clear();
         p.cursor.extend_from_slice(&p.counts[..e_count]);
@@ -649,19 +651,34 @@ impl Ensemble {
             p.order[slot] = i as u32;
             p.xg[slot * width..(slot + 1) * width].copy_from_slice(&x[i * width..(i + 1) * width]);
         }
-        for (e, member) in self.members.iter_mut().enumerate() {
-            let (start, end) = (p.counts[e], p.counts[e + 1]);
-            if end > start {
+        // Members in parallel (rayon's pool: both cores for one cell, work-stealing beside
+        // other sessions). Each writes only its own block, so the bits do not depend on
+        // where or in which order the members ran.
+        let (counts, xg) = (&p.counts, &p.xg);
+        // (forward_eval fails only on shapes, which are right by construction here, so
+        // which member's error would win a race does not matter.)
+        self.members
+            .par_iter_mut()
+            .zip(p.zg.par_iter_mut())
+            .enumerate()
+            .try_for_each(|(e, (member, zg))| {
+                let (start, end) = (counts[e], counts[e + 1]);
+                if end == start {
+                    return Ok(());
+                }
+                ensure_len(zg, (end - start) * d);
                 member.forward_eval(
-                    &p.xg[start * width..end * width],
+                    &xg[start * width..end * width],
                     end - start,
-                    &mut p.zg[start * d..end * d],
-                )?;
+                    &mut zg[..(end - start) * d],
+                )
+            })?;
+        for e in 0..e_count {
+            let start = p.counts[e];
+            for (k, &i) in p.order[start..p.counts[e + 1]].iter().enumerate() {
+                let i = i as usize;
+                p.z[i * d..(i + 1) * d].copy_from_slice(&p.zg[e][k * d..(k + 1) * d]);
             }
-        }
-        for (k, &i) in p.order[..n].iter().enumerate() {
-            let i = i as usize;
-            p.z[i * d..(i + 1) * d].copy_from_slice(&p.zg[k * d..(k + 1) * d]);
         }
         Ok(())
     }

@@ -48,6 +48,7 @@
 //! | [`AggregationMode::Scratch`] (baseline) | none (K = 0) | fixed 1 | learned = plain ensemble |
 
 use rand::Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamConfig, AdamState};
@@ -122,7 +123,9 @@ pub struct TransAm {
     agg_adam: Adam<f32>,
     aux: Ensemble,
     // Prediction scratch.
-    src_members: Vec<u32>,
+    /// Per source: the member index each row uses (`m mod E_k`).
+    src_members: Vec<Vec<u32>>,
+    /// Per source, source-major: its `n × D` prediction.
     src_out: Vec<f32>,
     aux_delta: Vec<f32>,
     // Training scratch: every source member's deltas (Σ_k E_k × N × D, source-major),
@@ -682,21 +685,58 @@ impl Dynamics for TransAm {
         ModelError::check_finite("states", states)?;
         ModelError::check_finite("actions", actions)?;
         let k = self.sources.len();
-        ensure_len(&mut self.src_out, n * d);
+        let uses_aux = self.uses_aux();
+        // The K sources and the aux ensemble predict in parallel, each into its own block;
+        // the weighted sum then runs in source order, so the bits are those of a serial
+        // run whatever ran where.
+        let Self {
+            sources,
+            src_members,
+            src_out,
+            aux,
+            aux_delta,
+            weights,
+            ..
+        } = self;
+        ensure_len(src_out, k * n * d);
+        ensure_len(aux_delta, n * d);
+        src_members.resize_with(k, Vec::new);
+        let (src_result, aux_result) = rayon::join(
+            || {
+                sources
+                    .par_iter_mut()
+                    .zip(src_out[..k * n * d].par_chunks_mut((n * d).max(1)))
+                    .zip(src_members.par_iter_mut())
+                    .enumerate()
+                    .try_for_each(|(i, ((src, out), own))| {
+                        let ek = src.ensemble_size() as u32;
+                        let own: &[u32] = if members.is_empty() || ek <= 1 {
+                            &[]
+                        } else {
+                            own.clear();
+                            own.extend(members.iter().map(|&m| m % ek));
+                            own
+                        };
+                        src.predict(states, actions, own, out)?;
+                        ModelError::check_finite(&format!("source {i} prediction"), out)
+                    })
+            },
+            || {
+                if uses_aux {
+                    aux.predict_deltas(states, actions, members, &mut aux_delta[..n * d])
+                } else {
+                    Ok(())
+                }
+            },
+        );
+        src_result?;
+        aux_result?;
         next.copy_from_slice(states);
-        for (i, src) in self.sources.iter_mut().enumerate() {
-            let ek = src.ensemble_size() as u32;
-            let src_members: &[u32] = if members.is_empty() || ek <= 1 {
-                &[]
-            } else {
-                self.src_members.clear();
-                self.src_members.extend(members.iter().map(|&m| m % ek));
-                &self.src_members
-            };
-            let out = &mut self.src_out[..n * d];
-            src.predict(states, actions, src_members, out)?;
-            ModelError::check_finite(&format!("source {i} prediction"), out)?;
-            let w = &self.weights[i * d..(i + 1) * d];
+        for (i, out) in src_out[..k * n * d]
+            .chunks_exact((n * d).max(1))
+            .enumerate()
+        {
+            let w = &weights[i * d..(i + 1) * d];
             for ((nrow, orow), srow) in next
                 .chunks_exact_mut(d)
                 .zip(out.chunks_exact(d))
@@ -707,12 +747,12 @@ impl Dynamics for TransAm {
                 }
             }
         }
-        if self.uses_aux() {
-            ensure_len(&mut self.aux_delta, n * d);
-            let out = &mut self.aux_delta[..n * d];
-            self.aux.predict_deltas(states, actions, members, out)?;
-            let w = &self.weights[k * d..(k + 1) * d];
-            for (nrow, arow) in next.chunks_exact_mut(d).zip(out.chunks_exact(d)) {
+        if uses_aux {
+            let w = &weights[k * d..(k + 1) * d];
+            for (nrow, arow) in next
+                .chunks_exact_mut(d)
+                .zip(aux_delta[..n * d].chunks_exact(d))
+            {
                 for j in 0..d {
                     nrow[j] += w[j] * arow[j];
                 }

@@ -187,6 +187,17 @@ impl CemConfig {
                 ),
             ));
         }
+        if self.particles > self.samples {
+            // Legal arithmetic, but never a sensible plan: more model rollouts per sequence
+            // than sequences, which almost certainly swapped the two numbers.
+            return Err(PlannerError::config(
+                "particles",
+                format!(
+                    "{} particles per sequence is more than the {} sequences sampled",
+                    self.particles, self.samples
+                ),
+            ));
+        }
         if !(self.alpha.is_finite() && (0.0..1.0).contains(&self.alpha)) {
             return Err(PlannerError::config(
                 "alpha",

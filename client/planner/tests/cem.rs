@@ -414,6 +414,13 @@ fn config_errors_name_the_field() {
         ),
         (
             CemConfig {
+                particles: 301,
+                ..CemConfig::default()
+            },
+            "particles",
+        ),
+        (
+            CemConfig {
                 alpha: 1.0,
                 ..CemConfig::default()
             },

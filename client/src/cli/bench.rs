@@ -39,8 +39,8 @@ pub struct PlannerArgs {
     /// Members per ensemble.
     #[arg(long, default_value_t = 5)]
     pub members: usize,
-    /// Particles per CEM sample.
-    #[arg(long, default_value_t = 1)]
+    /// Particles per CEM sample (at most the 300 samples).
+    #[arg(long, default_value_t = 1, value_parser = crate::cli::common::parse_count)]
     pub particles: usize,
     /// Trajectory sampling: ts1 or ts-inf.
     #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
@@ -54,6 +54,10 @@ pub struct PlannerArgs {
     /// Seed of the model initialisation and the planner.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Threads the models may use inside one act() (sources and members in parallel; the
+    /// result does not depend on it). 1 is the per-core cost.
+    #[arg(long, default_value_t = 1, value_parser = crate::cli::common::parse_count)]
+    pub threads: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -95,10 +99,24 @@ pub struct TrainArgs {
 
 pub fn run(cmd: BenchCommand) -> Result<()> {
     match cmd {
-        // One thread: neither act() nor an epoch is parallel inside (sessions are what runs
-        // in parallel, one per core), so the figures are per-core costs.
-        BenchCommand::Planner(args) => print_report(&bench_planner(&args)?, args.json),
-        BenchCommand::Train(args) => print_report(&bench_train(&args)?, args.json),
+        // act() runs in a pool of --threads (models predict in parallel inside it); training
+        // runs on one thread: the per-core cost, as sessions run one per core.
+        BenchCommand::Planner(args) => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(args.threads)
+                .build()
+                .context("starting the benchmark's thread pool")?;
+            let report = pool.install(|| bench_planner(&args))?;
+            print_report(&report, args.json)
+        }
+        BenchCommand::Train(args) => {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .context("starting the benchmark's thread pool")?;
+            let report = pool.install(|| bench_train(&args))?;
+            print_report(&report, args.json)
+        }
     }
 }
 
@@ -265,7 +283,8 @@ fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
     let flop = act_flop(args, &config);
     let probe = gemm_probe();
     let achieved = flop / (timings.median_ms * 1e-3) / 1e9;
-    let floor_ms = flop / (probe.peak_gflops * 1e9) * 1e3;
+    // The floor of this many threads: the one-thread probe's rate on each.
+    let floor_ms = flop / (probe.peak_gflops * 1e9 * args.threads as f64) * 1e3;
     extra.insert("act_gflop".into(), serde_json::json!(flop / 1e9));
     extra.insert("achieved_gflops".into(), serde_json::json!(achieved));
     extra.insert("gemm_probe".into(), serde_json::to_value(&probe)?);
@@ -283,7 +302,7 @@ fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
             "hidden": args.hidden,
             "sources": args.sources,
             "members": args.members,
-            "threads": 1,
+            "threads": args.threads,
             "warmup": args.warmup,
             "planner": config,
         }),
@@ -534,9 +553,21 @@ mod tests {
             steps: 3,
             warmup: 1,
             seed: 1,
+            threads: 1,
             json: true,
         };
         let report = bench_planner(&args).unwrap();
+        // Sources and members predict in parallel on two threads: the same actions.
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap()
+            .install(|| bench_planner(&args))
+            .unwrap();
+        assert_eq!(
+            report.extra["action_checksum"],
+            two.extra["action_checksum"]
+        );
         assert_eq!(report.timings.runs, 3);
         assert!(report.timings.min_ms > 0.0 && report.timings.min_ms <= report.timings.max_ms);
         assert!(report.peak_rss_mb.is_some_and(|m| m > 0.0));

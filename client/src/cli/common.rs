@@ -48,8 +48,8 @@ pub struct SessionArgs {
     /// CEM iterations per step.
     #[arg(long, default_value_t = 5)]
     pub iterations: usize,
-    /// Particles per sampled action sequence.
-    #[arg(long, default_value_t = 1)]
+    /// Particles per sampled action sequence (at most --samples).
+    #[arg(long, default_value_t = 1, value_parser = parse_count)]
     pub particles: usize,
     /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
     #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
@@ -59,6 +59,15 @@ pub struct SessionArgs {
     /// still steers clear of it (the driver's own limits never change).
     #[arg(long, default_value_t = 0.0, value_parser = parse_safety_margin)]
     pub safety_margin: f32,
+}
+
+/// A count that must be at least 1 (`--particles`): clap names the flag in the error.
+pub fn parse_count(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(0) => Err("must be at least 1".into()),
+        Ok(n) => Ok(n),
+        Err(_) => Err(format!("{text:?} is not a whole number")),
+    }
 }
 
 /// `--safety-margin`: a fraction in [0, 1) (1 would forbid every state).

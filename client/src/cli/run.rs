@@ -132,6 +132,13 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
         resume: args.resume,
         name: args.method.name().to_string(),
     };
+    // The planner's settings are checked before anything is written (the CLI flags carry
+    // the planner fields' names: --particles, --samples, ...).
+    if let Err(transam_planner::PlannerError::InvalidConfig { field, reason }) =
+        spec.session.planner.validate()
+    {
+        anyhow::bail!("--{field}: {reason}");
+    }
     let progress = Progress::new(
         (args.seeds * args.session.episodes) as u64,
         args.method.name(),
