@@ -40,9 +40,9 @@ def venv_python(venv: Path) -> Path:
     return python
 
 
-def ours(binary: str, sources: int, particles: int, steps: int) -> dict:
+def ours(binary: str, sources: int, particles: int, steps: int, threads: int) -> dict:
     cmd = [binary, "bench", "planner", "--json", "--sources", str(sources),
-           "--particles", str(particles), "--steps", str(steps)]
+           "--particles", str(particles), "--steps", str(steps), "--threads", str(threads)]
     if particles > 1:
         cmd += ["--propagation", "ts-inf"]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
@@ -66,6 +66,10 @@ def main() -> None:
     p.add_argument("--venv", type=Path, default=cache / "transam" / "mbrl-venv")
     p.add_argument("--configs", default="0x1,4x1",
                    help="comma-separated KxPARTICLES (K sources; particles > 1 use TS-inf)")
+    p.add_argument("--threads", default="1",
+                   help="comma-separated thread counts for our act() (mbrl-lib always runs on 1)")
+    p.add_argument("--no-anchor", action="store_true",
+                   help="time only our act() (its fraction of the floor), not mbrl-lib's")
     p.add_argument("--out", type=Path, help="directory for rounds.json and summary.md")
     args = p.parse_args()
     if args.rounds < 1 or args.steps < 1:
@@ -79,38 +83,58 @@ def main() -> None:
         except ValueError:
             sys.exit(f"--configs: '{c}' is not KxPARTICLES (e.g. 4x1)")
         configs.append((k, parts))
-    python = venv_python(args.venv)
+    try:
+        threads = [int(t) for t in args.threads.split(",")]
+    except ValueError:
+        sys.exit(f"--threads: '{args.threads}' is not a list of whole numbers (e.g. 1,2)")
+    python = None if args.no_anchor else venv_python(args.venv)
     rows = []
     for r in range(args.rounds):
         for k, parts in configs:
-            order = ["ours", "theirs"] if r % 2 == 0 else ["theirs", "ours"]
-            got = {}
-            for side in order:
-                if side == "ours":
-                    got["ours"] = ours(args.binary, k, parts, args.steps)
-                else:
-                    got["theirs"] = theirs(python, k + 1, parts, args.steps)
-            o = got["ours"]
-            row = {
-                "round": r, "sources": k, "particles": parts, "first": order[0],
-                "ours_ms": o["median_ms"], "mbrl_ms": got["theirs"],
-                "ratio": got["theirs"] / o["median_ms"],
-                "ours_over_floor": o.get("median_over_floor"),
-                "gemm_peak_gflops": o.get("gemm_probe", {}).get("peak_gflops"),
-                "load_avg_1m": o.get("load_avg_1m"),
-            }
-            rows.append(row)
-            print(f"round {r} K={k} particles={parts}: ours {row['ours_ms']:.2f} ms, "
-                  f"mbrl-lib {row['mbrl_ms']:.2f} ms, ratio {row['ratio']:.2f}x "
-                  f"(ours {row['ours_over_floor']:.2f}x its floor)", flush=True)
-    lines = ["| K | particles | rounds | per-round ratio (mbrl-lib / ours) | median ratio | ours / floor (median) |",
-             "|---|---|---|---|---|---|"]
+            for t in threads:
+                order = ["ours", "theirs"] if r % 2 == 0 else ["theirs", "ours"]
+                got = {}
+                for side in order:
+                    if side == "ours":
+                        got["ours"] = ours(args.binary, k, parts, args.steps, t)
+                    elif python is not None:
+                        got["theirs"] = theirs(python, k + 1, parts, args.steps)
+                o = got["ours"]
+                extra = o.get("extra", {})
+                mbrl = got.get("theirs")
+                row = {
+                    "round": r, "sources": k, "particles": parts, "threads": t,
+                    "first": order[0], "ours_ms": o["median_ms"], "mbrl_ms": mbrl,
+                    "ratio": None if mbrl is None else mbrl / o["median_ms"],
+                    "act_gflop": extra.get("act_gflop"),
+                    "floor_ms": extra.get("floor_ms"),
+                    "ours_over_floor": extra.get("median_over_floor"),
+                    "gemm_probe": extra.get("gemm_probe"),
+                    "load_avg_1m": o.get("load_avg_1m"),
+                }
+                rows.append(row)
+                vs = "" if mbrl is None else f", mbrl-lib {mbrl:.2f} ms, ratio {row['ratio']:.2f}x"
+                print(f"round {r} K={k} particles={parts} threads={t}: ours {row['ours_ms']:.2f} ms"
+                      f"{vs} (ours {row['ours_over_floor']:.2f}x its floor)", flush=True)
+    if python is not None:
+        lines = ["| K | particles | our threads | rounds | per-round ratio (mbrl-lib / ours) | median ratio | ours / floor (median) |",
+                 "|---|---|---|---|---|---|---|"]
+    else:
+        lines = ["| K | particles | threads | rounds | GFLOP per act() | act() median of rounds (ms) | floor (ms) | act() / floor (median) |",
+                 "|---|---|---|---|---|---|---|---|"]
     for k, parts in configs:
-        sel = [x for x in rows if x["sources"] == k and x["particles"] == parts]
-        ratios = [x["ratio"] for x in sel]
-        floors = [x["ours_over_floor"] for x in sel]
-        lines.append(f"| {k} | {parts} | {len(sel)} | {', '.join(f'{v:.2f}' for v in ratios)} | "
-                     f"**{statistics.median(ratios):.2f}×** | {statistics.median(floors):.2f} |")
+        for t in threads:
+            sel = [x for x in rows if (x["sources"], x["particles"], x["threads"]) == (k, parts, t)]
+            floors = [x["ours_over_floor"] for x in sel]
+            if python is not None:
+                ratios = [x["ratio"] for x in sel]
+                lines.append(f"| {k} | {parts} | {t} | {len(sel)} | {', '.join(f'{v:.2f}' for v in ratios)} | "
+                             f"**{statistics.median(ratios):.2f}×** | {statistics.median(floors):.2f} |")
+            else:
+                ms = statistics.median(x["ours_ms"] for x in sel)
+                fl = statistics.median(x["floor_ms"] for x in sel)
+                lines.append(f"| {k} | {parts} | {t} | {len(sel)} | {sel[0]['act_gflop']:.2f} | {ms:.1f} | "
+                             f"{fl:.1f} | {statistics.median(floors):.2f} |")
     summary = "\n".join(lines)
     print(summary)
     if args.out:
