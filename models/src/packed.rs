@@ -137,6 +137,21 @@ impl<T: Float> PackedDense<T> {
     }
 }
 
+/// Single-thread AVX-512 FMA throughput in GFLOP/s, from a loop of 12 independent register
+/// accumulators (no memory traffic): what this core can do whatever its caches are doing,
+/// beside which a GEMM probe shows how much a shared cache costs right now. `None`
+/// without AVX-512.
+pub fn fma_peak_gflops() -> Option<f64> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        avx512::fma_peak_gflops()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        None
+    }
+}
+
 /// The f32 entry: AVX-512 intrinsics when asked for and present, else [`generic_forward`].
 pub(crate) fn f32_forward(
     kernel: Kernel,
@@ -211,8 +226,8 @@ mod avx2 {
 #[allow(unsafe_code)]
 mod avx512 {
     use std::arch::x86_64::{
-        __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps, _mm512_set1_ps,
-        _mm512_setzero_ps, _mm512_storeu_ps,
+        __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps,
+        _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
     };
 
     use super::{LANES, PackedDense};
@@ -231,6 +246,38 @@ mod avx512 {
         // functions it calls are compiled with.
         unsafe { sweep(layer, x, out, relu) };
         true
+    }
+
+    pub(super) fn fma_peak_gflops() -> Option<f64> {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return None;
+        }
+        let iters = 20_000_000;
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            // SAFETY: the CPU has avx512f (checked above), the feature `fma_loop` needs.
+            let sum = unsafe { fma_loop(iters, std::hint::black_box(0.999)) };
+            std::hint::black_box(sum);
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        Some((iters * 12 * LANES * 2) as f64 / best / 1e9)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn fma_loop(iters: usize, m: f32) -> f32 {
+        let mut acc = [_mm512_setzero_ps(); 12];
+        let (mv, c) = (_mm512_set1_ps(m), _mm512_set1_ps(1e-7));
+        for _ in 0..iters {
+            for a in acc.iter_mut() {
+                *a = _mm512_fmadd_ps(*a, mv, c);
+            }
+        }
+        let mut sum = _mm512_setzero_ps();
+        for a in acc {
+            sum = _mm512_add_ps(sum, a);
+        }
+        _mm512_reduce_add_ps(sum)
     }
 
     #[target_feature(enable = "avx512f")]

@@ -337,6 +337,9 @@ struct GemmProbe {
     peak_gflops: f64,
     /// Which compiled copy of the packed kernel this CPU runs.
     kernel: String,
+    /// Register-only AVX-512 FMA throughput: the core's arithmetic peak, which the cache
+    /// noise of a shared machine does not move (absent without AVX-512).
+    fma_peak_gflops: Option<f64>,
 }
 
 fn gemm_probe() -> GemmProbe {
@@ -388,6 +391,7 @@ fn gemm_probe() -> GemmProbe {
         packed_60x200x200_gflops: planner_shape,
         peak_gflops: mm.max(packed),
         kernel: format!("{:?}", Kernel::best()),
+        fma_peak_gflops: transam_models::packed::fma_peak_gflops(),
     }
 }
 
