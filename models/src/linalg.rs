@@ -3,8 +3,9 @@
 //!
 //! The products go through nalgebra's strided views, which call `matrixmultiply`'s
 //! runtime-dispatched (AVX2/FMA/AVX-512) kernels; strides express the transposes, so no
-//! operand is ever copied. `docs/method.md` (performance) has the measurements behind this
-//! choice.
+//! operand is ever copied. Training uses them; inference runs on weights packed once after
+//! each training ([`crate::packed`], same bits), except products with a side ≤ 5.
+//! `docs/performance.md` has the measurements behind both choices.
 
 use nalgebra::{DMatrixView, DMatrixViewMut, RealField};
 
