@@ -185,6 +185,19 @@ pub(crate) fn generic_forward<T: Float>(
 
 /// AVX2 + FMA: the portable tiles recompiled with those features (LLVM vectorises them).
 ///
+/// Covers rows `$i..rows` of panel column `q` with tiles of the given heights, largest first
+/// (each height as often as it fits): the AVX-512 sweep's row loop, for either tile width.
+macro_rules! tiles {
+    ($tile:ident, $i:ident, $layer:expr, $x:expr, $rows:expr, $q:expr, $out:expr, $relu:expr, $p:expr; $($r:expr),+) => {
+        $(
+            while $i + $r <= $rows {
+                $tile::<{ $r }, { $p }>($layer, $x, $i, $q, $out, $relu);
+                $i += $r;
+            }
+        )+
+    };
+}
+
 /// The narrow exception to `unsafe_code = "deny"`: calling a `#[target_feature]` function is
 /// `unsafe` because running it on a CPU without the feature is undefined; the call sits
 /// behind the runtime check for exactly the features it was compiled with.
@@ -302,36 +315,10 @@ mod avx512 {
         while q < panels {
             let mut i = 0;
             if panels - q >= 2 {
-                while i + 6 <= rows {
-                    tile::<6, 2>(layer, x, i, q, out, relu);
-                    i += 6;
-                }
-                while i + 4 <= rows {
-                    tile::<4, 2>(layer, x, i, q, out, relu);
-                    i += 4;
-                }
-                while i + 2 <= rows {
-                    tile::<2, 2>(layer, x, i, q, out, relu);
-                    i += 2;
-                }
-                while i < rows {
-                    tile::<1, 2>(layer, x, i, q, out, relu);
-                    i += 1;
-                }
+                tiles!(tile, i, layer, x, rows, q, out, relu, 2; 6, 4, 2, 1);
                 q += 2;
             } else {
-                while i + 12 <= rows {
-                    tile::<12, 1>(layer, x, i, q, out, relu);
-                    i += 12;
-                }
-                while i + 4 <= rows {
-                    tile::<4, 1>(layer, x, i, q, out, relu);
-                    i += 4;
-                }
-                while i < rows {
-                    tile::<1, 1>(layer, x, i, q, out, relu);
-                    i += 1;
-                }
+                tiles!(tile, i, layer, x, rows, q, out, relu, 1; 12, 4, 1);
                 q += 1;
             }
         }
