@@ -307,6 +307,8 @@ mod avx512 {
 
     /// Two panels (32 outputs) × 6 rows per tile, 12 rows on a lone last panel; the last
     /// rows in tiles of 4, 2 and 1.
+    // `i + 1 <= rows` is the macro's height-1 case, written like the others.
+    #[allow(clippy::int_plus_one)]
     #[target_feature(enable = "avx512f")]
     fn sweep(layer: &PackedDense<f32>, x: &[f32], out: &mut [f32], relu: bool) {
         let rows = x.len() / layer.inputs.max(1);
