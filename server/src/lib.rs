@@ -10,6 +10,7 @@ pub mod api;
 pub mod auth;
 pub mod blob_cache;
 pub mod db;
+pub mod embedded;
 pub mod error;
 pub mod models;
 pub mod runs;

@@ -8,10 +8,10 @@ use axum::body::Body;
 use axum::http::StatusCode;
 use base64::Engine;
 use http_body_util::BodyExt;
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use sqlx::sqlite::SqliteRow;
 use sqlx::{QueryBuilder, Row, Sqlite};
-use utoipa::{IntoParams, ToSchema};
+use utoipa::IntoParams;
 
 use crate::AppState;
 use crate::auth::Caller;
@@ -31,46 +31,7 @@ pub struct UploadParams {
     pub tags: Option<String>,
 }
 
-/// A stored source model version (immutable except description, tags, aliases).
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct ModelRecord {
-    /// Lowercase hex sha256 of the file: the version's identity.
-    pub digest: String,
-    pub size_bytes: u64,
-    pub cell: String,
-    pub description: String,
-    pub tags: Vec<String>,
-    pub aliases: Vec<String>,
-    /// Environment driver id from `transam.env` (e.g. `sim`, `ur5`).
-    pub driver: String,
-    /// Hole orientation φ (rad) from `transam.env`.
-    pub phi: f64,
-    pub state_dim: u32,
-    pub action_dim: u32,
-    /// Hidden layer widths.
-    pub hidden: Vec<u32>,
-    pub ensemble_size: u32,
-    /// The instance description `{driver, phi, params}` from `transam.env`.
-    #[schema(value_type = Object)]
-    pub environment: serde_json::Value,
-    /// The file's raw `__metadata__` map.
-    pub metadata: BTreeMap<String, String>,
-    /// Name of the token that uploaded it.
-    pub uploaded_by: String,
-    /// Upload time, RFC 3339 UTC.
-    pub created_at: String,
-    /// Path of the bytes.
-    pub download_url: String,
-}
-
-/// A page of models.
-#[derive(Debug, Serialize, Deserialize, ToSchema)]
-pub struct ModelPage {
-    pub models: Vec<ModelRecord>,
-    /// Pass as `page_token` to get the next page; absent on the last page.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub next_page_token: Option<String>,
-}
+pub use transam_registry_api::models::{ModelPage, ModelPatch, ModelRecord};
 
 /// Filters of `GET /api/v1/models`; all optional, combined with AND.
 #[derive(Debug, Default, Deserialize, IntoParams)]
@@ -92,17 +53,6 @@ pub struct ModelFilter {
     pub limit: Option<u32>,
     /// `next_page_token` of the previous page.
     pub page_token: Option<String>,
-}
-
-/// Body of `PATCH /api/v1/models/{ref}`: only these fields can change. Absent fields are
-/// left as they are; `tags` and `aliases` replace the whole set.
-#[derive(Debug, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct ModelPatch {
-    pub description: Option<String>,
-    pub tags: Option<Vec<String>>,
-    /// Aliases to point at this model; an alias held by another model moves here.
-    pub aliases: Option<Vec<String>>,
 }
 
 /// What the strict reader extracted from a valid file.

@@ -19,14 +19,14 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use transam_models::format::write_model_file;
-use transam_registry::StartError;
-use transam_registry::auth::{Scope, create_token};
+use transam_registry_api::auth::Scope;
 
 use crate::cli::common::SessionArgs;
 use crate::cli::experiment;
 use crate::cli::pull::{Selection, pull};
 use crate::cli::push::push_file;
 use crate::cli::report::{Reporter, RunHeader, unsent_error};
+use crate::embedded::Embedded;
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
 use crate::experiment::run::{Progress, RunSpec, run_many_with};
@@ -249,12 +249,6 @@ pub fn run_with(args: DemoArgs, base: &SessionArgs) -> Result<DemoOutcome> {
             .map(|t| t.path().to_path_buf())
             .context("no data directory")?,
     };
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .enable_all()
-        .build()
-        .context("starting the registry's runtime")?;
-
     // 1. The registry, checked before anything is learned.
     let (registry, url, line_token, cell_token) = match &args.registry {
         Some(url) => {
@@ -280,24 +274,8 @@ pub fn run_with(args: DemoArgs, base: &SessionArgs) -> Result<DemoOutcome> {
                     data.display()
                 ),
             );
-            let mut config = transam_registry::Config::new(data.join("registry"));
-            config.bind = args.bind;
-            let registry = runtime
-                .block_on(transam_registry::spawn(config))
-                .map_err(|e| start_error(args.bind, e))?;
+            let (registry, line_token, cell_token) = start_embedded(&data, args.bind)?;
             let url = registry.base_url();
-            let db = registry.state().db.clone();
-            let stamp = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_millis())
-                .unwrap_or(0);
-            let mint = |name: &str, scopes: &[Scope]| -> Result<String> {
-                runtime
-                    .block_on(create_token(&db, &format!("{name}-{stamp}"), scopes))
-                    .map_err(|e| anyhow!("minting the {name} token: {}", e.detail))
-            };
-            let line_token = mint("demo-lines", &[Scope::ModelsRead, Scope::ModelsWrite])?;
-            let cell_token = mint("demo-cell", &[Scope::ModelsRead, Scope::RunsWrite])?;
             (Some(registry), url, line_token, cell_token)
         }
     };
@@ -589,19 +567,16 @@ pub fn run_with(args: DemoArgs, base: &SessionArgs) -> Result<DemoOutcome> {
         return Ok(outcome);
     };
     if args.no_serve {
-        runtime
-            .block_on(registry.shutdown())
+        registry
+            .shutdown()
             .map_err(|e| anyhow!("stopping the registry: {e}"))?;
         println!("{target_page}");
         return Ok(outcome);
     }
     println!("serving the registry at {url} until Ctrl-C; the comparison page:");
     println!("{target_page}");
-    runtime.block_on(async {
-        let _ = tokio::signal::ctrl_c().await;
-    });
-    runtime
-        .block_on(registry.shutdown())
+    registry
+        .serve_until_ctrl_c()
         .map_err(|e| anyhow!("stopping the registry: {e}"))?;
     drop(temp);
     Ok(outcome)
@@ -641,9 +616,12 @@ fn check_registry(client: &RegistryClient) -> Result<()> {
     Ok(())
 }
 
-/// The in-process registry's start-up error, naming the port when it is taken.
-fn start_error(bind: SocketAddr, e: StartError) -> anyhow::Error {
-    match &e {
+/// Starts the in-process registry in `data/registry` and mints the lines' and the cell's
+/// tokens in it.
+#[cfg(feature = "embedded-registry")]
+fn start_embedded(data: &Path, bind: SocketAddr) -> Result<(Embedded, String, String)> {
+    use transam_registry::StartError;
+    let registry = Embedded::start(data.join("registry"), bind).map_err(|e| match &e {
         StartError::Bind { addr, source } if source.kind() == std::io::ErrorKind::AddrInUse => {
             anyhow!(
                 "port {} on {} is already in use (another registry or demo?); pass --bind {}:PORT \
@@ -655,7 +633,28 @@ fn start_error(bind: SocketAddr, e: StartError) -> anyhow::Error {
             )
         }
         _ => anyhow!("starting the registry on {bind}: {e}"),
-    }
+    })?;
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0);
+    let mint = |name: &str, scopes: &[Scope]| -> Result<String> {
+        registry
+            .mint_token(&format!("{name}-{stamp}"), scopes)
+            .map_err(|e| anyhow!("minting the {name} token: {e}"))
+    };
+    let line_token = mint("demo-lines", &[Scope::ModelsRead, Scope::ModelsWrite])?;
+    let cell_token = mint("demo-cell", &[Scope::ModelsRead, Scope::RunsWrite])?;
+    Ok((registry, line_token, cell_token))
+}
+
+/// Without the embedded registry the demo needs a running one.
+#[cfg(not(feature = "embedded-registry"))]
+fn start_embedded(_data: &Path, _bind: SocketAddr) -> Result<(Embedded, String, String)> {
+    bail!(
+        "this transam was built without the embedded registry (cargo feature \
+         `embedded-registry`); pass --registry URL and --token of a running transam-registry"
+    )
 }
 
 /// A short key of everything that changes a learned source: the simulator instance (its

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use transam_registry::models::ModelRecord;
+use transam_registry_api::models::ModelRecord;
 
 use crate::cli::push::RegistryArgs;
 use crate::envs::{EnvChoice, EnvKind};

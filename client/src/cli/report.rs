@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::{Result, bail};
 use clap::Args;
 use transam_env::InstanceDescription;
-use transam_registry::runs::{Episode, Instance, SourceSelection};
+use transam_registry_api::runs::{Episode, Instance, SourceSelection};
 
 use crate::cli::push::RegistryArgs;
 use crate::mbrl::{EpisodeRecord, Method, SessionResult};
@@ -160,7 +160,7 @@ pub fn completion(r: &SessionResult, row_labels: &[String]) -> Result<CompletedR
         .map(|row| row.iter().map(|&w| f64::from(w)).collect())
         .collect();
     let first = r.first_success.map(u32::try_from).transpose()?;
-    let success_up_to = transam_registry::runs::success_up_to(first);
+    let success_up_to = transam_registry_api::runs::success_up_to(first);
     Ok(CompletedRun {
         theta_agg,
         row_labels: row_labels.to_vec(),

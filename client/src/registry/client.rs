@@ -9,8 +9,8 @@ use reqwest::StatusCode;
 use reqwest::blocking::{Client, RequestBuilder, Response};
 use reqwest::header::{CONTENT_TYPE, ETAG, IF_NONE_MATCH};
 use serde::de::DeserializeOwned;
-use transam_registry::models::{ModelPage, ModelRecord};
-use transam_registry::runs::{Episode, RunPage, RunRecord};
+use transam_registry_api::models::{ModelPage, ModelRecord};
+use transam_registry_api::runs::{Episode, RunPage, RunRecord};
 
 /// Whether a failed request may succeed when repeated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,7 +45,7 @@ impl RegistryError {
 }
 
 /// Request bodies of the runs API: the registry's own types, so the two cannot drift.
-pub use transam_registry::runs::{CompleteRun as CompletedRun, CreateRun as NewRun};
+pub use transam_registry_api::runs::{CompleteRun as CompletedRun, CreateRun as NewRun};
 
 /// Filters of `GET /api/v1/models` (the server's `ModelFilter`, as query pairs).
 #[derive(Debug, Clone, Default)]
@@ -224,8 +224,11 @@ impl RegistryClient {
     /// (models:write; refused with 415 before the body is read), the completion of run 0
     /// with an empty θ_agg (runs:write; no run has id 0). 403 means the scope is missing;
     /// 401 (unknown token) and answers that are not the registry's are errors.
-    pub fn has_scope(&self, scope: transam_registry::auth::Scope) -> Result<bool, RegistryError> {
-        use transam_registry::auth::Scope;
+    pub fn has_scope(
+        &self,
+        scope: transam_registry_api::auth::Scope,
+    ) -> Result<bool, RegistryError> {
+        use transam_registry_api::auth::Scope;
         let what = format!("checking that the token holds {}", scope.as_str());
         let req = match scope {
             Scope::ModelsRead => self.http.get(self.url("/models")).query(&[("limit", "1")]),

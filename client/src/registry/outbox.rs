@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use transam_registry::runs::Episode;
+use transam_registry_api::runs::Episode;
 
 use crate::registry::client::{CompletedRun, NewRun, RegistryClient, RegistryError};
 use crate::sources::hex;

@@ -10,8 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use transam_env::Environment;
 use transam_models::data::Transitions;
-use transam_registry::models::ModelRecord;
-use transam_registry::runs::{SelectionCandidate, SourceSelection};
+use transam_registry_api::models::ModelRecord;
+use transam_registry_api::runs::{SelectionCandidate, SourceSelection};
 
 use crate::sources::LoadedSource;
 
