@@ -104,3 +104,15 @@ pub fn load_for_target(
 pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
+
+/// The labels of θ_agg's rows for `sources` in row order: each source's [`LoadedSource::label`],
+/// then `aux`. Reports, tables and plots all take them from here.
+pub fn row_labels(labels: impl IntoIterator<Item = String>) -> Vec<String> {
+    labels
+        .into_iter()
+        .chain(std::iter::once(AUX_ROW_LABEL.to_owned()))
+        .collect()
+}
+
+/// The label of θ_agg's last row, the auxiliary model's.
+pub const AUX_ROW_LABEL: &str = "aux";

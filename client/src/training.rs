@@ -22,6 +22,40 @@ pub struct SourceTraining {
     pub cell: Option<String>,
 }
 
+/// Episodes of an experiment's source sessions (default of --source-episodes).
+pub const SOURCE_EPISODES: usize = 50;
+/// Extra epochs after a source's last episode (default of --source-final-epochs).
+pub const SOURCE_FINAL_EPOCHS: usize = 50;
+/// Base of the session seeds of the sources an experiment learns ([`source_seed`]).
+pub const SOURCE_SEED: u64 = 1000;
+
+/// The session seed of the source learned for orientation `phi`: each source line has its
+/// own (all sources once shared seed 1000, so their episodes shared every random draw).
+pub fn source_seed(phi: f64) -> u64 {
+    crate::mbrl::derive_seed(SOURCE_SEED, 0, phi.to_bits())
+}
+
+/// How an experiment learns its sources: a scratch session with the experiment's session
+/// settings (`session`'s method and seed are replaced) and `episodes` episodes (the seed is set per source by [`source_seed`]), then
+/// `final_epochs` epochs.
+pub fn source_training(
+    session: &SessionConfig,
+    episodes: usize,
+    final_epochs: usize,
+    cell: &str,
+) -> SourceTraining {
+    SourceTraining {
+        session: SessionConfig {
+            method: Method::Scratch,
+            seed: SOURCE_SEED,
+            episodes,
+            ..session.clone()
+        },
+        final_epochs,
+        cell: Some(cell.into()),
+    }
+}
+
 /// Where a source session keeps its progress so a failed one can continue.
 #[derive(Debug, Clone, Copy)]
 pub struct Checkpointing<'a> {

@@ -112,11 +112,11 @@ fn push_pull_run_report_and_read_back() {
         phi: 0.3,
         cell: None,
     };
-    let again = transam::cli::pull::pull(
+    let again = transam::registry::pull::pull(
         &client,
         &env,
         2,
-        &transam::cli::pull::Selection::Nearest,
+        &transam::registry::pull::Selection::Nearest,
         &cache_dir,
     )
     .unwrap();
@@ -126,11 +126,11 @@ fn push_pull_run_report_and_read_back() {
 
     // Best fit: rank by one-step error on one random-action episode of the target.
     let ranking_path = tmp.path().join("rank.json");
-    let best = transam::cli::pull::pull(
+    let best = transam::registry::pull::pull(
         &client,
         &env,
         1,
-        &transam::cli::pull::Selection::BestFit {
+        &transam::registry::pull::Selection::BestFit {
             seed: 7,
             ranking: ranking_path.clone(),
         },

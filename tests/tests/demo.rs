@@ -25,11 +25,11 @@ fn demo_args(args: &[&str]) -> DemoArgs {
 fn tiny_session() -> transam::cli::common::SessionArgs {
     let mut s = demo::default_session_args().unwrap();
     s.members = 2;
-    s.samples = 40;
-    s.elites = 8;
-    s.iterations = 2;
+    s.planner.samples = 40;
+    s.planner.elites = 8;
+    s.planner.iterations = 2;
     s.train_epochs = 3;
-    s.horizon = 2;
+    s.planner.horizon = 2;
     s
 }
 

@@ -14,7 +14,9 @@ use transam_models::Dynamics;
 use transam_models::data::Transitions;
 use transam_models::ensemble::{Ensemble, EnsembleConfig};
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig};
-use transam_planner::{CemConfig, CemPlanner, Propagation};
+use transam_planner::{CemConfig, CemPlanner};
+
+use crate::cli::common::{SamplingArgs, parse_count};
 
 /// State and action sizes of the simulated peg-in-hole task (SPEC §4).
 const STATE_DIM: usize = 8;
@@ -23,13 +25,13 @@ const ACTION_DIM: usize = 3;
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
     /// Time one MPC step (CEM act) over a random-initialised TRANS-AM model.
-    Planner(PlannerArgs),
+    Planner(PlannerBenchArgs),
     /// Time one training epoch of an ensemble (or of TRANS-AM with --sources).
     Train(TrainArgs),
 }
 
 #[derive(Debug, Args)]
-pub struct PlannerArgs {
+pub struct PlannerBenchArgs {
     /// Hidden width of every ensemble (two hidden layers).
     #[arg(long, default_value_t = 200)]
     pub hidden: usize,
@@ -39,12 +41,8 @@ pub struct PlannerArgs {
     /// Members per ensemble.
     #[arg(long, default_value_t = 5)]
     pub members: usize,
-    /// Particles per CEM sample (at most the 300 samples).
-    #[arg(long, default_value_t = 1, value_parser = crate::cli::common::parse_count)]
-    pub particles: usize,
-    /// Trajectory sampling: ts1 or ts-inf.
-    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
-    pub propagation: PropagationArg,
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
     /// Timed act() calls (after the warm-up).
     #[arg(long, default_value_t = 50)]
     pub steps: usize,
@@ -56,17 +54,11 @@ pub struct PlannerArgs {
     pub seed: u64,
     /// Threads the models may use inside one act() (sources and members in parallel; the
     /// result does not depend on it). 1 is the per-core cost.
-    #[arg(long, default_value_t = 1, value_parser = crate::cli::common::parse_count)]
+    #[arg(long, default_value_t = 1, value_parser = parse_count)]
     pub threads: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PropagationArg {
-    Ts1,
-    TsInf,
 }
 
 #[derive(Debug, Args)]
@@ -250,15 +242,12 @@ fn peg_distance_reward(_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]) {
     }
 }
 
-fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
+fn bench_planner(args: &PlannerBenchArgs) -> Result<BenchReport> {
     let aux = ensemble_config(args.hidden, args.members)?;
     let mut model = target_model(args.sources, &aux, args.seed)?;
     let config = CemConfig {
-        particles: args.particles,
-        propagation: match args.propagation {
-            PropagationArg::Ts1 => Propagation::Ts1,
-            PropagationArg::TsInf => Propagation::TsInf,
-        },
+        particles: args.sampling.particles,
+        propagation: args.sampling.propagation.into(),
         seed: args.seed,
         ..CemConfig::default()
     };
@@ -316,7 +305,7 @@ fn bench_planner(args: &PlannerArgs) -> Result<BenchReport> {
 /// for `samples × particles` rows, each through one member of each of the K + 1 models
 /// (TS1 and TS∞ both send a row through a single member); a dense layer costs 2·in·out
 /// per row. The aggregation's own arithmetic (O(K·D) per row) is left out.
-fn act_flop(args: &PlannerArgs, config: &CemConfig) -> f64 {
+fn act_flop(args: &PlannerBenchArgs, config: &CemConfig) -> f64 {
     let widths = [STATE_DIM + ACTION_DIM, args.hidden, args.hidden, STATE_DIM];
     let per_row: usize = widths.windows(2).map(|w| 2 * w[0] * w[1]).sum();
     let rows = config.iterations * config.horizon * config.samples * config.particles;
@@ -517,6 +506,7 @@ fn load_avg_1m() -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cli::common::PropagationArg;
 
     #[test]
     fn parses_vm_hwm() {
@@ -548,12 +538,14 @@ mod tests {
 
     #[test]
     fn planner_bench_runs_small_and_reports_memory() {
-        let args = PlannerArgs {
+        let args = PlannerBenchArgs {
             hidden: 8,
             sources: 2,
             members: 2,
-            particles: 2,
-            propagation: PropagationArg::TsInf,
+            sampling: SamplingArgs {
+                particles: 2,
+                propagation: PropagationArg::TsInf,
+            },
             steps: 3,
             warmup: 1,
             seed: 1,

@@ -1,11 +1,13 @@
-//! Arguments shared by the commands that run MBRL sessions.
+//! Argument groups shared by several commands: the MBRL session, the planner, the registry.
 
+use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::TransAmConfig;
 use transam_planner::{CemConfig, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
+use crate::registry::RegistryClient;
 
 /// The MBRL session: episodes, training schedule, model architecture, planner.
 #[derive(Debug, Clone, Args)]
@@ -36,24 +38,8 @@ pub struct SessionArgs {
     /// traps the row near 0 in the loop — docs/method.md).
     #[arg(long, allow_hyphen_values = true, default_value_t = TransAmConfig::default().aux_init)]
     pub aux_init: f32,
-    /// MPC horizon.
-    #[arg(long, default_value_t = 3)]
-    pub horizon: usize,
-    /// CEM samples per iteration.
-    #[arg(long, default_value_t = 300)]
-    pub samples: usize,
-    /// CEM elites.
-    #[arg(long, default_value_t = 100)]
-    pub elites: usize,
-    /// CEM iterations per step.
-    #[arg(long, default_value_t = 5)]
-    pub iterations: usize,
-    /// Particles per sampled action sequence (at most --samples).
-    #[arg(long, default_value_t = 1, value_parser = parse_count)]
-    pub particles: usize,
-    /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
-    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
-    pub propagation: PropagationArg,
+    #[command(flatten)]
+    pub planner: PlannerArgs,
     /// The planner's caution about safety stops, in [0, 1): its termination predicate
     /// judges every safety limit L at L·(1 − margin), so a model that foresees a stop late
     /// still steers clear of it (the driver's own limits never change).
@@ -84,10 +70,64 @@ fn parse_safety_margin(text: &str) -> Result<f32, String> {
     }
 }
 
+/// The CEM-MPC planner (defaults: the paper's, SPEC §3, and mbrl-lib's where it is silent).
+#[derive(Debug, Clone, Args)]
+pub struct PlannerArgs {
+    /// MPC horizon.
+    #[arg(long, default_value_t = CemConfig::default().horizon)]
+    pub horizon: usize,
+    /// CEM samples per iteration.
+    #[arg(long, default_value_t = CemConfig::default().samples)]
+    pub samples: usize,
+    /// CEM elites.
+    #[arg(long, default_value_t = CemConfig::default().elites)]
+    pub elites: usize,
+    /// CEM iterations per step.
+    #[arg(long, default_value_t = CemConfig::default().iterations)]
+    pub iterations: usize,
+    #[command(flatten)]
+    pub sampling: SamplingArgs,
+}
+
+/// PETS's trajectory sampling: particles per action sequence and how they propagate.
+#[derive(Debug, Clone, Args)]
+pub struct SamplingArgs {
+    /// Particles per sampled action sequence (at most --samples).
+    #[arg(long, default_value_t = CemConfig::default().particles, value_parser = parse_count)]
+    pub particles: usize,
+    /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
+    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
+    pub propagation: PropagationArg,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PropagationArg {
     Ts1,
     TsInf,
+}
+
+impl From<PropagationArg> for Propagation {
+    fn from(p: PropagationArg) -> Propagation {
+        match p {
+            PropagationArg::Ts1 => Propagation::Ts1,
+            PropagationArg::TsInf => Propagation::TsInf,
+        }
+    }
+}
+
+impl PlannerArgs {
+    /// The planner's configuration (seeded by the caller).
+    pub fn cem(&self) -> CemConfig {
+        CemConfig {
+            horizon: self.horizon,
+            samples: self.samples,
+            elites: self.elites,
+            iterations: self.iterations,
+            particles: self.sampling.particles,
+            propagation: self.sampling.propagation.into(),
+            ..CemConfig::default()
+        }
+    }
 }
 
 impl SessionArgs {
@@ -99,18 +139,7 @@ impl SessionArgs {
             lr: self.lr,
             ..EnsembleConfig::default()
         };
-        let planner = CemConfig {
-            horizon: self.horizon,
-            samples: self.samples,
-            elites: self.elites,
-            iterations: self.iterations,
-            particles: self.particles,
-            propagation: match self.propagation {
-                PropagationArg::Ts1 => Propagation::Ts1,
-                PropagationArg::TsInf => Propagation::TsInf,
-            },
-            ..CemConfig::default()
-        };
+        let planner = self.planner.cem();
         SessionConfig {
             method,
             episodes: self.episodes,
@@ -123,5 +152,26 @@ impl SessionArgs {
             aux_init: self.aux_init,
             safety_margin: self.safety_margin,
         }
+    }
+}
+
+/// Where the registry is and who we are.
+#[derive(Debug, Clone, Args)]
+pub struct RegistryArgs {
+    /// Registry base URL, e.g. http://127.0.0.1:8080.
+    #[arg(long, env = "TRANSAM_REGISTRY")]
+    pub registry: Option<String>,
+    /// Bearer token (scopes models:read, models:write, runs:write as needed).
+    #[arg(long, env = "TRANSAM_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+}
+
+impl RegistryArgs {
+    /// The client, or an error naming the missing option.
+    pub fn client(&self) -> Result<RegistryClient> {
+        let Some(url) = &self.registry else {
+            bail!("no registry given: pass --registry URL or set TRANSAM_REGISTRY");
+        };
+        Ok(RegistryClient::new(url, self.token.as_deref())?)
     }
 }

@@ -22,10 +22,6 @@ use transam_models::format::write_model_file;
 use transam_registry_api::auth::Scope;
 
 use crate::cli::common::SessionArgs;
-use crate::cli::experiment;
-use crate::cli::pull::{Selection, pull};
-use crate::cli::push::push_file;
-use crate::cli::report::{Reporter, RunHeader, unsent_error};
 use crate::embedded::Embedded;
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
@@ -34,6 +30,9 @@ use crate::mbrl::{Method, SessionResult};
 use crate::registry::RegistryClient;
 use crate::registry::cache;
 use crate::registry::outbox::{Backoff, Delivery};
+use crate::registry::pull::{Selection, pull};
+use crate::registry::push::push_file;
+use crate::registry::report::{Reporter, RunHeader, unsent_error};
 use crate::sources::{LoadedSource, hex, load_for_target};
 use crate::stats;
 use crate::training::{SourceTraining, train_source_observed};
@@ -73,8 +72,8 @@ pub const DEFAULTS: Defaults = Defaults {
     episodes: 12,
     target_phi: 0.3,
     source_phis: [-0.6, 0.6],
-    source_episodes: experiment::SOURCE_EPISODES,
-    source_final_epochs: experiment::SOURCE_FINAL_EPOCHS,
+    source_episodes: crate::training::SOURCE_EPISODES,
+    source_final_epochs: crate::training::SOURCE_FINAL_EPOCHS,
     hidden: 200,
 };
 
@@ -294,14 +293,14 @@ pub fn run_with(args: DemoArgs, base: &SessionArgs) -> Result<DemoOutcome> {
     for (i, &phi) in args.source_phis.iter().enumerate() {
         let letter = char::from(b'a' + u8::try_from(i)?);
         let cell = format!("line-{letter}");
-        let mut training = experiment::source_training(
-            &session,
+        let mut training = crate::training::source_training(
+            &session.to_config(Method::Scratch, 0),
             args.source_episodes,
             DEFAULTS.source_final_epochs,
             &cell,
         );
         // The seed the experiment learns this orientation's source with.
-        training.session.seed = experiment::source_seed(phi);
+        training.session.seed = crate::training::source_seed(phi);
         let env = EnvChoice {
             kind: EnvKind::Sim,
             phi,
@@ -497,8 +496,8 @@ pub fn run_with(args: DemoArgs, base: &SessionArgs) -> Result<DemoOutcome> {
         write_outputs(&out.join(m.name()), &summary, r)?;
         summaries.push(summary);
     }
-    for ((reporter, r), summary) in reporters.iter().zip(&results).zip(&summaries) {
-        reporter.complete(r, &summary.weight_rows)?;
+    for (reporter, r) in reporters.iter().zip(&results) {
+        reporter.complete(r)?;
     }
     let mut runs = Vec::new();
     for (m, reporter) in methods.iter().zip(reporters) {

@@ -10,38 +10,7 @@ use crate::cli::common::SessionArgs;
 use crate::experiment::selection::run_selection;
 use crate::experiment::tables::{ExperimentConfig, Table, run_table};
 use crate::mbrl::Method;
-use crate::training::SourceTraining;
-
-/// Episodes of an experiment's source sessions (default of --source-episodes).
-pub const SOURCE_EPISODES: usize = 50;
-/// Extra epochs after a source's last episode (default of --source-final-epochs).
-pub const SOURCE_FINAL_EPOCHS: usize = 50;
-/// Base of the session seeds of the sources an experiment learns ([`source_seed`]).
-pub const SOURCE_SEED: u64 = 1000;
-
-/// The session seed of the source learned for orientation `phi`: each source line has its
-/// own (all sources once shared seed 1000, so their episodes shared every random draw).
-pub fn source_seed(phi: f64) -> u64 {
-    crate::mbrl::derive_seed(SOURCE_SEED, 0, phi.to_bits())
-}
-
-/// How an experiment learns its sources: a scratch session with the experiment's session
-/// settings and `episodes` episodes (the seed is set per source by [`source_seed`]), then
-/// `final_epochs` epochs.
-pub fn source_training(
-    session: &SessionArgs,
-    episodes: usize,
-    final_epochs: usize,
-    cell: &str,
-) -> SourceTraining {
-    let mut source_session = session.to_config(Method::Scratch, SOURCE_SEED);
-    source_session.episodes = episodes;
-    SourceTraining {
-        session: source_session,
-        final_epochs,
-        cell: Some(cell.into()),
-    }
-}
+use crate::training::{SOURCE_EPISODES, SOURCE_FINAL_EPOCHS, source_training};
 
 /// The studies `transam experiment` runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -85,9 +54,9 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let session = args.session.to_config(Method::Transam, 0);
     let cfg = ExperimentConfig {
         seeds: args.seeds,
-        session,
+        session: session.clone(),
         source_training: source_training(
-            &args.session,
+            &session,
             args.source_episodes,
             args.source_final_epochs,
             "sim-line",

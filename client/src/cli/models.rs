@@ -3,8 +3,9 @@
 use anyhow::Result;
 use clap::{Args, Subcommand};
 
-use crate::cli::push::{RegistryArgs, tag_to_wire};
+use crate::cli::common::RegistryArgs;
 use crate::registry::client::ModelQuery;
+use crate::registry::push::tag_to_wire;
 
 #[derive(Debug, Subcommand)]
 pub enum ModelsCommand {

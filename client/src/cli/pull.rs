@@ -1,18 +1,15 @@
 //! `transam pull`: choose K source models for a target from the registry and download
 //! them into the verified local cache.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
 use clap::Args;
-use transam_registry_api::models::ModelRecord;
 
-use crate::cli::push::RegistryArgs;
+use crate::cli::common::RegistryArgs;
 use crate::envs::{EnvChoice, EnvKind};
-use crate::registry::RegistryClient;
 use crate::registry::cache::{self, Fetched};
-use crate::registry::client::ModelQuery;
-use crate::registry::select::{self, Ranking};
+use crate::registry::pull::{Selection, pull};
 
 #[derive(Debug, Args)]
 pub struct PullArgs {
@@ -40,171 +37,6 @@ pub struct PullArgs {
     /// Where best-fit writes its ranking (JSON; pass it to `transam run --selection`).
     #[arg(long, default_value = "best-fit-ranking.json")]
     pub ranking: PathBuf,
-}
-
-/// How sources are chosen.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Selection {
-    Nearest,
-    BestFit { seed: u64, ranking: PathBuf },
-    Digests(Vec<String>),
-}
-
-impl Selection {
-    pub fn parse(text: &str, seed: u64, ranking: &Path) -> Result<Selection> {
-        match text {
-            "nearest" => Ok(Selection::Nearest),
-            "best-fit" => Ok(Selection::BestFit {
-                seed,
-                ranking: ranking.to_path_buf(),
-            }),
-            list => {
-                let digests: Vec<String> = list
-                    .split(',')
-                    .map(|s| s.trim().to_string())
-                    .filter(|s| !s.is_empty())
-                    .collect();
-                if digests.is_empty() {
-                    bail!(
-                        "--select {list:?}: expected nearest, best-fit or comma-separated digests"
-                    );
-                }
-                for d in &digests {
-                    if d.len() != 64 || !d.bytes().all(|b| b.is_ascii_hexdigit()) {
-                        bail!(
-                            "--select: {d:?} is not nearest, best-fit or a sha256 digest (64 hex digits)"
-                        );
-                    }
-                }
-                Ok(Selection::Digests(
-                    digests
-                        .into_iter()
-                        .map(|d| d.to_ascii_lowercase())
-                        .collect(),
-                ))
-            }
-        }
-    }
-}
-
-/// The chosen sources, in row order, with their cached files.
-#[derive(Debug, Clone)]
-pub struct Pulled {
-    pub models: Vec<ModelRecord>,
-    pub paths: Vec<PathBuf>,
-    pub fetched: Vec<Fetched>,
-    pub ranking: Option<Ranking>,
-}
-
-fn matches_target(m: &ModelRecord, driver: &str, d: usize, a: usize) -> Result<()> {
-    if m.driver != driver || m.state_dim as usize != d || m.action_dim as usize != a {
-        bail!(
-            "model {} was learned on driver {:?} with D={} A={}, but the target is driver {:?} with D={d} A={a}",
-            m.digest,
-            m.driver,
-            m.state_dim,
-            m.action_dim,
-            driver
-        );
-    }
-    Ok(())
-}
-
-/// Chooses `k` sources for the target `env` and makes sure each is cached and verified.
-pub fn pull(
-    client: &RegistryClient,
-    env: &EnvChoice,
-    k: usize,
-    selection: &Selection,
-    cache_dir: &Path,
-) -> Result<Pulled> {
-    let mut target = env.build()?;
-    let spec = target.spec().clone();
-    let driver = env.kind.driver();
-    let candidates = || -> Result<Vec<ModelRecord>> {
-        Ok(client.list_models(&ModelQuery {
-            driver: Some(driver.to_string()),
-            state_dim: Some(spec.state_dim),
-            action_dim: Some(spec.action_dim),
-            ..ModelQuery::default()
-        })?)
-    };
-    let fetch_all = |models: &[ModelRecord]| -> Result<(Vec<PathBuf>, Vec<Fetched>)> {
-        let mut paths = Vec::new();
-        let mut how = Vec::new();
-        for m in models {
-            let (p, f) = cache::fetch(client, cache_dir, &m.digest)?;
-            paths.push(p);
-            how.push(f);
-        }
-        Ok((paths, how))
-    };
-    match selection {
-        Selection::Nearest => {
-            let models = select::nearest(&candidates()?, env.phi, k)?;
-            let (paths, fetched) = fetch_all(&models)?;
-            Ok(Pulled {
-                models,
-                paths,
-                fetched,
-                ranking: None,
-            })
-        }
-        Selection::Digests(digests) => {
-            if digests.len() != k {
-                bail!("--select lists {} digest(s) but --k is {k}", digests.len());
-            }
-            let mut models = Vec::new();
-            for d in digests {
-                let m = client.get_model(d)?;
-                matches_target(&m, driver, spec.state_dim, spec.action_dim)?;
-                models.push(m);
-            }
-            let (paths, fetched) = fetch_all(&models)?;
-            Ok(Pulled {
-                models,
-                paths,
-                fetched,
-                ranking: None,
-            })
-        }
-        Selection::BestFit { seed, ranking } => {
-            let all = candidates()?;
-            select::check_k(&all, k)?;
-            // Ranking by data needs every candidate locally.
-            let (paths, fetched) = fetch_all(&all)?;
-            let data = select::random_episode(target.as_mut(), *seed)?;
-            let pairs: Vec<(ModelRecord, PathBuf)> =
-                all.iter().cloned().zip(paths.iter().cloned()).collect();
-            let ranked = select::rank(&pairs, &data)?;
-            let report = Ranking {
-                target_driver: driver.to_string(),
-                target_phi: env.phi,
-                seed: *seed,
-                transitions: data.len(),
-                candidates: ranked,
-            };
-            select::write_ranking(ranking, &report)?;
-            let mut models = Vec::new();
-            let mut chosen_paths = Vec::new();
-            let mut chosen_fetched = Vec::new();
-            for r in report.candidates.iter().take(k) {
-                let i = all
-                    .iter()
-                    .position(|m| m.digest == r.digest)
-                    .context("ranked model missing from the candidates")?;
-                models.push(all[i].clone());
-                chosen_paths.push(paths[i].clone());
-                chosen_fetched.push(fetched[i]);
-            }
-            Ok(Pulled {
-                models,
-                paths: chosen_paths,
-                fetched: chosen_fetched,
-                ranking: Some(report),
-            })
-        }
-    }
 }
 
 pub fn run(args: PullArgs) -> Result<()> {

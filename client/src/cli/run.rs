@@ -5,14 +5,14 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
+use crate::cli::common::RegistryArgs;
 use crate::cli::common::SessionArgs;
-use crate::cli::push::RegistryArgs;
-use crate::cli::report::{Reporter, RunHeader, unsent_error};
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
 use crate::experiment::run::{Progress, RunSpec, run_sessions_with};
 use crate::mbrl::Method;
 use crate::registry::outbox::{Backoff, Delivery};
+use crate::registry::report::{Reporter, RunHeader, unsent_error};
 use crate::sources::load_for_target;
 
 #[derive(Debug, Args)]
@@ -205,7 +205,7 @@ pub fn execute(args: RunArgs) -> anyhow::Result<RunOutcome> {
         })?;
     }
     if let Some(r) = &reporter {
-        r.complete(&results, &summary.weight_rows)?;
+        r.complete(&results)?;
     }
     println!(
         "{} on {} φ={:+.2}: {} sessions, first success {} (mean ± s.d. over {} that succeeded), never {}",

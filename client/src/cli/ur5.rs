@@ -16,6 +16,7 @@ use transam_planner::{CemConfig, CemPlanner};
 use transam_ur5::emulator::{Emulator, EmulatorConfig, Event};
 use transam_ur5::{CellConfig, Ur5Env};
 
+use crate::cli::common::PlannerArgs;
 use crate::mbrl::Method;
 use crate::sources::load_for_target;
 
@@ -146,23 +147,6 @@ pub struct JitterArgs {
     pub compute_budget_ms: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-}
-
-/// The planner of planning mode; the defaults are the paper's (SPEC §3).
-#[derive(Debug, Args)]
-pub struct PlannerArgs {
-    /// MPC horizon.
-    #[arg(long, default_value_t = CemConfig::default().horizon)]
-    pub horizon: usize,
-    /// CEM samples per iteration.
-    #[arg(long, default_value_t = CemConfig::default().samples)]
-    pub samples: usize,
-    /// CEM elites.
-    #[arg(long, default_value_t = CemConfig::default().elites)]
-    pub elites: usize,
-    /// CEM iterations per step.
-    #[arg(long, default_value_t = CemConfig::default().iterations)]
-    pub iterations: usize,
 }
 
 pub fn run(cmd: Ur5Command) -> anyhow::Result<()> {
@@ -302,14 +286,7 @@ impl PlanningPolicy {
         };
         let model = TransAm::new(models, spec.state_dim, spec.action_dim, &config, seed)
             .context("building the TRANS-AM model")?;
-        let cem = CemConfig {
-            horizon: args.horizon,
-            samples: args.samples,
-            elites: args.elites,
-            iterations: args.iterations,
-            seed,
-            ..CemConfig::default()
-        };
+        let cem = CemConfig { seed, ..args.cem() };
         let planner = CemPlanner::new(cem.clone(), &spec.action_low, &spec.action_high)
             .context("building the planner")?;
         let name = format!(

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::mbrl::{Method, SessionResult};
 use crate::plots::{self, AUX_COLOR, Curve, Curve3};
-use crate::sources::LoadedSource;
+use crate::sources::{LoadedSource, row_labels};
 use crate::stats;
 
 /// Episodes at which the success rate is reported (SPEC §5).
@@ -71,7 +71,7 @@ pub struct Summary {
     pub model_error_mean: Vec<Option<f64>>,
     #[serde(default)]
     pub model_error_se: Vec<Option<f64>>,
-    /// Labels of the rows of θ_agg: each source, then "aux".
+    /// Labels of the rows of θ_agg ([`crate::sources::row_labels`]).
     pub weight_rows: Vec<String>,
     pub weight_cols: usize,
     /// θ_agg averaged over sessions, row-major.
@@ -94,8 +94,7 @@ impl Summary {
         let fs = stats::first_success_summary(&first_success);
         let (return_mean, return_se) = return_curve(results.iter(), episodes);
         let (model_error_mean, model_error_se) = model_error_curve(results.iter(), episodes);
-        let mut weight_rows: Vec<String> = sources.iter().map(|s| s.label.clone()).collect();
-        weight_rows.push("aux".into());
+        let weight_rows = row_labels(sources.iter().map(|s| s.label.clone()));
         let cols = results.first().map_or(0, |r| r.weight_cols);
         let rows = weight_rows.len();
         let mut weights_mean = vec![0.0; rows * cols];

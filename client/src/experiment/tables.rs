@@ -40,7 +40,7 @@ use crate::experiment::report::{
 use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::mbrl::{Method, SessionConfig, SessionResult, Timing};
 use crate::plots::{self, AUX_COLOR, Curve, Curve3, GapCurve, StepCurve};
-use crate::sources::LoadedSource;
+use crate::sources::{LoadedSource, row_labels};
 use crate::stats;
 use crate::training::{SourceTraining, train_source_file};
 
@@ -201,7 +201,7 @@ pub(crate) fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSourc
             path.display()
         );
         let mut training = cfg.source_training.clone();
-        training.session.seed = crate::cli::experiment::source_seed(phi);
+        training.session.seed = crate::training::source_seed(phi);
         train_source_file(
             &EnvChoice {
                 kind: EnvKind::Sim,
@@ -701,9 +701,7 @@ pub fn run_table(cfg: &ExperimentConfig, table: Table) -> Result<String> {
         for &i in members {
             let setting = &settings[i];
             if *k == 2 && *method == Method::Transam {
-                let mut labels: Vec<String> =
-                    setting.sources.iter().map(LoadedSource::label).collect();
-                labels.push("aux".into());
+                let labels = row_labels(setting.sources.iter().map(LoadedSource::label));
                 let (mean, se) = row_weights_over(&results[i], labels.len(), &compliant_dims());
                 weight_plots.push(WeightPoint {
                     set: phis_key(setting.source_phis),

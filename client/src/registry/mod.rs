@@ -1,9 +1,13 @@
-//! The cell's side of the registry: an HTTP client, the verified model cache, source
-//! selection (nearest φ or best fit by data) and the on-disk report outbox.
+//! The cell's side of the registry: an HTTP client, the verified model cache, push,
+//! pull with source selection (nearest φ or best fit by data), and reporting runs through
+//! the on-disk outbox.
 
 pub mod cache;
 pub mod client;
 pub mod outbox;
+pub mod pull;
+pub mod push;
+pub mod report;
 pub mod select;
 
 pub use client::{RegistryClient, RegistryError};
