@@ -2,6 +2,7 @@
 //! and the environment drivers.
 
 pub mod cli;
+pub mod demo;
 pub mod embedded;
 pub mod envs;
 pub mod experiment;

@@ -6,7 +6,8 @@
 use std::path::Path;
 
 use clap::Parser;
-use transam::cli::demo::{self, DemoArgs, SourceOrigin};
+use transam::cli::demo::{DemoArgs, default_session_args, run_with};
+use transam::demo::{self, SourceOrigin};
 use transam::cli::{Cli, Command};
 use transam_e2e::{FakeServer, Registry, transam};
 use transam_registry::auth::Scope;
@@ -23,7 +24,7 @@ fn demo_args(args: &[&str]) -> DemoArgs {
 
 /// The e2e tests' tiny MBRL settings (see `transam_e2e::TINY`).
 fn tiny_session() -> transam::cli::common::SessionArgs {
-    let mut s = demo::default_session_args().unwrap();
+    let mut s = default_session_args().unwrap();
     s.members = 2;
     s.planner.samples = 40;
     s.planner.elites = 8;
@@ -171,7 +172,7 @@ fn tiny_demo(cache: &Path, out: &Path) -> demo::DemoOutcome {
         "--hidden",
         "16",
     ]);
-    demo::run_with(args, &tiny_session()).unwrap()
+    run_with(args, &tiny_session()).unwrap()
 }
 
 #[test]
@@ -288,7 +289,7 @@ fn against_a_running_registry_both_methods_are_reported_and_compared() {
         "--hidden",
         "16",
     ]);
-    let outcome = demo::run_with(args, &tiny_session()).unwrap();
+    let outcome = run_with(args, &tiny_session()).unwrap();
     let client = reg.client(&token);
     for method in ["scratch", "transam"] {
         let runs = client
