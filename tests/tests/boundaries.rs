@@ -1,0 +1,149 @@
+//! The dependency boundaries ARCHITECTURE.md states as invariants, checked on the real
+//! dependency graph: a change that crosses one fails here, not in review.
+//!
+//! `cargo tree` rather than walking `cargo metadata` by hand: it resolves features for the
+//! one package it is given, exactly as `cargo build -p PKG` does, where `cargo metadata`
+//! unifies them across the workspace (whose server needs axum).
+
+// A failed `cargo tree` should panic with its cause.
+#![allow(clippy::unwrap_used)]
+
+use std::collections::BTreeSet;
+use std::process::Command;
+
+/// Crate names in `package`'s normal and build dependency tree (`extra`: feature flags).
+fn dependencies(package: &str, extra: &[&str]) -> BTreeSet<String> {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let out = Command::new(cargo)
+        .args(["tree", "-p", package, "-e", "normal,build", "--prefix", "none"])
+        .args(extra)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next())
+        .map(str::to_owned)
+        .collect()
+}
+
+fn assert_none_of(package: &str, names: &BTreeSet<String>, forbidden: &[&str]) {
+    for krate in forbidden {
+        assert!(
+            !names.contains(*krate),
+            "{krate} is in {package}'s dependency tree: {names:?}"
+        );
+    }
+}
+
+/// The registry's own stack (tower and tower-http are not here: reqwest uses them too).
+const SERVER_SIDE: [&str; 6] = [
+    "transam-registry",
+    "axum",
+    "sqlx",
+    "sqlx-sqlite",
+    "libsqlite3-sys",
+    "utoipa",
+];
+
+#[test]
+fn the_cell_without_the_embedded_registry_links_no_server_crate() {
+    let names = dependencies("transam", &["--no-default-features"]);
+    assert!(names.contains("transam-registry-api"), "{names:?}");
+    assert_none_of("transam", &names, &SERVER_SIDE);
+}
+
+/// The check above can fail: the default build does pull the server in.
+#[test]
+fn the_default_cell_build_links_the_embedded_registry() {
+    let names = dependencies("transam", &[]);
+    for krate in ["transam-registry", "axum", "sqlx"] {
+        assert!(names.contains(krate), "{krate} missing: {names:?}");
+    }
+}
+
+#[test]
+fn the_registry_never_links_the_simulator_the_planner_or_the_cell() {
+    let names = dependencies("transam-registry", &[]);
+    assert!(names.contains("transam-models"), "{names:?}");
+    assert_none_of(
+        "transam-registry",
+        &names,
+        &[
+            "transam",
+            "transam-sim",
+            "boxdd",
+            "transam-planner",
+            "transam-ur5",
+            "reqwest",
+        ],
+    );
+}
+
+#[test]
+fn the_learning_core_does_no_network_and_no_async() {
+    let names = dependencies("transam-models", &[]);
+    assert_none_of(
+        "transam-models",
+        &names,
+        &["tokio", "reqwest", "hyper", "axum", "sqlx", "transam-env"],
+    );
+}
+
+#[test]
+fn the_planner_knows_no_environment() {
+    let names = dependencies("transam-planner", &[]);
+    assert_none_of(
+        "transam-planner",
+        &names,
+        &["transam-env", "transam-sim", "transam-ur5", "boxdd"],
+    );
+}
+
+#[test]
+fn the_wire_types_need_no_framework() {
+    let names = dependencies("transam-registry-api", &[]);
+    assert_none_of(
+        "transam-registry-api",
+        &names,
+        &["utoipa", "axum", "sqlx", "tokio", "reqwest"],
+    );
+}
+
+/// Rust files under `dir`, recursively.
+fn rust_files(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            rust_files(&path, out);
+        } else if path.extension().is_some_and(|x| x == "rs") {
+            out.push(path);
+        }
+    }
+}
+
+/// The cell reaches the server crate through one door: `embedded.rs` (the type) and the
+/// demo step that starts it. Everything else speaks the API crate.
+#[test]
+fn the_cell_uses_the_server_crate_only_through_the_embedded_registry() {
+    let client_src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../client/src");
+    let mut files = Vec::new();
+    rust_files(&client_src, &mut files);
+    assert!(files.len() > 20, "{files:?}");
+    let allowed = ["embedded.rs", "demo/registry.rs"];
+    for path in files {
+        let text = std::fs::read_to_string(&path).unwrap();
+        let relative = path.strip_prefix(&client_src).unwrap().to_string_lossy();
+        if text.contains("transam_registry::") {
+            assert!(
+                allowed.contains(&relative.as_ref()),
+                "{relative} uses transam_registry:: (only {allowed:?} may)"
+            );
+        }
+    }
+}
