@@ -2,7 +2,8 @@
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-RUN cargo build --release --locked -p transam
+# The cell speaks to the compose registry over HTTP: no embedded registry (ARCHITECTURE.md).
+RUN cargo build --release --locked -p transam --no-default-features
 
 FROM debian:bookworm-slim
 RUN apt-get update && apt-get install -y --no-install-recommends ca-certificates \
