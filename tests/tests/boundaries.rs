@@ -15,7 +15,15 @@ use std::process::Command;
 fn dependencies(package: &str, extra: &[&str]) -> BTreeSet<String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let out = Command::new(cargo)
-        .args(["tree", "-p", package, "-e", "normal,build", "--prefix", "none"])
+        .args([
+            "tree",
+            "-p",
+            package,
+            "-e",
+            "normal,build",
+            "--prefix",
+            "none",
+        ])
         .args(extra)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()

@@ -6,14 +6,14 @@
 use std::path::Path;
 
 use clap::Parser;
-use transam::cli::demo::{DemoArgs, default_session_args, run_with};
-use transam::demo::{self, SourceOrigin};
+use transam::cli::demo::{default_session_args, run_with};
 use transam::cli::{Cli, Command};
+use transam::demo::{self, DemoConfig, SourceOrigin};
 use transam_e2e::{FakeServer, Registry, transam};
 use transam_registry::auth::Scope;
 
 /// `transam demo ARGS` parsed.
-fn demo_args(args: &[&str]) -> DemoArgs {
+fn demo_args(args: &[&str]) -> DemoConfig {
     let mut argv = vec!["transam", "demo"];
     argv.extend_from_slice(args);
     match Cli::try_parse_from(argv).unwrap().command {

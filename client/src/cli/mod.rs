@@ -55,7 +55,7 @@ pub enum Command {
     Report(report::ReportArgs),
     /// The whole loop on one machine: registry, two source lines, TRANS-AM against scratch on
     /// the same seeds, their reports and the comparison page.
-    Demo(demo::DemoArgs),
+    Demo(crate::demo::DemoConfig),
 }
 
 /// Runs a parsed command line.

@@ -81,28 +81,50 @@ pub const TARGET_CELL: &str = "demo-target-cell";
 /// (models:read) and reports (runs:write).
 pub const NEEDED_SCOPES: [Scope; 3] = [Scope::ModelsRead, Scope::ModelsWrite, Scope::RunsWrite];
 
-/// What the demo does (the command line's `DemoArgs`, checked by [`run`]).
-#[derive(Debug, Clone)]
+/// What the demo does (the options of `transam demo`, checked by [`run`]).
+#[derive(Debug, Clone, clap::Args)]
 pub struct DemoConfig {
     /// Exit after the report instead of serving the web view until Ctrl-C.
+    #[arg(long)]
     pub no_serve: bool,
-    /// Registry data directory (`None`: a temporary directory removed on exit).
+    /// Registry data directory (default: a temporary directory removed on exit).
+    #[arg(long)]
     pub data: Option<PathBuf>,
-    /// Address of the in-process registry.
+    /// Address of the in-process registry (port 0: any free port).
+    #[arg(long, default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// Output directory (`None`: inside the data directory).
+    /// Output directory: demo.json and one run directory per method (default: inside the
+    /// data directory).
+    #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Cache directory (`None`: the user's cache, [`cache::cache_root`]).
+    /// Cache directory: learned sources in DIR/demo, pulled models in DIR/models (default
+    /// $XDG_CACHE_HOME/transam or ~/.cache/transam).
+    #[arg(long)]
     pub cache: Option<PathBuf>,
+    /// Orientations of the factory lines, one source model each.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, default_values_t = DEFAULTS.source_phis)]
     pub source_phis: Vec<f64>,
+    /// Orientation of the target cell.
+    #[arg(long, allow_hyphen_values = true, default_value_t = DEFAULTS.target_phi)]
     pub target_phi: f64,
+    /// Paired sessions per method (session seeds 0..S).
+    #[arg(long, default_value_t = DEFAULTS.sessions)]
     pub sessions: usize,
+    /// Episodes per session.
+    #[arg(long, default_value_t = DEFAULTS.episodes)]
     pub episodes: usize,
+    /// Episodes of each source line's training.
+    #[arg(long, default_value_t = DEFAULTS.source_episodes)]
     pub source_episodes: usize,
     /// Hidden width of the source models and of the auxiliary model.
+    #[arg(long, default_value_t = DEFAULTS.hidden)]
     pub hidden: usize,
-    /// A running registry to use instead of starting one, and its token.
+    /// Use this running registry instead of starting one (the compose `cell` service);
+    /// needs --token with models:read, models:write and runs:write.
+    #[arg(long)]
     pub registry: Option<String>,
+    /// Token for --registry.
+    #[arg(long, env = "TRANSAM_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
 }
 

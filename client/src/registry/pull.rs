@@ -109,17 +109,18 @@ pub fn pull(
         }
         Ok((paths, how))
     };
+    // Chosen by metadata or by hand: fetch them, no ranking.
+    let unranked = |models: Vec<ModelRecord>| -> Result<Pulled> {
+        let (paths, fetched) = fetch_all(&models)?;
+        Ok(Pulled {
+            models,
+            paths,
+            fetched,
+            ranking: None,
+        })
+    };
     match selection {
-        Selection::Nearest => {
-            let models = select::nearest(&candidates()?, env.phi, k)?;
-            let (paths, fetched) = fetch_all(&models)?;
-            Ok(Pulled {
-                models,
-                paths,
-                fetched,
-                ranking: None,
-            })
-        }
+        Selection::Nearest => unranked(select::nearest(&candidates()?, env.phi, k)?),
         Selection::Digests(digests) => {
             if digests.len() != k {
                 bail!("--select lists {} digest(s) but --k is {k}", digests.len());
@@ -130,13 +131,7 @@ pub fn pull(
                 matches_target(&m, driver, spec.state_dim, spec.action_dim)?;
                 models.push(m);
             }
-            let (paths, fetched) = fetch_all(&models)?;
-            Ok(Pulled {
-                models,
-                paths,
-                fetched,
-                ranking: None,
-            })
+            unranked(models)
         }
         Selection::BestFit { seed, ranking } => {
             let all = candidates()?;
