@@ -6,6 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use transam_models::data::Transitions;
 use transam_models::ensemble::{Ensemble, EnsembleConfig, Propagation, assign_members};
 use transam_models::{Dynamics, ModelError};
+use transam_testkit::ensemble::small_config;
 
 /// A smooth 2-D system: s' = s + [0.1 a0 + 0.05 sin(s1), -0.2 a0 + 0.1 s0].
 fn truth(s: &[f32], a: &[f32]) -> [f32; 2] {
@@ -24,16 +25,6 @@ fn dataset(rows: usize, seed: u64) -> Transitions {
         t.push(&s, &a, &truth(&s, &a)).unwrap();
     }
     t
-}
-
-fn small_config() -> EnsembleConfig {
-    EnsembleConfig {
-        members: 3,
-        hidden: vec![32, 32],
-        lr: 3e-3,
-        batch_size: 32,
-        bootstrap: true,
-    }
 }
 
 #[test]

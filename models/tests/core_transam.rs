@@ -1,15 +1,15 @@
 //! The TRANS-AM aggregate: each documented decision, proved on sources whose mixture is known.
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
-use std::sync::{Arc, Mutex};
-
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_models::data::Transitions;
-use transam_models::dynamics::{FnDynamics, check_batch};
-use transam_models::ensemble::{Ensemble, EnsembleConfig};
+use transam_models::dynamics::FnDynamics;
+use transam_models::ensemble::Ensemble;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
 use transam_models::{Dynamics, ModelError};
+use transam_testkit::dynamics::{Calls, MemberFn};
+use transam_testkit::ensemble::small_config;
 
 /// The two source motions (deltas) of a 2-D system with a 1-D action.
 fn f1(s: &[f32], a: &[f32]) -> [f32; 2] {
@@ -56,20 +56,10 @@ fn dataset(rows: usize, seed: u64, residual: f32) -> Transitions {
     t
 }
 
-fn aux_config() -> EnsembleConfig {
-    EnsembleConfig {
-        members: 3,
-        hidden: vec![32, 32],
-        lr: 3e-3,
-        batch_size: 32,
-        bootstrap: true,
-    }
-}
-
 fn config(mode: AggregationMode) -> TransAmConfig {
     TransAmConfig {
         mode,
-        aux: aux_config(),
+        aux: small_config(),
         agg_lr: Some(1e-2),
         ..TransAmConfig::default()
     }
@@ -185,7 +175,7 @@ fn scratch_is_exactly_a_plain_ensemble() {
     let data = dataset(300, 12, 0.05);
     let mut scratch =
         TransAm::new(Vec::new(), 2, 1, &config(AggregationMode::Scratch), 13).unwrap();
-    let mut plain = Ensemble::new(2, 1, &aux_config(), 13).unwrap();
+    let mut plain = Ensemble::new(2, 1, &small_config(), 13).unwrap();
     let r1 = scratch
         .train(&data, 5, &mut ChaCha8Rng::seed_from_u64(14))
         .unwrap();
@@ -207,49 +197,25 @@ fn scratch_is_exactly_a_plain_ensemble() {
 }
 
 /// A source that records which members it was asked for and predicts `s + member`.
-struct Recorder {
-    seen: Arc<Mutex<Vec<u32>>>,
-}
-
-impl Dynamics for Recorder {
-    fn state_dim(&self) -> usize {
-        2
-    }
-    fn action_dim(&self) -> usize {
-        1
-    }
-    fn ensemble_size(&self) -> usize {
-        2
-    }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
-        let n = check_batch(2, 1, states, actions, members, next)?;
-        self.seen.lock().unwrap().extend_from_slice(members);
-        for i in 0..n {
-            let m = members.get(i).copied().unwrap_or(0) as f32;
-            next[i * 2] = states[i * 2] + m;
-            next[i * 2 + 1] = states[i * 2 + 1] + m;
-        }
-        Ok(())
-    }
+fn recorder(seen: &Calls) -> Box<dyn Dynamics + Send> {
+    let model = MemberFn::new(2, 1, 2, |member, s: &[f32], _a: &[f32], out: &mut [f32]| {
+        let m = member.unwrap_or(0) as f32;
+        out[0] = s[0] + m;
+        out[1] = s[1] + m;
+    });
+    Box::new(model.recording(seen))
 }
 
 #[test]
 fn row_member_m_uses_member_m_mod_ek_of_each_source() {
-    let seen = Arc::new(Mutex::new(Vec::new()));
-    let srcs: Vec<Box<dyn Dynamics + Send>> =
-        vec![Box::new(Recorder { seen: seen.clone() }), source(f1)];
+    let seen = Calls::default();
+    let srcs: Vec<Box<dyn Dynamics + Send>> = vec![recorder(&seen), source(f1)];
     let mut m = TransAm::new(srcs, 2, 1, &config(AggregationMode::Full), 1).unwrap();
     assert_eq!(m.ensemble_size(), 3);
     let mut next = vec![0.0; 8];
     m.predict(&[0.0; 8], &[0.0; 4], &[0, 1, 2, 1], &mut next)
         .unwrap();
-    assert_eq!(*seen.lock().unwrap(), vec![0, 1, 0, 1]);
+    assert_eq!(seen.members(), vec![0, 1, 0, 1]);
     let e = m
         .predict(&[0.0; 8], &[0.0; 4], &[0, 1, 3, 1], &mut next)
         .unwrap_err();

@@ -18,6 +18,7 @@ use serde::Deserialize;
 use transam_models::Dynamics;
 use transam_models::ensemble::Ensemble;
 use transam_models::format::{ModelFile, ModelMetadata, read_model_file, write_model_file};
+use transam_testkit::ensemble::random_ensemble;
 
 const TOLERANCE: f64 = 1e-5;
 
@@ -146,7 +147,7 @@ fn numpy_exported_file_predicts_like_numpy() {
 fn rust_written_file_predicts_the_same_in_numpy() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("rust.safetensors");
-    let params = random_params(99, 8, 3, &[20, 10], 4);
+    let params = random_ensemble(99, 8, 3, &[20, 10], 4);
     let mut metadata = ModelMetadata::for_params(
         &params,
         sample_env(0.6),

@@ -9,6 +9,8 @@ mod format_common;
 use format_common::*;
 use proptest::prelude::*;
 use transam_models::format::{ModelFile, ModelMetadata, inspect, read_model, write_model};
+use transam_testkit::ensemble::random_ensemble;
+use transam_testkit::raw;
 
 /// The reader's contract on any input: an error, or a model that validates and survives a
 /// write/read cycle unchanged.
@@ -30,7 +32,7 @@ fn check_any(bytes: &[u8]) -> Result<(), TestCaseError> {
 }
 
 fn small_valid() -> Vec<u8> {
-    let params = random_params(5, 3, 2, &[4, 3], 2);
+    let params = random_ensemble(5, 3, 2, &[4, 3], 2);
     let metadata = ModelMetadata::for_params(&params, sample_env(0.0), "2026-12-14T04:05:06Z", "t");
     write_model(&ModelFile { metadata, params }).unwrap()
 }
@@ -113,7 +115,7 @@ proptest! {
                 _ => {}
             }
         }
-        check_any(&raw_file(&h, &data))?;
+        check_any(&raw::join(&h, &data))?;
     }
 
     #[test]
@@ -144,7 +146,7 @@ proptest! {
         e in 1usize..5,
         phi in -3.2f64..3.2,
     ) {
-        let params = random_params(seed, d, a, &hidden, e);
+        let params = random_ensemble(seed, d, a, &hidden, e);
         let metadata = ModelMetadata::for_params(&params, sample_env(phi), "2026-12-14T04:05:06Z", "p");
         let file = ModelFile { metadata, params };
         let bytes = write_model(&file).unwrap();

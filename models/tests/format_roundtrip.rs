@@ -11,6 +11,7 @@ use transam_models::format::{
     FormatError, HEADER_CAP, ModelFile, ModelMetadata, inspect, keys, layout_len, read_model,
     read_model_file, write_model, write_model_file,
 };
+use transam_testkit::ensemble::random_ensemble;
 
 #[test]
 fn round_trip_preserves_params_and_metadata() {
@@ -19,7 +20,7 @@ fn round_trip_preserves_params_and_metadata() {
         (2, vec![200, 200], 5),
         (3, vec![], 1),
     ] {
-        let params = random_params(seed, 8, 3, &hidden, e);
+        let params = random_ensemble(seed, 8, 3, &hidden, e);
         let mut metadata = ModelMetadata::for_params(
             &params,
             sample_env(0.6),

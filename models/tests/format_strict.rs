@@ -8,6 +8,7 @@ mod format_common;
 
 use format_common::*;
 use transam_models::format::{FormatError, HEADER_CAP, ModelMetadata, inspect, keys, read_model};
+use transam_testkit::raw;
 
 /// Both entry points reject `bytes` with the same error; returns it.
 fn header_error(bytes: &[u8]) -> FormatError {
@@ -65,14 +66,14 @@ fn header_length_beyond_the_file() {
 
 #[test]
 fn header_not_utf8() {
-    let err = header_error(&raw_file(b"{\"a\xff\":1}", b""));
+    let err = header_error(&raw::join(b"{\"a\xff\":1}", b""));
     assert_eq!(err, FormatError::InvalidUtf8 { offset: 3 });
 }
 
 #[test]
 fn header_not_an_object() {
     for header in [&b"[1,2]"[..], b"\"x\"", b"  {}", b"null"] {
-        let err = header_error(&raw_file(header, b""));
+        let err = header_error(&raw::join(header, b""));
         assert_eq!(err.code(), "header_not_object", "{header:?}: {err}");
     }
 }
@@ -88,7 +89,7 @@ fn header_not_json() {
         b"{'a':1}",
         b"",
     ] {
-        let err = header_error(&raw_file(header, b""));
+        let err = header_error(&raw::join(header, b""));
         assert!(
             matches!(
                 err,
@@ -101,7 +102,7 @@ fn header_not_json() {
         }
     }
     // Space padding after the object is allowed (the reference writer pads to 8 bytes).
-    let listing = inspect(&raw_file(b"{}      ", b"")).unwrap();
+    let listing = inspect(&raw::join(b"{}      ", b"")).unwrap();
     assert!(listing.tensors.is_empty());
 }
 
@@ -116,7 +117,7 @@ fn duplicate_tensor_names() {
     let plain: serde_json::Map<String, serde_json::Value> = serde_json::from_str(&header).unwrap();
     assert_eq!(plain.len(), 1);
     // ...the strict reader does not.
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 8]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
     assert_eq!(err, FormatError::DuplicateTensor { name: "w".into() });
     assert!(err.to_string().contains("`w`"));
 
@@ -126,12 +127,12 @@ fn duplicate_tensor_names() {
         tensor("w", (0, 4), "[1]"),
         tensor("\\u0077", (4, 8), "[1]")
     );
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 8]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
     assert_eq!(err.code(), "duplicate_tensor");
 
     // Two `__metadata__` entries.
     let header = r#"{"__metadata__":{"a":"1"},"__metadata__":{"a":"2"}}"#;
-    let err = header_error(&raw_file(header.as_bytes(), b""));
+    let err = header_error(&raw::join(header.as_bytes(), b""));
     assert_eq!(
         err,
         FormatError::DuplicateTensor {
@@ -143,7 +144,7 @@ fn duplicate_tensor_names() {
 #[test]
 fn duplicate_metadata_keys() {
     let header = r#"{"__metadata__":{"transam.state_dim":"8","transam.state_dim":"9"}}"#;
-    let err = header_error(&raw_file(header.as_bytes(), b""));
+    let err = header_error(&raw::join(header.as_bytes(), b""));
     assert_eq!(
         err,
         FormatError::DuplicateMetadataKey {
@@ -157,7 +158,7 @@ fn empty_or_nul_names() {
     for (name, json) in [("", "\"\""), ("a\0b", "\"a\\u0000b\"")] {
         let header =
             format!("{{{json}:{{\"dtype\":\"F32\",\"shape\":[1],\"data_offsets\":[0,4]}}}}");
-        let err = header_error(&raw_file(header.as_bytes(), &[0; 4]));
+        let err = header_error(&raw::join(header.as_bytes(), &[0; 4]));
         assert!(
             matches!(&err, FormatError::InvalidName { name: n, .. } if n == name),
             "{err:?}"
@@ -165,7 +166,7 @@ fn empty_or_nul_names() {
     }
     let header = r#"{"__metadata__":{"":"x"}}"#;
     assert_eq!(
-        header_error(&raw_file(header.as_bytes(), b"")).code(),
+        header_error(&raw::join(header.as_bytes(), b"")).code(),
         "invalid_name"
     );
 }
@@ -186,7 +187,7 @@ fn malformed_tensor_entries() {
         r#""tensor""#,
     ] {
         let header = format!("{{\"t\":{entry}}}");
-        let err = header_error(&raw_file(header.as_bytes(), &[0; 4]));
+        let err = header_error(&raw::join(header.as_bytes(), &[0; 4]));
         assert!(
             matches!(&err, FormatError::InvalidTensorEntry { name, .. } if name == "t"),
             "{entry}: {err:?}"
@@ -200,7 +201,7 @@ fn dtype_other_than_f32() {
     for dtype in ["F64", "F16", "BF16", "I32", "U8", "BOOL", "f32", "XYZ"] {
         let header =
             format!("{{\"w\":{{\"dtype\":\"{dtype}\",\"shape\":[2],\"data_offsets\":[0,8]}}}}");
-        let err = header_error(&raw_file(header.as_bytes(), &[0; 8]));
+        let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
         assert_eq!(
             err,
             FormatError::DtypeNotAllowed {
@@ -214,13 +215,13 @@ fn dtype_other_than_f32() {
 #[test]
 fn shape_byte_size_overflow() {
     let header = format!("{{{}}}", tensor("big", (0, 4), "[4294967296,4294967296]"));
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 4]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 4]));
     assert_eq!(err.code(), "shape_overflow");
     assert!(err.to_string().contains("`big`"));
     // 2^62 elements × 4 bytes overflows too, though the element count alone does not.
     let header = format!("{{{}}}", tensor("big", (0, 4), "[4611686018427387904]"));
     assert_eq!(
-        header_error(&raw_file(header.as_bytes(), &[0; 4])).code(),
+        header_error(&raw::join(header.as_bytes(), &[0; 4])).code(),
         "shape_overflow"
     );
 }
@@ -228,7 +229,7 @@ fn shape_byte_size_overflow() {
 #[test]
 fn inverted_span() {
     let header = format!("{{{}}}", tensor("w", (8, 4), "[1]"));
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 8]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
     assert_eq!(
         err,
         FormatError::InvertedSpan {
@@ -242,7 +243,7 @@ fn inverted_span() {
 #[test]
 fn span_disagrees_with_shape() {
     let header = format!("{{{}}}", tensor("w", (0, 12), "[2]"));
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 12]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 12]));
     assert_eq!(
         err,
         FormatError::SpanSizeMismatch {
@@ -255,7 +256,7 @@ fn span_disagrees_with_shape() {
     // A scalar is one element.
     let header = format!("{{{}}}", tensor("s", (0, 0), "[]"));
     assert_eq!(
-        header_error(&raw_file(header.as_bytes(), b"")).code(),
+        header_error(&raw::join(header.as_bytes(), b"")).code(),
         "span_size_mismatch"
     );
 }
@@ -264,7 +265,7 @@ fn span_disagrees_with_shape() {
 fn spans_with_holes() {
     // Not starting at 0.
     let header = format!("{{{}}}", tensor("w", (4, 8), "[1]"));
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 8]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
     assert_eq!(
         err,
         FormatError::SpanGap {
@@ -279,7 +280,7 @@ fn spans_with_holes() {
         tensor("b", (12, 16), "[1]"),
         tensor("a", (0, 4), "[1]")
     );
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 16]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 16]));
     assert_eq!(
         err,
         FormatError::SpanGap {
@@ -297,7 +298,7 @@ fn overlapping_spans() {
         tensor("a", (0, 8), "[2]"),
         tensor("b", (4, 12), "[2]")
     );
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 12]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 12]));
     assert_eq!(
         err,
         FormatError::SpanOverlap {
@@ -312,7 +313,7 @@ fn overlapping_spans() {
         tensor("b", (0, 4), "[1]")
     );
     assert_eq!(
-        header_error(&raw_file(header.as_bytes(), &[0; 4])).code(),
+        header_error(&raw::join(header.as_bytes(), &[0; 4])).code(),
         "span_overlap"
     );
 }
@@ -321,7 +322,7 @@ fn overlapping_spans() {
 fn data_not_ending_at_end_of_file() {
     let header = format!("{{{}}}", tensor("w", (0, 8), "[2]"));
     // Trailing bytes.
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 9]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 9]));
     assert_eq!(
         err,
         FormatError::DataLengthMismatch {
@@ -330,7 +331,7 @@ fn data_not_ending_at_end_of_file() {
         }
     );
     // Truncated data.
-    let err = header_error(&raw_file(header.as_bytes(), &[0; 7]));
+    let err = header_error(&raw::join(header.as_bytes(), &[0; 7]));
     assert_eq!(
         err,
         FormatError::DataLengthMismatch {
@@ -357,11 +358,11 @@ fn metadata_not_a_string_map() {
         r#"{"a":["x"]}"#,
     ] {
         let header = format!("{{\"__metadata__\":{meta}}}");
-        let err = header_error(&raw_file(header.as_bytes(), b""));
+        let err = header_error(&raw::join(header.as_bytes(), b""));
         assert_eq!(err.code(), "metadata_not_string_map", "{meta}: {err}");
     }
     let header = r#"{"__metadata__":{"ok":"1","bad":2}}"#;
-    let err = header_error(&raw_file(header.as_bytes(), b""));
+    let err = header_error(&raw::join(header.as_bytes(), b""));
     assert!(err.to_string().contains("`bad`"), "{err}");
 }
 
@@ -662,7 +663,7 @@ fn deeply_nested_json_is_an_error_not_a_stack_overflow() {
             "[".repeat(50_000)
         ),
     ] {
-        let err = header_error(&raw_file(header.as_bytes(), b""));
+        let err = header_error(&raw::join(header.as_bytes(), b""));
         assert!(
             matches!(
                 err.code(),

@@ -1,18 +1,24 @@
 //! Behaviour of the CEM planner on small models whose optimum is known.
 #![allow(clippy::unwrap_used, clippy::type_complexity)]
 
-use transam_models::dynamics::{FnDynamics, check_batch};
+use std::cell::Cell;
+
+use transam_models::dynamics::FnDynamics;
 use transam_models::{Dynamics, ModelError};
 use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation, Terminating};
+use transam_testkit::dynamics::{Call, Calls, MemberFn};
 
 const DT: f32 = 0.1;
 
-/// A 2-D point mass moved by velocity commands: s' = s + DT·a.
+/// One step of a 2-D point mass moved by velocity commands: s' = s + DT·a.
+fn point_mass(s: &[f32], a: &[f32], out: &mut [f32]) {
+    out[0] = s[0] + DT * a[0];
+    out[1] = s[1] + DT * a[1];
+}
+
+/// The point mass as a model.
 fn integrator() -> FnDynamics<impl FnMut(&[f32], &[f32], &mut [f32])> {
-    FnDynamics::new(2, 2, |s: &[f32], a: &[f32], out: &mut [f32]| {
-        out[0] = s[0] + DT * a[0];
-        out[1] = s[1] + DT * a[1];
-    })
+    FnDynamics::new(2, 2, point_mass)
 }
 
 /// Reward −‖s' − goal‖², batched.
@@ -128,53 +134,17 @@ fn reseed_restarts_the_stream() {
     assert_eq!(first, again);
 }
 
-/// A model that records every batch it is asked to predict.
-struct Recorder {
+/// The point mass as a model of `ensemble` (identical) members that records every batch
+/// it is asked to predict.
+fn recorder(
     ensemble: usize,
-    calls: Vec<(usize, Vec<u32>)>,
-    action_min: f32,
-    action_max: f32,
-}
-
-impl Recorder {
-    fn new(ensemble: usize) -> Self {
-        Recorder {
-            ensemble,
-            calls: Vec::new(),
-            action_min: f32::INFINITY,
-            action_max: f32::NEG_INFINITY,
-        }
-    }
-}
-
-impl Dynamics for Recorder {
-    fn state_dim(&self) -> usize {
-        2
-    }
-    fn action_dim(&self) -> usize {
-        2
-    }
-    fn ensemble_size(&self) -> usize {
-        self.ensemble
-    }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
-        let n = check_batch(2, 2, states, actions, members, next)?;
-        self.calls.push((n, members.to_vec()));
-        for a in actions {
-            self.action_min = self.action_min.min(*a);
-            self.action_max = self.action_max.max(*a);
-        }
-        for i in 0..2 * n {
-            next[i] = states[i] + DT * actions[i];
-        }
-        Ok(())
-    }
+) -> (
+    MemberFn<impl FnMut(Option<u32>, &[f32], &[f32], &mut [f32])>,
+    Calls,
+) {
+    let calls = Calls::default();
+    let model = MemberFn::new(2, 2, ensemble, |_, s, a, out| point_mass(s, a, out));
+    (model.recording(&calls), calls)
 }
 
 #[test]
@@ -184,11 +154,12 @@ fn one_batched_predict_per_iteration_and_horizon_step() {
         ..CemConfig::default()
     };
     let mut p = planner(config.clone(), 2);
-    let mut model = Recorder::new(5);
+    let (mut model, calls) = recorder(5);
     p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
         .unwrap();
-    assert_eq!(model.calls.len(), config.iterations * config.horizon);
-    for (rows, members) in &model.calls {
+    let calls = calls.get();
+    assert_eq!(calls.len(), config.iterations * config.horizon);
+    for Call { rows, members } in &calls {
         assert_eq!(*rows, config.samples * config.particles);
         assert_eq!(members.len(), *rows);
         assert!(members.iter().all(|&m| m < 5));
@@ -198,14 +169,15 @@ fn one_batched_predict_per_iteration_and_horizon_step() {
 #[test]
 fn ts1_redraws_members_every_step() {
     let mut p = planner(CemConfig::default(), 2);
-    let mut model = Recorder::new(5);
+    let (mut model, calls) = recorder(5);
     p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
         .unwrap();
-    for pair in model.calls.windows(2) {
+    let calls = calls.get();
+    for pair in calls.windows(2) {
         let same = pair[0]
-            .1
+            .members
             .iter()
-            .zip(&pair[1].1)
+            .zip(&pair[1].members)
             .filter(|(x, y)| x == y)
             .count();
         // Independent uniform draws agree on ≈ 1/5 of 300 rows, never on nearly all.
@@ -213,7 +185,7 @@ fn ts1_redraws_members_every_step() {
     }
     // Every member is used, about equally.
     let mut counts = [0usize; 5];
-    for (_, members) in &model.calls {
+    for Call { members, .. } in &calls {
         for &m in members {
             counts[m as usize] += 1;
         }
@@ -232,29 +204,34 @@ fn ts_inf_keeps_members_over_the_horizon() {
         ..CemConfig::default()
     };
     let mut p = planner(config.clone(), 2);
-    let mut model = Recorder::new(5);
+    let (mut model, calls) = recorder(5);
     p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
         .unwrap();
-    let per_iteration: Vec<_> = model.calls.chunks(config.horizon).collect();
+    let calls = calls.get();
+    let per_iteration: Vec<_> = calls.chunks(config.horizon).collect();
     assert_eq!(per_iteration.len(), config.iterations);
     for iteration in &per_iteration {
         for call in iteration.iter() {
-            assert_eq!(call.1, iteration[0].1, "members changed within the horizon");
+            assert_eq!(
+                call.members, iteration[0].members,
+                "members changed within the horizon"
+            );
         }
     }
     // A new assignment per CEM iteration.
-    assert_ne!(per_iteration[0][0].1, per_iteration[1][0].1);
-    let distinct: std::collections::BTreeSet<u32> = per_iteration[0][0].1.iter().copied().collect();
+    assert_ne!(per_iteration[0][0].members, per_iteration[1][0].members);
+    let distinct: std::collections::BTreeSet<u32> =
+        per_iteration[0][0].members.iter().copied().collect();
     assert_eq!(distinct.len(), 5);
 }
 
 #[test]
 fn single_member_model_gets_no_member_list() {
     let mut p = planner(CemConfig::default(), 2);
-    let mut model = Recorder::new(1);
+    let (mut model, calls) = recorder(1);
     p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
         .unwrap();
-    assert!(model.calls.iter().all(|(_, m)| m.is_empty()));
+    assert!(calls.get().iter().all(|c| c.members.is_empty()));
 }
 
 #[test]
@@ -263,7 +240,13 @@ fn actions_stay_within_the_bounds() {
     let lo = [-0.5, 0.2];
     let hi = [0.25, 3.0];
     let mut p = CemPlanner::new(CemConfig::default(), &lo, &hi).unwrap();
-    let mut model = Recorder::new(3);
+    // The model records the range of the actions it was asked to predict.
+    let range = Cell::new((f32::INFINITY, f32::NEG_INFINITY));
+    let mut model = MemberFn::new(2, 2, 3, |_, s: &[f32], a: &[f32], out: &mut [f32]| {
+        let (lo, hi) = range.get();
+        range.set((lo.min(a[0]).min(a[1]), hi.max(a[0]).max(a[1])));
+        point_mass(s, a, out);
+    });
     let push = |_s: &[f32], a: &[f32], _n: &[f32], out: &mut [f32]| {
         for (o, a) in out.iter_mut().zip(a.chunks_exact(2)) {
             *o = 100.0 * (a[0] + a[1]);
@@ -285,7 +268,8 @@ fn actions_stay_within_the_bounds() {
         last[0] > 0.175 && last[1] > 2.72,
         "not pushed to the corner: {last:?}"
     );
-    assert!(model.action_min >= -0.5 && model.action_max <= 3.0);
+    let (action_min, action_max) = range.get();
+    assert!(action_min >= -0.5 && action_max <= 3.0);
     for x in p.last_plan().chunks_exact(2) {
         assert!(lo[0] <= x[0] && x[0] <= hi[0] && lo[1] <= x[1] && x[1] <= hi[1]);
     }
@@ -567,37 +551,16 @@ fn config_round_trips_through_serde_with_defaults() {
 
 /// Two members that disagree: member 0 rewards pushing (return a), member 1 punishes it
 /// (return −10·max(a, 0)). Averaged over members the best action is 0.
-struct Disagreeing;
-
-impl Dynamics for Disagreeing {
-    fn state_dim(&self) -> usize {
-        1
-    }
-    fn action_dim(&self) -> usize {
-        1
-    }
-    fn ensemble_size(&self) -> usize {
-        2
-    }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
-        check_batch(1, 1, states, actions, members, next)?;
-        for (r, n) in next.iter_mut().enumerate() {
-            let a = actions[r];
-            *n = states[r]
-                + if members[r] == 0 {
-                    a
-                } else {
-                    -10.0 * a.max(0.0)
-                };
-        }
-        Ok(())
-    }
+fn disagreeing() -> MemberFn<impl FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> {
+    MemberFn::new(1, 1, 2, |member, s: &[f32], a: &[f32], out: &mut [f32]| {
+        let a = a[0];
+        out[0] = s[0]
+            + if member.unwrap() == 0 {
+                a
+            } else {
+                -10.0 * a.max(0.0)
+            };
+    })
 }
 
 #[test]
@@ -615,7 +578,7 @@ fn particles_average_over_members() {
             ..CemConfig::default()
         };
         let mut p = planner(config, 1);
-        p.act(&mut Disagreeing, &[0.0], progress).unwrap()[0]
+        p.act(&mut disagreeing(), &[0.0], progress).unwrap()[0]
     };
     // One particle: the elites are the sequences that happened to draw member 0.
     let single = plan(1);

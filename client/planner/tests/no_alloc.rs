@@ -1,39 +1,17 @@
 //! `act` allocates nothing after its first call: all scratch lives in the planner.
 #![allow(clippy::unwrap_used, clippy::type_complexity)]
 
-use transam_models::dynamics::check_batch;
-use transam_models::{Dynamics, ModelError};
 use transam_planner::{CemConfig, CemPlanner, Propagation};
+use transam_testkit::dynamics::MemberFn;
 
 /// A three-member linear ensemble that allocates nothing itself.
-struct Linear3;
-
-impl Dynamics for Linear3 {
-    fn state_dim(&self) -> usize {
-        4
-    }
-    fn action_dim(&self) -> usize {
-        2
-    }
-    fn ensemble_size(&self) -> usize {
-        3
-    }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
-        let n = check_batch(4, 2, states, actions, members, next)?;
-        for r in 0..n {
-            let gain = 0.1 * (1.0 + members.get(r).copied().unwrap_or(1) as f32);
-            for j in 0..4 {
-                next[r * 4 + j] = states[r * 4 + j] + gain * actions[r * 2 + j % 2];
-            }
+fn linear3() -> MemberFn<impl FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> {
+    MemberFn::new(4, 2, 3, |member, s: &[f32], a: &[f32], out: &mut [f32]| {
+        let gain = 0.1 * (1.0 + member.unwrap_or(1) as f32);
+        for j in 0..4 {
+            out[j] = s[j] + gain * a[j % 2];
         }
-        Ok(())
-    }
+    })
 }
 
 fn reward(_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]) {
@@ -51,7 +29,7 @@ fn act_allocates_nothing_after_the_first_call() {
             ..CemConfig::default()
         };
         let mut p = CemPlanner::new(config, &[-1.0, -1.0], &[1.0, 1.0]).unwrap();
-        let mut model = Linear3;
+        let mut model = linear3();
         let state = [0.0f32; 4];
         p.act(&mut model, &state, reward).unwrap();
         let info = allocation_counter::measure(|| {

@@ -1,62 +1,15 @@
-//! Helpers shared by the format tests: random parameters, sample metadata, and a raw
-//! safetensors builder for files the writer would refuse to produce.
+//! Helpers shared by the format tests: sample metadata and files, and an editable raw
+//! file for files the writer would refuse to produce (random parameters and the raw
+//! byte layout are `transam_testkit`'s).
 
 // Test helpers: a panic is the right failure here.
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
 use std::collections::BTreeMap;
 
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use transam_models::format::{EnvironmentMeta, ModelFile, ModelMetadata, inspect, write_model};
-use transam_models::params::{BatchNormParams, DenseParams, EnsembleParams, MlpParams, Normalizer};
-
-/// Random but valid parameters (positive std and variance), deterministic in `seed`.
-pub fn random_params(seed: u64, d: usize, a: usize, hidden: &[usize], e: usize) -> EnsembleParams {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut vec = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
-        (0..n).map(|_| rng.random_range(lo..hi)).collect()
-    };
-    let mut widths = vec![d + a];
-    widths.extend_from_slice(hidden);
-    widths.push(d);
-    let members = (0..e)
-        .map(|_| MlpParams {
-            layers: widths
-                .windows(2)
-                .map(|w| DenseParams {
-                    inputs: w[0],
-                    outputs: w[1],
-                    weight: vec(w[0] * w[1], -0.5, 0.5),
-                    bias: vec(w[1], -0.1, 0.1),
-                })
-                .collect(),
-            norms: hidden
-                .iter()
-                .map(|&h| BatchNormParams {
-                    gamma: vec(h, 0.5, 1.5),
-                    beta: vec(h, -0.2, 0.2),
-                    running_mean: vec(h, -0.3, 0.3),
-                    running_var: vec(h, 0.5, 2.0),
-                    eps: 1e-5,
-                })
-                .collect(),
-        })
-        .collect();
-    EnsembleParams {
-        state_dim: d,
-        action_dim: a,
-        members,
-        input_norm: Normalizer {
-            mean: vec(d + a, -1.0, 1.0),
-            std: vec(d + a, 0.5, 2.0),
-        },
-        target_norm: Normalizer {
-            mean: vec(d, -0.1, 0.1),
-            std: vec(d, 0.05, 0.5),
-        },
-    }
-}
+use transam_testkit::ensemble::random_ensemble;
+use transam_testkit::raw;
 
 pub fn sample_env(phi: f64) -> EnvironmentMeta {
     let mut params = serde_json::Map::new();
@@ -70,7 +23,7 @@ pub fn sample_env(phi: f64) -> EnvironmentMeta {
 }
 
 pub fn sample_file(seed: u64) -> ModelFile {
-    let params = random_params(seed, 8, 3, &[16, 12], 3);
+    let params = random_ensemble(seed, 8, 3, &[16, 12], 3);
     let mut metadata = ModelMetadata::for_params(
         &params,
         sample_env(-0.3),
@@ -158,16 +111,8 @@ impl RawFile {
         }
         json.push('}');
         let data: Vec<u8> = self.tensors.iter().flat_map(|t| t.data.clone()).collect();
-        raw_file(json.as_bytes(), &data)
+        raw::join(json.as_bytes(), &data)
     }
-}
-
-/// `len(header) ‖ header ‖ data`, with no checks at all.
-pub fn raw_file(header: &[u8], data: &[u8]) -> Vec<u8> {
-    let mut out = (header.len() as u64).to_le_bytes().to_vec();
-    out.extend_from_slice(header);
-    out.extend_from_slice(data);
-    out
 }
 
 pub fn f32_bytes(values: &[f32]) -> Vec<u8> {
