@@ -4,9 +4,11 @@
 
 mod common;
 
-use common::{TestRegistry, join, model_bytes, split};
+use common::model_bytes;
 use reqwest::Method;
 use serde_json::{Value, json};
+use transam_testkit::raw::{join, split};
+use transam_testkit::registry::TestRegistry;
 
 fn assert_problem(status: u16, body: &Value, want_status: u16, type_suffix: &str) {
     assert_eq!(status, want_status, "body: {body}");

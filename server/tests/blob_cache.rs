@@ -5,10 +5,11 @@
 
 mod common;
 
-use common::{TestRegistry, model_bytes};
+use common::model_bytes;
 use reqwest::header::HeaderMap;
 use serde_json::Value;
 use transam_registry::storage::Sha256Hex;
+use transam_testkit::registry::TestRegistry;
 
 async fn upload(reg: &TestRegistry, bytes: &[u8]) -> String {
     let m: Value = reg

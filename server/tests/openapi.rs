@@ -5,12 +5,10 @@
 //! guards against a plain `.route(` sneaking in.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::collections::BTreeSet;
 
-use common::TestRegistry;
 use serde_json::Value;
+use transam_testkit::registry::TestRegistry;
 
 const METHODS: [&str; 5] = ["get", "post", "put", "patch", "delete"];
 

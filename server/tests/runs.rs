@@ -3,9 +3,10 @@
 
 mod common;
 
-use common::{TestRegistry, model_bytes};
+use common::model_bytes;
 use reqwest::Method;
 use serde_json::{Value, json};
+use transam_testkit::registry::TestRegistry;
 
 async fn upload(reg: &TestRegistry, seed: u64, phi: f64, d: usize) -> String {
     let r = reg

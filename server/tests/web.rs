@@ -10,9 +10,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::{TestRegistry, model_bytes};
+use common::model_bytes;
 use reqwest::Method;
 use serde_json::{Value, json};
+use transam_testkit::registry::TestRegistry;
 
 fn chromium() -> PathBuf {
     for name in ["chromium", "chromium-browser", "google-chrome"] {
