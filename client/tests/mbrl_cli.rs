@@ -15,6 +15,7 @@ use transam_models::format::{
 };
 
 mod common;
+use transam_testkit::session::TINY;
 
 /// Short sessions: four episodes of the tiny size.
 const EPISODES: [&str; 2] = ["--episodes", "4"];
@@ -65,7 +66,7 @@ fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
         .arg("--out")
         .arg(out)
         .args(EPISODES)
-        .args(common::TINY)
+        .args(TINY)
         .args(extra)
         .output()
         .unwrap()
@@ -155,7 +156,7 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
         .arg("--out")
         .arg(&c)
         .args(EPISODES)
-        .args(common::TINY)
+        .args(TINY)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()

@@ -4,35 +4,18 @@
 // Test set-up: a failed set-up should panic with its cause.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use transam_ur5::emulator::{Emulator, EmulatorConfig};
+use transam_testkit::session::TINY;
+use transam_testkit::ur5::{Cell, emulator};
 
 mod common;
 
 #[test]
 fn a_short_scratch_session_runs_against_the_emulator() {
-    let mut cfg = EmulatorConfig {
-        rtde_port: 0,
-        secondary_port: 0,
-        ft_port: 0,
-        seed: 7,
-        ..EmulatorConfig::default()
-    };
-    cfg.peg.hole_phi = 0.0;
-    let emu = Emulator::start(cfg).unwrap();
-    let p = emu.ports();
-    let hole = transam_ur5::peg::PegModel::default().hole_position;
+    let emu = emulator(0.0);
     let dir = tempfile::tempdir().unwrap();
     let cell = dir.path().join("cell.toml");
     let log = dir.path().join("steps.jsonl");
-    std::fs::write(
-        &cell,
-        format!(
-            "log_path = {log:?}\n[controller]\nhost = \"127.0.0.1\"\nrtde_port = {}\nsecondary_port = {}\n\
-             [ft300]\nport = {}\n[hole]\nposition = [{}, {}, {}]\nphi = 0.0\n[limits]\nmax_steps = 4\n",
-            p.rtde, p.secondary, p.ft, hole[0], hole[1], hole[2]
-        ),
-    )
-    .unwrap();
+    Cell::new(&emu, 0.0).log(&log).max_steps(4).write(&cell);
     let out = dir.path().join("out");
     let run = |phi: &str| {
         common::command()
@@ -44,7 +27,7 @@ fn a_short_scratch_session_runs_against_the_emulator() {
             .arg("--out")
             .arg(&out)
             .args(["--episodes", "2"])
-            .args(common::TINY)
+            .args(TINY)
             .output()
             .unwrap()
     };

@@ -6,6 +6,7 @@ use std::process::Output;
 
 mod common;
 use common::transam;
+use transam_testkit::session::TINY;
 
 fn json(out: &Output) -> serde_json::Value {
     assert!(
@@ -69,7 +70,7 @@ fn difficulty_reports_sessions_and_random_trials_per_phi() {
         "1",
         "--json",
     ];
-    args.extend_from_slice(&common::TINY);
+    args.extend_from_slice(&TINY);
     let report = json(&transam(&args));
     let text = report.to_string();
     let row = &report["per_phi"][0];

@@ -8,40 +8,20 @@
 use std::path::{Path, PathBuf};
 
 use transam_models::format::read_model;
-use transam_ur5::emulator::{Emulator, EmulatorConfig};
+use transam_testkit::session::{TINY, TINY_CEM};
+use transam_testkit::ur5::{Cell, emulator};
+use transam_ur5::emulator::Emulator;
 
 mod common;
-use common::{TINY, failed, ok, transam};
+use common::{failed, ok, transam};
 
 /// The paper's ±10° hole tilt of the two source cells.
 const PHI: f64 = 0.1745;
 
-fn emulator(phi: f64) -> Emulator {
-    let mut cfg = EmulatorConfig {
-        rtde_port: 0,
-        secondary_port: 0,
-        ft_port: 0,
-        seed: 7,
-        ..EmulatorConfig::default()
-    };
-    cfg.peg.hole_phi = phi;
-    Emulator::start(cfg).unwrap()
-}
-
 /// A cell configuration for `emu` with episodes of at most 4 steps.
 fn cell_file(dir: &Path, name: &str, emu: &Emulator, phi: f64) -> PathBuf {
-    let p = emu.ports();
-    let hole = transam_ur5::peg::PegModel::default().hole_position;
     let path = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &path,
-        format!(
-            "[controller]\nhost = \"127.0.0.1\"\nrtde_port = {}\nsecondary_port = {}\n\
-             [ft300]\nport = {}\n[hole]\nposition = [{}, {}, {}]\nphi = {phi}\n[limits]\nmax_steps = 4\n",
-            p.rtde, p.secondary, p.ft, hole[0], hole[1], hole[2]
-        ),
-    )
-    .unwrap();
+    Cell::new(emu, phi).max_steps(4).write(&path);
     path
 }
 
@@ -145,7 +125,7 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
 
     // The jitter measurement with the real planner (K = 2) choosing every action.
     let commands_before = emu_target.commands().len();
-    let res = transam(&[
+    let mut args = vec![
         "ur5",
         "jitter",
         "--cell",
@@ -154,13 +134,9 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
         &sources,
         "--steps",
         "5",
-        "--samples",
-        "40",
-        "--elites",
-        "10",
-        "--iterations",
-        "2",
-    ]);
+    ];
+    args.extend_from_slice(&TINY_CEM);
+    let res = transam(&args);
     let stdout = ok(&res);
     let report: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(report["steps"], 5, "{report}");

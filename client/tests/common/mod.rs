@@ -1,24 +1,8 @@
-//! Helpers shared by the CLI tests: the real `transam` binary and a tiny session size.
+//! Helpers shared by the CLI tests: the real `transam` binary and its output (the tiny
+//! session settings are `transam_testkit::session::TINY`).
 #![allow(dead_code)] // each test file uses a subset
 
 use std::process::{Command, Output};
-
-/// Small models and planner so a session takes seconds: the loop and the files, not the
-/// learning, are under test.
-pub const TINY: [&str; 12] = [
-    "--hidden",
-    "16",
-    "--members",
-    "2",
-    "--samples",
-    "40",
-    "--elites",
-    "10",
-    "--iterations",
-    "2",
-    "--train-epochs",
-    "2",
-];
 
 /// The `transam` binary built for this test run.
 pub fn command() -> Command {

@@ -4,11 +4,10 @@
 
 #![allow(clippy::unwrap_used)] // test helpers outside #[test] functions
 
-mod common;
-
 use std::time::{Duration, Instant};
 
 use transam_env::{Environment, Termination};
+use transam_testkit::ur5::{cell_config, emulator};
 use transam_ur5::Ur5Env;
 use transam_ur5::emulator::{Emulator, Event};
 
@@ -82,8 +81,8 @@ fn wait_still(emu: &Emulator) {
 
 #[test]
 fn protective_stop_ends_the_episode_and_needs_the_operator() {
-    let emu = common::emulator(0.0);
-    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let emu = emulator(0.0);
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let (reason, t) = fault_episode(&emu, &mut env, Event::ProtectiveStop);
     assert!(reason.contains("protective stop"), "{reason}");
     no_motion_after(&emu, t, true);
@@ -104,8 +103,8 @@ fn protective_stop_ends_the_episode_and_needs_the_operator() {
 
 #[test]
 fn emergency_stop_is_never_reset_automatically() {
-    let emu = common::emulator(0.0);
-    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let emu = emulator(0.0);
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let (reason, t) = fault_episode(&emu, &mut env, Event::EmergencyStop);
     assert!(reason.contains("emergency stop"), "{reason}");
     no_motion_after(&emu, t, true);
@@ -123,8 +122,8 @@ fn emergency_stop_is_never_reset_automatically() {
 
 #[test]
 fn force_spike_ends_the_episode() {
-    let emu = common::emulator(0.0);
-    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let emu = emulator(0.0);
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let (reason, t) = fault_episode(
         &emu,
         &mut env,
@@ -143,8 +142,8 @@ fn force_spike_ends_the_episode() {
 
 #[test]
 fn stale_ft_data_ends_the_episode() {
-    let emu = common::emulator(0.0);
-    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let emu = emulator(0.0);
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let (reason, _) = fault_episode(&emu, &mut env, Event::FtStall);
     assert!(
         reason.contains("stale sensor") && reason.contains("FT300"),
@@ -165,8 +164,8 @@ fn stale_ft_data_ends_the_episode() {
 
 #[test]
 fn link_cut_mid_episode_stops_the_arm_by_watchdog() {
-    let emu = common::emulator(0.0);
-    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let emu = emulator(0.0);
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let (reason, t) = fault_episode(&emu, &mut env, Event::LinkCut);
     assert!(reason.contains("lost link"), "{reason}");
     no_motion_after(&emu, t, false);

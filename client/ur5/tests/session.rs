@@ -1,19 +1,18 @@
 //! Full sessions against the emulator on loopback, through the `Environment` trait.
 
-mod common;
-
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_env::{Environment, Termination};
+use transam_testkit::ur5::{cell_config, emulator};
 use transam_ur5::Ur5Env;
 use transam_ur5::driver::STATE_DIM;
 
 #[test]
 fn two_random_episodes_and_a_scripted_insertion() {
-    let emu = common::emulator(0.0);
+    let emu = emulator(0.0);
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("steps.jsonl");
-    let mut env = Ur5Env::connect(common::cell_config(&emu, 0.0, Some(&log))).unwrap();
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, Some(&log))).unwrap();
     assert_eq!(env.spec().state_dim, STATE_DIM);
     let instance = env.describe();
     assert_eq!(instance.driver, "ur5");
@@ -130,8 +129,8 @@ fn two_random_episodes_and_a_scripted_insertion() {
 
 #[test]
 fn gripper_pose_from_natnet_motion_capture() {
-    let emu = common::emulator(0.1745);
-    let mut cfg = common::cell_config(&emu, 0.1745, None);
+    let emu = emulator(0.1745);
+    let mut cfg = cell_config(&emu, 0.1745, None);
     cfg.gripper.source = transam_ur5::config::GripperSource::Natnet;
     cfg.gripper.natnet_interface = std::net::Ipv4Addr::LOCALHOST;
     cfg.gripper.natnet_port = 0;
@@ -173,8 +172,8 @@ fn gripper_pose_from_natnet_motion_capture() {
 
 #[test]
 fn the_termination_predicate_flags_what_the_state_shows_unsafe() {
-    let emu = common::emulator(0.0);
-    let env = Ur5Env::connect(common::cell_config(&emu, 0.0, None)).unwrap();
+    let emu = emulator(0.0);
+    let env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let limits = env.config().limits.clone();
     let scaling = env.config().scaling.clone();
     // Row 0: 1.5 cm above the hole, no force (goes on). Row 1: force above the limit.
