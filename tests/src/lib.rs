@@ -1,6 +1,7 @@
-//! Helpers shared by the end-to-end tests in `tests/tests/`: a real registry in-process on
-//! loopback (restartable on the same port and data directory), tokens, tiny source models,
-//! the `transam` command line run in-process, and a fake HTTP server for bad-input cases.
+//! Helpers shared by the end-to-end tests in `tests/tests/`: tiny source models, the
+//! `transam` command line run in-process, a fake HTTP server for bad-input cases and a
+//! proxy that cuts connections. The registry in-process and the tiny session settings are
+//! `transam_testkit`'s (`registry::Registry`, `session::TINY_E2E`).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 // Test support: failures here are test failures, so panicking with a message is right.
 
@@ -11,95 +12,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use clap::Parser;
-use transam_registry::auth::{Scope, create_token};
-use transam_registry::{Config, RunningRegistry};
-
-/// A registry served by a private tokio runtime; the test thread stays outside the
-/// runtime so the blocking client can run on it.
-pub struct Registry {
-    pub runtime: tokio::runtime::Runtime,
-    pub data: PathBuf,
-    pub addr: SocketAddr,
-    running: Option<RunningRegistry>,
-}
-
-impl Registry {
-    /// Starts a registry on 127.0.0.1 with a free port and data under `data`.
-    pub fn start(data: &Path) -> Registry {
-        let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(1)
-            .enable_all()
-            .build()
-            .unwrap();
-        let mut config = Config::new(data);
-        config.bind = SocketAddr::from(([127, 0, 0, 1], 0));
-        let running = runtime.block_on(transam_registry::spawn(config)).unwrap();
-        let addr = running.addr();
-        Registry {
-            runtime,
-            data: data.to_path_buf(),
-            addr,
-            running: Some(running),
-        }
-    }
-
-    pub fn url(&self) -> String {
-        format!("http://{}", self.addr)
-    }
-
-    /// Mints a token with these scopes.
-    pub fn token(&self, name: &str, scopes: &[Scope]) -> String {
-        let running = self.running.as_ref().expect("registry is running");
-        self.runtime
-            .block_on(create_token(&running.state().db, name, scopes))
-            .unwrap()
-    }
-
-    /// A token that can do everything a cell and a factory line do.
-    pub fn cell_token(&self, name: &str) -> String {
-        self.token(
-            name,
-            &[Scope::ModelsRead, Scope::ModelsWrite, Scope::RunsWrite],
-        )
-    }
-
-    /// Graceful shutdown: the port stops answering.
-    pub fn stop(&mut self) {
-        if let Some(r) = self.running.take() {
-            self.runtime.block_on(r.shutdown()).unwrap();
-        }
-    }
-
-    /// Serves again on the same address and data directory.
-    pub fn restart(&mut self) {
-        let mut config = Config::new(&self.data);
-        config.bind = self.addr;
-        // The old socket may linger briefly; retry the bind.
-        for _ in 0..50 {
-            match self
-                .runtime
-                .block_on(transam_registry::spawn(config.clone()))
-            {
-                Ok(r) => {
-                    self.running = Some(r);
-                    return;
-                }
-                Err(_) => std::thread::sleep(std::time::Duration::from_millis(100)),
-            }
-        }
-        panic!("could not restart the registry on {}", self.addr);
-    }
-
-    pub fn client(&self, token: &str) -> transam::registry::RegistryClient {
-        transam::registry::RegistryClient::new(&self.url(), Some(token)).unwrap()
-    }
-}
-
-impl Drop for Registry {
-    fn drop(&mut self) {
-        self.stop();
-    }
-}
+use transam_testkit::session::TINY_E2E;
 
 /// Runs the `transam` command line in-process.
 pub fn transam(args: &[&str]) -> anyhow::Result<()> {
@@ -108,24 +21,6 @@ pub fn transam(args: &[&str]) -> anyhow::Result<()> {
     let cli = transam::cli::Cli::try_parse_from(argv)?;
     transam::cli::run(cli)
 }
-
-/// The tiny MBRL settings of these tests (hidden 16, 2 members, 40 CEM samples).
-pub const TINY: [&str; 14] = [
-    "--hidden",
-    "16",
-    "--members",
-    "2",
-    "--samples",
-    "40",
-    "--elites",
-    "8",
-    "--iterations",
-    "2",
-    "--train-epochs",
-    "3",
-    "--horizon",
-    "2",
-];
 
 /// Trains a tiny source model for `phi` into `dir` (2 episodes), returns its path.
 pub fn tiny_source(dir: &Path, phi: f64, cell: &str) -> PathBuf {
@@ -145,7 +40,7 @@ pub fn tiny_source(dir: &Path, phi: f64, cell: &str) -> PathBuf {
         "--final-epochs",
         "3",
     ];
-    args.extend_from_slice(&TINY);
+    args.extend_from_slice(&TINY_E2E);
     transam(&args).unwrap();
     path
 }

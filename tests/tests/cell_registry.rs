@@ -8,8 +8,10 @@ use std::time::{Duration, Instant};
 
 use transam::registry::cache::{self, Fetched};
 use transam::registry::outbox;
-use transam_e2e::{CutProxy, FakeServer, Registry, TINY, digest_of, tiny_source, transam};
+use transam_e2e::{CutProxy, FakeServer, digest_of, tiny_source, transam};
 use transam_registry::auth::Scope;
+use transam_testkit::registry::Registry;
+use transam_testkit::session::TINY_E2E;
 
 /// Two pushed tiny sources (φ = −0.6 on line-a, 0.6 on line-b); returns their digests.
 fn push_two(reg: &Registry, dir: &Path, token: &str) -> (String, String) {
@@ -59,7 +61,7 @@ fn run_args<'a>(
         "--target-cell",
         "cell-under-test",
     ];
-    args.extend_from_slice(&TINY);
+    args.extend_from_slice(&TINY_E2E);
     args
 }
 
@@ -278,7 +280,7 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     // The run reports through a proxy that lets three exchanges through — the lookup of an
     // earlier run with the session's key, the creation, the first episode — and then cuts,
     // however fast the run is; the registry also restarts meanwhile.
-    let proxy = CutProxy::start(reg.addr, 3);
+    let proxy = CutProxy::start(reg.addr(), 3);
     let (url2, token2) = (proxy.url(), token.clone());
     let runner =
         std::thread::spawn(move || transam(&run_args(&out_text, &sources, "6", &url2, &token2)));

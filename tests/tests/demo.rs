@@ -8,8 +8,10 @@ use std::path::Path;
 use clap::Parser;
 use transam::cli::demo::{self, DemoArgs, SourceOrigin};
 use transam::cli::{Cli, Command};
-use transam_e2e::{FakeServer, Registry, transam};
+use transam_e2e::{FakeServer, transam};
 use transam_registry::auth::Scope;
+use transam_testkit::registry::Registry;
+use transam_testkit::session::{TINY_E2E, session_args};
 
 /// `transam demo ARGS` parsed.
 fn demo_args(args: &[&str]) -> DemoArgs {
@@ -21,16 +23,9 @@ fn demo_args(args: &[&str]) -> DemoArgs {
     }
 }
 
-/// The e2e tests' tiny MBRL settings (see `transam_e2e::TINY`).
+/// The e2e tests' tiny MBRL settings as the demo takes them.
 fn tiny_session() -> transam::cli::common::SessionArgs {
-    let mut s = demo::default_session_args().unwrap();
-    s.members = 2;
-    s.samples = 40;
-    s.elites = 8;
-    s.iterations = 2;
-    s.train_epochs = 3;
-    s.horizon = 2;
-    s
+    session_args(&TINY_E2E)
 }
 
 /// Source files (learned or cached) under a demo cache.
