@@ -6,11 +6,13 @@
 use std::path::Path;
 
 use clap::Parser;
-use transam::cli::demo::{default_session_args, run_with};
+use transam::cli::demo::run_with;
 use transam::cli::{Cli, Command};
 use transam::demo::{self, DemoConfig, SourceOrigin};
-use transam_e2e::{FakeServer, Registry, transam};
+use transam_e2e::{FakeServer, transam};
 use transam_registry::auth::Scope;
+use transam_testkit::registry::Registry;
+use transam_testkit::session::{TINY_E2E, session_args};
 
 /// `transam demo ARGS` parsed.
 fn demo_args(args: &[&str]) -> DemoConfig {
@@ -22,16 +24,9 @@ fn demo_args(args: &[&str]) -> DemoConfig {
     }
 }
 
-/// The e2e tests' tiny MBRL settings (see `transam_e2e::TINY`).
+/// The e2e tests' tiny MBRL settings as the demo takes them.
 fn tiny_session() -> transam::cli::common::SessionArgs {
-    let mut s = default_session_args().unwrap();
-    s.members = 2;
-    s.planner.samples = 40;
-    s.planner.elites = 8;
-    s.planner.iterations = 2;
-    s.train_epochs = 3;
-    s.planner.horizon = 2;
-    s
+    session_args(&TINY_E2E)
 }
 
 /// Source files (learned or cached) under a demo cache.
