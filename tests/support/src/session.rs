@@ -81,36 +81,16 @@ mod tests {
 
     #[test]
     fn the_sets_hold_what_their_documentation_says() {
+        let joined = |flags: &[&str]| flags.join(" ");
         assert_eq!(
-            TINY,
-            [
-                "--hidden",
-                "16",
-                "--members",
-                "2",
-                "--samples",
-                "40",
-                "--elites",
-                "10",
-                "--iterations",
-                "2",
-                "--train-epochs",
-                "2"
-            ]
+            joined(&TINY),
+            "--hidden 16 --members 2 --samples 40 --elites 10 --iterations 2 --train-epochs 2"
         );
-        assert_eq!(&TINY_E2E[..6], &TINY[..6]);
+        assert_eq!(joined(&TINY[4..10]), joined(&TINY_CEM));
         assert_eq!(
-            &TINY_E2E[6..],
-            &[
-                "--elites",
-                "8",
-                "--iterations",
-                "2",
-                "--train-epochs",
-                "3",
-                "--horizon",
-                "2"
-            ]
+            joined(&TINY_E2E),
+            "--hidden 16 --members 2 --samples 40 --elites 8 --iterations 2 --train-epochs 3 \
+             --horizon 2"
         );
     }
 
