@@ -31,6 +31,11 @@ pub async fn migrate(pool: &SqlitePool) -> Result<(), sqlx::migrate::MigrateErro
     sqlx::migrate!("../migrations").run(pool).await
 }
 
+/// A round trip to the database (the health check).
+pub async fn ping(pool: &SqlitePool) -> Result<(), sqlx::Error> {
+    sqlx::query("SELECT 1").execute(pool).await.map(|_| ())
+}
+
 /// Every model digest in the database (for the start-up blob sweep).
 pub async fn all_digests(pool: &SqlitePool) -> Result<HashSet<String>, sqlx::Error> {
     let rows = sqlx::query("SELECT digest FROM models")

@@ -4,7 +4,9 @@
 //! handlers, and a server-rendered web view of weight matrices and learning curves.
 //!
 //! Start it in-process with [`spawn`] (tests, `transam demo`) or run it until a signal
-//! with [`serve`]; [`router`] builds the axum router around an [`AppState`].
+//! with [`serve`]; [`router()`] builds the axum router around an [`AppState`]. `api` (JSON
+//! handlers) and `web` (HTML pages) go through the domain modules (`models`, `runs`,
+//! `auth`), share the extractors of `extract`, and never import each other.
 
 pub mod api;
 pub mod auth;
@@ -12,7 +14,9 @@ pub mod blob_cache;
 pub mod db;
 pub mod embedded;
 pub mod error;
+pub mod extract;
 pub mod models;
+pub mod router;
 pub mod runs;
 pub mod storage;
 pub mod time;
@@ -22,14 +26,13 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use axum::Router;
 use axum::body::Bytes;
-use axum::extract::DefaultBodyLimit;
 use sqlx::SqlitePool;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
 pub use error::{ApiError, Problem};
+pub use router::router;
 
 /// Default request size limit: 64 MiB (a hidden-200 ensemble of 7 is about 1.3 MB).
 pub const DEFAULT_MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
@@ -149,20 +152,6 @@ pub async fn open(config: Config) -> Result<AppState, StartError> {
         blob_cache: Arc::new(blob_cache::BlobCache::new(config.blob_cache_bytes)),
         config: Arc::new(config),
     })
-}
-
-/// The full router: API, OpenAPI document, web view, problem+json for every error.
-pub fn router(state: AppState) -> Router {
-    let limit = state.config.max_body_bytes;
-    let (router, _) = api::openapi_router().split_for_parts();
-    router
-        .fallback(api::unknown_route)
-        .method_not_allowed_fallback(api::method_not_allowed)
-        .layer(DefaultBodyLimit::max(limit))
-        .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
-        .layer(tower_http::catch_panic::CatchPanicLayer::new())
-        .layer(tower_http::trace::TraceLayer::new_for_http())
-        .with_state(state)
 }
 
 /// A registry running in the background.

@@ -8,10 +8,10 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::Response;
 use base64::Engine;
 
-use super::ApiPath;
 use crate::AppState;
 use crate::auth::{Caller, Scope};
 use crate::error::{ApiError, ApiResult, Problem};
+use crate::extract::ApiPath;
 use crate::models::{self, ModelRef};
 
 /// True when an `If-None-Match` / `If-Range` list matches the strong tag `etag`.

@@ -9,7 +9,7 @@ mod svg;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-use axum::extract::{RawQuery, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 use serde::Deserialize;
@@ -18,9 +18,9 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use crate::AppState;
-use crate::api::{ApiPath, ApiQuery};
 use crate::auth::WebViewer;
 use crate::error::{ApiResult, Problem};
+use crate::extract::{ApiPath, ApiQuery, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
 use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
 
@@ -115,27 +115,8 @@ fn short(digest: &str) -> &str {
 async fn index(
     State(state): State<AppState>,
     _viewer: WebViewer,
-    RawQuery(raw): RawQuery,
+    FormQuery(filter): FormQuery<ModelFilter>,
 ) -> ApiResult<Response> {
-    // The filter form submits empty fields; they mean "no filter".
-    let kept: Vec<&str> = raw
-        .as_deref()
-        .unwrap_or("")
-        .split('&')
-        .filter(|p| !p.is_empty() && !p.ends_with('='))
-        .collect();
-    let uri: axum::http::Uri = format!("/?{}", kept.join("&"))
-        .parse()
-        .map_err(|_| crate::ApiError::bad_field("query", "malformed query string"))?;
-    let filter: ModelFilter = axum::extract::Query::try_from_uri(&uri)
-        .map_err(|e| {
-            crate::error::from_rejection(
-                "query",
-                axum::http::StatusCode::BAD_REQUEST,
-                e.body_text(),
-            )
-        })?
-        .0;
     let page_data = models::list(&state, &filter).await?;
     let mut b = String::new();
     b.push_str(

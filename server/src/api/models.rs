@@ -1,0 +1,110 @@
+//! `/api/v1/models`: list, upload, metadata, patch (the download is `download.rs`).
+
+use axum::Json;
+use axum::body::Body;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+
+use super::created_or_ok;
+use crate::AppState;
+use crate::auth::{Caller, Scope};
+use crate::error::{ApiError, ApiResult, Problem};
+use crate::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::models::{
+    self, ModelFilter, ModelPage, ModelPatch, ModelRecord, ModelRef, UploadParams,
+};
+
+/// List models, newest first, filtered, with keyset pagination.
+#[utoipa::path(get, path = "/api/v1/models", tag = "models", params(ModelFilter),
+    security(("bearer" = ["models:read"])),
+    responses((status = 200, body = ModelPage),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 403, body = Problem, content_type = "application/problem+json")))]
+pub async fn list_models(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiQuery(filter): ApiQuery<ModelFilter>,
+) -> ApiResult<Json<ModelPage>> {
+    caller.require(Scope::ModelsRead)?;
+    Ok(Json(models::list(&state, &filter).await?))
+}
+
+/// Upload a model file (raw safetensors bytes). 201 for a new version, 200 when the same
+/// bytes were already stored (idempotent; nothing is written twice).
+#[utoipa::path(post, path = "/api/v1/models", tag = "models", params(UploadParams),
+    request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The safetensors file"),
+    security(("bearer" = ["models:write"])),
+    responses((status = 201, body = ModelRecord, description = "Stored a new version"),
+        (status = 200, body = ModelRecord, description = "These bytes were already stored"),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 403, body = Problem, content_type = "application/problem+json"),
+        (status = 413, body = Problem, content_type = "application/problem+json"),
+        (status = 415, body = Problem, content_type = "application/problem+json"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it")))]
+pub async fn upload_model(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiQuery(params): ApiQuery<UploadParams>,
+    headers: HeaderMap,
+    body: Body,
+) -> ApiResult<Response> {
+    caller.require(Scope::ModelsWrite)?;
+    if let Some(ct) = headers.get(header::CONTENT_TYPE)
+        && !ct.as_bytes().starts_with(b"application/octet-stream")
+    {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported-media-type",
+            "upload the raw file with Content-Type: application/octet-stream",
+        )
+        .field("Content-Type"));
+    }
+    let content_length = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    let (created, record) = models::upload(&state, &caller, params, content_length, body).await?;
+    let status = created_or_ok(created);
+    let location = format!("/api/v1/models/{}", record.digest);
+    Ok((status, [(header::LOCATION, location)], Json(record)).into_response())
+}
+
+/// Metadata of one model, by digest or alias.
+#[utoipa::path(get, path = "/api/v1/models/{ref}", tag = "models",
+    params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
+    security(("bearer" = ["models:read"])),
+    responses((status = 200, body = ModelRecord),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn get_model(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(r): ApiPath<String>,
+) -> ApiResult<Json<ModelRecord>> {
+    caller.require(Scope::ModelsRead)?;
+    Ok(Json(models::get(&state, &ModelRef::parse(&r)?).await?))
+}
+
+/// Change description, tags or aliases (nothing else is mutable).
+#[utoipa::path(patch, path = "/api/v1/models/{ref}", tag = "models",
+    params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
+    request_body = ModelPatch,
+    security(("bearer" = ["models:write"])),
+    responses((status = 200, body = ModelRecord),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 403, body = Problem, content_type = "application/problem+json"),
+        (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn patch_model(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(r): ApiPath<String>,
+    ApiJson(p): ApiJson<ModelPatch>,
+) -> ApiResult<Json<ModelRecord>> {
+    caller.require(Scope::ModelsWrite)?;
+    Ok(Json(models::patch(&state, &ModelRef::parse(&r)?, p).await?))
+}

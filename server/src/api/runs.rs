@@ -1,0 +1,114 @@
+//! `/api/v1/runs`: list, create, get, append an episode, complete.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+
+use super::created_or_ok;
+use crate::AppState;
+use crate::auth::{Caller, Scope};
+use crate::error::{ApiResult, Problem};
+use crate::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::runs::{self, CompleteRun, CreateRun, Episode, RunFilter, RunPage, RunRecord};
+
+/// List transfer runs, newest first (e.g. by target `driver` + `phi`).
+#[utoipa::path(get, path = "/api/v1/runs", tag = "runs", params(RunFilter),
+    security(("bearer" = ["models:read"])),
+    responses((status = 200, body = RunPage),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json")))]
+pub async fn list_runs(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiQuery(f): ApiQuery<RunFilter>,
+) -> ApiResult<Json<RunPage>> {
+    caller.require(Scope::ModelsRead)?;
+    Ok(Json(runs::list(&state, &f).await?))
+}
+
+/// Start a transfer run.
+#[utoipa::path(post, path = "/api/v1/runs", tag = "runs", request_body = CreateRun,
+    security(("bearer" = ["runs:write"])),
+    responses((status = 201, body = RunRecord),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 403, body = Problem, content_type = "application/problem+json"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "Unknown source digest, D mismatch, bad method, bad selection (the field is named)")))]
+pub async fn create_run(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiJson(c): ApiJson<CreateRun>,
+) -> ApiResult<Response> {
+    caller.require(Scope::RunsWrite)?;
+    let run = runs::create(&state, &caller, c).await?;
+    let location = format!("/api/v1/runs/{}", run.id);
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, location)],
+        Json(run),
+    )
+        .into_response())
+}
+
+/// One run with sources and episodes.
+#[utoipa::path(get, path = "/api/v1/runs/{id}", tag = "runs",
+    params(("id" = i64, Path, description = "Run id")),
+    security(("bearer" = ["models:read"])),
+    responses((status = 200, body = RunRecord),
+        (status = 400, body = Problem, content_type = "application/problem+json"),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 404, body = Problem, content_type = "application/problem+json")))]
+pub async fn get_run(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<Json<RunRecord>> {
+    caller.require(Scope::ModelsRead)?;
+    Ok(Json(runs::get(&state, id).await?))
+}
+
+/// Append the next episode (201); repeating the last one identically is idempotent (200);
+/// anything else, or any append to a completed run, is 409.
+#[utoipa::path(post, path = "/api/v1/runs/{id}/episodes", tag = "runs",
+    params(("id" = i64, Path, description = "Run id")),
+    request_body = Episode,
+    security(("bearer" = ["runs:write"])),
+    responses((status = 201, body = RunRecord), (status = 200, body = RunRecord),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 403, body = Problem, content_type = "application/problem+json"),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 409, body = Problem, content_type = "application/problem+json"),
+        (status = 422, body = Problem, content_type = "application/problem+json")))]
+pub async fn append_episode(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(e): ApiJson<Episode>,
+) -> ApiResult<Response> {
+    caller.require(Scope::RunsWrite)?;
+    let (created, run) = runs::append_episode(&state, id, e).await?;
+    let status = created_or_ok(created);
+    Ok((status, Json(run)).into_response())
+}
+
+/// Complete a run with θ_agg ((K+1)×D); a completed run is immutable.
+#[utoipa::path(post, path = "/api/v1/runs/{id}/complete", tag = "runs",
+    params(("id" = i64, Path, description = "Run id")),
+    request_body = CompleteRun,
+    security(("bearer" = ["runs:write"])),
+    responses((status = 200, body = RunRecord),
+        (status = 401, body = Problem, content_type = "application/problem+json"),
+        (status = 403, body = Problem, content_type = "application/problem+json"),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 409, body = Problem, content_type = "application/problem+json"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "Wrong matrix shape, non-finite number")))]
+pub async fn complete_run(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(c): ApiJson<CompleteRun>,
+) -> ApiResult<Json<RunRecord>> {
+    caller.require(Scope::RunsWrite)?;
+    Ok(Json(runs::complete(&state, id, c).await?))
+}
