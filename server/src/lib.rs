@@ -6,7 +6,8 @@
 //! Start it in-process with [`spawn`] (tests, `transam demo`) or run it until a signal
 //! with [`serve`]; [`router()`] builds the axum router around an [`AppState`]. `api` (JSON
 //! handlers) and `web` (HTML pages) go through the domain modules (`models`, `runs`,
-//! `auth`), share the extractors of `extract`, and never import each other.
+//! `auth`), share the extractors of `extract` and the cursors of `pagination`, and never
+//! import each other.
 
 pub mod api;
 pub mod auth;
@@ -16,6 +17,7 @@ pub mod embedded;
 pub mod error;
 pub mod extract;
 pub mod models;
+pub mod pagination;
 pub mod router;
 pub mod runs;
 pub mod storage;

@@ -6,7 +6,6 @@ use std::collections::BTreeMap;
 
 use axum::body::Body;
 use axum::http::StatusCode;
-use base64::Engine;
 use http_body_util::BodyExt;
 use serde::Deserialize;
 use sqlx::sqlite::SqliteRow;
@@ -16,6 +15,7 @@ use utoipa::IntoParams;
 use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
+use crate::pagination::{decode_page_token, next_page_token, page_limit};
 use crate::storage::Sha256Hex;
 
 /// Query parameters of `POST /api/v1/models` (the body is the raw safetensors file).
@@ -392,32 +392,6 @@ pub async fn upload(
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
 }
 
-pub fn decode_page_token(t: &str) -> ApiResult<i64> {
-    let bad = || ApiError::bad_field("page_token", "page_token is not a token this server issued");
-    let raw = base64::engine::general_purpose::URL_SAFE_NO_PAD
-        .decode(t)
-        .map_err(|_| bad())?;
-    let s = String::from_utf8(raw).map_err(|_| bad())?;
-    s.strip_prefix("id:")
-        .and_then(|n| n.parse::<i64>().ok())
-        .filter(|&n| n > 0)
-        .ok_or_else(bad)
-}
-
-pub fn encode_page_token(id: i64) -> String {
-    base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(format!("id:{id}"))
-}
-
-pub fn page_limit(limit: Option<u32>) -> ApiResult<i64> {
-    match limit.unwrap_or(50) {
-        n @ 1..=500 => Ok(i64::from(n)),
-        n => Err(ApiError::bad_field(
-            "limit",
-            format!("limit must be between 1 and 500, got {n}"),
-        )),
-    }
-}
-
 /// Lists models, newest first, with keyset pagination on the row id.
 pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
     let limit = page_limit(f.limit)?;
@@ -468,11 +442,7 @@ pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
         last_id = Some(row.try_get::<i64, _>("id")?);
         models.push(record_from_row(row)?);
     }
-    let next_page_token = if rows.len() as i64 > limit {
-        last_id.map(encode_page_token)
-    } else {
-        None
-    };
+    let next_page_token = next_page_token(rows.len(), limit, last_id);
     Ok(ModelPage {
         models,
         next_page_token,

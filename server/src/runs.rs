@@ -10,6 +10,7 @@ use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
 use crate::models::{self, ModelRef};
+use crate::pagination::{decode_page_token, next_page_token, page_limit};
 use crate::storage::Sha256Hex;
 
 pub use transam_registry_api::runs::{
@@ -674,11 +675,11 @@ fn run_from_row(row: &sqlx::sqlite::SqliteRow) -> ApiResult<RunRecord> {
 
 /// Lists runs, newest first (keyset pagination on the id).
 pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
-    let limit = models::page_limit(f.limit)?;
+    let limit = page_limit(f.limit)?;
     let mut q: QueryBuilder<Sqlite> = QueryBuilder::new("SELECT id FROM runs WHERE 1 = 1");
     if let Some(t) = &f.page_token {
         // The same keyset token as the model listing's (ids are positive).
-        let id = models::decode_page_token(t)?;
+        let id = decode_page_token(t)?;
         q.push(" AND id < ").push_bind(id);
     }
     if let Some(v) = &f.driver {
@@ -722,9 +723,7 @@ pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
     for id in ids.iter().take(limit as usize) {
         runs.push(get(state, *id).await?);
     }
-    let next_page_token = (ids.len() as i64 > limit)
-        .then(|| runs.last().map(|r| models::encode_page_token(r.id)))
-        .flatten();
+    let next_page_token = next_page_token(ids.len(), limit, runs.last().map(|r| r.id));
     Ok(RunPage {
         runs,
         next_page_token,
