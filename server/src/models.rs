@@ -296,6 +296,16 @@ pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha2
     }
 }
 
+/// The row id of the model with this digest, if one is registered (runs refer to their
+/// sources and selection candidates by it).
+pub async fn id_by_digest(state: &AppState, digest: &Sha256Hex) -> ApiResult<Option<i64>> {
+    let row = sqlx::query("SELECT id FROM models WHERE digest = ?")
+        .bind(digest.as_str())
+        .fetch_optional(&state.db)
+        .await?;
+    Ok(row.map(|r| r.try_get("id")).transpose()?)
+}
+
 /// Streams an upload into a temp file (hashing as it goes), validates it, and stores it.
 /// Returns whether a new version was created (false: these bytes were already stored).
 pub async fn upload(

@@ -1,0 +1,137 @@
+//! The writes of a run: create it, append an episode, complete it. Each checks first
+//! (`validate`, `selection`), writes in one statement or transaction, and returns the run
+//! as stored.
+
+use super::query::get;
+use super::validate::{
+    check_completion, check_create, check_episode, check_sources, episode_refusal,
+};
+use super::{CompleteRun, CreateRun, Episode, RunRecord, selection};
+use crate::AppState;
+use crate::auth::Caller;
+use crate::error::{ApiError, ApiResult};
+
+/// Creates a run after checking its sources exist and agree on D.
+pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResult<RunRecord> {
+    check_create(&c)?;
+    let ids = check_sources(state, &c).await?;
+    let selection = match &c.selection {
+        Some(sel) => Some(selection::check_selection(state, sel, &c.method, &c.sources).await?),
+        None => None,
+    };
+    let instance =
+        serde_json::to_string(&c.instance).map_err(|e| ApiError::internal(e.to_string()))?;
+    let mut tx = state.db.begin().await?;
+    let run_id = sqlx::query(
+        "INSERT INTO runs (target_cell, driver, phi, instance, method, client_version, state_dim, \
+         status, created_by, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?)",
+    )
+    .bind(&c.target_cell)
+    .bind(&c.instance.driver)
+    .bind(c.instance.phi)
+    .bind(instance)
+    .bind(&c.method)
+    .bind(&c.client_version)
+    .bind(i64::from(c.state_dim))
+    .bind(&caller.name)
+    .bind(crate::time::now_millis())
+    .execute(&mut *tx)
+    .await?
+    .last_insert_rowid();
+    for (pos, id) in ids.iter().enumerate() {
+        sqlx::query("INSERT INTO run_sources (run_id, position, model_id) VALUES (?, ?, ?)")
+            .bind(run_id)
+            .bind(pos as i64)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+    }
+    if let Some(sel) = &selection {
+        sqlx::query(
+            "INSERT INTO run_selections (run_id, method, seed, transitions) VALUES (?, ?, ?, ?)",
+        )
+        .bind(run_id)
+        .bind(&sel.method)
+        .bind(sel.seed)
+        .bind(sel.transitions)
+        .execute(&mut *tx)
+        .await?;
+        for (rank, model_id, error) in &sel.candidates {
+            sqlx::query(
+                "INSERT INTO run_selection_candidates (run_id, rank, model_id, one_step_error) \
+                 VALUES (?, ?, ?, ?)",
+            )
+            .bind(run_id)
+            .bind(rank)
+            .bind(model_id)
+            .bind(error)
+            .execute(&mut *tx)
+            .await?;
+        }
+    }
+    tx.commit().await?;
+    get(state, run_id).await
+}
+
+/// Appends an episode: the next index → created (true); a repeat of the last index with
+/// identical content → not created (false); anything else → 409.
+pub async fn append_episode(
+    state: &AppState,
+    run_id: i64,
+    e: Episode,
+) -> ApiResult<(bool, RunRecord)> {
+    check_episode(&e)?;
+    let inserted = sqlx::query(
+        "INSERT INTO run_episodes (run_id, idx, ep_return, success, steps) \
+         SELECT ?1, ?2, ?3, ?4, ?5 WHERE \
+         (SELECT status FROM runs WHERE id = ?1) = 'running' AND \
+         (SELECT COALESCE(MAX(idx), 0) FROM run_episodes WHERE run_id = ?1) = ?2 - 1",
+    )
+    .bind(run_id)
+    .bind(i64::from(e.index))
+    .bind(e.ep_return)
+    .bind(i64::from(e.success))
+    .bind(i64::from(e.steps))
+    .execute(&state.db)
+    .await;
+    match inserted {
+        Ok(r) if r.rows_affected() == 1 => return Ok((true, get(state, run_id).await?)),
+        Ok(_) => {}
+        Err(err) if crate::db::is_unique_violation(&err) => {}
+        Err(err) => return Err(err.into()),
+    }
+    // Not inserted: tell why.
+    episode_refusal(get(state, run_id).await?, &e)
+}
+
+/// Completes a run with θ_agg. Repeating the identical completion is idempotent.
+pub async fn complete(state: &AppState, run_id: i64, c: CompleteRun) -> ApiResult<RunRecord> {
+    let run = get(state, run_id).await?;
+    let first = check_completion(&run, &c)?;
+    let theta =
+        serde_json::to_string(&c.theta_agg).map_err(|e| ApiError::internal(e.to_string()))?;
+    let labels =
+        serde_json::to_string(&c.row_labels).map_err(|e| ApiError::internal(e.to_string()))?;
+    let updated = sqlx::query(
+        "UPDATE runs SET status = 'completed', completed_at = ?, theta_agg = ?, row_labels = ?, \
+         first_success = ? WHERE id = ? AND status = 'running'",
+    )
+    .bind(crate::time::now_millis())
+    .bind(&theta)
+    .bind(&labels)
+    .bind(first.map(i64::from))
+    .bind(run_id)
+    .execute(&state.db)
+    .await?;
+    if updated.rows_affected() == 0 {
+        let same = run.theta_agg.as_ref() == Some(&c.theta_agg)
+            && run.row_labels.as_ref() == Some(&c.row_labels);
+        if same {
+            return Ok(run);
+        }
+        return Err(ApiError::conflict(format!(
+            "run {run_id} is completed and immutable"
+        )));
+    }
+    get(state, run_id).await
+}
