@@ -1,7 +1,8 @@
 //! The web view: server-rendered HTML with inline SVG, no JavaScript build chain. Every
 //! user-supplied string goes through [`esc`]. Whether a token is needed is
 //! `Config::web_requires_token` (then `Authorization: Bearer` or a `transam_token`
-//! cookie with `models:read`).
+//! cookie with `models:read`). Pages read through the domain functions the API calls
+//! (`models::list/get`, `runs::list/get/targets`); there is no SQL here.
 
 mod compare;
 mod svg;
@@ -108,6 +109,21 @@ fn short(digest: &str) -> &str {
     &digest[..12.min(digest.len())]
 }
 
+/// The model list's filter form, field by field: parameter name, label, current value.
+/// The next-page link carries the same fields.
+fn filter_fields(f: &ModelFilter) -> [(&'static str, &'static str, Option<String>); 7] {
+    let num = |v: Option<u32>| v.map(|v| v.to_string());
+    [
+        ("driver", "driver", f.driver.clone()),
+        ("phi_min", "φ min", f.phi_min.map(|v| v.to_string())),
+        ("phi_max", "φ max", f.phi_max.map(|v| v.to_string())),
+        ("state_dim", "state dim", num(f.state_dim)),
+        ("action_dim", "action dim", num(f.action_dim)),
+        ("tag", "tag", f.tag.clone()),
+        ("cell", "cell", f.cell.clone()),
+    ]
+}
+
 /// Model list with a filter form.
 #[utoipa::path(get, path = "/", tag = "web", params(ModelFilter),
     responses((status = 200, description = "HTML page", content_type = "text/html"),
@@ -122,40 +138,11 @@ async fn index(
     b.push_str(
         "<h1>Source models</h1><form class=\"filters\" method=\"get\" action=\"/\" id=\"filters\">",
     );
-    let fields: [(&str, &str, String); 7] = [
-        (
-            "driver",
-            "driver",
-            filter.driver.clone().unwrap_or_default(),
-        ),
-        (
-            "phi_min",
-            "φ min",
-            filter.phi_min.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        (
-            "phi_max",
-            "φ max",
-            filter.phi_max.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        (
-            "state_dim",
-            "state dim",
-            filter.state_dim.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        (
-            "action_dim",
-            "action dim",
-            filter.action_dim.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        ("tag", "tag", filter.tag.clone().unwrap_or_default()),
-        ("cell", "cell", filter.cell.clone().unwrap_or_default()),
-    ];
-    for (name, label, value) in fields {
+    for (name, label, value) in filter_fields(&filter) {
         let _ = write!(
             b,
             "<label>{label}<input name=\"{name}\" value=\"{}\"></label>",
-            esc(&value)
+            esc(&value.unwrap_or_default())
         );
     }
     b.push_str("<button type=\"submit\">Filter</button> <a href=\"/\">clear</a></form>");
@@ -195,15 +182,7 @@ async fn index(
     }
     if let Some(next) = &page_data.next_page_token {
         let mut q = String::new();
-        for (k, v) in [
-            ("driver", filter.driver.clone()),
-            ("phi_min", filter.phi_min.map(|v| v.to_string())),
-            ("phi_max", filter.phi_max.map(|v| v.to_string())),
-            ("state_dim", filter.state_dim.map(|v| v.to_string())),
-            ("action_dim", filter.action_dim.map(|v| v.to_string())),
-            ("tag", filter.tag.clone()),
-            ("cell", filter.cell.clone()),
-        ] {
+        for (k, _, v) in filter_fields(&filter) {
             if let Some(v) = v {
                 let _ = write!(q, "{k}={}&", qv(&v));
             }
@@ -215,21 +194,18 @@ async fn index(
             esc(&qv(next))
         );
     }
-    // Targets that have runs.
-    let targets = sqlx::query_as::<_, (String, f64, i64)>(
-        "SELECT driver, phi, COUNT(*) FROM runs GROUP BY driver, phi ORDER BY driver, phi",
-    )
-    .fetch_all(&state.db)
-    .await?;
+    let targets = runs::targets(&state).await?;
     if !targets.is_empty() {
         b.push_str("<h2>Targets with transfer runs</h2><ul id=\"targets\">");
-        for (driver, phi, n) in targets {
+        for t in targets {
             let _ = write!(
                 b,
-                "<li><a href=\"/targets?driver={}&amp;phi={phi}\">{} φ={}</a> — {n} run(s)</li>",
-                esc(&qv(&driver)),
-                esc(&driver),
-                fmt_phi(phi)
+                "<li><a href=\"/targets?driver={}&amp;phi={}\">{} φ={}</a> — {} run(s)</li>",
+                esc(&qv(&t.driver)),
+                t.phi,
+                esc(&t.driver),
+                fmt_phi(t.phi),
+                t.runs
             );
         }
         b.push_str("</ul>");
