@@ -9,7 +9,7 @@ use axum::http::StatusCode;
 use http_body_util::BodyExt;
 use serde::Deserialize;
 use sqlx::sqlite::SqliteRow;
-use sqlx::{QueryBuilder, Row, Sqlite};
+use sqlx::{QueryBuilder, Row, Sqlite, SqliteConnection};
 use utoipa::IntoParams;
 
 use crate::AppState;
@@ -237,6 +237,15 @@ fn record_from_row(row: &SqliteRow) -> ApiResult<ModelRecord> {
     })
 }
 
+/// The 404 of a reference to no model, naming `ref`.
+fn not_found(r: &ModelRef) -> ApiError {
+    ApiError::not_found(match r {
+        ModelRef::Digest(d) => format!("no model with digest {d}"),
+        ModelRef::Alias(a) => format!("no model with alias {a:?}"),
+    })
+    .field("ref")
+}
+
 /// Looks a model up by digest or alias.
 pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
     let row =
@@ -258,11 +267,7 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
         };
     match row {
         Some(row) => record_from_row(&row),
-        None => Err(ApiError::not_found(match r {
-            ModelRef::Digest(d) => format!("no model with digest {d}"),
-            ModelRef::Alias(a) => format!("no model with alias {a:?}"),
-        })
-        .field("ref")),
+        None => Err(not_found(r)),
     }
 }
 
@@ -288,11 +293,7 @@ pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha2
     };
     match row {
         Some(row) => Sha256Hex::of_hex(&row.try_get::<String, _>("digest")?),
-        None => Err(ApiError::not_found(match r {
-            ModelRef::Digest(d) => format!("no model with digest {d}"),
-            ModelRef::Alias(a) => format!("no model with alias {a:?}"),
-        })
-        .field("ref")),
+        None => Err(not_found(r)),
     }
 }
 
@@ -304,6 +305,31 @@ pub async fn id_by_digest(state: &AppState, digest: &Sha256Hex) -> ApiResult<Opt
         .fetch_optional(&state.db)
         .await?;
     Ok(row.map(|r| r.try_get("id")).transpose()?)
+}
+
+/// Adds a tag row (`?1` the model id, `?2` the tag).
+const INSERT_TAG: &str = "INSERT INTO model_tags (model_id, tag) VALUES (?1, ?2)";
+/// Adds an alias row, moving the alias from any model that had it (`?1` the model id,
+/// `?2` the alias).
+const INSERT_ALIAS: &str = "INSERT INTO model_aliases (alias, model_id) VALUES (?2, ?1) \
+     ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id";
+
+/// Inserts one row per value for model `id` with `insert` (`INSERT_TAG`, `INSERT_ALIAS`),
+/// inside the caller's transaction.
+async fn insert_labels(
+    conn: &mut SqliteConnection,
+    id: i64,
+    insert: &'static str,
+    values: &[String],
+) -> Result<(), sqlx::Error> {
+    for v in values {
+        sqlx::query(insert)
+            .bind(id)
+            .bind(v)
+            .execute(&mut *conn)
+            .await?;
+    }
+    Ok(())
 }
 
 /// Streams an upload into a temp file (hashing as it goes), validates it, and stores it.
@@ -389,14 +415,7 @@ pub async fn upload(
     .await?;
     let created = inserted.rows_affected() == 1;
     if created {
-        let id = inserted.last_insert_rowid();
-        for t in &tags {
-            sqlx::query("INSERT INTO model_tags (model_id, tag) VALUES (?, ?)")
-                .bind(id)
-                .bind(t)
-                .execute(&mut *tx)
-                .await?;
-        }
+        insert_labels(&mut tx, inserted.last_insert_rowid(), INSERT_TAG, &tags).await?;
     }
     tx.commit().await?;
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
@@ -502,29 +521,14 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
             .bind(id)
             .execute(&mut *tx)
             .await?;
-        for t in tags {
-            sqlx::query("INSERT INTO model_tags (model_id, tag) VALUES (?, ?)")
-                .bind(id)
-                .bind(t)
-                .execute(&mut *tx)
-                .await?;
-        }
+        insert_labels(&mut tx, id, INSERT_TAG, tags).await?;
     }
     if let Some(aliases) = &aliases {
         sqlx::query("DELETE FROM model_aliases WHERE model_id = ?")
             .bind(id)
             .execute(&mut *tx)
             .await?;
-        for a in aliases {
-            sqlx::query(
-                "INSERT INTO model_aliases (alias, model_id) VALUES (?, ?) \
-                 ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id",
-            )
-            .bind(a)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        }
+        insert_labels(&mut tx, id, INSERT_ALIAS, aliases).await?;
     }
     tx.commit().await?;
     get(
