@@ -133,6 +133,36 @@ impl From<std::io::Error> for ApiError {
     }
 }
 
+/// The problem responses of the OpenAPI document, one type a status, for the
+/// `responses(...)` of a handler whose problem needs no description of its own (a
+/// doc comment here would become the response's description, so there is none).
+pub mod responses {
+    use utoipa::IntoResponses;
+
+    use super::Problem;
+
+    macro_rules! problem_responses {
+        ($($name:ident = $status:literal),* $(,)?) => {$(
+            #[derive(IntoResponses)]
+            #[response(status = $status, content_type = "application/problem+json")]
+            pub struct $name(pub Problem);
+        )*};
+    }
+
+    problem_responses! {
+        BadRequest = 400,
+        Unauthorized = 401,
+        Forbidden = 403,
+        NotFound = 404,
+        Conflict = 409,
+        PayloadTooLarge = 413,
+        UnsupportedMediaType = 415,
+        RangeNotSatisfiable = 416,
+        Unprocessable = 422,
+        InternalError = 500,
+    }
+}
+
 /// Maps an axum rejection (JSON, query, path, body) to a problem keeping its status.
 pub fn from_rejection(field: &str, status: StatusCode, text: String) -> ApiError {
     let code = match status {

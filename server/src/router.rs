@@ -16,6 +16,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use crate::AppState;
+use crate::error::responses::InternalError;
 use crate::error::{self, ApiError, ApiResult, Problem};
 
 struct SecurityAddon;
@@ -99,7 +100,7 @@ pub struct Health {
 
 /// Liveness and database check.
 #[utoipa::path(get, path = "/health", tag = "service",
-    responses((status = 200, body = Health), (status = 500, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, body = Health), InternalError))]
 async fn health(State(state): State<AppState>) -> ApiResult<Json<Health>> {
     crate::db::ping(&state.db).await?;
     Ok(Json(Health {

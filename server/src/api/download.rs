@@ -10,7 +10,8 @@ use base64::Engine;
 
 use crate::AppState;
 use crate::auth::{Caller, Scope};
-use crate::error::{ApiError, ApiResult, Problem};
+use crate::error::responses::{NotFound, RangeNotSatisfiable, Unauthorized};
+use crate::error::{ApiError, ApiResult};
 use crate::extract::ApiPath;
 use crate::models::{self, ModelRef};
 
@@ -69,10 +70,7 @@ pub fn parse_range(value: &str, len: u64) -> Result<(u64, u64), String> {
     security(("bearer" = ["models:read"])),
     responses((status = 200, description = "The safetensors file", content_type = "application/octet-stream", body = Vec<u8>),
         (status = 206, description = "The requested byte range", content_type = "application/octet-stream", body = Vec<u8>),
-        (status = 304, description = "Not modified (ETag matched)"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
-        (status = 416, body = Problem, content_type = "application/problem+json")))]
+        (status = 304, description = "Not modified (ETag matched)"), Unauthorized, NotFound, RangeNotSatisfiable))]
 pub async fn download_model(
     State(state): State<AppState>,
     caller: Caller,

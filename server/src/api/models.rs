@@ -9,6 +9,9 @@ use axum::response::{IntoResponse, Response};
 use super::created_or_ok;
 use crate::AppState;
 use crate::auth::{Caller, Scope};
+use crate::error::responses::{
+    BadRequest, Forbidden, NotFound, PayloadTooLarge, Unauthorized, UnsupportedMediaType,
+};
 use crate::error::{ApiError, ApiResult, Problem};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::models::{
@@ -18,10 +21,7 @@ use crate::models::{
 /// List models, newest first, filtered, with keyset pagination.
 #[utoipa::path(get, path = "/api/v1/models", tag = "models", params(ModelFilter),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = ModelPage),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, body = ModelPage), BadRequest, Unauthorized, Forbidden))]
 pub async fn list_models(
     State(state): State<AppState>,
     caller: Caller,
@@ -37,12 +37,7 @@ pub async fn list_models(
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The safetensors file"),
     security(("bearer" = ["models:write"])),
     responses((status = 201, body = ModelRecord, description = "Stored a new version"),
-        (status = 200, body = ModelRecord, description = "These bytes were already stored"),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json"),
-        (status = 413, body = Problem, content_type = "application/problem+json"),
-        (status = 415, body = Problem, content_type = "application/problem+json"),
+        (status = 200, body = ModelRecord, description = "These bytes were already stored"), BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it")))]
 pub async fn upload_model(
     State(state): State<AppState>,
@@ -76,10 +71,7 @@ pub async fn upload_model(
 #[utoipa::path(get, path = "/api/v1/models/{ref}", tag = "models",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = ModelRecord),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, NotFound))]
 pub async fn get_model(
     State(state): State<AppState>,
     caller: Caller,
@@ -94,11 +86,7 @@ pub async fn get_model(
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     request_body = ModelPatch,
     security(("bearer" = ["models:write"])),
-    responses((status = 200, body = ModelRecord),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, Forbidden, NotFound))]
 pub async fn patch_model(
     State(state): State<AppState>,
     caller: Caller,

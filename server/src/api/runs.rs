@@ -8,6 +8,9 @@ use axum::response::{IntoResponse, Response};
 use super::created_or_ok;
 use crate::AppState;
 use crate::auth::{Caller, Scope};
+use crate::error::responses::{
+    BadRequest, Conflict, Forbidden, NotFound, Unauthorized, Unprocessable,
+};
 use crate::error::{ApiResult, Problem};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::runs::{self, CompleteRun, CreateRun, Episode, RunFilter, RunPage, RunRecord};
@@ -15,9 +18,7 @@ use crate::runs::{self, CompleteRun, CreateRun, Episode, RunFilter, RunPage, Run
 /// List transfer runs, newest first (e.g. by target `driver` + `phi`).
 #[utoipa::path(get, path = "/api/v1/runs", tag = "runs", params(RunFilter),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = RunPage),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, body = RunPage), BadRequest, Unauthorized))]
 pub async fn list_runs(
     State(state): State<AppState>,
     caller: Caller,
@@ -30,10 +31,7 @@ pub async fn list_runs(
 /// Start a transfer run.
 #[utoipa::path(post, path = "/api/v1/runs", tag = "runs", request_body = CreateRun,
     security(("bearer" = ["runs:write"])),
-    responses((status = 201, body = RunRecord),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json"),
+    responses((status = 201, body = RunRecord), BadRequest, Unauthorized, Forbidden,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "Unknown source digest, D mismatch, bad method, bad selection (the field is named)")))]
 pub async fn create_run(
     State(state): State<AppState>,
@@ -55,10 +53,7 @@ pub async fn create_run(
 #[utoipa::path(get, path = "/api/v1/runs/{id}", tag = "runs",
     params(("id" = i64, Path, description = "Run id")),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = RunRecord),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, body = RunRecord), BadRequest, Unauthorized, NotFound))]
 pub async fn get_run(
     State(state): State<AppState>,
     caller: Caller,
@@ -75,11 +70,7 @@ pub async fn get_run(
     request_body = Episode,
     security(("bearer" = ["runs:write"])),
     responses((status = 201, body = RunRecord), (status = 200, body = RunRecord),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
-        (status = 409, body = Problem, content_type = "application/problem+json"),
-        (status = 422, body = Problem, content_type = "application/problem+json")))]
+        Unauthorized, Forbidden, NotFound, Conflict, Unprocessable))]
 pub async fn append_episode(
     State(state): State<AppState>,
     caller: Caller,
@@ -97,11 +88,7 @@ pub async fn append_episode(
     params(("id" = i64, Path, description = "Run id")),
     request_body = CompleteRun,
     security(("bearer" = ["runs:write"])),
-    responses((status = 200, body = RunRecord),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
-        (status = 409, body = Problem, content_type = "application/problem+json"),
+    responses((status = 200, body = RunRecord), Unauthorized, Forbidden, NotFound, Conflict,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "Wrong matrix shape, non-finite number")))]
 pub async fn complete_run(
     State(state): State<AppState>,

@@ -9,7 +9,8 @@ use utoipa::ToSchema;
 
 use crate::AppState;
 use crate::auth::{self, Caller, Scope};
-use crate::error::{ApiError, ApiResult, Problem};
+use crate::error::responses::{Forbidden, Unauthorized, Unprocessable};
+use crate::error::{ApiError, ApiResult};
 use crate::extract::ApiJson;
 
 #[derive(Deserialize, ToSchema)]
@@ -31,10 +32,7 @@ pub struct CreatedToken {
 /// Mint a token (admin only; there is no sign-up).
 #[utoipa::path(post, path = "/api/v1/tokens", tag = "auth", request_body = CreateToken,
     security(("bearer" = ["admin"])),
-    responses((status = 201, body = CreatedToken),
-        (status = 401, body = Problem, content_type = "application/problem+json"),
-        (status = 403, body = Problem, content_type = "application/problem+json"),
-        (status = 422, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 201, body = CreatedToken), Unauthorized, Forbidden, Unprocessable))]
 pub async fn create_token(
     State(state): State<AppState>,
     caller: Caller,

@@ -20,7 +20,8 @@ use utoipa_axum::routes;
 
 use crate::AppState;
 use crate::auth::WebViewer;
-use crate::error::{ApiResult, Problem};
+use crate::error::ApiResult;
+use crate::error::responses::{BadRequest, NotFound};
 use crate::extract::{ApiPath, ApiQuery, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
 use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
@@ -126,8 +127,7 @@ fn filter_fields(f: &ModelFilter) -> [(&'static str, &'static str, Option<String
 
 /// Model list with a filter form.
 #[utoipa::path(get, path = "/", tag = "web", params(ModelFilter),
-    responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 400, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "HTML page", content_type = "text/html"), BadRequest))]
 async fn index(
     State(state): State<AppState>,
     _viewer: WebViewer,
@@ -217,8 +217,7 @@ async fn index(
 #[utoipa::path(get, path = "/models/{ref}", tag = "web",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+        BadRequest, NotFound))]
 async fn model_page(
     State(state): State<AppState>,
     _viewer: WebViewer,
@@ -374,8 +373,7 @@ fn selection_table(sel: &RunSelection) -> String {
 /// One run: θ_agg heatmap, return curve, episodes; refreshes while the run is open.
 #[utoipa::path(get, path = "/runs/{id}", tag = "web",
     params(("id" = i64, Path, description = "Run id")),
-    responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "HTML page", content_type = "text/html"), NotFound))]
 async fn run_page(
     State(state): State<AppState>,
     _viewer: WebViewer,
@@ -499,8 +497,7 @@ fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
 
 /// All runs for one target instance, grouped by method and sources.
 #[utoipa::path(get, path = "/targets", tag = "web", params(TargetQuery),
-    responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 400, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "HTML page", content_type = "text/html"), BadRequest))]
 async fn targets_page(
     State(state): State<AppState>,
     _viewer: WebViewer,
