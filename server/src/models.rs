@@ -6,16 +6,16 @@ use std::collections::BTreeMap;
 
 use axum::body::Body;
 use axum::http::StatusCode;
-use base64::Engine;
 use http_body_util::BodyExt;
 use serde::Deserialize;
 use sqlx::sqlite::SqliteRow;
-use sqlx::{QueryBuilder, Row, Sqlite};
+use sqlx::{QueryBuilder, Row, Sqlite, SqliteConnection};
 use utoipa::IntoParams;
 
 use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
+use crate::pagination::{decode_page_token, next_page_token, page_limit};
 use crate::storage::Sha256Hex;
 
 /// Query parameters of `POST /api/v1/models` (the body is the raw safetensors file).
@@ -237,6 +237,15 @@ fn record_from_row(row: &SqliteRow) -> ApiResult<ModelRecord> {
     })
 }
 
+/// The 404 of a reference to no model, naming `ref`.
+fn not_found(r: &ModelRef) -> ApiError {
+    ApiError::not_found(match r {
+        ModelRef::Digest(d) => format!("no model with digest {d}"),
+        ModelRef::Alias(a) => format!("no model with alias {a:?}"),
+    })
+    .field("ref")
+}
+
 /// Looks a model up by digest or alias.
 pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
     let row =
@@ -258,11 +267,7 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
         };
     match row {
         Some(row) => record_from_row(&row),
-        None => Err(ApiError::not_found(match r {
-            ModelRef::Digest(d) => format!("no model with digest {d}"),
-            ModelRef::Alias(a) => format!("no model with alias {a:?}"),
-        })
-        .field("ref")),
+        None => Err(not_found(r)),
     }
 }
 
@@ -288,12 +293,43 @@ pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha2
     };
     match row {
         Some(row) => Sha256Hex::of_hex(&row.try_get::<String, _>("digest")?),
-        None => Err(ApiError::not_found(match r {
-            ModelRef::Digest(d) => format!("no model with digest {d}"),
-            ModelRef::Alias(a) => format!("no model with alias {a:?}"),
-        })
-        .field("ref")),
+        None => Err(not_found(r)),
     }
+}
+
+/// The row id of the model with this digest, if one is registered (runs refer to their
+/// sources and selection candidates by it).
+pub async fn id_by_digest(state: &AppState, digest: &Sha256Hex) -> ApiResult<Option<i64>> {
+    let row = sqlx::query("SELECT id FROM models WHERE digest = ?")
+        .bind(digest.as_str())
+        .fetch_optional(&state.db)
+        .await?;
+    Ok(row.map(|r| r.try_get("id")).transpose()?)
+}
+
+/// Adds a tag row (`?1` the model id, `?2` the tag).
+const INSERT_TAG: &str = "INSERT INTO model_tags (model_id, tag) VALUES (?1, ?2)";
+/// Adds an alias row, moving the alias from any model that had it (`?1` the model id,
+/// `?2` the alias).
+const INSERT_ALIAS: &str = "INSERT INTO model_aliases (alias, model_id) VALUES (?2, ?1) \
+     ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id";
+
+/// Inserts one row per value for model `id` with `insert` (`INSERT_TAG`, `INSERT_ALIAS`),
+/// inside the caller's transaction.
+async fn insert_labels(
+    conn: &mut SqliteConnection,
+    id: i64,
+    insert: &'static str,
+    values: &[String],
+) -> Result<(), sqlx::Error> {
+    for v in values {
+        sqlx::query(insert)
+            .bind(id)
+            .bind(v)
+            .execute(&mut *conn)
+            .await?;
+    }
+    Ok(())
 }
 
 /// Streams an upload into a temp file (hashing as it goes), validates it, and stores it.
@@ -379,43 +415,10 @@ pub async fn upload(
     .await?;
     let created = inserted.rows_affected() == 1;
     if created {
-        let id = inserted.last_insert_rowid();
-        for t in &tags {
-            sqlx::query("INSERT INTO model_tags (model_id, tag) VALUES (?, ?)")
-                .bind(id)
-                .bind(t)
-                .execute(&mut *tx)
-                .await?;
-        }
+        insert_labels(&mut tx, inserted.last_insert_rowid(), INSERT_TAG, &tags).await?;
     }
     tx.commit().await?;
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
-}
-
-pub fn decode_page_token(t: &str) -> ApiResult<i64> {
-    let bad = || ApiError::bad_field("page_token", "page_token is not a token this server issued");
-    let raw = base64::engine::general_purpose::URL_SAFE_NO_PAD
-        .decode(t)
-        .map_err(|_| bad())?;
-    let s = String::from_utf8(raw).map_err(|_| bad())?;
-    s.strip_prefix("id:")
-        .and_then(|n| n.parse::<i64>().ok())
-        .filter(|&n| n > 0)
-        .ok_or_else(bad)
-}
-
-pub fn encode_page_token(id: i64) -> String {
-    base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(format!("id:{id}"))
-}
-
-pub fn page_limit(limit: Option<u32>) -> ApiResult<i64> {
-    match limit.unwrap_or(50) {
-        n @ 1..=500 => Ok(i64::from(n)),
-        n => Err(ApiError::bad_field(
-            "limit",
-            format!("limit must be between 1 and 500, got {n}"),
-        )),
-    }
 }
 
 /// Lists models, newest first, with keyset pagination on the row id.
@@ -468,11 +471,7 @@ pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
         last_id = Some(row.try_get::<i64, _>("id")?);
         models.push(record_from_row(row)?);
     }
-    let next_page_token = if rows.len() as i64 > limit {
-        last_id.map(encode_page_token)
-    } else {
-        None
-    };
+    let next_page_token = next_page_token(rows.len(), limit, last_id);
     Ok(ModelPage {
         models,
         next_page_token,
@@ -522,29 +521,14 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
             .bind(id)
             .execute(&mut *tx)
             .await?;
-        for t in tags {
-            sqlx::query("INSERT INTO model_tags (model_id, tag) VALUES (?, ?)")
-                .bind(id)
-                .bind(t)
-                .execute(&mut *tx)
-                .await?;
-        }
+        insert_labels(&mut tx, id, INSERT_TAG, tags).await?;
     }
     if let Some(aliases) = &aliases {
         sqlx::query("DELETE FROM model_aliases WHERE model_id = ?")
             .bind(id)
             .execute(&mut *tx)
             .await?;
-        for a in aliases {
-            sqlx::query(
-                "INSERT INTO model_aliases (alias, model_id) VALUES (?, ?) \
-                 ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id",
-            )
-            .bind(a)
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        }
+        insert_labels(&mut tx, id, INSERT_ALIAS, aliases).await?;
     }
     tx.commit().await?;
     get(

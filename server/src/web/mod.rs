@@ -1,7 +1,8 @@
 //! The web view: server-rendered HTML with inline SVG, no JavaScript build chain. Every
 //! user-supplied string goes through [`esc`]. Whether a token is needed is
 //! `Config::web_requires_token` (then `Authorization: Bearer` or a `transam_token`
-//! cookie with `models:read`).
+//! cookie with `models:read`). Pages read through the domain functions the API calls
+//! (`models::list/get`, `runs::list/get/targets`); there is no SQL here.
 
 mod compare;
 mod svg;
@@ -9,7 +10,7 @@ mod svg;
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
-use axum::extract::{RawQuery, State};
+use axum::extract::State;
 use axum::http::header;
 use axum::response::{Html, IntoResponse, Response};
 use serde::Deserialize;
@@ -18,9 +19,10 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use crate::AppState;
-use crate::api::{ApiPath, ApiQuery};
 use crate::auth::WebViewer;
-use crate::error::{ApiResult, Problem};
+use crate::error::ApiResult;
+use crate::error::responses::{BadRequest, NotFound};
+use crate::extract::{ApiPath, ApiQuery, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
 use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
 
@@ -108,73 +110,39 @@ fn short(digest: &str) -> &str {
     &digest[..12.min(digest.len())]
 }
 
+/// The model list's filter form, field by field: parameter name, label, current value.
+/// The next-page link carries the same fields.
+fn filter_fields(f: &ModelFilter) -> [(&'static str, &'static str, Option<String>); 7] {
+    let num = |v: Option<u32>| v.map(|v| v.to_string());
+    [
+        ("driver", "driver", f.driver.clone()),
+        ("phi_min", "φ min", f.phi_min.map(|v| v.to_string())),
+        ("phi_max", "φ max", f.phi_max.map(|v| v.to_string())),
+        ("state_dim", "state dim", num(f.state_dim)),
+        ("action_dim", "action dim", num(f.action_dim)),
+        ("tag", "tag", f.tag.clone()),
+        ("cell", "cell", f.cell.clone()),
+    ]
+}
+
 /// Model list with a filter form.
 #[utoipa::path(get, path = "/", tag = "web", params(ModelFilter),
-    responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 400, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "HTML page", content_type = "text/html"), BadRequest))]
 async fn index(
     State(state): State<AppState>,
     _viewer: WebViewer,
-    RawQuery(raw): RawQuery,
+    FormQuery(filter): FormQuery<ModelFilter>,
 ) -> ApiResult<Response> {
-    // The filter form submits empty fields; they mean "no filter".
-    let kept: Vec<&str> = raw
-        .as_deref()
-        .unwrap_or("")
-        .split('&')
-        .filter(|p| !p.is_empty() && !p.ends_with('='))
-        .collect();
-    let uri: axum::http::Uri = format!("/?{}", kept.join("&"))
-        .parse()
-        .map_err(|_| crate::ApiError::bad_field("query", "malformed query string"))?;
-    let filter: ModelFilter = axum::extract::Query::try_from_uri(&uri)
-        .map_err(|e| {
-            crate::error::from_rejection(
-                "query",
-                axum::http::StatusCode::BAD_REQUEST,
-                e.body_text(),
-            )
-        })?
-        .0;
     let page_data = models::list(&state, &filter).await?;
     let mut b = String::new();
     b.push_str(
         "<h1>Source models</h1><form class=\"filters\" method=\"get\" action=\"/\" id=\"filters\">",
     );
-    let fields: [(&str, &str, String); 7] = [
-        (
-            "driver",
-            "driver",
-            filter.driver.clone().unwrap_or_default(),
-        ),
-        (
-            "phi_min",
-            "φ min",
-            filter.phi_min.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        (
-            "phi_max",
-            "φ max",
-            filter.phi_max.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        (
-            "state_dim",
-            "state dim",
-            filter.state_dim.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        (
-            "action_dim",
-            "action dim",
-            filter.action_dim.map(|v| v.to_string()).unwrap_or_default(),
-        ),
-        ("tag", "tag", filter.tag.clone().unwrap_or_default()),
-        ("cell", "cell", filter.cell.clone().unwrap_or_default()),
-    ];
-    for (name, label, value) in fields {
+    for (name, label, value) in filter_fields(&filter) {
         let _ = write!(
             b,
             "<label>{label}<input name=\"{name}\" value=\"{}\"></label>",
-            esc(&value)
+            esc(&value.unwrap_or_default())
         );
     }
     b.push_str("<button type=\"submit\">Filter</button> <a href=\"/\">clear</a></form>");
@@ -214,15 +182,7 @@ async fn index(
     }
     if let Some(next) = &page_data.next_page_token {
         let mut q = String::new();
-        for (k, v) in [
-            ("driver", filter.driver.clone()),
-            ("phi_min", filter.phi_min.map(|v| v.to_string())),
-            ("phi_max", filter.phi_max.map(|v| v.to_string())),
-            ("state_dim", filter.state_dim.map(|v| v.to_string())),
-            ("action_dim", filter.action_dim.map(|v| v.to_string())),
-            ("tag", filter.tag.clone()),
-            ("cell", filter.cell.clone()),
-        ] {
+        for (k, _, v) in filter_fields(&filter) {
             if let Some(v) = v {
                 let _ = write!(q, "{k}={}&", qv(&v));
             }
@@ -234,21 +194,18 @@ async fn index(
             esc(&qv(next))
         );
     }
-    // Targets that have runs.
-    let targets = sqlx::query_as::<_, (String, f64, i64)>(
-        "SELECT driver, phi, COUNT(*) FROM runs GROUP BY driver, phi ORDER BY driver, phi",
-    )
-    .fetch_all(&state.db)
-    .await?;
+    let targets = runs::targets(&state).await?;
     if !targets.is_empty() {
         b.push_str("<h2>Targets with transfer runs</h2><ul id=\"targets\">");
-        for (driver, phi, n) in targets {
+        for t in targets {
             let _ = write!(
                 b,
-                "<li><a href=\"/targets?driver={}&amp;phi={phi}\">{} φ={}</a> — {n} run(s)</li>",
-                esc(&qv(&driver)),
-                esc(&driver),
-                fmt_phi(phi)
+                "<li><a href=\"/targets?driver={}&amp;phi={}\">{} φ={}</a> — {} run(s)</li>",
+                esc(&qv(&t.driver)),
+                t.phi,
+                esc(&t.driver),
+                fmt_phi(t.phi),
+                t.runs
             );
         }
         b.push_str("</ul>");
@@ -260,8 +217,7 @@ async fn index(
 #[utoipa::path(get, path = "/models/{ref}", tag = "web",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 400, body = Problem, content_type = "application/problem+json"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+        BadRequest, NotFound))]
 async fn model_page(
     State(state): State<AppState>,
     _viewer: WebViewer,
@@ -417,8 +373,7 @@ fn selection_table(sel: &RunSelection) -> String {
 /// One run: θ_agg heatmap, return curve, episodes; refreshes while the run is open.
 #[utoipa::path(get, path = "/runs/{id}", tag = "web",
     params(("id" = i64, Path, description = "Run id")),
-    responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 404, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "HTML page", content_type = "text/html"), NotFound))]
 async fn run_page(
     State(state): State<AppState>,
     _viewer: WebViewer,
@@ -542,8 +497,7 @@ fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
 
 /// All runs for one target instance, grouped by method and sources.
 #[utoipa::path(get, path = "/targets", tag = "web", params(TargetQuery),
-    responses((status = 200, description = "HTML page", content_type = "text/html"),
-        (status = 400, body = Problem, content_type = "application/problem+json")))]
+    responses((status = 200, description = "HTML page", content_type = "text/html"), BadRequest))]
 async fn targets_page(
     State(state): State<AppState>,
     _viewer: WebViewer,
