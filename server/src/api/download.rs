@@ -70,7 +70,8 @@ pub fn parse_range(value: &str, len: u64) -> Result<(u64, u64), String> {
     security(("bearer" = ["models:read"])),
     responses((status = 200, description = "The safetensors file", content_type = "application/octet-stream", body = Vec<u8>),
         (status = 206, description = "The requested byte range", content_type = "application/octet-stream", body = Vec<u8>),
-        (status = 304, description = "Not modified (ETag matched)"), Unauthorized, NotFound, RangeNotSatisfiable))]
+        (status = 304, description = "Not modified (ETag matched)"),
+        Unauthorized, NotFound, RangeNotSatisfiable))]
 pub async fn download_model(
     State(state): State<AppState>,
     caller: Caller,

@@ -37,7 +37,8 @@ pub async fn list_models(
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The safetensors file"),
     security(("bearer" = ["models:write"])),
     responses((status = 201, body = ModelRecord, description = "Stored a new version"),
-        (status = 200, body = ModelRecord, description = "These bytes were already stored"), BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
+        (status = 200, body = ModelRecord, description = "These bytes were already stored"),
+        BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it")))]
 pub async fn upload_model(
     State(state): State<AppState>,
