@@ -154,7 +154,6 @@ pub fn run_sessions(
         }
         runs.push(ids);
     }
-    drop(specs);
     Ok(CellSessions {
         driver: instance.driver,
         sources,

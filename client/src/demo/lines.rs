@@ -12,7 +12,7 @@ use transam_models::format::write_model_file;
 use super::{DemoConfig, first_text};
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::run::Progress;
-use crate::mbrl::{Method, SessionConfig, SessionResult};
+use crate::mbrl::{SessionConfig, SessionResult};
 use crate::registry::RegistryClient;
 use crate::registry::push::push_file;
 use crate::sources::{LoadedSource, hex};
@@ -44,16 +44,12 @@ pub struct Line {
 /// One line per orientation of `config.source_phis`, its cached file verified (a file that
 /// fails is removed, to be learned again).
 pub fn plan(config: &DemoConfig, session: &SessionConfig, demo_cache: &Path) -> Result<Vec<Line>> {
-    let scratch = SessionConfig {
-        method: Method::Scratch,
-        ..session.clone()
-    };
     let mut lines = Vec::new();
     for (i, &phi) in config.source_phis.iter().enumerate() {
         let letter = char::from(b'a' + u8::try_from(i)?);
         let cell = format!("line-{letter}");
         let mut training =
-            source_training(&scratch, config.source_episodes, SOURCE_FINAL_EPOCHS, &cell);
+            source_training(session, config.source_episodes, SOURCE_FINAL_EPOCHS, &cell);
         // The seed the experiment learns this orientation's source with.
         training.session.seed = source_seed(phi);
         let env = EnvChoice {
