@@ -19,6 +19,7 @@ use sha2::{Digest, Sha256};
 use transam_env::{Environment, Termination};
 use transam_models::Dynamics;
 use transam_models::data::Transitions;
+use transam_models::dynamics::Batch;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
 use transam_planner::{CemConfig, CemPlanner, Terminating};
@@ -358,7 +359,10 @@ fn one_step_error(model: &mut TransAm, buffer: &Transitions, from: usize) -> Res
     }
     let states = &buffer.states[from * d..];
     let mut predicted = vec![0.0f32; n * d];
-    model.predict(states, &buffer.actions[from * a..], &[], &mut predicted)?;
+    model.predict(
+        Batch::mean(states, &buffer.actions[from * a..]),
+        &mut predicted,
+    )?;
     let sum: f64 = predicted
         .iter()
         .zip(&buffer.next_states[from * d..])

@@ -97,14 +97,31 @@ where
         .with_context(|| format!("drawing {}", path.display()))
 }
 
+/// A curve's line, labelled in the legend with a short stroke of its colour.
+fn labelled_line<'b, Y>(
+    chart: &mut Chart<'_, 'b, Y>,
+    points: impl IntoIterator<Item = (f64, f64)>,
+    color: RGBColor,
+    label: &str,
+) -> DrawResult<'b>
+where
+    Y: Ranged<ValueType = f64>,
+{
+    chart
+        .draw_series(LineSeries::new(points, color.stroke_width(2)))?
+        .label(label)
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    Ok(())
+}
+
+/// The longest of the curves' lengths (at least 1): the number of episodes on the x axis.
+fn episode_count(lengths: impl Iterator<Item = usize>) -> usize {
+    lengths.max().unwrap_or(1).max(1)
+}
+
 /// Mean ± standard error of episodic return against episode (1-based), one band per curve.
 pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
-    let episodes = curves
-        .iter()
-        .map(|c| c.points.len())
-        .max()
-        .unwrap_or(1)
-        .max(1);
+    let episodes = episode_count(curves.iter().map(|c| c.points.len()));
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for (m, se) in curves.iter().flat_map(|c| c.points.iter()) {
         lo = lo.min(m - se);
@@ -139,18 +156,9 @@ pub fn return_curves(path: &Path, title: &str, curves: &[Curve]) -> Result<()> {
                 band,
                 color.mix(0.18).filled(),
             )))?;
-            chart
-                .draw_series(LineSeries::new(
-                    c.points
-                        .iter()
-                        .enumerate()
-                        .map(|(e, (m, _))| (e as f64 + 1.0, *m)),
-                    color.stroke_width(2),
-                ))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+            let means = c.points.iter().enumerate();
+            let means = means.map(|(e, (m, _))| (e as f64 + 1.0, *m));
+            labelled_line(chart, means, color, &c.label)?;
         }
         Ok(())
     })
@@ -221,12 +229,7 @@ pub struct StepCurve {
 /// Kaplan–Meier style success-by-episode curves: for each curve the fraction of sessions
 /// whose first success is ≤ e, as a right-continuous step function from 0 before episode 1.
 pub fn success_curves(path: &Path, title: &str, curves: &[StepCurve]) -> Result<()> {
-    let episodes = curves
-        .iter()
-        .map(|c| c.values.len())
-        .max()
-        .unwrap_or(1)
-        .max(1);
+    let episodes = episode_count(curves.iter().map(|c| c.values.len()));
     let frame = Frame {
         title,
         x: 0.0..episodes as f64 + 0.5,
@@ -248,12 +251,7 @@ pub fn success_curves(path: &Path, title: &str, curves: &[StepCurve]) -> Result<
                 last = v;
             }
             points.push((episodes as f64 + 0.5, last));
-            chart
-                .draw_series(LineSeries::new(points, color.stroke_width(2)))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+            labelled_line(chart, points, color, &c.label)?;
         }
         Ok(())
     })
@@ -270,12 +268,7 @@ pub struct GapCurve {
 /// (or with a non-positive one) are left out; a band's lower edge is clipped at a tenth of
 /// the mean.
 pub fn model_error_curves(path: &Path, title: &str, curves: &[GapCurve]) -> Result<()> {
-    let episodes = curves
-        .iter()
-        .map(|c| c.points.len())
-        .max()
-        .unwrap_or(1)
-        .max(1);
+    let episodes = episode_count(curves.iter().map(|c| c.points.len()));
     let valid = |p: &Option<(f64, f64)>| -> Option<(f64, f64)> {
         p.filter(|(m, s)| m.is_finite() && *m > 0.0 && s.is_finite())
     };
@@ -312,15 +305,7 @@ pub fn model_error_curves(path: &Path, title: &str, curves: &[GapCurve]) -> Resu
             chart.draw_series(pts.iter().map(|&(x, m, s)| {
                 ErrorBar::new_vertical(x, lower(m, s), m, m + s, color.mix(0.6).filled(), 4)
             }))?;
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|&(x, m, _)| (x, m)),
-                    color.stroke_width(2),
-                ))?
-                .label(c.label.clone())
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+            labelled_line(chart, pts.iter().map(|&(x, m, _)| (x, m)), color, &c.label)?;
         }
         Ok(())
     })
@@ -351,48 +336,48 @@ pub const AUX_COLOR: RGBColor = RGBColor(44, 160, 44);
 mod tests {
     use super::*;
 
+    /// Draws `curves` with `plot` into a fresh file and returns the SVG text.
+    fn drawn<C>(plot: fn(&Path, &str, &[C]) -> Result<()>, curves: &[C]) -> String {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("plot.svg");
+        plot(&p, "test", curves).unwrap();
+        std::fs::read_to_string(&p).unwrap()
+    }
+
+    fn curve(label: &str, points: Vec<(f64, f64)>) -> Curve {
+        let label = label.into();
+        Curve { label, points }
+    }
+
+    fn row(label: &str, color: Option<RGBColor>, point: (f64, f64, f64), start: f64) -> Curve3 {
+        let label = label.into();
+        let (points, start) = (vec![point], Some(start));
+        Curve3 {
+            label,
+            color,
+            points,
+            start,
+        }
+    }
+
+    fn steps(label: &str, values: Vec<f64>) -> StepCurve {
+        let label = label.into();
+        StepCurve { label, values }
+    }
+
     #[test]
     fn plots_are_written_with_their_labels() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("returns.svg");
-        return_curves(
-            &p,
-            "test",
-            &[
-                Curve {
-                    label: "scratch".into(),
-                    points: vec![(-5.0, 1.0), (-3.0, 0.5)],
-                },
-                Curve {
-                    label: "transam".into(),
-                    points: vec![(-2.0, 0.3), (-1.0, 0.2)],
-                },
-            ],
-        )
-        .unwrap();
-        let svg = std::fs::read_to_string(&p).unwrap();
+        let curves = [
+            curve("scratch", vec![(-5.0, 1.0), (-3.0, 0.5)]),
+            curve("transam", vec![(-2.0, 0.3), (-1.0, 0.2)]),
+        ];
+        let svg = drawn(return_curves, &curves);
         assert!(svg.contains("scratch") && svg.contains("transam") && svg.contains("episode"));
-        let p = dir.path().join("weights.svg");
-        weights_vs_target(
-            &p,
-            "weights",
-            &[
-                Curve3 {
-                    label: "φ=-0.6".into(),
-                    color: None,
-                    points: vec![(0.0, 0.4, 0.05)],
-                    start: Some(0.5),
-                },
-                Curve3 {
-                    label: "aux".into(),
-                    color: Some(AUX_COLOR),
-                    points: vec![(0.0, 0.1, 0.02)],
-                    start: Some(1.0),
-                },
-            ],
-        )
-        .unwrap();
-        let svg = std::fs::read_to_string(&p).unwrap();
+        let rows = [
+            row("φ=-0.6", None, (0.0, 0.4, 0.05), 0.5),
+            row("aux", Some(AUX_COLOR), (0.0, 0.1, 0.02), 1.0),
+        ];
+        let svg = drawn(weights_vs_target, &rows);
         assert!(svg.contains("aux") && svg.contains("φ=-0.6"));
         // The two start lines are dashed: a dashed series is many short segments.
         assert!(svg.matches("<polyline").count() > 10, "{svg}");
@@ -400,50 +385,31 @@ mod tests {
 
     #[test]
     fn success_and_model_error_plots_are_written() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("success.svg");
-        success_curves(
-            &p,
-            "success",
-            &[
-                StepCurve {
-                    label: "baseline".into(),
-                    values: vec![0.0, 0.2, 0.5, 0.5],
-                },
-                StepCurve {
-                    label: "TRANS-AM".into(),
-                    values: vec![0.3, 0.6, 0.8, 0.9],
-                },
-            ],
-        )
-        .unwrap();
-        let svg = std::fs::read_to_string(&p).unwrap();
+        let curves = [
+            steps("baseline", vec![0.0, 0.2, 0.5, 0.5]),
+            steps("TRANS-AM", vec![0.3, 0.6, 0.8, 0.9]),
+        ];
+        let svg = drawn(success_curves, &curves);
         assert!(
             svg.contains("baseline") && svg.contains("TRANS-AM") && svg.contains("first success")
         );
-        let p = dir.path().join("err.svg");
-        model_error_curves(
-            &p,
-            "model error",
-            &[
-                GapCurve {
-                    label: "scratch".into(),
-                    points: vec![
-                        None,
-                        Some((0.5, 0.1)),
-                        Some((0.05, 0.08)),
-                        Some((0.01, 0.0)),
-                    ],
-                },
-                // No data at all still draws a frame.
-                GapCurve {
-                    label: "empty".into(),
-                    points: vec![None, None],
-                },
-            ],
-        )
-        .unwrap();
-        let svg = std::fs::read_to_string(&p).unwrap();
+        let gaps = [
+            GapCurve {
+                label: "scratch".into(),
+                points: vec![
+                    None,
+                    Some((0.5, 0.1)),
+                    Some((0.05, 0.08)),
+                    Some((0.01, 0.0)),
+                ],
+            },
+            // No data at all still draws a frame.
+            GapCurve {
+                label: "empty".into(),
+                points: vec![None, None],
+            },
+        ];
+        let svg = drawn(model_error_curves, &gaps);
         assert!(svg.contains("scratch") && svg.contains("MSE"));
         assert_eq!(log_tick(&0.010_000_000_000_001), "1e-2");
         assert_eq!(log_tick(&0.0025), "2.5e-3");

@@ -48,8 +48,10 @@ fn source_file(dir: &Path, name: &str, phi: f64, state_dim: usize, driver: &str)
     path
 }
 
-fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
-    common::command()
+/// `transam run` of the tiny TRANS-AM session on two seeds, not yet started.
+fn run_command(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Command {
+    let mut command = common::command();
+    command
         .args([
             "run",
             "--phi",
@@ -67,9 +69,19 @@ fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
         .arg(out)
         .args(EPISODES)
         .args(TINY)
-        .args(extra)
-        .output()
-        .unwrap()
+        .args(extra);
+    command
+}
+
+fn run(out: &Path, sources: &Path, extra: &[&str]) -> std::process::Output {
+    run_command(out, sources, extra).output().unwrap()
+}
+
+/// Each of `files` has the same bytes in run directories `a` and `b`.
+fn assert_same_files(a: &Path, b: &Path, files: &[&str], what: &str) {
+    for f in files {
+        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} differs: {what}");
+    }
 }
 
 fn read(p: &Path) -> String {
@@ -82,27 +94,15 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     let src = source_file(dir.path(), "src.safetensors", -0.6, 8, "sim");
 
     let a = dir.path().join("a");
-    let out = run(&a, &src, &[]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    common::ok(&run(&a, &src, &[]));
     let b = dir.path().join("b");
-    let out = run(&b, &src, &[]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let stdout = common::ok(&run(&b, &src, &[]));
+    assert_same_files(
+        &a,
+        &b,
+        &["episodes.csv", "sessions.csv", "sessions.json"],
+        "differs between identical runs",
     );
-    for f in ["episodes.csv", "sessions.csv", "sessions.json"] {
-        assert_eq!(
-            read(&a.join(f)),
-            read(&b.join(f)),
-            "{f} differs between identical runs"
-        );
-    }
-    let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("weight aux"), "{stdout}");
     // Every episode records the prequential error of the model it was planned with.
     let sessions: serde_json::Value =
@@ -127,36 +127,12 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
         "{kept:?}"
     );
     // Resuming a finished run reruns nothing and gives the same files.
-    let out = run(&a, &src, &["--resume"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    for f in ["episodes.csv", "sessions.csv"] {
-        assert_eq!(read(&a.join(f)), read(&b.join(f)), "{f} after resume");
-    }
+    common::ok(&run(&a, &src, &["--resume"]));
+    assert_same_files(&a, &b, &["episodes.csv", "sessions.csv"], "after resume");
 
     // Kill a run once its first checkpoint exists, then resume it.
     let c = dir.path().join("c");
-    let mut child = common::command()
-        .args([
-            "run",
-            "--phi",
-            "0.0",
-            "--method",
-            "transam",
-            "--seeds",
-            "2",
-            "--threads",
-            "1",
-        ])
-        .arg("--sources")
-        .arg(&src)
-        .arg("--out")
-        .arg(&c)
-        .args(EPISODES)
-        .args(TINY)
+    let mut child = run_command(&c, &src, &[])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -173,34 +149,24 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
         !c.join("sessions.json").exists(),
         "the run finished before it could be killed"
     );
-    let out = run(&c, &src, &["--resume"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    common::ok(&run(&c, &src, &["--resume"]));
+    assert_same_files(
+        &a,
+        &c,
+        &["episodes.csv", "sessions.csv", "sessions.json"],
+        ": resumed run differs from uninterrupted run",
     );
-    for f in ["episodes.csv", "sessions.csv", "sessions.json"] {
-        assert_eq!(
-            read(&a.join(f)),
-            read(&c.join(f)),
-            "{f}: resumed run differs from uninterrupted run"
-        );
-    }
 
     // Resuming with other source models (same count, other bytes) is refused.
     let other = source_file(dir.path(), "other.safetensors", 0.6, 8, "sim");
-    let out = run(&a, &other, &["--resume"]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&a, &other, &["--resume"]));
     assert!(err.contains("different session"), "{err}");
 
     // A corrupt finished result is refused, never silently rerun.
     let finished = a.join("checkpoints").join("session-1.result.json");
     let bytes = std::fs::read(&finished).unwrap();
     std::fs::write(&finished, &bytes[..bytes.len() / 2]).unwrap();
-    let out = run(&a, &src, &["--resume"]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&a, &src, &["--resume"]));
     assert!(
         err.contains("corrupt") && err.contains("session-1.result.json"),
         "{err}"
@@ -211,9 +177,7 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     let ckpt = c.join("checkpoints").join("session-1.ckpt");
     std::fs::remove_file(c.join("checkpoints").join("session-1.result.json")).unwrap();
     std::fs::write(&ckpt, b"transam-checkpoint-v2 00\n{}").unwrap();
-    let out = run(&c, &src, &["--resume"]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&c, &src, &["--resume"]));
     assert!(
         err.contains("corrupt") && err.contains("session-1.ckpt"),
         "{err}"
@@ -222,9 +186,7 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
     // A checkpoint written before termination-aware planning (format v1) is refused with
     // the reason, never mixed into a session of today's model.
     std::fs::write(&ckpt, b"transam-checkpoint-v1 00\n{}").unwrap();
-    let out = run(&c, &src, &["--resume"]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&c, &src, &["--resume"]));
     assert!(
         err.contains("older transam") && err.contains("session-1.ckpt"),
         "{err}"
@@ -235,9 +197,7 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
 fn mismatched_sources_are_refused_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let wrong_dim = source_file(dir.path(), "five.safetensors", 0.3, 5, "sim");
-    let out = run(&dir.path().join("x"), &wrong_dim, &[]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&dir.path().join("x"), &wrong_dim, &[]));
     assert!(
         err.contains("five.safetensors")
             && err.contains("state dim 5")
@@ -246,9 +206,7 @@ fn mismatched_sources_are_refused_naming_the_file() {
     );
 
     let wrong_driver = source_file(dir.path(), "ur5.safetensors", 0.3, 8, "ur5");
-    let out = run(&dir.path().join("y"), &wrong_driver, &[]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&dir.path().join("y"), &wrong_driver, &[]));
     assert!(
         err.contains("ur5.safetensors") && err.contains("\"ur5\"") && err.contains("\"sim\""),
         "{err}"
@@ -261,13 +219,11 @@ fn a_safety_margin_outside_0_to_1_is_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
     for margin in ["1", "-0.1", "NaN", "half"] {
-        let out = run(
+        let err = common::failed(&run(
             &dir.path().join("x"),
             &source,
             &[&format!("--safety-margin={margin}")],
-        );
-        assert!(!out.status.success());
-        let err = String::from_utf8_lossy(&out.stderr);
+        ));
         assert!(err.contains("--safety-margin"), "{margin}: {err}");
     }
     assert!(!dir.path().join("x").exists());
@@ -283,15 +239,11 @@ fn bad_particle_and_propagation_flags_are_refused_naming_them() {
         (vec!["--particles", "two"], "--particles"),
         (vec!["--propagation", "ts-2"], "--propagation"),
     ] {
-        let out = run(&dir.path().join("x"), &source, &flags);
-        assert!(!out.status.success(), "{flags:?}");
-        let err = String::from_utf8_lossy(&out.stderr);
+        let err = common::failed(&run(&dir.path().join("x"), &source, &flags));
         assert!(err.contains(flag), "{flags:?}: {err}");
     }
     // More particles than the 40 sampled sequences of TINY: the planner's check names it.
-    let out = run(&dir.path().join("x"), &source, &["--particles", "41"]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = common::failed(&run(&dir.path().join("x"), &source, &["--particles", "41"]));
     assert!(err.contains("particles") && err.contains("41"), "{err}");
     assert!(!dir.path().join("x").exists());
 }

@@ -19,6 +19,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_models::Dynamics;
 use transam_models::data::Transitions;
+use transam_models::dynamics::Batch;
 use transam_models::ensemble::{Ensemble, EnsembleConfig};
 use transam_models::linalg::gemm_nt;
 use transam_models::packed::PackedDense;
@@ -99,10 +100,10 @@ fn forward<M: Measurement + 'static>(c: &mut Criterion<M>) {
         let members: Vec<u32> = (0..rows).map(|_| rng.random_range(0..5u32)).collect();
         let mut next = vec![0.0f32; rows * D];
         g.bench_function(format!("ts1_{rows}_rows"), |b| {
-            b.iter(|| model.predict(black_box(s), a, &members, &mut next))
+            b.iter(|| model.predict(Batch::new(black_box(s), a, &members), &mut next))
         });
         g.bench_function(format!("mean_of_5_{rows}_rows"), |b| {
-            b.iter(|| model.predict(black_box(s), a, &[], &mut next))
+            b.iter(|| model.predict(Batch::mean(black_box(s), a), &mut next))
         });
     }
     g.finish();
@@ -119,7 +120,7 @@ fn forward<M: Measurement + 'static>(c: &mut Criterion<M>) {
     let members: Vec<u32> = (0..rows).map(|_| rng.random_range(0..5u32)).collect();
     let mut next = vec![0.0f32; rows * D];
     c.bench_function("transam_forward/k4_ts1_300_rows", |b| {
-        b.iter(|| target.predict(black_box(s), a, &members, &mut next))
+        b.iter(|| target.predict(Batch::new(black_box(s), a, &members), &mut next))
     });
 }
 

@@ -18,64 +18,115 @@ pub trait Dynamics {
     fn ensemble_size(&self) -> usize {
         1
     }
-    /// Predicts next states for every row.
-    ///
-    /// `members` chooses, per row, the ensemble member that propagates it (trajectory
-    /// sampling: TS1 draws a new member every step, TS∞ keeps one per particle). It is either
-    /// empty — every row uses the mean prediction over members — or has one entry per row,
-    /// each `< ensemble_size()`; a model with one member ignores it.
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError>;
+    /// Predicts next states for every row of `batch` into `next` (`n × state_dim()`).
+    fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError>;
 }
 
-/// Checks the slice lengths of a [`Dynamics::predict`] call and returns the row count.
-pub fn check_batch(
-    state_dim: usize,
-    action_dim: usize,
-    states: &[f32],
-    actions: &[f32],
-    members: &[u32],
-    next: &[f32],
-) -> Result<usize, ModelError> {
-    if state_dim == 0 || !states.len().is_multiple_of(state_dim) {
-        return Err(ModelError::dim(
-            "states length",
-            states.len(),
-            "a multiple of state dim",
-            state_dim,
-        ));
+/// The rows of one [`Dynamics::predict`] call.
+///
+/// `members` chooses, per row, the ensemble member that propagates it (trajectory
+/// sampling: TS1 draws a new member every step, TS∞ keeps one per particle). It is either
+/// empty — every row uses the mean prediction over members — or has one entry per row,
+/// each `< ensemble_size()`; a model with one member ignores it.
+#[derive(Debug, Clone, Copy)]
+pub struct Batch<'a> {
+    /// `n × D` states, row-major.
+    pub states: &'a [f32],
+    /// `n × A` actions, row-major.
+    pub actions: &'a [f32],
+    /// One member per row, or empty for the mean.
+    pub members: &'a [u32],
+}
+
+impl<'a> Batch<'a> {
+    /// Rows propagated by the given members (one per row, or empty for the mean).
+    pub fn new(states: &'a [f32], actions: &'a [f32], members: &'a [u32]) -> Self {
+        Batch {
+            states,
+            actions,
+            members,
+        }
     }
-    let n = states.len() / state_dim;
-    if actions.len() != n * action_dim {
-        return Err(ModelError::dim(
-            "actions length",
-            actions.len(),
-            format!("{n} rows × action dim {action_dim}"),
-            n * action_dim,
-        ));
+
+    /// Rows that all use the mean prediction over members.
+    pub fn mean(states: &'a [f32], actions: &'a [f32]) -> Self {
+        Batch::new(states, actions, &[])
     }
-    if next.len() != states.len() {
-        return Err(ModelError::dim(
-            "output length",
-            next.len(),
-            "states length",
-            states.len(),
-        ));
+
+    /// The same rows with another member list (a source remaps the aggregate's members).
+    pub fn with_members(self, members: &'a [u32]) -> Self {
+        Batch { members, ..self }
     }
-    if !members.is_empty() && members.len() != n {
-        return Err(ModelError::dim(
-            "members length",
-            members.len(),
-            "row count",
-            n,
-        ));
+
+    /// Checks the slice lengths against the model's dimensions and the output `out`
+    /// (`n × state_dim`), and returns the row count `n`.
+    pub fn rows(
+        &self,
+        state_dim: usize,
+        action_dim: usize,
+        out: &[f32],
+    ) -> Result<usize, ModelError> {
+        let Batch {
+            states,
+            actions,
+            members,
+        } = *self;
+        if state_dim == 0 || !states.len().is_multiple_of(state_dim) {
+            return Err(ModelError::dim(
+                "states length",
+                states.len(),
+                "a multiple of state dim",
+                state_dim,
+            ));
+        }
+        let n = states.len() / state_dim;
+        if actions.len() != n * action_dim {
+            return Err(ModelError::dim(
+                "actions length",
+                actions.len(),
+                format!("{n} rows × action dim {action_dim}"),
+                n * action_dim,
+            ));
+        }
+        if out.len() != states.len() {
+            return Err(ModelError::dim(
+                "output length",
+                out.len(),
+                "states length",
+                states.len(),
+            ));
+        }
+        if !members.is_empty() && members.len() != n {
+            return Err(ModelError::dim(
+                "members length",
+                members.len(),
+                "row count",
+                n,
+            ));
+        }
+        Ok(n)
     }
-    Ok(n)
+
+    /// Refuses a member index that a model of `ensemble_size` members does not have.
+    pub fn check_members(&self, ensemble_size: usize) -> Result<(), ModelError> {
+        let e = ensemble_size as u32;
+        match self.members.iter().position(|&m| m >= e) {
+            Some(i) => Err(ModelError::InvalidConfig {
+                field: format!("members[{i}]"),
+                reason: format!(
+                    "member {} does not exist in an ensemble of {e}",
+                    self.members[i]
+                ),
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Refuses non-finite states or actions.
+    pub fn check_finite(&self) -> Result<(), ModelError> {
+        ModelError::check_finite("states", self.states)?;
+        ModelError::check_finite("actions", self.actions)
+    }
 }
 
 /// A black-box source given as a function of one (state, action) row — a hand-written
@@ -104,19 +155,13 @@ impl<F: FnMut(&[f32], &[f32], &mut [f32])> Dynamics for FnDynamics<F> {
     fn action_dim(&self) -> usize {
         self.action_dim
     }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
+    fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
-        let n = check_batch(d, a, states, actions, members, next)?;
+        let n = batch.rows(d, a, next)?;
         for i in 0..n {
             (self.f)(
-                &states[i * d..(i + 1) * d],
-                &actions[i * a..(i + 1) * a],
+                &batch.states[i * d..(i + 1) * d],
+                &batch.actions[i * a..(i + 1) * a],
                 &mut next[i * d..(i + 1) * d],
             );
         }
@@ -135,7 +180,7 @@ mod tests {
             out[1] = s[1] - a[0];
         });
         let mut next = [0.0; 4];
-        m.predict(&[1.0, 2.0, 3.0, 4.0], &[0.5, -1.0], &[], &mut next)
+        m.predict(Batch::mean(&[1.0, 2.0, 3.0, 4.0], &[0.5, -1.0]), &mut next)
             .unwrap();
         assert_eq!(next, [1.5, 1.5, 2.0, 5.0]);
     }
@@ -145,7 +190,7 @@ mod tests {
         let mut m = FnDynamics::new(2, 1, |_: &[f32], _: &[f32], _: &mut [f32]| {});
         let mut next = [0.0; 4];
         let err = m
-            .predict(&[1.0, 2.0, 3.0, 4.0], &[0.5], &[], &mut next)
+            .predict(Batch::mean(&[1.0, 2.0, 3.0, 4.0], &[0.5]), &mut next)
             .unwrap_err();
         let msg = err.to_string();
         assert!(msg.contains("actions length is 1"), "{msg}");

@@ -29,7 +29,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::{AdamConfig, AdamState};
 use crate::data::Transitions;
-use crate::dynamics::check_batch;
+use crate::dynamics::Batch;
 use crate::linalg::ensure_len;
 use crate::mlp::{Mlp, MlpState};
 use crate::params::{EnsembleParams, Normalizer};
@@ -687,25 +687,18 @@ impl Ensemble {
     /// as in [`Dynamics::predict`]. Used by TRANS-AM, which aggregates in delta space.
     pub fn predict_deltas(
         &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
+        batch: Batch<'_>,
         deltas: &mut [f32],
     ) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
-        let n = check_batch(d, a, states, actions, members, deltas)?;
-        let e_count = self.members.len() as u32;
-        if let Some(i) = members.iter().position(|&m| m >= e_count) {
-            return Err(ModelError::InvalidConfig {
-                field: format!("members[{i}]"),
-                reason: format!(
-                    "member {} does not exist in an ensemble of {e_count}",
-                    members[i]
-                ),
-            });
-        }
-        ModelError::check_finite("states", states)?;
-        ModelError::check_finite("actions", actions)?;
+        let n = batch.rows(d, a, deltas)?;
+        batch.check_members(self.members.len())?;
+        batch.check_finite()?;
+        let Batch {
+            states,
+            actions,
+            members,
+        } = batch;
         let p = &mut self.predict;
         p.x.clear();
         for i in 0..n {
@@ -778,15 +771,9 @@ impl Dynamics for Ensemble {
     fn ensemble_size(&self) -> usize {
         self.members.len()
     }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
-        self.predict_deltas(states, actions, members, next)?;
-        for (n, &s) in next.iter_mut().zip(states) {
+    fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
+        self.predict_deltas(batch, next)?;
+        for (n, &s) in next.iter_mut().zip(batch.states) {
             *n += s;
         }
         Ok(())

@@ -53,7 +53,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamConfig, AdamState};
 use crate::data::Transitions;
-use crate::dynamics::check_batch;
+use crate::dynamics::Batch;
 use crate::ensemble::{Ensemble, EnsembleConfig, TrainReport, shuffle};
 use crate::linalg::ensure_len;
 use crate::params::EnsembleParams;
@@ -317,7 +317,7 @@ impl TransAm {
                 if sizes[i] > 1 {
                     members.resize(n, j as u32);
                 }
-                src.predict(&data.states, &data.actions, &members, out)?;
+                src.predict(Batch::new(&data.states, &data.actions, &members), out)?;
                 ModelError::check_finite(&format!("source {i} member {j} predictions"), out)?;
                 for (o, &s) in out.iter_mut().zip(&data.states) {
                     *o -= s;
@@ -666,24 +666,12 @@ impl Dynamics for TransAm {
                 .unwrap_or(1)
         }
     }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
+    fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
-        let n = check_batch(d, a, states, actions, members, next)?;
-        let e = self.ensemble_size() as u32;
-        if let Some(i) = members.iter().position(|&m| m >= e) {
-            return Err(ModelError::InvalidConfig {
-                field: format!("members[{i}]"),
-                reason: format!("member {} does not exist in an ensemble of {e}", members[i]),
-            });
-        }
-        ModelError::check_finite("states", states)?;
-        ModelError::check_finite("actions", actions)?;
+        let n = batch.rows(d, a, next)?;
+        batch.check_members(self.ensemble_size())?;
+        batch.check_finite()?;
+        let (states, members) = (batch.states, batch.members);
         let k = self.sources.len();
         let uses_aux = self.uses_aux();
         // The K sources and the aux ensemble predict in parallel, each into its own block;
@@ -717,13 +705,13 @@ impl Dynamics for TransAm {
                             own.extend(members.iter().map(|&m| m % ek));
                             own
                         };
-                        src.predict(states, actions, own, out)?;
+                        src.predict(batch.with_members(own), out)?;
                         ModelError::check_finite(&format!("source {i} prediction"), out)
                     })
             },
             || {
                 if uses_aux {
-                    aux.predict_deltas(states, actions, members, &mut aux_delta[..n * d])
+                    aux.predict_deltas(batch, &mut aux_delta[..n * d])
                 } else {
                     Ok(())
                 }
@@ -824,13 +812,13 @@ mod tests {
             let members = vec![m as u32; rows.len()];
             let mut next = vec![0.0; states.len()];
             model
-                .predict(&states, &actions, &members, &mut next)
+                .predict(Batch::new(&states, &actions, &members), &mut next)
                 .unwrap();
             let mut aux = vec![0.0; states.len()];
             if model.uses_aux() {
                 model
                     .aux
-                    .predict_deltas(&states, &actions, &members, &mut aux)
+                    .predict_deltas(Batch::new(&states, &actions, &members), &mut aux)
                     .unwrap();
             }
             let offsets = member_offsets(&model.train_src_start, &sizes, n, d, m);

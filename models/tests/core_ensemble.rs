@@ -4,6 +4,7 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_models::data::Transitions;
+use transam_models::dynamics::Batch;
 use transam_models::ensemble::{Ensemble, EnsembleConfig, Propagation, assign_members};
 use transam_models::{Dynamics, ModelError};
 use transam_testkit::ensemble::small_config;
@@ -43,7 +44,7 @@ fn training_learns_the_dynamics_and_is_deterministic() {
     let test = dataset(100, 2);
     let mut next = vec![0.0; 200];
     model
-        .predict(&test.states, &test.actions, &[], &mut next)
+        .predict(Batch::mean(&test.states, &test.actions), &mut next)
         .unwrap();
     let mut err = 0.0f32;
     let mut scale = 0.0f32;
@@ -75,12 +76,16 @@ fn member_routing_matches_single_member_predictions_and_mean() {
     let (s, a) = (&data.states[..n * 2], &data.actions[..n]);
     let mut per_member = vec![vec![0.0; n * 2]; 3];
     for (m, out) in per_member.iter_mut().enumerate() {
-        model.predict(s, a, &vec![m as u32; n], out).unwrap();
+        model
+            .predict(Batch::new(s, a, &vec![m as u32; n]), out)
+            .unwrap();
     }
     assert_ne!(per_member[0], per_member[1], "members must differ");
     let members: Vec<u32> = (0..n).map(|i| ((i * 7) % 3) as u32).collect();
     let mut mixed = vec![0.0; n * 2];
-    model.predict(s, a, &members, &mut mixed).unwrap();
+    model
+        .predict(Batch::new(s, a, &members), &mut mixed)
+        .unwrap();
     for i in 0..n {
         let m = members[i] as usize;
         for j in 0..2 {
@@ -88,14 +93,16 @@ fn member_routing_matches_single_member_predictions_and_mean() {
         }
     }
     let mut mean = vec![0.0; n * 2];
-    model.predict(s, a, &[], &mut mean).unwrap();
+    model.predict(Batch::mean(s, a), &mut mean).unwrap();
     for k in 0..n * 2 {
         let want = (per_member[0][k] + per_member[1][k] + per_member[2][k]) / 3.0;
         assert!((mean[k] - want).abs() < 1e-5);
     }
     // A batch of one row predicts the same as inside a larger batch (eval mode).
     let mut one = [0.0; 2];
-    model.predict(&s[..2], &a[..1], &[2], &mut one).unwrap();
+    model
+        .predict(Batch::new(&s[..2], &a[..1], &[2]), &mut one)
+        .unwrap();
     assert!((one[0] - per_member[2][0]).abs() < 1e-5 && (one[1] - per_member[2][1]).abs() < 1e-5);
 }
 
@@ -114,10 +121,16 @@ fn params_round_trip_predicts_identically() {
     let (mut x, mut y) = (vec![0.0; 20], vec![0.0; 20]);
     let members = [0, 1, 2, 0, 1, 2, 0, 1, 2, 0];
     model
-        .predict(&data.states[..20], &data.actions[..10], &members, &mut x)
+        .predict(
+            Batch::new(&data.states[..20], &data.actions[..10], &members),
+            &mut x,
+        )
         .unwrap();
-    back.predict(&data.states[..20], &data.actions[..10], &members, &mut y)
-        .unwrap();
+    back.predict(
+        Batch::new(&data.states[..20], &data.actions[..10], &members),
+        &mut y,
+    )
+    .unwrap();
     assert_eq!(x, y);
 
     let mut bad = params;
@@ -133,15 +146,15 @@ fn bad_input_is_an_error_naming_the_sizes() {
     let mut model = Ensemble::new(2, 1, &small_config(), 1).unwrap();
     let mut next = [0.0; 2];
     let e = model
-        .predict(&[0.0, 0.0], &[0.0, 1.0], &[], &mut next)
+        .predict(Batch::mean(&[0.0, 0.0], &[0.0, 1.0]), &mut next)
         .unwrap_err();
     assert!(e.to_string().contains("actions length is 2"), "{e}");
     let e = model
-        .predict(&[0.0, 0.0], &[0.0], &[3], &mut next)
+        .predict(Batch::new(&[0.0, 0.0], &[0.0], &[3]), &mut next)
         .unwrap_err();
     assert!(e.to_string().contains("members[0]"), "{e}");
     let e = model
-        .predict(&[f32::NAN, 0.0], &[0.0], &[], &mut next)
+        .predict(Batch::mean(&[f32::NAN, 0.0], &[0.0]), &mut next)
         .unwrap_err();
     assert!(e.to_string().contains("states"), "{e}");
 

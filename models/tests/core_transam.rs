@@ -4,7 +4,7 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_models::data::Transitions;
-use transam_models::dynamics::FnDynamics;
+use transam_models::dynamics::{Batch, FnDynamics};
 use transam_models::ensemble::Ensemble;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
 use transam_models::{Dynamics, ModelError};
@@ -85,7 +85,7 @@ fn initial_model_is_the_source_mean_in_delta_space() {
     let s = [0.4, -0.2, 0.1, 0.9];
     let a = [0.5, -1.0];
     let mut next = [0.0; 4];
-    m.predict(&s, &a, &[], &mut next).unwrap();
+    m.predict(Batch::mean(&s, &a), &mut next).unwrap();
     for r in 0..2 {
         let (st, ac) = (&s[r * 2..r * 2 + 2], &a[r..r + 1]);
         let (d1, d2) = (f1(st, ac), f2(st, ac));
@@ -138,7 +138,7 @@ fn full_mode_moves_weights_toward_the_mixture_and_learns_the_residual() {
     );
     let mse = |m: &mut TransAm| {
         let mut next = vec![0.0; 400];
-        m.predict(&test.states, &test.actions, &[], &mut next)
+        m.predict(Batch::mean(&test.states, &test.actions), &mut next)
             .unwrap();
         next.iter()
             .zip(&test.next_states)
@@ -188,10 +188,16 @@ fn scratch_is_exactly_a_plain_ensemble() {
     let members = [0u32, 1, 2, 1];
     let (mut a, mut b) = (vec![0.0; 8], vec![0.0; 8]);
     scratch
-        .predict(&data.states[..8], &data.actions[..4], &members, &mut a)
+        .predict(
+            Batch::new(&data.states[..8], &data.actions[..4], &members),
+            &mut a,
+        )
         .unwrap();
     plain
-        .predict(&data.states[..8], &data.actions[..4], &members, &mut b)
+        .predict(
+            Batch::new(&data.states[..8], &data.actions[..4], &members),
+            &mut b,
+        )
         .unwrap();
     assert_eq!(a, b);
 }
@@ -213,11 +219,11 @@ fn row_member_m_uses_member_m_mod_ek_of_each_source() {
     let mut m = TransAm::new(srcs, 2, 1, &config(AggregationMode::Full), 1).unwrap();
     assert_eq!(m.ensemble_size(), 3);
     let mut next = vec![0.0; 8];
-    m.predict(&[0.0; 8], &[0.0; 4], &[0, 1, 2, 1], &mut next)
+    m.predict(Batch::new(&[0.0; 8], &[0.0; 4], &[0, 1, 2, 1]), &mut next)
         .unwrap();
     assert_eq!(seen.members(), vec![0, 1, 0, 1]);
     let e = m
-        .predict(&[0.0; 8], &[0.0; 4], &[0, 1, 3, 1], &mut next)
+        .predict(Batch::new(&[0.0; 8], &[0.0; 4], &[0, 1, 3, 1]), &mut next)
         .unwrap_err();
     assert!(e.to_string().contains("members[2]"), "{e}");
 }
@@ -273,7 +279,9 @@ fn a_non_finite_source_is_an_error_naming_it() {
     )
     .unwrap();
     let mut next = [0.0; 2];
-    let e = m.predict(&[0.0, 0.0], &[0.0], &[], &mut next).unwrap_err();
+    let e = m
+        .predict(Batch::mean(&[0.0, 0.0], &[0.0]), &mut next)
+        .unwrap_err();
     assert!(e.to_string().contains("source 1"), "{e}");
     let data = dataset(50, 1, 0.0);
     let before = m.weights().to_vec();
@@ -351,7 +359,7 @@ fn aux_init_zero_does_not_trap_learning() {
         for epochs in [0, 1, 1, 2, 4, 8] {
             m.train(&data, epochs, &mut rng).unwrap();
             let mut next = vec![0.0; 600];
-            m.predict(&test.states, &test.actions, &[], &mut next)
+            m.predict(Batch::mean(&test.states, &test.actions), &mut next)
                 .unwrap();
             let mse = next
                 .iter()

@@ -16,6 +16,7 @@ use std::process::Command;
 use format_common::*;
 use serde::Deserialize;
 use transam_models::Dynamics;
+use transam_models::dynamics::Batch;
 use transam_models::ensemble::Ensemble;
 use transam_models::format::{ModelFile, ModelMetadata, read_model_file, write_model_file};
 use transam_testkit::ensemble::random_ensemble;
@@ -97,7 +98,7 @@ fn check_predictions(model: &mut Ensemble, reference: &Predictions) {
     assert_eq!(model.ensemble_size(), reference.members.len());
     for (m, expected) in reference.members.iter().enumerate() {
         model
-            .predict(&states, &actions, &vec![m as u32; n], &mut next)
+            .predict(Batch::new(&states, &actions, &vec![m as u32; n]), &mut next)
             .unwrap();
         let worst = compare(&format!("member {m}"), &next, expected);
         eprintln!("member {m}: max |diff| {worst:e}");
@@ -107,13 +108,15 @@ fn check_predictions(model: &mut Ensemble, reference: &Predictions) {
         .map(|i| (i % reference.members.len()) as u32)
         .collect();
     model
-        .predict(&states, &actions, &routing, &mut next)
+        .predict(Batch::new(&states, &actions, &routing), &mut next)
         .unwrap();
     let mixed: Vec<Vec<f64>> = (0..n)
         .map(|i| reference.members[routing[i] as usize][i].clone())
         .collect();
     compare("mixed routing", &next, &mixed);
-    model.predict(&states, &actions, &[], &mut next).unwrap();
+    model
+        .predict(Batch::mean(&states, &actions), &mut next)
+        .unwrap();
     let worst = compare("member mean", &next, &reference.mean);
     eprintln!("mean: max |diff| {worst:e}");
 }

@@ -13,25 +13,52 @@ use transam_registry::auth::Scope;
 use transam_testkit::registry::Registry;
 use transam_testkit::session::TINY_E2E;
 
+/// A registry in a temp dir with a cell token and two pushed sources.
+struct Fixture {
+    tmp: tempfile::TempDir,
+    reg: Registry,
+    token: String,
+    url: String,
+    /// Digests of the sources on line-a (φ = −0.6) and line-b (φ = 0.6).
+    digests: (String, String),
+}
+
+fn fixture() -> Fixture {
+    let tmp = tempfile::tempdir().unwrap();
+    let reg = Registry::start(&tmp.path().join("registry"));
+    let token = reg.cell_token("cell");
+    let url = reg.url();
+    let digests = push_two(&reg, tmp.path(), &token);
+    Fixture {
+        tmp,
+        reg,
+        token,
+        url,
+        digests,
+    }
+}
+
 /// Two pushed tiny sources (φ = −0.6 on line-a, 0.6 on line-b); returns their digests.
 fn push_two(reg: &Registry, dir: &Path, token: &str) -> (String, String) {
     let a = tiny_source(dir, -0.6, "line-a");
     let b = tiny_source(dir, 0.6, "line-b");
     let url = reg.url();
     for f in [&a, &b] {
-        transam(&[
-            "push",
-            f.to_str().unwrap(),
-            "--registry",
+        transam(&at(
             &url,
-            "--token",
             token,
-            "--tag",
-            "stage=test",
-        ])
+            &["push", f.to_str().unwrap(), "--tag", "stage=test"],
+        ))
         .unwrap();
     }
     (digest_of(&a), digest_of(&b))
+}
+
+/// `args` followed by the registry's address and token.
+fn at<'a>(url: &'a str, token: &'a str, args: &[&'a str]) -> Vec<&'a str> {
+    let mut all = args.to_vec();
+    all.extend(["--registry", url, "--token", token]);
+    all
 }
 
 fn run_args<'a>(
@@ -67,11 +94,13 @@ fn run_args<'a>(
 
 #[test]
 fn push_pull_run_report_and_read_back() {
-    let tmp = tempfile::tempdir().unwrap();
-    let reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("cell");
-    let url = reg.url();
-    let (da, db) = push_two(&reg, tmp.path(), &token);
+    let Fixture {
+        tmp,
+        reg,
+        token,
+        url,
+        digests: (da, db),
+    } = fixture();
 
     // Pushing the same bytes again is not new, and listing filters by tag and φ.
     let client = reg.client(&token);
@@ -90,19 +119,11 @@ fn push_pull_run_report_and_read_back() {
     // Pull by nearest into a private cache: both files, named by digest.
     let cache_dir = tmp.path().join("cache");
     let cache_text = cache_dir.to_str().unwrap();
-    transam(&[
-        "pull",
-        "--registry",
+    transam(&at(
         &url,
-        "--token",
         &token,
-        "--phi",
-        "0.3",
-        "--k",
-        "2",
-        "--cache",
-        cache_text,
-    ])
+        &["pull", "--phi", "0.3", "--k", "2", "--cache", cache_text],
+    ))
     .unwrap();
     let pa = cache::cached_path(&cache_dir, &da);
     let pb = cache::cached_path(&cache_dir, &db);
@@ -156,25 +177,25 @@ fn push_pull_run_report_and_read_back() {
 
     // The same ranking from the command line, as a cell would make it.
     let cli_ranking = tmp.path().join("rank-cli.json");
-    transam(&[
-        "pull",
-        "--registry",
+    transam(&at(
         &url,
-        "--token",
         &token,
-        "--phi",
-        "0.3",
-        "--k",
-        "1",
-        "--select",
-        "best-fit",
-        "--seed",
-        "7",
-        "--ranking",
-        cli_ranking.to_str().unwrap(),
-        "--cache",
-        cache_text,
-    ])
+        &[
+            "pull",
+            "--phi",
+            "0.3",
+            "--k",
+            "1",
+            "--select",
+            "best-fit",
+            "--seed",
+            "7",
+            "--ranking",
+            cli_ranking.to_str().unwrap(),
+            "--cache",
+            cache_text,
+        ],
+    ))
     .unwrap();
     let from_cli: transam::registry::select::Ranking =
         serde_json::from_str(&std::fs::read_to_string(&cli_ranking).unwrap()).unwrap();
@@ -265,10 +286,12 @@ fn push_pull_run_report_and_read_back() {
 
 #[test]
 fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("cell");
-    let (da, db) = push_two(&reg, tmp.path(), &token);
+    let Fixture {
+        tmp,
+        mut reg,
+        token,
+        digests: (da, db),
+    } = fixture();
     let dir = tmp.path().to_path_buf();
     let sources = format!(
         "{},{}",
@@ -339,11 +362,13 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
 
 #[test]
 fn wrong_token_and_unreachable_registry_keep_local_results() {
-    let tmp = tempfile::tempdir().unwrap();
-    let reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("cell");
-    let url = reg.url();
-    let (_, _) = push_two(&reg, tmp.path(), &token);
+    let Fixture {
+        tmp,
+        reg,
+        token,
+        url,
+        digests: (_, _),
+    } = fixture();
     let sources = format!(
         "{},{}",
         tmp.path().join("source-line-a.safetensors").display(),
@@ -364,28 +389,21 @@ fn wrong_token_and_unreachable_registry_keep_local_results() {
     assert!(text.contains("report --resume"), "{text}");
     assert!(out.join("summary.json").exists(), "local results kept");
     // Sending with the right token completes it.
-    transam(&[
+    let resend = [
         "report",
         "--resume",
         out.to_str().unwrap(),
         "--token",
         &token,
-    ])
-    .unwrap();
+    ];
+    transam(&resend).unwrap();
     let state = outbox::load_state(&outbox::report_dir(&out)).unwrap();
     assert_eq!(
         reg.client(&token).get_run(state.runs[&0]).unwrap().status,
         "completed"
     );
     // Resuming again is a no-op and still succeeds.
-    transam(&[
-        "report",
-        "--resume",
-        out.to_str().unwrap(),
-        "--token",
-        &token,
-    ])
-    .unwrap();
+    transam(&resend).unwrap();
 
     // Unreachable registry (nothing listens on the port): bounded retries, then a clear error.
     let dead = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
@@ -403,15 +421,11 @@ fn wrong_token_and_unreachable_registry_keep_local_results() {
         1 + 2 + 1
     );
     // Later, against the real registry, everything arrives.
-    transam(&[
-        "report",
-        "--resume",
-        out.to_str().unwrap(),
-        "--registry",
+    transam(&at(
         &url,
-        "--token",
         &token,
-    ])
+        &["report", "--resume", out.to_str().unwrap()],
+    ))
     .unwrap();
     let state = outbox::load_state(&outbox::report_dir(&out)).unwrap();
     let run = reg.client(&token).get_run(state.runs[&0]).unwrap();
@@ -421,11 +435,13 @@ fn wrong_token_and_unreachable_registry_keep_local_results() {
 
 #[test]
 fn bad_input_is_refused_clearly() {
-    let tmp = tempfile::tempdir().unwrap();
-    let reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("cell");
-    let url = reg.url();
-    let (da, _) = push_two(&reg, tmp.path(), &token);
+    let Fixture {
+        tmp,
+        reg,
+        token,
+        url,
+        digests: (da, _),
+    } = fixture();
     let cache_dir = tmp.path().join("cache");
     let cache_text = cache_dir.to_str().unwrap();
 
@@ -437,15 +453,7 @@ fn bad_input_is_refused_clearly() {
             b"<html>nope</html>".to_vec(),
         )
     });
-    let err = transam(&[
-        "models",
-        "list",
-        "--registry",
-        &html.url(),
-        "--token",
-        &token,
-    ])
-    .unwrap_err();
+    let err = transam(&at(&html.url(), &token, &["models", "list"])).unwrap_err();
     assert!(
         format!("{err:#}").contains("does not look like a TRANS-AM registry"),
         "{err:#}"
@@ -454,32 +462,16 @@ fn bad_input_is_refused_clearly() {
     // A token without the scope.
     let read_only = reg.token("reader", &[Scope::ModelsRead]);
     let file = tmp.path().join("source-line-a.safetensors");
-    let err = transam(&[
-        "push",
-        file.to_str().unwrap(),
-        "--registry",
-        &url,
-        "--token",
-        &read_only,
-    ])
-    .unwrap_err();
+    let err = transam(&at(&url, &read_only, &["push", file.to_str().unwrap()])).unwrap_err();
     let text = format!("{err:#}");
     assert!(text.contains("403") && text.contains("scope"), "{text}");
 
     // K larger than the matching models: the message lists what exists.
-    let err = transam(&[
-        "pull",
-        "--registry",
+    let err = transam(&at(
         &url,
-        "--token",
         &token,
-        "--phi",
-        "0",
-        "--k",
-        "3",
-        "--cache",
-        cache_text,
-    ])
+        &["pull", "--phi", "0", "--k", "3", "--cache", cache_text],
+    ))
     .unwrap_err();
     let text = format!("{err:#}");
     assert!(
@@ -492,19 +484,11 @@ fn bad_input_is_refused_clearly() {
     );
 
     // A corrupt cache entry is removed and fetched again.
-    transam(&[
-        "pull",
-        "--registry",
+    transam(&at(
         &url,
-        "--token",
         &token,
-        "--phi",
-        "-0.6",
-        "--k",
-        "1",
-        "--cache",
-        cache_text,
-    ])
+        &["pull", "--phi", "-0.6", "--k", "1", "--cache", cache_text],
+    ))
     .unwrap();
     let cached = cache::cached_path(&cache_dir, &da);
     let mut bytes = std::fs::read(&cached).unwrap();
@@ -530,21 +514,21 @@ fn bad_input_is_refused_clearly() {
         }
     });
     let liar_cache = tmp.path().join("liar-cache");
-    let err = transam(&[
-        "pull",
-        "--registry",
+    let err = transam(&at(
         &liar.url(),
-        "--token",
         &token,
-        "--phi",
-        "0",
-        "--k",
-        "1",
-        "--select",
-        &da,
-        "--cache",
-        liar_cache.to_str().unwrap(),
-    ])
+        &[
+            "pull",
+            "--phi",
+            "0",
+            "--k",
+            "1",
+            "--select",
+            &da,
+            "--cache",
+            liar_cache.to_str().unwrap(),
+        ],
+    ))
     .unwrap_err();
     assert!(
         format!("{err:#}").contains("failed digest verification twice"),

@@ -54,6 +54,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
+use transam_models::dynamics::Batch;
 use transam_models::{Dynamics, ModelError};
 
 /// What the planner maximises: the reward of imagined transitions and, optionally, where
@@ -500,9 +501,7 @@ impl CemPlanner {
                 }
                 let members: &[u32] = if ensemble > 1 { &self.members } else { &[] };
                 model.predict(
-                    &self.states,
-                    &self.step_actions,
-                    members,
+                    Batch::new(&self.states, &self.step_actions, members),
                     &mut self.next_states,
                 )?;
                 // Ended rows stay where they ended (finite), so the model never sees a

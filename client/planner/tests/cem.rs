@@ -3,7 +3,7 @@
 
 use std::cell::Cell;
 
-use transam_models::dynamics::FnDynamics;
+use transam_models::dynamics::{Batch, FnDynamics};
 use transam_models::{Dynamics, ModelError};
 use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation, Terminating};
 use transam_testkit::dynamics::{Call, Calls, MemberFn};
@@ -360,69 +360,26 @@ fn all_non_finite_is_an_error() {
 #[test]
 fn config_errors_name_the_field() {
     let (lo, hi) = unit_box(2);
+    // Each case sets fields on the default and names the field the error must name.
+    let with = |set: fn(&mut CemConfig)| {
+        let mut c = CemConfig::default();
+        set(&mut c);
+        c
+    };
     let cases: Vec<(CemConfig, &str)> = vec![
+        (with(|c| c.elites = 301), "elites"),
+        (with(|c| c.horizon = 0), "horizon"),
+        (with(|c| c.samples = 0), "samples"),
+        (with(|c| c.iterations = 0), "iterations"),
+        (with(|c| c.particles = 0), "particles"),
+        (with(|c| c.particles = 301), "particles"),
+        (with(|c| c.alpha = 1.0), "alpha"),
+        (with(|c| c.alpha = f32::NAN), "alpha"),
         (
-            CemConfig {
-                elites: 301,
-                ..CemConfig::default()
-            },
-            "elites",
-        ),
-        (
-            CemConfig {
-                horizon: 0,
-                ..CemConfig::default()
-            },
-            "horizon",
-        ),
-        (
-            CemConfig {
-                samples: 0,
-                ..CemConfig::default()
-            },
-            "samples",
-        ),
-        (
-            CemConfig {
-                iterations: 0,
-                ..CemConfig::default()
-            },
-            "iterations",
-        ),
-        (
-            CemConfig {
-                particles: 0,
-                ..CemConfig::default()
-            },
-            "particles",
-        ),
-        (
-            CemConfig {
-                particles: 301,
-                ..CemConfig::default()
-            },
-            "particles",
-        ),
-        (
-            CemConfig {
-                alpha: 1.0,
-                ..CemConfig::default()
-            },
-            "alpha",
-        ),
-        (
-            CemConfig {
-                alpha: f32::NAN,
-                ..CemConfig::default()
-            },
-            "alpha",
-        ),
-        (
-            CemConfig {
-                samples: usize::MAX,
-                elites: 1,
-                ..CemConfig::default()
-            },
+            with(|c| {
+                c.samples = usize::MAX;
+                c.elites = 1
+            }),
             "samples",
         ),
     ];
@@ -505,13 +462,7 @@ fn model_errors_pass_through() {
         fn action_dim(&self) -> usize {
             2
         }
-        fn predict(
-            &mut self,
-            _: &[f32],
-            _: &[f32],
-            _: &[u32],
-            _: &mut [f32],
-        ) -> Result<(), ModelError> {
+        fn predict(&mut self, _: Batch<'_>, _: &mut [f32]) -> Result<(), ModelError> {
             Err(ModelError::NonFinite {
                 what: "weight".into(),
                 index: 3,

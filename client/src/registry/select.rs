@@ -10,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use transam_env::Environment;
 use transam_models::data::Transitions;
+use transam_models::dynamics::Batch;
 use transam_registry_api::models::ModelRecord;
 use transam_registry_api::runs::{SelectionCandidate, SourceSelection};
 
@@ -114,7 +115,7 @@ pub fn one_step_error(source: &LoadedSource, data: &Transitions) -> Result<f64> 
     let mut model = source.instantiate()?;
     let mut predicted = vec![0.0f32; data.next_states.len()];
     model
-        .predict(&data.states, &data.actions, &[], &mut predicted)
+        .predict(Batch::mean(&data.states, &data.actions), &mut predicted)
         .with_context(|| format!("predicting with source {}", source.path.display()))?;
     let n = predicted.len().max(1) as f64;
     Ok(predicted

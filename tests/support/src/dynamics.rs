@@ -8,7 +8,7 @@
 
 use std::sync::{Arc, Mutex};
 
-use transam_models::dynamics::check_batch;
+use transam_models::dynamics::Batch;
 use transam_models::{Dynamics, ModelError};
 
 /// One `predict` call as the model saw it.
@@ -49,7 +49,7 @@ impl Calls {
 /// A model of `ensemble_size` members whose row prediction is
 /// `f(member, state, action, next_state)`; `member` is `None` when the caller asked for the
 /// mean (an empty member list). Slice lengths are checked as every model checks them
-/// ([`check_batch`]); members are passed through unchecked, so a test sees exactly what
+/// ([`Batch::rows`]); members are passed through unchecked, so a test sees exactly what
 /// its caller sent. Without [`MemberFn::recording`] a call allocates nothing.
 pub struct MemberFn<F> {
     state_dim: usize,
@@ -88,15 +88,14 @@ impl<F: FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> Dynamics for MemberFn<F>
     fn ensemble_size(&self) -> usize {
         self.ensemble_size
     }
-    fn predict(
-        &mut self,
-        states: &[f32],
-        actions: &[f32],
-        members: &[u32],
-        next: &mut [f32],
-    ) -> Result<(), ModelError> {
+    fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
-        let rows = check_batch(d, a, states, actions, members, next)?;
+        let rows = batch.rows(d, a, next)?;
+        let Batch {
+            states,
+            actions,
+            members,
+        } = batch;
         if let Some(calls) = &self.calls {
             calls.push(Call {
                 rows,
@@ -129,10 +128,13 @@ mod tests {
         })
         .recording(&calls);
         let mut next = [0.0; 3];
-        m.predict(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], &[0, 1, 2], &mut next)
-            .unwrap();
+        m.predict(
+            Batch::new(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], &[0, 1, 2]),
+            &mut next,
+        )
+        .unwrap();
         assert_eq!(next, [1.0, 3.0, 7.0]);
-        m.predict(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0], &[], &mut next)
+        m.predict(Batch::mean(&[1.0, 1.0, 1.0], &[1.0, 2.0, 3.0]), &mut next)
             .unwrap();
         assert_eq!(next, [0.0, -1.0, -2.0]);
         assert_eq!(calls.members(), vec![0, 1, 2]);
@@ -150,7 +152,7 @@ mod tests {
             ]
         );
         let err = m
-            .predict(&[1.0, 1.0], &[1.0], &[], &mut [0.0; 2])
+            .predict(Batch::mean(&[1.0, 1.0], &[1.0]), &mut [0.0; 2])
             .unwrap_err();
         assert!(err.to_string().contains("actions length"), "{err}");
     }
