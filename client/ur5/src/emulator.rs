@@ -26,7 +26,7 @@ use serde::Serialize;
 use crate::kinematics::{self, HOME_Q};
 use crate::peg::{Contact, PegModel};
 use crate::rtde::{self, DataType, FrameDecoder, Value, kind};
-use crate::sync::lock;
+use crate::sync::{lock, timed_out};
 use crate::urscript::{self, ScriptParams};
 
 /// UR robot modes used here.
@@ -739,14 +739,7 @@ fn serve_rtde(stream: TcpStream, sh: Arc<Shared>) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => decoder.push(&buf[..n]),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                continue;
-            }
+            Err(e) if timed_out(&e) => continue,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             Err(_) => break,
         }
@@ -1001,14 +994,7 @@ fn serve_secondary(mut stream: TcpStream, sh: Arc<Shared>) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => pending.extend_from_slice(&buf[..n]),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                continue;
-            }
+            Err(e) if timed_out(&e) => continue,
             Err(_) => break,
         }
         while let Some(pos) = pending.iter().position(|b| *b == b'\n') {

@@ -5,12 +5,10 @@
 
 use std::io::Read;
 use std::net::{SocketAddr, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::sync::lock;
+use crate::sync::{Reader, lock, timed_out};
 
 /// Extracts every complete frame from `buf`, leaving an incomplete tail in it. Text that is
 /// not a well-formed frame of six numbers is skipped.
@@ -73,8 +71,8 @@ struct Latest {
 /// A connected FT300 stream.
 pub struct Ft300Stream {
     latest: Arc<Mutex<Latest>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    /// Held for its drop, which stops and joins the reader thread.
+    _reader: Reader,
     bias: [f64; 3],
 }
 
@@ -95,13 +93,12 @@ impl Ft300Stream {
         let mut stream = TcpStream::connect_timeout(&addr, timeout)?;
         stream.set_read_timeout(Some(Duration::from_millis(50)))?;
         let latest = Arc::new(Mutex::new(Latest::default()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (l, s) = (latest.clone(), stop.clone());
-        let thread = std::thread::spawn(move || {
+        let l = latest.clone();
+        let reader = Reader::spawn(move |running| {
             let mut buf = Vec::with_capacity(512);
             let mut chunk = [0u8; 1024];
             let mut frames = Vec::new();
-            while !s.load(Ordering::Relaxed) {
+            while running() {
                 match stream.read(&mut chunk) {
                     Ok(0) => {
                         lock(&l).error = Some("FT300 stream closed by the sensor".into());
@@ -118,11 +115,7 @@ impl Ft300Stream {
                             g.frames += frames.len() as u64;
                         }
                     }
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                        ) => {}
+                    Err(e) if timed_out(&e) => {}
                     Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
                     Err(e) => {
                         lock(&l).error = Some(format!("FT300 stream failed: {e}"));
@@ -133,8 +126,7 @@ impl Ft300Stream {
         });
         Ok(Ft300Stream {
             latest,
-            stop,
-            thread: Some(thread),
+            _reader: reader,
             bias: [0.0; 3],
         })
     }
@@ -186,15 +178,6 @@ impl Ft300Stream {
             },
             Some((_, age)) => FtReading::Stale { age: Some(age) },
             None => FtReading::Stale { age: None },
-        }
-    }
-}
-
-impl Drop for Ft300Stream {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
         }
     }
 }

@@ -4,14 +4,12 @@
 //! quaternion, turned into roll/pitch/yaw for the state.
 
 use std::net::{Ipv4Addr, SocketAddr};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Quaternion, UnitQuaternion};
 
-use crate::sync::lock;
+use crate::sync::{Reader, lock, timed_out};
 
 /// A gripper pose sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,8 +31,8 @@ struct Latest {
 /// A NatNet data listener for one rigid body.
 pub struct NatNetGripper {
     latest: Arc<Mutex<Latest>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    /// Held for its drop, which stops and joins the reader thread.
+    _reader: Reader,
     local: SocketAddr,
 }
 
@@ -57,21 +55,13 @@ impl NatNetGripper {
         client.set_read_timeout(Some(Duration::from_millis(50)))?;
         let local = client.local_addr()?;
         let latest = Arc::new(Mutex::new(Latest::default()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (l, s) = (latest.clone(), stop.clone());
-        let thread = std::thread::spawn(move || {
+        let l = latest.clone();
+        let reader = Reader::spawn(move |running| {
             let mut buf = vec![0u8; natnet::net::MIN_DATA_BUFFER];
-            while !s.load(Ordering::Relaxed) {
+            while running() {
                 let n = match client.recv(&mut buf) {
                     Ok((n, _)) => n,
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                        ) =>
-                    {
-                        continue;
-                    }
+                    Err(e) if timed_out(&e) => continue,
                     Err(e) => {
                         lock(&l).error = Some(format!("NatNet receive failed: {e}"));
                         return;
@@ -97,8 +87,7 @@ impl NatNetGripper {
         });
         Ok(Self {
             latest,
-            stop,
-            thread: Some(thread),
+            _reader: reader,
             local,
         })
     }
@@ -133,15 +122,6 @@ fn pose_of(body: &natnet::RigidBody) -> GripperPose {
     GripperPose {
         position: body.position.map(f64::from),
         rpy: [roll, pitch, yaw],
-    }
-}
-
-impl Drop for NatNetGripper {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use crate::sync::lock;
+use crate::sync::{Reader, lock, timed_out};
 
 /// Default RTDE port of a UR controller.
 pub const RTDE_PORT: u16 = 30004;
@@ -419,6 +419,25 @@ pub struct Recipe {
     pub types: Vec<DataType>,
 }
 
+impl Recipe {
+    /// The payload of an input data package of `values`, which must match the recipe's
+    /// types one for one.
+    pub fn encode_inputs(&self, values: &[Value]) -> Result<Vec<u8>, RtdeError> {
+        let matches = values.len() == self.types.len()
+            && values
+                .iter()
+                .zip(&self.types)
+                .all(|(v, t)| v.data_type() == *t);
+        if !matches {
+            return Err(protocol(format!(
+                "values do not match input recipe {}",
+                self.id
+            )));
+        }
+        Ok(encode_data_package(self.id, values))
+    }
+}
+
 /// Checks a setup reply: NOT_FOUND / IN_USE name the variable.
 pub fn parse_setup_reply(payload: &[u8], names: &[&str]) -> Result<Recipe, RtdeError> {
     let Some((&id, rest)) = payload.split_first() else {
@@ -541,12 +560,7 @@ impl RtdeClient {
                     let (buf, dec) = (&self.read_buf[..n], &mut self.decoder);
                     dec.push(buf);
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) =>
-                {
+                Err(e) if timed_out(&e) => {
                     return Err(RtdeError::Timeout {
                         what: what.to_string(),
                     });
@@ -673,18 +687,8 @@ impl RtdeClient {
 
     /// Writes an input data package; the value types must match the recipe.
     pub fn send_inputs(&mut self, recipe: &Recipe, values: &[Value]) -> Result<(), RtdeError> {
-        if values.len() != recipe.types.len()
-            || values
-                .iter()
-                .zip(&recipe.types)
-                .any(|(v, t)| v.data_type() != *t)
-        {
-            return Err(protocol(format!(
-                "values do not match input recipe {}",
-                recipe.id
-            )));
-        }
-        self.send(kind::DATA_PACKAGE, &encode_data_package(recipe.id, values))
+        let package = recipe.encode_inputs(values)?;
+        self.send(kind::DATA_PACKAGE, &package)
     }
 
     /// Waits for the next output data package (skipping text messages) until `timeout`.
@@ -736,8 +740,7 @@ struct StreamLatest {
 pub struct RtdeStream {
     writer: TcpStream,
     shared: std::sync::Arc<std::sync::Mutex<StreamLatest>>,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    reader: Reader,
 }
 
 impl RtdeClient {
@@ -745,11 +748,10 @@ impl RtdeClient {
     pub fn into_stream(self) -> Result<RtdeStream, RtdeError> {
         let writer = self.stream.try_clone()?;
         let shared = std::sync::Arc::new(std::sync::Mutex::new(StreamLatest::default()));
-        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let (sh, st) = (shared.clone(), stop.clone());
+        let sh = shared.clone();
         let mut client = self;
-        let thread = std::thread::spawn(move || {
-            while !st.load(std::sync::atomic::Ordering::Relaxed) {
+        let reader = Reader::spawn(move |running| {
+            while running() {
                 match client.receive(Duration::from_millis(50)) {
                     Ok(p) => {
                         let mut g = lock(&sh);
@@ -767,8 +769,7 @@ impl RtdeClient {
         Ok(RtdeStream {
             writer,
             shared,
-            stop,
-            thread: Some(thread),
+            reader,
         })
     }
 }
@@ -791,30 +792,18 @@ impl RtdeStream {
 
     /// Writes an input package; the value types must match the recipe.
     pub fn send_inputs(&mut self, recipe: &Recipe, values: &[Value]) -> Result<(), RtdeError> {
-        if values.len() != recipe.types.len()
-            || values
-                .iter()
-                .zip(&recipe.types)
-                .any(|(v, t)| v.data_type() != *t)
-        {
-            return Err(protocol(format!(
-                "values do not match input recipe {}",
-                recipe.id
-            )));
-        }
-        let bytes = encode_packet(kind::DATA_PACKAGE, &encode_data_package(recipe.id, values))?;
+        let package = recipe.encode_inputs(values)?;
+        let bytes = encode_packet(kind::DATA_PACKAGE, &package)?;
         self.writer.write_all(&bytes)?;
         Ok(())
     }
 }
 
 impl Drop for RtdeStream {
+    /// Stops the reader, then closes the socket under it; dropping the reader joins it.
     fn drop(&mut self) {
-        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.reader.stop();
         let _ = self.writer.shutdown(std::net::Shutdown::Both);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 
