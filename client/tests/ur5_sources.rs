@@ -176,20 +176,13 @@ fn wrong_flags_and_foreign_sources_are_refused_naming_the_cause() {
     let cell = cell_file(dir.path(), "cell", &emu, PHI);
     let out = dir.path().join("never.safetensors");
 
+    // `transam source train ARGS` must fail; its stderr.
+    let train_refused = |args: &[&str]| failed(&transam(&[&["source", "train"], args].concat()));
     // --env ur5 without --cell names the flag.
-    let err = failed(&transam(&[
-        "source",
-        "train",
-        "--env",
-        "ur5",
-        "--out",
-        s(&out),
-    ]));
+    let err = train_refused(&["--env", "ur5", "--out", s(&out)]);
     assert!(err.contains("--env ur5 needs --cell"), "{err}");
     // A --phi that disagrees with the cell's hole.phi.
-    let err = failed(&transam(&[
-        "source",
-        "train",
+    let err = train_refused(&[
         "--env",
         "ur5",
         "--cell",
@@ -198,21 +191,12 @@ fn wrong_flags_and_foreign_sources_are_refused_naming_the_cause() {
         "-0.3",
         "--out",
         s(&out),
-    ]));
+    ]);
     assert!(err.contains("does not match hole.phi"), "{err}");
     // The simulator needs --phi; a cell file is no simulator instance.
-    let err = failed(&transam(&["source", "train", "--out", s(&out)]));
+    let err = train_refused(&["--out", s(&out)]);
     assert!(err.contains("--env sim needs --phi"), "{err}");
-    let err = failed(&transam(&[
-        "source",
-        "train",
-        "--phi",
-        "0.1",
-        "--cell",
-        s(&cell),
-        "--out",
-        s(&out),
-    ]));
+    let err = train_refused(&["--phi", "0.1", "--cell", s(&cell), "--out", s(&out)]);
     assert!(err.contains("is for --env ur5"), "{err}");
     assert!(!out.exists());
 

@@ -18,6 +18,12 @@ fn header_error(bytes: &[u8]) -> FormatError {
     a
 }
 
+/// The error of a file whose header is the JSON object of `entries`, followed by `data`.
+fn entries_error(entries: &[String], data: &[u8]) -> FormatError {
+    let header = format!("{{{}}}", entries.join(","));
+    header_error(&raw::join(header.as_bytes(), data))
+}
+
 fn tensor(name: &str, offsets: (u64, u64), shape: &str) -> String {
     format!(
         "\"{name}\":{{\"dtype\":\"F32\",\"shape\":{shape},\"data_offsets\":[{},{}]}}",
@@ -122,12 +128,10 @@ fn duplicate_tensor_names() {
     assert!(err.to_string().contains("`w`"));
 
     // Equal after unescaping is equal.
-    let header = format!(
-        "{{{},{}}}",
-        tensor("w", (0, 4), "[1]"),
-        tensor("\\u0077", (4, 8), "[1]")
+    let err = entries_error(
+        &[tensor("w", (0, 4), "[1]"), tensor("\\u0077", (4, 8), "[1]")],
+        &[0; 8],
     );
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
     assert_eq!(err.code(), "duplicate_tensor");
 
     // Two `__metadata__` entries.
@@ -214,22 +218,19 @@ fn dtype_other_than_f32() {
 
 #[test]
 fn shape_byte_size_overflow() {
-    let header = format!("{{{}}}", tensor("big", (0, 4), "[4294967296,4294967296]"));
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 4]));
+    let err = entries_error(&[tensor("big", (0, 4), "[4294967296,4294967296]")], &[0; 4]);
     assert_eq!(err.code(), "shape_overflow");
     assert!(err.to_string().contains("`big`"));
     // 2^62 elements × 4 bytes overflows too, though the element count alone does not.
-    let header = format!("{{{}}}", tensor("big", (0, 4), "[4611686018427387904]"));
     assert_eq!(
-        header_error(&raw::join(header.as_bytes(), &[0; 4])).code(),
+        entries_error(&[tensor("big", (0, 4), "[4611686018427387904]")], &[0; 4]).code(),
         "shape_overflow"
     );
 }
 
 #[test]
 fn inverted_span() {
-    let header = format!("{{{}}}", tensor("w", (8, 4), "[1]"));
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
+    let err = entries_error(&[tensor("w", (8, 4), "[1]")], &[0; 8]);
     assert_eq!(
         err,
         FormatError::InvertedSpan {
@@ -242,8 +243,7 @@ fn inverted_span() {
 
 #[test]
 fn span_disagrees_with_shape() {
-    let header = format!("{{{}}}", tensor("w", (0, 12), "[2]"));
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 12]));
+    let err = entries_error(&[tensor("w", (0, 12), "[2]")], &[0; 12]);
     assert_eq!(
         err,
         FormatError::SpanSizeMismatch {
@@ -254,9 +254,8 @@ fn span_disagrees_with_shape() {
         }
     );
     // A scalar is one element.
-    let header = format!("{{{}}}", tensor("s", (0, 0), "[]"));
     assert_eq!(
-        header_error(&raw::join(header.as_bytes(), b"")).code(),
+        entries_error(&[tensor("s", (0, 0), "[]")], b"").code(),
         "span_size_mismatch"
     );
 }
@@ -264,8 +263,7 @@ fn span_disagrees_with_shape() {
 #[test]
 fn spans_with_holes() {
     // Not starting at 0.
-    let header = format!("{{{}}}", tensor("w", (4, 8), "[1]"));
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 8]));
+    let err = entries_error(&[tensor("w", (4, 8), "[1]")], &[0; 8]);
     assert_eq!(
         err,
         FormatError::SpanGap {
@@ -275,12 +273,10 @@ fn spans_with_holes() {
         }
     );
     // A hole between two tensors.
-    let header = format!(
-        "{{{},{}}}",
-        tensor("b", (12, 16), "[1]"),
-        tensor("a", (0, 4), "[1]")
+    let err = entries_error(
+        &[tensor("b", (12, 16), "[1]"), tensor("a", (0, 4), "[1]")],
+        &[0; 16],
     );
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 16]));
     assert_eq!(
         err,
         FormatError::SpanGap {
@@ -293,12 +289,10 @@ fn spans_with_holes() {
 
 #[test]
 fn overlapping_spans() {
-    let header = format!(
-        "{{{},{}}}",
-        tensor("a", (0, 8), "[2]"),
-        tensor("b", (4, 12), "[2]")
+    let err = entries_error(
+        &[tensor("a", (0, 8), "[2]"), tensor("b", (4, 12), "[2]")],
+        &[0; 12],
     );
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 12]));
     assert_eq!(
         err,
         FormatError::SpanOverlap {
@@ -307,22 +301,20 @@ fn overlapping_spans() {
         }
     );
     // Two tensors sharing the same bytes.
-    let header = format!(
-        "{{{},{}}}",
-        tensor("a", (0, 4), "[1]"),
-        tensor("b", (0, 4), "[1]")
-    );
     assert_eq!(
-        header_error(&raw::join(header.as_bytes(), &[0; 4])).code(),
+        entries_error(
+            &[tensor("a", (0, 4), "[1]"), tensor("b", (0, 4), "[1]")],
+            &[0; 4]
+        )
+        .code(),
         "span_overlap"
     );
 }
 
 #[test]
 fn data_not_ending_at_end_of_file() {
-    let header = format!("{{{}}}", tensor("w", (0, 8), "[2]"));
     // Trailing bytes.
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 9]));
+    let err = entries_error(&[tensor("w", (0, 8), "[2]")], &[0; 9]);
     assert_eq!(
         err,
         FormatError::DataLengthMismatch {
@@ -331,7 +323,7 @@ fn data_not_ending_at_end_of_file() {
         }
     );
     // Truncated data.
-    let err = header_error(&raw::join(header.as_bytes(), &[0; 7]));
+    let err = entries_error(&[tensor("w", (0, 8), "[2]")], &[0; 7]);
     assert_eq!(
         err,
         FormatError::DataLengthMismatch {

@@ -51,12 +51,7 @@ fn token(dir: &Path) -> String {
         .arg(dir)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap().trim().to_string()
+    transam_testkit::process::ok(&out).trim().to_string()
 }
 
 /// One HTTP/1.1 request over a fresh socket; returns (status, body).

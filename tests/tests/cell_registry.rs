@@ -291,6 +291,7 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
         mut reg,
         token,
         digests: (da, db),
+        ..
     } = fixture();
     let dir = tmp.path().to_path_buf();
     let sources = format!(

@@ -14,15 +14,27 @@ use transam_registry::auth::Scope;
 use transam_testkit::registry::Registry;
 use transam_testkit::session::{TINY_E2E, session_args};
 
-/// `transam demo ARGS` parsed.
+/// `transam demo ARGS` with [`TINY_DEMO`], parsed.
 fn demo_args(args: &[&str]) -> DemoConfig {
     let mut argv = vec!["transam", "demo"];
     argv.extend_from_slice(args);
+    argv.extend_from_slice(&TINY_DEMO);
     match Cli::try_parse_from(argv).unwrap().command {
         Command::Demo(a) => a,
         _ => unreachable!(),
     }
 }
+
+/// The demo's own settings for a tiny run: two episodes on sources of two episodes and 16
+/// hidden units.
+const TINY_DEMO: [&str; 6] = [
+    "--episodes",
+    "2",
+    "--source-episodes",
+    "2",
+    "--hidden",
+    "16",
+];
 
 /// The e2e tests' tiny MBRL settings as the demo takes them.
 fn tiny_session() -> transam::cli::common::SessionArgs {
@@ -160,12 +172,6 @@ fn tiny_demo(cache: &Path, out: &Path) -> demo::DemoOutcome {
         out.to_str().unwrap(),
         "--sessions",
         "1",
-        "--episodes",
-        "2",
-        "--source-episodes",
-        "2",
-        "--hidden",
-        "16",
     ]);
     run_with(args, &tiny_session()).unwrap()
 }
@@ -277,12 +283,6 @@ fn against_a_running_registry_both_methods_are_reported_and_compared() {
         tmp.path().join("out").to_str().unwrap(),
         "--sessions",
         "2",
-        "--episodes",
-        "2",
-        "--source-episodes",
-        "2",
-        "--hidden",
-        "16",
     ]);
     let outcome = run_with(args, &tiny_session()).unwrap();
     let client = reg.client(&token);

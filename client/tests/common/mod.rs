@@ -1,8 +1,10 @@
 //! Helpers shared by the CLI tests: the real `transam` binary and its output (the tiny
 //! session settings are `transam_testkit::session::TINY`).
-#![allow(dead_code)] // each test file uses a subset
+#![allow(dead_code, unused_imports)] // each test file uses a subset
 
 use std::process::{Command, Output};
+
+pub use transam_testkit::process::{failed, ok};
 
 /// The `transam` binary built for this test run.
 pub fn command() -> Command {
@@ -12,25 +14,4 @@ pub fn command() -> Command {
 /// Runs `transam ARGS` to the end.
 pub fn transam(args: &[&str]) -> Output {
     command().args(args).output().unwrap()
-}
-
-/// Stdout of a run that must succeed; both streams in the failure message.
-pub fn ok(out: &Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
-}
-
-/// Stderr of a run that must fail.
-pub fn failed(out: &Output) -> String {
-    assert!(
-        !out.status.success(),
-        "expected a failure, got stdout: {}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8_lossy(&out.stderr).to_string()
 }

@@ -19,6 +19,38 @@ fn run_steps(env: &mut Ur5Env, steps: usize) {
     }
 }
 
+/// A cell on a fresh emulator whose episode `event` ended: the emulator, the driver, the
+/// safety reason and the emulator time of the event.
+struct Faulted {
+    emu: Emulator,
+    env: Ur5Env,
+    reason: String,
+    t: f64,
+}
+
+impl Faulted {
+    /// After `clear` (the operator's or the sensor's recovery), reset works again and an
+    /// episode runs.
+    fn recovers_after(&mut self, clear: Event, seed: u64) {
+        self.emu.trigger(clear);
+        std::thread::sleep(Duration::from_millis(50)); // the controller reports it next cycle
+        self.env.reset(seed).unwrap();
+        run_steps(&mut self.env, 2);
+    }
+}
+
+fn faulted(event: Event) -> Faulted {
+    let emu = emulator(0.0);
+    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
+    let (reason, t) = fault_episode(&emu, &mut env, event);
+    Faulted {
+        emu,
+        env,
+        reason,
+        t,
+    }
+}
+
 /// Triggers `event` between two steps (while the "planner" computes), then steps until the
 /// episode ends; returns the reason and the emulator time of the event.
 fn fault_episode(emu: &Emulator, env: &mut Ur5Env, event: Event) -> (String, f64) {
@@ -81,109 +113,97 @@ fn wait_still(emu: &Emulator) {
 
 #[test]
 fn protective_stop_ends_the_episode_and_needs_the_operator() {
-    let emu = emulator(0.0);
-    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
-    let (reason, t) = fault_episode(&emu, &mut env, Event::ProtectiveStop);
-    assert!(reason.contains("protective stop"), "{reason}");
-    no_motion_after(&emu, t, true);
-    wait_still(&emu);
+    let mut f = faulted(Event::ProtectiveStop);
+    assert!(f.reason.contains("protective stop"), "{}", f.reason);
+    no_motion_after(&f.emu, f.t, true);
+    wait_still(&f.emu);
     // step after the end is refused; reset refuses while the stop is active.
     assert!(matches!(
-        env.step(&[0.0; 3]),
+        f.env.step(&[0.0; 3]),
         Err(transam_env::EnvError::NotRunning)
     ));
-    let err = env.reset(4).unwrap_err().to_string();
+    let err = f.env.reset(4).unwrap_err().to_string();
     assert!(err.contains("protective stop"), "{err}");
     // Once the operator unlocks it, reset restarts the program and an episode runs.
-    emu.trigger(Event::ClearProtectiveStop);
-    std::thread::sleep(Duration::from_millis(50)); // the controller reports it next cycle
-    env.reset(4).unwrap();
-    run_steps(&mut env, 2);
+    f.recovers_after(Event::ClearProtectiveStop, 4);
 }
 
 #[test]
 fn emergency_stop_is_never_reset_automatically() {
-    let emu = emulator(0.0);
-    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
-    let (reason, t) = fault_episode(&emu, &mut env, Event::EmergencyStop);
-    assert!(reason.contains("emergency stop"), "{reason}");
-    no_motion_after(&emu, t, true);
+    let mut f = faulted(Event::EmergencyStop);
+    assert!(f.reason.contains("emergency stop"), "{}", f.reason);
+    no_motion_after(&f.emu, f.t, true);
     for _ in 0..2 {
-        let err = env.reset(5).unwrap_err().to_string();
+        let err = f.env.reset(5).unwrap_err().to_string();
         assert!(err.contains("never resets an emergency stop"), "{err}");
     }
     assert_eq!(
-        emu.status().safety_mode,
+        f.emu.status().safety_mode,
         7,
         "the driver must not have released the e-stop"
     );
-    assert!(!emu.commands().iter().any(|c| c.time > t && c.is_motion()));
+    assert!(
+        !f.emu
+            .commands()
+            .iter()
+            .any(|c| c.time > f.t && c.is_motion())
+    );
 }
 
 #[test]
 fn force_spike_ends_the_episode() {
-    let emu = emulator(0.0);
-    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
-    let (reason, t) = fault_episode(
-        &emu,
-        &mut env,
-        Event::ForceSpike {
-            force: [0.0, 0.0, 80.0],
-            seconds: 0.5,
-        },
-    );
+    let f = faulted(Event::ForceSpike {
+        force: [0.0, 0.0, 80.0],
+        seconds: 0.5,
+    });
     assert!(
-        reason.contains("force") && reason.contains("above the limit"),
-        "{reason}"
+        f.reason.contains("force") && f.reason.contains("above the limit"),
+        "{}",
+        f.reason
     );
-    no_motion_after(&emu, t, true);
-    wait_still(&emu);
+    no_motion_after(&f.emu, f.t, true);
+    wait_still(&f.emu);
 }
 
 #[test]
 fn stale_ft_data_ends_the_episode() {
-    let emu = emulator(0.0);
-    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
-    let (reason, _) = fault_episode(&emu, &mut env, Event::FtStall);
+    let mut f = faulted(Event::FtStall);
     assert!(
-        reason.contains("stale sensor") && reason.contains("FT300"),
-        "{reason}"
+        f.reason.contains("stale sensor") && f.reason.contains("FT300"),
+        "{}",
+        f.reason
     );
     // The stall is only detectable once the newest frame is older than ft300.stale_ms,
     // so the check is on the driver's stop: nothing moves the arm after it.
-    let t_stop = emu.status().time;
+    let t_stop = f.emu.status().time;
     std::thread::sleep(Duration::from_millis(300));
-    no_motion_after(&emu, t_stop - 0.05, true);
-    wait_still(&emu);
+    no_motion_after(&f.emu, t_stop - 0.05, true);
+    wait_still(&f.emu);
     // Reset refuses to bias a stalled sensor; after it streams again, episodes run.
-    assert!(env.reset(6).is_err());
-    emu.trigger(Event::ResumeFt);
-    env.reset(6).unwrap();
-    run_steps(&mut env, 2);
+    assert!(f.env.reset(6).is_err());
+    f.recovers_after(Event::ResumeFt, 6);
 }
 
 #[test]
 fn link_cut_mid_episode_stops_the_arm_by_watchdog() {
-    let emu = emulator(0.0);
-    let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
-    let (reason, t) = fault_episode(&emu, &mut env, Event::LinkCut);
-    assert!(reason.contains("lost link"), "{reason}");
-    no_motion_after(&emu, t, false);
+    let mut f = faulted(Event::LinkCut);
+    assert!(f.reason.contains("lost link"), "{}", f.reason);
+    no_motion_after(&f.emu, f.t, false);
     // The controller side: the RTDE watchdog (2 Hz) stops the program and the arm.
     let deadline = Instant::now() + Duration::from_secs(3);
-    while emu.status().program_running || emu.status().tip_speed > 1e-6 {
+    while f.emu.status().program_running || f.emu.status().tip_speed > 1e-6 {
         assert!(
             Instant::now() < deadline,
             "watchdog did not stop the arm: {:?}",
-            emu.status()
+            f.emu.status()
         );
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(emu.events().iter().any(|(_, e)| e.contains("watchdog")));
+    assert!(f.emu.events().iter().any(|(_, e)| e.contains("watchdog")));
     // While the link is down reset fails clearly; after it returns, reset reconnects.
-    let err = env.reset(7).unwrap_err().to_string();
+    let err = f.env.reset(7).unwrap_err().to_string();
     assert!(err.contains("link"), "{err}");
-    emu.trigger(Event::RestoreLink);
-    env.reset(7).unwrap();
-    run_steps(&mut env, 2);
+    f.emu.trigger(Event::RestoreLink);
+    f.env.reset(7).unwrap();
+    run_steps(&mut f.env, 2);
 }

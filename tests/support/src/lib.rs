@@ -6,6 +6,7 @@
 //! | [`session`] | the tiny MBRL session settings (`TINY`, `TINY_E2E`) | — |
 //! | `dynamics` | `MemberFn`: a `Dynamics` from a closure over members, optionally recording its calls | `models` |
 //! | `ensemble` | a random but valid ensemble, the small training configuration | `models` |
+//! | [`process`] | the output of a program that must succeed (`ok`) or fail (`failed`) | — |
 //! | `raw` | a safetensors file joined and split byte for byte | — |
 //! | `registry` | the registry in-process on loopback: async `TestRegistry`, blocking `Registry` | `registry` (`cli` adds the client side) |
 //! | `ur5` | the controller emulator on ephemeral ports and a cell configuration for it | `ur5` |
@@ -33,6 +34,7 @@
 pub mod dynamics;
 #[cfg(feature = "models")]
 pub mod ensemble;
+pub mod process;
 pub mod raw;
 #[cfg(feature = "registry")]
 pub mod registry;
