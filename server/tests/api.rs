@@ -150,6 +150,19 @@ async fn list_filters_and_keyset_pagination() {
     }
 }
 
+/// `GET url` with the cell's token and at most one extra header.
+async fn cell_get(
+    reg: &TestRegistry,
+    url: &str,
+    header: Option<(&str, &str)>,
+) -> reqwest::Response {
+    let mut request = reg.http.get(url).bearer_auth(&reg.cell);
+    if let Some((name, value)) = header {
+        request = request.header(name, value);
+    }
+    request.send().await.unwrap()
+}
+
 #[tokio::test]
 async fn download_etag_range_and_digest_headers() {
     let reg = TestRegistry::start().await;
@@ -163,13 +176,7 @@ async fn download_etag_range_and_digest_headers() {
     let digest = m["digest"].as_str().unwrap().to_string();
     let url = reg.url(&format!("/api/v1/models/{digest}/download"));
 
-    let r = reg
-        .http
-        .get(&url)
-        .bearer_auth(&reg.cell)
-        .send()
-        .await
-        .unwrap();
+    let r = cell_get(&reg, &url, None).await;
     assert_eq!(r.status(), 200);
     let h = r.headers().clone();
     assert_eq!(h["etag"].to_str().unwrap(), format!("\"{digest}\""));
@@ -186,39 +193,23 @@ async fn download_etag_range_and_digest_headers() {
     );
     assert_eq!(r.bytes().await.unwrap().as_ref(), bytes.as_slice());
 
-    let r = reg
-        .http
-        .get(&url)
-        .bearer_auth(&reg.cell)
-        .header("if-none-match", format!("\"{digest}\""))
-        .send()
-        .await
-        .unwrap();
+    let r = cell_get(
+        &reg,
+        &url,
+        Some(("if-none-match", &format!("\"{digest}\""))),
+    )
+    .await;
     assert_eq!(r.status(), 304);
     assert!(r.bytes().await.unwrap().is_empty());
 
-    let r = reg
-        .http
-        .get(&url)
-        .bearer_auth(&reg.cell)
-        .header("range", "bytes=8-99")
-        .send()
-        .await
-        .unwrap();
+    let r = cell_get(&reg, &url, Some(("range", "bytes=8-99"))).await;
     assert_eq!(r.status(), 206);
     assert_eq!(
         r.headers()["content-range"].to_str().unwrap(),
         format!("bytes 8-99/{}", bytes.len())
     );
     assert_eq!(r.bytes().await.unwrap().as_ref(), &bytes[8..100]);
-    let r = reg
-        .http
-        .get(&url)
-        .bearer_auth(&reg.cell)
-        .header("range", "bytes=-16")
-        .send()
-        .await
-        .unwrap();
+    let r = cell_get(&reg, &url, Some(("range", "bytes=-16"))).await;
     assert_eq!(r.status(), 206);
     assert_eq!(
         r.bytes().await.unwrap().as_ref(),
@@ -231,14 +222,7 @@ async fn download_etag_range_and_digest_headers() {
         "bytes=0-1,5-6".into(),
         "lines=1-2".into(),
     ] {
-        let r = reg
-            .http
-            .get(&url)
-            .bearer_auth(&reg.cell)
-            .header("range", &bad)
-            .send()
-            .await
-            .unwrap();
+        let r = cell_get(&reg, &url, Some(("range", &bad))).await;
         assert_eq!(r.status(), 416, "{bad}");
         assert_eq!(
             r.headers()["content-range"].to_str().unwrap(),
@@ -259,13 +243,7 @@ async fn download_etag_range_and_digest_headers() {
     assert_eq!(s, 200, "{p}");
     assert_eq!(p["aliases"], json!(["sim-phi-0-6"]));
     assert_eq!(p["description"], "best at +0.6");
-    let r = reg
-        .http
-        .get(reg.url("/api/v1/models/sim-phi-0-6/download"))
-        .bearer_auth(&reg.cell)
-        .send()
-        .await
-        .unwrap();
+    let r = cell_get(&reg, &reg.url("/api/v1/models/sim-phi-0-6/download"), None).await;
     assert_eq!(r.status(), 200);
     assert_eq!(r.bytes().await.unwrap().as_ref(), bytes.as_slice());
     // Immutable fields cannot be patched.

@@ -77,7 +77,7 @@ pub(super) fn method_result(
     MethodResult {
         first_success: first.clone(),
         mean_first_success: mean_first_success(first, episodes),
-        never: summary.never,
+        never: summary.success.never,
         success_rate: success_horizons(episodes)
             .into_iter()
             .map(|e| (e, stats::success_rate_up_to(first, e)))

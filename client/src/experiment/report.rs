@@ -34,6 +34,88 @@ impl SourceInfo {
     }
 }
 
+/// First-success statistics over a set of sessions (a setting's, or a table row's),
+/// flattened into the records that carry them like [`EpisodeCurves`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FirstSuccessStats {
+    /// Mean and sample standard deviation of first success over the sessions that succeeded.
+    pub first_success_mean: Option<f64>,
+    pub first_success_sd: Option<f64>,
+    /// Standard error of that mean (`sd / √succeeded`): the paper's "±".
+    #[serde(default)]
+    pub first_success_se: Option<f64>,
+    /// Sessions that never succeeded.
+    pub never: usize,
+    /// (e, fraction of sessions whose first success is ≤ e), e in [`SUCCESS_RATE_AT`] up
+    /// to `episodes`.
+    pub success_rate: Vec<(usize, f64)>,
+}
+
+impl FirstSuccessStats {
+    /// The statistics of sessions whose first successes are `firsts` over `episodes`.
+    pub fn of(firsts: &[Option<usize>], episodes: usize) -> FirstSuccessStats {
+        let fs = stats::first_success_summary(firsts);
+        FirstSuccessStats {
+            first_success_mean: fs.mean,
+            first_success_sd: fs.sd,
+            first_success_se: fs.se,
+            never: fs.never,
+            success_rate: SUCCESS_RATE_AT
+                .iter()
+                .filter(|&&e| e <= episodes)
+                .map(|&e| (e, stats::success_rate_up_to(firsts, e)))
+                .collect(),
+        }
+    }
+
+    /// "6.20 ± 1.10" (mean ± sample s.d. over sessions that succeeded) or "—".
+    pub fn mean_sd_text(&self) -> String {
+        match (self.first_success_mean, self.first_success_sd) {
+            (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
+            _ => "—".into(),
+        }
+    }
+}
+
+/// Per-episode curves over a set of sessions (a setting's, or a table row's). Flattened
+/// into the records that carry them, so their JSON keeps the fields at the top level.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeCurves {
+    /// Success by episode e = 1..=episodes (Kaplan–Meier, a session that never succeeded
+    /// censored after the last episode; here the fraction with first success ≤ e).
+    #[serde(default)]
+    pub success_curve: Vec<f64>,
+    /// Per episode: mean and standard error of the episodic return over sessions.
+    pub return_mean: Vec<f64>,
+    pub return_se: Vec<f64>,
+    /// Per episode: mean and standard error over sessions of the prequential model error
+    /// (one-step MSE, state units², of the model the episode was planned with, on that
+    /// episode's own transitions; `None` where no session recorded one).
+    #[serde(default)]
+    pub model_error_mean: Vec<Option<f64>>,
+    #[serde(default)]
+    pub model_error_se: Vec<Option<f64>>,
+}
+
+impl EpisodeCurves {
+    /// The curves of `results` (whose first successes are `firsts`) over `episodes`.
+    pub fn of<'a>(
+        results: impl Iterator<Item = &'a SessionResult> + Clone,
+        firsts: &[Option<usize>],
+        episodes: usize,
+    ) -> EpisodeCurves {
+        let (return_mean, return_se) = return_curve(results.clone(), episodes);
+        let (model_error_mean, model_error_se) = model_error_curve(results, episodes);
+        EpisodeCurves {
+            success_curve: stats::success_curve(firsts, episodes),
+            return_mean,
+            return_se,
+            model_error_mean,
+            model_error_se,
+        }
+    }
+}
+
 /// Aggregate statistics of the sessions of one setting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -47,30 +129,12 @@ pub struct Summary {
     pub seeds: Vec<u64>,
     /// First-success episode of each session (`None`: never succeeded).
     pub first_success: Vec<Option<usize>>,
-    /// Mean and sample standard deviation of first success over the sessions that succeeded.
-    pub first_success_mean: Option<f64>,
-    pub first_success_sd: Option<f64>,
-    /// Standard error of that mean (`sd / √succeeded`): the paper's "±".
-    #[serde(default)]
-    pub first_success_se: Option<f64>,
-    /// Sessions that never succeeded.
-    pub never: usize,
-    /// (e, fraction of sessions whose first success is ≤ e).
-    pub success_rate: Vec<(usize, f64)>,
-    /// Success by episode e = 1..=episodes (Kaplan–Meier, a session that never succeeded
-    /// censored after the last episode; here the fraction with first success ≤ e).
-    #[serde(default)]
-    pub success_curve: Vec<f64>,
-    /// Per episode: mean and standard error of the episodic return over sessions.
-    pub return_mean: Vec<f64>,
-    pub return_se: Vec<f64>,
-    /// Per episode: mean and standard error over sessions of the prequential model error
-    /// (one-step MSE of the model the episode was planned with on that episode's own
-    /// transitions; `None` where no session recorded one).
-    #[serde(default)]
-    pub model_error_mean: Vec<Option<f64>>,
-    #[serde(default)]
-    pub model_error_se: Vec<Option<f64>>,
+    /// The first-success statistics of those sessions.
+    #[serde(flatten)]
+    pub success: FirstSuccessStats,
+    /// Success, return and model error by episode.
+    #[serde(flatten)]
+    pub curves: EpisodeCurves,
     /// Labels of the rows of θ_agg ([`crate::sources::row_labels`]).
     pub weight_rows: Vec<String>,
     pub weight_cols: usize,
@@ -91,9 +155,8 @@ impl Summary {
     ) -> Summary {
         let episodes = results.iter().map(|r| r.episodes.len()).max().unwrap_or(0);
         let first_success: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
-        let fs = stats::first_success_summary(&first_success);
-        let (return_mean, return_se) = return_curve(results.iter(), episodes);
-        let (model_error_mean, model_error_se) = model_error_curve(results.iter(), episodes);
+        let success = FirstSuccessStats::of(&first_success, episodes);
+        let curves = EpisodeCurves::of(results.iter(), &first_success, episodes);
         let weight_rows = row_labels(sources.iter().map(|s| s.label.clone()));
         let cols = results.first().map_or(0, |r| r.weight_cols);
         let rows = weight_rows.len();
@@ -113,21 +176,9 @@ impl Summary {
             sessions: results.len(),
             episodes,
             seeds: results.iter().map(|r| r.seed).collect(),
-            never: fs.never,
-            success_rate: SUCCESS_RATE_AT
-                .iter()
-                .filter(|&&e| e <= episodes)
-                .map(|&e| (e, stats::success_rate_up_to(&first_success, e)))
-                .collect(),
-            success_curve: stats::success_curve(&first_success, episodes),
-            first_success_mean: fs.mean,
-            first_success_sd: fs.sd,
-            first_success_se: fs.se,
             first_success,
-            return_mean,
-            return_se,
-            model_error_mean,
-            model_error_se,
+            success,
+            curves,
             weight_rows,
             weight_cols: cols,
             weights_mean,
@@ -135,20 +186,12 @@ impl Summary {
             row_weight_se,
         }
     }
-
-    /// "6.20 ± 1.10" (mean ± sample s.d. over sessions that succeeded) or "—".
-    pub fn first_success_text(&self) -> String {
-        match (self.first_success_mean, self.first_success_sd) {
-            (Some(m), Some(s)) => format!("{m:.2} ± {s:.2}"),
-            _ => "—".into(),
-        }
-    }
 }
 
 /// Per episode (0-based up to `episodes`): mean and standard error of the prequential model
 /// error over the sessions that recorded one for that episode (`None` where none did; the
 /// standard error of a single value is 0).
-pub fn model_error_curve<'a>(
+fn model_error_curve<'a>(
     results: impl Iterator<Item = &'a SessionResult> + Clone,
     episodes: usize,
 ) -> (Vec<Option<f64>>, Vec<Option<f64>>) {
@@ -196,7 +239,7 @@ pub fn row_weights_over(
 
 /// Per episode (0-based up to `episodes`): mean and standard error of the episodic return
 /// over the sessions that have that episode.
-pub fn return_curve<'a>(
+fn return_curve<'a>(
     results: impl Iterator<Item = &'a SessionResult> + Clone,
     episodes: usize,
 ) -> (Vec<f64>, Vec<f64>) {
@@ -256,7 +299,7 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
     write(dir, "episodes.csv", episodes.as_bytes())?;
 
     let mut sessions = String::from("seed,first_success");
-    for (e, _) in &summary.success_rate {
+    for (e, _) in &summary.success.success_rate {
         write!(sessions, ",success_up_to_{e}")?;
     }
     sessions.push('\n');
@@ -267,7 +310,7 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
             r.seed,
             r.first_success.map_or(String::new(), |f| f.to_string())
         )?;
-        for (e, _) in &summary.success_rate {
+        for (e, _) in &summary.success.success_rate {
             write!(
                 sessions,
                 ",{}",
@@ -293,10 +336,11 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
         &[Curve {
             label: summary.method.name().to_string(),
             points: summary
+                .curves
                 .return_mean
                 .iter()
                 .copied()
-                .zip(summary.return_se.iter().copied())
+                .zip(summary.curves.return_se.iter().copied())
                 .collect(),
         }],
     )?;

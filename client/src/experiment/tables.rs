@@ -34,8 +34,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{
-    SUCCESS_RATE_AT, SourceInfo, Summary, model_error_curve, return_curve, row_weights_over,
-    write_outputs,
+    EpisodeCurves, FirstSuccessStats, SourceInfo, Summary, row_weights_over, write_outputs,
 };
 use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::mbrl::{Method, SessionConfig, SessionResult, Timing};
@@ -85,15 +84,9 @@ pub struct Row {
     pub method: Method,
     pub k: usize,
     pub sessions: usize,
-    /// Mean first-success episode over the sessions that succeeded.
-    pub first_success_mean: Option<f64>,
-    /// Sample standard deviation over the same sessions.
-    pub first_success_sd: Option<f64>,
-    /// Standard error of the mean (`sd / √succeeded`): the paper's "±".
-    #[serde(default)]
-    pub first_success_se: Option<f64>,
-    pub never: usize,
-    pub success_rate: Vec<(usize, f64)>,
+    /// The first-success statistics of the row's sessions.
+    #[serde(flatten)]
+    pub success: FirstSuccessStats,
     /// Two-sided Mann–Whitney U p-value against the baseline on the same targets.
     pub p_value: Option<f64>,
     /// Which way the row differs from the baseline (Mann–Whitney's U below or above half;
@@ -107,19 +100,9 @@ pub struct Row {
     /// Log-rank test against the same baseline sessions as Mann–Whitney's.
     #[serde(default)]
     pub logrank_vs_baseline: Option<stats::LogRank>,
-    /// Success by episode e = 1..=episodes (Kaplan–Meier; never-succeeded sessions censored
-    /// after the last episode).
-    #[serde(default)]
-    pub success_curve: Vec<f64>,
-    pub return_mean: Vec<f64>,
-    pub return_se: Vec<f64>,
-    /// Per episode: mean and standard error over the row's sessions of the prequential
-    /// model error (one-step MSE, state units², of the model the episode was planned with, on
-    /// that episode's transitions); `None` where no session recorded one.
-    #[serde(default)]
-    pub model_error_mean: Vec<Option<f64>>,
-    #[serde(default)]
-    pub model_error_se: Vec<Option<f64>>,
+    /// Success, return and model error by episode.
+    #[serde(flatten)]
+    pub curves: EpisodeCurves,
 }
 
 /// A paired comparison of censored first successes (never = `episodes + 1`), A against B:
@@ -384,9 +367,6 @@ pub(crate) fn row_from(
     episodes: usize,
 ) -> Row {
     let firsts: Vec<Option<usize>> = results.iter().map(|r| r.first_success).collect();
-    let fs = stats::first_success_summary(&firsts);
-    let (return_mean, return_se) = return_curve(results.iter().copied(), episodes);
-    let (model_error_mean, model_error_se) = model_error_curve(results.iter().copied(), episodes);
     let test = baseline.and_then(|(b, _)| {
         let test = stats::mann_whitney_u(&censored(results, episodes), &censored(b, episodes))?;
         // U counts the (row, baseline) pairs in which the row's session is later: below
@@ -399,25 +379,13 @@ pub(crate) fn row_from(
         method,
         k,
         sessions: results.len(),
-        first_success_mean: fs.mean,
-        first_success_sd: fs.sd,
-        first_success_se: fs.se,
-        never: fs.never,
-        success_rate: SUCCESS_RATE_AT
-            .iter()
-            .filter(|&&e| e <= episodes)
-            .map(|&e| (e, stats::success_rate_up_to(&firsts, e)))
-            .collect(),
+        success: FirstSuccessStats::of(&firsts, episodes),
         p_value: test.map(|t| t.0),
         earlier_than_baseline: test.and_then(|t| t.1),
         paired_vs_baseline: baseline.and_then(|(_, d)| Paired::of(d)),
         logrank_vs_baseline: baseline
             .and_then(|(b, _)| stats::logrank(&times(results, episodes), &times(b, episodes))),
-        success_curve: stats::success_curve(&firsts, episodes),
-        return_mean,
-        return_se,
-        model_error_mean,
-        model_error_se,
+        curves: EpisodeCurves::of(results.iter().copied(), &firsts, episodes),
     }
 }
 
@@ -445,7 +413,7 @@ pub fn markdown(title: &str, rows: &[Row], decisive: Option<&Decisive>, episodes
     let mut s = format!("### {title}\n\n| | First success (mean ± SE) | SD | ");
     let es: Vec<usize> = rows
         .first()
-        .map(|r| r.success_rate.iter().map(|(e, _)| *e).collect())
+        .map(|r| r.success.success_rate.iter().map(|(e, _)| *e).collect())
         .unwrap_or_default();
     for e in &es {
         let _ = write!(s, "e = {e} | ");
@@ -458,15 +426,16 @@ pub fn markdown(title: &str, rows: &[Row], decisive: Option<&Decisive>, episodes
     }
     s.push_str("---|---|---|---|---|---|\n");
     for r in rows {
-        let fs = match (r.first_success_mean, r.first_success_se) {
+        let fs = match (r.success.first_success_mean, r.success.first_success_se) {
             (Some(m), Some(se)) => format!("{m:.2} ± {se:.2}"),
             _ => "—".into(),
         };
         let sd = r
+            .success
             .first_success_sd
             .map_or("—".into(), |sd| format!("{sd:.2}"));
         let _ = write!(s, "| {} | {fs} | {sd} | ", r.name);
-        for (_, rate) in &r.success_rate {
+        for (_, rate) in &r.success.success_rate {
             let _ = write!(s, "{rate:.2} | ");
         }
         let mw = p_text(r.p_value, r.earlier_than_baseline);
@@ -482,7 +451,7 @@ pub fn markdown(title: &str, rows: &[Row], decisive: Option<&Decisive>, episodes
         let _ = writeln!(
             s,
             "{} | {} | {mw} | {wx} | {counts} | {lr} |",
-            r.never, r.sessions
+            r.success.never, r.sessions
         );
     }
     let n1 = episodes + 1;
@@ -693,7 +662,7 @@ pub fn run_table(cfg: &ExperimentConfig, table: Table) -> Result<String> {
     let mut weight_plots: Vec<WeightPoint> = Vec::new();
     let mut curves = vec![Curve {
         label: "baseline".into(),
-        points: zip(&rows[0].return_mean, &rows[0].return_se),
+        points: zip(&rows[0].curves.return_mean, &rows[0].curves.return_se),
     }];
     for (name, k, method, members) in &row_plans {
         let mut refs: Vec<&SessionResult> = Vec::new();
@@ -721,7 +690,7 @@ pub fn run_table(cfg: &ExperimentConfig, table: Table) -> Result<String> {
         let row = row_from(name, *method, *k, &refs, Some((&base, &paired)), episodes);
         curves.push(Curve {
             label: name.clone(),
-            points: zip(&row.return_mean, &row.return_se),
+            points: zip(&row.curves.return_mean, &row.curves.return_se),
         });
         rows.push(row);
     }
@@ -818,7 +787,7 @@ pub(crate) fn row_plots(out: &Path, prefix: &str, rows: &[Row]) -> Result<()> {
             .iter()
             .map(|r| StepCurve {
                 label: r.name.clone(),
-                values: r.success_curve.clone(),
+                values: r.curves.success_curve.clone(),
             })
             .collect::<Vec<_>>(),
     )?;
@@ -830,9 +799,10 @@ pub(crate) fn row_plots(out: &Path, prefix: &str, rows: &[Row]) -> Result<()> {
             .map(|r| GapCurve {
                 label: r.name.clone(),
                 points: r
+                    .curves
                     .model_error_mean
                     .iter()
-                    .zip(&r.model_error_se)
+                    .zip(&r.curves.model_error_se)
                     .map(|(m, s)| m.zip(*s))
                     .collect(),
             })
@@ -990,9 +960,9 @@ mod tests {
             "p_value": 0.0014848224333363974, "earlier_than_baseline": true,
             "return_mean": [-104.5, -37.9], "return_se": [2.67, 0.98]}"#;
         let row: Row = serde_json::from_str(old).unwrap();
-        assert_eq!(row.never, 29);
-        assert!(row.first_success_se.is_none() && row.paired_vs_baseline.is_none());
-        assert!(row.success_curve.is_empty() && row.model_error_mean.is_empty());
+        assert_eq!(row.success.never, 29);
+        assert!(row.success.first_success_se.is_none() && row.paired_vs_baseline.is_none());
+        assert!(row.curves.success_curve.is_empty() && row.curves.model_error_mean.is_empty());
         // And the new fields round-trip.
         let results = [session(0, Some(2)), session(1, None), session(2, Some(4))];
         let refs: Vec<&SessionResult> = results.iter().collect();
@@ -1005,10 +975,13 @@ mod tests {
             5,
         );
         // Sessions without episodes have NaN returns (JSON null); not what is under test.
-        new.return_mean.clear();
-        new.return_se.clear();
-        assert_eq!(new.success_curve.len(), 5);
-        assert_eq!(new.first_success_se, Some((2f64).sqrt() / (2f64).sqrt()));
+        new.curves.return_mean.clear();
+        new.curves.return_se.clear();
+        assert_eq!(new.curves.success_curve.len(), 5);
+        assert_eq!(
+            new.success.first_success_se,
+            Some((2f64).sqrt() / (2f64).sqrt())
+        );
         let back: Row = serde_json::from_str(&serde_json::to_string(&new).unwrap()).unwrap();
         assert_eq!(back.paired_vs_baseline, new.paired_vs_baseline);
         assert_eq!(back.logrank_vs_baseline, new.logrank_vs_baseline);

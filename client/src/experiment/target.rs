@@ -177,11 +177,11 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
         env.kind.driver(),
         env.phi,
         summary.sessions,
-        summary.first_success_text(),
-        summary.sessions - summary.never,
-        summary.never
+        summary.success.mean_sd_text(),
+        summary.sessions - summary.success.never,
+        summary.success.never
     );
-    for (e, rate) in &summary.success_rate {
+    for (e, rate) in &summary.success.success_rate {
         println!("  success rate up to e={e}: {rate:.2}");
     }
     for (label, (m, se)) in summary

@@ -341,23 +341,9 @@ impl RegistryClient {
         if let Some(v) = &q.cell {
             pairs.push(("cell", v.clone()));
         }
-        pairs.push(("limit", "500".into()));
-        let mut out = Vec::new();
-        let mut token: Option<String> = None;
-        loop {
-            let mut page_pairs = pairs.clone();
-            if let Some(t) = &token {
-                page_pairs.push(("page_token", t.clone()));
-            }
-            let res = self.send(what, self.http.get(self.url("/models")).query(&page_pairs))?;
-            let page: ModelPage = self.json(what, res)?;
-            out.extend(page.models);
-            match page.next_page_token {
-                Some(t) if Some(&t) != token.as_ref() => token = Some(t),
-                _ => break,
-            }
-        }
-        Ok(out)
+        self.all_pages(what, "/models", pairs, |page: ModelPage| {
+            (page.models, page.next_page_token)
+        })
     }
 
     /// `GET /models/{ref}`.
@@ -403,7 +389,7 @@ impl RegistryClient {
     /// `POST /runs`.
     pub fn create_run(&self, run: &NewRun) -> Result<RunRecord, RegistryError> {
         let what = "creating the run";
-        let res = self.send(what, self.http.post(self.url("/runs")).json(run))?;
+        let res = self.post_json(what, "/runs", run)?;
         self.json(what, res)
     }
 
@@ -423,24 +409,38 @@ impl RegistryClient {
         method: &str,
     ) -> Result<Vec<RunRecord>, RegistryError> {
         let what = "listing runs";
-        let pairs = [
+        let pairs = vec![
             ("target_cell", target_cell.to_string()),
             ("driver", driver.to_string()),
             ("phi", phi.to_string()),
             ("method", method.to_string()),
-            ("limit", "500".to_string()),
         ];
+        self.all_pages(what, "/runs", pairs, |page: RunPage| {
+            (page.runs, page.next_page_token)
+        })
+    }
+
+    /// Every item of a paginated list at `path` with the query `pairs`, following the
+    /// pages' tokens (500 a page) until the last; `items` takes a page apart.
+    fn all_pages<P: serde::de::DeserializeOwned, T>(
+        &self,
+        what: &str,
+        path: &str,
+        mut pairs: Vec<(&str, String)>,
+        items: impl Fn(P) -> (Vec<T>, Option<String>),
+    ) -> Result<Vec<T>, RegistryError> {
+        pairs.push(("limit", "500".into()));
         let mut out = Vec::new();
         let mut token: Option<String> = None;
         loop {
-            let mut page_pairs = pairs.to_vec();
+            let mut page_pairs = pairs.clone();
             if let Some(t) = &token {
                 page_pairs.push(("page_token", t.clone()));
             }
-            let res = self.send(what, self.http.get(self.url("/runs")).query(&page_pairs))?;
-            let page: RunPage = self.json(what, res)?;
-            out.extend(page.runs);
-            match page.next_page_token {
+            let res = self.send(what, self.http.get(self.url(path)).query(&page_pairs))?;
+            let (page, next) = items(self.json(what, res)?);
+            out.extend(page);
+            match next {
                 Some(t) if Some(&t) != token.as_ref() => token = Some(t),
                 _ => break,
             }
@@ -451,12 +451,7 @@ impl RegistryClient {
     /// `POST /runs/{id}/episodes`: true if recorded now, false if it was already there.
     pub fn append_episode(&self, id: i64, episode: &Episode) -> Result<bool, RegistryError> {
         let what = format!("reporting episode {} of run {id}", episode.index);
-        let res = self.send(
-            &what,
-            self.http
-                .post(self.url(&format!("/runs/{id}/episodes")))
-                .json(episode),
-        )?;
+        let res = self.post_json(&what, &format!("/runs/{id}/episodes"), episode)?;
         let created = res.status() == StatusCode::CREATED;
         let _: serde_json::Value = self.json(&what, res)?;
         Ok(created)
@@ -465,13 +460,18 @@ impl RegistryClient {
     /// `POST /runs/{id}/complete`.
     pub fn complete_run(&self, id: i64, body: &CompletedRun) -> Result<RunRecord, RegistryError> {
         let what = format!("completing run {id}");
-        let res = self.send(
-            &what,
-            self.http
-                .post(self.url(&format!("/runs/{id}/complete")))
-                .json(body),
-        )?;
+        let res = self.post_json(&what, &format!("/runs/{id}/complete"), body)?;
         self.json(&what, res)
+    }
+
+    /// `POST path` with a JSON body.
+    fn post_json(
+        &self,
+        what: &str,
+        path: &str,
+        body: &impl serde::Serialize,
+    ) -> Result<Response, RegistryError> {
+        self.send(what, self.http.post(self.url(path)).json(body))
     }
 }
 
