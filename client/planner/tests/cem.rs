@@ -10,6 +10,13 @@ use transam_testkit::dynamics::{Call, Calls, MemberFn};
 
 const DT: f32 = 0.1;
 
+/// The default planner configuration with `set` applied.
+fn with(set: fn(&mut CemConfig)) -> CemConfig {
+    let mut c = CemConfig::default();
+    set(&mut c);
+    c
+}
+
 /// One step of a 2-D point mass moved by velocity commands: s' = s + DT·a.
 fn point_mass(s: &[f32], a: &[f32], out: &mut [f32]) {
     out[0] = s[0] + DT * a[0];
@@ -93,10 +100,7 @@ fn plans_ahead_on_a_double_integrator() {
             *o = -(n[0] - 1.0).powi(2) - 0.5 * n[1] * n[1];
         }
     };
-    let config = CemConfig {
-        horizon: 10,
-        ..CemConfig::default()
-    };
+    let config = with(|c| c.horizon = 10);
     let mut p = planner(config, 1);
     let mut s = vec![0.0f32, 0.0];
     for _ in 0..150 {
@@ -111,10 +115,7 @@ fn plans_ahead_on_a_double_integrator() {
 #[test]
 fn same_seed_same_actions_other_seed_other_actions() {
     let goal = [0.3, 0.2];
-    let config = CemConfig {
-        seed: 7,
-        ..CemConfig::default()
-    };
+    let config = with(|c| c.seed = 7);
     let (a1, _) = drive(&mut planner(config.clone(), 2), goal, 5);
     let (a2, _) = drive(&mut planner(config.clone(), 2), goal, 5);
     assert_eq!(a1, a2);
@@ -134,30 +135,22 @@ fn reseed_restarts_the_stream() {
     assert_eq!(first, again);
 }
 
-/// The point mass as a model of `ensemble` (identical) members that records every batch
-/// it is asked to predict.
-fn recorder(
-    ensemble: usize,
-) -> (
-    MemberFn<impl FnMut(Option<u32>, &[f32], &[f32], &mut [f32])>,
-    Calls,
-) {
+/// The batches one `act` asks a point-mass model of `ensemble` (identical) members to
+/// predict, under `config`.
+fn calls_of_one_act(config: &CemConfig, ensemble: usize) -> Vec<Call> {
     let calls = Calls::default();
-    let model = MemberFn::new(2, 2, ensemble, |_, s, a, out| point_mass(s, a, out));
-    (model.recording(&calls), calls)
+    let mut model =
+        MemberFn::new(2, 2, ensemble, |_, s, a, out| point_mass(s, a, out)).recording(&calls);
+    let mut p = planner(config.clone(), 2);
+    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
+        .unwrap();
+    calls.get()
 }
 
 #[test]
 fn one_batched_predict_per_iteration_and_horizon_step() {
-    let config = CemConfig {
-        particles: 4,
-        ..CemConfig::default()
-    };
-    let mut p = planner(config.clone(), 2);
-    let (mut model, calls) = recorder(5);
-    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
-        .unwrap();
-    let calls = calls.get();
+    let config = with(|c| c.particles = 4);
+    let calls = calls_of_one_act(&config, 5);
     assert_eq!(calls.len(), config.iterations * config.horizon);
     for Call { rows, members } in &calls {
         assert_eq!(*rows, config.samples * config.particles);
@@ -168,11 +161,7 @@ fn one_batched_predict_per_iteration_and_horizon_step() {
 
 #[test]
 fn ts1_redraws_members_every_step() {
-    let mut p = planner(CemConfig::default(), 2);
-    let (mut model, calls) = recorder(5);
-    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
-        .unwrap();
-    let calls = calls.get();
+    let calls = calls_of_one_act(&CemConfig::default(), 5);
     for pair in calls.windows(2) {
         let same = pair[0]
             .members
@@ -199,15 +188,8 @@ fn ts1_redraws_members_every_step() {
 
 #[test]
 fn ts_inf_keeps_members_over_the_horizon() {
-    let config = CemConfig {
-        propagation: Propagation::TsInf,
-        ..CemConfig::default()
-    };
-    let mut p = planner(config.clone(), 2);
-    let (mut model, calls) = recorder(5);
-    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
-        .unwrap();
-    let calls = calls.get();
+    let config = with(|c| c.propagation = Propagation::TsInf);
+    let calls = calls_of_one_act(&config, 5);
     let per_iteration: Vec<_> = calls.chunks(config.horizon).collect();
     assert_eq!(per_iteration.len(), config.iterations);
     for iteration in &per_iteration {
@@ -227,11 +209,8 @@ fn ts_inf_keeps_members_over_the_horizon() {
 
 #[test]
 fn single_member_model_gets_no_member_list() {
-    let mut p = planner(CemConfig::default(), 2);
-    let (mut model, calls) = recorder(1);
-    p.act(&mut model, &[0.0, 0.0], goal_reward([1.0, 1.0]))
-        .unwrap();
-    assert!(calls.get().iter().all(|c| c.members.is_empty()));
+    let calls = calls_of_one_act(&CemConfig::default(), 1);
+    assert!(calls.iter().all(|c| c.members.is_empty()));
 }
 
 #[test]
@@ -277,10 +256,7 @@ fn actions_stay_within_the_bounds() {
 
 #[test]
 fn warm_start_is_the_plan_shifted_by_one() {
-    let config = CemConfig {
-        horizon: 4,
-        ..CemConfig::default()
-    };
+    let config = with(|c| c.horizon = 4);
     let lo = [-1.0, 0.0];
     let hi = [1.0, 2.0];
     let mut p = CemPlanner::new(config, &lo, &hi).unwrap();
@@ -361,11 +337,6 @@ fn all_non_finite_is_an_error() {
 fn config_errors_name_the_field() {
     let (lo, hi) = unit_box(2);
     // Each case sets fields on the default and names the field the error must name.
-    let with = |set: fn(&mut CemConfig)| {
-        let mut c = CemConfig::default();
-        set(&mut c);
-        c
-    };
     let cases: Vec<(CemConfig, &str)> = vec![
         (with(|c| c.elites = 301), "elites"),
         (with(|c| c.horizon = 0), "horizon"),
@@ -569,10 +540,7 @@ fn plan_enters_wall(p: &CemPlanner) -> bool {
 
 #[test]
 fn the_planner_avoids_what_the_termination_predicate_flags() {
-    let config = CemConfig {
-        seed: 3,
-        ..CemConfig::default()
-    };
+    let config = with(|c| c.seed = 3);
     // Without the predicate the best plan runs straight at the goal, through the wall.
     let mut blind = planner(config.clone(), 2);
     blind
