@@ -628,24 +628,7 @@ impl<T: Float> Mlp<T> {
                     prev,
                 ));
             }
-            if layer.weight.len() != layer.inputs * layer.outputs {
-                return Err(ModelError::dim(
-                    format!("layer {l} weight length"),
-                    layer.weight.len(),
-                    "outputs × inputs",
-                    layer.inputs * layer.outputs,
-                ));
-            }
-            if layer.bias.len() != layer.outputs {
-                return Err(ModelError::dim(
-                    format!("layer {l} bias length"),
-                    layer.bias.len(),
-                    "outputs",
-                    layer.outputs,
-                ));
-            }
-            ModelError::check_finite(&format!("layer {l} weight"), &layer.weight)?;
-            ModelError::check_finite(&format!("layer {l} bias"), &layer.bias)?;
+            layer.check(&format!("layer {l}"))?;
             sizes.push(layer.outputs);
         }
         if let Some(i) = sizes.iter().position(|&s| s == 0) {
@@ -656,35 +639,7 @@ impl<T: Float> Mlp<T> {
         }
         let mut eps = None;
         for (l, bn) in p.norms.iter().enumerate() {
-            let h = sizes[l + 1];
-            for (name, v) in [
-                ("gamma", &bn.gamma),
-                ("beta", &bn.beta),
-                ("running_mean", &bn.running_mean),
-                ("running_var", &bn.running_var),
-            ] {
-                if v.len() != h {
-                    return Err(ModelError::dim(
-                        format!("batch norm {l} {name} length"),
-                        v.len(),
-                        "the layer width",
-                        h,
-                    ));
-                }
-                ModelError::check_finite(&format!("batch norm {l} {name}"), v)?;
-            }
-            if let Some(i) = bn.running_var.iter().position(|&v| v < 0.0) {
-                return Err(ModelError::InvalidConfig {
-                    field: format!("batch norm {l} running_var[{i}]"),
-                    reason: "a variance cannot be negative".into(),
-                });
-            }
-            if !(bn.eps.is_finite() && bn.eps > 0.0) {
-                return Err(ModelError::InvalidConfig {
-                    field: format!("batch norm {l} eps"),
-                    reason: format!("must be a positive finite number, got {}", bn.eps),
-                });
-            }
+            bn.check(&format!("batch norm {l}"), sizes[l + 1])?;
             match eps {
                 None => eps = Some(bn.eps),
                 Some(e) if e != bn.eps => {

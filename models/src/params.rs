@@ -1,6 +1,7 @@
 //! Plain-data parameter sets: the contract between the training code (which owns the
 //! live, trainable structures) and the model file format (which stores them). Nothing here
-//! computes; everything is a flat `Vec<f32>` in row-major order, as stored on disk.
+//! computes beyond checking shapes and values; everything is a flat `Vec<f32>` in row-major
+//! order, as stored on disk.
 
 use serde::{Deserialize, Serialize};
 
@@ -15,6 +16,31 @@ pub struct DenseParams {
     pub bias: Vec<f32>,
 }
 
+impl DenseParams {
+    /// Checks that the weight holds `outputs × inputs` values and the bias `outputs`, all
+    /// finite; errors name the layer as `what` ("layer 2", "member 0 layer 2").
+    pub fn check(&self, what: &str) -> Result<(), ModelError> {
+        if self.weight.len() != self.inputs * self.outputs {
+            return Err(ModelError::dim(
+                format!("{what} weight length"),
+                self.weight.len(),
+                "outputs × inputs",
+                self.inputs * self.outputs,
+            ));
+        }
+        if self.bias.len() != self.outputs {
+            return Err(ModelError::dim(
+                format!("{what} bias length"),
+                self.bias.len(),
+                "outputs",
+                self.outputs,
+            ));
+        }
+        ModelError::check_finite(&format!("{what} weight"), &self.weight)?;
+        ModelError::check_finite(&format!("{what} bias"), &self.bias)
+    }
+}
+
 /// Batch normalisation over `features`, with the running statistics used in eval mode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BatchNormParams {
@@ -23,6 +49,43 @@ pub struct BatchNormParams {
     pub running_mean: Vec<f32>,
     pub running_var: Vec<f32>,
     pub eps: f32,
+}
+
+impl BatchNormParams {
+    /// Checks that the four vectors hold `features` finite values each, the variances are
+    /// not negative and `eps` is positive; errors name the layer as `what` ("batch norm 0",
+    /// "member 1 batch norm 0").
+    pub fn check(&self, what: &str, features: usize) -> Result<(), ModelError> {
+        for (name, v) in [
+            ("gamma", &self.gamma),
+            ("beta", &self.beta),
+            ("running_mean", &self.running_mean),
+            ("running_var", &self.running_var),
+        ] {
+            if v.len() != features {
+                return Err(ModelError::dim(
+                    format!("{what} {name} length"),
+                    v.len(),
+                    "the layer width",
+                    features,
+                ));
+            }
+            ModelError::check_finite(&format!("{what} {name}"), v)?;
+        }
+        if let Some(i) = self.running_var.iter().position(|&v| v < 0.0) {
+            return Err(ModelError::InvalidConfig {
+                field: format!("{what} running_var[{i}]"),
+                reason: "a variance cannot be negative".into(),
+            });
+        }
+        if !(self.eps.is_finite() && self.eps > 0.0) {
+            return Err(ModelError::InvalidConfig {
+                field: format!("{what} eps"),
+                reason: format!("must be a positive finite number, got {}", self.eps),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// A multilayer perceptron as in paper §IV-B-1: dense → batch norm → ReLU for every hidden
@@ -111,57 +174,12 @@ impl EnsembleParams {
                         out,
                     ));
                 }
-                if layer.weight.len() != layer.inputs * layer.outputs {
-                    return Err(ModelError::dim(
-                        format!("{what} weight length"),
-                        layer.weight.len(),
-                        "outputs × inputs",
-                        layer.inputs * layer.outputs,
-                    ));
-                }
-                if layer.bias.len() != layer.outputs {
-                    return Err(ModelError::dim(
-                        format!("{what} bias length"),
-                        layer.bias.len(),
-                        "outputs",
-                        layer.outputs,
-                    ));
-                }
-                ModelError::check_finite(&format!("{what} weight"), &layer.weight)?;
-                ModelError::check_finite(&format!("{what} bias"), &layer.bias)?;
+                layer.check(&what)?;
                 width = layer.outputs;
             }
             for (l, bn) in m.norms.iter().enumerate() {
                 let what = format!("member {e} batch norm {l}");
-                let f = hidden.get(l).copied().unwrap_or(0);
-                for (name, v) in [
-                    ("gamma", &bn.gamma),
-                    ("beta", &bn.beta),
-                    ("running_mean", &bn.running_mean),
-                    ("running_var", &bn.running_var),
-                ] {
-                    if v.len() != f {
-                        return Err(ModelError::dim(
-                            format!("{what} {name} length"),
-                            v.len(),
-                            "the layer width",
-                            f,
-                        ));
-                    }
-                    ModelError::check_finite(&format!("{what} {name}"), v)?;
-                }
-                if let Some(i) = bn.running_var.iter().position(|&v| v < 0.0) {
-                    return Err(ModelError::InvalidConfig {
-                        field: format!("{what} running_var[{i}]"),
-                        reason: "a variance cannot be negative".into(),
-                    });
-                }
-                if !(bn.eps.is_finite() && bn.eps > 0.0) {
-                    return Err(ModelError::InvalidConfig {
-                        field: format!("{what} eps"),
-                        reason: format!("must be a positive finite number, got {}", bn.eps),
-                    });
-                }
+                bn.check(&what, hidden.get(l).copied().unwrap_or(0))?;
             }
         }
         Ok(())
