@@ -247,11 +247,14 @@ impl RegistryClient {
                     first_success: None,
                     success_up_to: None,
                 }),
-            Scope::Admin => {
+            Scope::Admin | Scope::MetricsRead => {
                 return Err(RegistryError {
                     kind: ErrorKind::Permanent,
                     status: None,
-                    message: format!("{what}: no harmless request probes the admin scope"),
+                    message: format!(
+                        "{what}: no harmless request probes the {} scope",
+                        scope.as_str()
+                    ),
                 });
             }
         };

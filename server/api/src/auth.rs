@@ -6,14 +6,17 @@ pub enum Scope {
     ModelsRead,
     ModelsWrite,
     RunsWrite,
+    /// Scraping `/metrics` when the registry runs with `--metrics-requires-token`.
+    MetricsRead,
     Admin,
 }
 
 impl Scope {
-    pub const ALL: [Scope; 4] = [
+    pub const ALL: [Scope; 5] = [
         Scope::ModelsRead,
         Scope::ModelsWrite,
         Scope::RunsWrite,
+        Scope::MetricsRead,
         Scope::Admin,
     ];
 
@@ -22,6 +25,7 @@ impl Scope {
             Scope::ModelsRead => "models:read",
             Scope::ModelsWrite => "models:write",
             Scope::RunsWrite => "runs:write",
+            Scope::MetricsRead => "metrics:read",
             Scope::Admin => "admin",
         }
     }
@@ -36,7 +40,8 @@ pub fn parse_scopes(list: &str) -> Result<Vec<Scope>, String> {
     let mut out = Vec::new();
     for s in list.split([',', ' ']).filter(|s| !s.is_empty()) {
         let scope = Scope::parse(s).ok_or_else(|| {
-            format!("unknown scope {s:?} (known: models:read, models:write, runs:write, admin)")
+            let known: Vec<&str> = Scope::ALL.iter().map(|s| s.as_str()).collect();
+            format!("unknown scope {s:?} (known: {})", known.join(", "))
         })?;
         if !out.contains(&scope) {
             out.push(scope);
