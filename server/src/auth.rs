@@ -3,6 +3,7 @@
 //! `transam-registry token create` or by an admin through `POST /api/v1/tokens`.
 
 use std::collections::HashMap;
+use std::marker::PhantomData;
 use std::sync::RwLock;
 use std::time::{Duration, Instant};
 
@@ -33,23 +34,16 @@ pub fn generate_token() -> Result<String, getrandom::Error> {
     ))
 }
 
-/// Mints a token, stores its hash, returns the token (to be shown once).
+/// Mints a token that never expires, stores its hash, returns the token (to be shown
+/// once). [`crate::tokens::mint`] is the same with an expiry and the new row's id.
 pub async fn create_token(
     pool: &SqlitePool,
     name: &str,
     scopes: &[Scope],
 ) -> Result<String, ApiError> {
-    validate_token_name(name)?;
-    let token =
-        generate_token().map_err(|e| ApiError::internal(format!("no OS randomness: {e}")))?;
-    sqlx::query("INSERT INTO tokens (name, token_hash, scopes, created_at) VALUES (?, ?, ?, ?)")
-        .bind(name)
-        .bind(hash_token(&token))
-        .bind(scopes_to_string(scopes))
-        .bind(crate::time::now_millis())
-        .execute(pool)
-        .await?;
-    Ok(token)
+    crate::tokens::mint(pool, name, scopes, None)
+        .await
+        .map(|(_, token)| token)
 }
 
 pub fn validate_token_name(name: &str) -> Result<(), ApiError> {
@@ -62,9 +56,12 @@ pub fn validate_token_name(name: &str) -> Result<(), ApiError> {
     Ok(())
 }
 
-/// The authenticated caller of a request.
+/// The authenticated caller of a request. Handlers get one only through [`Authorized`],
+/// which has checked the scope already.
 #[derive(Debug, Clone)]
 pub struct Caller {
+    /// The token's row id.
+    pub id: i64,
     pub name: String,
     pub scopes: Vec<Scope>,
 }
@@ -74,70 +71,129 @@ impl Caller {
         self.scopes.contains(&Scope::Admin) || self.scopes.contains(&scope)
     }
 
-    /// 403 unless the caller holds `scope` (or admin).
-    pub fn require(&self, scope: Scope) -> Result<(), ApiError> {
-        if self.has(scope) {
-            Ok(())
-        } else {
-            Err(ApiError::new(
-                StatusCode::FORBIDDEN,
-                "insufficient-scope",
-                format!(
-                    "token {:?} lacks the scope {} (it has: {})",
-                    self.name,
-                    scope.as_str(),
-                    scopes_to_string(&self.scopes)
-                ),
-            )
-            .field("scope"))
-        }
+    fn lacks(&self, scope: Scope) -> ApiError {
+        ApiError::new(
+            StatusCode::FORBIDDEN,
+            "insufficient-scope",
+            format!(
+                "token {:?} lacks the scope {} (it has: {})",
+                self.name,
+                scope.as_str(),
+                scopes_to_string(&self.scopes)
+            ),
+        )
+        .field("scope")
     }
 }
 
-/// Positive lookups are cached briefly so that hot read paths do not query the token
-/// table on every request; a revoked token stops working within [`TOKEN_CACHE_TTL`].
+/// Default lifetime of a token cache entry: how long a token revoked by another process
+/// (`transam-registry token revoke`) may still be accepted. A revocation through the API
+/// evicts the entry at once, and expiry is checked on every request, cached or not.
 pub const TOKEN_CACHE_TTL: Duration = Duration::from_secs(10);
 
-#[derive(Debug, Default)]
+/// `last_used_at` is written at most once per this interval per token (and server
+/// process), so a busy token costs one write a minute, not one a request.
+pub const LAST_USED_GRANULARITY: Duration = Duration::from_secs(60);
+
+#[derive(Debug, Clone)]
+struct CachedToken {
+    caller: Caller,
+    /// Unix ms; checked on every hit.
+    expires_at: Option<i64>,
+    /// Unix ms of the last write of `last_used_at` known to this process.
+    last_used_at: Option<i64>,
+    fetched: Instant,
+}
+
+/// Positive lookups, cached for [`Config::token_cache_ttl`](crate::Config) so that hot
+/// paths do not query the token table on every request.
+#[derive(Debug)]
 pub struct TokenCache {
-    entries: RwLock<HashMap<String, (Caller, Instant)>>,
+    ttl: Duration,
+    entries: RwLock<HashMap<String, CachedToken>>,
 }
 
 impl TokenCache {
-    fn get(&self, hash: &str) -> Option<Caller> {
-        let map = self.entries.read().ok()?;
-        let (caller, at) = map.get(hash)?;
-        (at.elapsed() < TOKEN_CACHE_TTL).then(|| caller.clone())
+    pub fn new(ttl: Duration) -> Self {
+        TokenCache {
+            ttl,
+            entries: RwLock::default(),
+        }
     }
 
-    fn put(&self, hash: String, caller: Caller) {
+    fn get(&self, hash: &str) -> Option<CachedToken> {
+        let map = self.entries.read().ok()?;
+        let entry = map.get(hash)?;
+        (entry.fetched.elapsed() < self.ttl).then(|| entry.clone())
+    }
+
+    fn put(&self, hash: String, entry: CachedToken) {
         if let Ok(mut map) = self.entries.write() {
             if map.len() > 10_000 {
                 map.clear();
             }
-            map.insert(hash, (caller, Instant::now()));
+            map.insert(hash, entry);
         }
+    }
+
+    /// Drops the entry of token `id` (after it was revoked in this process).
+    pub fn evict(&self, id: i64) {
+        if let Ok(mut map) = self.entries.write() {
+            map.retain(|_, e| e.caller.id != id);
+        }
+    }
+
+    /// Whether this use of the token should be written as its `last_used_at` (at most once
+    /// per [`LAST_USED_GRANULARITY`]); if so, the entry now says it was.
+    fn claim_last_use(&self, hash: &str, now: i64) -> bool {
+        let Ok(mut map) = self.entries.write() else {
+            return false;
+        };
+        let Some(entry) = map.get_mut(hash) else {
+            return false;
+        };
+        let due = entry
+            .last_used_at
+            .is_none_or(|t| now.saturating_sub(t) >= LAST_USED_GRANULARITY.as_millis() as i64);
+        if due {
+            entry.last_used_at = Some(now);
+        }
+        due
     }
 }
 
-fn unauthorized(detail: &str) -> ApiError {
-    let mut e =
-        ApiError::new(StatusCode::UNAUTHORIZED, "unauthorized", detail).field("Authorization");
-    e.www_authenticate = Some("Bearer realm=\"transam-registry\"");
-    e
+/// Why a request's token was refused: the problem it gets and the `reason` label of
+/// `transam_auth_refusals_total`.
+struct Refusal {
+    reason: &'static str,
+    error: ApiError,
+}
+
+impl Refusal {
+    fn unauthorized(reason: &'static str, detail: impl Into<String>) -> Self {
+        let mut error =
+            ApiError::new(StatusCode::UNAUTHORIZED, "unauthorized", detail).field("Authorization");
+        error.www_authenticate = Some("Bearer realm=\"transam-registry\"");
+        Refusal { reason, error }
+    }
 }
 
 /// Extracts the bearer token from `Authorization`, or from the `transam_token` cookie
 /// (so that a browser can view a token-protected web view).
-fn token_from_parts(parts: &Parts) -> Result<Option<String>, ApiError> {
+fn token_from_parts(parts: &Parts) -> Result<Option<String>, Refusal> {
     if let Some(value) = parts.headers.get(header::AUTHORIZATION) {
-        let value = value
-            .to_str()
-            .map_err(|_| unauthorized("the Authorization header is not valid ASCII"))?;
+        let value = value.to_str().map_err(|_| {
+            Refusal::unauthorized("malformed", "the Authorization header is not valid ASCII")
+        })?;
         let token = value
             .strip_prefix("Bearer ")
             .or_else(|| value.strip_prefix("bearer "))
-            .ok_or_else(|| unauthorized("the Authorization header must be `Bearer <token>`"))?;
+            .ok_or_else(|| {
+                Refusal::unauthorized(
+                    "malformed",
+                    "the Authorization header must be `Bearer <token>`",
+                )
+            })?;
         return Ok(Some(token.trim().to_string()));
     }
     for cookie in parts.headers.get_all(header::COOKIE) {
@@ -153,60 +209,191 @@ fn token_from_parts(parts: &Parts) -> Result<Option<String>, ApiError> {
     Ok(None)
 }
 
-/// Resolves a token to its caller: 401 when unknown or revoked.
-pub async fn authenticate(state: &AppState, token: &str) -> Result<Caller, ApiError> {
+/// Resolves a token to its caller: refused when unknown, revoked or expired. Expiry is
+/// checked on cache hits too; a use is recorded as `last_used_at` at most once per
+/// [`LAST_USED_GRANULARITY`].
+async fn authenticate(state: &AppState, token: &str) -> Result<Caller, Refusal> {
     let hash = hash_token(token);
-    if let Some(c) = state.tokens.get(&hash) {
-        return Ok(c);
-    }
-    let row =
-        sqlx::query("SELECT name, scopes FROM tokens WHERE token_hash = ? AND revoked_at IS NULL")
-            .bind(&hash)
-            .fetch_optional(&state.db)
-            .await?;
-    let row = row.ok_or_else(|| unauthorized("the bearer token is not valid"))?;
-    let name: String = row.try_get("name")?;
-    let scopes: String = row.try_get("scopes")?;
-    let caller = Caller {
-        name,
-        scopes: scopes.split(' ').filter_map(Scope::parse).collect(),
+    let entry = match state.tokens.get(&hash) {
+        Some(entry) => entry,
+        None => {
+            let entry = lookup(&state.db, &hash).await?;
+            state.tokens.put(hash.clone(), entry.clone());
+            entry
+        }
     };
-    state.tokens.put(hash, caller.clone());
-    Ok(caller)
+    let now = crate::time::now_millis();
+    if let Some(at) = entry.expires_at.filter(|&at| now >= at) {
+        return Err(Refusal::unauthorized(
+            "expired",
+            format!("the bearer token expired at {}", crate::time::rfc3339(at)),
+        ));
+    }
+    if state.tokens.claim_last_use(&hash, now) {
+        let written = sqlx::query("UPDATE tokens SET last_used_at = ? WHERE id = ?")
+            .bind(now)
+            .bind(entry.caller.id)
+            .execute(&state.db)
+            .await;
+        if let Err(e) = written {
+            // Bookkeeping only: the request goes on.
+            tracing::warn!(token_id = entry.caller.id, error = %e, "could not record the token's last use");
+        }
+    }
+    Ok(entry.caller)
 }
 
-impl FromRequestParts<AppState> for Caller {
+/// The token row of `hash`, unless there is none or it is revoked.
+async fn lookup(db: &SqlitePool, hash: &str) -> Result<CachedToken, Refusal> {
+    let internal = |e: sqlx::Error| Refusal {
+        reason: "internal",
+        error: e.into(),
+    };
+    let row = sqlx::query(
+        "SELECT id, name, scopes, expires_at, last_used_at, revoked_at FROM tokens \
+         WHERE token_hash = ?",
+    )
+    .bind(hash)
+    .fetch_optional(db)
+    .await
+    .map_err(internal)?
+    .ok_or_else(|| Refusal::unauthorized("unknown", "the bearer token is not valid"))?;
+    if let Some(at) = row
+        .try_get::<Option<i64>, _>("revoked_at")
+        .map_err(internal)?
+    {
+        return Err(Refusal::unauthorized(
+            "revoked",
+            format!(
+                "the bearer token was revoked at {}",
+                crate::time::rfc3339(at)
+            ),
+        ));
+    }
+    let scopes: String = row.try_get("scopes").map_err(internal)?;
+    Ok(CachedToken {
+        caller: Caller {
+            id: row.try_get("id").map_err(internal)?,
+            name: row.try_get("name").map_err(internal)?,
+            scopes: scopes.split(' ').filter_map(Scope::parse).collect(),
+        },
+        expires_at: row.try_get("expires_at").map_err(internal)?,
+        last_used_at: row.try_get("last_used_at").map_err(internal)?,
+        fetched: Instant::now(),
+    })
+}
+
+/// The caller of a request if its token is valid and holds `scope` (or admin); otherwise
+/// the 401/403 problem, counted in the metrics by reason.
+pub async fn authorize(state: &AppState, parts: &Parts, scope: Scope) -> Result<Caller, ApiError> {
+    let outcome = async {
+        let token = token_from_parts(parts)?
+            .ok_or_else(|| Refusal::unauthorized("missing", "a bearer token is required"))?;
+        let caller = authenticate(state, &token).await?;
+        if !caller.has(scope) {
+            return Err(Refusal {
+                reason: "insufficient-scope",
+                error: caller.lacks(scope),
+            });
+        }
+        Ok(caller)
+    };
+    outcome.await.map_err(|refusal| {
+        if refusal.reason != "internal" {
+            state
+                .metrics
+                .auth_refused(refusal.error.status.as_u16(), refusal.reason);
+        }
+        refusal.error
+    })
+}
+
+/// A scope as a type, for [`Authorized`].
+pub trait RequiredScope: Send + Sync + 'static {
+    const SCOPE: Scope;
+}
+
+/// The scopes as types: `Authorized<scope::RunsWrite>`.
+pub mod scope {
+    use super::{RequiredScope, Scope};
+
+    macro_rules! scope_types {
+        ($($name:ident),* $(,)?) => {$(
+            #[doc = concat!("The `", stringify!($name), "` scope as a type.")]
+            #[derive(Debug)]
+            pub struct $name;
+            impl RequiredScope for $name {
+                const SCOPE: Scope = Scope::$name;
+            }
+        )*};
+    }
+
+    scope_types!(ModelsRead, ModelsWrite, RunsWrite, MetricsRead, Admin);
+}
+
+/// The request's caller, authenticated and holding the scope `S`. Every API handler
+/// takes one as its first extractor, and axum runs extractors in order, so the token and
+/// its scope are checked before the path, the query or the body is parsed: a request
+/// without the right token gets 401/403 whatever else is wrong with it. It is the only
+/// way a handler gets a [`Caller`].
+#[derive(Debug)]
+pub struct Authorized<S: RequiredScope> {
+    pub caller: Caller,
+    scope: PhantomData<fn() -> S>,
+}
+
+impl<S: RequiredScope> FromRequestParts<AppState> for Authorized<S> {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let token =
-            token_from_parts(parts)?.ok_or_else(|| unauthorized("a bearer token is required"))?;
-        authenticate(state, &token).await
+        let caller = authorize(state, parts, S::SCOPE).await?;
+        Ok(Authorized {
+            caller,
+            scope: PhantomData,
+        })
     }
 }
 
-/// For the web view: the caller if the view needs a token (checked for `models:read`),
-/// nothing otherwise.
+/// For the web view: when `Config::web_requires_token` is set, a token with
+/// `models:read` (header or cookie) is required; otherwise anyone may look. The first
+/// extractor of every page, like [`Authorized`] of the API.
 pub struct WebViewer;
 
 impl FromRequestParts<AppState> for WebViewer {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        if !state.config.web_requires_token {
-            return Ok(WebViewer);
+        if state.config.web_requires_token {
+            authorize(state, parts, Scope::ModelsRead).await?;
         }
-        let caller = Caller::from_request_parts(parts, state).await?;
-        caller.require(Scope::ModelsRead)?;
         Ok(WebViewer)
     }
 }
 
-/// Loads every valid token's hash, for tests and diagnostics.
+/// For `/metrics`: a token with `metrics:read` when `Config::metrics_requires_token` is
+/// set, open otherwise.
+pub struct MetricsViewer;
+
+impl FromRequestParts<AppState> for MetricsViewer {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        if state.config.metrics_requires_token {
+            authorize(state, parts, Scope::MetricsRead).await?;
+        }
+        Ok(MetricsViewer)
+    }
+}
+
+/// Number of tokens that are neither revoked nor expired, for tests and diagnostics.
 pub async fn count_tokens(pool: &SqlitePool) -> Result<i64, sqlx::Error> {
-    let row = sqlx::query("SELECT COUNT(*) AS n FROM tokens WHERE revoked_at IS NULL")
-        .fetch_one(pool)
-        .await?;
+    let row = sqlx::query(
+        "SELECT COUNT(*) AS n FROM tokens WHERE revoked_at IS NULL \
+         AND (expires_at IS NULL OR expires_at > ?)",
+    )
+    .bind(crate::time::now_millis())
+    .fetch_one(pool)
+    .await?;
     row.try_get("n")
 }
 
@@ -240,14 +427,42 @@ mod tests {
     #[test]
     fn admin_implies_everything() {
         let c = Caller {
+            id: 1,
             name: "a".into(),
             scopes: vec![Scope::Admin],
         };
         assert!(Scope::ALL.iter().all(|&s| c.has(s)));
         let r = Caller {
+            id: 2,
             name: "r".into(),
             scopes: vec![Scope::ModelsRead],
         };
-        assert!(r.require(Scope::ModelsWrite).is_err());
+        assert!(!r.has(Scope::ModelsWrite));
+        let e = r.lacks(Scope::ModelsWrite);
+        assert_eq!(e.status, StatusCode::FORBIDDEN);
+        assert!(e.detail.contains("models:write"));
+    }
+
+    #[test]
+    fn last_use_is_claimed_once_per_granularity() {
+        let cache = TokenCache::new(TOKEN_CACHE_TTL);
+        let entry = CachedToken {
+            caller: Caller {
+                id: 7,
+                name: "c".into(),
+                scopes: vec![Scope::ModelsRead],
+            },
+            expires_at: None,
+            last_used_at: None,
+            fetched: Instant::now(),
+        };
+        cache.put("h".into(), entry);
+        let minute = LAST_USED_GRANULARITY.as_millis() as i64;
+        assert!(cache.claim_last_use("h", 1_000));
+        assert!(!cache.claim_last_use("h", 1_000 + minute - 1));
+        assert!(cache.claim_last_use("h", 1_000 + minute));
+        assert!(!cache.claim_last_use("unknown", 0));
+        cache.evict(7);
+        assert!(cache.get("h").is_none());
     }
 }

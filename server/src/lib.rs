@@ -16,17 +16,20 @@ pub mod db;
 pub mod embedded;
 pub mod error;
 pub mod extract;
+pub mod metrics;
 pub mod models;
 pub mod pagination;
 pub mod router;
 pub mod runs;
 pub mod storage;
 pub mod time;
+pub mod tokens;
 pub mod web;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Duration;
 
 use axum::body::Bytes;
 use sqlx::SqlitePool;
@@ -52,6 +55,12 @@ pub struct Config {
     pub web_requires_token: bool,
     /// Bound of the in-memory blob cache for downloads, in bytes (0 disables it).
     pub blob_cache_bytes: usize,
+    /// Whether `/metrics` needs a token with `metrics:read` (or admin).
+    pub metrics_requires_token: bool,
+    /// How long a token lookup is cached ([`auth::TOKEN_CACHE_TTL`] by default; zero
+    /// disables the cache): the longest a token revoked by another process (the CLI) is
+    /// still accepted here.
+    pub token_cache_ttl: Duration,
 }
 
 impl Config {
@@ -62,6 +71,8 @@ impl Config {
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             web_requires_token: false,
             blob_cache_bytes: blob_cache::DEFAULT_BLOB_CACHE_BYTES,
+            metrics_requires_token: false,
+            token_cache_ttl: auth::TOKEN_CACHE_TTL,
         }
     }
 }
@@ -74,6 +85,7 @@ pub struct AppState {
     pub blobs: Arc<storage::BlobStore>,
     pub tokens: Arc<auth::TokenCache>,
     pub blob_cache: Arc<blob_cache::BlobCache>,
+    pub metrics: Arc<crate::metrics::Metrics>,
 }
 
 impl AppState {
@@ -150,8 +162,9 @@ pub async fn open(config: Config) -> Result<AppState, StartError> {
     Ok(AppState {
         db,
         blobs: Arc::new(blobs),
-        tokens: Arc::new(auth::TokenCache::default()),
+        tokens: Arc::new(auth::TokenCache::new(config.token_cache_ttl)),
         blob_cache: Arc::new(blob_cache::BlobCache::new(config.blob_cache_bytes)),
+        metrics: Arc::new(crate::metrics::Metrics::new()),
         config: Arc::new(config),
     })
 }
@@ -203,12 +216,22 @@ pub async fn spawn(config: Config) -> Result<RunningRegistry, StartError> {
         .map_err(|source| StartError::Bind { addr: bind, source })?;
     let (stop, stopped) = oneshot::channel::<()>();
     let app = router(state.clone());
+    let metrics = state.metrics.clone();
+    let upkeep = tokio::spawn(async move {
+        let mut every = tokio::time::interval(crate::metrics::UPKEEP_INTERVAL);
+        loop {
+            every.tick().await;
+            metrics.upkeep();
+        }
+    });
     let task = tokio::spawn(async move {
-        axum::serve(listener, app)
+        let served = axum::serve(listener, app)
             .with_graceful_shutdown(async move {
                 let _ = stopped.await;
             })
-            .await
+            .await;
+        upkeep.abort();
+        served
     });
     tracing::info!(%addr, "transam-registry listening");
     Ok(RunningRegistry {

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use transam_registry::blob_cache::DEFAULT_BLOB_CACHE_BYTES;
-use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth};
+use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth, tokens};
 
 #[derive(Parser)]
 #[command(
@@ -45,6 +45,9 @@ enum Command {
         /// demand, least recently used evicted; 0 disables it).
         #[arg(long, env = "TRANSAM_BLOB_CACHE_BYTES", default_value_t = DEFAULT_BLOB_CACHE_BYTES)]
         blob_cache_bytes: usize,
+        /// Require a token with metrics:read (or admin) for /metrics.
+        #[arg(long, env = "TRANSAM_METRICS_REQUIRES_TOKEN")]
+        metrics_requires_token: bool,
     },
     /// Create or upgrade the database schema, then exit.
     Migrate {
@@ -64,12 +67,33 @@ enum TokenCommand {
     Create {
         #[command(flatten)]
         data: DataArg,
-        /// Comma-separated scopes: models:read, models:write, runs:write, admin.
+        /// Comma-separated scopes: models:read, models:write, runs:write, metrics:read, admin.
         #[arg(long)]
         scope: String,
         /// Who the token is for (e.g. the cell or factory line).
         #[arg(long)]
         name: String,
+        /// Lifetime: a positive number and a unit s, m, h or d (e.g. 30d); at most ten
+        /// years. Without it (or --expires-at) the token never expires.
+        #[arg(long, conflicts_with = "expires_at", allow_hyphen_values = true)]
+        expires_in: Option<String>,
+        /// Expiry as an RFC 3339 time (e.g. 2027-06-30T00:00:00Z), in the future.
+        #[arg(long, allow_hyphen_values = true)]
+        expires_at: Option<String>,
+    },
+    /// List the tokens, newest first: id, name, scopes, created, last used (to within a
+    /// minute), expires, revoked. Never the token or its hash.
+    List {
+        #[command(flatten)]
+        data: DataArg,
+    },
+    /// Revoke a token by id. A running server refuses it within its token cache TTL
+    /// (10 s); revoking a revoked token changes nothing.
+    Revoke {
+        #[command(flatten)]
+        data: DataArg,
+        /// The token's id (see `token list`).
+        id: i64,
     },
 }
 
@@ -109,13 +133,15 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             max_body_bytes,
             web_requires_token,
             blob_cache_bytes,
+            metrics_requires_token,
         } => {
             let config = Config {
-                data_dir: data.data,
                 bind,
                 max_body_bytes,
                 web_requires_token,
                 blob_cache_bytes,
+                metrics_requires_token,
+                ..Config::new(data.data)
             };
             transam_registry::serve(config, |addr| {
                 // Machine-readable line for scripts and tests that bind port 0.
@@ -128,21 +154,138 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             db.close().await;
             println!("database in {} is up to date", data.data.display());
         }
-        Command::Token {
-            command: TokenCommand::Create { data, scope, name },
+        Command::Token { command } => token_command(command).await?,
+    }
+    Ok(())
+}
+
+async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
+    match command {
+        TokenCommand::Create {
+            data,
+            scope,
+            name,
+            expires_in,
+            expires_at,
         } => {
             let scopes = auth::parse_scopes(&scope).map_err(|e| anyhow::anyhow!("--scope: {e}"))?;
+            let now = transam_registry::time::now_millis();
+            let expiry = match (expires_in, expires_at) {
+                (Some(lifetime), _) => {
+                    let secs = tokens::parse_lifetime(&lifetime)
+                        .map_err(|e| anyhow::anyhow!("--expires-in: {e}"))?;
+                    Some(
+                        tokens::expires_in("--expires-in", secs, now)
+                            .map_err(|e| anyhow::anyhow!("{}", e.detail))?,
+                    )
+                }
+                (None, Some(at)) => {
+                    let at = tokens::parse_rfc3339(&at)
+                        .map_err(|e| anyhow::anyhow!("--expires-at: {e}"))?;
+                    tokens::check_expires_at("--expires-at", at, now)
+                        .map_err(|e| anyhow::anyhow!("{}", e.detail))?;
+                    Some(at)
+                }
+                (None, None) => None,
+            };
             let db = transam_registry::open_database(&data.data).await?;
-            let token = auth::create_token(&db, &name, &scopes)
-                .await
-                .map_err(|e| anyhow::anyhow!("--name: {}", e.detail))?;
+            let minted = tokens::mint(&db, &name, &scopes, expiry).await;
             db.close().await;
+            let (id, token) = minted.map_err(|e| match e.field.as_deref() {
+                Some("name") => anyhow::anyhow!("--name: {}", e.detail),
+                _ => anyhow::anyhow!("{}", e.detail),
+            })?;
+            let expiry = expiry.map_or("never expires".to_string(), |at| {
+                format!("expires {}", transam_registry::time::rfc3339(at))
+            });
             eprintln!(
-                "token {name:?} with scopes [{}] (shown once; only its sha256 is stored):",
+                "token {id} {name:?} with scopes [{}], {expiry} (shown once; only its sha256 is stored):",
                 auth::scopes_to_string(&scopes)
             );
             println!("{token}");
         }
+        TokenCommand::List { data } => {
+            let db = transam_registry::open_database(&data.data).await?;
+            let all = list_all(&db).await;
+            db.close().await;
+            print!("{}", token_table(&all?));
+        }
+        TokenCommand::Revoke { data, id } => {
+            let db = transam_registry::open_database(&data.data).await?;
+            let done = tokens::revoke(&db, id).await;
+            db.close().await;
+            match done.map_err(|e| anyhow::anyhow!("{}", e.detail))? {
+                tokens::Revocation::Revoked(_) => println!(
+                    "token {id} revoked (a running server refuses it within {} s)",
+                    auth::TOKEN_CACHE_TTL.as_secs()
+                ),
+                tokens::Revocation::AlreadyRevoked(at) => println!(
+                    "token {id} was already revoked at {}",
+                    transam_registry::time::rfc3339(at)
+                ),
+            }
+        }
     }
     Ok(())
+}
+
+/// Every token, page by page.
+async fn list_all(db: &sqlx::SqlitePool) -> anyhow::Result<Vec<tokens::TokenRecord>> {
+    let mut all = Vec::new();
+    let mut filter = tokens::TokenFilter {
+        limit: Some(transam_registry::pagination::MAX_PAGE_LIMIT),
+        page_token: None,
+    };
+    loop {
+        let page = tokens::list(db, &filter)
+            .await
+            .map_err(|e| anyhow::anyhow!("{}", e.detail))?;
+        all.extend(page.tokens);
+        match page.next_page_token {
+            Some(t) => filter.page_token = Some(t),
+            None => return Ok(all),
+        }
+    }
+}
+
+/// The tokens as an aligned table, one line each, header first.
+fn token_table(all: &[tokens::TokenRecord]) -> String {
+    let or = |t: &Option<String>, none: &str| t.clone().unwrap_or_else(|| none.to_string());
+    let mut rows = vec![[
+        "ID".to_string(),
+        "NAME".into(),
+        "SCOPES".into(),
+        "CREATED".into(),
+        "LAST USED".into(),
+        "EXPIRES".into(),
+        "REVOKED".into(),
+    ]];
+    for t in all {
+        rows.push([
+            t.id.to_string(),
+            format!("{:?}", t.name),
+            t.scopes.join(","),
+            t.created_at.clone(),
+            or(&t.last_used_at, "never"),
+            or(&t.expires_at, "never"),
+            or(&t.revoked_at, "-"),
+        ]);
+    }
+    let mut widths = [0usize; 7];
+    for row in &rows {
+        for (w, cell) in widths.iter_mut().zip(row) {
+            *w = (*w).max(cell.chars().count());
+        }
+    }
+    let mut out = String::new();
+    for row in &rows {
+        let line: Vec<String> = row
+            .iter()
+            .zip(widths)
+            .map(|(cell, w)| format!("{cell:<w$}"))
+            .collect();
+        out.push_str(line.join("  ").trim_end());
+        out.push('\n');
+    }
+    out
 }

@@ -367,6 +367,7 @@ pub async fn upload(
             ApiError::bad_field("body", format!("reading the request body failed: {e}"))
         })?;
         if let Ok(chunk) = frame.into_data() {
+            state.metrics.upload_bytes(chunk.len() as u64);
             if upload.len() + chunk.len() as u64 > limit {
                 return Err(too_large());
             }

@@ -10,13 +10,15 @@ use axum::http::{Method, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::{Json, Router};
 use serde::{Deserialize, Serialize};
+use tower_http::sensitive_headers::SetSensitiveRequestHeadersLayer;
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 use utoipa::{Modify, OpenApi, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use crate::AppState;
-use crate::error::responses::InternalError;
+use crate::auth::MetricsViewer;
+use crate::error::responses::{Forbidden, InternalError, Unauthorized};
 use crate::error::{self, ApiError, ApiResult, Problem};
 
 struct SecurityAddon;
@@ -48,6 +50,7 @@ pub fn openapi_router() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(health))
         .routes(routes!(openapi_json))
+        .routes(routes!(metrics))
         .merge(crate::api::routes())
         .merge(crate::web::routes())
 }
@@ -67,13 +70,24 @@ pub fn openapi_document() -> &'static str {
 pub fn router(state: AppState) -> Router {
     let limit = state.config.max_body_bytes;
     let (router, _) = openapi_router().split_for_parts();
+    // `Router::layer` wraps every route (and the fallbacks) after routing, so the metrics
+    // see the matched path template. Outermost: credentials are marked sensitive before
+    // the trace layer (or anything else) could log a header.
     router
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
         .layer(tower_http::catch_panic::CatchPanicLayer::new())
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            crate::metrics::track,
+        ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(SetSensitiveRequestHeadersLayer::new([
+            header::AUTHORIZATION,
+            header::COOKIE,
+        ]))
         .with_state(state)
 }
 
@@ -115,6 +129,25 @@ async fn openapi_json() -> Response {
     (
         [(header::CONTENT_TYPE, "application/json")],
         openapi_document(),
+    )
+        .into_response()
+}
+
+/// Prometheus metrics (text exposition format 0.0.4): requests by route template and
+/// status, latency, blob-cache hits and misses, upload bytes, token refusals. Open unless
+/// the registry runs with `--metrics-requires-token`, which asks for `metrics:read`.
+#[utoipa::path(get, path = "/metrics", tag = "service",
+    security((), ("bearer" = ["metrics:read"])),
+    responses((status = 200, description = "Prometheus text format", content_type = "text/plain"),
+        Unauthorized, Forbidden))]
+async fn metrics(_viewer: MetricsViewer, State(state): State<AppState>) -> Response {
+    let text = state.metrics.render(state.blob_cache.stats());
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        text,
     )
         .into_response()
 }

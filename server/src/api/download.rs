@@ -9,8 +9,9 @@ use axum::response::Response;
 use base64::Engine;
 
 use crate::AppState;
-use crate::auth::{Caller, Scope};
-use crate::error::responses::{NotFound, RangeNotSatisfiable, Unauthorized};
+use crate::auth::Authorized;
+use crate::auth::scope::ModelsRead;
+use crate::error::responses::{BadRequest, Forbidden, NotFound, RangeNotSatisfiable, Unauthorized};
 use crate::error::{ApiError, ApiResult};
 use crate::extract::ApiPath;
 use crate::models::{self, ModelRef};
@@ -71,14 +72,13 @@ pub fn parse_range(value: &str, len: u64) -> Result<(u64, u64), String> {
     responses((status = 200, description = "The safetensors file", content_type = "application/octet-stream", body = Vec<u8>),
         (status = 206, description = "The requested byte range", content_type = "application/octet-stream", body = Vec<u8>),
         (status = 304, description = "Not modified (ETag matched)"),
-        Unauthorized, NotFound, RangeNotSatisfiable))]
+        BadRequest, Unauthorized, Forbidden, NotFound, RangeNotSatisfiable))]
 pub async fn download_model(
+    _auth: Authorized<ModelsRead>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiPath(r): ApiPath<String>,
     headers: HeaderMap,
 ) -> ApiResult<Response> {
-    caller.require(Scope::ModelsRead)?;
     // A cached blob is a registered model's (only those are inserted, and models are
     // never deleted), so a hit by digest needs no database round trip. An alias can move,
     // so it is always resolved; an orphan blob on disk is never served.

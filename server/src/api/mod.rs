@@ -1,6 +1,8 @@
-//! HTTP handlers of the JSON API, thin: parse (with [`crate::extract`]), authorise, call
-//! the domain module, shape the response. [`routes`] lists them with their OpenAPI
-//! descriptions; [`crate::router`] assembles the service.
+//! HTTP handlers of the JSON API, thin: authorise (an
+//! [`Authorized`](crate::auth::Authorized) scope as the first extractor, so before
+//! anything is parsed), parse (with [`crate::extract`]), call the domain module, shape the
+//! response. [`routes`] lists them with their OpenAPI descriptions; [`crate::router`]
+//! assembles the service.
 
 mod download;
 mod models;
@@ -23,7 +25,8 @@ pub fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(runs::get_run))
         .routes(routes!(runs::append_episode))
         .routes(routes!(runs::complete_run))
-        .routes(routes!(tokens::create_token))
+        .routes(routes!(tokens::list_tokens, tokens::create_token))
+        .routes(routes!(tokens::revoke_token))
 }
 
 /// 201 when the request stored something new, 200 when it repeated what was stored.

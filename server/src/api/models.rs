@@ -8,9 +8,11 @@ use axum::response::{IntoResponse, Response};
 
 use super::created_or_ok;
 use crate::AppState;
-use crate::auth::{Caller, Scope};
+use crate::auth::Authorized;
+use crate::auth::scope::{ModelsRead, ModelsWrite};
 use crate::error::responses::{
-    BadRequest, Forbidden, NotFound, PayloadTooLarge, Unauthorized, UnsupportedMediaType,
+    BadRequest, Forbidden, NotFound, PayloadTooLarge, Unauthorized, Unprocessable,
+    UnsupportedMediaType,
 };
 use crate::error::{ApiError, ApiResult, Problem};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
@@ -23,11 +25,10 @@ use crate::models::{
     security(("bearer" = ["models:read"])),
     responses((status = 200, body = ModelPage), BadRequest, Unauthorized, Forbidden))]
 pub async fn list_models(
+    _auth: Authorized<ModelsRead>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiQuery(filter): ApiQuery<ModelFilter>,
 ) -> ApiResult<Json<ModelPage>> {
-    caller.require(Scope::ModelsRead)?;
     Ok(Json(models::list(&state, &filter).await?))
 }
 
@@ -41,13 +42,12 @@ pub async fn list_models(
         BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it")))]
 pub async fn upload_model(
+    auth: Authorized<ModelsWrite>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiQuery(params): ApiQuery<UploadParams>,
     headers: HeaderMap,
     body: Body,
 ) -> ApiResult<Response> {
-    caller.require(Scope::ModelsWrite)?;
     if let Some(ct) = headers.get(header::CONTENT_TYPE)
         && !ct.as_bytes().starts_with(b"application/octet-stream")
     {
@@ -62,7 +62,8 @@ pub async fn upload_model(
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.parse::<u64>().ok());
-    let (created, record) = models::upload(&state, &caller, params, content_length, body).await?;
+    let (created, record) =
+        models::upload(&state, &auth.caller, params, content_length, body).await?;
     let status = created_or_ok(created);
     let location = format!("/api/v1/models/{}", record.digest);
     Ok((status, [(header::LOCATION, location)], Json(record)).into_response())
@@ -72,13 +73,12 @@ pub async fn upload_model(
 #[utoipa::path(get, path = "/api/v1/models/{ref}", tag = "models",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, NotFound))]
+    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, Forbidden, NotFound))]
 pub async fn get_model(
+    _auth: Authorized<ModelsRead>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiPath(r): ApiPath<String>,
 ) -> ApiResult<Json<ModelRecord>> {
-    caller.require(Scope::ModelsRead)?;
     Ok(Json(models::get(&state, &ModelRef::parse(&r)?).await?))
 }
 
@@ -87,13 +87,13 @@ pub async fn get_model(
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     request_body = ModelPatch,
     security(("bearer" = ["models:write"])),
-    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, Forbidden, NotFound))]
+    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, Forbidden, NotFound,
+        Unprocessable))]
 pub async fn patch_model(
+    _auth: Authorized<ModelsWrite>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiPath(r): ApiPath<String>,
     ApiJson(p): ApiJson<ModelPatch>,
 ) -> ApiResult<Json<ModelRecord>> {
-    caller.require(Scope::ModelsWrite)?;
     Ok(Json(models::patch(&state, &ModelRef::parse(&r)?, p).await?))
 }

@@ -7,7 +7,8 @@ use axum::response::{IntoResponse, Response};
 
 use super::created_or_ok;
 use crate::AppState;
-use crate::auth::{Caller, Scope};
+use crate::auth::Authorized;
+use crate::auth::scope::{ModelsRead, RunsWrite};
 use crate::error::responses::{
     BadRequest, Conflict, Forbidden, NotFound, Unauthorized, Unprocessable,
 };
@@ -18,13 +19,12 @@ use crate::runs::{self, CompleteRun, CreateRun, Episode, RunFilter, RunPage, Run
 /// List transfer runs, newest first (e.g. by target `driver` + `phi`).
 #[utoipa::path(get, path = "/api/v1/runs", tag = "runs", params(RunFilter),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = RunPage), BadRequest, Unauthorized))]
+    responses((status = 200, body = RunPage), BadRequest, Unauthorized, Forbidden))]
 pub async fn list_runs(
+    _auth: Authorized<ModelsRead>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiQuery(f): ApiQuery<RunFilter>,
 ) -> ApiResult<Json<RunPage>> {
-    caller.require(Scope::ModelsRead)?;
     Ok(Json(runs::list(&state, &f).await?))
 }
 
@@ -34,12 +34,11 @@ pub async fn list_runs(
     responses((status = 201, body = RunRecord), BadRequest, Unauthorized, Forbidden,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "Unknown source digest, D mismatch, bad method, bad selection (the field is named)")))]
 pub async fn create_run(
+    auth: Authorized<RunsWrite>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiJson(c): ApiJson<CreateRun>,
 ) -> ApiResult<Response> {
-    caller.require(Scope::RunsWrite)?;
-    let run = runs::create(&state, &caller, c).await?;
+    let run = runs::create(&state, &auth.caller, c).await?;
     let location = format!("/api/v1/runs/{}", run.id);
     Ok((
         StatusCode::CREATED,
@@ -53,13 +52,12 @@ pub async fn create_run(
 #[utoipa::path(get, path = "/api/v1/runs/{id}", tag = "runs",
     params(("id" = i64, Path, description = "Run id")),
     security(("bearer" = ["models:read"])),
-    responses((status = 200, body = RunRecord), BadRequest, Unauthorized, NotFound))]
+    responses((status = 200, body = RunRecord), BadRequest, Unauthorized, Forbidden, NotFound))]
 pub async fn get_run(
+    _auth: Authorized<ModelsRead>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<RunRecord>> {
-    caller.require(Scope::ModelsRead)?;
     Ok(Json(runs::get(&state, id).await?))
 }
 
@@ -70,14 +68,13 @@ pub async fn get_run(
     request_body = Episode,
     security(("bearer" = ["runs:write"])),
     responses((status = 201, body = RunRecord), (status = 200, body = RunRecord),
-        Unauthorized, Forbidden, NotFound, Conflict, Unprocessable))]
+        BadRequest, Unauthorized, Forbidden, NotFound, Conflict, Unprocessable))]
 pub async fn append_episode(
+    _auth: Authorized<RunsWrite>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiPath(id): ApiPath<i64>,
     ApiJson(e): ApiJson<Episode>,
 ) -> ApiResult<Response> {
-    caller.require(Scope::RunsWrite)?;
     let (created, run) = runs::append_episode(&state, id, e).await?;
     let status = created_or_ok(created);
     Ok((status, Json(run)).into_response())
@@ -88,14 +85,13 @@ pub async fn append_episode(
     params(("id" = i64, Path, description = "Run id")),
     request_body = CompleteRun,
     security(("bearer" = ["runs:write"])),
-    responses((status = 200, body = RunRecord), Unauthorized, Forbidden, NotFound, Conflict,
+    responses((status = 200, body = RunRecord), BadRequest, Unauthorized, Forbidden, NotFound, Conflict,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "Wrong matrix shape, non-finite number")))]
 pub async fn complete_run(
+    _auth: Authorized<RunsWrite>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiPath(id): ApiPath<i64>,
     ApiJson(c): ApiJson<CompleteRun>,
 ) -> ApiResult<Json<RunRecord>> {
-    caller.require(Scope::RunsWrite)?;
     Ok(Json(runs::complete(&state, id, c).await?))
 }

@@ -1,51 +1,57 @@
-//! `/api/v1/tokens`: minting bearer tokens (admin only).
+//! `/api/v1/tokens`: mint, list and revoke bearer tokens (admin only). The lifecycle is
+//! `crate::tokens`'.
 
 use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use serde::{Deserialize, Serialize};
-use utoipa::ToSchema;
 
 use crate::AppState;
-use crate::auth::{self, Caller, Scope};
-use crate::error::responses::{Forbidden, Unauthorized, Unprocessable};
-use crate::error::{ApiError, ApiResult};
-use crate::extract::ApiJson;
+use crate::auth::Authorized;
+use crate::auth::scope::Admin;
+use crate::error::ApiResult;
+use crate::error::responses::{BadRequest, Forbidden, NotFound, Unauthorized, Unprocessable};
+use crate::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::tokens::{self, CreateToken, CreatedToken, TokenFilter, TokenPage};
 
-#[derive(Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct CreateToken {
-    pub name: String,
-    /// Any of `models:read`, `models:write`, `runs:write`, `admin`.
-    pub scopes: Vec<String>,
-}
-
-#[derive(Serialize, Deserialize, ToSchema)]
-pub struct CreatedToken {
-    pub name: String,
-    pub scopes: Vec<String>,
-    /// The bearer token. It is shown only here; the server keeps its sha256 only.
-    pub token: String,
-}
-
-/// Mint a token (admin only; there is no sign-up).
+/// Mint a token (admin only; there is no sign-up), optionally expiring.
 #[utoipa::path(post, path = "/api/v1/tokens", tag = "auth", request_body = CreateToken,
     security(("bearer" = ["admin"])),
-    responses((status = 201, body = CreatedToken), Unauthorized, Forbidden, Unprocessable))]
+    responses((status = 201, body = CreatedToken), BadRequest, Unauthorized, Forbidden, Unprocessable))]
 pub async fn create_token(
+    _auth: Authorized<Admin>,
     State(state): State<AppState>,
-    caller: Caller,
     ApiJson(req): ApiJson<CreateToken>,
 ) -> ApiResult<Response> {
-    caller.require(Scope::Admin)?;
-    let scopes = auth::parse_scopes(&req.scopes.join(" "))
-        .map_err(|e| ApiError::unprocessable("scopes", e))?;
-    let token = auth::create_token(&state.db, &req.name, &scopes).await?;
-    let body = CreatedToken {
-        name: req.name,
-        scopes: scopes.iter().map(|s| s.as_str().to_string()).collect(),
-        token,
-    };
-    Ok((StatusCode::CREATED, Json(body)).into_response())
+    let created = tokens::create(&state.db, req).await?;
+    Ok((StatusCode::CREATED, Json(created)).into_response())
+}
+
+/// List tokens, newest first, revoked and expired ones included (never a token or its
+/// hash), with keyset pagination.
+#[utoipa::path(get, path = "/api/v1/tokens", tag = "auth", params(TokenFilter),
+    security(("bearer" = ["admin"])),
+    responses((status = 200, body = TokenPage), BadRequest, Unauthorized, Forbidden))]
+pub async fn list_tokens(
+    _auth: Authorized<Admin>,
+    State(state): State<AppState>,
+    ApiQuery(filter): ApiQuery<TokenFilter>,
+) -> ApiResult<Json<TokenPage>> {
+    Ok(Json(tokens::list(&state.db, &filter).await?))
+}
+
+/// Revoke a token: refused from now on by this server, and by others within their token
+/// cache TTL. Revoking a revoked token changes nothing and is 204 again.
+#[utoipa::path(delete, path = "/api/v1/tokens/{id}", tag = "auth",
+    params(("id" = i64, Path, description = "Token id (from the list or the creation)")),
+    security(("bearer" = ["admin"])),
+    responses((status = 204, description = "Revoked (now or before)"),
+        BadRequest, Unauthorized, Forbidden, NotFound))]
+pub async fn revoke_token(
+    _auth: Authorized<Admin>,
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<i64>,
+) -> ApiResult<StatusCode> {
+    tokens::revoke_in(&state, id).await?;
+    Ok(StatusCode::NO_CONTENT)
 }

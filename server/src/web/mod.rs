@@ -1,7 +1,8 @@
 //! The web view: server-rendered HTML with inline SVG, no JavaScript build chain. Every
 //! user-supplied string goes through [`esc`]. Whether a token is needed is
 //! `Config::web_requires_token` (then `Authorization: Bearer` or a `transam_token`
-//! cookie with `models:read`). Pages read through the domain functions the API calls
+//! cookie with `models:read`, checked by the [`WebViewer`] extractor that comes first in
+//! every page, before the query or path is parsed). Pages read through the domain functions the API calls
 //! (`models::list/get`, `runs::list/get/targets`); there is no SQL here.
 
 mod compare;
@@ -21,7 +22,7 @@ use utoipa_axum::routes;
 use crate::AppState;
 use crate::auth::WebViewer;
 use crate::error::ApiResult;
-use crate::error::responses::{BadRequest, NotFound};
+use crate::error::responses::{BadRequest, Forbidden, NotFound, Unauthorized};
 use crate::extract::{ApiPath, ApiQuery, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
 use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
@@ -127,10 +128,12 @@ fn filter_fields(f: &ModelFilter) -> [(&'static str, &'static str, Option<String
 
 /// Model list with a filter form.
 #[utoipa::path(get, path = "/", tag = "web", params(ModelFilter),
-    responses((status = 200, description = "HTML page", content_type = "text/html"), BadRequest))]
+    security((), ("bearer" = ["models:read"])),
+    responses((status = 200, description = "HTML page", content_type = "text/html"),
+        BadRequest, Unauthorized, Forbidden))]
 async fn index(
-    State(state): State<AppState>,
     _viewer: WebViewer,
+    State(state): State<AppState>,
     FormQuery(filter): FormQuery<ModelFilter>,
 ) -> ApiResult<Response> {
     let page_data = models::list(&state, &filter).await?;
@@ -216,11 +219,12 @@ async fn index(
 /// One model: metadata, tensors and shapes, download link.
 #[utoipa::path(get, path = "/models/{ref}", tag = "web",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
+    security((), ("bearer" = ["models:read"])),
     responses((status = 200, description = "HTML page", content_type = "text/html"),
-        BadRequest, NotFound))]
+        BadRequest, Unauthorized, Forbidden, NotFound))]
 async fn model_page(
-    State(state): State<AppState>,
     _viewer: WebViewer,
+    State(state): State<AppState>,
     ApiPath(r): ApiPath<String>,
 ) -> ApiResult<Response> {
     let m = models::get(&state, &ModelRef::parse(&r)?).await?;
@@ -373,10 +377,12 @@ fn selection_table(sel: &RunSelection) -> String {
 /// One run: θ_agg heatmap, return curve, episodes; refreshes while the run is open.
 #[utoipa::path(get, path = "/runs/{id}", tag = "web",
     params(("id" = i64, Path, description = "Run id")),
-    responses((status = 200, description = "HTML page", content_type = "text/html"), NotFound))]
+    security((), ("bearer" = ["models:read"])),
+    responses((status = 200, description = "HTML page", content_type = "text/html"),
+        BadRequest, Unauthorized, Forbidden, NotFound))]
 async fn run_page(
-    State(state): State<AppState>,
     _viewer: WebViewer,
+    State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Response> {
     let run = runs::get(&state, id).await?;
@@ -497,10 +503,12 @@ fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
 
 /// All runs for one target instance, grouped by method and sources.
 #[utoipa::path(get, path = "/targets", tag = "web", params(TargetQuery),
-    responses((status = 200, description = "HTML page", content_type = "text/html"), BadRequest))]
+    security((), ("bearer" = ["models:read"])),
+    responses((status = 200, description = "HTML page", content_type = "text/html"),
+        BadRequest, Unauthorized, Forbidden))]
 async fn targets_page(
-    State(state): State<AppState>,
     _viewer: WebViewer,
+    State(state): State<AppState>,
     ApiQuery(q): ApiQuery<TargetQuery>,
 ) -> ApiResult<Response> {
     let mut all = Vec::new();
