@@ -5,9 +5,9 @@
 //!
 //! Start it in-process with [`spawn`] (tests, `transam demo`) or run it until a signal
 //! with [`serve`]; [`router()`] builds the axum router around an [`AppState`]. `api` (JSON
-//! handlers) and `web` (HTML pages) go through the domain modules (`models`, `runs`,
-//! `auth`), share the extractors of `extract` and the cursors of `pagination`, and never
-//! import each other.
+//! handlers) and `web` (HTML pages) go through the domain modules (`models`, `yanks`,
+//! `runs`, `auth`), share the extractors of `extract` and the cursors of `pagination`, and
+//! never import each other.
 
 pub mod api;
 pub mod auth;
@@ -23,6 +23,7 @@ pub mod runs;
 pub mod storage;
 pub mod time;
 pub mod web;
+pub mod yanks;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;

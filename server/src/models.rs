@@ -1,6 +1,7 @@
 //! Source models: upload (streamed to a temp file, validated by the strict reader,
 //! content-addressed), listing with filters and keyset pagination, metadata, patching of
-//! the mutable fields (description, tags, aliases).
+//! the mutable fields (description, tags, aliases). Yanking is `crate::yanks`; every
+//! record read here carries its current yank.
 
 use std::collections::BTreeMap;
 
@@ -31,7 +32,7 @@ pub struct UploadParams {
     pub tags: Option<String>,
 }
 
-pub use transam_registry_api::models::{ModelPage, ModelPatch, ModelRecord};
+pub use transam_registry_api::models::{ModelPage, ModelPatch, ModelRecord, Yank};
 
 /// Filters of `GET /api/v1/models`; all optional, combined with AND.
 #[derive(Debug, Default, Deserialize, IntoParams)]
@@ -49,6 +50,8 @@ pub struct ModelFilter {
     /// Models carrying this tag.
     pub tag: Option<String>,
     pub cell: Option<String>,
+    /// Also list yanked models (default false: a yanked model is left out).
+    pub include_yanked: Option<bool>,
     /// Page size, 1–500 (default 50).
     pub limit: Option<u32>,
     /// `next_page_token` of the previous page.
@@ -197,8 +200,9 @@ const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.descr
      m.state_dim, m.action_dim, m.hidden, m.ensemble_size, m.environment, m.metadata, \
      m.uploaded_by, m.created_at, \
      (SELECT group_concat(tag, ',') FROM (SELECT tag FROM model_tags WHERE model_id = m.id ORDER BY tag)) AS tags, \
-     (SELECT group_concat(alias, ',') FROM (SELECT alias FROM model_aliases WHERE model_id = m.id ORDER BY alias)) AS aliases \
-     FROM models m";
+     (SELECT group_concat(alias, ',') FROM (SELECT alias FROM model_aliases WHERE model_id = m.id ORDER BY alias)) AS aliases, \
+     y.reason AS yank_reason, y.yanked_by, y.yanked_at \
+     FROM models m LEFT JOIN model_yanks y ON y.model_id = m.id";
 
 fn list_column(row: &SqliteRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
     let s: Option<String> = row.try_get(col)?;
@@ -233,12 +237,29 @@ fn record_from_row(row: &SqliteRow) -> ApiResult<ModelRecord> {
         uploaded_by: row.try_get("uploaded_by")?,
         created_at: crate::time::rfc3339(row.try_get("created_at")?),
         download_url: format!("/api/v1/models/{digest}/download"),
+        yanked: yank_from_row(row)?,
         digest,
     })
 }
 
+/// The current yank of a row that selected `yank_reason`, `yanked_by` and `yanked_at`
+/// (null columns of the LEFT JOIN: not yanked).
+pub fn yank_from_row(row: &SqliteRow) -> Result<Option<Yank>, sqlx::Error> {
+    let reason: Option<String> = row.try_get("yank_reason")?;
+    let by: Option<String> = row.try_get("yanked_by")?;
+    let at: Option<i64> = row.try_get("yanked_at")?;
+    Ok(match (reason, by, at) {
+        (Some(reason), Some(by), Some(at)) => Some(Yank {
+            reason,
+            by,
+            at: crate::time::rfc3339(at),
+        }),
+        _ => None,
+    })
+}
+
 /// The 404 of a reference to no model, naming `ref`.
-fn not_found(r: &ModelRef) -> ApiError {
+pub(crate) fn not_found(r: &ModelRef) -> ApiError {
     ApiError::not_found(match r {
         ModelRef::Digest(d) => format!("no model with digest {d}"),
         ModelRef::Alias(a) => format!("no model with alias {a:?}"),
@@ -462,6 +483,9 @@ pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
         q.push(" AND EXISTS (SELECT 1 FROM model_tags t WHERE t.model_id = m.id AND t.tag = ")
             .push_bind(v.clone())
             .push(")");
+    }
+    if f.include_yanked != Some(true) {
+        q.push(" AND y.model_id IS NULL");
     }
     q.push(" ORDER BY m.id DESC LIMIT ").push_bind(limit + 1);
     let rows = q.build().fetch_all(&state.db).await?;

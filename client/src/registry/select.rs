@@ -298,6 +298,7 @@ mod tests {
             uploaded_by: "t".into(),
             created_at: "2026-01-01T00:00:00Z".into(),
             download_url: String::new(),
+            yanked: None,
         }
     }
 

@@ -1,4 +1,4 @@
-//! Source models on the wire: a stored model version and pages of them.
+//! Source models on the wire: a stored model version, pages of them, and yanks.
 
 use std::collections::BTreeMap;
 
@@ -35,6 +35,61 @@ pub struct ModelRecord {
     pub created_at: String,
     /// Path of the bytes.
     pub download_url: String,
+    /// Set while the model is yanked: it stays downloadable by digest but is left out of
+    /// listings and source selection unless asked for. Absent (null) otherwise, and when
+    /// an older registry answered.
+    #[serde(default)]
+    pub yanked: Option<Yank>,
+}
+
+/// At most this many characters in a yank's reason.
+pub const MAX_YANK_REASON_CHARS: usize = 500;
+
+/// Why, by whom and when a model was yanked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Yank {
+    /// What the yanking token's holder wrote (1 to 500 characters).
+    pub reason: String,
+    /// Name of the token that yanked the model.
+    pub by: String,
+    /// When, RFC 3339 UTC.
+    pub at: String,
+}
+
+/// Body of `PUT /api/v1/models/{ref}/yank`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[serde(deny_unknown_fields)]
+pub struct YankRequest {
+    /// Why the model should no longer be chosen: 1 to 500 characters, not only spaces,
+    /// no control characters.
+    pub reason: String,
+}
+
+/// One yank or un-yank of a model, as recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct YankEvent {
+    /// `yank` or `unyank`.
+    pub action: String,
+    /// The yank's reason; null for an un-yank.
+    pub reason: Option<String>,
+    /// Name of the token that did it.
+    pub by: String,
+    /// When, RFC 3339 UTC.
+    pub at: String,
+}
+
+/// `GET /api/v1/models/{ref}/yank`: a model's current yank and every yank and un-yank so
+/// far, oldest first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct YankHistory {
+    pub digest: String,
+    /// The current yank, null when the model is not yanked.
+    pub yanked: Option<Yank>,
+    pub events: Vec<YankEvent>,
 }
 
 /// A page of models.

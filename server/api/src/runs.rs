@@ -145,6 +145,9 @@ pub struct RunSource {
     pub cell: String,
     pub phi: f64,
     pub driver: String,
+    /// Set while the source model is yanked (the run keeps it; it stays downloadable).
+    #[serde(default)]
+    pub yanked: Option<crate::models::Yank>,
 }
 
 /// A transfer run.

@@ -6,6 +6,7 @@ mod download;
 mod models;
 mod runs;
 mod tokens;
+mod yanks;
 
 use axum::http::StatusCode;
 use utoipa_axum::router::OpenApiRouter;
@@ -13,12 +14,17 @@ use utoipa_axum::routes;
 
 use crate::AppState;
 
-/// The routes of `/api/v1` (models, runs, tokens), in the order the document lists them.
+/// The routes of `/api/v1` (models, their yanks, runs, tokens), in the order the document lists them.
 pub fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(models::list_models, models::upload_model))
         .routes(routes!(models::get_model, models::patch_model))
         .routes(routes!(download::download_model))
+        .routes(routes!(
+            yanks::yank_history,
+            yanks::yank_model,
+            yanks::unyank_model
+        ))
         .routes(routes!(runs::list_runs, runs::create_run))
         .routes(routes!(runs::get_run))
         .routes(routes!(runs::append_episode))

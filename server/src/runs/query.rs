@@ -60,8 +60,9 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
         .ok_or_else(|| ApiError::not_found(format!("no run with id {run_id}")).field("id"))?;
     let mut run = run_from_row(&row)?;
     let sources = sqlx::query(
-        "SELECT m.digest, m.cell, m.phi, m.driver FROM run_sources s JOIN models m ON m.id = s.model_id \
-         WHERE s.run_id = ? ORDER BY s.position",
+        "SELECT m.digest, m.cell, m.phi, m.driver, y.reason AS yank_reason, y.yanked_by, y.yanked_at \
+         FROM run_sources s JOIN models m ON m.id = s.model_id \
+         LEFT JOIN model_yanks y ON y.model_id = m.id WHERE s.run_id = ? ORDER BY s.position",
     )
     .bind(run_id)
     .fetch_all(&state.db)
@@ -74,6 +75,7 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
                 cell: r.try_get("cell")?,
                 phi: r.try_get("phi")?,
                 driver: r.try_get("driver")?,
+                yanked: crate::models::yank_from_row(r)?,
             })
         })
         .collect::<Result<_, sqlx::Error>>()?;
