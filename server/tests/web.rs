@@ -616,3 +616,96 @@ async fn web_view_can_require_a_token() {
         .unwrap();
     assert_eq!(r.status(), 200);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
+    let _ = chromium(); // fail early with the install hint
+    let reg = TestRegistry::start().await;
+    let mut digests = Vec::new();
+    for (i, phi) in [-0.3, 0.3].iter().enumerate() {
+        let m: Value = reg
+            .upload(
+                model_bytes(i as u64, *phi, 8, &[8], 1),
+                &format!("cell=line-{}", i + 1),
+            )
+            .await
+            .json()
+            .await
+            .unwrap();
+        digests.push(m["digest"].as_str().unwrap().to_string());
+    }
+    let (s, run) = reg
+        .send_json(
+            Method::POST,
+            "/api/v1/runs",
+            &reg.cell,
+            &json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
+                "sources": digests, "method": "transam", "client_version": "t", "state_dim": 8}),
+        )
+        .await;
+    assert_eq!(s, 201, "{run}");
+    let run_id = run["id"].as_i64().unwrap();
+    let yanked = &digests[1];
+    let (s, b) = reg
+        .send_json(
+            Method::PUT,
+            &format!("/api/v1/models/{yanked}/yank"),
+            &reg.writer,
+            &json!({"reason": "φ mislabelled <i>by hand</i>"}),
+        )
+        .await;
+    assert_eq!(s, 200, "{b}");
+
+    // The list leaves it out; with "include yanked" it is shown, marked.
+    let dom = dump_dom(reg.url("/")).await;
+    assert_eq!(dom.matches("class=\"model\"").count(), 1, "{dom}");
+    assert!(!dom.contains("class=\"yanked-mark\""));
+    assert!(!dom.contains(&format!("/models/{yanked}")));
+    let dom = dump_dom(reg.url("/?include_yanked=true&cell=")).await;
+    assert_eq!(dom.matches("class=\"model\"").count(), 1, "{dom}");
+    assert_eq!(dom.matches("class=\"model yanked\"").count(), 1, "{dom}");
+    assert_eq!(dom.matches("class=\"yanked-mark\"").count(), 1);
+    assert!(
+        dom.contains("name=\"include_yanked\" value=\"true\" checked"),
+        "{dom}"
+    );
+
+    // Its page: the banner with who and why (escaped), the history, the download link.
+    let dom = dump_dom(reg.url(&format!("/models/{yanked}"))).await;
+    assert!(dom.contains("id=\"yanked\""), "{dom}");
+    assert!(dom.contains("by line-1 at "), "{dom}");
+    assert!(
+        dom.contains("φ mislabelled &lt;i&gt;by hand&lt;/i&gt;") && !dom.contains("<i>by hand"),
+        "{dom}"
+    );
+    assert_eq!(dom.matches("class=\"yank-event\"").count(), 1);
+    assert!(dom.contains(&format!("href=\"/api/v1/models/{yanked}/download\"")));
+    let dom = dump_dom(reg.url(&format!("/models/{}", digests[0]))).await;
+    assert!(!dom.contains("id=\"yanked\"") && !dom.contains("id=\"yank-history\""));
+
+    // The run that used it keeps it, marked.
+    let dom = dump_dom(reg.url(&format!("/runs/{run_id}"))).await;
+    assert!(
+        dom.contains("1 of this run's 2 sources has been yanked"),
+        "{dom}"
+    );
+    assert_eq!(dom.matches("class=\"yanked-source\"").count(), 1);
+    assert_eq!(dom.matches("class=\"yanked-mark\"").count(), 1);
+
+    // Un-yanked: no marks anywhere; the page keeps the history.
+    let r = reg
+        .http
+        .delete(reg.url(&format!("/api/v1/models/{yanked}/yank")))
+        .bearer_auth(&reg.writer)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let dom = dump_dom(reg.url(&format!("/runs/{run_id}"))).await;
+    assert!(!dom.contains("yanked-source") && !dom.contains("id=\"yanked-sources\""));
+    let dom = dump_dom(reg.url("/")).await;
+    assert_eq!(dom.matches("class=\"model\"").count(), 2);
+    let dom = dump_dom(reg.url(&format!("/models/{yanked}"))).await;
+    assert!(!dom.contains("id=\"yanked\""));
+    assert_eq!(dom.matches("class=\"yank-event\"").count(), 2);
+}

@@ -2,7 +2,9 @@
 //! user-supplied string goes through [`esc`]. Whether a token is needed is
 //! `Config::web_requires_token` (then `Authorization: Bearer` or a `transam_token`
 //! cookie with `models:read`). Pages read through the domain functions the API calls
-//! (`models::list/get`, `runs::list/get/targets`); there is no SQL here.
+//! (`models::list/get`, `yanks::history`, `runs::list/get/targets`); there is no SQL here.
+//! A yanked model is marked wherever it is shown: its page, the model list (which shows
+//! it only with "include yanked"), and the sources of every run that used it.
 
 mod compare;
 mod svg;
@@ -25,6 +27,7 @@ use crate::error::responses::{BadRequest, NotFound};
 use crate::extract::{ApiPath, ApiQuery, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
 use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
+use crate::yanks::{self, Yank};
 
 pub fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -73,7 +76,10 @@ form.filters label{display:flex;flex-direction:column;font-size:12px}form.filter
 .status-running{color:#b35c00;font-weight:bold}.status-completed{color:#1a7f37;font-weight:bold}\
 svg{background:#fff;border:1px solid #d5d9e0}.muted{color:#6b7280}\
 div.charts{display:flex;flex-wrap:wrap;gap:16px}\
-caption{text-align:left;font-weight:600;padding:4px 0}tr.chosen{background:#eef6ee}";
+caption{text-align:left;font-weight:600;padding:4px 0}tr.chosen{background:#eef6ee}\
+form.filters input[type=checkbox]{width:auto}tr.yanked{background:#fdf3f2}\
+.yanked-mark{background:#b42318;color:#fff;border-radius:3px;padding:0 5px;font-size:12px;font-weight:600}\
+.yanked-banner{background:#fdecea;border:1px solid #b42318;padding:8px 12px}";
 
 fn page(title: &str, refresh: bool, body: &str) -> Response {
     let refresh = if refresh {
@@ -108,6 +114,14 @@ fn first_success_text(run: &RunRecord, bare: bool) -> String {
 
 fn short(digest: &str) -> &str {
     &digest[..12.min(digest.len())]
+}
+
+/// The mark of a yanked model: "yanked", with the reason as its tooltip.
+fn yanked_mark(y: &Yank) -> String {
+    format!(
+        " <span class=\"yanked-mark\" title=\"{}\">yanked</span>",
+        esc(&format!("yanked by {} at {}: {}", y.by, y.at, y.reason))
+    )
 }
 
 /// The model list's filter form, field by field: parameter name, label, current value.
@@ -145,6 +159,12 @@ async fn index(
             esc(&value.unwrap_or_default())
         );
     }
+    let include_yanked = filter.include_yanked == Some(true);
+    let _ = write!(
+        b,
+        "<label>include yanked<input type=\"checkbox\" name=\"include_yanked\" value=\"true\"{}></label>",
+        if include_yanked { " checked" } else { "" }
+    );
     b.push_str("<button type=\"submit\">Filter</button> <a href=\"/\">clear</a></form>");
     let _ = write!(
         b,
@@ -156,12 +176,14 @@ async fn index(
         let hidden: Vec<String> = m.hidden.iter().map(|h| h.to_string()).collect();
         let _ = write!(
             b,
-            "<tr class=\"model\"><td><a href=\"/models/{d}\"><code>{s}</code></a></td><td>{cell}</td>\
+            "<tr class=\"model{row_class}\"><td><a href=\"/models/{d}\"><code>{s}</code></a>{mark}</td><td>{cell}</td>\
              <td>{driver}</td><td class=\"num\">{phi}</td><td class=\"num\">{sd}</td><td class=\"num\">{ad}</td>\
              <td>{hidden}</td><td class=\"num\">{ens}</td><td>{tags}</td><td>{aliases}</td><td>{at}</td>\
              <td><a href=\"/targets?driver={qd}&amp;phi={phi_raw}\">runs at this φ</a></td></tr>",
             d = esc(&m.digest),
             s = esc(short(&m.digest)),
+            row_class = if m.yanked.is_some() { " yanked" } else { "" },
+            mark = m.yanked.as_ref().map(yanked_mark).unwrap_or_default(),
             cell = esc(&m.cell),
             driver = esc(&m.driver),
             phi = fmt_phi(m.phi),
@@ -186,6 +208,9 @@ async fn index(
             if let Some(v) = v {
                 let _ = write!(q, "{k}={}&", qv(&v));
             }
+        }
+        if include_yanked {
+            q.push_str("include_yanked=true&");
         }
         let _ = write!(
             b,
@@ -227,12 +252,29 @@ async fn model_page(
     let digest = crate::storage::Sha256Hex::of_hex(&m.digest)?;
     let bytes = state.model_blob(&digest).await?;
     let listing = transam_models::format::inspect(&bytes).map_err(models::format_error)?;
+    let history = yanks::history(&state, &ModelRef::Digest(digest.clone())).await?;
     let mut b = String::new();
     let _ = write!(
         b,
-        "<h1>Model <code>{}</code></h1><p><a id=\"download\" href=\"/api/v1/models/{}/download\">Download</a> \
-         ({} bytes, sha256 <code>{}</code>)</p>",
+        "<h1>Model <code>{}</code>{}</h1>",
         esc(short(&m.digest)),
+        m.yanked.as_ref().map(yanked_mark).unwrap_or_default()
+    );
+    if let Some(y) = &m.yanked {
+        let _ = write!(
+            b,
+            "<p id=\"yanked\" class=\"yanked-banner\"><b>Yanked</b> by {} at {}: \
+             <q id=\"yank-reason\">{}</q><br>It stays downloadable by digest, so runs that used it stay reproducible, but model lists and \
+             source selection leave it out.</p>",
+            esc(&y.by),
+            esc(&y.at),
+            esc(&y.reason)
+        );
+    }
+    let _ = write!(
+        b,
+        "<p><a id=\"download\" href=\"/api/v1/models/{}/download\">Download</a> \
+         ({} bytes, sha256 <code>{}</code>)</p>",
         esc(&m.digest),
         m.size_bytes,
         esc(&m.digest)
@@ -284,6 +326,23 @@ async fn model_page(
         );
     }
     b.push_str("</tbody></table>");
+    if !history.events.is_empty() {
+        b.push_str(
+            "<h2>Yanks</h2><table id=\"yank-history\"><thead><tr><th>when</th><th>what</th>\
+             <th>by</th><th>reason</th></tr></thead><tbody>",
+        );
+        for e in &history.events {
+            let _ = write!(
+                b,
+                "<tr class=\"yank-event\"><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                esc(&e.at),
+                esc(&e.action),
+                esc(&e.by),
+                esc(e.reason.as_deref().unwrap_or("—"))
+            );
+        }
+        b.push_str("</tbody></table>");
+    }
     Ok(page(&format!("Model {}", short(&m.digest)), false, &b))
 }
 
@@ -405,6 +464,17 @@ async fn run_page(
         n = run.episodes.len(),
         first = esc(&first_success_text(&run, false)),
     );
+    let yanked = run.sources.iter().filter(|s| s.yanked.is_some()).count();
+    if yanked > 0 {
+        let _ = write!(
+            b,
+            "<p id=\"yanked-sources\" class=\"yanked-banner\">{yanked} of this run's {} sources \
+             {} been yanked since (marked below). The run keeps them, and they stay downloadable \
+             by digest.</p>",
+            run.sources.len(),
+            if yanked == 1 { "has" } else { "have" }
+        );
+    }
     if let Some(sel) = &run.selection {
         b.push_str(&selection_table(sel));
     }
@@ -428,11 +498,20 @@ async fn run_page(
     for s in &run.sources {
         let _ = write!(
             b,
-            "<li><a href=\"/models/{}\"><code>{}</code></a> {} φ={}</li>",
+            "<li{}><a href=\"/models/{}\"><code>{}</code></a> {} φ={}{}</li>",
+            if s.yanked.is_some() {
+                " class=\"yanked-source\""
+            } else {
+                ""
+            },
             esc(&s.digest),
             esc(short(&s.digest)),
             esc(&s.cell),
-            fmt_phi(s.phi)
+            fmt_phi(s.phi),
+            s.yanked
+                .as_ref()
+                .map(|y| format!("{} {}", yanked_mark(y), esc(&y.reason)))
+                .unwrap_or_default()
         );
     }
     b.push_str("</ol><h2>Episodes</h2><table id=\"episodes\"><thead><tr><th>#</th><th>return</th><th>success</th><th>steps</th></tr></thead><tbody>");
