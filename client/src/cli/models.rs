@@ -1,6 +1,7 @@
-//! `transam models list|show`: query the registry's source models.
+//! `transam models list|show|yank|unyank`: query the registry's source models, and yank
+//! one (it stays downloadable by digest, but listings and `pull` leave it out) or undo that.
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 
 use crate::cli::common::RegistryArgs;
@@ -13,6 +14,11 @@ pub enum ModelsCommand {
     List(ListArgs),
     /// Show one model's full record.
     Show(ShowArgs),
+    /// Yank a model: listings and `transam pull` leave it out from now on; runs that used
+    /// it keep it and it stays downloadable by digest (needs models:write).
+    Yank(YankArgs),
+    /// Undo a yank (needs models:write).
+    Unyank(UnyankArgs),
 }
 
 #[derive(Debug, Args)]
@@ -34,6 +40,9 @@ pub struct ListArgs {
     /// Tag (`K=V` is matched as `K:V`).
     #[arg(long)]
     pub tag: Option<String>,
+    /// Also list yanked models (marked in the `yanked` column).
+    #[arg(long)]
+    pub include_yanked: bool,
     /// Print the records as JSON.
     #[arg(long)]
     pub json: bool,
@@ -47,6 +56,38 @@ pub struct ShowArgs {
     pub registry: RegistryArgs,
 }
 
+#[derive(Debug, Args)]
+pub struct YankArgs {
+    /// sha256 digest of the model (not an alias: an alias can move).
+    pub digest: String,
+    /// Why it should no longer be chosen (1 to 500 characters; recorded with the token's
+    /// name and the time).
+    #[arg(long)]
+    pub reason: String,
+    #[command(flatten)]
+    pub registry: RegistryArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct UnyankArgs {
+    /// sha256 digest of the model.
+    pub digest: String,
+    #[command(flatten)]
+    pub registry: RegistryArgs,
+}
+
+/// A digest argument, lowercased; an error naming DIGEST otherwise.
+fn digest_arg(text: &str) -> Result<String> {
+    let d = text.trim().to_ascii_lowercase();
+    if d.len() != 64 || !d.bytes().all(|b| b.is_ascii_hexdigit()) {
+        bail!(
+            "DIGEST {text:?} is not a sha256 digest (64 hex digits); models are yanked by digest, \
+             since an alias can move to another model"
+        );
+    }
+    Ok(d)
+}
+
 pub fn run(cmd: ModelsCommand) -> Result<()> {
     match cmd {
         ModelsCommand::List(args) => {
@@ -57,6 +98,7 @@ pub fn run(cmd: ModelsCommand) -> Result<()> {
                 phi_max: args.phi_max,
                 cell: args.cell,
                 tag: args.tag.as_deref().map(tag_to_wire),
+                include_yanked: args.include_yanked,
                 ..ModelQuery::default()
             };
             let models = client.list_models(&query)?;
@@ -65,8 +107,8 @@ pub fn run(cmd: ModelsCommand) -> Result<()> {
                 return Ok(());
             }
             println!(
-                "{:<64}  {:<6} {:>7} {:>3} {:>3} {:<10} {:>3}  {:<16} tags",
-                "digest", "driver", "φ", "D", "A", "hidden", "M", "cell"
+                "{:<64}  {:<6} {:>7} {:>3} {:>3} {:<10} {:>3}  {:<16} {:<6} tags",
+                "digest", "driver", "φ", "D", "A", "hidden", "M", "cell", "yanked"
             );
             for m in &models {
                 let hidden = m
@@ -76,7 +118,7 @@ pub fn run(cmd: ModelsCommand) -> Result<()> {
                     .collect::<Vec<_>>()
                     .join("x");
                 println!(
-                    "{:<64}  {:<6} {:>+7.3} {:>3} {:>3} {:<10} {:>3}  {:<16} {}",
+                    "{:<64}  {:<6} {:>+7.3} {:>3} {:>3} {:<10} {:>3}  {:<16} {:<6} {}",
                     m.digest,
                     m.driver,
                     m.phi,
@@ -85,6 +127,7 @@ pub fn run(cmd: ModelsCommand) -> Result<()> {
                     hidden,
                     m.ensemble_size,
                     m.cell,
+                    if m.yanked.is_some() { "yes" } else { "-" },
                     m.tags.join(",")
                 );
             }
@@ -94,6 +137,31 @@ pub fn run(cmd: ModelsCommand) -> Result<()> {
         ModelsCommand::Show(args) => {
             let client = args.registry.client()?;
             let model = client.get_model(&args.digest)?;
+            println!("{}", serde_json::to_string_pretty(&model)?);
+            Ok(())
+        }
+        ModelsCommand::Yank(args) => {
+            let digest = digest_arg(&args.digest)?;
+            let client = args.registry.client()?;
+            let model = client.yank(&digest, &args.reason)?;
+            if let Some(y) = &model.yanked {
+                eprintln!(
+                    "yanked {} (by {} at {}): listings and `transam pull` leave it out; \
+                     it stays downloadable by digest",
+                    model.digest, y.by, y.at
+                );
+            }
+            println!("{}", serde_json::to_string_pretty(&model)?);
+            Ok(())
+        }
+        ModelsCommand::Unyank(args) => {
+            let digest = digest_arg(&args.digest)?;
+            let client = args.registry.client()?;
+            let model = client.unyank(&digest)?;
+            eprintln!(
+                "un-yanked {}: listings and `transam pull` see it again",
+                model.digest
+            );
             println!("{}", serde_json::to_string_pretty(&model)?);
             Ok(())
         }

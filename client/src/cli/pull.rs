@@ -9,7 +9,7 @@ use clap::Args;
 use crate::cli::common::RegistryArgs;
 use crate::envs::{EnvChoice, EnvKind};
 use crate::registry::cache::{self, Fetched};
-use crate::registry::pull::{Selection, pull};
+use crate::registry::pull::{Selection, Yanked, pull_from, yank_warning};
 
 #[derive(Debug, Args)]
 pub struct PullArgs {
@@ -37,6 +37,10 @@ pub struct PullArgs {
     /// Where best-fit writes its ranking (JSON; pass it to `transam run --selection`).
     #[arg(long, default_value = "best-fit-ranking.json")]
     pub ranking: PathBuf,
+    /// Let nearest and best-fit choose yanked models too (left out by default; digests
+    /// given to --select are pulled even when yanked, with a warning).
+    #[arg(long)]
+    pub include_yanked: bool,
 }
 
 pub fn run(args: PullArgs) -> Result<()> {
@@ -51,7 +55,17 @@ pub fn run(args: PullArgs) -> Result<()> {
         phi: args.phi,
         cell: None,
     };
-    let pulled = pull(&client, &env, args.k, &selection, &cache_dir)?;
+    let yanked = if args.include_yanked {
+        Yanked::Include
+    } else {
+        Yanked::Skip
+    };
+    let pulled = pull_from(&client, &env, args.k, &selection, &cache_dir, yanked)?;
+    for m in &pulled.models {
+        if let Some(w) = yank_warning(m, &selection) {
+            eprintln!("{w}");
+        }
+    }
     if let Some(r) = &pulled.ranking {
         eprintln!(
             "best-fit ranking on {} random-action transitions (seed {}):",

@@ -9,7 +9,7 @@ use reqwest::StatusCode;
 use reqwest::blocking::{Client, RequestBuilder, Response};
 use reqwest::header::{CONTENT_TYPE, ETAG, IF_NONE_MATCH};
 use serde::de::DeserializeOwned;
-use transam_registry_api::models::{ModelPage, ModelRecord};
+use transam_registry_api::models::{ModelPage, ModelRecord, YankHistory, YankRequest};
 use transam_registry_api::runs::{Episode, RunPage, RunRecord};
 
 /// Whether a failed request may succeed when repeated.
@@ -57,6 +57,8 @@ pub struct ModelQuery {
     pub action_dim: Option<usize>,
     pub tag: Option<String>,
     pub cell: Option<String>,
+    /// Also list yanked models (the registry leaves them out by default).
+    pub include_yanked: bool,
 }
 
 /// What a conditional download found.
@@ -341,6 +343,9 @@ impl RegistryClient {
         if let Some(v) = &q.cell {
             pairs.push(("cell", v.clone()));
         }
+        if q.include_yanked {
+            pairs.push(("include_yanked", "true".into()));
+        }
         pairs.push(("limit", "500".into()));
         let mut out = Vec::new();
         let mut token: Option<String> = None;
@@ -366,6 +371,42 @@ impl RegistryClient {
         let res = self.send(
             &what,
             self.http.get(self.url(&format!("/models/{reference}"))),
+        )?;
+        self.json(&what, res)
+    }
+
+    /// `PUT /models/{digest}/yank`: the record, now yanked (the registry refuses a model
+    /// that is already yanked with 409).
+    pub fn yank(&self, digest: &str, reason: &str) -> Result<ModelRecord, RegistryError> {
+        let what = format!("yanking model {digest}");
+        let body = YankRequest {
+            reason: reason.to_string(),
+        };
+        let req = self
+            .http
+            .put(self.url(&format!("/models/{digest}/yank")))
+            .json(&body);
+        let res = self.send(&what, req)?;
+        self.json(&what, res)
+    }
+
+    /// `DELETE /models/{digest}/yank`: the record, no longer yanked (409 if it was not).
+    pub fn unyank(&self, digest: &str) -> Result<ModelRecord, RegistryError> {
+        let what = format!("un-yanking model {digest}");
+        let req = self
+            .http
+            .delete(self.url(&format!("/models/{digest}/yank")));
+        let res = self.send(&what, req)?;
+        self.json(&what, res)
+    }
+
+    /// `GET /models/{ref}/yank`: the current yank and every yank and un-yank so far.
+    pub fn yank_history(&self, reference: &str) -> Result<YankHistory, RegistryError> {
+        let what = format!("reading the yanks of model {reference}");
+        let res = self.send(
+            &what,
+            self.http
+                .get(self.url(&format!("/models/{reference}/yank"))),
         )?;
         self.json(&what, res)
     }

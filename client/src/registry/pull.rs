@@ -1,5 +1,9 @@
 //! Choosing K source models for a target (nearest φ, best fit by data, or explicit
 //! digests) and making sure each is in the verified local cache.
+//!
+//! Yanked models: nearest and best-fit choose among the registry's listing, which leaves
+//! them out unless [`Yanked::Include`] asks for them; explicit digests are pins, like a
+//! lockfile's, and are pulled even when yanked ([`yank_warning`] says so).
 
 use std::path::{Path, PathBuf};
 
@@ -57,6 +61,29 @@ impl Selection {
     }
 }
 
+/// Whether nearest and best-fit may choose yanked models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Yanked {
+    /// Leave them out (the default, as the registry's listing does).
+    #[default]
+    Skip,
+    /// Choose among them too (`transam pull --include-yanked`).
+    Include,
+}
+
+/// The warning to print for a chosen model that is yanked, if it is.
+pub fn yank_warning(m: &ModelRecord, selection: &Selection) -> Option<String> {
+    let y = m.yanked.as_ref()?;
+    let why = match selection {
+        Selection::Digests(_) => "pulled anyway because --select pins its digest",
+        _ => "chosen because of --include-yanked",
+    };
+    Some(format!(
+        "warning: model {} is yanked (by {} at {}: {:?}); {why}",
+        m.digest, y.by, y.at, y.reason
+    ))
+}
+
 /// The chosen sources, in row order, with their cached files.
 #[derive(Debug, Clone)]
 pub struct Pulled {
@@ -80,13 +107,26 @@ fn matches_target(m: &ModelRecord, driver: &str, d: usize, a: usize) -> Result<(
     Ok(())
 }
 
-/// Chooses `k` sources for the target `env` and makes sure each is cached and verified.
+/// Chooses `k` sources for the target `env` and makes sure each is cached and verified;
+/// nearest and best-fit skip yanked models.
 pub fn pull(
     client: &RegistryClient,
     env: &EnvChoice,
     k: usize,
     selection: &Selection,
     cache_dir: &Path,
+) -> Result<Pulled> {
+    pull_from(client, env, k, selection, cache_dir, Yanked::Skip)
+}
+
+/// [`pull`], saying whether nearest and best-fit may choose yanked models.
+pub fn pull_from(
+    client: &RegistryClient,
+    env: &EnvChoice,
+    k: usize,
+    selection: &Selection,
+    cache_dir: &Path,
+    yanked: Yanked,
 ) -> Result<Pulled> {
     let mut target = env.build()?;
     let spec = target.spec().clone();
@@ -96,6 +136,7 @@ pub fn pull(
             driver: Some(driver.to_string()),
             state_dim: Some(spec.state_dim),
             action_dim: Some(spec.action_dim),
+            include_yanked: yanked == Yanked::Include,
             ..ModelQuery::default()
         })?)
     };
