@@ -26,9 +26,18 @@ pub async fn open(data_dir: &Path) -> Result<SqlitePool, sqlx::Error> {
         .await
 }
 
+/// The migrations embedded from `migrations/`.
+static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
+
 /// Applies the migrations embedded from `migrations/`.
 pub async fn migrate(pool: &SqlitePool) -> Result<(), sqlx::migrate::MigrateError> {
-    sqlx::migrate!("../migrations").run(pool).await
+    MIGRATOR.run(pool).await
+}
+
+/// The version of the newest migration this build knows (a database's schema version is
+/// that of the newest migration applied to it).
+pub fn latest_schema_version() -> i64 {
+    MIGRATOR.iter().map(|m| m.version).max().unwrap_or(0)
 }
 
 /// A round trip to the database (the health check).

@@ -7,10 +7,11 @@
 //! with [`serve`]; [`router()`] builds the axum router around an [`AppState`]. `api` (JSON
 //! handlers) and `web` (HTML pages) go through the domain modules (`models`, `yanks`,
 //! `runs`, `auth`), share the extractors of `extract` and the cursors of `pagination`, and
-//! never import each other.
+//! never import each other. `backup` is the `backup` and `restore` commands.
 
 pub mod api;
 pub mod auth;
+pub mod backup;
 pub mod blob_cache;
 pub mod db;
 pub mod embedded;

@@ -1,4 +1,4 @@
-//! `transam-registry`: serve, migrate, and mint tokens.
+//! `transam-registry`: serve, migrate, mint tokens, back up and restore.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -55,6 +55,28 @@ enum Command {
     Token {
         #[command(subcommand)]
         command: TokenCommand,
+    },
+    /// Take a consistent backup of a registry, also while its server runs: the database
+    /// snapshot, every model blob it references (verified) and a manifest.
+    Backup {
+        #[command(flatten)]
+        data: DataArg,
+        /// The backup directory to create (it must not exist yet).
+        #[arg(long)]
+        to: PathBuf,
+    },
+    /// Restore a backup into a data directory (with no server running on it), after
+    /// verifying the manifest, the database and every blob's sha256.
+    Restore {
+        /// The backup directory (`transam-registry backup --to`).
+        #[arg(long)]
+        from: PathBuf,
+        #[command(flatten)]
+        data: DataArg,
+        /// Replace the registry in a data directory that is not empty (its database,
+        /// blobs and temp files; nothing else there is touched).
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -143,6 +165,40 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             );
             println!("{token}");
         }
+        Command::Backup { data, to } => {
+            let m = transam_registry::backup::backup(&data.data, &to).await?;
+            eprintln!(
+                "backup of {} in {}: {}",
+                data.data.display(),
+                to.display(),
+                summary(&m)
+            );
+            println!("{}", to.display());
+        }
+        Command::Restore { from, data, force } => {
+            let m = transam_registry::backup::restore(&from, &data.data, force).await?;
+            eprintln!(
+                "restored {} into {}: {} (taken {})",
+                from.display(),
+                data.data.display(),
+                summary(&m),
+                m.created_at
+            );
+        }
     }
     Ok(())
+}
+
+/// "3 models (3 blobs, 123 bytes), 2 runs, 4 tokens, schema 20261215000002".
+fn summary(m: &transam_registry::backup::Manifest) -> String {
+    let count = |t: &str| m.counts.get(t).copied().unwrap_or(0);
+    let bytes: u64 = m.blobs.iter().map(|b| b.size_bytes).sum();
+    format!(
+        "{} models ({} blobs, {bytes} bytes), {} runs, {} tokens, schema {}",
+        count("models"),
+        m.blobs.len(),
+        count("runs"),
+        count("tokens"),
+        m.database.schema_version
+    )
 }

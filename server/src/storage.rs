@@ -76,8 +76,7 @@ impl BlobStore {
 
     /// Where the blob with this digest lives.
     pub fn path_of(&self, digest: &Sha256Hex) -> PathBuf {
-        let s = digest.as_str();
-        self.blobs.join(&s[..2]).join(&s[2..])
+        fan_out(&self.blobs, digest)
     }
 
     /// Starts an upload: a new temp file, removed on drop unless persisted.
@@ -166,6 +165,36 @@ impl BlobStore {
         }
         Ok(out)
     }
+}
+
+/// `root/ab/cdef…`: the two-hex-digit fan-out of a digest under `root`.
+fn fan_out(root: &Path, digest: &Sha256Hex) -> PathBuf {
+    let s = digest.as_str();
+    root.join(&s[..2]).join(&s[2..])
+}
+
+/// Where the blob with this digest lives under a directory laid out like a data directory
+/// (`dir/blobs/sha256/ab/cdef…`; a backup uses the same layout).
+pub fn blob_path(dir: &Path, digest: &Sha256Hex) -> PathBuf {
+    fan_out(&dir.join("blobs").join("sha256"), digest)
+}
+
+/// The sha256 and length of a file, read in 64 KiB chunks (for blobs of any size).
+pub fn hash_file(path: &Path) -> io::Result<(Sha256Hex, u64)> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(path)?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 64 * 1024];
+    let mut len = 0u64;
+    loop {
+        let n = file.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+        len += n as u64;
+    }
+    Ok((Sha256Hex(hex::encode(hasher.finalize())), len))
 }
 
 /// fsync of a directory, so that a rename or unlink in it survives a crash.
@@ -278,6 +307,10 @@ mod tests {
         assert!(!store.path_of(&orphan).exists());
         assert!(store.path_of(&digest).exists());
         assert_eq!(store.list().unwrap().len(), 1);
+        assert_eq!(
+            hash_file(&store.path_of(&digest)).unwrap(),
+            (Sha256Hex::of(b"hello world"), 11)
+        );
     }
 
     #[test]
