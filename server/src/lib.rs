@@ -5,12 +5,13 @@
 //!
 //! Start it in-process with [`spawn`] (tests, `transam demo`) or run it until a signal
 //! with [`serve`]; [`router()`] builds the axum router around an [`AppState`]. `api` (JSON
-//! handlers) and `web` (HTML pages) go through the domain modules (`models`, `runs`,
-//! `auth`), share the extractors of `extract` and the cursors of `pagination`, and never
-//! import each other.
+//! handlers) and `web` (HTML pages) go through the domain modules (`models`, `yanks`,
+//! `runs`, `auth`), share the extractors of `extract` and the cursors of `pagination`, and
+//! never import each other. `backup` is the `backup` and `restore` commands.
 
 pub mod api;
 pub mod auth;
+pub mod backup;
 pub mod blob_cache;
 pub mod db;
 pub mod embedded;
@@ -25,6 +26,7 @@ pub mod storage;
 pub mod time;
 pub mod tokens;
 pub mod web;
+pub mod yanks;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
