@@ -12,10 +12,12 @@
 pub mod api;
 pub mod auth;
 pub mod blob_cache;
+pub mod connections;
 pub mod db;
 pub mod embedded;
 pub mod error;
 pub mod extract;
+pub mod limits;
 pub mod models;
 pub mod pagination;
 pub mod router;
@@ -52,6 +54,8 @@ pub struct Config {
     pub web_requires_token: bool,
     /// Bound of the in-memory blob cache for downloads, in bytes (0 disables it).
     pub blob_cache_bytes: usize,
+    /// Timeouts, the upload cap and the rate limit (hostile and broken clients).
+    pub limits: limits::LimitsConfig,
 }
 
 impl Config {
@@ -62,6 +66,7 @@ impl Config {
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             web_requires_token: false,
             blob_cache_bytes: blob_cache::DEFAULT_BLOB_CACHE_BYTES,
+            limits: limits::LimitsConfig::default(),
         }
     }
 }
@@ -203,13 +208,15 @@ pub async fn spawn(config: Config) -> Result<RunningRegistry, StartError> {
         .map_err(|source| StartError::Bind { addr: bind, source })?;
     let (stop, stopped) = oneshot::channel::<()>();
     let app = router(state.clone());
-    let task = tokio::spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async move {
-                let _ = stopped.await;
-            })
-            .await
-    });
+    let header_timeout = state.config.limits.header_timeout;
+    let task = tokio::spawn(connections::serve(
+        listener,
+        app,
+        header_timeout,
+        async move {
+            let _ = stopped.await;
+        },
+    ));
     tracing::info!(%addr, "transam-registry listening");
     Ok(RunningRegistry {
         addr,

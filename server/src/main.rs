@@ -3,9 +3,11 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use transam_registry::blob_cache::DEFAULT_BLOB_CACHE_BYTES;
+use transam_registry::limits::{self, LimitsConfig, RateLimit};
 use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth};
 
 #[derive(Parser)]
@@ -45,6 +47,8 @@ enum Command {
         /// demand, least recently used evicted; 0 disables it).
         #[arg(long, env = "TRANSAM_BLOB_CACHE_BYTES", default_value_t = DEFAULT_BLOB_CACHE_BYTES)]
         blob_cache_bytes: usize,
+        #[command(flatten)]
+        limits: LimitArgs,
     },
     /// Create or upgrade the database schema, then exit.
     Migrate {
@@ -56,6 +60,52 @@ enum Command {
         #[command(subcommand)]
         command: TokenCommand,
     },
+}
+
+/// Bounds against hostile and broken clients (docs/registry.md, "Limits"); 0 removes one.
+#[derive(Args)]
+struct LimitArgs {
+    /// Seconds a connection may take to send a request's headers, counted from its opening
+    /// or the end of the previous response (so also the idle keep-alive bound).
+    #[arg(long, env = "TRANSAM_HEADER_TIMEOUT_SECS", default_value_t = limits::DEFAULT_HEADER_TIMEOUT.as_secs())]
+    header_timeout_secs: u64,
+    /// Seconds a request body may pause between two bytes (408 after).
+    #[arg(long, env = "TRANSAM_BODY_IDLE_TIMEOUT_SECS", default_value_t = limits::DEFAULT_BODY_IDLE_TIMEOUT.as_secs())]
+    body_idle_timeout_secs: u64,
+    /// Seconds a whole request body may take after the headers (408 after).
+    #[arg(long, env = "TRANSAM_BODY_TIMEOUT_SECS", default_value_t = limits::DEFAULT_BODY_TIMEOUT.as_secs())]
+    body_timeout_secs: u64,
+    /// Uploads in progress at once; one more gets 503 with Retry-After.
+    #[arg(long, env = "TRANSAM_MAX_CONCURRENT_UPLOADS", default_value_t = limits::DEFAULT_MAX_CONCURRENT_UPLOADS)]
+    max_concurrent_uploads: usize,
+    /// Sustained requests per second per token (per client address without a valid
+    /// token); more get 429 with Retry-After. Fractions allowed.
+    #[arg(long, env = "TRANSAM_RATE_LIMIT_PER_SEC", default_value_t = limits::DEFAULT_RATE_PER_SECOND)]
+    rate_limit_per_sec: f64,
+    /// Requests a client may send at once before the sustained rate applies.
+    #[arg(long, env = "TRANSAM_RATE_LIMIT_BURST", default_value_t = limits::DEFAULT_RATE_BURST)]
+    rate_limit_burst: u32,
+}
+
+impl LimitArgs {
+    fn config(&self) -> anyhow::Result<LimitsConfig> {
+        let secs = |s: u64| (s > 0).then(|| Duration::from_secs(s));
+        let rate_limit = if self.rate_limit_per_sec == 0.0 {
+            None
+        } else {
+            Some(
+                RateLimit::new(self.rate_limit_per_sec, self.rate_limit_burst)
+                    .map_err(|e| anyhow::anyhow!("--rate-limit-per-sec/--rate-limit-burst: {e}"))?,
+            )
+        };
+        Ok(LimitsConfig {
+            header_timeout: secs(self.header_timeout_secs),
+            body_idle_timeout: secs(self.body_idle_timeout_secs),
+            body_timeout: secs(self.body_timeout_secs),
+            max_concurrent_uploads: self.max_concurrent_uploads,
+            rate_limit,
+        })
+    }
 }
 
 #[derive(Subcommand)]
@@ -109,6 +159,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             max_body_bytes,
             web_requires_token,
             blob_cache_bytes,
+            limits,
         } => {
             let config = Config {
                 data_dir: data.data,
@@ -116,6 +167,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 max_body_bytes,
                 web_requires_token,
                 blob_cache_bytes,
+                limits: limits.config()?,
             };
             transam_registry::serve(config, |addr| {
                 // Machine-readable line for scripts and tests that bind port 0.

@@ -1,7 +1,7 @@
 //! The one place the service is assembled: the JSON API's routes, the web view's, the
-//! service's own (health, the OpenAPI document), the fallbacks and the layers. The
-//! OpenAPI document comes from the same `utoipa_axum::routes!` that build the router, so
-//! the two cannot drift apart.
+//! service's own (health, the OpenAPI document), the fallbacks and the layers (the
+//! limits' among them: `crate::limits::apply`). The OpenAPI document comes from the same
+//! `utoipa_axum::routes!` that build the router, so the two cannot drift apart.
 
 use std::sync::OnceLock;
 
@@ -56,9 +56,10 @@ pub fn openapi_router() -> OpenApiRouter<AppState> {
 pub fn openapi_document() -> &'static str {
     static DOC: OnceLock<String> = OnceLock::new();
     DOC.get_or_init(|| {
-        openapi_router()
-            .into_openapi()
-            .to_pretty_json()
+        let mut doc = openapi_router().into_openapi();
+        // The limits' layers answer on every route: their refusals are documented once.
+        crate::limits::document(&mut doc);
+        doc.to_pretty_json()
             .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
     })
 }
@@ -67,10 +68,11 @@ pub fn openapi_document() -> &'static str {
 pub fn router(state: AppState) -> Router {
     let limit = state.config.max_body_bytes;
     let (router, _) = openapi_router().split_for_parts();
-    router
+    let router = router
         .fallback(unknown_route)
         .method_not_allowed_fallback(method_not_allowed)
-        .layer(DefaultBodyLimit::max(limit))
+        .layer(DefaultBodyLimit::max(limit));
+    crate::limits::apply(router, &state)
         .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
         .layer(tower_http::catch_panic::CatchPanicLayer::new())
         .layer(tower_http::trace::TraceLayer::new_for_http())

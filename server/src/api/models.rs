@@ -39,7 +39,10 @@ pub async fn list_models(
     responses((status = 201, body = ModelRecord, description = "Stored a new version"),
         (status = 200, body = ModelRecord, description = "These bytes were already stored"),
         BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
-        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it")))]
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it"),
+        (status = 503, body = Problem, content_type = "application/problem+json",
+            description = "As many uploads as the registry accepts at once (`--max-concurrent-uploads`) are in progress; `type` `too-many-uploads`",
+            headers(("Retry-After" = u64, description = "Seconds to wait before retrying")))))]
 pub async fn upload_model(
     State(state): State<AppState>,
     caller: Caller,

@@ -1,0 +1,470 @@
+//! Limits against hostile and broken clients: the body timeouts, the cap on concurrent
+//! uploads and the rate limit, as router layers ([`apply`]), plus their configuration and
+//! their place in the OpenAPI document ([`document`]). The header and idle keep-alive
+//! bound is the serving loop's (`crate::connections`), configured here too.
+//!
+//! Order of the layers, outermost first: rate limit (429) → body timeouts (408) → upload
+//! cap (503) → the handlers. Every refusal is problem+json; 429 and 503 say when to retry
+//! in `Retry-After` (seconds).
+//!
+//! - **Rate limit**: one GCRA bucket (governor) per client — the sha256 of its bearer token
+//!   when that token authenticates, otherwise its address (IPv6 by /64). A request with an
+//!   unknown token therefore counts against its address, so a client cannot dodge the
+//!   limit by sending random tokens. Refused requests do not drain the bucket further: a
+//!   client that keeps sending keeps getting 429 until its bucket refills, and nobody
+//!   else's bucket is touched. Tokens are never logged.
+//! - **Body timeouts**: tower-http's `TimeoutBody` (no byte for `body_idle_timeout`) inside
+//!   its `DeadlineBody` (the whole body within `body_timeout` of the request's head). The
+//!   handler reading the body sees an error and returns; an upload's temp file is removed
+//!   by `storage::Upload`'s drop guard. The response becomes 408 with `Connection: close`.
+//! - **Upload cap**: at most `max_concurrent_uploads` `POST /api/v1/models` run at once
+//!   (each holds its whole body in memory, so the cap bounds that memory at cap ×
+//!   `max_body_bytes`); one more is refused at once with 503 rather than queued, since a
+//!   queue would hold connections and bodies without bound and the client can retry.
+
+use std::error::Error as StdError;
+use std::net::{IpAddr, Ipv6Addr, SocketAddr};
+use std::num::NonZeroU32;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use axum::Router;
+use axum::body::Body;
+use axum::extract::{Request, State};
+use axum::http::{HeaderValue, Method, StatusCode, header};
+use axum::middleware::{Next, from_fn_with_state};
+use axum::response::{IntoResponse, Response};
+use governor::clock::Clock;
+use governor::{DefaultKeyedRateLimiter, Quota, RateLimiter};
+use http_body_util::BodyExt;
+use tokio::sync::Semaphore;
+use tower_http::timeout::{DeadlineBody, TimeoutBody, TimeoutError};
+
+use crate::error::ApiError;
+use crate::{AppState, auth};
+
+/// Default bound on a request head, and on an idle keep-alive connection: 20 s.
+pub const DEFAULT_HEADER_TIMEOUT: Duration = Duration::from_secs(20);
+/// Default longest pause within a request body: 30 s.
+pub const DEFAULT_BODY_IDLE_TIMEOUT: Duration = Duration::from_secs(30);
+/// Default bound on a whole request body: 300 s (a 64 MiB body then needs ≥ 224 KB/s).
+pub const DEFAULT_BODY_TIMEOUT: Duration = Duration::from_secs(300);
+/// Default number of uploads in progress at once.
+pub const DEFAULT_MAX_CONCURRENT_UPLOADS: usize = 8;
+/// Default sustained rate per client, requests per second.
+pub const DEFAULT_RATE_PER_SECOND: f64 = 100.0;
+/// Default burst per client, requests.
+pub const DEFAULT_RATE_BURST: u32 = 200;
+/// `Retry-After` of a refused upload: uploads are short, a slot frees soon.
+pub const UPLOAD_RETRY_AFTER_SECS: u64 = 1;
+
+/// The path whose `POST` the upload cap counts.
+const UPLOAD_PATH: &str = "/api/v1/models";
+
+/// The bounds (flags `--header-timeout-secs`, … of `transam-registry serve`). `None` (a
+/// flag's 0) removes a bound.
+#[derive(Debug, Clone)]
+pub struct LimitsConfig {
+    /// From the start of waiting for a request head (a new connection, or the end of the
+    /// previous response on a keep-alive one) to its end; then the connection is closed.
+    pub header_timeout: Option<Duration>,
+    /// Longest wait for the next byte of a request body.
+    pub body_idle_timeout: Option<Duration>,
+    /// Longest time from a request's head to the end of its body.
+    pub body_timeout: Option<Duration>,
+    /// Uploads (`POST /api/v1/models`) in progress at once; 0: no cap.
+    pub max_concurrent_uploads: usize,
+    /// Requests per client (token, else address).
+    pub rate_limit: Option<RateLimit>,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        LimitsConfig {
+            header_timeout: Some(DEFAULT_HEADER_TIMEOUT),
+            body_idle_timeout: Some(DEFAULT_BODY_IDLE_TIMEOUT),
+            body_timeout: Some(DEFAULT_BODY_TIMEOUT),
+            max_concurrent_uploads: DEFAULT_MAX_CONCURRENT_UPLOADS,
+            rate_limit: Some(RateLimit::DEFAULT),
+        }
+    }
+}
+
+impl LimitsConfig {
+    /// No bound at all (what `axum::serve` did before the limits existed; benchmarks).
+    pub fn none() -> Self {
+        LimitsConfig {
+            header_timeout: None,
+            body_idle_timeout: None,
+            body_timeout: None,
+            max_concurrent_uploads: 0,
+            rate_limit: None,
+        }
+    }
+}
+
+/// A sustained rate with a burst: a client may send `burst` requests at once, then one
+/// every 1/`per_second` s. Valid by construction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateLimit {
+    per_second: f64,
+    quota: Quota,
+}
+
+impl RateLimit {
+    /// 100 requests per second, bursts of 200.
+    pub const DEFAULT: RateLimit = RateLimit {
+        per_second: DEFAULT_RATE_PER_SECOND,
+        quota: Quota::per_second(nonzero(DEFAULT_RATE_PER_SECOND as u32))
+            .allow_burst(nonzero(DEFAULT_RATE_BURST)),
+    };
+
+    /// `per_second` > 0 (fractions allowed: 0.001 is one request in 1000 s), `burst` ≥ 1.
+    pub fn new(per_second: f64, burst: u32) -> Result<Self, String> {
+        let burst = NonZeroU32::new(burst).ok_or("the rate-limit burst must be at least 1")?;
+        if !(per_second.is_finite() && per_second > 0.0) {
+            return Err(format!(
+                "the rate limit must be a positive number of requests per second, got {per_second}"
+            ));
+        }
+        let period = Duration::try_from_secs_f64(1.0 / per_second)
+            .map_err(|_| format!("the rate limit {per_second}/s is too small"))?;
+        let quota = Quota::with_period(period)
+            .ok_or_else(|| format!("the rate limit {per_second}/s is too large"))?
+            .allow_burst(burst);
+        Ok(RateLimit { per_second, quota })
+    }
+
+    pub fn per_second(&self) -> f64 {
+        self.per_second
+    }
+
+    pub fn burst(&self) -> u32 {
+        self.quota.burst_size().get()
+    }
+}
+
+/// A non-zero constant (checked at compile time: only called in `const` items).
+const fn nonzero(n: u32) -> NonZeroU32 {
+    match NonZeroU32::new(n) {
+        Some(n) => n,
+        None => panic!("zero where a non-zero constant was needed"),
+    }
+}
+
+/// Who a rate-limit bucket belongs to.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+enum Client {
+    /// The sha256 (hex) of a bearer token that authenticated.
+    Token(String),
+    /// A peer address (IPv6: its /64, which one host usually owns whole).
+    Peer(IpAddr),
+    /// No peer address (the router called directly, as in some tests).
+    Unknown,
+}
+
+impl Client {
+    fn describe(&self) -> &'static str {
+        match self {
+            Client::Token(_) => "this token",
+            Client::Peer(_) | Client::Unknown => {
+                "this client address (requests without a valid token)"
+            }
+        }
+    }
+}
+
+fn peer_bucket(ip: IpAddr) -> IpAddr {
+    match ip {
+        IpAddr::V4(_) => ip,
+        IpAddr::V6(v6) => match v6.to_ipv4_mapped() {
+            Some(v4) => IpAddr::V4(v4),
+            None => IpAddr::V6(Ipv6Addr::from(u128::from(v6) & !(u64::MAX as u128))),
+        },
+    }
+}
+
+/// The limits' shared state: the buckets and the upload slots.
+struct Limits {
+    config: LimitsConfig,
+    rate: Option<DefaultKeyedRateLimiter<Client>>,
+    upload_slots: Option<Arc<Semaphore>>,
+    checks: AtomicU64,
+}
+
+impl Limits {
+    fn new(config: LimitsConfig) -> Self {
+        Limits {
+            rate: config.rate_limit.map(|r| RateLimiter::keyed(r.quota)),
+            upload_slots: (config.max_concurrent_uploads > 0)
+                .then(|| Arc::new(Semaphore::new(config.max_concurrent_uploads))),
+            config,
+            checks: AtomicU64::new(0),
+        }
+    }
+}
+
+/// Adds the limits' layers (see the module documentation) to the service's router.
+pub fn apply(router: Router<AppState>, state: &AppState) -> Router<AppState> {
+    let limits = Arc::new(Limits::new(state.config.limits.clone()));
+    let rate = RateState {
+        app: state.clone(),
+        limits: limits.clone(),
+    };
+    router
+        .layer(from_fn_with_state(limits.clone(), cap_uploads))
+        .layer(from_fn_with_state(limits, time_bodies))
+        .layer(from_fn_with_state(rate, rate_limit))
+}
+
+#[derive(Clone)]
+struct RateState {
+    app: AppState,
+    limits: Arc<Limits>,
+}
+
+/// The bearer token and the peer of a request.
+fn credentials(req: &Request) -> (Option<String>, Option<SocketAddr>) {
+    let token = req
+        .headers()
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| {
+            v.strip_prefix("Bearer ")
+                .or_else(|| v.strip_prefix("bearer "))
+        })
+        .map(|t| t.trim().to_string());
+    (token, crate::connections::peer_addr(req))
+}
+
+/// The bucket of a request: its bearer token's if that token is valid, else its peer's.
+async fn client_of(app: &AppState, token: Option<String>, peer: Option<SocketAddr>) -> Client {
+    if let Some(token) = token
+        && auth::authenticate(app, &token).await.is_ok()
+    {
+        return Client::Token(auth::hash_token(&token));
+    }
+    match peer {
+        Some(addr) => Client::Peer(peer_bucket(addr.ip())),
+        None => Client::Unknown,
+    }
+}
+
+async fn rate_limit(State(s): State<RateState>, req: Request, next: Next) -> Response {
+    let (Some(limiter), Some(limit)) = (&s.limits.rate, s.limits.config.rate_limit) else {
+        return next.run(req).await;
+    };
+    // Nothing borrowed from the request lives across an await (its body is not `Sync`).
+    let (token, peer) = credentials(&req);
+    let client = client_of(&s.app, token, peer).await;
+    let verdict = limiter.check_key(&client);
+    // Forget full buckets now and then (they are the same as absent ones), so that many
+    // one-off clients do not grow the map without bound.
+    if s.limits.checks.fetch_add(1, Ordering::Relaxed) % 4096 == 4095 && limiter.len() > 1024 {
+        limiter.retain_recent();
+        limiter.shrink_to_fit();
+    }
+    match verdict {
+        Ok(()) => next.run(req).await,
+        Err(not_until) => {
+            let wait = not_until.wait_time_from(limiter.clock().now());
+            let retry_after = retry_after_secs(wait);
+            if let Client::Peer(ip) = &client {
+                tracing::debug!(%ip, retry_after, "rate limited");
+            } else {
+                tracing::debug!(retry_after, "rate limited (a token's bucket)");
+            }
+            let detail = format!(
+                "too many requests from {}: the limit is {} requests per second with bursts of {}; retry after {retry_after} s",
+                client.describe(),
+                limit.per_second(),
+                limit.burst()
+            );
+            refusal(
+                ApiError::new(StatusCode::TOO_MANY_REQUESTS, "rate-limited", detail),
+                retry_after,
+            )
+        }
+    }
+}
+
+/// Whole seconds, rounded up, at least 1 (`Retry-After: 0` would invite a busy loop).
+fn retry_after_secs(wait: Duration) -> u64 {
+    let secs = wait.as_secs() + u64::from(wait.subsec_nanos() > 0);
+    secs.max(1)
+}
+
+/// A problem response with `Retry-After`.
+fn refusal(error: ApiError, retry_after: u64) -> Response {
+    let mut res = error.into_response();
+    res.headers_mut()
+        .insert(header::RETRY_AFTER, HeaderValue::from(retry_after));
+    res
+}
+
+fn is_body_timeout(e: &(dyn StdError + 'static)) -> bool {
+    let mut cur = Some(e);
+    while let Some(err) = cur {
+        if err.is::<TimeoutError>() {
+            return true;
+        }
+        cur = err.source();
+    }
+    false
+}
+
+async fn time_bodies(State(limits): State<Arc<Limits>>, req: Request, next: Next) -> Response {
+    let (idle, total) = (limits.config.body_idle_timeout, limits.config.body_timeout);
+    if idle.is_none() && total.is_none() {
+        return next.run(req).await;
+    }
+    let timed_out = Arc::new(AtomicBool::new(false));
+    let flag = timed_out.clone();
+    let req = req.map(|body| {
+        let body = match total {
+            Some(t) => Body::new(DeadlineBody::new(t, body)),
+            None => body,
+        };
+        let body = match idle {
+            Some(t) => Body::new(TimeoutBody::new(t, body)),
+            None => body,
+        };
+        Body::new(body.map_err(move |e: axum::Error| {
+            if is_body_timeout(&e) {
+                flag.store(true, Ordering::Relaxed);
+            }
+            e
+        }))
+    });
+    let res = next.run(req).await;
+    if !timed_out.load(Ordering::Relaxed) {
+        return res;
+    }
+    let mut bounds = Vec::new();
+    if let Some(t) = idle {
+        bounds.push(format!("{} s for the next byte", t.as_secs_f64()));
+    }
+    if let Some(t) = total {
+        bounds.push(format!("{} s for the whole body", t.as_secs_f64()));
+    }
+    let mut res = ApiError::new(
+        StatusCode::REQUEST_TIMEOUT,
+        "request-timeout",
+        format!(
+            "the request body did not arrive in time: the server waits at most {}",
+            bounds.join(" and ")
+        ),
+    )
+    .field("body")
+    .into_response();
+    res.headers_mut()
+        .insert(header::CONNECTION, HeaderValue::from_static("close"));
+    res
+}
+
+async fn cap_uploads(State(limits): State<Arc<Limits>>, req: Request, next: Next) -> Response {
+    let Some(slots) = &limits.upload_slots else {
+        return next.run(req).await;
+    };
+    if req.method() != Method::POST || req.uri().path() != UPLOAD_PATH {
+        return next.run(req).await;
+    }
+    match slots.clone().try_acquire_owned() {
+        Ok(permit) => {
+            let res = next.run(req).await;
+            drop(permit);
+            res
+        }
+        Err(_) => refusal(
+            ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "too-many-uploads",
+                format!(
+                    "{} uploads are in progress, the most this registry accepts at once; retry after {UPLOAD_RETRY_AFTER_SECS} s",
+                    limits.config.max_concurrent_uploads
+                ),
+            ),
+            UPLOAD_RETRY_AFTER_SECS,
+        ),
+    }
+}
+
+/// Documents the limits' refusals on the operations they apply to: 429 on every one (the
+/// rate limit sees every request), 408 on every one that takes a body. The upload cap's
+/// 503 is in `POST /api/v1/models`'s own annotation.
+pub fn document(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::{Content, Object, Ref, ResponseBuilder, Type, header::Header};
+    let problem = || Content::new(Some(Ref::from_schema_name("Problem")));
+    let retry_after = || {
+        let mut h = Header::new(Object::with_type(Type::Integer));
+        h.description = Some("Seconds to wait before retrying".into());
+        h
+    };
+    let too_many = ResponseBuilder::new()
+        .description("Rate limit exceeded (per token, or per client address without a valid token); `type` `rate-limited`")
+        .content("application/problem+json", problem())
+        .header("Retry-After", retry_after())
+        .build();
+    let timeout = ResponseBuilder::new()
+        .description("The request body did not arrive in time (`--body-idle-timeout-secs`, `--body-timeout-secs`); `type` `request-timeout`; the connection is closed")
+        .content("application/problem+json", problem())
+        .build();
+    for item in doc.paths.paths.values_mut() {
+        let ops = [
+            &mut item.get,
+            &mut item.put,
+            &mut item.post,
+            &mut item.delete,
+            &mut item.options,
+            &mut item.head,
+            &mut item.patch,
+            &mut item.trace,
+        ];
+        for op in ops.into_iter().flatten() {
+            let responses = &mut op.responses.responses;
+            responses.insert("429".into(), too_many.clone().into());
+            if op.request_body.is_some() {
+                responses.insert("408".into(), timeout.clone().into());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rate_limits_are_valid_by_construction() {
+        let r = RateLimit::new(0.5, 4).unwrap();
+        assert_eq!((r.per_second(), r.burst()), (0.5, 4));
+        assert_eq!(r.quota.replenish_interval(), Duration::from_secs(2));
+        assert_eq!(RateLimit::DEFAULT, RateLimit::new(100.0, 200).unwrap());
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY, 1e-300, 1e12] {
+            assert!(RateLimit::new(bad, 1).is_err(), "{bad}");
+        }
+        assert!(RateLimit::new(1.0, 0).unwrap_err().contains("burst"));
+    }
+
+    #[test]
+    fn retry_after_rounds_up_to_whole_seconds_and_never_says_zero() {
+        assert_eq!(retry_after_secs(Duration::ZERO), 1);
+        assert_eq!(retry_after_secs(Duration::from_millis(10)), 1);
+        assert_eq!(retry_after_secs(Duration::from_secs(2)), 2);
+        assert_eq!(retry_after_secs(Duration::from_millis(2001)), 3);
+    }
+
+    #[test]
+    fn an_ipv6_host_is_one_client_per_64_and_mapped_ipv4_is_ipv4() {
+        let a: IpAddr = "2001:db8:1:2:aaaa::1".parse().unwrap();
+        let b: IpAddr = "2001:db8:1:2:bbbb::2".parse().unwrap();
+        let c: IpAddr = "2001:db8:1:3::1".parse().unwrap();
+        assert_eq!(peer_bucket(a), peer_bucket(b));
+        assert_ne!(peer_bucket(a), peer_bucket(c));
+        let mapped: IpAddr = "::ffff:10.0.0.7".parse().unwrap();
+        assert_eq!(peer_bucket(mapped), "10.0.0.7".parse::<IpAddr>().unwrap());
+        let v4: IpAddr = "10.0.0.8".parse().unwrap();
+        assert_eq!(peer_bucket(v4), v4);
+    }
+}
