@@ -31,7 +31,8 @@ for cache in 0 default; do
   rm -rf "$WORK/data" "$WORK/serve.out"   # no stale "listening" line from the last server
   TOKEN=$("$BIN" token create --scope admin --name ab --data "$WORK/data" 2> /dev/null)
   if [ "$cache" = 0 ]; then export TRANSAM_BLOB_CACHE_BYTES=0; else unset TRANSAM_BLOB_CACHE_BYTES; fi
-  "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> /dev/null &
+  # One client, one token: the per-token rate limit would refuse it (see load.sh).
+  TRANSAM_RATE_LIMIT_PER_SEC=0 "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> /dev/null &
   SERVER=$!
   until grep -qs listening "$WORK/serve.out"; do kill -0 $SERVER || exit 1; sleep 0.1; done
   BASE=$(sed -n 's/^listening on //p' "$WORK/serve.out")

@@ -14,7 +14,11 @@ WORK=$(mktemp -d)
 trap 'kill $SERVER 2>/dev/null || true; rm -rf "$WORK"' EXIT
 "$TARGET/release/examples/bench_models" "$WORK/models" 161 200   # ~1 MB each (hidden 200, 5 members)
 TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data")
-"$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> "$WORK/serve.err" &
+# The load generator is one client with one token: the per-token rate limit (100/s by
+# default) would refuse nearly all of it, so it is off here (TRANSAM_RATE_LIMIT_PER_SEC=0
+# unless the caller set it); every other limit keeps its default.
+TRANSAM_RATE_LIMIT_PER_SEC=${TRANSAM_RATE_LIMIT_PER_SEC:-0} \
+  "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> "$WORK/serve.err" &
 SERVER=$!
 until grep -qs listening "$WORK/serve.out"; do kill -0 $SERVER 2>/dev/null || { cat "$WORK/serve.err"; exit 1; }; sleep 0.1; done
 BASE=$(sed -n 's/^listening on //p' "$WORK/serve.out")
