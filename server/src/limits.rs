@@ -38,6 +38,7 @@ use axum::response::{IntoResponse, Response};
 use governor::clock::Clock;
 use governor::{DefaultKeyedRateLimiter, Quota, RateLimiter};
 use http_body_util::BodyExt;
+use hyper::body::Body as _;
 use tokio::sync::Semaphore;
 use tower_http::timeout::{DeadlineBody, TimeoutBody, TimeoutError};
 
@@ -316,7 +317,8 @@ fn is_body_timeout(e: &(dyn StdError + 'static)) -> bool {
 
 async fn time_bodies(State(limits): State<Arc<Limits>>, req: Request, next: Next) -> Response {
     let (idle, total) = (limits.config.body_idle_timeout, limits.config.body_timeout);
-    if idle.is_none() && total.is_none() {
+    // A request without a body (a GET, `Content-Length: 0`) has nothing to time.
+    if (idle.is_none() && total.is_none()) || req.body().is_end_stream() {
         return next.run(req).await;
     }
     let timed_out = Arc::new(AtomicBool::new(false));
