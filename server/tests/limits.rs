@@ -107,10 +107,11 @@ async fn a_stalled_upload_body_gets_408_and_leaves_no_temp_file() {
     })
     .await;
     let bytes = model(1);
-    // Announce the whole file, send a tenth of it, then stall.
+    // Announce the whole file, send a tenth of it, then stall. (Every instant a bound is
+    // measured from is taken before the event that starts the server's clock.)
     let mut s = upload_head(reg.server.addr(), &reg.writer, bytes.len()).await;
-    s.write_all(&bytes[..bytes.len() / 10]).await.unwrap();
     let sent = Instant::now();
+    s.write_all(&bytes[..bytes.len() / 10]).await.unwrap();
     wait_for_temp_files(&reg, 1).await;
     let res = read_until_closed(&mut s).await;
     assert!(sent.elapsed() >= idle, "cut before the idle timeout");
@@ -134,8 +135,8 @@ async fn a_body_that_trickles_for_ever_is_cut_at_the_body_deadline() {
     })
     .await;
     let bytes = model(3);
-    let mut s = upload_head(reg.server.addr(), &reg.writer, bytes.len()).await;
     let start = Instant::now();
+    let mut s = upload_head(reg.server.addr(), &reg.writer, bytes.len()).await;
     // One byte every 100 ms: never idle for long, never finished in time.
     let mut response = Vec::new();
     for b in &bytes {
@@ -240,11 +241,12 @@ async fn idle_and_silent_connections_are_closed_at_the_header_timeout() {
     let addr = reg.server.addr();
 
     // A silent connection.
-    let silent = TcpStream::connect(addr).await.unwrap();
     let opened = Instant::now();
+    let silent = TcpStream::connect(addr).await.unwrap();
 
     // A keep-alive connection after one answered request.
     let mut kept = TcpStream::connect(addr).await.unwrap();
+    let asked = Instant::now();
     kept.write_all(b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n")
         .await
         .unwrap();
@@ -258,10 +260,9 @@ async fn idle_and_silent_connections_are_closed_at_the_header_timeout() {
         assert!(n > 0, "closed before answering");
         got.extend_from_slice(&buf[..n]);
     }
-    let answered = Instant::now();
     assert!(String::from_utf8_lossy(&got).starts_with("HTTP/1.1 200"));
 
-    for (mut s, since) in [(silent, opened), (kept, answered)] {
+    for (mut s, since) in [(silent, opened), (kept, asked)] {
         let mut rest = Vec::new();
         tokio::time::timeout(PATIENCE, s.read_to_end(&mut rest))
             .await
