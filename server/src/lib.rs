@@ -13,10 +13,12 @@ pub mod api;
 pub mod auth;
 pub mod backup;
 pub mod blob_cache;
+pub mod connections;
 pub mod db;
 pub mod embedded;
 pub mod error;
 pub mod extract;
+pub mod limits;
 pub mod metrics;
 pub mod models;
 pub mod pagination;
@@ -63,6 +65,8 @@ pub struct Config {
     /// disables the cache): the longest a token revoked by another process (the CLI) is
     /// still accepted here.
     pub token_cache_ttl: Duration,
+    /// Timeouts, the upload cap and the rate limit (hostile and broken clients).
+    pub limits: limits::LimitsConfig,
 }
 
 impl Config {
@@ -75,6 +79,7 @@ impl Config {
             blob_cache_bytes: blob_cache::DEFAULT_BLOB_CACHE_BYTES,
             metrics_requires_token: false,
             token_cache_ttl: auth::TOKEN_CACHE_TTL,
+            limits: limits::LimitsConfig::default(),
         }
     }
 }
@@ -226,12 +231,12 @@ pub async fn spawn(config: Config) -> Result<RunningRegistry, StartError> {
             metrics.upkeep();
         }
     });
+    let header_timeout = state.config.limits.header_timeout;
     let task = tokio::spawn(async move {
-        let served = axum::serve(listener, app)
-            .with_graceful_shutdown(async move {
-                let _ = stopped.await;
-            })
-            .await;
+        let served = connections::serve(listener, app, header_timeout, async move {
+            let _ = stopped.await;
+        })
+        .await;
         upkeep.abort();
         served
     });
