@@ -209,6 +209,12 @@ fn token_from_parts(parts: &Parts) -> Result<Option<String>, Refusal> {
     Ok(None)
 }
 
+/// Whether `token` authenticates (known, not revoked, not expired): the rate limiter's
+/// choice between the token's bucket and the peer address's.
+pub(crate) async fn is_valid(state: &AppState, token: &str) -> bool {
+    authenticate(state, token).await.is_ok()
+}
+
 /// Resolves a token to its caller: refused when unknown, revoked or expired. Expiry is
 /// checked on cache hits too; a use is recorded as `last_used_at` at most once per
 /// [`LAST_USED_GRANULARITY`].

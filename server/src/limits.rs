@@ -242,7 +242,7 @@ fn credentials(req: &Request) -> (Option<String>, Option<SocketAddr>) {
 /// The bucket of a request: its bearer token's if that token is valid, else its peer's.
 async fn client_of(app: &AppState, token: Option<String>, peer: Option<SocketAddr>) -> Client {
     if let Some(token) = token
-        && auth::authenticate(app, &token).await.is_ok()
+        && auth::is_valid(app, &token).await
     {
         return Client::Token(auth::hash_token(&token));
     }
