@@ -47,7 +47,7 @@ pub async fn create_token(
 }
 
 pub fn validate_token_name(name: &str) -> Result<(), ApiError> {
-    if name.is_empty() || name.len() > 100 || name.chars().any(char::is_control) {
+    if name.is_empty() || name.chars().count() > 100 || name.chars().any(char::is_control) {
         return Err(ApiError::unprocessable(
             "name",
             "a token name must be 1 to 100 printable characters",

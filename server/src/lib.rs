@@ -14,6 +14,7 @@ pub mod auth;
 pub mod backup;
 pub mod blob_cache;
 pub mod connections;
+pub mod contract;
 pub mod db;
 pub mod embedded;
 pub mod error;

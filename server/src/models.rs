@@ -183,17 +183,20 @@ impl ModelRef {
     }
 }
 
+/// The `tags` of an upload: comma-separated, no spaces, no empty items (`""` is none);
+/// each item is checked by [`validate_tags`], before duplicates are dropped.
 fn split_tags(tags: Option<&str>) -> Vec<String> {
-    let mut v: Vec<String> = tags
-        .unwrap_or("")
-        .split(',')
-        .map(str::trim)
-        .filter(|t| !t.is_empty())
-        .map(str::to_string)
-        .collect();
-    v.sort();
-    v.dedup();
-    v
+    match tags {
+        None | Some("") => Vec::new(),
+        Some(list) => list.split(',').map(str::to_string).collect(),
+    }
+}
+
+/// Sorted, each once (tags and aliases are sets).
+fn dedup_tags(mut tags: Vec<String>) -> Vec<String> {
+    tags.sort();
+    tags.dedup();
+    tags
 }
 
 const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.description, m.driver, m.phi, \
@@ -367,6 +370,7 @@ pub async fn upload(
     validate_description(&description)?;
     let tags = split_tags(params.tags.as_deref());
     validate_tags("tags", &tags)?;
+    let tags = dedup_tags(tags);
     let limit = state.config.max_body_bytes as u64;
     let too_large = || {
         ApiError::new(
@@ -508,25 +512,17 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
     if let Some(d) = &p.description {
         validate_description(d)?;
     }
-    let tags = p.tags.map(|mut t| {
-        t.sort();
-        t.dedup();
-        t
-    });
-    if let Some(t) = &tags {
+    if let Some(t) = &p.tags {
         validate_tags("tags", t)?;
     }
-    let aliases = p.aliases.map(|mut a| {
-        a.sort();
-        a.dedup();
-        a
-    });
-    if let Some(a) = &aliases {
+    let tags = p.tags.map(dedup_tags);
+    if let Some(a) = &p.aliases {
         if a.len() > 32 {
             return Err(ApiError::bad_field("aliases", "at most 32 aliases"));
         }
         a.iter().try_for_each(|a| validate_alias(a))?;
     }
+    let aliases = p.aliases.map(dedup_tags);
     let current = get(state, r).await?;
     let mut tx = state.db.begin().await?;
     let id: i64 = sqlx::query("SELECT id FROM models WHERE digest = ?")

@@ -1,34 +1,36 @@
-//! Keyset pagination, one cursor format for every listing (models, runs): a page holds
-//! rows newest first, and its `next_page_token` is the opaque URL-safe base64 of
-//! `id:N`, N the (positive) row id of the page's last row; the next page is the rows with
-//! smaller ids. A token this server could not have issued is a 400 naming `page_token`.
-
-use base64::Engine;
+//! Keyset pagination, one cursor format for every listing (models, runs, tokens): a page
+//! holds rows newest first, and its `next_page_token` is the row id of the page's last row
+//! in decimal (`[1-9][0-9]{0,17}`, the pattern the OpenAPI document states); the next page
+//! is the rows with smaller ids. Anything else is a 400 naming `page_token`. (Ids are not
+//! secret and a client gains nothing by forging one: it only starts a page elsewhere.)
 
 use crate::error::{ApiError, ApiResult};
+
+/// The pattern of a page token: a positive decimal row id of at most 18 digits.
+pub const PAGE_TOKEN_PATTERN: &str = "^[1-9][0-9]{0,17}$";
 
 /// Default page size when `limit` is absent.
 pub const DEFAULT_PAGE_LIMIT: u32 = 50;
 /// Largest page size a caller may ask for.
 pub const MAX_PAGE_LIMIT: u32 = 500;
 
-/// The row id a `page_token` continues after. Refuses anything that is not a token of
-/// [`encode_page_token`] for a positive id (row ids start at 1).
+/// The row id a `page_token` continues after: exactly [`PAGE_TOKEN_PATTERN`] (no sign,
+/// no leading zero, no spaces), else a 400 naming `page_token`.
 pub fn decode_page_token(t: &str) -> ApiResult<i64> {
-    let bad = || ApiError::bad_field("page_token", "page_token is not a token this server issued");
-    let raw = base64::engine::general_purpose::URL_SAFE_NO_PAD
-        .decode(t)
-        .map_err(|_| bad())?;
-    let s = String::from_utf8(raw).map_err(|_| bad())?;
-    s.strip_prefix("id:")
-        .and_then(|n| n.parse::<i64>().ok())
-        .filter(|&n| n > 0)
-        .ok_or_else(bad)
+    let well_formed =
+        (1..=18).contains(&t.len()) && t.bytes().all(|b| b.is_ascii_digit()) && !t.starts_with('0');
+    match t.parse::<i64>() {
+        Ok(id) if well_formed => Ok(id),
+        _ => Err(ApiError::bad_field(
+            "page_token",
+            format!("page_token must be the next_page_token of a previous page, got {t:?}"),
+        )),
+    }
 }
 
 /// The token of the page after the one ending at row `id`.
 pub fn encode_page_token(id: i64) -> String {
-    base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(format!("id:{id}"))
+    id.to_string()
 }
 
 /// The page size: `limit`, 1 to [`MAX_PAGE_LIMIT`] (default [`DEFAULT_PAGE_LIMIT`]); else
@@ -59,22 +61,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn tokens_round_trip_and_forgeries_are_refused() {
-        for id in [1, 2, 49, i64::MAX] {
+    fn tokens_round_trip_and_anything_else_is_refused() {
+        for id in [1, 2, 49, 999_999_999_999_999_999] {
             assert_eq!(decode_page_token(&encode_page_token(id)).ok(), Some(id));
         }
-        let forged = |s: &str| base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(s);
         for t in [
-            "!!!".to_string(),
-            String::new(),
-            forged("id:0"),
-            forged("id:-1"),
-            forged("id:x"),
-            forged("7"),
-            encode_page_token(0),
-            encode_page_token(-5),
+            "",
+            "0",
+            "-1",
+            "+1",
+            "01",
+            " 1",
+            "1 ",
+            "1.0",
+            "x",
+            "aWQ6Mg",
+            "1e3",
+            "1000000000000000000",
+            "9223372036854775808",
         ] {
-            let e = decode_page_token(&t).err();
+            let e = decode_page_token(t).err();
             assert!(
                 e.as_ref()
                     .is_some_and(|e| e.status == axum::http::StatusCode::BAD_REQUEST),

@@ -62,8 +62,13 @@ pub fn openapi_document() -> &'static str {
         let mut doc = openapi_router().into_openapi();
         // The limits' layers answer on every route: their refusals are documented once.
         crate::limits::document(&mut doc);
-        doc.to_pretty_json()
-            .unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+        let mut doc = match serde_json::to_value(&doc) {
+            Ok(doc) => doc,
+            Err(e) => return format!("{{\"error\": \"{e}\"}}"),
+        };
+        // The value rules, refusals and links the types cannot carry.
+        crate::contract::apply(&mut doc);
+        serde_json::to_string_pretty(&doc).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
     })
 }
 

@@ -29,6 +29,7 @@ pub struct CreateToken {
     /// Lifetime in seconds, 1 to 315360000 (ten years). Absent (and no `expires_at`):
     /// the token never expires.
     #[schema(minimum = 1, maximum = 315_360_000)]
+    #[serde(default, deserialize_with = "transam_registry_api::integer::exact_opt")]
     pub expires_in_seconds: Option<i64>,
     /// Expiry as an RFC 3339 time, in the future and at most ten years ahead. At most one
     /// of `expires_in_seconds` and `expires_at`.

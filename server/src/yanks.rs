@@ -20,8 +20,9 @@ pub use transam_registry_api::models::{
     MAX_YANK_REASON_CHARS, Yank, YankEvent, YankHistory, YankRequest,
 };
 
-/// A yank's reason: 1 to [`MAX_YANK_REASON_CHARS`] characters, not only white space, no
-/// control characters (422 naming `reason`). Returns it trimmed.
+/// A yank's reason: at most [`MAX_YANK_REASON_CHARS`] characters, not only white space,
+/// no control characters anywhere (422 naming `reason`; the OpenAPI document states the
+/// same rule as a pattern). Returns it trimmed.
 pub fn validate_reason(reason: &str) -> ApiResult<&str> {
     let trimmed = reason.trim();
     if trimmed.is_empty() {
@@ -30,14 +31,14 @@ pub fn validate_reason(reason: &str) -> ApiResult<&str> {
             "a yank needs a reason: say why the model should no longer be chosen",
         ));
     }
-    let n = trimmed.chars().count();
+    let n = reason.chars().count();
     if n > MAX_YANK_REASON_CHARS {
         return Err(ApiError::unprocessable(
             "reason",
             format!("the reason has {n} characters; at most {MAX_YANK_REASON_CHARS} are allowed"),
         ));
     }
-    if trimmed.chars().any(char::is_control) {
+    if reason.chars().any(char::is_control) {
         return Err(ApiError::unprocessable(
             "reason",
             "the reason must not contain control characters (newlines, tabs, …)",

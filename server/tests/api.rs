@@ -167,13 +167,7 @@ async fn cell_get(
 async fn download_etag_range_and_digest_headers() {
     let reg = TestRegistry::start().await;
     let bytes = model_bytes(5, 0.6, 8, &[32, 32], 3);
-    let m: Value = reg
-        .upload(bytes.clone(), "cell=line-1")
-        .await
-        .json()
-        .await
-        .unwrap();
-    let digest = m["digest"].as_str().unwrap().to_string();
+    let digest = reg.upload_model(bytes.clone(), "cell=line-1").await;
     let url = reg.url(&format!("/api/v1/models/{digest}/download"));
 
     let r = cell_get(&reg, &url, None).await;

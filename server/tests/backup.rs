@@ -224,13 +224,10 @@ async fn backup_while_writing_restores_every_model_and_run() {
     // Before the writers: three models, one yanked, and a completed run over two.
     let mut seeded = Vec::new();
     for i in 0..3u64 {
-        let m: Value = reg
-            .upload(model_bytes(i, 0.2 * i as f64, 8, &[16], 1), "cell=seed")
-            .await
-            .json()
-            .await
-            .unwrap();
-        seeded.push(m["digest"].as_str().unwrap().to_string());
+        seeded.push(
+            reg.upload_model(model_bytes(i, 0.2 * i as f64, 8, &[16], 1), "cell=seed")
+                .await,
+        );
     }
     let (s, _) = reg
         .send_json(
@@ -374,13 +371,10 @@ async fn bad_targets_and_damaged_backups_are_refused_naming_the_flag() {
     let reg = TestRegistry::start().await;
     let mut digests = Vec::new();
     for i in 0..2u64 {
-        let m: Value = reg
-            .upload(model_bytes(i, 0.1 * i as f64, 8, &[16], 1), "cell=line-1")
-            .await
-            .json()
-            .await
-            .unwrap();
-        digests.push(m["digest"].as_str().unwrap().to_string());
+        digests.push(
+            reg.upload_model(model_bytes(i, 0.1 * i as f64, 8, &[16], 1), "cell=line-1")
+                .await,
+        );
     }
     let data = path(reg.dir.path()).to_string();
     let work = tempfile::tempdir().unwrap();

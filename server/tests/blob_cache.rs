@@ -7,18 +7,11 @@ mod common;
 
 use common::model_bytes;
 use reqwest::header::HeaderMap;
-use serde_json::Value;
 use transam_registry::storage::Sha256Hex;
 use transam_testkit::registry::TestRegistry;
 
 async fn upload(reg: &TestRegistry, bytes: &[u8]) -> String {
-    let m: Value = reg
-        .upload(bytes.to_vec(), "cell=line-1")
-        .await
-        .json()
-        .await
-        .unwrap();
-    m["digest"].as_str().unwrap().to_string()
+    reg.upload_model(bytes.to_vec(), "cell=line-1").await
 }
 
 /// (status, headers without `date`, body).

@@ -14,6 +14,7 @@ use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use common::model_bytes;
+use reqwest::Method;
 use serde_json::Value;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
@@ -279,13 +280,7 @@ async fn idle_and_silent_connections_are_closed_at_the_header_timeout() {
 }
 
 async fn status_and_retry_after(reg: &TestRegistry, token: &str) -> (u16, Option<u64>, Value) {
-    let r = reg
-        .http
-        .get(reg.url("/api/v1/models"))
-        .bearer_auth(token)
-        .send()
-        .await
-        .unwrap();
+    let r = reg.send(Method::GET, "/api/v1/models", token).await;
     let status = r.status().as_u16();
     let retry = r
         .headers()

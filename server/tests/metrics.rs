@@ -182,12 +182,12 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
     // The first download misses the cache and fills it, the second one hits.
     for _ in 0..2 {
         let r = reg
-            .http
-            .get(reg.url(&format!("/api/v1/models/{digest}/download")))
-            .bearer_auth(&reg.cell)
-            .send()
-            .await
-            .unwrap();
+            .send(
+                Method::GET,
+                &format!("/api/v1/models/{digest}/download"),
+                &reg.cell,
+            )
+            .await;
         assert_eq!(r.status(), 200);
     }
     let (_, s1) = scrape(&reg).await;
@@ -231,12 +231,8 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
         b["token"].as_str().unwrap().to_string(),
     );
     let r = reg
-        .http
-        .delete(reg.url(&format!("/api/v1/tokens/{id}")))
-        .bearer_auth(&reg.admin)
-        .send()
-        .await
-        .unwrap();
+        .send(Method::DELETE, &format!("/api/v1/tokens/{id}"), &reg.admin)
+        .await;
     assert_eq!(r.status(), 204);
     assert_eq!(send(reg.http.get(&models).bearer_auth(&gone)).await, 401);
     let expired = reg.server.token("expired", &[Scope::ModelsRead]).await;

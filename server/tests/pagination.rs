@@ -1,23 +1,18 @@
 //! One cursor format for both listings: `/api/v1/models` and `/api/v1/runs` issue and
-//! accept the same `page_token`, and refuse one this server could not have issued
-//! (garbage, or a well-formed token for id 0 or a negative id) with a 400 problem naming
-//! `page_token`.
+//! accept the same `page_token` (the decimal id of a page's last row), and refuse anything
+//! else (garbage, id 0, a sign or a leading zero, the old base64 tokens) with a 400 problem
+//! naming `page_token`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
 
-use base64::Engine as _;
 use common::model_bytes;
 use reqwest::Method;
 use serde_json::json;
 use transam_testkit::registry::TestRegistry;
 
-fn forged(s: &str) -> String {
-    base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(s)
-}
-
 #[tokio::test]
-async fn both_listings_share_the_token_format_and_refuse_forged_tokens() {
+async fn both_listings_share_the_token_format_and_refuse_other_tokens() {
     let reg = TestRegistry::start().await;
     for seed in 1..=2 {
         let r = reg
@@ -36,11 +31,11 @@ async fn both_listings_share_the_token_format_and_refuse_forged_tokens() {
     }
 
     for (listing, items) in [("/api/v1/models", "models"), ("/api/v1/runs", "runs")] {
-        // The first page of one ends at row 2; its token is `id:2` and leads to row 1.
+        // The first page of one ends at row 2; its token is `2` and leads to row 1.
         let (s, page) = reg.get_json(&format!("{listing}?limit=1"), &reg.cell).await;
         assert_eq!(s, 200, "{listing}: {page}");
         let token = page["next_page_token"].as_str().unwrap();
-        assert_eq!(token, forged("id:2"), "{listing}");
+        assert_eq!(token, "2", "{listing}");
         let (s, next) = reg
             .get_json(&format!("{listing}?limit=1&page_token={token}"), &reg.cell)
             .await;
@@ -52,19 +47,14 @@ async fn both_listings_share_the_token_format_and_refuse_forged_tokens() {
         );
         assert!(next["next_page_token"].is_null(), "{listing}: {next}");
 
-        for token in [
-            forged("id:0"),
-            forged("id:-1"),
-            forged("id:x"),
-            "!!!".into(),
-        ] {
+        for token in ["0", "-1", "02", "x", "aWQ6Mg", "!!!"] {
             let r = reg
-                .http
-                .get(reg.url(&format!("{listing}?page_token={token}")))
-                .bearer_auth(&reg.cell)
-                .send()
-                .await
-                .unwrap();
+                .send(
+                    Method::GET,
+                    &format!("{listing}?page_token={token}"),
+                    &reg.cell,
+                )
+                .await;
             assert_eq!(r.status().as_u16(), 400, "{listing} {token}");
             assert_eq!(
                 r.headers()["content-type"],

@@ -221,22 +221,7 @@ async fn run_lifecycle() {
         .get_json(&format!("/api/v1/runs?limit=1&page_token={t}"), &reg.cell)
         .await;
     assert_eq!(page2["runs"][0]["id"], id);
-    // A token this server never issued — garbage, or a well-formed one for id 0 or −1 —
-    // is refused naming the field, as on the model listing.
-    use base64::Engine as _;
-    let forged = |s: &str| base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(s);
-    for token in [
-        "!!!".to_string(),
-        forged("id:0"),
-        forged("id:-1"),
-        forged("id:x"),
-    ] {
-        let (s, b) = reg
-            .get_json(&format!("/api/v1/runs?page_token={token}"), &reg.cell)
-            .await;
-        assert_eq!(s, 400, "{token}: {b}");
-        assert_eq!(b["field"], "page_token", "{token}: {b}");
-    }
+    // Tokens this server never issued: tests/pagination.rs (both listings).
 }
 
 #[tokio::test]

@@ -42,13 +42,7 @@ async fn status_with(reg: &TestRegistry, token: &str) -> (u16, Value) {
 }
 
 async fn delete(reg: &TestRegistry, path: &str) -> (u16, Value) {
-    let r = reg
-        .http
-        .delete(reg.url(path))
-        .bearer_auth(&reg.admin)
-        .send()
-        .await
-        .unwrap();
+    let r = reg.send(Method::DELETE, path, &reg.admin).await;
     let status = r.status().as_u16();
     let text = r.text().await.unwrap();
     (status, serde_json::from_str(&text).unwrap_or(Value::Null))
@@ -179,12 +173,8 @@ async fn revoking_through_the_api_refuses_the_token_at_once_and_again_is_harmles
 
     // Only an admin revokes.
     let r = reg
-        .http
-        .delete(reg.url("/api/v1/tokens/1"))
-        .bearer_auth(&reg.writer)
-        .send()
-        .await
-        .unwrap();
+        .send(Method::DELETE, "/api/v1/tokens/1", &reg.writer)
+        .await;
     assert_eq!(r.status(), 403);
     assert_eq!(status_with(&reg, &reg.admin).await.0, 200);
 }
@@ -338,23 +328,18 @@ fn cli(dir: &Path, args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `token create --scope models:read --name NAME` and `lifetime` (the expiry flags).
+fn create_reader(dir: &Path, name: &str, lifetime: &[&str]) -> (bool, String, String) {
+    let mut args = vec!["token", "create", "--scope", "models:read", "--name", name];
+    args.extend_from_slice(lifetime);
+    cli(dir, &args)
+}
+
 #[test]
 fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
     let dir = tempfile::tempdir().unwrap();
     let dir = dir.path();
-    let (ok, month, err) = cli(
-        dir,
-        &[
-            "token",
-            "create",
-            "--scope",
-            "models:read",
-            "--name",
-            "cell-1",
-            "--expires-in",
-            "30d",
-        ],
-    );
+    let (ok, month, err) = create_reader(dir, "cell-1", &["--expires-in", "30d"]);
     assert!(ok, "{err}");
     let month = month.trim().to_string();
     assert!(month.starts_with("tam_"));
@@ -372,19 +357,7 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
 
     // Lifetimes that are not one: each refused with a message naming the flag.
     for bad in ["0", "0d", "-5d", "5x", "", "1.5h", "3651d", "d30"] {
-        let (ok, out, err) = cli(
-            dir,
-            &[
-                "token",
-                "create",
-                "--scope",
-                "models:read",
-                "--name",
-                "x",
-                "--expires-in",
-                bad,
-            ],
-        );
+        let (ok, out, err) = create_reader(dir, "x", &["--expires-in", bad]);
         assert!(!ok, "--expires-in {bad:?} was accepted: {out}");
         assert!(err.contains("--expires-in"), "{bad:?}: {err}");
         assert!(out.is_empty());
@@ -393,39 +366,17 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
         ("2020-01-01T00:00:00Z", "not in the future"),
         ("yesterday", "RFC 3339"),
     ] {
-        let (ok, _, err) = cli(
-            dir,
-            &[
-                "token",
-                "create",
-                "--scope",
-                "models:read",
-                "--name",
-                "x",
-                "--expires-at",
-                bad,
-            ],
-        );
+        let (ok, _, err) = create_reader(dir, "x", &["--expires-at", bad]);
         assert!(!ok, "--expires-at {bad} was accepted");
         assert!(
             err.contains("--expires-at") && err.contains(why),
             "{bad}: {err}"
         );
     }
-    let (ok, _, err) = cli(
+    let (ok, _, err) = create_reader(
         dir,
-        &[
-            "token",
-            "create",
-            "--scope",
-            "models:read",
-            "--name",
-            "x",
-            "--expires-in",
-            "1d",
-            "--expires-at",
-            "2099-01-01T00:00:00Z",
-        ],
+        "x",
+        &["--expires-in", "1d", "--expires-at", "2099-01-01T00:00:00Z"],
     );
     assert!(!ok && err.contains("--expires-at"), "{err}");
 

@@ -264,13 +264,10 @@ async fn pages_render_in_headless_chromium() {
             "cell=line-{}&tags=sim,peg&description=trained%20at%20{phi}",
             i + 1
         );
-        let m: Value = reg
-            .upload(model_bytes(i as u64, *phi, 8, &[16, 16], 2), &q)
-            .await
-            .json()
-            .await
-            .unwrap();
-        digests.push(m["digest"].as_str().unwrap().to_string());
+        digests.push(
+            reg.upload_model(model_bytes(i as u64, *phi, 8, &[16, 16], 2), &q)
+                .await,
+        );
     }
     // User-supplied markup must come out as text.
     let evil: Value = reg
@@ -607,13 +604,7 @@ async fn web_view_can_require_a_token() {
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    let r = reg
-        .http
-        .get(reg.url("/"))
-        .bearer_auth(&reg.cell)
-        .send()
-        .await
-        .unwrap();
+    let r = reg.send(Method::GET, "/", &reg.cell).await;
     assert_eq!(r.status(), 200);
 }
 
@@ -694,12 +685,12 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
 
     // Un-yanked: no marks anywhere; the page keeps the history.
     let r = reg
-        .http
-        .delete(reg.url(&format!("/api/v1/models/{yanked}/yank")))
-        .bearer_auth(&reg.writer)
-        .send()
-        .await
-        .unwrap();
+        .send(
+            Method::DELETE,
+            &format!("/api/v1/models/{yanked}/yank"),
+            &reg.writer,
+        )
+        .await;
     assert_eq!(r.status(), 200);
     let dom = dump_dom(reg.url(&format!("/runs/{run_id}"))).await;
     assert!(!dom.contains("yanked-source") && !dom.contains("id=\"yanked-sources\""));

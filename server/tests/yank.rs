@@ -64,12 +64,12 @@ async fn yank(reg: &TestRegistry, digest: &str, token: &str, reason: &str) -> (u
 
 async fn unyank(reg: &TestRegistry, digest: &str, token: &str) -> (u16, Value) {
     let r = reg
-        .http
-        .delete(reg.url(&format!("/api/v1/models/{digest}/yank")))
-        .bearer_auth(token)
-        .send()
-        .await
-        .unwrap();
+        .send(
+            Method::DELETE,
+            &format!("/api/v1/models/{digest}/yank"),
+            token,
+        )
+        .await;
     let status = r.status().as_u16();
     (status, r.json().await.unwrap_or(Value::Null))
 }
@@ -132,12 +132,12 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
 
     // Still downloadable by digest (and by alias), bytes verified.
     let bytes = reg
-        .http
-        .get(reg.url(&format!("/api/v1/models/{bad}/download")))
-        .bearer_auth(&reg.cell)
-        .send()
-        .await
-        .unwrap();
+        .send(
+            Method::GET,
+            &format!("/api/v1/models/{bad}/download"),
+            &reg.cell,
+        )
+        .await;
     assert_eq!(bytes.status(), 200);
     let body = bytes.bytes().await.unwrap();
     assert_eq!(hex::encode(Sha256::digest(&body)), bad);
@@ -151,12 +151,8 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
         .await;
     assert_eq!(s, 200);
     let by_alias = reg
-        .http
-        .get(reg.url("/api/v1/models/old-line-1/download"))
-        .bearer_auth(&reg.cell)
-        .send()
-        .await
-        .unwrap();
+        .send(Method::GET, "/api/v1/models/old-line-1/download", &reg.cell)
+        .await;
     assert_eq!(by_alias.status(), 200);
     assert_eq!(by_alias.bytes().await.unwrap(), body);
 

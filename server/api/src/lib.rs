@@ -5,5 +5,6 @@
 //! turns on.
 
 pub mod auth;
+pub mod integer;
 pub mod models;
 pub mod runs;

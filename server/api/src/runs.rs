@@ -41,6 +41,7 @@ pub struct CreateRun {
     pub method: String,
     pub client_version: String,
     /// State dimension D (must equal every source's).
+    #[serde(deserialize_with = "crate::integer::exact")]
     pub state_dim: u32,
     /// How the sources were chosen (optional): every run source must be one of its
     /// candidates.
@@ -59,9 +60,11 @@ pub struct SourceSelection {
     /// best-fit (required there, absent otherwise): seed of the random-action episode,
     /// at most 2^63 − 1.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(deserialize_with = "crate::integer::exact_opt")]
     pub seed: Option<u64>,
     /// best-fit (required there, absent otherwise): transitions the errors were measured on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(deserialize_with = "crate::integer::exact_opt")]
     pub transitions: Option<u32>,
     /// Every candidate considered, best first (at most 1000, registered models, each once).
     pub candidates: Vec<SelectionCandidate>,
@@ -73,6 +76,7 @@ pub struct SourceSelection {
 #[serde(deny_unknown_fields)]
 pub struct SelectionCandidate {
     /// 1-based and consecutive in list order.
+    #[serde(deserialize_with = "crate::integer::exact")]
     pub rank: u32,
     /// sha256 digest of a registered model.
     pub digest: String,
@@ -114,10 +118,12 @@ pub struct RankedCandidate {
 #[serde(deny_unknown_fields)]
 pub struct Episode {
     /// 1-based, consecutive.
+    #[serde(deserialize_with = "crate::integer::exact")]
     pub index: u32,
     #[serde(rename = "return")]
     pub ep_return: f64,
     pub success: bool,
+    #[serde(deserialize_with = "crate::integer::exact")]
     pub steps: u32,
 }
 
@@ -131,6 +137,7 @@ pub struct CompleteRun {
     /// K+1 labels, one per row.
     pub row_labels: Vec<String>,
     /// Optional check: must equal the first successful episode's index.
+    #[serde(default, deserialize_with = "crate::integer::exact_opt")]
     pub first_success: Option<u32>,
     /// Optional check: e → success indicator (1 if first success ≤ e, else 0) for e in
     /// 5, 10, 15, 20.

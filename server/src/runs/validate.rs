@@ -35,14 +35,14 @@ pub(super) fn check_finite(field: &str, v: f64) -> ApiResult<()> {
 pub(super) fn check_create(c: &CreateRun) -> ApiResult<()> {
     models::validate_cell("target_cell", &c.target_cell)?;
     check_method("method", &c.method)?;
-    if c.instance.driver.is_empty() || c.instance.driver.len() > 64 {
+    if !(1..=64).contains(&c.instance.driver.chars().count()) {
         return Err(ApiError::unprocessable(
             "instance.driver",
             "driver must be 1 to 64 characters",
         ));
     }
     check_finite("instance.phi", c.instance.phi)?;
-    if c.client_version.is_empty() || c.client_version.len() > 64 {
+    if !(1..=64).contains(&c.client_version.chars().count()) {
         return Err(ApiError::unprocessable(
             "client_version",
             "client_version must be 1 to 64 characters",

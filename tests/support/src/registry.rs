@@ -136,6 +136,30 @@ impl TestRegistry {
             .unwrap()
     }
 
+    /// `method` on `path` with `token` and no body.
+    pub async fn send(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        token: &str,
+    ) -> reqwest::Response {
+        let request = self.http.request(method, self.url(path)).bearer_auth(token);
+        request.send().await.unwrap()
+    }
+
+    /// [`upload`](Self::upload)s a model file that must be accepted (201, or 200 when the
+    /// same bytes are already stored): its digest.
+    pub async fn upload_model(&self, bytes: Vec<u8>, query: &str) -> String {
+        let r = self.upload(bytes, query).await;
+        let status = r.status().as_u16();
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert!(
+            status == 201 || status == 200,
+            "upload refused: {status} {body}"
+        );
+        body["digest"].as_str().unwrap().to_string()
+    }
+
     /// GET `path` with `token`: the status and the JSON body (null if there is none).
     pub async fn get_json(&self, path: &str, token: &str) -> (u16, serde_json::Value) {
         let request = self.http.get(self.url(path)).bearer_auth(token);

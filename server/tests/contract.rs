@@ -1,0 +1,192 @@
+//! The OpenAPI document is a contract the server keeps: schemathesis (pinned in
+//! `.ci/test`) runs every check over every operation — the examples, coverage, fuzzing and
+//! stateful phases, at least 200 examples each — against a real registry on loopback with
+//! seeded models and runs, and must find nothing.
+//!
+//! Two allowances, both stated in the generated `schemathesis.toml` below:
+//! - `positive_data_acceptance` also accepts 422 on the four operations whose bodies have
+//!   rules JSON Schema cannot state (a model file's strict-reader rules; a run's sources
+//!   must be registered models of its state dimension; θ_agg must have K + 1 rows of D; a
+//!   token's expiry must lie in the future). Everywhere else a schema-valid request that
+//!   is refused for its values fails the test.
+//! - The runner's admin token gets a row id far above any other (a placeholder row is
+//!   inserted first), so that the fuzzer's `DELETE /api/v1/tokens/{id}` with small ids
+//!   does not revoke the token the run itself uses.
+//!
+//! `SCHEMATHESIS_PYTHON` picks the Python that has schemathesis (default `python3`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::process::Command;
+
+use common::model_bytes;
+use reqwest::Method;
+use serde_json::json;
+use transam_registry::auth::Scope;
+use transam_testkit::registry::TestRegistry;
+
+/// The schemathesis version `.ci/test` installs; the run's numbers are those of this one.
+const SCHEMATHESIS: &str = "4.32.5";
+const SEED: &str = "20261215";
+const EXAMPLES_PER_OPERATION: &str = "200";
+
+/// Operations whose bodies have rules that span fields or need the database: 422 there
+/// is the server refusing a schema-valid body for such a rule (server/src/contract.rs).
+const CROSS_FIELD_RULES: [&str; 4] = ["upload_model", "create_run", "complete_run", "create_token"];
+
+fn config() -> String {
+    CROSS_FIELD_RULES
+        .iter()
+        .map(|op| {
+            format!(
+                "[[operations]]\ninclude-operation-id = \"{op}\"\n\
+                 checks.positive_data_acceptance.expected-statuses = \
+                 [\"2xx\", \"401\", \"403\", \"404\", \"409\", \"422\"]\n\n"
+            )
+        })
+        .collect()
+}
+
+fn python() -> String {
+    std::env::var("SCHEMATHESIS_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+fn schemathesis(args: &[&str], cwd: &std::path::Path) -> std::process::Output {
+    Command::new(python())
+        .arg("-c")
+        .arg("import sys; from schemathesis.cli import schemathesis; sys.exit(schemathesis())")
+        .args(args)
+        .current_dir(cwd)
+        .env("NO_COLOR", "1")
+        .output()
+        .expect("python3 runs")
+}
+
+/// Two models, a completed run over both and a running scratch run, so that the reads and
+/// the links have something to find.
+async fn seed(reg: &TestRegistry) {
+    let a = reg
+        .upload_model(model_bytes(1, -0.3, 8, &[8], 1), "cell=line-1&tags=sim")
+        .await;
+    let b = reg
+        .upload_model(model_bytes(2, 0.3, 8, &[8], 1), "cell=line-2")
+        .await;
+    let (s, run) = reg
+        .send_json(
+            Method::POST,
+            "/api/v1/runs",
+            &reg.cell,
+            &json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
+                "sources": [a, b], "method": "transam", "client_version": "transam 0.1.0",
+                "state_dim": 8}),
+        )
+        .await;
+    assert_eq!(s, 201, "{run}");
+    let id = run["id"].as_i64().unwrap();
+    for (index, success) in [(1, false), (2, true)] {
+        let (s, b) = reg
+            .send_json(
+                Method::POST,
+                &format!("/api/v1/runs/{id}/episodes"),
+                &reg.cell,
+                &json!({"index": index, "return": -3.0, "success": success, "steps": 12}),
+            )
+            .await;
+        assert_eq!(s, 201, "{b}");
+    }
+    let (s, b) = reg
+        .send_json(
+            Method::POST,
+            &format!("/api/v1/runs/{id}/complete"),
+            &reg.cell,
+            &json!({"theta_agg": vec![vec![0.5; 8]; 3], "row_labels": ["line-1", "line-2", "aux"]}),
+        )
+        .await;
+    assert_eq!(s, 200, "{b}");
+    let (s, b) = reg
+        .send_json(
+            Method::POST,
+            "/api/v1/runs",
+            &reg.cell,
+            &json!({"target_cell": "cell-8", "instance": {"driver": "sim", "phi": 0.6},
+                "sources": [], "method": "scratch", "client_version": "transam 0.1.0",
+                "state_dim": 8}),
+        )
+        .await;
+    assert_eq!(s, 201, "{b}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn schemathesis_finds_nothing_in_any_phase() {
+    let work = tempfile::tempdir().unwrap();
+    let version = schemathesis(&["--version"], work.path());
+    let printed = String::from_utf8_lossy(&version.stdout).to_string();
+    assert!(
+        version.status.success() && printed.contains(SCHEMATHESIS),
+        "schemathesis {SCHEMATHESIS} not found for {} (got {printed:?}, {}): install it with \
+         `python3 -m pip install schemathesis=={SCHEMATHESIS}` (.ci/test does), or point \
+         SCHEMATHESIS_PYTHON at a Python that has it",
+        python(),
+        String::from_utf8_lossy(&version.stderr).trim(),
+    );
+
+    // The fuzzer sends thousands of requests a minute with one token: no rate limit here.
+    let reg = TestRegistry::start_with(|c| c.limits.rate_limit = None).await;
+    seed(&reg).await;
+    sqlx::query(
+        "INSERT INTO tokens (id, name, token_hash, scopes, created_at, revoked_at) \
+         VALUES (7340032000000000, 'id-offset', 'not-a-hash', 'admin', 0, 0)",
+    )
+    .execute(&reg.server.state().db)
+    .await
+    .unwrap();
+    let token = reg.server.token("schemathesis", &[Scope::Admin]).await;
+
+    std::fs::write(work.path().join("schemathesis.toml"), config()).unwrap();
+    let url = reg.url("/api/v1/openapi.json");
+    let header = format!("Authorization: Bearer {token}");
+    let out = schemathesis(
+        &[
+            "--config-file",
+            "schemathesis.toml",
+            "run",
+            &url,
+            "-H",
+            &header,
+            "--checks",
+            "all",
+            "--phases",
+            "examples,coverage,fuzzing,stateful",
+            "--max-examples",
+            EXAMPLES_PER_OPERATION,
+            "--seed",
+            SEED,
+            "--generation-database",
+            "none",
+            "--workers",
+            "1",
+            "--no-color",
+        ],
+        work.path(),
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // The summary names every operation it tested; all must be there.
+    let doc: serde_json::Value = reg.get_json("/api/v1/openapi.json", "").await.1;
+    let operations: usize = doc["paths"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|item| item.as_object().unwrap().len())
+        .sum();
+    assert!(
+        out.status.success(),
+        "schemathesis found failures ({operations} operations):\n{stdout}\n{stderr}"
+    );
+    assert!(
+        stdout.contains(&format!("Tested: {operations}")),
+        "not every operation was tested:\n{stdout}"
+    );
+    println!("{stdout}");
+}
