@@ -172,21 +172,24 @@ async fn schemathesis_finds_nothing_in_any_phase() {
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    // The summary names every operation it tested; all must be there.
-    let doc: serde_json::Value = reg.get_json("/api/v1/openapi.json", "").await.1;
-    let operations: usize = doc["paths"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|item| item.as_object().unwrap().len())
-        .sum();
     assert!(
         out.status.success(),
-        "schemathesis found failures ({operations} operations):\n{stdout}\n{stderr}"
+        "schemathesis found failures:\n{stdout}\n{stderr}"
     );
+    // Its summary says how many operations it selected and tested: all of the document's.
+    let selected = stdout
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("Selected: "))
+        .and_then(|s| s.split_once('/'))
+        .map(|(a, b)| (a.trim().to_string(), b.trim().to_string()));
+    let Some((selected, total)) = selected else {
+        panic!("no 'Selected: N/M' in schemathesis's summary:\n{stdout}");
+    };
+    assert_eq!(selected, total, "operations left out:\n{stdout}");
     assert!(
-        stdout.contains(&format!("Tested: {operations}")),
+        stdout.contains(&format!("Tested: {total}")),
         "not every operation was tested:\n{stdout}"
     );
+    assert!(total.parse::<usize>().unwrap_or(0) >= 20, "{stdout}");
     println!("{stdout}");
 }
