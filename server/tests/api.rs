@@ -289,8 +289,7 @@ async fn auth_401_vs_403_and_admin_minting() {
     assert!(b["detail"].as_str().unwrap().contains("models:write"));
     assert_eq!(reg.stored_files(), (0, 0));
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/tokens",
             &reg.writer,
             &json!({"name": "x", "scopes": ["admin"]}),
@@ -299,8 +298,7 @@ async fn auth_401_vs_403_and_admin_minting() {
     assert_problem(s, &b, 403, "insufficient-scope");
 
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/tokens",
             &reg.admin,
             &json!({"name": "cell-9", "scopes": ["models:read"]}),
@@ -311,8 +309,7 @@ async fn auth_401_vs_403_and_admin_minting() {
     let (s, _) = reg.get_json("/api/v1/models", &token).await;
     assert_eq!(s, 200);
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/tokens",
             &reg.admin,
             &json!({"name": "y", "scopes": ["root"]}),
@@ -478,12 +475,7 @@ async fn body_limit_gives_413_problem() {
     assert_eq!(status, 413);
     // A JSON body over the limit.
     let (s, b) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &json!({"pad": "x".repeat(5000)}),
-        )
+        .post("/api/v1/runs", &reg.cell, &json!({"pad": "x".repeat(5000)}))
         .await;
     assert_problem(s, &b, 413, "payload-too-large");
     assert_eq!(reg.stored_files(), (0, 0));

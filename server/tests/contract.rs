@@ -86,8 +86,7 @@ async fn seed(reg: &TestRegistry) {
     let id = run["id"].as_i64().unwrap();
     for (index, success) in [(1, false), (2, true)] {
         let (s, b) = reg
-            .send_json(
-                Method::POST,
+            .post(
                 &format!("/api/v1/runs/{id}/episodes"),
                 &reg.cell,
                 &json!({"index": index, "return": -3.0, "success": success, "steps": 12}),
@@ -96,8 +95,7 @@ async fn seed(reg: &TestRegistry) {
         assert_eq!(s, 201, "{b}");
     }
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             &format!("/api/v1/runs/{id}/complete"),
             &reg.cell,
             &json!({"theta_agg": vec![vec![0.5; 8]; 3], "row_labels": ["line-1", "line-2", "aux"]}),

@@ -218,8 +218,7 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
         403
     );
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/tokens",
             &reg.admin,
             &json!({"name": "gone", "scopes": ["models:read"]}),

@@ -41,8 +41,7 @@ async fn run_lifecycle() {
     let a = upload(&reg, 1, -0.3, 8).await;
     let b = upload(&reg, 2, 0.3, 8).await;
     let (s, run) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/runs",
             &reg.cell,
             &create_body(&[a.clone(), b.clone()], "transam"),
@@ -103,8 +102,7 @@ async fn run_lifecycle() {
     };
     // Wrong shapes: K rows instead of K+1; a short row.
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             &complete,
             &reg.cell,
             &json!({"theta_agg": theta(2, 8), "row_labels": labels}),
@@ -116,8 +114,7 @@ async fn run_lifecycle() {
     let mut short = theta(3, 8);
     short[1].as_array_mut().unwrap().pop();
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             &complete,
             &reg.cell,
             &json!({"theta_agg": short, "row_labels": labels}),
@@ -127,8 +124,7 @@ async fn run_lifecycle() {
     assert_eq!(b["field"], "theta_agg[1]");
     // Claims that disagree with the episodes.
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             &complete,
             &reg.cell,
             &json!({"theta_agg": theta(3, 8), "row_labels": labels, "first_success": 2}),
@@ -182,17 +178,11 @@ async fn run_lifecycle() {
 
     // Listing by target.
     let (_, scratch) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &create_body(&[], "scratch"),
-        )
+        .post("/api/v1/runs", &reg.cell, &create_body(&[], "scratch"))
         .await;
     let sid = scratch["id"].as_i64().unwrap();
     let (s, _) = reg
-        .send_json(
-            Method::POST,
+        .post(
             &format!("/api/v1/runs/{sid}/complete"),
             &reg.cell,
             &json!({"theta_agg": theta(1, 8), "row_labels": ["aux"]}),
@@ -279,8 +269,7 @@ async fn run_creation_validation() {
     assert_eq!(s, 422);
     // A writer without runs:write may not report.
     let (s, _) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/runs",
             &reg.writer,
             &create_body(std::slice::from_ref(&a), "transam"),
@@ -290,12 +279,7 @@ async fn run_creation_validation() {
     let (_, page) = reg.get_json("/api/v1/runs", &reg.cell).await;
     assert!(page["runs"].as_array().unwrap().is_empty());
     let (s, _) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs/999/episodes",
-            &reg.cell,
-            &ep(1, 0.0, false),
-        )
+        .post("/api/v1/runs/999/episodes", &reg.cell, &ep(1, 0.0, false))
         .await;
     assert_eq!(s, 404);
 }
@@ -355,8 +339,7 @@ async fn a_source_selection_is_stored_returned_and_validated() {
     assert_eq!(cands[2]["source_position"], Value::Null);
     // Listing returns it too; a run without one has none.
     let (_, plain) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/runs",
             &reg.cell,
             &create_body(std::slice::from_ref(&a), "transam"),
@@ -481,12 +464,7 @@ async fn a_source_selection_is_stored_returned_and_validated() {
     let mut extra = best_fit(&[(&a, 0.1), (&b, 0.2)]);
     extra["colour"] = json!("red");
     let (s, _) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &with(&two, "transam", extra),
-        )
+        .post("/api/v1/runs", &reg.cell, &with(&two, "transam", extra))
         .await;
     assert_eq!(s, 422);
     let (_, after) = reg.get_json("/api/v1/runs?limit=500", &reg.cell).await;

@@ -289,8 +289,7 @@ async fn bad_expiries_are_422_naming_the_field() {
     }
     // A lifetime of the wrong type is the body's problem.
     let (s, b) = reg
-        .send_json(
-            Method::POST,
+        .post(
             "/api/v1/tokens",
             &reg.admin,
             &json!({"name": "x", "scopes": ["models:read"], "expires_in_seconds": "30d"}),

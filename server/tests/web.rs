@@ -308,8 +308,7 @@ async fn pages_render_in_headless_chromium() {
         let id = created["id"].as_i64().unwrap();
         for (i, (ret, success)) in run.episodes.iter().enumerate() {
             let (s, _) = reg
-                .send_json(
-                    Method::POST,
+                .post(
                     &format!("/api/v1/runs/{id}/episodes"),
                     &reg.cell,
                     &json!({"index": i + 1, "return": ret, "success": success, "steps": 80}),
@@ -334,8 +333,7 @@ async fn pages_render_in_headless_chromium() {
                 .collect();
             let labels: Vec<&str> = ["line-2", "line-3", "aux"][3 - rows..].to_vec();
             let (s, b) = reg
-                .send_json(
-                    Method::POST,
+                .post(
                     &format!("/api/v1/runs/{id}/complete"),
                     &reg.cell,
                     &json!({"theta_agg": theta, "row_labels": labels}),

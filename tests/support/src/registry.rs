@@ -178,6 +178,17 @@ impl TestRegistry {
         status_and_json(request.json(body)).await
     }
 
+    /// POST `path` with `token` and a JSON `body`: the status and the JSON answer.
+    pub async fn post(
+        &self,
+        path: &str,
+        token: &str,
+        body: &serde_json::Value,
+    ) -> (u16, serde_json::Value) {
+        self.send_json(reqwest::Method::POST, path, token, body)
+            .await
+    }
+
     /// Number of stored blob files and temp files.
     pub fn stored_files(&self) -> (usize, usize) {
         let blobs = walk(&self.dir.path().join("blobs"));
