@@ -214,7 +214,6 @@ async fn download_etag_range_and_digest_headers() {
         format!("bytes={}-", bytes.len()),
         "bytes=9-3".into(),
         "bytes=0-1,5-6".into(),
-        "lines=1-2".into(),
     ] {
         let r = cell_get(&reg, &url, Some(("range", &bad))).await;
         assert_eq!(r.status(), 416, "{bad}");
@@ -224,6 +223,16 @@ async fn download_etag_range_and_digest_headers() {
         );
         assert_eq!(r.headers()["content-type"], "application/problem+json");
     }
+
+    // A range in another unit is ignored (RFC 9110 §14.2): the whole file; the unit's
+    // name is case-insensitive.
+    for other in ["lines=1-2", "cA", ""] {
+        let r = cell_get(&reg, &url, Some(("range", other))).await;
+        assert_eq!(r.status(), 200, "{other:?}");
+        assert_eq!(r.bytes().await.unwrap().as_ref(), &bytes[..], "{other:?}");
+    }
+    let r = cell_get(&reg, &url, Some(("range", "BYTES=0-3"))).await;
+    assert_eq!(r.status(), 206);
 
     // By alias, after PATCH.
     let (s, p) = reg

@@ -36,16 +36,20 @@ const EXAMPLES_PER_OPERATION: &str = "200";
 const CROSS_FIELD_RULES: [&str; 4] = ["upload_model", "create_run", "complete_run", "create_token"];
 
 fn config() -> String {
-    CROSS_FIELD_RULES
-        .iter()
-        .map(|op| {
-            format!(
-                "[[operations]]\ninclude-operation-id = \"{op}\"\n\
+    // Longer stateful scenarios than the default 6 steps: create a run, then append,
+    // complete and read it; upload or list, then patch, yank, un-yank and read.
+    let stateful = "[phases.stateful]\nmax-steps = 20\n\n".to_string();
+    stateful
+        + &CROSS_FIELD_RULES
+            .iter()
+            .map(|op| {
+                format!(
+                    "[[operations]]\ninclude-operation-id = \"{op}\"\n\
                  checks.positive_data_acceptance.expected-statuses = \
                  [\"2xx\", \"401\", \"403\", \"404\", \"409\", \"422\"]\n\n"
-            )
-        })
-        .collect()
+                )
+            })
+            .collect::<String>()
 }
 
 fn python() -> String {

@@ -26,7 +26,9 @@ fn etag_matches(list: &str, etag: &str, weak_ok: bool) -> bool {
 /// Parses `bytes=a-b`, `bytes=a-`, `bytes=-n` against a length; `Err` → 416.
 pub fn parse_range(value: &str, len: u64) -> Result<(u64, u64), String> {
     let spec = value
-        .strip_prefix("bytes=")
+        .get(..6)
+        .filter(|u| u.eq_ignore_ascii_case("bytes="))
+        .map(|_| &value[6..])
         .ok_or_else(|| format!("Range {value:?} must use the bytes unit"))?;
     if spec.contains(',') {
         return Err("only a single byte range is supported".into());
@@ -131,7 +133,10 @@ pub async fn download_model(
         .get(header::IF_RANGE)
         .and_then(|v| v.to_str().ok())
         .is_none_or(|v| etag_matches(v, &etag, false));
-    if let Some(range) = range.filter(|_| if_range_ok) {
+    // A range in a unit other than bytes is ignored, as RFC 9110 §14.2 requires: the
+    // whole file is served.
+    let bytes_unit = |r: &&str| r.get(..6).is_some_and(|u| u.eq_ignore_ascii_case("bytes="));
+    if let Some(range) = range.filter(|_| if_range_ok).filter(bytes_unit) {
         return match parse_range(range, len) {
             Ok((start, end)) => {
                 // A view of the same memory: no copy of the cached blob.

@@ -133,6 +133,19 @@ fn tick_step(range: f64) -> f64 {
     }
 }
 
+/// The ticks lo, lo + step, … up to hi, at most 64: counted rather than accumulated,
+/// since at large magnitudes `v += step` leaves `v` unchanged (a return of 5e16 once
+/// made that loop run until the process ran out of memory).
+fn tick_values(lo: f64, hi: f64, step: f64) -> impl Iterator<Item = f64> {
+    let n = ((hi - lo) / step).round();
+    let n = if n.is_finite() {
+        n.clamp(0.0, 64.0) as u32
+    } else {
+        0
+    };
+    (0..=n).map(move |k| lo + f64::from(k) * step)
+}
+
 /// Return per episode; successful episodes drawn as filled green dots.
 pub fn return_curve(id: &str, eps: &[Episode]) -> String {
     let (w, h, l, r, t, b) = (640.0, 300.0, 64.0, 16.0, 16.0, 44.0);
@@ -180,8 +193,7 @@ pub fn return_curve(id: &str, eps: &[Episode]) -> String {
         "<line x1=\"{l}\" y1=\"{t}\" x2=\"{l}\" y2=\"{}\" stroke=\"#333\"/>",
         h - b
     );
-    let mut v = lo;
-    while v <= hi + step * 0.5 {
+    for v in tick_values(lo, hi, step) {
         let y = py(v);
         let _ = write!(
             s,
@@ -192,7 +204,6 @@ pub fn return_curve(id: &str, eps: &[Episode]) -> String {
             y + 4.0,
             format_tick(v, step)
         );
-        v += step;
     }
     let xstep = tick_step(n - 1.0).max(1.0);
     let mut i = 1.0;
@@ -331,8 +342,7 @@ pub fn line_chart(c: &LineChart<'_>) -> String {
         pw = w - l - r,
     );
     let bottom = t + plot_h;
-    let mut v = lo;
-    while v <= hi + step * 0.5 {
+    for v in tick_values(lo, hi, step) {
         let y = py(v);
         let _ = write!(
             s,
@@ -342,7 +352,6 @@ pub fn line_chart(c: &LineChart<'_>) -> String {
             y + 4.0,
             format_tick(v, step)
         );
-        v += step;
     }
     let _ = write!(
         s,
@@ -556,5 +565,24 @@ mod tests {
         let svg = return_curve("c", &eps);
         assert_eq!(svg.matches("class=\"success\"").count(), 2);
         assert_eq!(svg.matches("class=\"failure\"").count(), 3);
+    }
+
+    #[test]
+    fn huge_returns_give_few_ticks_and_finish() {
+        let eps: Vec<Episode> = [5e16, 5e16 + 8.0, -1.7e308]
+            .iter()
+            .enumerate()
+            .map(|(i, &r)| Episode {
+                index: i as u32 + 1,
+                ep_return: r,
+                success: false,
+                steps: 1,
+            })
+            .collect();
+        for n in [1, 2, 3] {
+            let svg = return_curve("c", &eps[..n]);
+            assert!(svg.ends_with("</svg>"), "{svg}");
+            assert!(svg.matches("<text").count() < 200, "{n}: {}", svg.len());
+        }
     }
 }
