@@ -220,10 +220,10 @@ fn document_refusals(op: &mut Value) {
         .get("parameters")
         .and_then(Value::as_array)
         .is_some_and(|p| !p.is_empty());
-    let body = op.get("requestBody").cloned();
-    let json_body = body
-        .as_ref()
-        .is_some_and(|b| b["content"].get("application/json").is_some());
+    let has_body = op.get("requestBody").is_some();
+    let json_body = op["requestBody"]["content"]
+        .get("application/json")
+        .is_some();
     let mut add = |status: &str, description: &str| {
         let responses = &mut op["responses"];
         if responses.get(status).is_none() {
@@ -233,13 +233,13 @@ fn document_refusals(op: &mut Value) {
             });
         }
     };
-    if has_params || body.is_some() {
+    if has_params || has_body {
         add(
             "400",
             "A path, query or body value that does not parse or breaks the documented rules (`invalid-request`, `invalid-field`; `field` names it)",
         );
     }
-    if body.is_some() {
+    if has_body {
         add(
             "413",
             "The body is larger than `--max-body-bytes` (`payload-too-large`)",

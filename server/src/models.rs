@@ -193,7 +193,7 @@ fn split_tags(tags: Option<&str>) -> Vec<String> {
 }
 
 /// Sorted, each once (tags and aliases are sets).
-fn dedup_tags(mut tags: Vec<String>) -> Vec<String> {
+fn sorted_set(mut tags: Vec<String>) -> Vec<String> {
     tags.sort();
     tags.dedup();
     tags
@@ -370,7 +370,7 @@ pub async fn upload(
     validate_description(&description)?;
     let tags = split_tags(params.tags.as_deref());
     validate_tags("tags", &tags)?;
-    let tags = dedup_tags(tags);
+    let tags = sorted_set(tags);
     let limit = state.config.max_body_bytes as u64;
     let too_large = || {
         ApiError::new(
@@ -515,14 +515,14 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
     if let Some(t) = &p.tags {
         validate_tags("tags", t)?;
     }
-    let tags = p.tags.map(dedup_tags);
+    let tags = p.tags.map(sorted_set);
     if let Some(a) = &p.aliases {
         if a.len() > 32 {
             return Err(ApiError::bad_field("aliases", "at most 32 aliases"));
         }
         a.iter().try_for_each(|a| validate_alias(a))?;
     }
-    let aliases = p.aliases.map(dedup_tags);
+    let aliases = p.aliases.map(sorted_set);
     let current = get(state, r).await?;
     let mut tx = state.db.begin().await?;
     let id: i64 = sqlx::query("SELECT id FROM models WHERE digest = ?")
