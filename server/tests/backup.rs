@@ -18,6 +18,7 @@ use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 use transam_registry::backup::{BackupError, Manifest};
 use transam_testkit::registry::{Server, TestRegistry};
+use transam_testkit::requests::{episode, run_body};
 
 const BIN: &str = env!("CARGO_BIN_EXE_transam-registry");
 
@@ -68,15 +69,7 @@ async fn all_pages(
     let mut token_q = String::new();
     loop {
         let sep = if path.contains('?') { '&' } else { '?' };
-        let page: Value = http
-            .get(format!("{base}{path}{sep}limit=500{token_q}"))
-            .bearer_auth(token)
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        let page = get(http, format!("{base}{path}{sep}limit=500{token_q}"), token).await;
         out.extend(page[key].as_array().unwrap().iter().cloned());
         match page["next_page_token"].as_str() {
             Some(t) => token_q = format!("&page_token={t}"),
@@ -173,62 +166,39 @@ async fn check_restored(
     runs.len()
 }
 
-/// Creates a run over `sources`, appends `episodes` episodes and completes it.
-async fn report_run(http: &reqwest::Client, base: &str, token: &str, sources: &[String], k: usize) {
-    let r: Value = http
-        .post(format!("{base}/api/v1/runs"))
-        .bearer_auth(token)
-        .json(
-            &json!({"target_cell": format!("cell-{k}"), "instance": {"driver": "sim", "phi": 0.1},
-            "sources": sources, "method": "transam", "client_version": "t", "state_dim": 8}),
-        )
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let id = r["id"].as_i64().unwrap();
-    for e in 1..=4u32 {
-        let s = http
-            .post(format!("{base}/api/v1/runs/{id}/episodes"))
-            .bearer_auth(token)
-            .json(&json!({"index": e, "return": -10.0 + f64::from(e), "success": e >= 3, "steps": 50}))
-            .send()
-            .await
-            .unwrap()
-            .status();
-        assert_eq!(s, 201);
-    }
+/// Creates a run over `sources` at target `cell-{k}`, appends four episodes and completes it.
+async fn report_run(reg: &TestRegistry, sources: &[String], k: usize) {
+    let id = reg
+        .create_run(&run_body(&format!("cell-{k}"), 0.1, sources, "transam"))
+        .await;
+    let episodes: Vec<Value> = (1..=4u32)
+        .map(|e| episode(e, -10.0 + f64::from(e), e >= 3, 50))
+        .collect();
+    reg.add_episodes(id, &episodes).await;
     let theta: Vec<Vec<f64>> = (0..sources.len() + 1)
         .map(|r| vec![0.1 * r as f64; 8])
         .collect();
-    let labels: Vec<String> = (0..sources.len())
-        .map(|i| format!("s{i}"))
-        .chain(["aux".to_string()])
-        .collect();
-    let s = http
-        .post(format!("{base}/api/v1/runs/{id}/complete"))
-        .bearer_auth(token)
-        .json(&json!({"theta_agg": theta, "row_labels": labels}))
-        .send()
-        .await
-        .unwrap()
-        .status();
-    assert_eq!(s, 200);
+    let labels: Vec<String> = (0..sources.len()).map(|i| format!("s{i}")).collect();
+    let mut labels: Vec<&str> = labels.iter().map(String::as_str).collect();
+    labels.push("aux");
+    reg.complete_run(id, &json!(theta), &labels).await;
+}
+
+/// Uploads `n` models from `cell`: their digests.
+async fn upload_models(reg: &TestRegistry, n: u64, phi_step: f64, cell: &str) -> Vec<String> {
+    let mut digests = Vec::new();
+    for i in 0..n {
+        let bytes = model_bytes(i, phi_step * i as f64, 8, &[16], 1);
+        digests.push(reg.upload_model(bytes, &format!("cell={cell}")).await);
+    }
+    digests
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn backup_while_writing_restores_every_model_and_run() {
-    let reg = TestRegistry::start().await;
+    let reg = Arc::new(TestRegistry::start().await);
     // Before the writers: three models, one yanked, and a completed run over two.
-    let mut seeded = Vec::new();
-    for i in 0..3u64 {
-        seeded.push(
-            reg.upload_model(model_bytes(i, 0.2 * i as f64, 8, &[16], 1), "cell=seed")
-                .await,
-        );
-    }
+    let seeded = upload_models(&reg, 3, 0.2, "seed").await;
     let (s, _) = reg
         .send_json(
             Method::PUT,
@@ -238,8 +208,7 @@ async fn backup_while_writing_restores_every_model_and_run() {
         )
         .await;
     assert_eq!(s, 200);
-    let base = reg.server.base_url();
-    report_run(&reg.http, &base, &reg.cell, &seeded[..2], 0).await;
+    report_run(&reg, &seeded[..2], 0).await;
 
     // Writers: three upload models and two report runs, until the backup has finished
     // (and at least a few of each), so the snapshot is taken while they write.
@@ -274,21 +243,13 @@ async fn backup_while_writing_restores_every_model_and_run() {
         }));
     }
     for w in 0..2usize {
-        let (http, base, token) = (reg.http.clone(), base.clone(), reg.cell.clone());
-        let (stop, sources) = (Arc::clone(&stop), seeded.clone());
+        let (reg, stop, sources) = (Arc::clone(&reg), Arc::clone(&stop), seeded.clone());
         writers.push(tokio::spawn(async move {
             for i in 0..200usize {
                 if i >= 2 && stop.load(Ordering::SeqCst) {
                     break;
                 }
-                report_run(
-                    &http,
-                    &base,
-                    &token,
-                    &sources[..1 + (w + i) % 3],
-                    10 * w + i,
-                )
-                .await;
+                report_run(&reg, &sources[..1 + (w + i) % 3], 10 * w + i).await;
             }
         }));
     }
@@ -369,13 +330,7 @@ fn unwritable_target(base: &Path) -> PathBuf {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_targets_and_damaged_backups_are_refused_naming_the_flag() {
     let reg = TestRegistry::start().await;
-    let mut digests = Vec::new();
-    for i in 0..2u64 {
-        digests.push(
-            reg.upload_model(model_bytes(i, 0.1 * i as f64, 8, &[16], 1), "cell=line-1")
-                .await,
-        );
-    }
+    let digests = upload_models(&reg, 2, 0.1, "line-1").await;
     let data = path(reg.dir.path()).to_string();
     let work = tempfile::tempdir().unwrap();
     let w = work.path();
@@ -438,21 +393,8 @@ async fn bad_targets_and_damaged_backups_are_refused_naming_the_flag() {
     assert!(ok, "{err}");
     assert_eq!(std::fs::read(busy.join("notes.txt")).unwrap(), b"keep me");
     let mut restored = Server::start(&busy, |_| {}).await;
-    let (s, m) = {
-        let r = reg
-            .http
-            .get(format!(
-                "{}/api/v1/models/{}",
-                restored.base_url(),
-                digests[1]
-            ))
-            .bearer_auth(&reg.cell)
-            .send()
-            .await
-            .unwrap();
-        (r.status().as_u16(), r.json::<Value>().await.unwrap())
-    };
-    assert_eq!(s, 200, "{m}");
+    let url = format!("{}/api/v1/models/{}", restored.base_url(), digests[1]);
+    get(&reg.http, url, &reg.cell).await;
     restored.stop().await;
 
     // A corrupted blob: the restore refuses before writing anything, naming the digest.

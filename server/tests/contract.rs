@@ -21,10 +21,10 @@ mod common;
 use std::process::Command;
 
 use common::model_bytes;
-use reqwest::Method;
 use serde_json::json;
 use transam_registry::auth::Scope;
 use transam_testkit::registry::TestRegistry;
+use transam_testkit::requests::{episode, run_body};
 
 /// The schemathesis version `.ci/test` installs; the run's numbers are those of this one.
 const SCHEMATHESIS: &str = "4.32.5";
@@ -76,47 +76,19 @@ async fn seed(reg: &TestRegistry) {
     let b = reg
         .upload_model(model_bytes(2, 0.3, 8, &[8], 1), "cell=line-2")
         .await;
-    let (s, run) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
-                "sources": [a, b], "method": "transam", "client_version": "transam 0.1.0",
-                "state_dim": 8}),
-        )
+    let id = reg
+        .create_run(&run_body("cell-7", 0.0, &[a, b], "transam"))
         .await;
-    assert_eq!(s, 201, "{run}");
-    let id = run["id"].as_i64().unwrap();
-    for (index, success) in [(1, false), (2, true)] {
-        let (s, b) = reg
-            .post(
-                &format!("/api/v1/runs/{id}/episodes"),
-                &reg.cell,
-                &json!({"index": index, "return": -3.0, "success": success, "steps": 12}),
-            )
-            .await;
-        assert_eq!(s, 201, "{b}");
-    }
-    let (s, b) = reg
-        .post(
-            &format!("/api/v1/runs/{id}/complete"),
-            &reg.cell,
-            &json!({"theta_agg": vec![vec![0.5; 8]; 3], "row_labels": ["line-1", "line-2", "aux"]}),
-        )
+    reg.add_episodes(
+        id,
+        &[episode(1, -3.0, false, 12), episode(2, -3.0, true, 12)],
+    )
+    .await;
+    let theta = json!(vec![vec![0.5; 8]; 3]);
+    reg.complete_run(id, &theta, &["line-1", "line-2", "aux"])
         .await;
-    assert_eq!(s, 200, "{b}");
-    let (s, b) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &json!({"target_cell": "cell-8", "instance": {"driver": "sim", "phi": 0.6},
-                "sources": [], "method": "scratch", "client_version": "transam 0.1.0",
-                "state_dim": 8}),
-        )
+    reg.create_run(&run_body("cell-8", 0.6, &[], "scratch"))
         .await;
-    assert_eq!(s, 201, "{b}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -10,7 +10,7 @@ use std::collections::BTreeMap;
 
 use common::model_bytes;
 use reqwest::Method;
-use serde_json::{Value, json};
+use serde_json::Value;
 use transam_registry::auth::Scope;
 use transam_testkit::registry::TestRegistry;
 
@@ -182,11 +182,7 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
     // The first download misses the cache and fills it, the second one hits.
     for _ in 0..2 {
         let r = reg
-            .send(
-                Method::GET,
-                &format!("/api/v1/models/{digest}/download"),
-                &reg.cell,
-            )
+            .get(&format!("/api/v1/models/{digest}/download"), &reg.cell)
             .await;
         assert_eq!(r.status(), 200);
     }
@@ -217,13 +213,7 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
         .await,
         403
     );
-    let (s, b) = reg
-        .post(
-            "/api/v1/tokens",
-            &reg.admin,
-            &json!({"name": "gone", "scopes": ["models:read"]}),
-        )
-        .await;
+    let (s, b) = reg.post_token(&reg.admin, "gone", &["models:read"]).await;
     assert_eq!(s, 201);
     let (id, gone) = (
         b["id"].as_i64().unwrap(),

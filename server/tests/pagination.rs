@@ -7,9 +7,8 @@
 mod common;
 
 use common::model_bytes;
-use reqwest::Method;
-use serde_json::json;
 use transam_testkit::registry::TestRegistry;
+use transam_testkit::requests::run_body;
 
 #[tokio::test]
 async fn both_listings_share_the_token_format_and_refuse_other_tokens() {
@@ -22,12 +21,8 @@ async fn both_listings_share_the_token_format_and_refuse_other_tokens() {
             )
             .await;
         assert!(r.status().is_success());
-        let body = json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
-            "sources": [], "method": "scratch", "client_version": "transam 0.1.0", "state_dim": 8});
-        let (s, b) = reg
-            .send_json(Method::POST, "/api/v1/runs", &reg.cell, &body)
+        reg.create_run(&run_body("cell-7", 0.0, &[], "scratch"))
             .await;
-        assert_eq!(s, 201, "{b}");
     }
 
     for (listing, items) in [("/api/v1/models", "models"), ("/api/v1/runs", "runs")] {
@@ -49,11 +44,7 @@ async fn both_listings_share_the_token_format_and_refuse_other_tokens() {
 
         for token in ["0", "-1", "02", "x", "aWQ6Mg", "!!!"] {
             let r = reg
-                .send(
-                    Method::GET,
-                    &format!("{listing}?page_token={token}"),
-                    &reg.cell,
-                )
+                .get(&format!("{listing}?page_token={token}"), &reg.cell)
                 .await;
             assert_eq!(r.status().as_u16(), 400, "{listing} {token}");
             assert_eq!(

@@ -128,18 +128,12 @@ async fn the_list_is_paginated_shows_last_use_and_never_a_secret() {
     assert_eq!(all[2]["last_used_at"], Value::Null, "line-1 was never used");
 
     // The list takes the pagination of the other listings, and nothing else.
-    for (query, field) in [
-        ("limit=0", "limit"),
-        ("limit=501", "limit"),
-        ("page_token=garbage", "page_token"),
+    let cases = [
         ("name=cell-9", "query"),
-    ] {
-        let (s, b) = reg
-            .get_json(&format!("/api/v1/tokens?{query}"), &reg.admin)
-            .await;
-        assert_eq!(s, 400, "{query}: {b}");
-        assert_eq!(b["field"], field, "{query}: {b}");
-    }
+        ("page_token=garbage", "page_token"),
+    ];
+    reg.assert_listing_refuses("/api/v1/tokens", &reg.admin, &cases)
+        .await;
 }
 
 #[tokio::test]

@@ -14,6 +14,7 @@ use common::model_bytes;
 use reqwest::Method;
 use serde_json::{Value, json};
 use transam_testkit::registry::TestRegistry;
+use transam_testkit::requests::{episode, run_body};
 
 fn chromium() -> PathBuf {
     for name in ["chromium", "chromium-browser", "google-chrome"] {
@@ -292,8 +293,7 @@ async fn pages_render_in_headless_chromium() {
         } else {
             vec![digests[1].clone(), digests[2].clone()]
         };
-        let mut body = json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
-            "sources": srcs, "method": run.method, "client_version": "transam 0.1.0", "state_dim": 8});
+        let mut body = run_body("cell-7", 0.0, &srcs, run.method);
         if k == 0 {
             // The first run's sources came from a best-fit ranking of all four models.
             let ranked = [(2, 0.0123), (1, 0.0456), (3, 0.2), (0, 0.9)];
@@ -301,21 +301,12 @@ async fn pages_render_in_headless_chromium() {
                 "candidates": ranked.iter().enumerate().map(|(r, (i, e))| json!({
                     "rank": r + 1, "digest": digests[*i], "one_step_error": e})).collect::<Vec<_>>()});
         }
-        let (s, created) = reg
-            .send_json(Method::POST, "/api/v1/runs", &reg.cell, &body)
-            .await;
-        assert_eq!(s, 201, "{created}");
-        let id = created["id"].as_i64().unwrap();
-        for (i, (ret, success)) in run.episodes.iter().enumerate() {
-            let (s, _) = reg
-                .post(
-                    &format!("/api/v1/runs/{id}/episodes"),
-                    &reg.cell,
-                    &json!({"index": i + 1, "return": ret, "success": success, "steps": 80}),
-                )
-                .await;
-            assert_eq!(s, 201);
-        }
+        let id = reg.create_run(&body).await;
+        let episodes: Vec<Value> = (1..)
+            .zip(&run.episodes)
+            .map(|(i, &(ret, success))| episode(i, ret, success, 80))
+            .collect();
+        reg.add_episodes(id, &episodes).await;
         if run.completed {
             let rows = if run.method == "scratch" { 1 } else { 3 };
             let theta: Vec<Vec<f64>> = (0..rows)
@@ -332,14 +323,7 @@ async fn pages_render_in_headless_chromium() {
                 })
                 .collect();
             let labels: Vec<&str> = ["line-2", "line-3", "aux"][3 - rows..].to_vec();
-            let (s, b) = reg
-                .post(
-                    &format!("/api/v1/runs/{id}/complete"),
-                    &reg.cell,
-                    &json!({"theta_agg": theta, "row_labels": labels}),
-                )
-                .await;
-            assert_eq!(s, 200, "{b}");
+            reg.complete_run(id, &json!(theta), &labels).await;
         }
         run_ids.push(id);
     }
@@ -623,17 +607,9 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
             .unwrap();
         digests.push(m["digest"].as_str().unwrap().to_string());
     }
-    let (s, run) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
-                "sources": digests, "method": "transam", "client_version": "t", "state_dim": 8}),
-        )
+    let run_id = reg
+        .create_run(&run_body("cell-7", 0.0, &digests, "transam"))
         .await;
-    assert_eq!(s, 201, "{run}");
-    let run_id = run["id"].as_i64().unwrap();
     let yanked = &digests[1];
     let (s, b) = reg
         .send_json(

@@ -10,6 +10,7 @@ use reqwest::Method;
 use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 use transam_testkit::registry::TestRegistry;
+use transam_testkit::requests::run_body;
 
 fn assert_problem(status: u16, body: &Value, want_status: u16, type_suffix: &str, field: &str) {
     assert_eq!(status, want_status, "body: {body}");
@@ -132,11 +133,7 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
 
     // Still downloadable by digest (and by alias), bytes verified.
     let bytes = reg
-        .send(
-            Method::GET,
-            &format!("/api/v1/models/{bad}/download"),
-            &reg.cell,
-        )
+        .get(&format!("/api/v1/models/{bad}/download"), &reg.cell)
         .await;
     assert_eq!(bytes.status(), 200);
     let body = bytes.bytes().await.unwrap();
@@ -158,16 +155,8 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
 
     // A run may name it (a cell that pinned it before the yank still reports), and shows
     // the yank on its source.
-    let (s, run) = reg
-        .send_json(
-            Method::POST,
-            "/api/v1/runs",
-            &reg.cell,
-            &json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.1},
-                "sources": [d[0], bad], "method": "transam", "client_version": "t",
-                "state_dim": 8}),
-        )
-        .await;
+    let body = run_body("cell-7", 0.1, &[d[0].clone(), bad.clone()], "transam");
+    let (s, run) = reg.post("/api/v1/runs", &reg.cell, &body).await;
     assert_eq!(s, 201, "{run}");
     assert_eq!(run["sources"][0]["yanked"], Value::Null);
     assert_eq!(
@@ -294,14 +283,10 @@ async fn bad_yanks_are_problems() {
         assert_eq!(s, 422, "{body} → {b}");
         assert_eq!(b["field"], "body", "{b}");
     }
+    let path = format!("/api/v1/models/{}/yank", d[0]);
     let r = reg
-        .http
-        .put(reg.url(&format!("/api/v1/models/{}/yank", d[0])))
-        .bearer_auth(&reg.writer)
-        .body("reason=x")
-        .send()
-        .await
-        .unwrap();
+        .send_untyped(Method::PUT, &path, &reg.writer, "reason=x")
+        .await;
     assert_eq!(r.status(), 415);
 
     // Yanking twice is a conflict; the first reason stands.

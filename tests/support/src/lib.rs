@@ -9,6 +9,7 @@
 //! | [`process`] | the output of a program that must succeed (`ok`) or fail (`failed`) | — |
 //! | `raw` | a safetensors file joined and split byte for byte | — |
 //! | `registry` | the registry in-process on loopback: async `TestRegistry`, blocking `Registry` | `registry` (`cli` adds the client side) |
+//! | `requests` | the requests the registry tests send most: run and episode bodies, `TestRegistry::{create_run, add_episodes, complete_run, post_token}` | `registry` |
 //! | `ur5` | the controller emulator on ephemeral ports and a cell configuration for it | `ur5` |
 //!
 //! Features keep what a test crate builds to what it uses: `transam-models`' tests take
@@ -38,6 +39,8 @@ pub mod process;
 pub mod raw;
 #[cfg(feature = "registry")]
 pub mod registry;
+#[cfg(feature = "registry")]
+pub mod requests;
 pub mod session;
 #[cfg(feature = "ur5")]
 pub mod ur5;

@@ -147,6 +147,23 @@ impl TestRegistry {
         request.send().await.unwrap()
     }
 
+    /// `method` on `path` with `token` and a body with no content type (for the 415s).
+    pub async fn send_untyped(
+        &self,
+        method: reqwest::Method,
+        path: &str,
+        token: &str,
+        body: &'static str,
+    ) -> reqwest::Response {
+        let request = self.http.request(method, self.url(path)).bearer_auth(token);
+        request.body(body).send().await.unwrap()
+    }
+
+    /// GET `path` with `token`: the response, whatever its status.
+    pub async fn get(&self, path: &str, token: &str) -> reqwest::Response {
+        self.send(reqwest::Method::GET, path, token).await
+    }
+
     /// [`upload`](Self::upload)s a model file that must be accepted (201, or 200 when the
     /// same bytes are already stored): its digest.
     pub async fn upload_model(&self, bytes: Vec<u8>, query: &str) -> String {
