@@ -50,27 +50,28 @@ fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
+fn assert_contains_all(text: &str, needles: &[&str]) {
+    for needle in needles {
+        assert!(text.contains(needle), "missing {needle} in\n{text}");
+    }
+}
+
 #[test]
 fn table2_writes_every_output_and_reuses_its_cache() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("t2");
     let first = table2(&out);
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
+    transam_testkit::process::ok(&first);
 
     // The table in the paper's layout: baseline and the three K = 2 methods.
     let md = read(&out.join("table2.md"));
-    for row in [
+    let rows = [
         "| Baseline |",
         "| TRANS-AM (K = 2) |",
         "| w/o aux |",
         "| w/o adaptive agg. |",
-    ] {
-        assert!(md.contains(row), "missing row {row} in\n{md}");
-    }
+    ];
+    assert_contains_all(&md, &rows);
     let rows: serde_json::Value =
         serde_json::from_str(&read(&out.join("table2-rows.json"))).unwrap();
     let rows = rows.as_array().unwrap();
@@ -280,25 +281,22 @@ fn selection_compares_three_selectors_on_the_same_targets_and_seeds() {
             .unwrap()
     };
     let first = run();
-    assert!(
-        first.status.success(),
-        "{}",
-        String::from_utf8_lossy(&first.stderr)
-    );
+    transam_testkit::process::ok(&first);
     let md = read(&out.join("selection.md"));
-    for needle in [
-        "| Baseline |",
-        "| TRANS-AM (K = 2), nearest |",
-        "| TRANS-AM (K = 2), best-fit |",
-        "| TRANS-AM (K = 2), random pair |",
-        "#### Paired comparison: TRANS-AM (K = 2), best-fit vs TRANS-AM (K = 2), nearest",
-        ": TRANS-AM (K = 2), random pair vs TRANS-AM (K = 2), nearest",
-        "One pair per (target, seed)",
-        "#### Pairs chosen",
-        "best-fit chose the nearest pair in",
-    ] {
-        assert!(md.contains(needle), "missing {needle} in\n{md}");
-    }
+    assert_contains_all(
+        &md,
+        &[
+            "| Baseline |",
+            "| TRANS-AM (K = 2), nearest |",
+            "| TRANS-AM (K = 2), best-fit |",
+            "| TRANS-AM (K = 2), random pair |",
+            "#### Paired comparison: TRANS-AM (K = 2), best-fit vs TRANS-AM (K = 2), nearest",
+            ": TRANS-AM (K = 2), random pair vs TRANS-AM (K = 2), nearest",
+            "One pair per (target, seed)",
+            "#### Pairs chosen",
+            "best-fit chose the nearest pair in",
+        ],
+    );
     let (rows, comparisons): (serde_json::Value, serde_json::Value) =
         serde_json::from_str(&read(&out.join("selection-rows.json"))).unwrap();
     let rows = rows.as_array().unwrap();

@@ -5,7 +5,7 @@
 use std::process::Output;
 
 mod common;
-use common::transam;
+use common::{transam, words};
 use transam_testkit::session::TINY;
 
 fn json(out: &Output) -> serde_json::Value {
@@ -55,21 +55,9 @@ fn eval_counts_what_each_reference_policy_achieves() {
 
 #[test]
 fn difficulty_reports_sessions_and_random_trials_per_phi() {
-    let mut args = vec![
-        "sim",
-        "difficulty",
-        "--phi",
-        "0",
-        "--seeds",
-        "2",
-        "--random-trials",
-        "3",
-        "--episodes",
-        "2",
-        "--random-episodes",
-        "1",
-        "--json",
-    ];
+    let mut args = words(
+        "sim difficulty --phi 0 --seeds 2 --random-trials 3 --episodes 2 --random-episodes 1 --json",
+    );
     args.extend_from_slice(&TINY);
     let report = json(&transam(&args));
     let text = report.to_string();

@@ -13,7 +13,7 @@ use transam_testkit::ur5::{Cell, emulator};
 use transam_ur5::emulator::Emulator;
 
 mod common;
-use common::{failed, ok, transam};
+use common::{failed, ok, transam, words};
 
 /// The paper's ±10° hole tilt of the two source cells.
 const PHI: f64 = 0.1745;
@@ -32,11 +32,8 @@ fn s(p: &Path) -> &str {
 /// `source train --env ur5` on a cell at `phi`; returns the model path.
 fn train_ur5_source(dir: &Path, cell: &Path, name: &str, seed: &str) -> PathBuf {
     let out = dir.join(format!("{name}.safetensors"));
-    let mut args = vec![
-        "source",
-        "train",
-        "--env",
-        "ur5",
+    let mut args = words("source train --env ur5 --episodes 2 --final-epochs 2");
+    args.extend([
         "--cell",
         s(cell),
         "--cell-name",
@@ -45,11 +42,7 @@ fn train_ur5_source(dir: &Path, cell: &Path, name: &str, seed: &str) -> PathBuf 
         seed,
         "--out",
         s(&out),
-        "--episodes",
-        "2",
-        "--final-epochs",
-        "2",
-    ];
+    ]);
     args.extend_from_slice(&TINY);
     let stdout = ok(&transam(&args));
     assert!(stdout.contains("wrote"), "{stdout}");
@@ -93,21 +86,8 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
 
     // Both load as the sources of a TRANS-AM run on a third cell.
     let out = dir.path().join("run");
-    let mut args = vec![
-        "run",
-        "--env",
-        "ur5",
-        "--phi",
-        "0.0",
-        "--cell",
-        s(&cell_target),
-        "--method",
-        "transam",
-        "--out",
-        s(&out),
-        "--episodes",
-        "1",
-    ];
+    let mut args = words("run --env ur5 --phi 0.0 --method transam --episodes 1");
+    args.extend(["--cell", s(&cell_target), "--out", s(&out)]);
     let sources = format!("{},{}", s(&plus), s(&minus));
     args.extend_from_slice(&["--sources", &sources]);
     args.extend_from_slice(&TINY);
@@ -171,8 +151,7 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
 
 #[test]
 fn wrong_flags_and_foreign_sources_are_refused_naming_the_cause() {
-    let dir = tempfile::tempdir().unwrap();
-    let emu = emulator(PHI);
+    let (dir, emu) = (tempfile::tempdir().unwrap(), emulator(PHI));
     let cell = cell_file(dir.path(), "cell", &emu, PHI);
     let out = dir.path().join("never.safetensors");
 
@@ -202,18 +181,8 @@ fn wrong_flags_and_foreign_sources_are_refused_naming_the_cause() {
 
     // A simulator source is refused for a UR5 target, naming the file and both drivers.
     let sim_source = dir.path().join("sim-source.safetensors");
-    let mut args = vec![
-        "source",
-        "train",
-        "--phi",
-        "0.3",
-        "--out",
-        s(&sim_source),
-        "--episodes",
-        "1",
-        "--final-epochs",
-        "1",
-    ];
+    let mut args = words("source train --phi 0.3 --episodes 1 --final-epochs 1");
+    args.extend(["--out", s(&sim_source)]);
     args.extend_from_slice(&TINY);
     ok(&transam(&args));
     let expect_refused = |err: &str| {
@@ -266,16 +235,9 @@ fn wrong_flags_and_foreign_sources_are_refused_naming_the_cause() {
 
 #[test]
 fn the_stand_in_mode_measures_against_an_in_process_emulator() {
-    let res = transam(&[
-        "ur5",
-        "jitter",
-        "--steps",
-        "3",
-        "--compute-ms",
-        "2",
-        "--compute-budget-ms",
-        "0",
-    ]);
+    let res = transam(&words(
+        "ur5 jitter --steps 3 --compute-ms 2 --compute-budget-ms 0",
+    ));
     let report: serde_json::Value = serde_json::from_str(ok(&res).trim()).unwrap();
     assert_eq!(report["steps"], 3, "{report}");
     assert_eq!(report["compute_ms"], 2.0, "{report}");
@@ -294,25 +256,15 @@ fn the_stand_in_mode_measures_against_an_in_process_emulator() {
     assert_eq!(report["target_ms"], 200.0);
     assert_eq!(report["compute_budget_ms"], 0.0);
     // A budget the period cannot hold is refused naming the setting.
-    let err = failed(&transam(&[
-        "ur5",
-        "jitter",
-        "--steps",
-        "3",
-        "--compute-budget-ms",
-        "250",
-    ]));
+    let err = failed(&transam(&words(
+        "ur5 jitter --steps 3 --compute-budget-ms 250",
+    )));
     assert!(err.contains("limits.compute_budget_ms"), "{err}");
 
     // One mode at a time.
-    let err = failed(&transam(&[
-        "ur5",
-        "jitter",
-        "--compute-ms",
-        "2",
-        "--sources",
-        "a.safetensors",
-    ]));
+    let err = failed(&transam(&words(
+        "ur5 jitter --compute-ms 2 --sources a.safetensors",
+    )));
     assert!(
         err.contains("--compute-ms") && err.contains("--sources"),
         "{err}"
@@ -322,8 +274,7 @@ fn the_stand_in_mode_measures_against_an_in_process_emulator() {
 #[test]
 fn a_source_session_stopped_by_the_cell_resumes_from_its_checkpoint() {
     use transam_ur5::emulator::Event;
-    let dir = tempfile::tempdir().unwrap();
-    let emu = emulator(PHI);
+    let (dir, emu) = (tempfile::tempdir().unwrap(), emulator(PHI));
     let cell = cell_file(dir.path(), "cell", &emu, PHI);
     let out = dir.path().join("src.safetensors");
     let checkpoint = dir.path().join("src.safetensors.checkpoint");

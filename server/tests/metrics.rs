@@ -85,14 +85,9 @@ const REQUESTS: &str = "transam_http_requests_total";
 #[tokio::test]
 async fn requests_are_counted_by_route_template_and_status() {
     let reg = TestRegistry::start().await;
-    let r = reg
-        .upload(model_bytes(1, 0.0, 8, &[8], 1), "cell=line-1")
+    let digest = reg
+        .upload_model(model_bytes(1, 0.0, 8, &[8], 1), "cell=line-1")
         .await;
-    assert_eq!(r.status(), 201);
-    let digest = r.json::<Value>().await.unwrap()["digest"]
-        .as_str()
-        .unwrap()
-        .to_string();
     let (_, before) = scrape(&reg).await;
     let route = [("method", "GET"), ("route", "/api/v1/models/{ref}")];
     let ok = [route[0], route[1], ("status", "200")];
@@ -169,12 +164,7 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
     let reg = TestRegistry::start().await;
     let bytes = model_bytes(2, 0.5, 8, &[8], 2);
     let size = bytes.len() as f64;
-    let r = reg.upload(bytes, "cell=line-1").await;
-    assert_eq!(r.status(), 201);
-    let digest = r.json::<Value>().await.unwrap()["digest"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let digest = reg.upload_model(bytes, "cell=line-1").await;
     let (_, s0) = scrape(&reg).await;
     assert_eq!(value(&s0, "transam_upload_bytes_total", &[]), size);
     assert_eq!(value(&s0, "transam_blob_cache_hits_total", &[]), 0.0);

@@ -54,18 +54,8 @@ async fn run_lifecycle() {
     let id = run["id"].as_i64().unwrap();
     let eps = format!("/api/v1/runs/{id}/episodes");
 
-    assert_eq!(
-        reg.send_json(Method::POST, &eps, &reg.cell, &ep(1, -40.0, false))
-            .await
-            .0,
-        201
-    );
-    assert_eq!(
-        reg.send_json(Method::POST, &eps, &reg.cell, &ep(2, -30.0, false))
-            .await
-            .0,
-        201
-    );
+    reg.add_episodes(id, &[ep(1, -40.0, false), ep(2, -30.0, false)])
+        .await;
     // Retry of the last one, identical: idempotent.
     let (s, r) = reg
         .send_json(Method::POST, &eps, &reg.cell, &ep(2, -30.0, false))
@@ -78,18 +68,8 @@ async fn run_lifecycle() {
         assert_eq!(s, 409, "{bad}: {b}");
         assert_eq!(b["type"], "urn:transam:problem:conflict");
     }
-    assert_eq!(
-        reg.send_json(Method::POST, &eps, &reg.cell, &ep(3, -5.0, true))
-            .await
-            .0,
-        201
-    );
-    assert_eq!(
-        reg.send_json(Method::POST, &eps, &reg.cell, &ep(4, -2.0, true))
-            .await
-            .0,
-        201
-    );
+    reg.add_episodes(id, &[ep(3, -5.0, true), ep(4, -2.0, true)])
+        .await;
 
     let complete = format!("/api/v1/runs/{id}/complete");
     let labels = json!(["line-1 φ=-0.3", "line-2 φ=+0.3", "aux"]);
@@ -268,13 +248,8 @@ async fn run_creation_validation() {
         .await;
     assert_eq!(s, 422);
     // A writer without runs:write may not report.
-    let (s, _) = reg
-        .post(
-            "/api/v1/runs",
-            &reg.writer,
-            &create_body(std::slice::from_ref(&a), "transam"),
-        )
-        .await;
+    let one_source = create_body(std::slice::from_ref(&a), "transam");
+    let (s, _) = reg.post("/api/v1/runs", &reg.writer, &one_source).await;
     assert_eq!(s, 403);
     let (_, page) = reg.get_json("/api/v1/runs", &reg.cell).await;
     assert!(page["runs"].as_array().unwrap().is_empty());
@@ -338,13 +313,8 @@ async fn a_source_selection_is_stored_returned_and_validated() {
     assert_eq!(cands[1]["source_position"], 0);
     assert_eq!(cands[2]["source_position"], Value::Null);
     // Listing returns it too; a run without one has none.
-    let (_, plain) = reg
-        .post(
-            "/api/v1/runs",
-            &reg.cell,
-            &create_body(std::slice::from_ref(&a), "transam"),
-        )
-        .await;
+    let one_source = create_body(std::slice::from_ref(&a), "transam");
+    let (_, plain) = reg.post("/api/v1/runs", &reg.cell, &one_source).await;
     assert_eq!(plain["selection"], Value::Null);
     let (_, page) = reg.get_json("/api/v1/runs", &reg.cell).await;
     assert_eq!(page["runs"][1]["selection"]["candidates"][2]["digest"], c);

@@ -26,8 +26,7 @@ struct Fixture {
 fn fixture() -> Fixture {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("cell");
-    let url = reg.url();
+    let (url, token) = (reg.url(), reg.cell_token("cell"));
     let digests = push_two(&reg, tmp.path(), &token);
     Fixture {
         tmp,
@@ -59,6 +58,15 @@ fn at<'a>(url: &'a str, token: &'a str, args: &[&'a str]) -> Vec<&'a str> {
     let mut all = args.to_vec();
     all.extend(["--registry", url, "--token", token]);
     all
+}
+
+/// `transam pull --phi PHI --k K --cache CACHE` against `url`.
+fn pull(url: &str, token: &str, phi: &str, k: &str, cache: &str) -> anyhow::Result<()> {
+    transam(&at(
+        url,
+        token,
+        &["pull", "--phi", phi, "--k", k, "--cache", cache],
+    ))
 }
 
 fn run_args<'a>(
@@ -119,12 +127,7 @@ fn push_pull_run_report_and_read_back() {
     // Pull by nearest into a private cache: both files, named by digest.
     let cache_dir = tmp.path().join("cache");
     let cache_text = cache_dir.to_str().unwrap();
-    transam(&at(
-        &url,
-        &token,
-        &["pull", "--phi", "0.3", "--k", "2", "--cache", cache_text],
-    ))
-    .unwrap();
+    pull(&url, &token, "0.3", "2", cache_text).unwrap();
     let pa = cache::cached_path(&cache_dir, &da);
     let pb = cache::cached_path(&cache_dir, &db);
     assert_eq!(digest_of(&pa), da);
@@ -219,13 +222,8 @@ fn push_pull_run_report_and_read_back() {
     assert_eq!(run.status, "completed");
     assert_eq!(run.target_cell, "cell-under-test");
     assert_eq!(run.method, "transam");
-    assert_eq!(
-        run.sources
-            .iter()
-            .map(|s| s.digest.as_str())
-            .collect::<Vec<_>>(),
-        [db.as_str(), da.as_str()]
-    );
+    let sources: Vec<&str> = run.sources.iter().map(|s| s.digest.as_str()).collect();
+    assert_eq!(sources, [db.as_str(), da.as_str()]);
     assert_eq!(
         run.episodes.iter().map(|e| e.index).collect::<Vec<_>>(),
         [1, 2, 3]
@@ -346,13 +344,8 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
         run.episodes.iter().map(|e| e.index).collect::<Vec<_>>(),
         [1, 2, 3, 4, 5, 6]
     );
-    assert_eq!(
-        run.sources
-            .iter()
-            .map(|s| s.digest.as_str())
-            .collect::<Vec<_>>(),
-        [da.as_str(), db.as_str()]
-    );
+    let sources: Vec<&str> = run.sources.iter().map(|s| s.digest.as_str()).collect();
+    assert_eq!(sources, [da.as_str(), db.as_str()]);
     // Exactly one run was created for the session.
     let runs = reg
         .client(&token)
@@ -468,12 +461,7 @@ fn bad_input_is_refused_clearly() {
     assert!(text.contains("403") && text.contains("scope"), "{text}");
 
     // K larger than the matching models: the message lists what exists.
-    let err = transam(&at(
-        &url,
-        &token,
-        &["pull", "--phi", "0", "--k", "3", "--cache", cache_text],
-    ))
-    .unwrap_err();
+    let err = pull(&url, &token, "0", "3", cache_text).unwrap_err();
     let text = format!("{err:#}");
     assert!(
         text.contains("only 2 matching") && text.contains(&da[..12]),
@@ -485,12 +473,7 @@ fn bad_input_is_refused_clearly() {
     );
 
     // A corrupt cache entry is removed and fetched again.
-    transam(&at(
-        &url,
-        &token,
-        &["pull", "--phi", "-0.6", "--k", "1", "--cache", cache_text],
-    ))
-    .unwrap();
+    pull(&url, &token, "-0.6", "1", cache_text).unwrap();
     let cached = cache::cached_path(&cache_dir, &da);
     let mut bytes = std::fs::read(&cached).unwrap();
     let last = bytes.len() - 1;

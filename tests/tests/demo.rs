@@ -269,8 +269,7 @@ fn http_get(url: &str) -> (String, String) {
 fn against_a_running_registry_both_methods_are_reported_and_compared() {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("demo");
-    let url = reg.url();
+    let (url, token) = (reg.url(), reg.cell_token("demo"));
     let args = demo_args(&[
         "--no-serve",
         "--registry",

@@ -38,8 +38,7 @@ fn cached(cache: &Path, digest: &str) -> bool {
 fn pull_skips_a_yanked_model_unless_asked_or_pinned() {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
-    let token = reg.cell_token("line-b");
-    let url = reg.url();
+    let (url, token) = (reg.url(), reg.cell_token("line-b"));
     // φ = 0.6 is the nearest to the target φ = 0.3; φ = −0.6 the other.
     let far = tiny_source(tmp.path(), -0.6, "line-a");
     let near = tiny_source(tmp.path(), 0.6, "line-b");

@@ -145,37 +145,74 @@ pub trait Environment {
     ) -> Result<(), EnvError>;
 }
 
-/// Checks that `next_states` holds `ends.len()` rows of `state_dim` values: the shape
-/// contract of [`Environment::termination_batch`].
-pub fn check_rows(
-    driver: &str,
-    state_dim: usize,
-    next_states: &[f32],
-    ends: &[Option<f32>],
-) -> Result<(), EnvError> {
-    if next_states.len() != ends.len() * state_dim {
-        return Err(EnvError::invalid(
-            "next_states",
-            format!(
-                "{driver} termination predicate got {} values for {} rows of {state_dim}",
-                next_states.len(),
-                ends.len()
-            ),
-        ));
-    }
-    Ok(())
+/// A driver's safety stop charges the stopped step's `reward` once more for each of the
+/// `max_steps − steps` steps never taken, so stopping never scores better than going on
+/// at that reward. `step` and the termination predicate charge the same.
+pub fn stop_charge(reward: f32, max_steps: usize, steps: usize) -> f32 {
+    reward * max_steps.saturating_sub(steps) as f32
 }
 
-/// The factor a safety margin puts on every safety limit (`1 − margin`), or an error if
-/// the margin is outside `[0, 1)`: the contract of [`Environment::termination_batch`].
-pub fn limit_scale(driver: &str, safety_margin: f32) -> Result<f32, EnvError> {
-    if (0.0..1.0).contains(&safety_margin) {
-        Ok(1.0 - safety_margin)
-    } else {
-        Err(EnvError::invalid(
-            "safety_margin",
-            format!("{driver} termination predicate got {safety_margin}; it must be in [0, 1)"),
-        ))
+/// How a predicted next state ends an episode by a driver's rule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RowEnding {
+    /// The task is done: no charge.
+    Success,
+    /// A safety limit is crossed: charged [`stop_charge`] of the state's `reward`.
+    SafetyStop { reward: f32 },
+}
+
+/// The contract of [`Environment::termination_batch`] in one place, for a driver whose
+/// rule is a function of the next state alone: the rows' width, the margin's range, the
+/// step limit and the charges.
+#[derive(Debug, Clone, Copy)]
+pub struct TerminationRule<'a> {
+    /// Named in the errors.
+    pub driver: &'a str,
+    pub state_dim: usize,
+    pub max_steps: usize,
+}
+
+impl TerminationRule<'_> {
+    /// Fills `ends` from `next_states` (see [`Environment::termination_batch`]).
+    /// `ending(state, limit_scale)` judges one row with every safety limit multiplied by
+    /// `limit_scale` (`1 − safety_margin`).
+    pub fn apply(
+        &self,
+        next_states: &[f32],
+        steps_after: usize,
+        safety_margin: f32,
+        ends: &mut [Option<f32>],
+        mut ending: impl FnMut(&[f32], f32) -> Option<RowEnding>,
+    ) -> Result<(), EnvError> {
+        let (driver, state_dim) = (self.driver, self.state_dim);
+        if next_states.len() != ends.len() * state_dim {
+            return Err(EnvError::invalid(
+                "next_states",
+                format!(
+                    "{driver} termination predicate got {} values for {} rows of {state_dim}",
+                    next_states.len(),
+                    ends.len()
+                ),
+            ));
+        }
+        if !(0.0..1.0).contains(&safety_margin) {
+            return Err(EnvError::invalid(
+                "safety_margin",
+                format!("{driver} termination predicate got {safety_margin}; it must be in [0, 1)"),
+            ));
+        }
+        let limit_scale = 1.0 - safety_margin;
+        for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(state_dim)) {
+            *end = match ending(s, limit_scale) {
+                Some(RowEnding::Success) => Some(0.0),
+                Some(RowEnding::SafetyStop { reward }) => {
+                    Some(stop_charge(reward, self.max_steps, steps_after))
+                }
+                None if steps_after >= self.max_steps => Some(0.0),
+                None => None,
+            };
+        }
+        Ok(())
     }
 }
 

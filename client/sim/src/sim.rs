@@ -6,7 +6,8 @@ use boxdd::{
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_env::{
-    EnvError, EnvSpec, Environment, InstanceDescription, Step, StepInfo, Termination, check_action,
+    EnvError, EnvSpec, Environment, InstanceDescription, RowEnding, Step, StepInfo, Termination,
+    TerminationRule, check_action, stop_charge,
 };
 
 use crate::config::{SPRING_COUNT, SimConfig, check_phi};
@@ -567,10 +568,6 @@ fn ending_of(config: &SimConfig, frame: &HoleFrame, s: &[f32], limit_scale: f32)
 /// What a safety stop after `steps` steps adds to the return: the rest of the episode at
 /// the stopping state's reward, so an episode cut short never scores better than one that
 /// kept trying.
-fn stop_charge(config: &SimConfig, reward: f32, steps: usize) -> f32 {
-    reward * config.max_steps.saturating_sub(steps) as f32
-}
-
 fn observe(scene: &mut Scene, config: &SimConfig) -> Result<Observation, EnvError> {
     let wp = scene.pose(scene.wrist)?;
     let gp = scene.pose(scene.gripper)?;
@@ -691,7 +688,7 @@ impl Environment for PegInHoleSim {
         // predicate charges the same.
         let mut reward = reward_of(c, &self.frame, &obs.state);
         if termination.as_ref().is_some_and(Termination::is_abort) {
-            reward += stop_charge(c, reward, self.steps);
+            reward += stop_charge(reward, c.max_steps, self.steps);
         }
         Ok(Step {
             state: obs.state.to_vec(),
@@ -739,19 +736,25 @@ impl Environment for PegInHoleSim {
         safety_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError> {
-        transam_env::check_rows(DRIVER, STATE_DIM, next_states, ends)?;
-        let limit_scale = transam_env::limit_scale(DRIVER, safety_margin)?;
         let c = &self.config;
-        for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
-            *end = match ending_of(c, &self.frame, s, limit_scale) {
-                Some(Ending::Success) => Some(0.0),
-                Some(Ending::Spring { .. } | Ending::Distance { .. }) => {
-                    Some(stop_charge(c, reward_of(c, &self.frame, s), steps_after))
-                }
-                None if steps_after >= c.max_steps => Some(0.0),
-                None => None,
-            };
-        }
-        Ok(())
+        let rule = TerminationRule {
+            driver: DRIVER,
+            state_dim: STATE_DIM,
+            max_steps: c.max_steps,
+        };
+        rule.apply(
+            next_states,
+            steps_after,
+            safety_margin,
+            ends,
+            |s, limit_scale| {
+                Some(match ending_of(c, &self.frame, s, limit_scale)? {
+                    Ending::Success => RowEnding::Success,
+                    Ending::Spring { .. } | Ending::Distance { .. } => RowEnding::SafetyStop {
+                        reward: reward_of(c, &self.frame, s),
+                    },
+                })
+            },
+        )
     }
 }

@@ -15,3 +15,8 @@ pub fn command() -> Command {
 pub fn transam(args: &[&str]) -> Output {
     command().args(args).output().unwrap()
 }
+
+/// The words of `line` as arguments: the fixed part of a command line, written as one.
+pub fn words(line: &str) -> Vec<&str> {
+    line.split_whitespace().collect()
+}

@@ -26,7 +26,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 use transam_env::{
-    EnvError, EnvSpec, Environment, InstanceDescription, Step, StepInfo, Termination, check_action,
+    EnvError, EnvSpec, Environment, InstanceDescription, RowEnding, Step, StepInfo, Termination,
+    TerminationRule, check_action, stop_charge,
 };
 
 use crate::config::{CellConfig, GripperSource};
@@ -795,10 +796,6 @@ fn hole_coordinates(config: &CellConfig, p: &[f64; 3]) -> (f64, f64) {
 /// What a safety stop after `steps` steps adds to the return: the rest of the episode at
 /// the stopping state's reward (as the simulator charges), so that a trajectory cut
 /// short never scores better than one that kept going.
-fn stop_charge(config: &CellConfig, reward: f32, steps: usize) -> f32 {
-    reward * config.limits.max_steps.saturating_sub(steps) as f32
-}
-
 impl Environment for Ur5Env {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -990,7 +987,7 @@ impl Environment for Ur5Env {
             .map_or_else(|| vec![0.0; STATE_DIM], |o| o.state.clone());
         let mut reward = self.reward.of_state(&state);
         if termination.as_ref().is_some_and(Termination::is_abort) {
-            reward += stop_charge(&self.config, reward, self.steps);
+            reward += stop_charge(reward, self.config.limits.max_steps, self.steps);
         }
         if let Some(o) = &obs {
             info.contact = Vector3::from(o.force).norm() > 1.0;
@@ -1050,20 +1047,26 @@ impl Environment for Ur5Env {
         safety_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError> {
-        transam_env::check_rows("ur5", STATE_DIM, next_states, ends)?;
-        let limit_scale = f64::from(transam_env::limit_scale("ur5", safety_margin)?);
         let c = &self.config;
-        for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(STATE_DIM)) {
-            *end = match state_ending(c, s, limit_scale) {
-                Some(StateEnding::Inserted) => Some(0.0),
-                Some(StateEnding::Unsafe) => {
-                    Some(stop_charge(c, self.reward.of_state(s), steps_after))
-                }
-                None if steps_after >= c.limits.max_steps => Some(0.0),
-                None => None,
-            };
-        }
-        Ok(())
+        let rule = TerminationRule {
+            driver: "ur5",
+            state_dim: STATE_DIM,
+            max_steps: c.limits.max_steps,
+        };
+        rule.apply(
+            next_states,
+            steps_after,
+            safety_margin,
+            ends,
+            |s, limit_scale| {
+                Some(match state_ending(c, s, f64::from(limit_scale))? {
+                    StateEnding::Inserted => RowEnding::Success,
+                    StateEnding::Unsafe => RowEnding::SafetyStop {
+                        reward: self.reward.of_state(s),
+                    },
+                })
+            },
+        )
     }
 }
 
