@@ -95,51 +95,43 @@ fn scaled<T: Float>(beta: T, x: T) -> T {
 
 /// `c (m×n) = a (m×k) · b (n×k)ᵀ + beta · c` — a dense layer's forward pass `X Wᵀ`.
 pub fn gemm_nt<T: Float>(c: &mut [T], a: &[T], b: &[T], m: usize, k: usize, n: usize, beta: T) {
-    if is_small(m, k, n) {
-        for i in 0..m {
-            for j in 0..n {
-                let dot = (0..k).fold(T::zero(), |s, p| s + a[i * k + p] * b[j * k + p]);
-                c[i * n + j] = scaled(beta, c[i * n + j]) + dot;
-            }
-        }
-        return;
-    }
-    let a = DMatrixView::from_slice_with_strides(&a[..m * k], m, k, k, 1);
-    let b = DMatrixView::from_slice_with_strides(&b[..n * k], k, n, 1, k);
-    let mut c = DMatrixViewMut::from_slice_with_strides_mut(&mut c[..m * n], m, n, n, 1);
-    c.gemm(T::one(), &a, &b, beta);
+    gemm_strided(c, (a, k, 1), (b, 1, k), (m, k, n), beta);
 }
 
 /// `c (m×n) = a (k×m)ᵀ · b (k×n) + beta · c` — a weight gradient `dZᵀ X`.
 pub fn gemm_tn<T: Float>(c: &mut [T], a: &[T], b: &[T], m: usize, k: usize, n: usize, beta: T) {
-    if is_small(m, k, n) {
-        for i in 0..m {
-            for j in 0..n {
-                let dot = (0..k).fold(T::zero(), |s, p| s + a[p * m + i] * b[p * n + j]);
-                c[i * n + j] = scaled(beta, c[i * n + j]) + dot;
-            }
-        }
-        return;
-    }
-    let a = DMatrixView::from_slice_with_strides(&a[..k * m], m, k, 1, m);
-    let b = DMatrixView::from_slice_with_strides(&b[..k * n], k, n, n, 1);
-    let mut c = DMatrixViewMut::from_slice_with_strides_mut(&mut c[..m * n], m, n, n, 1);
-    c.gemm(T::one(), &a, &b, beta);
+    gemm_strided(c, (a, 1, m), (b, n, 1), (m, k, n), beta);
 }
 
 /// `c (m×n) = a (m×k) · b (k×n) + beta · c` — an input gradient `dZ W`.
 pub fn gemm_nn<T: Float>(c: &mut [T], a: &[T], b: &[T], m: usize, k: usize, n: usize, beta: T) {
+    gemm_strided(c, (a, k, 1), (b, n, 1), (m, k, n), beta);
+}
+
+/// `c (m×n, row-major) = A (m×k) · B (k×n) + beta · c`, where A and B are read through
+/// (row stride, column stride): element (i, p) of A is `a.0[i · a.1 + p · a.2]`. The three
+/// layouts above are this with their strides.
+fn gemm_strided<T: Float>(
+    c: &mut [T],
+    a: (&[T], usize, usize),
+    b: (&[T], usize, usize),
+    (m, k, n): (usize, usize, usize),
+    beta: T,
+) {
+    let ((a, a_row, a_col), (b, b_row, b_col)) = (a, b);
     if is_small(m, k, n) {
         for i in 0..m {
             for j in 0..n {
-                let dot = (0..k).fold(T::zero(), |s, p| s + a[i * k + p] * b[p * n + j]);
+                let dot = (0..k).fold(T::zero(), |s, p| {
+                    s + a[i * a_row + p * a_col] * b[p * b_row + j * b_col]
+                });
                 c[i * n + j] = scaled(beta, c[i * n + j]) + dot;
             }
         }
         return;
     }
-    let a = DMatrixView::from_slice_with_strides(&a[..m * k], m, k, k, 1);
-    let b = DMatrixView::from_slice_with_strides(&b[..k * n], k, n, n, 1);
+    let a = DMatrixView::from_slice_with_strides(&a[..m * k], m, k, a_row, a_col);
+    let b = DMatrixView::from_slice_with_strides(&b[..k * n], k, n, b_row, b_col);
     let mut c = DMatrixViewMut::from_slice_with_strides_mut(&mut c[..m * n], m, n, n, 1);
     c.gemm(T::one(), &a, &b, beta);
 }

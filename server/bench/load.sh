@@ -4,28 +4,17 @@
 # while 8 curl clients upload distinct models; then checks for 5xx and verifies every
 # uploaded blob against its sha256. Needs wrk and curl. Usage: server/bench/load.sh [DURATION]
 # The server's environment applies (e.g. TRANSAM_BLOB_CACHE_BYTES=0 serves every download from disk).
-set -euo pipefail
-cd "$(dirname "$0")/../.."
 DURATION=${1:-60}
-TARGET=${CARGO_TARGET_DIR:-target}
-cargo build --release -q -p transam-registry --bin transam-registry --example bench_models
-BIN=$TARGET/release/transam-registry
-WORK=$(mktemp -d)
-trap 'kill $SERVER 2>/dev/null || true; rm -rf "$WORK"' EXIT
-"$TARGET/release/examples/bench_models" "$WORK/models" 161 200   # ~1 MB each (hidden 200, 5 members)
+source "$(dirname "$0")/lib.sh" bench_models
+"$EXAMPLES/bench_models" "$WORK/models" 161 200   # ~1 MB each (hidden 200, 5 members)
 TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data")
 # The load generator is one client with one token: the per-token rate limit (100/s by
 # default) would refuse nearly all of it, so it is off here (TRANSAM_RATE_LIMIT_PER_SEC=0
 # unless the caller set it); every other limit keeps its default.
-TRANSAM_RATE_LIMIT_PER_SEC=${TRANSAM_RATE_LIMIT_PER_SEC:-0} \
-  "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> "$WORK/serve.err" &
-SERVER=$!
-until grep -qs listening "$WORK/serve.out"; do kill -0 $SERVER 2>/dev/null || { cat "$WORK/serve.err"; exit 1; }; sleep 0.1; done
-BASE=$(sed -n 's/^listening on //p' "$WORK/serve.out")
+serve TRANSAM_RATE_LIMIT_PER_SEC="${TRANSAM_RATE_LIMIT_PER_SEC:-0}"
 up() { curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
   -H 'Content-Type: application/octet-stream' --data-binary "@$1" "$BASE/api/v1/models?cell=bench"; }
-DIGEST=$(curl -sS -H "Authorization: Bearer $TOKEN" -H 'Content-Type: application/octet-stream' \
-  --data-binary "@$WORK/models/model-0.safetensors" "$BASE/api/v1/models?cell=bench" | sed 's/.*"digest":"\([0-9a-f]*\)".*/\1/')
+DIGEST=$(upload "$WORK/models/model-0.safetensors" bench)
 SIZE=$(stat -c %s "$WORK/models/model-0.safetensors")
 sleep 1
 rss() { awk '/VmRSS/ {print $2}' /proc/$SERVER/status; }

@@ -11,18 +11,11 @@
 # Reports per cell wrk's requests/s, p50/p99/max latency and errors, the attackers'
 # counts, and the server's open file descriptors and RSS at the end of the cell.
 # Needs wrk and curl. Usage: server/bench/slowloris.sh [SECONDS] [ROUNDS] [SLOW_CONNECTIONS]
-set -euo pipefail
-cd "$(dirname "$0")/../.."
 SECONDS_PER_CELL=${1:-30}
 ROUNDS=${2:-3}
 SLOW=${3:-500}
-TARGET=${CARGO_TARGET_DIR:-target}
-cargo build --release -q -p transam-registry --bin transam-registry --example bench_models --example slowloris
-BIN=$TARGET/release/transam-registry
-WORK=$(mktemp -d)
-SERVER=
-trap '[ -n "$SERVER" ] && kill $SERVER 2>/dev/null; rm -rf "$WORK"' EXIT
-"$TARGET/release/examples/bench_models" "$WORK/models" 1 200 > /dev/null
+source "$(dirname "$0")/lib.sh" bench_models slowloris
+"$EXAMPLES/bench_models" "$WORK/models" 1 200 > /dev/null
 TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data" 2> /dev/null)
 cat > "$WORK/report.lua" <<'LUA'
 done = function(summary, latency, requests)
@@ -34,25 +27,13 @@ end
 LUA
 
 start_server() {
-  rm -f "$WORK/serve.out"
   if [ "$1" = on ]; then
-    env TRANSAM_RATE_LIMIT_PER_SEC=0 "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 \
-      > "$WORK/serve.out" 2> "$WORK/serve.err" &
+    serve TRANSAM_RATE_LIMIT_PER_SEC=0
   else
-    env TRANSAM_RATE_LIMIT_PER_SEC=0 TRANSAM_HEADER_TIMEOUT_SECS=0 TRANSAM_BODY_IDLE_TIMEOUT_SECS=0 \
-      TRANSAM_BODY_TIMEOUT_SECS=0 TRANSAM_MAX_CONCURRENT_UPLOADS=0 \
-      "$BIN" serve --data "$WORK/data" --bind 127.0.0.1:0 > "$WORK/serve.out" 2> "$WORK/serve.err" &
+    serve TRANSAM_RATE_LIMIT_PER_SEC=0 TRANSAM_HEADER_TIMEOUT_SECS=0 TRANSAM_BODY_IDLE_TIMEOUT_SECS=0 \
+      TRANSAM_BODY_TIMEOUT_SECS=0 TRANSAM_MAX_CONCURRENT_UPLOADS=0
   fi
-  SERVER=$!
-  until grep -qs listening "$WORK/serve.out"; do
-    kill -0 $SERVER 2>/dev/null || { cat "$WORK/serve.err"; exit 1; }
-    sleep 0.1
-  done
-  BASE=$(sed -n 's/^listening on //p' "$WORK/serve.out")
-  ADDR=${BASE#http://}
 }
-
-stop_server() { kill $SERVER; wait $SERVER 2>/dev/null || true; SERVER=; }
 
 # One cell: $1 = quiet | off | on.
 cell() {
@@ -64,7 +45,7 @@ cell() {
     | sed 's/.*"digest":"\([0-9a-f]*\)".*/\1/')
   if [ "$mode" != quiet ]; then
     # The attack starts 3 s before the clients and runs until after they stop.
-    "$TARGET/release/examples/slowloris" "$ADDR" "$SLOW" $((SECONDS_PER_CELL + 5)) 1000 > "$WORK/slow.txt" &
+    "$EXAMPLES/slowloris" "$ADDR" "$SLOW" $((SECONDS_PER_CELL + 5)) 1000 > "$WORK/slow.txt" &
     slow_pid=$!
     sleep 3
   fi

@@ -111,7 +111,7 @@ pub fn mean_return_by_episode(runs: &[&[Episode]], n: u32) -> Vec<Option<Episode
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     #[test]
@@ -126,7 +126,8 @@ mod tests {
         assert!(success_by_episode(&[], 5).is_empty());
     }
 
-    fn eps(returns: &[f64]) -> Vec<Episode> {
+    /// Unsuccessful episodes 1, 2, … with these returns (the charts' tests).
+    pub(in crate::web) fn eps(returns: &[f64]) -> Vec<Episode> {
         returns
             .iter()
             .enumerate()

@@ -569,16 +569,7 @@ mod tests {
 
     #[test]
     fn huge_returns_give_few_ticks_and_finish() {
-        let eps: Vec<Episode> = [5e16, 5e16 + 8.0, -1.7e308]
-            .iter()
-            .enumerate()
-            .map(|(i, &r)| Episode {
-                index: i as u32 + 1,
-                ep_return: r,
-                success: false,
-                steps: 1,
-            })
-            .collect();
+        let eps = crate::web::compare::tests::eps(&[5e16, 5e16 + 8.0, -1.7e308]);
         for n in [1, 2, 3] {
             let svg = return_curve("c", &eps[..n]);
             assert!(svg.ends_with("</svg>"), "{svg}");
