@@ -28,6 +28,16 @@ fn dataset(rows: usize, seed: u64) -> Transitions {
     t
 }
 
+/// A small 2-state, 1-action ensemble (model seed `seed`) trained `epochs` epochs on `data`
+/// with shuffle seed `shuffle`.
+fn trained(data: &Transitions, seed: u64, epochs: usize, shuffle: u64) -> Ensemble {
+    let mut model = Ensemble::new(2, 1, &small_config(), seed).unwrap();
+    model
+        .train(data, epochs, &mut ChaCha8Rng::seed_from_u64(shuffle))
+        .unwrap();
+    model
+}
+
 #[test]
 fn training_learns_the_dynamics_and_is_deterministic() {
     let data = dataset(400, 1);
@@ -68,10 +78,7 @@ fn training_learns_the_dynamics_and_is_deterministic() {
 #[test]
 fn member_routing_matches_single_member_predictions_and_mean() {
     let data = dataset(200, 4);
-    let mut model = Ensemble::new(2, 1, &small_config(), 8).unwrap();
-    model
-        .train(&data, 3, &mut ChaCha8Rng::seed_from_u64(5))
-        .unwrap();
+    let mut model = trained(&data, 8, 3, 5);
     let n = 50;
     let (s, a) = (&data.states[..n * 2], &data.actions[..n]);
     let mut per_member = vec![vec![0.0; n * 2]; 3];
@@ -109,10 +116,7 @@ fn member_routing_matches_single_member_predictions_and_mean() {
 #[test]
 fn params_round_trip_predicts_identically() {
     let data = dataset(100, 6);
-    let mut model = Ensemble::new(2, 1, &small_config(), 9).unwrap();
-    model
-        .train(&data, 2, &mut ChaCha8Rng::seed_from_u64(1))
-        .unwrap();
+    let mut model = trained(&data, 9, 2, 1);
     let params = model.to_params();
     assert_eq!(params.members.len(), 3);
     assert_eq!(params.hidden_sizes(), vec![32, 32]);
@@ -185,10 +189,7 @@ fn bad_input_is_an_error_naming_the_sizes() {
 #[test]
 fn divergence_rolls_back_to_the_last_finite_model() {
     let data = dataset(200, 10);
-    let mut model = Ensemble::new(2, 1, &small_config(), 2).unwrap();
-    model
-        .train(&data, 1, &mut ChaCha8Rng::seed_from_u64(1))
-        .unwrap();
+    let mut model = trained(&data, 2, 1, 1);
     let before = model.to_params();
     // An absurd learning rate blows the parameters up within an epoch.
     model.set_lr(1e30).unwrap();
