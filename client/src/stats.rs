@@ -481,8 +481,13 @@ mod tests {
         assert_eq!(r.p_value, 1.0);
     }
 
-    fn close(a: f64, b: f64, rel: f64) -> bool {
-        (a - b).abs() <= rel * b.abs().max(1e-300)
+    /// `got` is within `rel` (relative) of `want`.
+    #[track_caller]
+    fn assert_close(got: f64, want: f64, rel: f64) {
+        assert!(
+            (got - want).abs() <= rel * want.abs().max(1e-300),
+            "{got} is not within {rel:e} of {want}"
+        );
     }
 
     #[test]
@@ -501,16 +506,12 @@ mod tests {
             (-1.5, 1.966_105_146_475_310_8),
         ];
         for (x, want) in cases {
-            let got = erfc(x);
-            assert!(
-                close(got, want, 1e-13),
-                "erfc({x}) = {got:e}, scipy {want:e}"
-            );
+            assert_close(erfc(x), want, 1e-13);
         }
         assert_eq!(erfc(40.0), 0.0);
         // scipy.stats.chi2.sf(3.2, 1), scipy.stats.norm.sf(1.7).
-        assert!(close(chi2_1_sf(3.2), 0.073_638_270_120_302_58, 1e-13));
-        assert!(close(normal_sf(1.7), 0.044_565_462_758_543_04, 1e-13));
+        assert_close(chi2_1_sf(3.2), 0.073_638_270_120_302_58, 1e-13);
+        assert_close(normal_sf(1.7), 0.044_565_462_758_543_04, 1e-13);
     }
 
     #[test]
@@ -520,8 +521,8 @@ mod tests {
         let s = first_success_summary(&[Some(3), Some(7), None, Some(12), Some(5), None]);
         assert_eq!((s.sessions, s.succeeded, s.never), (6, 4, 2));
         assert_eq!(s.mean, Some(6.75));
-        assert!(close(s.sd.unwrap(), 3.862_210_075_418_822_4, 1e-14));
-        assert!(close(s.se.unwrap(), 1.931_105_037_709_411_2, 1e-14));
+        assert_close(s.sd.unwrap(), 3.862_210_075_418_822_4, 1e-14);
+        assert_close(s.se.unwrap(), 1.931_105_037_709_411_2, 1e-14);
         let none = first_success_summary(&[None, None]);
         assert_eq!((none.never, none.mean, none.se), (2, None, None));
     }
@@ -591,13 +592,13 @@ mod tests {
         for (x, y, stat, p, z, nonzero) in cases {
             let r = wilcoxon_signed_rank(x, y).unwrap();
             assert_eq!(r.statistic, stat);
-            assert!(close(r.p_value, p, 1e-12), "p {} vs scipy {p}", r.p_value);
-            assert!(close(r.z.abs(), z, 1e-12), "z {} vs scipy {z}", r.z);
+            assert_close(r.p_value, p, 1e-12);
+            assert_close(r.z.abs(), z, 1e-12);
             assert_eq!((r.nonzero, r.zeros), (nonzero, x.len() - nonzero));
             assert_eq!(r.w_plus + r.w_minus, (nonzero * (nonzero + 1)) as f64 / 2.0);
             // Swapping the samples: the same p, the other direction.
             let s = wilcoxon_signed_rank(y, x).unwrap();
-            assert!(close(s.p_value, r.p_value, 1e-14));
+            assert_close(s.p_value, r.p_value, 1e-14);
             assert_eq!(s.earlier, r.earlier.map(|e| !e));
         }
         // fx succeeds earlier than fy; x lies above y.
@@ -637,27 +638,20 @@ mod tests {
         let a: Vec<TimeToEvent> = fx.iter().map(|&f| time_to_first_success(f, 20)).collect();
         let b: Vec<TimeToEvent> = fy.iter().map(|&f| time_to_first_success(f, 20)).collect();
         let r = logrank(&a, &b).unwrap();
-        assert!(close(r.z, 0.755_460_789_391_879_9, 1e-12), "z {}", r.z);
-        assert!(
-            close(r.p_value, 0.449_972_550_662_805_95, 1e-12),
-            "p {}",
-            r.p_value
-        );
-        assert!(close(r.chi2, r.z * r.z, 1e-15));
+        assert_close(r.z, 0.755_460_789_391_879_9, 1e-12);
+        assert_close(r.p_value, 0.449_972_550_662_805_95, 1e-12);
+        assert_close(r.chi2, r.z * r.z, 1e-15);
         assert_eq!((r.observed, r.earlier), (15.0, Some(true)));
         // 2: censoring before the end, and tied with events (xu = [1,3,3,6,8,9,12],
         // xc = [3,5,9,15], yu = [2,4,6,6,10,13,14,18], yc = [6,11,20]).
         let a = obs(&[1., 3., 3., 6., 8., 9., 12.], &[3., 5., 9., 15.]);
         let b = obs(&[2., 4., 6., 6., 10., 13., 14., 18.], &[6., 11., 20.]);
         let r = logrank(&a, &b).unwrap();
-        assert!(close(r.z, 0.868_808_412_124_390_2, 1e-12), "z {}", r.z);
-        assert!(
-            close(r.p_value, 0.384_951_931_209_690_2, 1e-12),
-            "p {}",
-            r.p_value
-        );
+        assert_close(r.z, 0.868_808_412_124_390_2, 1e-12);
+        assert_close(r.p_value, 0.384_951_931_209_690_2, 1e-12);
         let s = logrank(&b, &a).unwrap();
-        assert!(close(s.z, -r.z, 1e-12) && close(s.p_value, r.p_value, 1e-12));
+        assert_close(s.z, -r.z, 1e-12);
+        assert_close(s.p_value, r.p_value, 1e-12);
         assert_eq!(s.earlier, Some(false));
         // Nothing ever happens: no evidence.
         let none = obs(&[], &[20.0, 20.0]);
