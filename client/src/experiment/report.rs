@@ -214,10 +214,8 @@ pub fn row_weights_over(
     rows: usize,
     dims: &[usize],
 ) -> (Vec<f64>, Vec<f64>) {
-    let mut means = Vec::with_capacity(rows);
-    let mut ses = Vec::with_capacity(rows);
-    for row in 0..rows {
-        let per_session: Vec<f64> = results
+    mean_and_se_per(rows, |row| {
+        results
             .iter()
             .filter_map(|r| {
                 let weights = r
@@ -230,11 +228,20 @@ pub fn row_weights_over(
                     .sum();
                 Some(sum / dims.len().max(1) as f64)
             })
-            .collect();
-        means.push(stats::mean(&per_session).unwrap_or(f64::NAN));
-        ses.push(stats::std_err(&per_session).unwrap_or(0.0));
-    }
-    (means, ses)
+            .collect()
+    })
+}
+
+/// For each index `0..n`: the mean (NaN without values) and the standard error (0 with
+/// fewer than two) of `values_at(index)`.
+fn mean_and_se_per(n: usize, mut values_at: impl FnMut(usize) -> Vec<f64>) -> (Vec<f64>, Vec<f64>) {
+    (0..n)
+        .map(|i| {
+            let values = values_at(i);
+            let mean = stats::mean(&values).unwrap_or(f64::NAN);
+            (mean, stats::std_err(&values).unwrap_or(0.0))
+        })
+        .unzip()
 }
 
 /// Per episode (0-based up to `episodes`): mean and standard error of the episodic return
@@ -243,17 +250,12 @@ fn return_curve<'a>(
     results: impl Iterator<Item = &'a SessionResult> + Clone,
     episodes: usize,
 ) -> (Vec<f64>, Vec<f64>) {
-    let mut mean = Vec::with_capacity(episodes);
-    let mut se = Vec::with_capacity(episodes);
-    for e in 0..episodes {
-        let rets: Vec<f64> = results
+    mean_and_se_per(episodes, |e| {
+        results
             .clone()
             .filter_map(|r| r.episodes.get(e).map(|x| x.ret))
-            .collect();
-        mean.push(stats::mean(&rets).unwrap_or(f64::NAN));
-        se.push(stats::std_err(&rets).unwrap_or(0.0));
-    }
-    (mean, se)
+            .collect()
+    })
 }
 
 fn csv_field(s: &str) -> String {

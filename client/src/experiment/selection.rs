@@ -21,13 +21,12 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rayon::prelude::*;
 
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::experiment::tables::{
     Decisive, ExperimentConfig, PHIS, Row, Setting, Tagged, comparison_markdown, decisive,
-    markdown, paired_with_baseline, phi_key, phis_key, row_from, row_plots, source_for,
+    markdown, paired_with_baseline, phi_key, phis_key, row_from, row_plots, sources_for,
 };
 use crate::mbrl::{Method, SessionResult, derive_seed};
 use crate::registry::select;
@@ -148,12 +147,7 @@ pub fn run_selection(cfg: &ExperimentConfig) -> Result<String> {
     let started = Instant::now();
     std::fs::create_dir_all(&cfg.out).with_context(|| format!("creating {}", cfg.out.display()))?;
     let episodes = cfg.session.episodes;
-    let loaded = POOL
-        .par_iter()
-        .map(|&phi| source_for(cfg, phi))
-        .collect::<Result<Vec<_>>>()?;
-    let sources: BTreeMap<String, LoadedSource> =
-        POOL.iter().map(|&phi| phi_key(phi)).zip(loaded).collect();
+    let sources = sources_for(cfg, &POOL)?;
 
     // Every selector's pair on every (target, seed).
     let mut choices: Vec<Choice> = Vec::new();

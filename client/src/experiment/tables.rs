@@ -171,6 +171,19 @@ pub(crate) fn phis_key(phis: &[f64]) -> String {
         .join("_")
 }
 
+/// [`source_for`] each of `phis`, keyed by [`phi_key`]. The sources are independent
+/// sessions too: they are learned in parallel.
+pub(crate) fn sources_for(
+    cfg: &ExperimentConfig,
+    phis: &[f64],
+) -> Result<BTreeMap<String, LoadedSource>> {
+    let loaded = phis
+        .par_iter()
+        .map(|&phi| source_for(cfg, phi))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(phis.iter().map(|&phi| phi_key(phi)).zip(loaded).collect())
+}
+
 /// Trains (or reuses) the source model for `phi`; returns it loaded.
 pub(crate) fn source_for(cfg: &ExperimentConfig, phi: f64) -> Result<LoadedSource> {
     let path = cfg
@@ -533,13 +546,7 @@ pub fn run_table(cfg: &ExperimentConfig, table: Table) -> Result<String> {
         Table::Table1 => vec![-0.6, -0.3, 0.0, 0.3, 0.6],
         Table::Table2 => vec![-0.6, -0.3, 0.3, 0.6],
     };
-    // The sources are independent sessions too: learn them in parallel.
-    let loaded = needed
-        .par_iter()
-        .map(|&phi| source_for(cfg, phi))
-        .collect::<Result<Vec<_>>>()?;
-    let sources: BTreeMap<String, LoadedSource> =
-        needed.iter().map(|&phi| phi_key(phi)).zip(loaded).collect();
+    let sources = sources_for(cfg, &needed)?;
     let source_wall = started.elapsed().as_secs_f64();
     let pick = |phis: &[f64]| -> Vec<LoadedSource> {
         phis.iter()
