@@ -53,25 +53,9 @@ impl Transitions {
     /// unchanged on error).
     pub fn push(&mut self, state: &[f32], action: &[f32], next: &[f32]) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
-        if state.len() != d {
-            return Err(ModelError::dim("state length", state.len(), "state dim", d));
-        }
-        if action.len() != a {
-            return Err(ModelError::dim(
-                "action length",
-                action.len(),
-                "action dim",
-                a,
-            ));
-        }
-        if next.len() != d {
-            return Err(ModelError::dim(
-                "next state length",
-                next.len(),
-                "state dim",
-                d,
-            ));
-        }
+        ModelError::check_dim("state length", state.len(), "state dim", d)?;
+        ModelError::check_dim("action length", action.len(), "action dim", a)?;
+        ModelError::check_dim("next state length", next.len(), "state dim", d)?;
         ModelError::check_finite("state", state)?;
         ModelError::check_finite("action", action)?;
         ModelError::check_finite("next state", next)?;
@@ -83,22 +67,18 @@ impl Transitions {
 
     /// Appends every transition of `other`, which must have the same dimensions.
     pub fn extend_from(&mut self, other: &Transitions) -> Result<(), ModelError> {
-        if other.state_dim != self.state_dim {
-            return Err(ModelError::dim(
-                "other buffer's state dim",
-                other.state_dim,
-                "this buffer's state dim",
-                self.state_dim,
-            ));
-        }
-        if other.action_dim != self.action_dim {
-            return Err(ModelError::dim(
-                "other buffer's action dim",
-                other.action_dim,
-                "this buffer's action dim",
-                self.action_dim,
-            ));
-        }
+        ModelError::check_dim(
+            "other buffer's state dim",
+            other.state_dim,
+            "this buffer's state dim",
+            self.state_dim,
+        )?;
+        ModelError::check_dim(
+            "other buffer's action dim",
+            other.action_dim,
+            "this buffer's action dim",
+            self.action_dim,
+        )?;
         other.validate()?;
         self.states.extend_from_slice(&other.states);
         self.actions.extend_from_slice(&other.actions);

@@ -88,14 +88,7 @@ impl<'a> Batch<'a> {
                 n * action_dim,
             ));
         }
-        if out.len() != states.len() {
-            return Err(ModelError::dim(
-                "output length",
-                out.len(),
-                "states length",
-                states.len(),
-            ));
-        }
+        ModelError::check_dim("output length", out.len(), "states length", states.len())?;
         if !members.is_empty() && members.len() != n {
             return Err(ModelError::dim(
                 "members length",

@@ -296,22 +296,18 @@ impl Ensemble {
     }
 
     pub(crate) fn check_data(&self, data: &Transitions) -> Result<(), ModelError> {
-        if data.state_dim != self.state_dim {
-            return Err(ModelError::dim(
-                "training data state dim",
-                data.state_dim,
-                "model state dim",
-                self.state_dim,
-            ));
-        }
-        if data.action_dim != self.action_dim {
-            return Err(ModelError::dim(
-                "training data action dim",
-                data.action_dim,
-                "model action dim",
-                self.action_dim,
-            ));
-        }
+        ModelError::check_dim(
+            "training data state dim",
+            data.state_dim,
+            "model state dim",
+            self.state_dim,
+        )?;
+        ModelError::check_dim(
+            "training data action dim",
+            data.action_dim,
+            "model action dim",
+            self.action_dim,
+        )?;
         data.validate()?;
         if data.len() < 2 {
             return Err(ModelError::InvalidConfig {
@@ -554,14 +550,12 @@ impl Ensemble {
                 self.state_dim + self.action_dim,
             ));
         }
-        if p.members.len() != self.members.len() {
-            return Err(ModelError::dim(
-                "loaded member count",
-                p.members.len(),
-                "this ensemble's members",
-                self.members.len(),
-            ));
-        }
+        ModelError::check_dim(
+            "loaded member count",
+            p.members.len(),
+            "this ensemble's members",
+            self.members.len(),
+        )?;
         if p.hidden_sizes() != self.config.hidden {
             return Err(ModelError::InvalidConfig {
                 field: "hidden".into(),
@@ -591,14 +585,12 @@ impl Ensemble {
 
     /// Restores optimiser states saved by [`Ensemble::adam_states`].
     pub fn set_adam_states(&mut self, states: &[AdamState]) -> Result<(), ModelError> {
-        if states.len() != self.members.len() {
-            return Err(ModelError::dim(
-                "optimiser state count",
-                states.len(),
-                "ensemble members",
-                self.members.len(),
-            ));
-        }
+        ModelError::check_dim(
+            "optimiser state count",
+            states.len(),
+            "ensemble members",
+            self.members.len(),
+        )?;
         for (m, s) in self.members.iter_mut().zip(states) {
             m.set_adam_state(s)?;
         }

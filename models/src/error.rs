@@ -38,6 +38,21 @@ impl ModelError {
         }
     }
 
+    /// [`ModelError::dim`] unless `got == expected`. `what` and `expected_from` become
+    /// strings only on a mismatch: pass literals, not `format!`s, on a hot path.
+    pub fn check_dim(
+        what: impl Into<String>,
+        got: usize,
+        expected_from: impl Into<String>,
+        expected: usize,
+    ) -> Result<(), ModelError> {
+        if got == expected {
+            Ok(())
+        } else {
+            Err(ModelError::dim(what, got, expected_from, expected))
+        }
+    }
+
     /// Returns an error naming the first non-finite entry of `values`, if any.
     pub fn check_finite(what: &str, values: &[f32]) -> Result<(), ModelError> {
         match values.iter().position(|v| !v.is_finite()) {
