@@ -105,22 +105,18 @@ impl Transitions {
             ));
         }
         let n = self.len();
-        if self.actions.len() != n * a {
-            return Err(ModelError::dim(
-                "actions length",
-                self.actions.len(),
-                format!("{n} rows × action dim {a}"),
-                n * a,
-            ));
-        }
-        if self.next_states.len() != n * d {
-            return Err(ModelError::dim(
-                "next_states length",
-                self.next_states.len(),
-                format!("{n} rows × state dim {d}"),
-                n * d,
-            ));
-        }
+        ModelError::check_dim(
+            "actions length",
+            self.actions.len(),
+            format!("{n} rows × action dim {a}"),
+            n * a,
+        )?;
+        ModelError::check_dim(
+            "next_states length",
+            self.next_states.len(),
+            format!("{n} rows × state dim {d}"),
+            n * d,
+        )?;
         ModelError::check_finite("states", &self.states)?;
         ModelError::check_finite("actions", &self.actions)?;
         ModelError::check_finite("next_states", &self.next_states)?;

@@ -620,14 +620,12 @@ impl<T: Float> Mlp<T> {
         let mut sizes = vec![p.layers[0].inputs];
         for (l, layer) in p.layers.iter().enumerate() {
             let prev = sizes[l];
-            if layer.inputs != prev {
-                return Err(ModelError::dim(
-                    format!("layer {l} inputs"),
-                    layer.inputs,
-                    "previous layer width",
-                    prev,
-                ));
-            }
+            ModelError::check_dim(
+                format!("layer {l} inputs"),
+                layer.inputs,
+                "previous layer width",
+                prev,
+            )?;
             layer.check(&format!("layer {l}"))?;
             sizes.push(layer.outputs);
         }

@@ -20,22 +20,18 @@ impl DenseParams {
     /// Checks that the weight holds `outputs × inputs` values and the bias `outputs`, all
     /// finite; errors name the layer as `what` ("layer 2", "member 0 layer 2").
     pub fn check(&self, what: &str) -> Result<(), ModelError> {
-        if self.weight.len() != self.inputs * self.outputs {
-            return Err(ModelError::dim(
-                format!("{what} weight length"),
-                self.weight.len(),
-                "outputs × inputs",
-                self.inputs * self.outputs,
-            ));
-        }
-        if self.bias.len() != self.outputs {
-            return Err(ModelError::dim(
-                format!("{what} bias length"),
-                self.bias.len(),
-                "outputs",
-                self.outputs,
-            ));
-        }
+        ModelError::check_dim(
+            format!("{what} weight length"),
+            self.weight.len(),
+            "outputs × inputs",
+            self.inputs * self.outputs,
+        )?;
+        ModelError::check_dim(
+            format!("{what} bias length"),
+            self.bias.len(),
+            "outputs",
+            self.outputs,
+        )?;
         ModelError::check_finite(&format!("{what} weight"), &self.weight)?;
         ModelError::check_finite(&format!("{what} bias"), &self.bias)
     }
@@ -62,14 +58,12 @@ impl BatchNormParams {
             ("running_mean", &self.running_mean),
             ("running_var", &self.running_var),
         ] {
-            if v.len() != features {
-                return Err(ModelError::dim(
-                    format!("{what} {name} length"),
-                    v.len(),
-                    "the layer width",
-                    features,
-                ));
-            }
+            ModelError::check_dim(
+                format!("{what} {name} length"),
+                v.len(),
+                "the layer width",
+                features,
+            )?;
             ModelError::check_finite(&format!("{what} {name}"), v)?;
         }
         if let Some(i) = self.running_var.iter().position(|&v| v < 0.0) {
@@ -146,34 +140,28 @@ impl EnsembleParams {
         check_norm("target_norm", &self.target_norm, "state dim", d)?;
         let hidden = self.hidden_sizes();
         for (e, m) in self.members.iter().enumerate() {
-            if m.layers.len() != m.norms.len() + 1 {
-                return Err(ModelError::dim(
-                    format!("member {e} dense layer count"),
-                    m.layers.len(),
-                    format!("{} batch-norm layers + 1", m.norms.len()),
-                    m.norms.len() + 1,
-                ));
-            }
+            ModelError::check_dim(
+                format!("member {e} dense layer count"),
+                m.layers.len(),
+                format!("{} batch-norm layers + 1", m.norms.len()),
+                m.norms.len() + 1,
+            )?;
             let mut width = d + a;
             for (l, layer) in m.layers.iter().enumerate() {
                 let what = format!("member {e} layer {l}");
                 let out = hidden.get(l).copied().unwrap_or(d);
-                if layer.inputs != width {
-                    return Err(ModelError::dim(
-                        format!("{what} inputs"),
-                        layer.inputs,
-                        "previous layer width",
-                        width,
-                    ));
-                }
-                if layer.outputs != out {
-                    return Err(ModelError::dim(
-                        format!("{what} outputs"),
-                        layer.outputs,
-                        "the first member's width",
-                        out,
-                    ));
-                }
+                ModelError::check_dim(
+                    format!("{what} inputs"),
+                    layer.inputs,
+                    "previous layer width",
+                    width,
+                )?;
+                ModelError::check_dim(
+                    format!("{what} outputs"),
+                    layer.outputs,
+                    "the first member's width",
+                    out,
+                )?;
                 layer.check(&what)?;
                 width = layer.outputs;
             }
@@ -187,22 +175,8 @@ impl EnsembleParams {
 }
 
 fn check_norm(what: &str, n: &Normalizer, from: &str, len: usize) -> Result<(), ModelError> {
-    if n.mean.len() != len {
-        return Err(ModelError::dim(
-            format!("{what} mean length"),
-            n.mean.len(),
-            from,
-            len,
-        ));
-    }
-    if n.std.len() != len {
-        return Err(ModelError::dim(
-            format!("{what} std length"),
-            n.std.len(),
-            from,
-            len,
-        ));
-    }
+    ModelError::check_dim(format!("{what} mean length"), n.mean.len(), from, len)?;
+    ModelError::check_dim(format!("{what} std length"), n.std.len(), from, len)?;
     ModelError::check_finite(&format!("{what} mean"), &n.mean)?;
     ModelError::check_finite(&format!("{what} std"), &n.std)?;
     if let Some(i) = n.std.iter().position(|&s| s <= 0.0) {

@@ -177,22 +177,18 @@ impl TransAm {
             _ => {}
         }
         for (i, s) in sources.iter().enumerate() {
-            if s.state_dim() != state_dim {
-                return Err(ModelError::dim(
-                    format!("source {i} state dim"),
-                    s.state_dim(),
-                    "the target's state dim",
-                    state_dim,
-                ));
-            }
-            if s.action_dim() != action_dim {
-                return Err(ModelError::dim(
-                    format!("source {i} action dim"),
-                    s.action_dim(),
-                    "the target's action dim",
-                    action_dim,
-                ));
-            }
+            ModelError::check_dim(
+                format!("source {i} state dim"),
+                s.state_dim(),
+                "the target's state dim",
+                state_dim,
+            )?;
+            ModelError::check_dim(
+                format!("source {i} action dim"),
+                s.action_dim(),
+                "the target's action dim",
+                action_dim,
+            )?;
             if s.ensemble_size() == 0 {
                 return Err(ModelError::InvalidConfig {
                     field: format!("source {i} ensemble size"),
