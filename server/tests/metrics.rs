@@ -10,7 +10,6 @@ use std::collections::BTreeMap;
 
 use common::model_bytes;
 use reqwest::Method;
-use serde_json::Value;
 use transam_registry::auth::Scope;
 use transam_testkit::registry::TestRegistry;
 
