@@ -565,9 +565,6 @@ fn ending_of(config: &SimConfig, frame: &HoleFrame, s: &[f32], limit_scale: f32)
     None
 }
 
-/// What a safety stop after `steps` steps adds to the return: the rest of the episode at
-/// the stopping state's reward, so an episode cut short never scores better than one that
-/// kept trying.
 fn observe(scene: &mut Scene, config: &SimConfig) -> Result<Observation, EnvError> {
     let wp = scene.pose(scene.wrist)?;
     let gp = scene.pose(scene.gripper)?;

@@ -793,9 +793,6 @@ fn hole_coordinates(config: &CellConfig, p: &[f64; 3]) -> (f64, f64) {
     (-q.z, (q.x * q.x + q.y * q.y).sqrt())
 }
 
-/// What a safety stop after `steps` steps adds to the return: the rest of the episode at
-/// the stopping state's reward (as the simulator charges), so that a trajectory cut
-/// short never scores better than one that kept going.
 impl Environment for Ur5Env {
     fn spec(&self) -> &EnvSpec {
         &self.spec
