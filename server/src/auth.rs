@@ -12,7 +12,9 @@ use axum::http::request::Parts;
 use axum::http::{StatusCode, header};
 use base64::Engine;
 use sha2::{Digest, Sha256};
-use sqlx::{Row, SqlitePool};
+use sqlx::Row;
+
+use crate::db::Pool;
 
 use crate::AppState;
 use crate::error::ApiError;
@@ -37,7 +39,7 @@ pub fn generate_token() -> Result<String, getrandom::Error> {
 /// Mints a token that never expires, stores its hash, returns the token (to be shown
 /// once). [`crate::tokens::mint`] is the same with an expiry and the new row's id.
 pub async fn create_token(
-    pool: &SqlitePool,
+    pool: &Pool,
     name: &str,
     scopes: &[Scope],
 ) -> Result<String, ApiError> {
@@ -236,7 +238,7 @@ async fn authenticate(state: &AppState, token: &str) -> Result<Caller, Refusal> 
         ));
     }
     if state.tokens.claim_last_use(&hash, now) {
-        let written = sqlx::query("UPDATE tokens SET last_used_at = ? WHERE id = ?")
+        let written = sqlx::query("UPDATE tokens SET last_used_at = $1 WHERE id = $2")
             .bind(now)
             .bind(entry.caller.id)
             .execute(&state.db)
@@ -250,14 +252,14 @@ async fn authenticate(state: &AppState, token: &str) -> Result<Caller, Refusal> 
 }
 
 /// The token row of `hash`, unless there is none or it is revoked.
-async fn lookup(db: &SqlitePool, hash: &str) -> Result<CachedToken, Refusal> {
+async fn lookup(db: &Pool, hash: &str) -> Result<CachedToken, Refusal> {
     let internal = |e: sqlx::Error| Refusal {
         reason: "internal",
         error: e.into(),
     };
     let row = sqlx::query(
         "SELECT id, name, scopes, expires_at, last_used_at, revoked_at FROM tokens \
-         WHERE token_hash = ?",
+         WHERE token_hash = $1",
     )
     .bind(hash)
     .fetch_optional(db)
@@ -392,10 +394,10 @@ impl FromRequestParts<AppState> for MetricsViewer {
 }
 
 /// Number of tokens that are neither revoked nor expired, for tests and diagnostics.
-pub async fn count_tokens(pool: &SqlitePool) -> Result<i64, sqlx::Error> {
+pub async fn count_tokens(pool: &Pool) -> Result<i64, sqlx::Error> {
     let row = sqlx::query(
         "SELECT COUNT(*) AS n FROM tokens WHERE revoked_at IS NULL \
-         AND (expires_at IS NULL OR expires_at > ?)",
+         AND (expires_at IS NULL OR expires_at > $1)",
     )
     .bind(crate::time::now_millis())
     .fetch_one(pool)

@@ -627,7 +627,7 @@ pub async fn restore(from: &Path, data_dir: &Path, force: bool) -> Result<Manife
     .await
     .map_err(|e| BackupError::invalid("--data", data_dir, format!("restore task failed: {e}")))??;
     // Upgrade an older backup to this build's schema.
-    let db = crate::open_database(data_dir).await.map_err(|e| {
+    let db = crate::open_database(data_dir, None).await.map_err(|e| {
         BackupError::invalid(
             "--data",
             data_dir,

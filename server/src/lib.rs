@@ -1,5 +1,5 @@
 //! The TRANS-AM model registry (SPEC §1, §7): source models and transfer runs over HTTP,
-//! stored in SQLite (WAL) with content-addressed blobs, bearer-token auth with scopes,
+//! stored in SQLite (WAL) or PostgreSQL (`db`) with content-addressed blobs, bearer-token auth with scopes,
 //! RFC 9457 problem details for every error, an OpenAPI document generated from the
 //! handlers, and a server-rendered web view of weight matrices and learning curves.
 //!
@@ -37,7 +37,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use axum::body::Bytes;
-use sqlx::SqlitePool;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 
@@ -50,8 +49,11 @@ pub const DEFAULT_MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
 /// Service configuration (flags or environment variables of `transam-registry serve`).
 #[derive(Debug, Clone)]
 pub struct Config {
-    /// Data directory: `registry.db`, `blobs/`, `tmp/`.
+    /// Data directory: `registry.db` (unless `database_url` says otherwise), `blobs/`,
+    /// `tmp/`.
     pub data_dir: PathBuf,
+    /// The metadata database (`--database-url`); `None`: `DIR/registry.db`.
+    pub database_url: Option<db::DatabaseUrl>,
     /// Address to listen on; port 0 picks a free port (see [`RunningRegistry::addr`]).
     pub bind: SocketAddr,
     /// Largest accepted request body in bytes (413 above).
@@ -74,6 +76,7 @@ impl Config {
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
         Config {
             data_dir: data_dir.into(),
+            database_url: None,
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             web_requires_token: false,
@@ -83,13 +86,20 @@ impl Config {
             limits: limits::LimitsConfig::default(),
         }
     }
+
+    /// The database this configuration names (the default: `DIR/registry.db`).
+    pub fn database(&self) -> db::DatabaseUrl {
+        self.database_url
+            .clone()
+            .unwrap_or_else(|| db::DatabaseUrl::sqlite_in(&self.data_dir))
+    }
 }
 
 /// Shared state handed to every handler.
 #[derive(Clone)]
 pub struct AppState {
     pub config: Arc<Config>,
-    pub db: SqlitePool,
+    pub db: db::Pool,
     pub blobs: Arc<storage::BlobStore>,
     pub tokens: Arc<auth::TokenCache>,
     pub blob_cache: Arc<blob_cache::BlobCache>,
@@ -123,10 +133,17 @@ pub enum StartError {
         path: String,
         source: std::io::Error,
     },
+    /// The database could not be opened: unreachable, credentials refused, …
+    #[error("--database-url {url}: cannot open the database: {source}")]
+    Database { url: String, source: sqlx::Error },
+    /// A query failed after start-up began (the blob sweep's read).
     #[error("database: {0}")]
-    Database(#[from] sqlx::Error),
-    #[error("migrations: {0}")]
-    Migrate(#[from] sqlx::migrate::MigrateError),
+    Query(#[from] sqlx::Error),
+    #[error("--database-url {url}: migrations: {source}")]
+    Migrate {
+        url: String,
+        source: sqlx::migrate::MigrateError,
+    },
     #[error("cannot listen on {addr}: {source}")]
     Bind {
         addr: SocketAddr,
@@ -136,15 +153,33 @@ pub enum StartError {
     Serve(std::io::Error),
 }
 
-/// Creates the data directory if needed, opens SQLite (WAL) and applies migrations. Safe to
-/// run while a server uses the same directory (`migrate`, `token create`).
-pub async fn open_database(data_dir: &std::path::Path) -> Result<SqlitePool, StartError> {
+/// Creates the data directory if needed, opens the database (`url`, by default SQLite in
+/// `DIR/registry.db`) and applies migrations. Safe to run while a server uses the same
+/// database (`migrate`, `token create`).
+pub async fn open_database(
+    data_dir: &std::path::Path,
+    url: Option<&db::DatabaseUrl>,
+) -> Result<db::Pool, StartError> {
     std::fs::create_dir_all(data_dir).map_err(|source| StartError::DataDir {
         path: data_dir.display().to_string(),
         source,
     })?;
-    let db = db::open(data_dir).await?;
-    db::migrate(&db).await?;
+    let url = url
+        .cloned()
+        .unwrap_or_else(|| db::DatabaseUrl::sqlite_in(data_dir));
+    let db = db::open(&url)
+        .await
+        .map_err(|source| StartError::Database {
+            url: url.redacted(),
+            source,
+        })?;
+    if let Err(source) = db::migrate(&db, &url).await {
+        db.close().await;
+        return Err(StartError::Migrate {
+            url: url.redacted(),
+            source,
+        });
+    }
     Ok(db)
 }
 
@@ -156,7 +191,7 @@ pub async fn open(config: Config) -> Result<AppState, StartError> {
         path: config.data_dir.display().to_string(),
         source,
     };
-    let db = open_database(&config.data_dir).await?;
+    let db = open_database(&config.data_dir, config.database_url.as_ref()).await?;
     let blobs = storage::BlobStore::open(&config.data_dir).map_err(dir_err)?;
     let referenced = db::all_digests(&db).await?;
     let (tmp, orphans) = blobs.sweep(&referenced).map_err(dir_err)?;

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use transam_registry::blob_cache::DEFAULT_BLOB_CACHE_BYTES;
+use transam_registry::db::DatabaseUrl;
 use transam_registry::limits::{self, LimitsConfig, RateLimit};
 use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth, tokens};
 
@@ -26,6 +27,44 @@ struct DataArg {
     /// Data directory (SQLite database, blobs, temp files).
     #[arg(long, env = "TRANSAM_DATA", default_value = "./registry-data")]
     data: PathBuf,
+    /// The metadata database: sqlite://PATH or postgres://USER:PASSWORD@HOST:PORT/DB
+    /// (plain TCP, no TLS). Default: the SQLite file registry.db in --data.
+    #[arg(long, env = "TRANSAM_DATABASE_URL", value_parser = parse_database_url)]
+    database_url: Option<DatabaseUrl>,
+}
+
+impl DataArg {
+    async fn open(&self) -> anyhow::Result<transam_registry::db::Pool> {
+        Ok(transam_registry::open_database(&self.data, self.database_url.as_ref()).await?)
+    }
+
+    /// Refuses PostgreSQL for the commands that copy the SQLite file.
+    fn sqlite_only(&self, command: &str) -> anyhow::Result<()> {
+        match &self.database_url {
+            Some(url @ DatabaseUrl::Postgres(_)) => Err(anyhow::anyhow!(
+                "--database-url {}: `transam-registry {command}` copies the SQLite database \
+                 file and cannot {command} PostgreSQL; use pg_dump / pg_restore for the \
+                 database and copy the blobs/ directory of --data (docs/registry.md, \"Backups\")",
+                url.redacted()
+            )),
+            Some(DatabaseUrl::Sqlite(file))
+                if *file != self.data.join(transam_registry::db::DATABASE_FILE) =>
+            {
+                Err(anyhow::anyhow!(
+                    "--database-url sqlite://{}: `transam-registry {command}` works on the \
+                     database file of --data ({}); leave --database-url out",
+                    file.display(),
+                    self.data.join(transam_registry::db::DATABASE_FILE).display()
+                ))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// `--database-url`, checked by clap (so a bad scheme fails before anything starts).
+fn parse_database_url(s: &str) -> Result<DatabaseUrl, String> {
+    DatabaseUrl::parse(s)
 }
 
 #[derive(Subcommand)]
@@ -215,6 +254,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
                 blob_cache_bytes,
                 metrics_requires_token,
                 limits: limits.config()?,
+                database_url: data.database_url,
                 ..Config::new(data.data)
             };
             transam_registry::serve(config, |addr| {
@@ -224,12 +264,16 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             .await?;
         }
         Command::Migrate { data } => {
-            let db = transam_registry::open_database(&data.data).await?;
+            let db = data.open().await?;
             db.close().await;
-            println!("database in {} is up to date", data.data.display());
+            match &data.database_url {
+                Some(url) => println!("database {} is up to date", url.redacted()),
+                None => println!("database in {} is up to date", data.data.display()),
+            }
         }
         Command::Token { command } => token_command(command).await?,
         Command::Backup { data, to } => {
+            data.sqlite_only("backup")?;
             let m = transam_registry::backup::backup(&data.data, &to).await?;
             eprintln!(
                 "backup of {} in {}: {}",
@@ -240,6 +284,7 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("{}", to.display());
         }
         Command::Restore { from, data, force } => {
+            data.sqlite_only("restore")?;
             let m = transam_registry::backup::restore(&from, &data.data, force).await?;
             eprintln!(
                 "restored {} into {}: {} (taken {})",
@@ -282,7 +327,7 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
                 }
                 (None, None) => None,
             };
-            let db = transam_registry::open_database(&data.data).await?;
+            let db = data.open().await?;
             let minted = tokens::mint(&db, &name, &scopes, expiry).await;
             db.close().await;
             let (id, token) = minted.map_err(|e| match e.field.as_deref() {
@@ -299,13 +344,13 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
             println!("{token}");
         }
         TokenCommand::List { data } => {
-            let db = transam_registry::open_database(&data.data).await?;
+            let db = data.open().await?;
             let all = list_all(&db).await;
             db.close().await;
             print!("{}", token_table(&all?));
         }
         TokenCommand::Revoke { data, id } => {
-            let db = transam_registry::open_database(&data.data).await?;
+            let db = data.open().await?;
             let done = tokens::revoke(&db, id).await;
             db.close().await;
             match done.map_err(|e| anyhow::anyhow!("{}", e.detail))? {
@@ -324,7 +369,7 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
 }
 
 /// Every token, page by page.
-async fn list_all(db: &sqlx::SqlitePool) -> anyhow::Result<Vec<tokens::TokenRecord>> {
+async fn list_all(db: &transam_registry::db::Pool) -> anyhow::Result<Vec<tokens::TokenRecord>> {
     let mut all = Vec::new();
     let mut filter = tokens::TokenFilter {
         limit: Some(transam_registry::pagination::MAX_PAGE_LIMIT),

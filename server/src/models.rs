@@ -9,8 +9,8 @@ use axum::body::Body;
 use axum::http::StatusCode;
 use http_body_util::BodyExt;
 use serde::Deserialize;
-use sqlx::sqlite::SqliteRow;
-use sqlx::{QueryBuilder, Row, Sqlite, SqliteConnection};
+use crate::db::{Connection, DbRow, Filter};
+use sqlx::Row;
 use utoipa::IntoParams;
 
 use crate::AppState;
@@ -202,18 +202,18 @@ fn sorted_set(mut tags: Vec<String>) -> Vec<String> {
 const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.description, m.driver, m.phi, \
      m.state_dim, m.action_dim, m.hidden, m.ensemble_size, m.environment, m.metadata, \
      m.uploaded_by, m.created_at, \
-     (SELECT group_concat(tag, ',') FROM (SELECT tag FROM model_tags WHERE model_id = m.id ORDER BY tag)) AS tags, \
-     (SELECT group_concat(alias, ',') FROM (SELECT alias FROM model_aliases WHERE model_id = m.id ORDER BY alias)) AS aliases, \
+     (SELECT string_agg(tag, ',' ORDER BY tag) FROM model_tags WHERE model_id = m.id) AS tags, \
+     (SELECT string_agg(alias, ',' ORDER BY alias) FROM model_aliases WHERE model_id = m.id) AS aliases, \
      y.reason AS yank_reason, y.yanked_by, y.yanked_at \
      FROM models m LEFT JOIN model_yanks y ON y.model_id = m.id";
 
-fn list_column(row: &SqliteRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
+fn list_column(row: &DbRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
     let s: Option<String> = row.try_get(col)?;
     Ok(s.map(|s| s.split(',').map(str::to_string).collect())
         .unwrap_or_default())
 }
 
-fn record_from_row(row: &SqliteRow) -> ApiResult<ModelRecord> {
+fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
     let digest: String = row.try_get("digest")?;
     let hidden: String = row.try_get("hidden")?;
     let environment: String = row.try_get("environment")?;
@@ -247,7 +247,7 @@ fn record_from_row(row: &SqliteRow) -> ApiResult<ModelRecord> {
 
 /// The current yank of a row that selected `yank_reason`, `yanked_by` and `yanked_at`
 /// (null columns of the LEFT JOIN: not yanked).
-pub fn yank_from_row(row: &SqliteRow) -> Result<Option<Yank>, sqlx::Error> {
+pub fn yank_from_row(row: &DbRow) -> Result<Option<Yank>, sqlx::Error> {
     let reason: Option<String> = row.try_get("yank_reason")?;
     let by: Option<String> = row.try_get("yanked_by")?;
     let at: Option<i64> = row.try_get("yanked_at")?;
@@ -276,14 +276,14 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
         match r {
             ModelRef::Digest(d) => {
                 sqlx::query(sqlx::AssertSqlSafe(format!(
-                    "{SELECT_MODEL} WHERE m.digest = ?"
+                    "{SELECT_MODEL} WHERE m.digest = $1"
                 )))
                 .bind(d.as_str())
                 .fetch_optional(&state.db)
                 .await?
             }
             ModelRef::Alias(a) => sqlx::query(sqlx::AssertSqlSafe(format!(
-                "{SELECT_MODEL} WHERE m.id = (SELECT model_id FROM model_aliases WHERE alias = ?)"
+                "{SELECT_MODEL} WHERE m.id = (SELECT model_id FROM model_aliases WHERE alias = $1)"
             )))
             .bind(a)
             .fetch_optional(&state.db)
@@ -300,7 +300,7 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
 pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha256Hex> {
     let row = match r {
         ModelRef::Digest(d) => {
-            sqlx::query("SELECT digest FROM models WHERE digest = ?")
+            sqlx::query("SELECT digest FROM models WHERE digest = $1")
                 .bind(d.as_str())
                 .fetch_optional(&state.db)
                 .await?
@@ -308,7 +308,7 @@ pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha2
         ModelRef::Alias(a) => {
             sqlx::query(
                 "SELECT m.digest FROM model_aliases a JOIN models m ON m.id = a.model_id \
-                 WHERE a.alias = ?",
+                 WHERE a.alias = $1",
             )
             .bind(a)
             .fetch_optional(&state.db)
@@ -324,7 +324,7 @@ pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha2
 /// The row id of the model with this digest, if one is registered (runs refer to their
 /// sources and selection candidates by it).
 pub async fn id_by_digest(state: &AppState, digest: &Sha256Hex) -> ApiResult<Option<i64>> {
-    let row = sqlx::query("SELECT id FROM models WHERE digest = ?")
+    let row = sqlx::query("SELECT id FROM models WHERE digest = $1")
         .bind(digest.as_str())
         .fetch_optional(&state.db)
         .await?;
@@ -332,16 +332,16 @@ pub async fn id_by_digest(state: &AppState, digest: &Sha256Hex) -> ApiResult<Opt
 }
 
 /// Adds a tag row (`?1` the model id, `?2` the tag).
-const INSERT_TAG: &str = "INSERT INTO model_tags (model_id, tag) VALUES (?1, ?2)";
+const INSERT_TAG: &str = "INSERT INTO model_tags (model_id, tag) VALUES ($1, $2)";
 /// Adds an alias row, moving the alias from any model that had it (`?1` the model id,
 /// `?2` the alias).
-const INSERT_ALIAS: &str = "INSERT INTO model_aliases (alias, model_id) VALUES (?2, ?1) \
+const INSERT_ALIAS: &str = "INSERT INTO model_aliases (alias, model_id) VALUES ($2, $1) \
      ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id";
 
 /// Inserts one row per value for model `id` with `insert` (`INSERT_TAG`, `INSERT_ALIAS`),
 /// inside the caller's transaction.
 async fn insert_labels(
-    conn: &mut SqliteConnection,
+    conn: &mut Connection,
     id: i64,
     insert: &'static str,
     values: &[String],
@@ -421,7 +421,8 @@ pub async fn upload(
     let inserted = sqlx::query(
         "INSERT INTO models (digest, size_bytes, cell, description, driver, phi, state_dim, \
          action_dim, hidden, ensemble_size, environment, metadata, uploaded_by, created_at) \
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (digest) DO NOTHING",
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
+         ON CONFLICT (digest) DO NOTHING RETURNING id",
     )
     .bind(digest.as_str())
     .bind(size as i64)
@@ -437,11 +438,12 @@ pub async fn upload(
     .bind(serde_json::to_string(&ex.metadata).map_err(|e| ApiError::internal(e.to_string()))?)
     .bind(&caller.name)
     .bind(crate::time::now_millis())
-    .execute(&mut *tx)
+    .fetch_optional(&mut *tx)
     .await?;
-    let created = inserted.rows_affected() == 1;
-    if created {
-        insert_labels(&mut tx, inserted.last_insert_rowid(), INSERT_TAG, &tags).await?;
+    // No row: a concurrent upload of the same bytes committed first (one model per digest).
+    let created = inserted.is_some();
+    if let Some(row) = inserted {
+        insert_labels(&mut tx, row.try_get("id")?, INSERT_TAG, &tags).await?;
     }
     tx.commit().await?;
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
@@ -458,42 +460,42 @@ pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
     if let Some(t) = &f.tag {
         validate_tag("tag", t)?;
     }
-    let mut q: QueryBuilder<Sqlite> = QueryBuilder::new(SELECT_MODEL);
+    let mut q = Filter::new(SELECT_MODEL);
     q.push(" WHERE 1 = 1");
     if let Some(token) = &f.page_token {
-        q.push(" AND m.id < ").push_bind(decode_page_token(token)?);
+        q.push(" AND m.id < ").int(decode_page_token(token)?);
     }
     if let Some(v) = &f.driver {
-        q.push(" AND m.driver = ").push_bind(v.clone());
+        q.push(" AND m.driver = ").text(v);
     }
     if let Some(v) = f.phi_min {
-        q.push(" AND m.phi >= ").push_bind(v);
+        q.push(" AND m.phi >= ").real(v);
     }
     if let Some(v) = f.phi_max {
-        q.push(" AND m.phi <= ").push_bind(v);
+        q.push(" AND m.phi <= ").real(v);
     }
     if let Some(v) = f.state_dim {
-        q.push(" AND m.state_dim = ").push_bind(i64::from(v));
+        q.push(" AND m.state_dim = ").int(i64::from(v));
     }
     if let Some(v) = f.action_dim {
-        q.push(" AND m.action_dim = ").push_bind(i64::from(v));
+        q.push(" AND m.action_dim = ").int(i64::from(v));
     }
     if let Some(v) = f.ensemble_size {
-        q.push(" AND m.ensemble_size = ").push_bind(i64::from(v));
+        q.push(" AND m.ensemble_size = ").int(i64::from(v));
     }
     if let Some(v) = &f.cell {
-        q.push(" AND m.cell = ").push_bind(v.clone());
+        q.push(" AND m.cell = ").text(v);
     }
     if let Some(v) = &f.tag {
         q.push(" AND EXISTS (SELECT 1 FROM model_tags t WHERE t.model_id = m.id AND t.tag = ")
-            .push_bind(v.clone())
+            .text(v)
             .push(")");
     }
     if f.include_yanked != Some(true) {
         q.push(" AND y.model_id IS NULL");
     }
-    q.push(" ORDER BY m.id DESC LIMIT ").push_bind(limit + 1);
-    let rows = q.build().fetch_all(&state.db).await?;
+    q.push(" ORDER BY m.id DESC LIMIT ").int(limit + 1);
+    let rows = q.fetch_all(&state.db).await?;
     let mut models = Vec::with_capacity(rows.len());
     let mut last_id = None;
     for row in rows.iter().take(limit as usize) {
@@ -525,27 +527,32 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
     let aliases = p.aliases.map(sorted_set);
     let current = get(state, r).await?;
     let mut tx = state.db.begin().await?;
-    let id: i64 = sqlx::query("SELECT id FROM models WHERE digest = ?")
+    if aliases.is_some() {
+        // Moving aliases between models in two concurrent patches would otherwise lock
+        // alias rows in opposite orders (a deadlock on PostgreSQL).
+        crate::db::lock_aliases(&mut tx).await?;
+    }
+    let id: i64 = sqlx::query("SELECT id FROM models WHERE digest = $1")
         .bind(&current.digest)
         .fetch_one(&mut *tx)
         .await?
         .try_get("id")?;
     if let Some(d) = &p.description {
-        sqlx::query("UPDATE models SET description = ? WHERE id = ?")
+        sqlx::query("UPDATE models SET description = $1 WHERE id = $2")
             .bind(d)
             .bind(id)
             .execute(&mut *tx)
             .await?;
     }
     if let Some(tags) = &tags {
-        sqlx::query("DELETE FROM model_tags WHERE model_id = ?")
+        sqlx::query("DELETE FROM model_tags WHERE model_id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await?;
         insert_labels(&mut tx, id, INSERT_TAG, tags).await?;
     }
     if let Some(aliases) = &aliases {
-        sqlx::query("DELETE FROM model_aliases WHERE model_id = ?")
+        sqlx::query("DELETE FROM model_aliases WHERE model_id = $1")
             .bind(id)
             .execute(&mut *tx)
             .await?;

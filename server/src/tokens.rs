@@ -7,7 +7,9 @@
 //! `last_used_at`, `revoked_at`) and RFC 3339 UTC on the wire.
 
 use serde::{Deserialize, Serialize};
-use sqlx::{Row, SqlitePool};
+use sqlx::Row;
+
+use crate::db::Pool;
 use utoipa::{IntoParams, ToSchema};
 
 use crate::AppState;
@@ -90,7 +92,7 @@ pub struct TokenFilter {
 /// [`check_expires_at`]) or never; stores its hash and returns the new row's id and the
 /// token (to be shown once).
 pub async fn mint(
-    pool: &SqlitePool,
+    pool: &Pool,
     name: &str,
     scopes: &[Scope],
     expires_at: Option<i64>,
@@ -104,7 +106,7 @@ pub async fn mint(
         generate_token().map_err(|e| ApiError::internal(format!("no OS randomness: {e}")))?;
     let row = sqlx::query(
         "INSERT INTO tokens (name, token_hash, scopes, created_at, expires_at) \
-         VALUES (?, ?, ?, ?, ?) RETURNING id",
+         VALUES ($1, $2, $3, $4, $5) RETURNING id",
     )
     .bind(name)
     .bind(hash_token(&token))
@@ -117,7 +119,7 @@ pub async fn mint(
 }
 
 /// `POST /api/v1/tokens`: checks the request and mints the token.
-pub async fn create(pool: &SqlitePool, req: CreateToken) -> ApiResult<CreatedToken> {
+pub async fn create(pool: &Pool, req: CreateToken) -> ApiResult<CreatedToken> {
     let scopes =
         parse_scopes(&req.scopes.join(" ")).map_err(|e| ApiError::unprocessable("scopes", e))?;
     let now = now_millis();
@@ -225,7 +227,7 @@ pub fn parse_rfc3339(s: &str) -> Result<i64, String> {
         .map_err(|_| format!("{s:?} is out of range"))
 }
 
-fn record(r: &sqlx::sqlite::SqliteRow) -> Result<TokenRecord, sqlx::Error> {
+fn record(r: &crate::db::DbRow) -> Result<TokenRecord, sqlx::Error> {
     let scopes: String = r.try_get("scopes")?;
     let time = |col: &str| -> Result<Option<String>, sqlx::Error> {
         Ok(r.try_get::<Option<i64>, _>(col)?.map(rfc3339))
@@ -258,13 +260,13 @@ macro_rules! select_token {
 
 /// Tokens newest first, revoked and expired ones included, with the keyset pagination of
 /// the other listings.
-pub async fn list(pool: &SqlitePool, f: &TokenFilter) -> ApiResult<TokenPage> {
+pub async fn list(pool: &Pool, f: &TokenFilter) -> ApiResult<TokenPage> {
     let limit = page_limit(f.limit)?;
     let after = match &f.page_token {
         Some(t) => decode_page_token(t)?,
         None => i64::MAX,
     };
-    let rows = sqlx::query(select_token!("WHERE id < ? ORDER BY id DESC LIMIT ?"))
+    let rows = sqlx::query(select_token!("WHERE id < $1 ORDER BY id DESC LIMIT $2"))
         .bind(after)
         .bind(limit + 1)
         .fetch_all(pool)
@@ -281,8 +283,8 @@ pub async fn list(pool: &SqlitePool, f: &TokenFilter) -> ApiResult<TokenPage> {
 }
 
 /// One token's record; 404 when there is no token `id`.
-pub async fn get(pool: &SqlitePool, id: i64) -> ApiResult<TokenRecord> {
-    let row = sqlx::query(select_token!("WHERE id = ?"))
+pub async fn get(pool: &Pool, id: i64) -> ApiResult<TokenRecord> {
+    let row = sqlx::query(select_token!("WHERE id = $1"))
         .bind(id)
         .fetch_optional(pool)
         .await?
@@ -303,10 +305,10 @@ pub enum Revocation {
 /// changes nothing, so a retried revocation is harmless. Servers that have the token
 /// cached refuse it once their entry is older than the cache TTL; [`revoke_in`] also
 /// evicts it from this server's cache at once.
-pub async fn revoke(pool: &SqlitePool, id: i64) -> ApiResult<Revocation> {
+pub async fn revoke(pool: &Pool, id: i64) -> ApiResult<Revocation> {
     let now = now_millis();
     let updated =
-        sqlx::query("UPDATE tokens SET revoked_at = ? WHERE id = ? AND revoked_at IS NULL")
+        sqlx::query("UPDATE tokens SET revoked_at = $1 WHERE id = $2 AND revoked_at IS NULL")
             .bind(now)
             .bind(id)
             .execute(pool)
@@ -314,7 +316,7 @@ pub async fn revoke(pool: &SqlitePool, id: i64) -> ApiResult<Revocation> {
     if updated.rows_affected() == 1 {
         return Ok(Revocation::Revoked(now));
     }
-    let row = sqlx::query("SELECT revoked_at FROM tokens WHERE id = ?")
+    let row = sqlx::query("SELECT revoked_at FROM tokens WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
         .await?

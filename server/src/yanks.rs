@@ -8,7 +8,9 @@
 //! concurrent yanks of one model cannot both succeed: the second is a 409.
 
 use axum::http::StatusCode;
-use sqlx::{Row, SqliteConnection};
+use sqlx::Row;
+
+use crate::db::Connection;
 
 use crate::AppState;
 use crate::auth::Caller;
@@ -63,7 +65,7 @@ pub fn parse_digest(r: &str) -> ApiResult<Sha256Hex> {
 
 /// Appends an event to the model's history, inside the caller's transaction.
 async fn record_event(
-    conn: &mut SqliteConnection,
+    conn: &mut Connection,
     model_id: i64,
     action: &str,
     reason: Option<&str>,
@@ -72,8 +74,8 @@ async fn record_event(
 ) -> Result<(), sqlx::Error> {
     sqlx::query(
         "INSERT INTO model_yank_events (model_id, seq, action, reason, actor, at) \
-         SELECT ?1, COALESCE(MAX(seq), 0) + 1, ?2, ?3, ?4, ?5 FROM model_yank_events \
-         WHERE model_id = ?1",
+         SELECT $1, COALESCE(MAX(seq), 0) + 1, $2, $3, $4, $5 FROM model_yank_events \
+         WHERE model_id = $1",
     )
     .bind(model_id)
     .bind(action)
@@ -86,8 +88,8 @@ async fn record_event(
 }
 
 /// The row id of the model with this digest, inside a transaction (404 naming `ref`).
-async fn model_id(conn: &mut SqliteConnection, digest: &Sha256Hex) -> ApiResult<i64> {
-    let row = sqlx::query("SELECT id FROM models WHERE digest = ?")
+async fn model_id(conn: &mut Connection, digest: &Sha256Hex) -> ApiResult<i64> {
+    let row = sqlx::query("SELECT id FROM models WHERE digest = $1")
         .bind(digest.as_str())
         .fetch_optional(conn)
         .await?;
@@ -111,7 +113,7 @@ pub async fn yank(
     // Writing first takes the write lock before anything is read.
     let inserted = sqlx::query(
         "INSERT INTO model_yanks (model_id, reason, yanked_by, yanked_at) \
-         SELECT id, ?, ?, ? FROM models WHERE digest = ? ON CONFLICT (model_id) DO NOTHING",
+         SELECT id, $1, $2, $3 FROM models WHERE digest = $4 ON CONFLICT (model_id) DO NOTHING",
     )
     .bind(reason)
     .bind(&caller.name)
@@ -122,7 +124,7 @@ pub async fn yank(
     let id = model_id(&mut tx, digest).await?;
     if inserted.rows_affected() == 0 {
         let row = sqlx::query(
-            "SELECT reason AS yank_reason, yanked_by, yanked_at FROM model_yanks WHERE model_id = ?",
+            "SELECT reason AS yank_reason, yanked_by, yanked_at FROM model_yanks WHERE model_id = $1",
         )
         .bind(id)
         .fetch_one(&mut *tx)
@@ -152,7 +154,7 @@ pub async fn unyank(
     let now = crate::time::now_millis();
     let mut tx = state.db.begin().await?;
     let deleted = sqlx::query(
-        "DELETE FROM model_yanks WHERE model_id = (SELECT id FROM models WHERE digest = ?)",
+        "DELETE FROM model_yanks WHERE model_id = (SELECT id FROM models WHERE digest = $1)",
     )
     .bind(digest.as_str())
     .execute(&mut *tx)
@@ -176,7 +178,7 @@ pub async fn history(state: &AppState, r: &ModelRef) -> ApiResult<YankHistory> {
     let record = models::get(state, r).await?;
     let rows = sqlx::query(
         "SELECT e.action, e.reason, e.actor, e.at FROM model_yank_events e \
-         JOIN models m ON m.id = e.model_id WHERE m.digest = ? ORDER BY e.seq",
+         JOIN models m ON m.id = e.model_id WHERE m.digest = $1 ORDER BY e.seq",
     )
     .bind(&record.digest)
     .fetch_all(&state.db)

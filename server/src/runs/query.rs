@@ -2,7 +2,9 @@
 //! filters and keyset pagination; the targets that have runs.
 
 use serde::Deserialize;
-use sqlx::{QueryBuilder, Row, Sqlite};
+use sqlx::Row;
+
+use crate::db::Filter;
 use utoipa::IntoParams;
 
 use super::validate::{check_finite, check_method};
@@ -53,7 +55,7 @@ pub async fn targets(state: &AppState) -> ApiResult<Vec<TargetRuns>> {
 
 /// One run with its sources and episodes.
 pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
-    let row = sqlx::query("SELECT * FROM runs WHERE id = ?")
+    let row = sqlx::query("SELECT * FROM runs WHERE id = $1")
         .bind(run_id)
         .fetch_optional(&state.db)
         .await?
@@ -62,7 +64,7 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
     let sources = sqlx::query(
         "SELECT m.digest, m.cell, m.phi, m.driver, y.reason AS yank_reason, y.yanked_by, y.yanked_at \
          FROM run_sources s JOIN models m ON m.id = s.model_id \
-         LEFT JOIN model_yanks y ON y.model_id = m.id WHERE s.run_id = ? ORDER BY s.position",
+         LEFT JOIN model_yanks y ON y.model_id = m.id WHERE s.run_id = $1 ORDER BY s.position",
     )
     .bind(run_id)
     .fetch_all(&state.db)
@@ -80,7 +82,7 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
         })
         .collect::<Result<_, sqlx::Error>>()?;
     let eps = sqlx::query(
-        "SELECT idx, ep_return, success, steps FROM run_episodes WHERE run_id = ? ORDER BY idx",
+        "SELECT idx, ep_return, success, steps FROM run_episodes WHERE run_id = $1 ORDER BY idx",
     )
     .bind(run_id)
     .fetch_all(&state.db)
@@ -98,7 +100,7 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
 /// The stored selection of a run (after its sources are loaded), if any.
 async fn get_selection(state: &AppState, run: &RunRecord) -> ApiResult<Option<RunSelection>> {
     let Some(row) =
-        sqlx::query("SELECT method, seed, transitions FROM run_selections WHERE run_id = ?")
+        sqlx::query("SELECT method, seed, transitions FROM run_selections WHERE run_id = $1")
             .bind(run.id)
             .fetch_optional(&state.db)
             .await?
@@ -108,7 +110,7 @@ async fn get_selection(state: &AppState, run: &RunRecord) -> ApiResult<Option<Ru
     let corrupt = || ApiError::internal(format!("stored selection of run {} is corrupt", run.id));
     let rows = sqlx::query(
         "SELECT c.rank, c.one_step_error, m.digest, m.cell, m.phi FROM run_selection_candidates c \
-         JOIN models m ON m.id = c.model_id WHERE c.run_id = ? ORDER BY c.rank",
+         JOIN models m ON m.id = c.model_id WHERE c.run_id = $1 ORDER BY c.rank",
     )
     .bind(run.id)
     .fetch_all(&state.db)
@@ -145,7 +147,7 @@ async fn get_selection(state: &AppState, run: &RunRecord) -> ApiResult<Option<Ru
     }))
 }
 
-fn run_from_row(row: &sqlx::sqlite::SqliteRow) -> ApiResult<RunRecord> {
+fn run_from_row(row: &crate::db::DbRow) -> ApiResult<RunRecord> {
     let id: i64 = row.try_get("id")?;
     let corrupt = |what: &str| ApiError::internal(format!("stored {what} of run {id} is corrupt"));
     let instance: String = row.try_get("instance")?;
@@ -181,31 +183,31 @@ fn run_from_row(row: &sqlx::sqlite::SqliteRow) -> ApiResult<RunRecord> {
 /// Lists runs, newest first (keyset pagination on the id).
 pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
     let limit = page_limit(f.limit)?;
-    let mut q: QueryBuilder<Sqlite> = QueryBuilder::new("SELECT id FROM runs WHERE 1 = 1");
+    let mut q = Filter::new("SELECT id FROM runs WHERE 1 = 1");
     if let Some(t) = &f.page_token {
         // The same keyset token as the model listing's (ids are positive).
         let id = decode_page_token(t)?;
-        q.push(" AND id < ").push_bind(id);
+        q.push(" AND id < ").int(id);
     }
     if let Some(v) = &f.driver {
-        q.push(" AND driver = ").push_bind(v.clone());
+        q.push(" AND driver = ").text(v);
     }
     if let Some(v) = f.phi {
         check_finite("phi", v).map_err(|e| ApiError {
             status: axum::http::StatusCode::BAD_REQUEST,
             ..e
         })?;
-        q.push(" AND abs(phi - ").push_bind(v).push(") < 1e-9");
+        q.push(" AND abs(phi - ").real(v).push(") < 1e-9");
     }
     if let Some(v) = &f.method {
         check_method("method", v).map_err(|e| ApiError {
             status: axum::http::StatusCode::BAD_REQUEST,
             ..e
         })?;
-        q.push(" AND method = ").push_bind(v.clone());
+        q.push(" AND method = ").text(v);
     }
     if let Some(v) = &f.target_cell {
-        q.push(" AND target_cell = ").push_bind(v.clone());
+        q.push(" AND target_cell = ").text(v);
     }
     if let Some(v) = &f.status {
         if v != "running" && v != "completed" {
@@ -214,11 +216,10 @@ pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
                 "status must be running or completed",
             ));
         }
-        q.push(" AND status = ").push_bind(v.clone());
+        q.push(" AND status = ").text(v);
     }
-    q.push(" ORDER BY id DESC LIMIT ").push_bind(limit + 1);
+    q.push(" ORDER BY id DESC LIMIT ").int(limit + 1);
     let ids: Vec<i64> = q
-        .build()
         .fetch_all(&state.db)
         .await?
         .iter()
@@ -235,7 +236,7 @@ pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
     })
 }
 
-fn row_episode(r: &sqlx::sqlite::SqliteRow) -> Result<Episode, sqlx::Error> {
+fn row_episode(r: &crate::db::DbRow) -> Result<Episode, sqlx::Error> {
     Ok(Episode {
         index: r.try_get::<i64, _>("idx")? as u32,
         ep_return: r.try_get("ep_return")?,

@@ -7,6 +7,8 @@ use super::validate::{
     check_completion, check_create, check_episode, check_sources, episode_refusal,
 };
 use super::{CompleteRun, CreateRun, Episode, RunRecord, selection};
+use sqlx::Row;
+
 use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
@@ -24,7 +26,8 @@ pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResul
     let mut tx = state.db.begin().await?;
     let run_id = sqlx::query(
         "INSERT INTO runs (target_cell, driver, phi, instance, method, client_version, state_dim, \
-         status, created_by, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, 'running', ?, ?)",
+         status, created_by, created_at) VALUES ($1, $2, $3, $4, $5, $6, $7, 'running', $8, $9) \
+         RETURNING id",
     )
     .bind(&c.target_cell)
     .bind(&c.instance.driver)
@@ -35,11 +38,11 @@ pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResul
     .bind(i64::from(c.state_dim))
     .bind(&caller.name)
     .bind(crate::time::now_millis())
-    .execute(&mut *tx)
+    .fetch_one(&mut *tx)
     .await?
-    .last_insert_rowid();
+    .try_get::<i64, _>("id")?;
     for (pos, id) in ids.iter().enumerate() {
-        sqlx::query("INSERT INTO run_sources (run_id, position, model_id) VALUES (?, ?, ?)")
+        sqlx::query("INSERT INTO run_sources (run_id, position, model_id) VALUES ($1, $2, $3)")
             .bind(run_id)
             .bind(pos as i64)
             .bind(id)
@@ -48,7 +51,7 @@ pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResul
     }
     if let Some(sel) = &selection {
         sqlx::query(
-            "INSERT INTO run_selections (run_id, method, seed, transitions) VALUES (?, ?, ?, ?)",
+            "INSERT INTO run_selections (run_id, method, seed, transitions) VALUES ($1, $2, $3, $4)",
         )
         .bind(run_id)
         .bind(&sel.method)
@@ -59,7 +62,7 @@ pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResul
         for (rank, model_id, error) in &sel.candidates {
             sqlx::query(
                 "INSERT INTO run_selection_candidates (run_id, rank, model_id, one_step_error) \
-                 VALUES (?, ?, ?, ?)",
+                 VALUES ($1, $2, $3, $4)",
             )
             .bind(run_id)
             .bind(rank)
@@ -83,9 +86,9 @@ pub async fn append_episode(
     check_episode(&e)?;
     let inserted = sqlx::query(
         "INSERT INTO run_episodes (run_id, idx, ep_return, success, steps) \
-         SELECT ?1, ?2, ?3, ?4, ?5 WHERE \
-         (SELECT status FROM runs WHERE id = ?1) = 'running' AND \
-         (SELECT COALESCE(MAX(idx), 0) FROM run_episodes WHERE run_id = ?1) = ?2 - 1",
+         SELECT $1, $2, $3, $4, $5 WHERE \
+         (SELECT status FROM runs WHERE id = $1) = 'running' AND \
+         (SELECT COALESCE(MAX(idx), 0) FROM run_episodes WHERE run_id = $1) = $2 - 1",
     )
     .bind(run_id)
     .bind(i64::from(e.index))
@@ -113,8 +116,8 @@ pub async fn complete(state: &AppState, run_id: i64, c: CompleteRun) -> ApiResul
     let labels =
         serde_json::to_string(&c.row_labels).map_err(|e| ApiError::internal(e.to_string()))?;
     let updated = sqlx::query(
-        "UPDATE runs SET status = 'completed', completed_at = ?, theta_agg = ?, row_labels = ?, \
-         first_success = ? WHERE id = ? AND status = 'running'",
+        "UPDATE runs SET status = 'completed', completed_at = $1, theta_agg = $2, row_labels = $3, \
+         first_success = $4 WHERE id = $5 AND status = 'running'",
     )
     .bind(crate::time::now_millis())
     .bind(&theta)
