@@ -238,7 +238,7 @@ async fn an_expired_token_is_refused_even_from_the_cache() {
 }
 
 async fn sqlx_set_expiry(reg: &TestRegistry, id: i64, at: i64) {
-    let done = sqlx::query("UPDATE tokens SET expires_at = ? WHERE id = ?")
+    let done = sqlx::query("UPDATE tokens SET expires_at = $1 WHERE id = $2")
         .bind(at)
         .bind(id)
         .execute(&reg.server.state().db)

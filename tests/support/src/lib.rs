@@ -8,6 +8,7 @@
 //! | `ensemble` | a random but valid ensemble, the small training configuration | `models` |
 //! | [`process`] | the output of a program that must succeed (`ok`) or fail (`failed`) | — |
 //! | `raw` | a safetensors file joined and split byte for byte | — |
+//! | `postgres` | a throw-away PostgreSQL cluster; `TRANSAM_TEST_DATABASE=postgres` puts every `Server` on it | `registry` |
 //! | `registry` | the registry in-process on loopback: async `TestRegistry`, blocking `Registry` | `registry` (`cli` adds the client side) |
 //! | `requests` | the requests the registry tests send most: run and episode bodies, `TestRegistry::{create_run, add_episodes, complete_run, post_token}` | `registry` |
 //! | `ur5` | the controller emulator on ephemeral ports and a cell configuration for it | `ur5` |
@@ -37,6 +38,8 @@ pub mod dynamics;
 pub mod ensemble;
 pub mod process;
 pub mod raw;
+#[cfg(feature = "registry")]
+pub mod postgres;
 #[cfg(feature = "registry")]
 pub mod registry;
 #[cfg(feature = "registry")]

@@ -5,13 +5,15 @@
 //! [`TestRegistry`] is it for async tests (the server's `#[tokio::test]`s: its own temp
 //! dir, the three usual tokens, JSON over reqwest), [`Registry`] for blocking ones (the
 //! end-to-end tests: a private runtime, so the blocking client can run on the test
-//! thread).
+//! thread). With `TRANSAM_TEST_DATABASE=postgres` a server keeps its metadata in a
+//! database of the test PostgreSQL cluster ([`crate::postgres`]), one per data directory.
 
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
 
 use transam_registry::auth::{Scope, create_token};
+use transam_registry::db::DatabaseUrl;
 use transam_registry::{AppState, Config, RunningRegistry};
 
 /// A registry serving a data directory on 127.0.0.1.
@@ -27,6 +29,10 @@ impl Server {
         let mut config = Config::new(data);
         config.bind = SocketAddr::from(([127, 0, 0, 1], 0));
         tweak(&mut config);
+        if config.database_url.is_none() && crate::postgres::enabled() {
+            let url = crate::postgres::database_for(&config.data_dir).await;
+            config.database_url = Some(DatabaseUrl::parse(&url).unwrap());
+        }
         let running = transam_registry::spawn(config.clone()).await.unwrap();
         Server {
             config,
