@@ -257,12 +257,14 @@ async fn lookup(db: &Pool, hash: &str) -> Result<CachedToken, Refusal> {
         reason: "internal",
         error: e.into(),
     };
-    let row = sqlx::query(
-        "SELECT id, name, scopes, expires_at, last_used_at, revoked_at FROM tokens \
-         WHERE token_hash = $1",
-    )
-    .bind(hash)
-    .fetch_optional(db)
+    let row = crate::db::read(|| {
+        sqlx::query(
+            "SELECT id, name, scopes, expires_at, last_used_at, revoked_at FROM tokens \
+             WHERE token_hash = $1",
+        )
+        .bind(hash)
+        .fetch_optional(db)
+    })
     .await
     .map_err(internal)?
     .ok_or_else(|| Refusal::unauthorized("unknown", "the bearer token is not valid"))?;

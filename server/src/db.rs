@@ -14,7 +14,7 @@ use std::str::FromStr;
 use std::time::Duration;
 
 use sqlx::any::{AnyConnectOptions, AnyPoolOptions};
-use sqlx::{Executor, Row};
+use sqlx::{Connection as _, Executor, Row};
 
 /// The pool every handler shares.
 pub type Pool = sqlx::AnyPool;
@@ -142,17 +142,32 @@ fn percent_encode_path(path: &str) -> String {
     out
 }
 
+/// How long opening the database may take (an unreachable host), and a request may wait
+/// for a pooled connection.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
 /// Opens a pool on the database (creating a SQLite file if missing). Fails when the
 /// database cannot be reached or refuses the credentials: the pool connects once here.
 pub async fn open(url: &DatabaseUrl) -> Result<Pool, sqlx::Error> {
     sqlx::any::install_default_drivers();
     let options = AnyConnectOptions::from_str(&url.connect_url())?;
+    // One connection first, for its error: the pool retries a refused connection until its
+    // acquire timeout and then reports only that it timed out.
+    let probe = tokio::time::timeout(CONNECT_TIMEOUT, sqlx::AnyConnection::connect_with(&options))
+        .await
+        .map_err(|_| {
+            sqlx::Error::Io(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!("no answer within {} s", CONNECT_TIMEOUT.as_secs()),
+            ))
+        })??;
+    probe.close().await?;
     let sqlite = !url.is_postgres();
     AnyPoolOptions::new()
         .max_connections(8)
         .min_connections(1)
         // Bounds the wait for an unreachable server at start-up and for a full pool.
-        .acquire_timeout(Duration::from_secs(10))
+        .acquire_timeout(CONNECT_TIMEOUT)
         .after_connect(move |conn, _meta| {
             Box::pin(async move {
                 if sqlite {

@@ -123,6 +123,15 @@ impl IntoResponse for ApiError {
 
 impl From<sqlx::Error> for ApiError {
     fn from(e: sqlx::Error) -> Self {
+        if crate::db::is_unavailable(&e) {
+            // Not the request's fault and not a bug: the database is down or restarting
+            // (reads were retried already); the client may try again.
+            return ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "database-unavailable",
+                format!("the database is unavailable: {e}"),
+            );
+        }
         ApiError::internal(format!("database error: {e}"))
     }
 }

@@ -272,23 +272,21 @@ pub(crate) fn not_found(r: &ModelRef) -> ApiError {
 
 /// Looks a model up by digest or alias.
 pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
-    let row =
-        match r {
-            ModelRef::Digest(d) => {
-                sqlx::query(sqlx::AssertSqlSafe(format!(
-                    "{SELECT_MODEL} WHERE m.digest = $1"
-                )))
-                .bind(d.as_str())
-                .fetch_optional(&state.db)
-                .await?
-            }
-            ModelRef::Alias(a) => sqlx::query(sqlx::AssertSqlSafe(format!(
+    let (sql, key) = match r {
+        ModelRef::Digest(d) => (format!("{SELECT_MODEL} WHERE m.digest = $1"), d.as_str()),
+        ModelRef::Alias(a) => (
+            format!(
                 "{SELECT_MODEL} WHERE m.id = (SELECT model_id FROM model_aliases WHERE alias = $1)"
-            )))
-            .bind(a)
+            ),
+            a.as_str(),
+        ),
+    };
+    let row = crate::db::read(|| {
+        sqlx::query(sqlx::AssertSqlSafe(sql.clone()))
+            .bind(key)
             .fetch_optional(&state.db)
-            .await?,
-        };
+    })
+    .await?;
     match row {
         Some(row) => record_from_row(&row),
         None => Err(not_found(r)),
@@ -298,23 +296,15 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
 /// Resolves a reference to the digest of a registered model with one indexed lookup (the
 /// download path needs neither tags nor aliases). 404 naming `ref` when there is none.
 pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha256Hex> {
-    let row = match r {
-        ModelRef::Digest(d) => {
-            sqlx::query("SELECT digest FROM models WHERE digest = $1")
-                .bind(d.as_str())
-                .fetch_optional(&state.db)
-                .await?
-        }
-        ModelRef::Alias(a) => {
-            sqlx::query(
-                "SELECT m.digest FROM model_aliases a JOIN models m ON m.id = a.model_id \
-                 WHERE a.alias = $1",
-            )
-            .bind(a)
-            .fetch_optional(&state.db)
-            .await?
-        }
+    let (sql, key) = match r {
+        ModelRef::Digest(d) => ("SELECT digest FROM models WHERE digest = $1", d.as_str()),
+        ModelRef::Alias(a) => (
+            "SELECT m.digest FROM model_aliases a JOIN models m ON m.id = a.model_id \
+             WHERE a.alias = $1",
+            a.as_str(),
+        ),
     };
+    let row = crate::db::read(|| sqlx::query(sql).bind(key).fetch_optional(&state.db)).await?;
     match row {
         Some(row) => Sha256Hex::of_hex(&row.try_get::<String, _>("digest")?),
         None => Err(not_found(r)),

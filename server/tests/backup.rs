@@ -196,6 +196,9 @@ async fn upload_models(reg: &TestRegistry, n: u64, phi_step: f64, cell: &str) ->
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn backup_while_writing_restores_every_model_and_run() {
+    if transam_testkit::postgres::skip("backup/restore snapshot the SQLite file (pg_dump on PostgreSQL)") {
+        return;
+    }
     let reg = Arc::new(TestRegistry::start().await);
     // Before the writers: three models, one yanked, and a completed run over two.
     let seeded = upload_models(&reg, 3, 0.2, "seed").await;
@@ -329,6 +332,9 @@ fn unwritable_target(base: &Path) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_targets_and_damaged_backups_are_refused_naming_the_flag() {
+    if transam_testkit::postgres::skip("backup/restore snapshot the SQLite file (pg_dump on PostgreSQL)") {
+        return;
+    }
     let reg = TestRegistry::start().await;
     let digests = upload_models(&reg, 2, 0.1, "line-1").await;
     let data = path(reg.dir.path()).to_string();

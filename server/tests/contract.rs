@@ -115,6 +115,14 @@ async fn schemathesis_finds_nothing_in_any_phase() {
     .execute(&reg.server.state().db)
     .await
     .unwrap();
+    if transam_testkit::postgres::enabled() {
+        // SQLite numbers the next token after the largest id; PostgreSQL's identity
+        // sequence is moved there by hand.
+        sqlx::query("SELECT setval(pg_get_serial_sequence('tokens', 'id'), 7340032000000000)")
+            .execute(&reg.server.state().db)
+            .await
+            .unwrap();
+    }
     let token = reg.server.token("schemathesis", &[Scope::Admin]).await;
 
     std::fs::write(work.path().join("schemathesis.toml"), config()).unwrap();

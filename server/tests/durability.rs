@@ -20,6 +20,7 @@ fn start(dir: &Path) -> (Child, String) {
     let mut child = Command::new(BIN)
         .args(["serve", "--bind", "127.0.0.1:0", "--data"])
         .arg(dir)
+        .envs(transam_testkit::postgres::child_env(dir))
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -49,6 +50,7 @@ fn token(dir: &Path) -> String {
             "--data",
         ])
         .arg(dir)
+        .envs(transam_testkit::postgres::child_env(dir))
         .output()
         .unwrap();
     transam_testkit::process::ok(&out).trim().to_string()
@@ -204,6 +206,9 @@ fn sigkill_mid_upload_leaves_no_partial_model() {
 
 #[test]
 fn migrate_and_token_cli() {
+    if transam_testkit::postgres::skip("checks the SQLite file registry.db in the data directory") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(BIN)
         .args(["migrate", "--data"])

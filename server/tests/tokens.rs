@@ -311,6 +311,7 @@ fn cli(dir: &Path, args: &[&str]) -> (bool, String, String) {
         .args(args)
         .arg("--data")
         .arg(dir)
+        .envs(transam_testkit::postgres::child_env(dir))
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
@@ -445,6 +446,7 @@ fn no_token_appears_in_any_log_line() {
             "--data",
         ])
         .arg(dir.path())
+        .envs(transam_testkit::postgres::child_env(dir.path()))
         .env("RUST_LOG", "trace")
         .stdout(Stdio::piped())
         .stderr(log)

@@ -55,10 +55,12 @@ pub async fn targets(state: &AppState) -> ApiResult<Vec<TargetRuns>> {
 
 /// One run with its sources and episodes.
 pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
-    let row = sqlx::query("SELECT * FROM runs WHERE id = $1")
-        .bind(run_id)
-        .fetch_optional(&state.db)
-        .await?
+    let row = crate::db::read(|| {
+        sqlx::query("SELECT * FROM runs WHERE id = $1")
+            .bind(run_id)
+            .fetch_optional(&state.db)
+    })
+    .await?
         .ok_or_else(|| ApiError::not_found(format!("no run with id {run_id}")).field("id"))?;
     let mut run = run_from_row(&row)?;
     let sources = sqlx::query(

@@ -214,15 +214,23 @@ pub async fn database_for(data_dir: &Path) -> String {
         .clone()
 }
 
-/// Environment for a `transam-registry` child on `data_dir`: `TRANSAM_DATABASE_URL` on
-/// PostgreSQL runs, nothing on SQLite ones.
-pub async fn child_env(data_dir: &Path) -> Vec<(String, String)> {
-    if enabled() {
-        vec![(
-            "TRANSAM_DATABASE_URL".to_string(),
-            database_for(data_dir).await,
-        )]
-    } else {
-        Vec::new()
+/// Environment for a `transam-registry` child on `data_dir`: `TRANSAM_DATABASE_URL` (the
+/// directory's database, as its in-process servers get) on PostgreSQL runs, nothing on
+/// SQLite ones. Callable from sync tests and async ones alike.
+pub fn child_env(data_dir: &Path) -> Vec<(String, String)> {
+    if !enabled() {
+        return Vec::new();
     }
+    let dir = data_dir.to_path_buf();
+    // A thread of its own: a runtime cannot be started inside the caller's.
+    let url = std::thread::spawn(move || {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+            .block_on(database_for(&dir))
+    })
+    .join()
+    .unwrap();
+    vec![("TRANSAM_DATABASE_URL".to_string(), url)]
 }
