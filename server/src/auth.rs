@@ -38,11 +38,7 @@ pub fn generate_token() -> Result<String, getrandom::Error> {
 
 /// Mints a token that never expires, stores its hash, returns the token (to be shown
 /// once). [`crate::tokens::mint`] is the same with an expiry and the new row's id.
-pub async fn create_token(
-    pool: &Pool,
-    name: &str,
-    scopes: &[Scope],
-) -> Result<String, ApiError> {
+pub async fn create_token(pool: &Pool, name: &str, scopes: &[Scope]) -> Result<String, ApiError> {
     crate::tokens::mint(pool, name, scopes, None)
         .await
         .map(|(_, token)| token)

@@ -97,7 +97,10 @@ impl DatabaseUrl {
         match self {
             DatabaseUrl::Sqlite(p) => {
                 // mode=rwc: create the file if missing, as the registry always did.
-                format!("sqlite://{}?mode=rwc", percent_encode_path(&p.to_string_lossy()))
+                format!(
+                    "sqlite://{}?mode=rwc",
+                    percent_encode_path(&p.to_string_lossy())
+                )
             }
             DatabaseUrl::Postgres(u) => u.clone(),
         }
@@ -364,7 +367,10 @@ mod tests {
         );
         assert!(DatabaseUrl::parse("postgresql://u:p@127.0.0.1:5/db").is_ok());
         let e = DatabaseUrl::parse("mysql://root:secret@h/db").unwrap_err();
-        assert!(e.contains("mysql://root:***@h/db") && !e.contains("secret"), "{e}");
+        assert!(
+            e.contains("mysql://root:***@h/db") && !e.contains("secret"),
+            "{e}"
+        );
         assert!(DatabaseUrl::parse("sqlite::memory:").is_err());
         assert_eq!(
             DatabaseUrl::Postgres("postgres://u:pw@h:1/d".into()).redacted(),

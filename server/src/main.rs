@@ -54,7 +54,9 @@ impl DataArg {
                     "--database-url sqlite://{}: `transam-registry {command}` works on the \
                      database file of --data ({}); leave --database-url out",
                     file.display(),
-                    self.data.join(transam_registry::db::DATABASE_FILE).display()
+                    self.data
+                        .join(transam_registry::db::DATABASE_FILE)
+                        .display()
                 ))
             }
             _ => Ok(()),

@@ -5,11 +5,11 @@
 
 use std::collections::BTreeMap;
 
+use crate::db::{Connection, DbRow, Filter};
 use axum::body::Body;
 use axum::http::StatusCode;
 use http_body_util::BodyExt;
 use serde::Deserialize;
-use crate::db::{Connection, DbRow, Filter};
 use sqlx::Row;
 use utoipa::IntoParams;
 

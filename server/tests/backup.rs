@@ -196,7 +196,9 @@ async fn upload_models(reg: &TestRegistry, n: u64, phi_step: f64, cell: &str) ->
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn backup_while_writing_restores_every_model_and_run() {
-    if transam_testkit::postgres::skip("backup/restore snapshot the SQLite file (pg_dump on PostgreSQL)") {
+    if transam_testkit::postgres::skip(
+        "backup/restore snapshot the SQLite file (pg_dump on PostgreSQL)",
+    ) {
         return;
     }
     let reg = Arc::new(TestRegistry::start().await);
@@ -332,7 +334,9 @@ fn unwritable_target(base: &Path) -> PathBuf {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_targets_and_damaged_backups_are_refused_naming_the_flag() {
-    if transam_testkit::postgres::skip("backup/restore snapshot the SQLite file (pg_dump on PostgreSQL)") {
+    if transam_testkit::postgres::skip(
+        "backup/restore snapshot the SQLite file (pg_dump on PostgreSQL)",
+    ) {
         return;
     }
     let reg = TestRegistry::start().await;

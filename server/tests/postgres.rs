@@ -16,8 +16,8 @@ use serde_json::{Value, json};
 use transam_registry::db::DatabaseUrl;
 use transam_registry::{Config, StartError};
 use transam_testkit::postgres;
-use transam_testkit::requests::run_body;
 use transam_testkit::registry::TestRegistry;
+use transam_testkit::requests::run_body;
 
 const BIN: &str = env!("CARGO_BIN_EXE_transam-registry");
 
@@ -79,7 +79,12 @@ fn the_commands_refuse_other_schemes_and_pg_backups_before_starting() {
         vec!["token", "list"],
     ] {
         let mut args = cmd.clone();
-        args.extend(["--data", data, "--database-url", "mysql://root:pw@127.0.0.1/r"]);
+        args.extend([
+            "--data",
+            data,
+            "--database-url",
+            "mysql://root:pw@127.0.0.1/r",
+        ]);
         let err = run(&args);
         assert!(
             err.contains("--database-url") && err.contains("unsupported database URL"),
@@ -87,7 +92,15 @@ fn the_commands_refuse_other_schemes_and_pg_backups_before_starting() {
         );
     }
     let pg = "postgres://u:secret@127.0.0.1:1/r";
-    let err = run(&["backup", "--data", data, "--database-url", pg, "--to", "/tmp/nope"]);
+    let err = run(&[
+        "backup",
+        "--data",
+        data,
+        "--database-url",
+        pg,
+        "--to",
+        "/tmp/nope",
+    ]);
     assert!(
         err.contains("pg_dump") && err.contains("--database-url") && !err.contains("secret"),
         "{err}"
@@ -154,14 +167,16 @@ async fn concurrent_run_creation_gives_distinct_ids() {
         .await;
     let body = run_body("cell-7", 0.4, &[digest], "transam");
     let url = reg.url("/api/v1/runs");
-    let ids: HashSet<i64> = at_once(16, || reg.http.post(&url).bearer_auth(&reg.cell).json(&body))
-        .await
-        .into_iter()
-        .map(|(s, run)| {
-            assert_eq!(s, 201, "{run}");
-            run["id"].as_i64().unwrap()
-        })
-        .collect();
+    let ids: HashSet<i64> = at_once(16, || {
+        reg.http.post(&url).bearer_auth(&reg.cell).json(&body)
+    })
+    .await
+    .into_iter()
+    .map(|(s, run)| {
+        assert_eq!(s, 201, "{run}");
+        run["id"].as_i64().unwrap()
+    })
+    .collect();
     assert_eq!(ids.len(), 16);
 }
 
@@ -216,10 +231,7 @@ async fn concurrent_alias_swaps_neither_deadlock_nor_split_an_alias() {
 }
 
 /// Sends `n` copies of a request at once (each on its own task): the statuses and bodies.
-async fn at_once(
-    n: usize,
-    request: impl Fn() -> reqwest::RequestBuilder,
-) -> Vec<(u16, Value)> {
+async fn at_once(n: usize, request: impl Fn() -> reqwest::RequestBuilder) -> Vec<(u16, Value)> {
     let tasks: Vec<_> = (0..n)
         .map(|_| {
             let r = request();

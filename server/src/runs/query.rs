@@ -61,7 +61,7 @@ pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
             .fetch_optional(&state.db)
     })
     .await?
-        .ok_or_else(|| ApiError::not_found(format!("no run with id {run_id}")).field("id"))?;
+    .ok_or_else(|| ApiError::not_found(format!("no run with id {run_id}")).field("id"))?;
     let mut run = run_from_row(&row)?;
     let sources = sqlx::query(
         "SELECT m.digest, m.cell, m.phi, m.driver, y.reason AS yank_reason, y.yanked_by, y.yanked_at \

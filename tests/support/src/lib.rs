@@ -36,10 +36,10 @@
 pub mod dynamics;
 #[cfg(feature = "models")]
 pub mod ensemble;
-pub mod process;
-pub mod raw;
 #[cfg(feature = "registry")]
 pub mod postgres;
+pub mod process;
+pub mod raw;
 #[cfg(feature = "registry")]
 pub mod registry;
 #[cfg(feature = "registry")]

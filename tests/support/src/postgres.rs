@@ -122,7 +122,10 @@ fn start() -> Cluster {
     let dir = PathBuf::from(String::from_utf8(made.stdout).unwrap().trim());
     let pwfile = dir.join("pw");
     let wrote = as_unprivileged("sh")
-        .args(["-c", &format!("printf %s '{PASSWORD}' > '{}'", pwfile.display())])
+        .args([
+            "-c",
+            &format!("printf %s '{PASSWORD}' > '{}'", pwfile.display()),
+        ])
         .status()
         .unwrap();
     assert!(wrote.success());
@@ -130,7 +133,14 @@ fn start() -> Cluster {
     let init = as_unprivileged(bin.join("initdb").to_str().unwrap())
         .arg("-D")
         .arg(&data)
-        .args(["-U", USER, "--auth=scram-sha-256", "-E", "UTF8", "--locale=C"])
+        .args([
+            "-U",
+            USER,
+            "--auth=scram-sha-256",
+            "-E",
+            "UTF8",
+            "--locale=C",
+        ])
         .arg(format!("--pwfile={}", pwfile.display()))
         .args(["--no-sync", "--no-instructions"])
         .output()
