@@ -248,3 +248,39 @@ async fn at_once(n: usize, request: impl Fn() -> reqwest::RequestBuilder) -> Vec
     }
     out
 }
+
+#[tokio::test]
+async fn reads_survive_the_database_dropping_every_connection() {
+    let url = postgres::fresh_database().await;
+    let db = url.rsplit('/').next().unwrap().to_string();
+    let reg = TestRegistry::start_with({
+        let url = url.clone();
+        move |c| c.database_url = Some(DatabaseUrl::parse(&url).unwrap())
+    })
+    .await;
+    let digest = reg
+        .upload_model(model_bytes(7, 0.3, 8, &[8], 2), "cell=line-1")
+        .await;
+    // What a PostgreSQL restart does to the pool: every session of the database ends.
+    let admin = transam_registry::db::open(
+        &DatabaseUrl::parse(&postgres::cluster().url("postgres")).unwrap(),
+    )
+    .await
+    .unwrap();
+    for _ in 0..3 {
+        let ended = sqlx::query(sqlx::AssertSqlSafe(format!(
+            "SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = '{db}'"
+        )))
+        .fetch_all(&admin)
+        .await
+        .unwrap();
+        assert!(!ended.is_empty());
+        let (s, m) = reg
+            .get_json(&format!("/api/v1/models/{digest}"), &reg.cell)
+            .await;
+        assert_eq!(s, 200, "{m}");
+        let (s, page) = reg.get_json("/api/v1/models", &reg.cell).await;
+        assert_eq!(s, 200, "{page}");
+    }
+    admin.close().await;
+}
