@@ -238,7 +238,7 @@ async fn an_expired_token_is_refused_even_from_the_cache() {
 }
 
 async fn sqlx_set_expiry(reg: &TestRegistry, id: i64, at: i64) {
-    let done = sqlx::query("UPDATE tokens SET expires_at = ? WHERE id = ?")
+    let done = sqlx::query("UPDATE tokens SET expires_at = $1 WHERE id = $2")
         .bind(at)
         .bind(id)
         .execute(&reg.server.state().db)
@@ -311,6 +311,7 @@ fn cli(dir: &Path, args: &[&str]) -> (bool, String, String) {
         .args(args)
         .arg("--data")
         .arg(dir)
+        .envs(transam_testkit::postgres::child_env(dir))
         .env("RUST_LOG", "warn")
         .output()
         .unwrap();
@@ -445,6 +446,7 @@ fn no_token_appears_in_any_log_line() {
             "--data",
         ])
         .arg(dir.path())
+        .envs(transam_testkit::postgres::child_env(dir.path()))
         .env("RUST_LOG", "trace")
         .stdout(Stdio::piped())
         .stderr(log)

@@ -8,6 +8,7 @@
 //! | `ensemble` | a random but valid ensemble, the small training configuration | `models` |
 //! | [`process`] | the output of a program that must succeed (`ok`) or fail (`failed`) | — |
 //! | `raw` | a safetensors file joined and split byte for byte | — |
+//! | `postgres` | a throw-away PostgreSQL cluster; `TRANSAM_TEST_DATABASE=postgres` puts every `Server` on it | `registry` |
 //! | `registry` | the registry in-process on loopback: async `TestRegistry`, blocking `Registry` | `registry` (`cli` adds the client side) |
 //! | `requests` | the requests the registry tests send most: run and episode bodies, `TestRegistry::{create_run, add_episodes, complete_run, post_token}` | `registry` |
 //! | `ur5` | the controller emulator on ephemeral ports and a cell configuration for it | `ur5` |
@@ -35,6 +36,8 @@
 pub mod dynamics;
 #[cfg(feature = "models")]
 pub mod ensemble;
+#[cfg(feature = "registry")]
+pub mod postgres;
 pub mod process;
 pub mod raw;
 #[cfg(feature = "registry")]
