@@ -50,8 +50,13 @@ pub const DEFAULT_MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
 /// Service configuration (flags or environment variables of `transam-registry serve`).
 #[derive(Debug, Clone)]
 pub struct Config {
-    /// Data directory: `registry.db`, `blobs/`, `tmp/`.
+    /// Data directory: `registry.db`, and `blobs/`, `tmp/` of the default file store.
     pub data_dir: PathBuf,
+    /// `--blob-store`: where model blobs live (`None`: `file://` the data directory).
+    pub blob_store: Option<storage::BlobStoreSpec>,
+    /// `--blob-sweep-grace-secs`: the sweep removes an unreferenced blob or a temp
+    /// upload only once it is older than this (another replica may be uploading it).
+    pub blob_sweep_grace: Duration,
     /// Address to listen on; port 0 picks a free port (see [`RunningRegistry::addr`]).
     pub bind: SocketAddr,
     /// Largest accepted request body in bytes (413 above).
@@ -74,6 +79,8 @@ impl Config {
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
         Config {
             data_dir: data_dir.into(),
+            blob_store: None,
+            blob_sweep_grace: storage::DEFAULT_SWEEP_GRACE,
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             web_requires_token: false,
@@ -82,6 +89,13 @@ impl Config {
             token_cache_ttl: auth::TOKEN_CACHE_TTL,
             limits: limits::LimitsConfig::default(),
         }
+    }
+
+    /// The blob store in use: `--blob-store`, else the data directory's.
+    pub fn blob_store_spec(&self) -> storage::BlobStoreSpec {
+        self.blob_store
+            .clone()
+            .unwrap_or_else(|| storage::BlobStoreSpec::File(self.data_dir.clone()))
     }
 }
 
@@ -100,16 +114,22 @@ impl AppState {
     /// The bytes of a registered model's blob, from the cache or else from disk (then
     /// cached). Callers must have checked that `digest` is a registered model: the cache
     /// relies on holding nothing else.
-    pub async fn model_blob(&self, digest: &storage::Sha256Hex) -> std::io::Result<Bytes> {
+    pub async fn model_blob(
+        &self,
+        digest: &storage::Sha256Hex,
+    ) -> Result<Bytes, storage::StoreError> {
         match self.blob_cache.get(digest) {
             Some(bytes) => Ok(bytes),
             None => self.load_blob(digest).await,
         }
     }
 
-    /// Reads a registered model's blob from disk and caches it (after a cache miss).
-    pub async fn load_blob(&self, digest: &storage::Sha256Hex) -> std::io::Result<Bytes> {
-        let bytes = Bytes::from(self.blobs.read(digest).await?);
+    /// Reads a registered model's blob from the store and caches it (after a cache miss).
+    pub async fn load_blob(
+        &self,
+        digest: &storage::Sha256Hex,
+    ) -> Result<Bytes, storage::StoreError> {
+        let bytes = self.blobs.read(digest).await?;
         self.blob_cache.insert(digest.clone(), bytes.clone());
         Ok(bytes)
     }
@@ -123,6 +143,10 @@ pub enum StartError {
         path: String,
         source: std::io::Error,
     },
+    /// The blob store cannot be opened or does not answer (the message names
+    /// `--blob-store`).
+    #[error("{0}")]
+    BlobStore(String),
     #[error("database: {0}")]
     Database(#[from] sqlx::Error),
     #[error("migrations: {0}")]
@@ -148,25 +172,16 @@ pub async fn open_database(data_dir: &std::path::Path) -> Result<SqlitePool, Sta
     Ok(db)
 }
 
-/// Opens the data directory for serving: [`open_database`], then sweeps leftovers of
-/// interrupted uploads (temp files, unreferenced blobs). Only one server may use a data
-/// directory at a time.
+/// Opens the blob store (and checks that it answers: nothing else is started if it does
+/// not), then [`open_database`], then sweeps leftovers of interrupted uploads older than
+/// the sweep grace (temp uploads, unreferenced blobs). Several servers may share one
+/// store; the sweep grace keeps them from removing each other's uploads in progress.
 pub async fn open(config: Config) -> Result<AppState, StartError> {
-    let dir_err = |source| StartError::DataDir {
-        path: config.data_dir.display().to_string(),
-        source,
-    };
+    let blobs = storage::BlobStore::connect(&config.blob_store_spec(), config.blob_sweep_grace)
+        .await
+        .map_err(StartError::BlobStore)?;
     let db = open_database(&config.data_dir).await?;
-    let blobs = storage::BlobStore::open(&config.data_dir).map_err(dir_err)?;
-    let referenced = db::all_digests(&db).await?;
-    let (tmp, orphans) = blobs.sweep(&referenced).map_err(dir_err)?;
-    if tmp + orphans > 0 {
-        tracing::warn!(
-            temp_files = tmp,
-            orphan_blobs = orphans,
-            "removed leftovers of interrupted uploads"
-        );
-    }
+    sweep(&db, &blobs).await?;
     Ok(AppState {
         db,
         blobs: Arc::new(blobs),
@@ -175,6 +190,31 @@ pub async fn open(config: Config) -> Result<AppState, StartError> {
         metrics: Arc::new(crate::metrics::Metrics::new()),
         config: Arc::new(config),
     })
+}
+
+/// One orphan sweep of the blob store against the database's digests.
+pub async fn sweep(db: &SqlitePool, blobs: &storage::BlobStore) -> Result<(), StartError> {
+    // The digests are read before the store is listed: a blob whose row is inserted in
+    // between is younger than the grace, so it is not removed.
+    let referenced = db::all_digests(db).await?;
+    let (tmp, orphans) = blobs
+        .sweep(&referenced)
+        .await
+        .map_err(|e| StartError::BlobStore(format!("--blob-store {}: sweep: {e}", blobs.spec())))?;
+    if tmp + orphans > 0 {
+        tracing::warn!(
+            temp_files = tmp,
+            orphan_blobs = orphans,
+            "removed leftovers of interrupted uploads"
+        );
+    }
+    Ok(())
+}
+
+/// How often a running server sweeps its blob store again (uploads that failed on
+/// another replica, or here, after start-up): the grace, at least a minute.
+fn sweep_interval(grace: Duration) -> Duration {
+    grace.max(Duration::from_secs(60))
 }
 
 /// A registry running in the background.
@@ -232,6 +272,19 @@ pub async fn spawn(config: Config) -> Result<RunningRegistry, StartError> {
             metrics.upkeep();
         }
     });
+    let sweeper = {
+        let state = state.clone();
+        tokio::spawn(async move {
+            let mut every = tokio::time::interval(sweep_interval(state.config.blob_sweep_grace));
+            every.tick().await; // The first tick is immediate: open() has just swept.
+            loop {
+                every.tick().await;
+                if let Err(e) = sweep(&state.db, &state.blobs).await {
+                    tracing::warn!(error = %e, "blob sweep failed");
+                }
+            }
+        })
+    };
     let header_timeout = state.config.limits.header_timeout;
     let task = tokio::spawn(async move {
         let served = connections::serve(listener, app, header_timeout, async move {
@@ -239,6 +292,7 @@ pub async fn spawn(config: Config) -> Result<RunningRegistry, StartError> {
         })
         .await;
         upkeep.abort();
+        sweeper.abort();
         served
     });
     tracing::info!(%addr, "transam-registry listening");

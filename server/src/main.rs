@@ -8,6 +8,7 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand};
 use transam_registry::blob_cache::DEFAULT_BLOB_CACHE_BYTES;
 use transam_registry::limits::{self, LimitsConfig, RateLimit};
+use transam_registry::storage::{BlobStoreSpec, DEFAULT_SWEEP_GRACE};
 use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth, tokens};
 
 #[derive(Parser)]
@@ -28,12 +29,43 @@ struct DataArg {
     data: PathBuf,
 }
 
+#[derive(Args)]
+struct BlobStoreArg {
+    /// Where model blobs live: file://DIR (DIR/blobs, DIR/tmp; default: the --data
+    /// directory) or s3://BUCKET/PREFIX (endpoint, region and credentials from
+    /// AWS_ENDPOINT_URL, AWS_REGION, AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY,
+    /// AWS_ALLOW_HTTP).
+    #[arg(long, env = "TRANSAM_BLOB_STORE", value_parser = BlobStoreSpec::parse)]
+    blob_store: Option<BlobStoreSpec>,
+}
+
+impl BlobStoreArg {
+    /// The backup and restore commands read and write the file layout directly.
+    fn require_file_store(&self, data: &std::path::Path, command: &str) -> anyhow::Result<()> {
+        match &self.blob_store {
+            None => Ok(()),
+            Some(BlobStoreSpec::File(dir)) if dir == data => Ok(()),
+            Some(spec) => Err(anyhow::anyhow!(
+                "--blob-store {spec}: `{command}` supports only the data directory's own file \
+                 store (file://{}); back up an object store with its own tools",
+                data.display()
+            )),
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run the HTTP service until SIGINT/SIGTERM.
     Serve {
         #[command(flatten)]
         data: DataArg,
+        #[command(flatten)]
+        blob_store: BlobStoreArg,
+        /// Seconds an unreferenced blob or temp upload must have existed before the
+        /// orphan sweep removes it (another replica may be in the middle of uploading it).
+        #[arg(long, env = "TRANSAM_BLOB_SWEEP_GRACE_SECS", default_value_t = DEFAULT_SWEEP_GRACE.as_secs())]
+        blob_sweep_grace_secs: u64,
         /// Address to listen on (port 0 picks a free one; the bound address is printed).
         #[arg(long, env = "TRANSAM_BIND", default_value = "127.0.0.1:8080")]
         bind: SocketAddr,
@@ -68,6 +100,8 @@ enum Command {
     Backup {
         #[command(flatten)]
         data: DataArg,
+        #[command(flatten)]
+        blob_store: BlobStoreArg,
         /// The backup directory to create (it must not exist yet).
         #[arg(long)]
         to: PathBuf,
@@ -80,6 +114,8 @@ enum Command {
         from: PathBuf,
         #[command(flatten)]
         data: DataArg,
+        #[command(flatten)]
+        blob_store: BlobStoreArg,
         /// Replace the registry in a data directory that is not empty (its database,
         /// blobs and temp files; nothing else there is touched).
         #[arg(long)]
@@ -201,6 +237,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Serve {
             data,
+            blob_store,
+            blob_sweep_grace_secs,
             bind,
             max_body_bytes,
             web_requires_token,
@@ -209,6 +247,8 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             limits,
         } => {
             let config = Config {
+                blob_store: blob_store.blob_store,
+                blob_sweep_grace: Duration::from_secs(blob_sweep_grace_secs),
                 bind,
                 max_body_bytes,
                 web_requires_token,
@@ -229,7 +269,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             println!("database in {} is up to date", data.data.display());
         }
         Command::Token { command } => token_command(command).await?,
-        Command::Backup { data, to } => {
+        Command::Backup {
+            data,
+            blob_store,
+            to,
+        } => {
+            blob_store.require_file_store(&data.data, "backup")?;
             let m = transam_registry::backup::backup(&data.data, &to).await?;
             eprintln!(
                 "backup of {} in {}: {}",
@@ -239,7 +284,13 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             );
             println!("{}", to.display());
         }
-        Command::Restore { from, data, force } => {
+        Command::Restore {
+            from,
+            data,
+            blob_store,
+            force,
+        } => {
+            blob_store.require_file_store(&data.data, "restore")?;
             let m = transam_registry::backup::restore(&from, &data.data, force).await?;
             eprintln!(
                 "restored {} into {}: {} (taken {})",

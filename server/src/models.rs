@@ -410,6 +410,7 @@ pub async fn upload(
         .await
         .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
     let (ex, size) = ex;
+    // The blob is complete at its content address before its row exists.
     let digest = upload.persist(&state.blobs).await?;
     let hidden = ex
         .hidden

@@ -116,16 +116,54 @@ async fn method_not_allowed(method: Method, uri: Uri) -> ApiError {
 
 #[derive(Serialize, Deserialize, ToSchema)]
 pub struct Health {
+    /// `ok` when every component is.
     pub status: String,
+    pub database: ComponentHealth,
+    pub blob_store: ComponentHealth,
 }
 
-/// Liveness and database check.
+/// One component of [`Health`].
+#[derive(Serialize, Deserialize, ToSchema)]
+pub struct ComponentHealth {
+    /// `ok` or `unavailable`.
+    pub status: String,
+    /// What it is (the blob store's `--blob-store`: `file://…`, `s3://…`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+}
+
+/// Liveness, and a check of the database and of the blob store. A failing component is
+/// a 503 problem (`database-unavailable`, `blob-store-unavailable`) naming it.
 #[utoipa::path(get, path = "/health", tag = "service",
-    responses((status = 200, body = Health), InternalError))]
+    responses((status = 200, body = Health), InternalError,
+        (status = 503, description = "The database or the blob store does not answer", body = Problem, content_type = "application/problem+json")))]
 async fn health(State(state): State<AppState>) -> ApiResult<Json<Health>> {
-    crate::db::ping(&state.db).await?;
+    let store = state.blobs.spec().to_string();
+    let (db, blobs) = tokio::join!(crate::db::ping(&state.db), state.blobs.check());
+    if let Err(e) = db {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "database-unavailable",
+            format!("database: {e}"),
+        )
+        .field("database"));
+    }
+    if let Err(e) = blobs {
+        return Err(ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "blob-store-unavailable",
+            format!("blob store {store}: {e}"),
+        )
+        .field("blob_store"));
+    }
+    let ok = |name: Option<String>| ComponentHealth {
+        status: "ok".into(),
+        name,
+    };
     Ok(Json(Health {
         status: "ok".into(),
+        database: ok(None),
+        blob_store: ok(Some(store)),
     }))
 }
 
