@@ -70,7 +70,13 @@ pub enum BlobStoreSpec {
     File(PathBuf),
     /// `s3://BUCKET/PREFIX`: `PREFIX/blobs/sha256/…` and `PREFIX/tmp/` in the bucket;
     /// endpoint, region and credentials from the AWS_* environment variables.
-    S3 { bucket: String, prefix: String },
+    S3 {
+        bucket: String,
+        prefix: String,
+        /// object_store configuration keys set over the environment's (`aws_endpoint`,
+        /// `aws_allow_http`, …): a program or a test with several stores at once.
+        options: Vec<(String, String)>,
+    },
 }
 
 impl BlobStoreSpec {
@@ -96,6 +102,7 @@ impl BlobStoreSpec {
             return Ok(BlobStoreSpec::S3 {
                 bucket: bucket.to_string(),
                 prefix: prefix.trim_matches('/').to_string(),
+                options: Vec::new(),
             });
         }
         let scheme = spec.split_once("://").map_or(spec, |(s, _)| s);
@@ -109,8 +116,10 @@ impl std::fmt::Display for BlobStoreSpec {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             BlobStoreSpec::File(dir) => write!(f, "file://{}", dir.display()),
-            BlobStoreSpec::S3 { bucket, prefix } if prefix.is_empty() => write!(f, "s3://{bucket}"),
-            BlobStoreSpec::S3 { bucket, prefix } => write!(f, "s3://{bucket}/{prefix}"),
+            BlobStoreSpec::S3 { bucket, prefix, .. } if prefix.is_empty() => {
+                write!(f, "s3://{bucket}")
+            }
+            BlobStoreSpec::S3 { bucket, prefix, .. } => write!(f, "s3://{bucket}/{prefix}"),
         }
     }
 }
@@ -206,8 +215,12 @@ impl BlobStore {
                 store
             }
             #[cfg(feature = "s3")]
-            BlobStoreSpec::S3 { bucket, prefix } => {
-                let s3 = s3::S3Store::new(bucket, prefix)
+            BlobStoreSpec::S3 {
+                bucket,
+                prefix,
+                options,
+            } => {
+                let s3 = s3::S3Store::new(bucket, prefix, options)
                     .map_err(|e| format!("--blob-store {spec}: {e}"))?;
                 Self::with_backend(Backend::S3(s3), spec.clone(), grace)
             }
@@ -618,7 +631,8 @@ mod tests {
             BlobStoreSpec::parse("s3://models/prod/reg/"),
             Ok(BlobStoreSpec::S3 {
                 bucket: "models".into(),
-                prefix: "prod/reg".into()
+                prefix: "prod/reg".into(),
+                options: Vec::new(),
             })
         );
         assert_eq!(

@@ -46,13 +46,21 @@ pub(super) struct S3Store {
 impl S3Store {
     /// The client for `bucket` from the AWS_* environment (endpoint, region, credentials,
     /// AWS_ALLOW_HTTP). Nothing is sent yet: [`S3Store::check`] does that.
-    pub(super) fn new(bucket: &str, prefix: &str) -> Result<Self, Error> {
+    pub(super) fn new(
+        bucket: &str,
+        prefix: &str,
+        options: &[(String, String)],
+    ) -> Result<Self, Error> {
         let retry = RetryConfig {
             max_retries: MAX_RETRIES,
             retry_timeout: RETRY_TIMEOUT,
             ..RetryConfig::default()
         };
-        let store = AmazonS3Builder::from_env()
+        let mut builder = AmazonS3Builder::from_env();
+        for (key, value) in options {
+            builder = builder.with_config(key.parse()?, value);
+        }
+        let store = builder
             .with_bucket_name(bucket)
             .with_retry(retry)
             .with_http_connector(RustlsConnector)
@@ -76,8 +84,7 @@ impl S3Store {
     }
 
     fn blob_key(&self, digest: &Sha256Hex) -> Path {
-        let s = digest.as_str();
-        self.key(&format!("blobs/sha256/{}/{}", &s[..2], &s[2..]))
+        self.clone_keys().blob_key(digest)
     }
 
     /// One listing request under the prefix: fails on a missing bucket, refused

@@ -9,6 +9,7 @@
 //! | [`process`] | the output of a program that must succeed (`ok`) or fail (`failed`) | — |
 //! | `raw` | a safetensors file joined and split byte for byte | — |
 //! | `registry` | the registry in-process on loopback: async `TestRegistry`, blocking `Registry` | `registry` (`cli` adds the client side) |
+//! | `s3` | moto's S3 server once per process, a bucket per test, a proxy a test can cut; `TRANSAM_TEST_BLOB_STORE=s3` puts the registry's blobs there | `registry` |
 //! | `requests` | the requests the registry tests send most: run and episode bodies, `TestRegistry::{create_run, add_episodes, complete_run, post_token}` | `registry` |
 //! | `ur5` | the controller emulator on ephemeral ports and a cell configuration for it | `ur5` |
 //!
@@ -41,6 +42,8 @@ pub mod raw;
 pub mod registry;
 #[cfg(feature = "registry")]
 pub mod requests;
+#[cfg(feature = "registry")]
+pub mod s3;
 pub mod session;
 #[cfg(feature = "ur5")]
 pub mod ur5;

@@ -5,7 +5,8 @@
 //! [`TestRegistry`] is it for async tests (the server's `#[tokio::test]`s: its own temp
 //! dir, the three usual tokens, JSON over reqwest), [`Registry`] for blocking ones (the
 //! end-to-end tests: a private runtime, so the blocking client can run on the test
-//! thread).
+//! thread). With `TRANSAM_TEST_BLOB_STORE=s3` each server keeps its blobs in a bucket
+//! of its own on the test process's moto server ([`crate::s3`]).
 
 use std::net::SocketAddr;
 use std::path::Path;
@@ -17,6 +18,7 @@ use transam_registry::{AppState, Config, RunningRegistry};
 /// A registry serving a data directory on 127.0.0.1.
 pub struct Server {
     config: Config,
+    s3: Option<crate::s3::S3Bucket>,
     addr: SocketAddr,
     running: Option<RunningRegistry>,
 }
@@ -26,10 +28,13 @@ impl Server {
     pub async fn start(data: &Path, tweak: impl FnOnce(&mut Config)) -> Server {
         let mut config = Config::new(data);
         config.bind = SocketAddr::from(([127, 0, 0, 1], 0));
+        let s3 = crate::s3::enabled().then(crate::s3::S3Bucket::new);
+        config.blob_store = s3.as_ref().map(crate::s3::S3Bucket::spec);
         tweak(&mut config);
         let running = transam_registry::spawn(config.clone()).await.unwrap();
         Server {
             config,
+            s3,
             addr: running.addr(),
             running: Some(running),
         }
@@ -43,6 +48,11 @@ impl Server {
     /// `http://ADDR`.
     pub fn base_url(&self) -> String {
         format!("http://{}", self.addr)
+    }
+
+    /// The bucket of this server's blobs, when the tests run on S3.
+    pub fn s3(&self) -> Option<&crate::s3::S3Bucket> {
+        self.s3.as_ref()
     }
 
     /// The running service's state (database, blob cache).
@@ -206,8 +216,11 @@ impl TestRegistry {
             .await
     }
 
-    /// Number of stored blob files and temp files.
+    /// Number of stored blobs and temp files (objects, on S3).
     pub fn stored_files(&self) -> (usize, usize) {
+        if let Some(s3) = self.server.s3() {
+            return (s3.keys("blobs/").len(), s3.keys("tmp/").len());
+        }
         let blobs = walk(&self.dir.path().join("blobs"));
         let tmp = walk(&self.dir.path().join("tmp"));
         (blobs, tmp)
