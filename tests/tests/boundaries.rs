@@ -61,6 +61,30 @@ fn the_cell_without_the_embedded_registry_links_no_server_crate() {
     assert_none_of("transam", &names, &SERVER_SIDE);
 }
 
+/// The README's first command (`cargo run --release -p transam -- demo`) builds the
+/// embedded registry without its `s3` feature: no object store, no TLS stack (the
+/// previous attempt's object_store built aws-lc-sys, about five minutes of C).
+#[test]
+fn the_demo_build_links_no_object_store_or_tls() {
+    let names = dependencies("transam", &[]);
+    assert!(names.contains("transam-registry"), "{names:?}");
+    assert_none_of(
+        "transam",
+        &names,
+        &["object_store", "rustls", "ring", "hyper-rustls", "aws-lc-sys", "aws-lc-rs"],
+    );
+}
+
+/// The registry's own build has the S3 store, on rustls with ring, never aws-lc.
+#[test]
+fn the_registry_reaches_s3_without_aws_lc() {
+    let names = dependencies("transam-registry", &[]);
+    for krate in ["object_store", "rustls", "ring"] {
+        assert!(names.contains(krate), "{krate} missing: {names:?}");
+    }
+    assert_none_of("transam-registry", &names, &["aws-lc-sys", "aws-lc-rs"]);
+}
+
 /// The check above can fail: the default build does pull the server in.
 #[test]
 fn the_default_cell_build_links_the_embedded_registry() {
