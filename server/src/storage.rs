@@ -91,9 +91,9 @@ impl BlobStoreSpec {
         if let Some(rest) = spec.strip_prefix("s3://") {
             let (bucket, prefix) = rest.split_once('/').unwrap_or((rest, ""));
             let ok = (3..=63).contains(&bucket.len())
-                && bucket
-                    .bytes()
-                    .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'.');
+                && bucket.bytes().all(|b| {
+                    b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'.'
+                });
             if !ok {
                 return Err(format!(
                     "{spec:?}: {bucket:?} is not an S3 bucket name (3-63 of a-z 0-9 . -)"
@@ -209,8 +209,9 @@ impl BlobStore {
     pub async fn connect(spec: &BlobStoreSpec, grace: Duration) -> Result<Self, String> {
         let store = match spec {
             BlobStoreSpec::File(dir) => {
-                let mut store = Self::open(dir)
-                    .map_err(|e| format!("--blob-store {spec}: cannot create blobs/ and tmp/: {e}"))?;
+                let mut store = Self::open(dir).map_err(|e| {
+                    format!("--blob-store {spec}: cannot create blobs/ and tmp/: {e}")
+                })?;
                 store.grace = grace;
                 store
             }
@@ -340,9 +341,16 @@ impl BlobStore {
     }
 
     /// Moves a finished upload to its content address (see [`Upload::persist`]).
-    async fn persist_file(&self, file: tokio::fs::File, src: PathBuf, digest: &Sha256Hex) -> io::Result<()> {
+    async fn persist_file(
+        &self,
+        file: tokio::fs::File,
+        src: PathBuf,
+        digest: &Sha256Hex,
+    ) -> io::Result<()> {
         let Backend::File(f) = &self.backend else {
-            return Err(io::Error::other("a file upload on a store that is not a file store"));
+            return Err(io::Error::other(
+                "a file upload on a store that is not a file store",
+            ));
         };
         let mut file = file;
         file.flush().await?;
@@ -612,7 +620,9 @@ mod tests {
     async fn the_sweep_keeps_what_is_younger_than_the_grace() {
         let dir = tempfile::tempdir().unwrap();
         let spec = BlobStoreSpec::File(dir.path().to_path_buf());
-        let store = BlobStore::connect(&spec, Duration::from_secs(3600)).await.unwrap();
+        let store = BlobStore::connect(&spec, Duration::from_secs(3600))
+            .await
+            .unwrap();
         let mut orphan = store.begin_upload().await.unwrap();
         orphan.write(b"orphan").await.unwrap();
         let orphan = orphan.persist(&store).await.unwrap();

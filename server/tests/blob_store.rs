@@ -157,10 +157,18 @@ async fn the_sweep_removes_only_orphans_older_than_the_grace() {
         format!("reg/blobs/sha256/{}/{}", &d[..2], &d[2..])
     };
     moto.put(&bucket.bucket, &orphan(1), b"old orphan");
-    moto.put(&bucket.bucket, "reg/tmp/upload-1-0.part", b"stale temp upload");
+    moto.put(
+        &bucket.bucket,
+        "reg/tmp/upload-1-0.part",
+        b"stale temp upload",
+    );
     tokio::time::sleep(Duration::from_millis(2500)).await;
     moto.put(&bucket.bucket, &orphan(2), b"fresh orphan");
-    moto.put(&bucket.bucket, "reg/tmp/upload-2-0.part", b"upload in progress");
+    moto.put(
+        &bucket.bucket,
+        "reg/tmp/upload-2-0.part",
+        b"upload in progress",
+    );
 
     let state = reg.server.state();
     transam_registry::sweep(&state.db, &state.blobs)
@@ -213,7 +221,14 @@ async fn start_up_errors_name_the_blob_store() {
 
     let strict = Moto::with_auth();
     let strict_endpoint = format!("http://{}", strict.addr());
-    let (e, _d) = start_error(spec("models", "reg", &strict_endpoint, "AKIAWRONG", "wrong")).await;
+    let (e, _d) = start_error(spec(
+        "models",
+        "reg",
+        &strict_endpoint,
+        "AKIAWRONG",
+        "wrong",
+    ))
+    .await;
     assert!(e.contains("--blob-store s3://models/reg"), "{e}");
     assert!(
         e.contains("403") || e.contains("InvalidAccessKeyId") || e.contains("Forbidden"),
@@ -226,7 +241,13 @@ fn the_binary_refuses_an_unknown_scheme_and_a_backup_of_s3() {
     let bin = env!("CARGO_BIN_EXE_transam-registry");
     let dir = tempfile::tempdir().unwrap();
     let out = std::process::Command::new(bin)
-        .args(["serve", "--bind", "127.0.0.1:0", "--blob-store", "gs://models/x"])
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--blob-store",
+            "gs://models/x",
+        ])
         .arg("--data")
         .arg(dir.path())
         .output()

@@ -18,7 +18,14 @@ const BIN: &str = env!("CARGO_BIN_EXE_transam-registry");
 
 fn start(dir: &Path) -> (Child, String) {
     let mut child = Command::new(BIN)
-        .args(["serve", "--bind", "127.0.0.1:0", "--blob-sweep-grace-secs", "0", "--data"])
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--blob-sweep-grace-secs",
+            "0",
+            "--data",
+        ])
         .arg(dir)
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())

@@ -71,7 +71,14 @@ fn the_demo_build_links_no_object_store_or_tls() {
     assert_none_of(
         "transam",
         &names,
-        &["object_store", "rustls", "ring", "hyper-rustls", "aws-lc-sys", "aws-lc-rs"],
+        &[
+            "object_store",
+            "rustls",
+            "ring",
+            "hyper-rustls",
+            "aws-lc-sys",
+            "aws-lc-rs",
+        ],
     );
 }
 

@@ -9,11 +9,11 @@ use axum::body::Bytes;
 use futures_util::StreamExt;
 use http_body_util::BodyExt;
 use object_store::aws::{AmazonS3, AmazonS3Builder};
-use object_store::path::Path;
 use object_store::client::{
     HttpClient, HttpConnector, HttpError, HttpErrorKind, HttpRequest, HttpRequestBody,
     HttpResponse, HttpResponseBody, HttpService,
 };
+use object_store::path::Path;
 use object_store::{
     ClientConfigKey, ClientOptions, ObjectStore, ObjectStoreExt, RetryConfig, WriteMultipart,
 };
@@ -128,8 +128,9 @@ impl S3Store {
         grace: Duration,
     ) -> Result<(usize, usize), Error> {
         let root = (!self.prefix.is_empty()).then(|| Path::from(self.prefix.as_str()));
-        let tmp_prefix = self.key("tmp/").to_string();
-        let blob_prefix = self.key("blobs/sha256/").to_string();
+        // Path drops trailing slashes: add them, so `tmp` never matches `tmpfoo`.
+        let tmp_prefix = format!("{}/", self.key("tmp"));
+        let blob_prefix = format!("{}/", self.key("blobs/sha256"));
         let mut listing = self.store.list(root.as_ref());
         let (mut tmp, mut orphans) = (0, 0);
         while let Some(meta) = listing.next().await {
@@ -276,10 +277,9 @@ impl HttpConnector for RustlsConnector {
         http.enforce_http(false);
         http.set_connect_timeout(Some(CONNECT_TIMEOUT));
         let connector = builder.enable_http1().wrap_connector(http);
-        let client = hyper_util::client::legacy::Client::builder(
-            hyper_util::rt::TokioExecutor::new(),
-        )
-        .build(connector);
+        let client =
+            hyper_util::client::legacy::Client::builder(hyper_util::rt::TokioExecutor::new())
+                .build(connector);
         Ok(HttpClient::new(HyperService { client }))
     }
 }
