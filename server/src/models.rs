@@ -1,5 +1,5 @@
-//! Source models: upload (streamed to a temp file, validated by the strict reader,
-//! content-addressed), listing with filters and keyset pagination, metadata, patching of
+//! Source models: upload (streamed to a temp file or object of the blob store, validated
+//! by the strict reader, moved to its content address before its row is inserted), listing with filters and keyset pagination, metadata, patching of
 //! the mutable fields (description, tags, aliases). Yanking is `crate::yanks`; every
 //! record read here carries its current yank.
 
@@ -356,7 +356,9 @@ async fn insert_labels(
     Ok(())
 }
 
-/// Streams an upload into a temp file (hashing as it goes), validates it, and stores it.
+/// Streams an upload into the blob store under a temp name (hashing as it goes),
+/// validates it, moves it to its content address, then inserts the row. A store that
+/// fails on the way is a 503 `blob-store-unavailable`, and the temp upload is dropped.
 /// Returns whether a new version was created (false: these bytes were already stored).
 pub async fn upload(
     state: &AppState,

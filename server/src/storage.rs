@@ -64,7 +64,7 @@ impl std::fmt::Display for Sha256Hex {
 pub const DEFAULT_SWEEP_GRACE: Duration = Duration::from_secs(3600);
 
 /// Where the blobs live: the value of `--blob-store`.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Clone, PartialEq, Eq)]
 pub enum BlobStoreSpec {
     /// `file://DIR`: `DIR/blobs/sha256/…` and `DIR/tmp/` (by default DIR is `--data`).
     File(PathBuf),
@@ -109,6 +109,19 @@ impl BlobStoreSpec {
         Err(format!(
             "{spec:?}: unknown scheme {scheme:?}; expected file://DIR or s3://BUCKET/PREFIX"
         ))
+    }
+}
+
+/// The option values may be credentials: only their keys are shown.
+impl std::fmt::Debug for BlobStoreSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            BlobStoreSpec::File(_) => write!(f, "{self}"),
+            BlobStoreSpec::S3 { options, .. } => {
+                let keys: Vec<&str> = options.iter().map(|(k, _)| k.as_str()).collect();
+                write!(f, "{self} (options {keys:?})")
+            }
+        }
     }
 }
 
