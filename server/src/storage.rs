@@ -352,20 +352,17 @@ impl BlobStore {
                 .map_err(|e| self.unavailable(e)),
         }
     }
+}
 
+impl FileStore {
     /// Moves a finished upload to its content address (see [`Upload::persist`]).
-    async fn persist_file(
+    async fn persist(
         &self,
-        file: tokio::fs::File,
+        mut file: tokio::fs::File,
         src: PathBuf,
         digest: &Sha256Hex,
     ) -> io::Result<()> {
-        let Backend::File(f) = &self.backend else {
-            return Err(io::Error::other(
-                "a file upload on a store that is not a file store",
-            ));
-        };
-        let mut file = file;
+        let f = self;
         file.flush().await?;
         file.sync_all().await?;
         drop(file);
@@ -565,7 +562,10 @@ impl Upload {
                 let file = file
                     .take()
                     .ok_or_else(|| io::Error::other("upload already finished"))?;
-                store.persist_file(file, path.clone(), &digest).await?;
+                let f = store.file().ok_or_else(|| {
+                    io::Error::other("a file upload on a store that is not a file store")
+                })?;
+                f.persist(file, path.clone(), &digest).await?;
             }
             #[cfg(feature = "s3")]
             Sink::S3(u) => u.persist(&digest).await.map_err(|e| u.unavailable(e))?,
