@@ -54,6 +54,13 @@ fn rules() -> Vec<(At, Value)> {
         // The web view's filter form sends empty fields, which mean "no filter".
         (ParamOf("index", "tag"), json!({"pattern": format!("^$|{TAG}")})),
         (ParamOf("index", "page_token"), json!({"pattern": format!("^$|{PAGE_TOKEN_PATTERN}")})),
+        (ParamOf("index", "phi_min"), json!({"type": ["number", "string"], "pattern": "^$"})),
+        (ParamOf("index", "phi_max"), json!({"type": ["number", "string"], "pattern": "^$"})),
+        (ParamOf("index", "state_dim"), json!({"type": ["integer", "string"], "pattern": "^$"})),
+        (ParamOf("index", "action_dim"), json!({"type": ["integer", "string"], "pattern": "^$"})),
+        (ParamOf("index", "ensemble_size"), json!({"type": ["integer", "string"], "pattern": "^$"})),
+        (ParamOf("index", "include_yanked"), json!({"type": ["boolean", "string"], "pattern": "^$"})),
+        (ParamOf("index", "limit"), json!({"type": ["integer", "string"], "pattern": "^$"})),
         (ParamOf("upload_model", "cell"), text(100)),
         (ParamOf("upload_model", "description"), json!({"maxLength": 4096})),
         (ParamOf("upload_model", "tags"), json!({"pattern": TAG_LIST})),
