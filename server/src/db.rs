@@ -145,9 +145,14 @@ fn percent_encode_path(path: &str) -> String {
     out
 }
 
-/// How long opening the database may take (an unreachable host), and a request may wait
-/// for a pooled connection.
+/// How long opening the database at start-up may take (an unreachable host).
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How long a request may wait for a pooled connection. While the database is down the
+/// pool keeps trying to reconnect for this long, which is what carries a request over a
+/// restart of a second or two; beyond it the request gets its 503 instead of hanging (a
+/// load balancer or a cell would have given up on it anyway).
+const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(3);
 
 /// Opens a pool on the database (creating a SQLite file if missing). Fails when the
 /// database cannot be reached or refuses the credentials: the pool connects once here.
@@ -169,8 +174,7 @@ pub async fn open(url: &DatabaseUrl) -> Result<Pool, sqlx::Error> {
     AnyPoolOptions::new()
         .max_connections(8)
         .min_connections(1)
-        // Bounds the wait for an unreachable server at start-up and for a full pool.
-        .acquire_timeout(CONNECT_TIMEOUT)
+        .acquire_timeout(ACQUIRE_TIMEOUT)
         .after_connect(move |conn, _meta| {
             Box::pin(async move {
                 if sqlite {
@@ -275,6 +279,8 @@ where
     let mut delays = READ_RETRY_DELAYS.iter();
     loop {
         match f().await {
+            // The pool already spent its acquire timeout reconnecting: no second wait.
+            Err(e @ sqlx::Error::PoolTimedOut) => return Err(e),
             Err(e) if is_unavailable(&e) => match delays.next() {
                 Some(d) => {
                     tracing::warn!(error = %e, "database unavailable; retrying the read");

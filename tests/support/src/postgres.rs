@@ -48,11 +48,46 @@ pub fn skip(why: &str) -> bool {
 /// The running cluster.
 pub struct Cluster {
     pub port: u16,
+    /// `pg_ctl`'s directory and the cluster's data directory, log and server options
+    /// (for [`Cluster::stop`] and [`Cluster::start_again`]).
+    bin: PathBuf,
+    data: PathBuf,
+    log: PathBuf,
+    options: String,
     /// Keeps the watchdog's stdin open: dropped (at process exit), the cluster stops.
     _watchdog: Mutex<Child>,
 }
 
 impl Cluster {
+    /// Stops the server as an operator restarting it would (`pg_ctl stop -m fast`: open
+    /// sessions are terminated, new connections refused), and waits until it is down.
+    pub fn stop(&self) {
+        self.pg_ctl(&["stop", "-m", "fast"]);
+    }
+
+    /// Starts the server again on the same port and data after [`Cluster::stop`], and
+    /// waits until it accepts connections.
+    pub fn start_again(&self) {
+        let log = self.log.display().to_string();
+        self.pg_ctl(&["start", "-l", &log, "-o", &self.options]);
+    }
+
+    fn pg_ctl(&self, args: &[&str]) {
+        let out = as_unprivileged(self.bin.join("pg_ctl").to_str().unwrap())
+            .arg("-D")
+            .arg(&self.data)
+            .arg("-w")
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "pg_ctl {args:?}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
     /// `postgres://USER:PASSWORD@127.0.0.1:PORT/DB`.
     pub fn url(&self, db: &str) -> String {
         format!("postgres://{USER}:{PASSWORD}@127.0.0.1:{}/{db}", self.port)
@@ -153,11 +188,17 @@ fn start() -> Cluster {
     let port = free_port();
     // The watchdog: postgres in the background; when our end of stdin closes (this
     // process ended), an immediate shutdown, then the directory goes.
+    let options = format!(
+        "-p {port} -c listen_addresses=127.0.0.1 -c unix_socket_directories= -c fsync=off \
+         -c synchronous_commit=off -c full_page_writes=off -c max_connections=400 \
+         -c shared_buffers=32MB"
+    );
+    // The server to stop is the one postmaster.pid names: after a `Cluster::stop` and
+    // `start_again` it is pg_ctl's child, not the watchdog's.
     let script = format!(
-        "'{postgres}' -D '{data}' -p {port} -c listen_addresses=127.0.0.1 \
-         -c unix_socket_directories= -c fsync=off -c synchronous_commit=off \
-         -c full_page_writes=off -c max_connections=400 -c shared_buffers=32MB \
-         > '{dir}/log' 2>&1 & pid=$!; cat > /dev/null; kill -QUIT $pid; wait $pid; \
+        "'{postgres}' -D '{data}' {options} > '{dir}/log' 2>&1 & pid=$!; cat > /dev/null; \
+         p=$(head -1 '{data}/postmaster.pid' 2>/dev/null); [ -n \"$p\" ] && kill -QUIT $p; \
+         wait $pid; while [ -n \"$p\" ] && kill -0 $p 2>/dev/null; do sleep 0.1; done; \
          rm -rf '{dir}'",
         postgres = bin.join("postgres").display(),
         data = data.display(),
@@ -180,6 +221,10 @@ fn start() -> Cluster {
     }
     Cluster {
         port,
+        log: dir.join("log"),
+        bin,
+        data,
+        options,
         _watchdog: Mutex::new(watchdog),
     }
 }
