@@ -102,7 +102,11 @@ async fn upload_on_a_download_on_b_and_the_same_bytes_on_both_at_once_give_one_m
     let same = model_bytes(12, -0.4, 8, &[64, 64], 3);
     let mut tasks = Vec::new();
     for i in 0..8 {
-        let base = if i % 2 == 0 { a.base_url() } else { b.base_url() };
+        let base = if i % 2 == 0 {
+            a.base_url()
+        } else {
+            b.base_url()
+        };
         let (http, writer, same) = (http.clone(), writer.clone(), same.clone());
         tasks.push(tokio::spawn(async move {
             upload(&http, &base, &writer, same).await
@@ -142,7 +146,11 @@ async fn runs_created_on_both_replicas_at_once_get_distinct_ids() {
     let http = reqwest::Client::new();
     let mut tasks = Vec::new();
     for i in 0..16 {
-        let base = if i % 2 == 0 { a.base_url() } else { b.base_url() };
+        let base = if i % 2 == 0 {
+            a.base_url()
+        } else {
+            b.base_url()
+        };
         let (http, cell) = (http.clone(), cell.clone());
         tasks.push(tokio::spawn(async move {
             let body = run_body("cell-7", 0.1 * f64::from(i), &[], "scratch");
@@ -263,7 +271,10 @@ async fn a_replica_killed_halfway_through_an_upload_leaves_no_row_no_object_and_
 
     // B still serves the kept model, and the retried upload succeeds on B.
     let r = http
-        .get(format!("{}/api/v1/models/{kept_digest}/download", b.base_url()))
+        .get(format!(
+            "{}/api/v1/models/{kept_digest}/download",
+            b.base_url()
+        ))
         .bearer_auth(&reader)
         .send()
         .await
