@@ -218,7 +218,8 @@ fn each_param(doc: &mut Value, op_id: Option<&str>, name: &str, mut f: impl FnMu
     }
 }
 
-/// The refusals any operation can answer with beyond its own: 400 when it has parameters
+/// The refusals any operation can answer with beyond its own: 503 (a store is down), 400
+/// when it has parameters
 /// or a body (unparsable values, or values outside the rules), and for a body 413 (over
 /// `--max-body-bytes`) and, for JSON bodies, 415 (another content type) and 422 (JSON of
 /// the wrong shape).
@@ -240,6 +241,12 @@ fn document_refusals(op: &mut Value) {
             });
         }
     };
+    // Every operation reads or writes the database, and uploads and downloads the blob
+    // store: with one of them down (a scale-out deployment's outage) it is a 503.
+    add(
+        "503",
+        "The database or the blob store does not answer (`database-unavailable`, `blob-store-unavailable`; `field` names it); retry later",
+    );
     if has_params || has_body {
         add(
             "400",

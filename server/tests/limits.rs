@@ -392,13 +392,9 @@ async fn the_document_names_every_refusal_of_the_limits() {
                 "{method} {path}: 408 exactly where there is a body"
             );
             let upload = path == "/api/v1/models" && method == "post";
-            // /health's own 503 is a component that does not answer, not a limit.
-            let health = path == "/health" && method == "get";
-            assert_eq!(
-                responses.get("503").is_some(),
-                upload || health,
-                "{method} {path}"
-            );
+            // Every operation has a 503 (its database or blob store down); the upload
+            // cap's also says when to retry.
+            assert!(responses.get("503").is_some(), "{method} {path}");
             if upload {
                 assert!(responses["503"]["headers"].get("Retry-After").is_some());
             }

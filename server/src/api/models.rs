@@ -42,7 +42,7 @@ pub async fn list_models(
         BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it"),
         (status = 503, body = Problem, content_type = "application/problem+json",
-            description = "As many uploads as the registry accepts at once (`--max-concurrent-uploads`) are in progress; `type` `too-many-uploads`",
+            description = "As many uploads as the registry accepts at once (`--max-concurrent-uploads`) are in progress, `type` `too-many-uploads`; or the blob store or the database does not answer (`blob-store-unavailable`, `database-unavailable`; no row was inserted)",
             headers(("Retry-After" = u64, description = "Seconds to wait before retrying")))))]
 pub async fn upload_model(
     auth: Authorized<ModelsWrite>,
