@@ -71,7 +71,8 @@ sum_wrk() {
 # measure NAME: starts configuration NAME (sqlite or scale), loads it, prints
 # "FIGURES NAME meta_rps dl_MBps up_MBps" and stops it.
 measure() {
-  local name=$1 run=$WORK/$name-$ROUND
+  local name=$1
+  local run=$WORK/$name-$ROUND
   mkdir -p "$run"
   BASES=() REPLICA_PIDS=()
   local env=()
