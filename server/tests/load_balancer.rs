@@ -8,7 +8,7 @@
 
 mod common;
 
-use std::net::{SocketAddr, TcpListener};
+use std::net::SocketAddr;
 use std::os::unix::fs::PermissionsExt;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
@@ -20,6 +20,7 @@ use serde_json::Value;
 use transam_registry::Config;
 use transam_registry::auth::Scope;
 use transam_registry::db::DatabaseUrl;
+use transam_testkit::process::free_port;
 use transam_testkit::registry::Server;
 use transam_testkit::s3::S3Bucket;
 
@@ -127,14 +128,6 @@ fn replace_once(text: &str, from: &str, to: &str) -> String {
         "nginx.conf must contain {from:?} once"
     );
     text.replacen(from, to, 1)
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// This replica's count of 200 downloads, from its own `/metrics` (one recorder per

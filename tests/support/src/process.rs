@@ -23,3 +23,10 @@ pub fn failed(out: &Output) -> String {
     );
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
+
+/// A loopback port free at the moment of asking, for a server a test starts (PostgreSQL,
+/// moto, nginx) that cannot be told to pick one itself.
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind((std::net::Ipv4Addr::LOCALHOST, 0)).unwrap();
+    l.local_addr().unwrap().port()
+}

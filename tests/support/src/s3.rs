@@ -7,6 +7,7 @@
 //! and `Registry`) keeps its blobs in a bucket of this server instead of the data
 //! directory: the same tests run against both stores.
 
+use crate::process::free_port;
 use std::io::{Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::process::{Child, ChildStdin, Command, Stdio};
@@ -130,14 +131,6 @@ fn http_with_body(addr: SocketAddr, method: &str, path: &str, body: &[u8]) -> (u
         .map_or("", |(_, b)| b)
         .to_string();
     (status, body)
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// A TCP proxy on loopback in front of moto; [`Proxy::cut`] resets every connection and
