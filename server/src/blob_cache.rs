@@ -11,15 +11,22 @@
 //! Only blobs of registered models are inserted (callers check the database first), and
 //! models are never deleted, so a hit also proves that the digest names a model.
 //!
+//! A download that misses streams the blob from the store ([`BlobCache::fill_from`]): the
+//! chunks go to the client as they arrive and, when the blob fits the bound, are also
+//! collected and inserted with the last one. A download cut short inserts nothing.
+//!
 //! Why a mutex around an LRU list rather than a sharded concurrent cache: the bound must
 //! be exact in bytes (it is what keeps RSS under the load target), a hit holds the lock
-//! only for a hash lookup and a pointer move, and a miss costs a disk read of the whole
-//! blob anyway.
+//! only for a hash lookup and a pointer move, and a miss costs a read of the whole blob
+//! from the store anyway.
 
-use std::sync::Mutex;
+use std::pin::Pin;
+use std::sync::{Arc, Mutex};
+use std::task::{Context, Poll};
 
-use crate::storage::Sha256Hex;
+use crate::storage::{ByteStream, Sha256Hex};
 use axum::body::Bytes;
+use futures_util::Stream;
 use hashlink::LruCache;
 
 /// Default bound: 128 MiB — about 140 one-megabyte models, and small enough that the
@@ -117,6 +124,26 @@ impl BlobCache {
         true
     }
 
+    /// `stream`, the whole blob of `len` bytes read from the store, passed through; once
+    /// `len` bytes have passed without an error, they are cached if they fit the bound.
+    pub fn fill_from(
+        self: &Arc<Self>,
+        digest: Sha256Hex,
+        len: u64,
+        stream: ByteStream,
+    ) -> ByteStream {
+        match usize::try_from(len) {
+            Ok(len) if len <= self.lock().stats.max_bytes => Box::pin(Fill {
+                inner: stream,
+                collected: Vec::with_capacity(len),
+                len,
+                digest: Some(digest),
+                cache: Arc::clone(self),
+            }),
+            _ => stream,
+        }
+    }
+
     /// Whether the blob is cached (does not count as a use).
     pub fn contains(&self, digest: &Sha256Hex) -> bool {
         self.lock().lru.contains_key(digest)
@@ -128,6 +155,42 @@ impl BlobCache {
             entries: inner.lru.len(),
             ..inner.stats
         }
+    }
+}
+
+/// See [`BlobCache::fill_from`].
+struct Fill {
+    inner: ByteStream,
+    collected: Vec<u8>,
+    len: usize,
+    /// `None` once the blob is cached, or the stream failed or delivered more than `len`
+    /// bytes.
+    digest: Option<Sha256Hex>,
+    cache: Arc<BlobCache>,
+}
+
+impl Stream for Fill {
+    type Item = std::io::Result<Bytes>;
+
+    fn poll_next(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
+        let this = &mut *self;
+        let polled = this.inner.as_mut().poll_next(cx);
+        match &polled {
+            Poll::Ready(Some(Ok(chunk))) if this.collected.len() + chunk.len() <= this.len => {
+                this.collected.extend_from_slice(chunk);
+                // Inserted with the last chunk, before it is sent: hyper drops a body once
+                // Content-Length bytes are out, without polling it for its end.
+                if this.collected.len() == this.len
+                    && let Some(digest) = this.digest.take()
+                {
+                    let bytes = Bytes::from(std::mem::take(&mut this.collected));
+                    this.cache.insert(digest, bytes);
+                }
+            }
+            Poll::Ready(Some(_)) => this.digest = None,
+            Poll::Ready(None) | Poll::Pending => {}
+        }
+        polled
     }
 }
 
@@ -198,5 +261,59 @@ mod tests {
         assert!(!cache.insert(a.clone(), ab));
         assert_eq!(cache.get(&a), None);
         assert_eq!(cache.stats().entries, 0);
+    }
+
+    fn chunks(parts: Vec<std::io::Result<Bytes>>) -> ByteStream {
+        Box::pin(futures_util::stream::iter(parts))
+    }
+
+    async fn drain(mut stream: ByteStream) -> Vec<u8> {
+        use futures_util::StreamExt;
+        let mut out = Vec::new();
+        while let Some(Ok(chunk)) = stream.next().await {
+            out.extend_from_slice(&chunk);
+        }
+        out
+    }
+
+    #[tokio::test]
+    async fn a_streamed_miss_fills_the_cache_only_when_it_ends_whole() {
+        let (d, bytes) = blob(7, 1000);
+        let parts = || vec![Ok(bytes.slice(..300)), Ok(bytes.slice(300..))];
+        let cache = Arc::new(BlobCache::new(4096));
+
+        // Passed through unchanged, then cached.
+        let out = drain(cache.fill_from(d.clone(), 1000, chunks(parts()))).await;
+        assert_eq!(out, bytes);
+        assert_eq!(cache.get(&d), Some(bytes.clone()));
+
+        // A stream that fails, is cut short, overshoots in a chunk, or is dropped
+        // half-read caches nothing.
+        let broken: Vec<Vec<std::io::Result<Bytes>>> = vec![
+            vec![
+                Ok(bytes.slice(..300)),
+                Err(std::io::Error::other("store went away")),
+            ],
+            vec![Ok(bytes.slice(..300))],
+            vec![Ok(bytes.slice(..300)), Ok(bytes.clone())],
+        ];
+        for parts in broken {
+            let cache = Arc::new(BlobCache::new(4096));
+            drain(cache.fill_from(d.clone(), 1000, chunks(parts))).await;
+            assert!(!cache.contains(&d));
+        }
+        let cache = Arc::new(BlobCache::new(4096));
+        let mut half = cache.fill_from(d.clone(), 1000, chunks(parts()));
+        futures_util::StreamExt::next(&mut half).await;
+        drop(half);
+        assert!(!cache.contains(&d));
+
+        // Larger than the bound: passed through, never collected.
+        let small = Arc::new(BlobCache::new(999));
+        assert_eq!(
+            drain(small.fill_from(d.clone(), 1000, chunks(parts()))).await,
+            bytes
+        );
+        assert_eq!(small.stats().entries, 0);
     }
 }

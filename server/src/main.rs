@@ -30,7 +30,7 @@ struct DataArg {
     data: PathBuf,
     /// The metadata database: sqlite://PATH or postgres://USER:PASSWORD@HOST:PORT/DB
     /// (plain TCP, no TLS). Default: the SQLite file registry.db in --data.
-    #[arg(long, env = "TRANSAM_DATABASE_URL", value_parser = parse_database_url)]
+    #[arg(long, env = "TRANSAM_DATABASE_URL", value_parser = DatabaseUrlParser)]
     database_url: Option<DatabaseUrl>,
 }
 
@@ -65,9 +65,33 @@ impl DataArg {
     }
 }
 
-/// `--database-url`, checked by clap (so a bad scheme fails before anything starts).
-fn parse_database_url(s: &str) -> Result<DatabaseUrl, String> {
-    DatabaseUrl::parse(s)
+/// `--database-url`, checked by clap (so a bad scheme fails before anything starts). Not a
+/// plain parse function: clap would quote the rejected value, password and all, in its
+/// message; this one prints only [`DatabaseUrl::parse`]'s, which redacts it.
+#[derive(Clone)]
+struct DatabaseUrlParser;
+
+impl clap::builder::TypedValueParser for DatabaseUrlParser {
+    type Value = DatabaseUrl;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        _arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<DatabaseUrl, clap::Error> {
+        let refuse = |why: String| {
+            clap::Error::raw(
+                clap::error::ErrorKind::ValueValidation,
+                format!("invalid value for '--database-url': {why}\n"),
+            )
+            .with_cmd(cmd)
+        };
+        let s = value
+            .to_str()
+            .ok_or_else(|| refuse("the URL is not valid UTF-8".into()))?;
+        DatabaseUrl::parse(s).map_err(refuse)
+    }
 }
 
 #[derive(Args)]

@@ -293,20 +293,30 @@ pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
     }
 }
 
-/// Resolves a reference to the digest of a registered model with one indexed lookup (the
-/// download path needs neither tags nor aliases). 404 naming `ref` when there is none.
-pub async fn registered_digest(state: &AppState, r: &ModelRef) -> ApiResult<Sha256Hex> {
+/// Resolves a reference to the digest and size of a registered model with one indexed
+/// lookup (the download path needs neither tags nor aliases). 404 naming `ref` when there
+/// is none.
+pub async fn registered_blob(state: &AppState, r: &ModelRef) -> ApiResult<(Sha256Hex, u64)> {
     let (sql, key) = match r {
-        ModelRef::Digest(d) => ("SELECT digest FROM models WHERE digest = $1", d.as_str()),
+        ModelRef::Digest(d) => (
+            "SELECT digest, size_bytes FROM models WHERE digest = $1",
+            d.as_str(),
+        ),
         ModelRef::Alias(a) => (
-            "SELECT m.digest FROM model_aliases a JOIN models m ON m.id = a.model_id \
-             WHERE a.alias = $1",
+            "SELECT m.digest, m.size_bytes FROM model_aliases a JOIN models m \
+             ON m.id = a.model_id WHERE a.alias = $1",
             a.as_str(),
         ),
     };
     let row = crate::db::read(|| sqlx::query(sql).bind(key).fetch_optional(&state.db)).await?;
     match row {
-        Some(row) => Sha256Hex::of_hex(&row.try_get::<String, _>("digest")?),
+        Some(row) => {
+            let digest = Sha256Hex::of_hex(&row.try_get::<String, _>("digest")?)?;
+            let size = row.try_get::<i64, _>("size_bytes")?;
+            let size = u64::try_from(size)
+                .map_err(|_| ApiError::internal(format!("model {digest} has size {size}")))?;
+            Ok((digest, size))
+        }
         None => Err(not_found(r)),
     }
 }

@@ -13,13 +13,16 @@
 
 use std::collections::HashSet;
 use std::io;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, SystemTime};
 
 use axum::body::Bytes;
+use futures_util::StreamExt;
+use futures_util::stream::BoxStream;
 use sha2::{Digest, Sha256};
-use tokio::io::AsyncWriteExt;
+use tokio::io::{AsyncReadExt, AsyncSeekExt, AsyncWriteExt};
 
 #[cfg(feature = "s3")]
 mod s3;
@@ -326,6 +329,37 @@ impl BlobStore {
         }
     }
 
+    /// Streams a blob, or the bytes `range` of it (end exclusive; the caller has checked it
+    /// against the blob's length), as the store delivers them: a download that missed the
+    /// cache never holds the whole blob. An error after the first chunk ends the stream
+    /// with it (the client sees a short body against its Content-Length).
+    pub async fn read_stream(
+        &self,
+        digest: &Sha256Hex,
+        range: Option<Range<u64>>,
+    ) -> Result<ByteStream, StoreError> {
+        match &self.backend {
+            Backend::File(f) => {
+                let mut file = tokio::fs::File::open(f.path_of(digest)).await?;
+                let (start, len) = match range {
+                    Some(r) => (r.start, r.end.saturating_sub(r.start)),
+                    None => (0, file.metadata().await?.len()),
+                };
+                if start > 0 {
+                    file.seek(io::SeekFrom::Start(start)).await?;
+                }
+                Ok(file_chunks(file.take(len)))
+            }
+            #[cfg(feature = "s3")]
+            Backend::S3(s) => Ok(s
+                .read_stream(digest, range)
+                .await
+                .map_err(|e| self.unavailable(e))?
+                .map(|chunk| chunk.map_err(io::Error::other))
+                .boxed()),
+        }
+    }
+
     /// Removes every temp upload and every blob whose digest is not in `referenced` (an
     /// upload that crashed between the move and the database insert) — each only once it
     /// is older than the sweep grace. Returns (temp uploads removed, orphan blobs removed).
@@ -382,6 +416,24 @@ impl FileStore {
         .await
         .map_err(io::Error::other)?
     }
+}
+
+/// A blob's bytes as they arrive from the store.
+pub type ByteStream = BoxStream<'static, io::Result<Bytes>>;
+
+/// Bytes read from a file per chunk of a streamed download.
+const FILE_CHUNK_BYTES: usize = 64 * 1024;
+
+/// A file read as a stream of chunks.
+fn file_chunks(reader: tokio::io::Take<tokio::fs::File>) -> ByteStream {
+    futures_util::stream::try_unfold(reader, |mut reader| async move {
+        let mut buf = Vec::with_capacity(FILE_CHUNK_BYTES);
+        match reader.read_buf(&mut buf).await? {
+            0 => Ok(None),
+            _ => Ok(Some((Bytes::from(buf), reader))),
+        }
+    })
+    .boxed()
 }
 
 /// Whether a file or object last modified at `modified` is older than `grace`.

@@ -1,5 +1,6 @@
 //! The S3 blob store against a real S3 server on loopback (moto, `transam_testkit::s3`):
 //! round trip with Range and 304, the store failing mid-upload (503, no row, no object),
+//! a download that misses the cache while the store is down (503; cached ones still 200),
 //! the orphan sweep's grace, start-up errors, and two replicas on one bucket and one
 //! database.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -135,6 +136,53 @@ async fn a_store_cut_mid_upload_is_503_with_no_row_and_no_object() {
     assert_eq!(reg.get_json("/health", "").await.0, 200);
     // And the store works again.
     reg.upload_model(model, "cell=line-1").await;
+}
+
+#[tokio::test]
+async fn a_download_that_misses_the_cache_while_the_store_is_down_is_503() {
+    let bucket = S3Bucket::new();
+    let spec = bucket.spec();
+    let reg = TestRegistry::start_with(move |c| c.blob_store = Some(spec)).await;
+    let cached = model_bytes(3, 0.2, 8, &[64], 2);
+    let streamed = model_bytes(4, 0.3, 8, &[64], 2);
+    let a = reg.upload_model(cached.clone(), "cell=line-1").await;
+    let b = reg.upload_model(streamed.clone(), "cell=line-1").await;
+    let reg = &reg;
+    let download = |digest: &str| {
+        let path = format!("/api/v1/models/{digest}/download");
+        async move { reg.get(&path, &reg.cell).await }
+    };
+    // Streamed from the store on the miss, and cached as it passed.
+    let r = download(&a).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.bytes().await.unwrap().as_ref(), cached.as_slice());
+    let cache = &reg.server.state().blob_cache;
+    assert!(cache.contains(&transam_registry::storage::Sha256Hex::parse(&a).unwrap()));
+
+    bucket.proxy.cut();
+    let r = download(&a).await;
+    assert_eq!(r.status(), 200, "a cached blob needs no store");
+    assert_eq!(r.bytes().await.unwrap().as_ref(), cached.as_slice());
+    let r = download(&b).await;
+    assert_eq!(r.status(), 503);
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let problem: Value = r.json().await.unwrap();
+    assert!(
+        problem["type"]
+            .as_str()
+            .unwrap()
+            .ends_with("blob-store-unavailable"),
+        "{problem}"
+    );
+    assert!(
+        problem["detail"].as_str().unwrap().contains(&bucket.bucket),
+        "{problem}"
+    );
+
+    bucket.proxy.restore();
+    let r = download(&b).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.bytes().await.unwrap().as_ref(), streamed.as_slice());
 }
 
 #[tokio::test]

@@ -83,13 +83,15 @@ fn the_commands_refuse_other_schemes_and_pg_backups_before_starting() {
             "--data",
             data,
             "--database-url",
-            "mysql://root:pw@127.0.0.1/r",
+            "mysql://root:hunter2@127.0.0.1/r",
         ]);
         let err = run(&args);
         assert!(
             err.contains("--database-url") && err.contains("unsupported database URL"),
             "{cmd:?}: {err}"
         );
+        // Not echoed by the argument parser either.
+        assert!(!err.contains("hunter2"), "{cmd:?}: {err}");
     }
     let pg = "postgres://u:secret@127.0.0.1:1/r";
     let err = run(&[

@@ -85,18 +85,20 @@ pub async fn download_model(
     // never deleted), so a hit by digest needs no database round trip. An alias can move,
     // so it is always resolved; an orphan blob on disk is never served.
     let model_ref = ModelRef::parse(&r)?;
-    let (digest, cached) = match &model_ref {
-        ModelRef::Digest(d) => {
-            let cached = state.blob_cache.get(d);
-            if cached.is_none() {
-                models::registered_digest(&state, &model_ref).await?;
+    let (digest, blob) = match &model_ref {
+        ModelRef::Digest(d) => match state.blob_cache.get(d) {
+            Some(bytes) => (d.clone(), Blob::Cached(bytes)),
+            None => {
+                let (d, len) = models::registered_blob(&state, &model_ref).await?;
+                (d, Blob::InStore(len))
             }
-            (d.clone(), cached)
-        }
+        },
         ModelRef::Alias(_) => {
-            let d = models::registered_digest(&state, &model_ref).await?;
-            let cached = state.blob_cache.get(&d);
-            (d, cached)
+            let (d, len) = models::registered_blob(&state, &model_ref).await?;
+            match state.blob_cache.get(&d) {
+                Some(bytes) => (d, Blob::Cached(bytes)),
+                None => (d, Blob::InStore(len)),
+            }
         }
     };
     let etag = format!("\"{digest}\"");
@@ -120,11 +122,7 @@ pub async fn download_model(
             .body(Body::empty())
             .map_err(|e| ApiError::internal(e.to_string()));
     }
-    let bytes = match cached {
-        Some(bytes) => bytes,
-        None => state.load_blob(&digest).await?,
-    };
-    let len = bytes.len() as u64;
+    let len = blob.len();
     builder = builder.header(header::CONTENT_TYPE, "application/octet-stream");
     let range = headers
         .get(header::RANGE)
@@ -139,13 +137,23 @@ pub async fn download_model(
     if let Some(range) = range.filter(|_| if_range_ok).filter(bytes_unit) {
         return match parse_range(range, len) {
             Ok((start, end)) => {
-                // A view of the same memory: no copy of the cached blob.
-                let part = bytes.slice(start as usize..=end as usize);
+                let body = match blob {
+                    // A view of the same memory: no copy of the cached blob.
+                    Blob::Cached(bytes) => Body::from(bytes.slice(start as usize..=end as usize)),
+                    // A range (a resumed download) is fetched as a range and not cached:
+                    // the cache fills from whole downloads.
+                    Blob::InStore(_) => Body::from_stream(
+                        state
+                            .blobs
+                            .read_stream(&digest, Some(start..end + 1))
+                            .await?,
+                    ),
+                };
                 builder
                     .status(StatusCode::PARTIAL_CONTENT)
                     .header(header::CONTENT_RANGE, format!("bytes {start}-{end}/{len}"))
-                    .header(header::CONTENT_LENGTH, part.len())
-                    .body(Body::from(part))
+                    .header(header::CONTENT_LENGTH, end - start + 1)
+                    .body(body)
                     .map_err(|e| ApiError::internal(e.to_string()))
             }
             Err(why) => {
@@ -164,11 +172,35 @@ pub async fn download_model(
             }
         };
     }
+    let body = match blob {
+        Blob::Cached(bytes) => Body::from(bytes),
+        Blob::InStore(_) => {
+            let stream = state.blobs.read_stream(&digest, None).await?;
+            Body::from_stream(state.blob_cache.fill_from(digest.clone(), len, stream))
+        }
+    };
     builder
         .status(StatusCode::OK)
         .header(header::CONTENT_LENGTH, len)
-        .body(Body::from(bytes))
+        .body(body)
         .map_err(|e| ApiError::internal(e.to_string()))
+}
+
+/// Where a download's bytes come from.
+enum Blob {
+    /// The per-replica cache: served from memory.
+    Cached(axum::body::Bytes),
+    /// The store, streamed; the registered size.
+    InStore(u64),
+}
+
+impl Blob {
+    fn len(&self) -> u64 {
+        match self {
+            Blob::Cached(bytes) => bytes.len() as u64,
+            Blob::InStore(len) => *len,
+        }
+    }
 }
 
 #[cfg(test)]

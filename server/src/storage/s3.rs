@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use axum::body::Bytes;
 use futures_util::StreamExt;
+use futures_util::stream::BoxStream;
 use http_body_util::BodyExt;
 use object_store::aws::{AmazonS3, AmazonS3Builder};
 use object_store::client::{
@@ -15,7 +16,8 @@ use object_store::client::{
 };
 use object_store::path::Path;
 use object_store::{
-    ClientConfigKey, ClientOptions, ObjectStore, ObjectStoreExt, RetryConfig, WriteMultipart,
+    ClientConfigKey, ClientOptions, GetOptions, GetRange, ObjectStore, ObjectStoreExt, RetryConfig,
+    WriteMultipart,
 };
 
 use super::{Sha256Hex, older_than};
@@ -116,6 +118,23 @@ impl S3Store {
 
     pub(super) async fn read(&self, digest: &Sha256Hex) -> Result<Bytes, Error> {
         self.store.get(&self.blob_key(digest)).await?.bytes().await
+    }
+
+    /// The object, or its bytes `range`, as a stream of the response's chunks.
+    pub(super) async fn read_stream(
+        &self,
+        digest: &Sha256Hex,
+        range: Option<std::ops::Range<u64>>,
+    ) -> Result<BoxStream<'static, Result<Bytes, Error>>, Error> {
+        let options = GetOptions {
+            range: range.map(GetRange::Bounded),
+            ..GetOptions::default()
+        };
+        Ok(self
+            .store
+            .get_opts(&self.blob_key(digest), options)
+            .await?
+            .into_stream())
     }
 
     /// Lists everything under the prefix; deletes temp objects and unreferenced blobs
