@@ -123,6 +123,8 @@ pub struct Timing {
     pub plan_s: f64,
     pub train_s: f64,
     pub env_s: f64,
+    /// The compute budget a driver on a clock fitted to the planner (ms).
+    pub compute_budget_ms: Option<f64>,
 }
 
 /// The result of a whole session.
@@ -240,6 +242,40 @@ pub fn run_session(
     }
 
     let mut timing = Timing::default();
+    // A driver on a real clock fits its compute budget to this planner and model before
+    // the first episode, when any episode will plan (the planner is reset and reseeded at
+    // every episode, so this changes no result).
+    let calibration = env.compute_calibration_steps();
+    if calibration > 0 && records.len().max(config.random_episodes) < config.episodes {
+        let zero = vec![0.0f32; d];
+        let worst = {
+            let env_ref: &dyn Environment = env;
+            let safety_margin = config.safety_margin;
+            transam_env::worst_step_ms(calibration, || {
+                let objective = Terminating {
+                    reward: |s: &[f32], act: &[f32], n: &[f32], out: &mut [f32]| {
+                        env_ref.reward_batch(s, act, n, out)
+                    },
+                    ends: |s: &[f32],
+                           act: &[f32],
+                           n: &[f32],
+                           h: usize,
+                           ends: &mut [Option<f32>]| {
+                        env_ref
+                            .termination_batch(s, act, n, h + 1, safety_margin, ends)
+                            .map_err(|e| e.to_string())
+                    },
+                };
+                planner
+                    .act(&mut model, &zero, objective)
+                    .map(|_| ())
+                    .with_context(|| format!("timing the planner for the {driver} driver"))
+            })?
+        };
+        timing.compute_budget_ms = env
+            .fit_compute_budget(worst)
+            .with_context(|| format!("fitting the {driver} driver's compute budget"))?;
+    }
     let mut state_buf = vec![0.0f32; d];
     let mut action = vec![0.0f32; a];
     for e in records.len()..config.episodes {

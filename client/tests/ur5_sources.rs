@@ -86,7 +86,7 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
 
     // Both load as the sources of a TRANS-AM run on a third cell.
     let out = dir.path().join("run");
-    let mut args = words("run --env ur5 --phi 0.0 --method transam --episodes 1");
+    let mut args = words("run --env ur5 --phi 0.0 --method transam --episodes 2");
     args.extend(["--cell", s(&cell_target), "--out", s(&out)]);
     let sources = format!("{},{}", s(&plus), s(&minus));
     args.extend_from_slice(&["--sources", &sources]);
@@ -100,8 +100,13 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
         stdout.contains("weight ur5 φ=-0.17 (cell-minus)"),
         "{stdout}"
     );
+    // The planned episode ran on a budget fitted to the planner first.
+    assert!(
+        stdout.contains("seed 0: compute budget") && stdout.contains("fitted to the planner"),
+        "{stdout}"
+    );
     let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
-    assert_eq!(episodes.lines().count(), 2, "{episodes}");
+    assert_eq!(episodes.lines().count(), 3, "{episodes}");
 
     // The jitter measurement with the real planner (K = 2) choosing every action.
     let commands_before = emu_target.commands().len();
@@ -142,7 +147,11 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
     assert!(report["p50_ms"].as_f64().unwrap() <= report["max_ms"].as_f64().unwrap());
     assert!(report["overruns"].is_u64() && report["outside_tolerance"].is_u64());
     assert!(report["late"].is_u64(), "{report}");
-    assert_eq!(report["compute_budget_ms"], 60.0, "{report}");
+    // limits.compute_budget_ms = "auto" (the default): fitted to this planner before the
+    // first step (1.5 × its worst calibration step, at least 1 ms; unfitted it would be
+    // 0), within the 200 ms period less the 20 ms I/O margin.
+    let budget = report["compute_budget_ms"].as_f64().unwrap();
+    assert!((1.0..=180.0).contains(&budget), "{report}");
     let stderr = String::from_utf8_lossy(&res.stderr);
     assert!(stderr.contains("compute p50"), "{stderr}");
     // The planner's actions reached the controller.
@@ -260,6 +269,22 @@ fn the_stand_in_mode_measures_against_an_in_process_emulator() {
         "ur5 jitter --steps 3 --compute-budget-ms 250",
     )));
     assert!(err.contains("limits.compute_budget_ms"), "{err}");
+    // "auto" (the default) fits the budget to the stand-in's 2 ms: at least 1.5 × 2 ms.
+    let res = transam(&words("ur5 jitter --steps 3 --compute-ms 2"));
+    let report: serde_json::Value = serde_json::from_str(ok(&res).trim()).unwrap();
+    let budget = report["compute_budget_ms"].as_f64().unwrap();
+    assert!((3.0..=180.0).contains(&budget), "{report}");
+    // A policy that needs 130 ms a step would need 195 ms of budget: more than the 180 ms
+    // a 5 Hz cell leaves after its I/O margin, so it is refused before the first step.
+    let err = failed(&transam(&words(
+        "ur5 jitter --steps 3 --compute-ms 130 --compute-budget-ms auto",
+    )));
+    assert!(
+        err.contains("limits.compute_budget_ms") && err.contains("180.0 ms"),
+        "{err}"
+    );
+    let err = failed(&transam(&words("ur5 jitter --compute-budget-ms soon")));
+    assert!(err.contains("--compute-budget-ms"), "{err}");
 
     // One mode at a time.
     let err = failed(&transam(&words(

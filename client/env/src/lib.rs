@@ -143,6 +143,36 @@ pub trait Environment {
         safety_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError>;
+    /// How many timed planner steps the driver wants before the first episode to set its
+    /// compute budget: a driver on a real clock (the UR5 cell) sends each command a fixed
+    /// budget after the state it was planned on, and the budget must hold the planner.
+    /// 0, the default, for a driver without a clock (the simulator).
+    fn compute_calibration_steps(&self) -> usize {
+        0
+    }
+    /// Fits the compute budget to the worst of the calibration steps' planner times (ms);
+    /// returns the budget now in effect (ms), or `None` for a driver without a clock. An
+    /// error (naming the setting) when the planner does not fit the control period.
+    fn fit_compute_budget(&mut self, _worst_ms: f64) -> Result<Option<f64>, EnvError> {
+        Ok(None)
+    }
+}
+
+/// The worst time (ms) of `steps` calls of `plan` after one untimed warm-up call (which
+/// grows the planner's buffers): what [`Environment::fit_compute_budget`] takes. `steps`
+/// is the driver's [`Environment::compute_calibration_steps`]; 0 calls nothing.
+pub fn worst_step_ms<E>(steps: usize, mut plan: impl FnMut() -> Result<(), E>) -> Result<f64, E> {
+    if steps == 0 {
+        return Ok(0.0);
+    }
+    plan()?;
+    let mut worst = 0.0f64;
+    for _ in 0..steps {
+        let t = std::time::Instant::now();
+        plan()?;
+        worst = worst.max(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(worst)
 }
 
 /// A driver's safety stop charges the stopped step's `reward` once more for each of the

@@ -13,6 +13,7 @@ use transam_env::Environment;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{TransAm, TransAmConfig};
 use transam_planner::{CemConfig, CemPlanner};
+use transam_ur5::config::ComputeBudget;
 use transam_ur5::emulator::{Emulator, EmulatorConfig, Event};
 use transam_ur5::{CellConfig, Ur5Env};
 
@@ -141,10 +142,11 @@ pub struct JitterArgs {
     pub method: Option<Method>,
     #[command(flatten)]
     pub planner: PlannerArgs,
-    /// Override the cell's limits.compute_budget_ms (0 sends each command as soon as the
-    /// policy returns: the period then varies with the compute time).
+    /// Override the cell's limits.compute_budget_ms: "auto" fits it to the policy before
+    /// the run, a number of ms fixes it (0 sends each command as soon as the policy
+    /// returns: the period then varies with the compute time).
     #[arg(long)]
-    pub compute_budget_ms: Option<f64>,
+    pub compute_budget_ms: Option<ComputeBudget>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -208,6 +210,14 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
     let report = if planning {
         let mut planner = PlanningPolicy::new(&env, &a.sources, method, &a.planner, a.seed)?;
         let reward = env.reward();
+        let zero = vec![0.0f32; env.spec().state_dim];
+        let mut scratch = vec![0.0f32; env.spec().action_dim];
+        let steps = env.compute_calibration_steps();
+        let worst =
+            transam_env::worst_step_ms(steps, || planner.plan(&zero, &reward, &mut scratch))?;
+        if steps > 0 {
+            env.fit_compute_budget(worst)?;
+        }
         let name = planner.name.clone();
         transam_ur5::driver::measure_jitter_with(&mut env, a.steps, a.seed, &name, |k, s, out| {
             planner.act(k, s, &reward, out)
@@ -326,6 +336,16 @@ impl PlanningPolicy {
             ));
             self.episode += 1;
         }
+        self.plan(state, reward, action)
+    }
+
+    /// One planner step from `state`, warm-started from the last.
+    fn plan(
+        &mut self,
+        state: &[f32],
+        reward: &transam_ur5::driver::Reward,
+        action: &mut [f32],
+    ) -> anyhow::Result<()> {
         let planned = self
             .planner
             .act(

@@ -191,6 +191,14 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
     {
         println!("  weight {label}: {m:.3} ± {se:.3} (mean over state dims; ± s.e. over sessions)");
     }
+    for r in &results {
+        if let Some(budget) = r.timing.compute_budget_ms {
+            println!(
+                "  seed {}: compute budget {budget:.1} ms, fitted to the planner (limits.compute_budget_ms = \"auto\")",
+                r.seed
+            );
+        }
+    }
     println!("results in {}", args.out.display());
     let (runs, delivery) = match reporter {
         Some(r) => {

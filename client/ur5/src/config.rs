@@ -146,11 +146,119 @@ pub struct LimitsConfig {
     pub max_steps: usize,
     pub control_hz: f64,
     /// Each step's command goes out this long after the tick at which the state it was
-    /// planned from was sampled (ms): the planner's compute budget. A fixed offset keeps
+    /// planned from was sampled: the planner's compute budget. A fixed offset keeps
     /// the command period at the tick period and the state-to-command latency constant
-    /// whatever the compute takes, as long as it fits; 0 sends each command as soon as
-    /// `step` is called (the period then varies with the compute time).
-    pub compute_budget_ms: f64,
+    /// whatever the compute takes, as long as it fits. `"auto"` (the default) fits it to
+    /// the session's planner before the first planned step ([`ComputeBudget::fit`]); a
+    /// number of ms fixes it; 0 sends each command as soon as `step` is called (the
+    /// period then varies with the compute time).
+    pub compute_budget_ms: ComputeBudget,
+    /// What a step needs besides the planner (ms): reading the state and the F/T sensor,
+    /// checking it, sending the command. The budget must leave it free in every period.
+    pub io_margin_ms: f64,
+}
+
+/// `limits.compute_budget_ms`: fitted to the planner (`"auto"`) or fixed (ms).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ComputeBudget {
+    Auto,
+    Fixed(f64),
+}
+
+/// How much slower than the worst act() measured before the session the budget allows
+/// for: the calibration sees a few dozen steps, a session thousands, and a GEMM-bound
+/// act() on a shared core varies by up to 2× between minutes (docs/performance.md).
+pub const BUDGET_HEADROOM: f64 = 1.5;
+
+impl ComputeBudget {
+    /// The budget for a planner whose act() took at most `worst_ms` over the calibration
+    /// steps: [`BUDGET_HEADROOM`] × `worst_ms` for `Auto`, refused when that does not fit
+    /// the control period less the I/O margin (the error says what would fit); the value
+    /// itself for `Fixed`.
+    pub fn fit(self, worst_ms: f64, limits: &LimitsConfig) -> Result<f64, EnvError> {
+        let room = 1e3 / limits.control_hz - limits.io_margin_ms;
+        match self {
+            ComputeBudget::Fixed(ms) => Ok(ms),
+            ComputeBudget::Auto => {
+                let want = BUDGET_HEADROOM * worst_ms;
+                if want.is_finite() && want <= room {
+                    Ok(want.max(1.0))
+                } else {
+                    Err(bad(
+                        "limits.compute_budget_ms",
+                        format!(
+                            "the planner took up to {worst_ms:.1} ms per step; with {BUDGET_HEADROOM}× \
+                             headroom that is {want:.1} ms, more than the {room:.1} ms a \
+                             {hz} Hz cell leaves after limits.io_margin_ms = {io} ms. Plan with \
+                             fewer particles or sources, or more --threads, or lower \
+                             limits.control_hz (docs/performance.md lists what fits)",
+                            hz = limits.control_hz,
+                            io = limits.io_margin_ms,
+                        ),
+                    ))
+                }
+            }
+        }
+    }
+}
+
+impl std::str::FromStr for ComputeBudget {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s.trim() == "auto" {
+            return Ok(ComputeBudget::Auto);
+        }
+        s.trim()
+            .parse::<f64>()
+            .map(ComputeBudget::Fixed)
+            .map_err(|_| format!("{s:?} is neither \"auto\" nor a number of milliseconds"))
+    }
+}
+
+impl std::fmt::Display for ComputeBudget {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ComputeBudget::Auto => f.write_str("auto"),
+            ComputeBudget::Fixed(ms) => write!(f, "{ms}"),
+        }
+    }
+}
+
+impl Serialize for ComputeBudget {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            ComputeBudget::Auto => s.serialize_str("auto"),
+            ComputeBudget::Fixed(ms) => s.serialize_f64(*ms),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for ComputeBudget {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = ComputeBudget;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("\"auto\" or a number of milliseconds")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<ComputeBudget, E> {
+                Ok(ComputeBudget::Fixed(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<ComputeBudget, E> {
+                Ok(ComputeBudget::Fixed(v as f64))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<ComputeBudget, E> {
+                Ok(ComputeBudget::Fixed(v as f64))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<ComputeBudget, E> {
+                match v {
+                    "auto" => Ok(ComputeBudget::Auto),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(v), &self)),
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
 }
 
 impl Default for LimitsConfig {
@@ -165,7 +273,8 @@ impl Default for LimitsConfig {
             watchdog_hz: 2.0,
             max_steps: 100,
             control_hz: 5.0,
-            compute_budget_ms: 60.0,
+            compute_budget_ms: ComputeBudget::Auto,
+            io_margin_ms: 20.0,
         }
     }
 }
@@ -402,15 +511,24 @@ impl CellConfig {
             return Err(bad("limits.max_steps", "must be > 0"));
         }
         let period_ms = 1e3 / l.control_hz;
-        if !(l.compute_budget_ms.is_finite()
-            && l.compute_budget_ms >= 0.0
-            && l.compute_budget_ms < period_ms)
+        if !(l.io_margin_ms.is_finite() && l.io_margin_ms >= 0.0 && l.io_margin_ms < period_ms) {
+            return Err(bad(
+                "limits.io_margin_ms",
+                format!(
+                    "{} ms must be >= 0 and below the {period_ms} ms control period",
+                    l.io_margin_ms
+                ),
+            ));
+        }
+        if let ComputeBudget::Fixed(ms) = l.compute_budget_ms
+            && !(ms.is_finite() && ms >= 0.0 && ms <= period_ms - l.io_margin_ms)
         {
             return Err(bad(
                 "limits.compute_budget_ms",
                 format!(
-                    "{} ms must be >= 0 and below the {period_ms} ms control period",
-                    l.compute_budget_ms
+                    "{ms} ms must be >= 0 and leave limits.io_margin_ms = {} ms of the \
+                     {period_ms} ms control period (or \"auto\")",
+                    l.io_margin_ms
                 ),
             ));
         }
@@ -506,11 +624,66 @@ phi = 0.1745
         );
         let budget = err_of("[limits]\ncompute_budget_ms = 200.0\n");
         assert!(budget.contains("limits.compute_budget_ms"), "{budget}");
+        // 190 ms fits the 200 ms period but not its 20 ms I/O margin.
+        let budget = err_of("[limits]\ncompute_budget_ms = 190\n");
+        assert!(
+            budget.contains("limits.compute_budget_ms") && budget.contains("io_margin_ms"),
+            "{budget}"
+        );
+        let word = err_of("[limits]\ncompute_budget_ms = \"fast\"\n");
+        assert!(word.contains("\"auto\" or a number"), "{word}");
+        let margin = err_of("[limits]\nio_margin_ms = 200.0\n");
+        assert!(margin.contains("limits.io_margin_ms"), "{margin}");
         let unknown = err_of("[limits]\nforce_limt = 3.0\n");
         assert!(unknown.contains("force_limt"), "{unknown}");
         let bad_phi = CellConfig::from_toml(&MINIMAL.replace("0.1745", "2.0"))
             .unwrap_err()
             .to_string();
         assert!(bad_phi.contains("hole.phi"), "{bad_phi}");
+    }
+
+    #[test]
+    fn the_compute_budget_is_auto_by_default_or_fixed() {
+        let c = CellConfig::from_toml(MINIMAL).unwrap();
+        assert_eq!(c.limits.compute_budget_ms, ComputeBudget::Auto);
+        let fixed = |extra: &str| {
+            CellConfig::from_toml(&format!("{MINIMAL}[limits]\n{extra}\n"))
+                .unwrap()
+                .limits
+                .compute_budget_ms
+        };
+        assert_eq!(fixed("compute_budget_ms = 60"), ComputeBudget::Fixed(60.0));
+        assert_eq!(fixed("compute_budget_ms = 0.0"), ComputeBudget::Fixed(0.0));
+        assert_eq!(fixed("compute_budget_ms = \"auto\""), ComputeBudget::Auto);
+        // Round trip through the instance description's serialisation.
+        for b in [ComputeBudget::Auto, ComputeBudget::Fixed(42.5)] {
+            let json = serde_json::to_string(&b).unwrap();
+            assert_eq!(serde_json::from_str::<ComputeBudget>(&json).unwrap(), b);
+            assert_eq!(b.to_string().parse::<ComputeBudget>(), Ok(b));
+        }
+        assert!("soon".parse::<ComputeBudget>().is_err());
+    }
+
+    #[test]
+    fn auto_fits_the_planner_with_headroom_and_refuses_what_the_period_cannot_hold() {
+        let limits = LimitsConfig::default(); // 5 Hz, 20 ms I/O margin: 180 ms of room
+        assert_eq!(ComputeBudget::Auto.fit(40.0, &limits).unwrap(), 60.0);
+        assert_eq!(ComputeBudget::Auto.fit(120.0, &limits).unwrap(), 180.0);
+        // A planner this fast still gets a budget of at least 1 ms.
+        assert_eq!(ComputeBudget::Auto.fit(0.1, &limits).unwrap(), 1.0);
+        let err = ComputeBudget::Auto
+            .fit(121.0, &limits)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("limits.compute_budget_ms") && err.contains("121.0 ms"),
+            "{err}"
+        );
+        assert!(ComputeBudget::Auto.fit(f64::NAN, &limits).is_err());
+        // A fixed budget is the cell's choice, whatever the planner took.
+        assert_eq!(
+            ComputeBudget::Fixed(60.0).fit(500.0, &limits).unwrap(),
+            60.0
+        );
     }
 }

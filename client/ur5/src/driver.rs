@@ -30,7 +30,7 @@ use transam_env::{
     TerminationRule, check_action, stop_charge,
 };
 
-use crate::config::{CellConfig, GripperSource};
+use crate::config::{CellConfig, ComputeBudget, GripperSource};
 use crate::emulator::{robot_mode, runtime_state, safety_mode};
 use crate::ft300::{Ft300Stream, FtReading};
 use crate::kinematics;
@@ -40,6 +40,9 @@ use crate::urscript::{self, ScriptParams};
 
 /// A command this much after its send time counts as late (sleep granularity).
 const LATE_MARGIN: Duration = Duration::from_millis(1);
+/// Timed planner steps before a session with `limits.compute_budget_ms = "auto"` (after
+/// one untimed warm-up step, which grows the planner's buffers).
+pub const COMPUTE_CALIBRATION_STEPS: usize = 20;
 
 /// State dimension (Eq. 4).
 pub const STATE_DIM: usize = 15;
@@ -100,6 +103,9 @@ pub struct Ur5Env {
     periods: Vec<f64>,
     overruns: usize,
     late: usize,
+    /// The compute budget in effect (ms): `limits.compute_budget_ms` when fixed; when
+    /// `"auto"`, 0 (each command at once) until [`Ur5Env::fit_compute_budget`] sets it.
+    budget_ms: f64,
     reward: Reward,
     log: Option<BufWriter<std::fs::File>>,
 }
@@ -185,9 +191,13 @@ impl Ur5Env {
             periods: Vec::new(),
             overruns: 0,
             late: 0,
+            budget_ms: 0.0,
             reward,
             log,
         };
+        if let ComputeBudget::Fixed(ms) = env.config.limits.compute_budget_ms {
+            env.budget_ms = ms;
+        }
         env.reconnect()?;
         Ok(env)
     }
@@ -207,7 +217,24 @@ impl Ur5Env {
         self.overruns
     }
 
-    /// Steps whose command went out late, after `limits.compute_budget_ms` but within the
+    /// The compute budget in effect (ms): each command goes out this long after the tick
+    /// its state was sampled at.
+    pub fn compute_budget_ms(&self) -> f64 {
+        self.budget_ms
+    }
+
+    /// Sets the budget for a planner whose act() took at most `worst_ms` (see
+    /// [`ComputeBudget::fit`]); returns it. A fixed `limits.compute_budget_ms` stays.
+    pub fn fit_compute_budget(&mut self, worst_ms: f64) -> Result<f64, EnvError> {
+        self.budget_ms = self
+            .config
+            .limits
+            .compute_budget_ms
+            .fit(worst_ms, &self.config.limits)?;
+        Ok(self.budget_ms)
+    }
+
+    /// Steps whose command went out late, after the compute budget but within the
     /// period (the compute took longer than its budget).
     pub fn late_commands(&self) -> usize {
         self.late
@@ -911,7 +938,7 @@ impl Environment for Ur5Env {
             commanded
         };
         let period = Duration::from_secs_f64(1.0 / self.config.limits.control_hz);
-        let budget = Duration::from_secs_f64(self.config.limits.compute_budget_ms / 1e3);
+        let budget = Duration::from_secs_f64(self.budget_ms / 1e3);
         // The command goes out `budget` after the tick its state was sampled at, so the
         // command period is the tick period whatever the compute took (if it fit).
         let state_tick = self.next_tick - period;
@@ -1065,6 +1092,17 @@ impl Environment for Ur5Env {
             },
         )
     }
+
+    fn compute_calibration_steps(&self) -> usize {
+        match self.config.limits.compute_budget_ms {
+            ComputeBudget::Auto => COMPUTE_CALIBRATION_STEPS,
+            ComputeBudget::Fixed(_) => 0,
+        }
+    }
+
+    fn fit_compute_budget(&mut self, worst_ms: f64) -> Result<Option<f64>, EnvError> {
+        Ur5Env::fit_compute_budget(self, worst_ms).map(Some)
+    }
 }
 
 impl Drop for Ur5Env {
@@ -1109,7 +1147,7 @@ pub struct JitterReport {
     pub overruns: usize,
     /// Commands sent after `limits.compute_budget_ms` (but within the period).
     pub late: usize,
-    /// The compute budget of the cell (ms).
+    /// The compute budget in effect (ms; fitted when `limits.compute_budget_ms = "auto"`).
     pub compute_budget_ms: f64,
     /// Time the policy took per step (ms), measured around each call.
     pub compute_p50_ms: f64,
@@ -1144,6 +1182,13 @@ pub fn measure_jitter(
 ) -> Result<JitterReport, EnvError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let bound = f64::from(env.spec().action_high[0]) * 0.3;
+    let worst = transam_env::worst_step_ms(env.compute_calibration_steps(), || {
+        busy_compute(compute);
+        Ok::<(), EnvError>(())
+    })?;
+    if env.compute_calibration_steps() > 0 {
+        env.fit_compute_budget(worst)?;
+    }
     let mut report = measure_jitter_with(
         env,
         steps,
@@ -1168,6 +1213,8 @@ pub fn measure_jitter(
 /// Runs episodes with `policy(step_in_episode, state, action)` choosing every action
 /// (step 0 follows a reset) until `steps` step periods are measured; reports the period
 /// between commands and the time `policy` took. Episode `i` resets with `seed + i`.
+/// With `limits.compute_budget_ms = "auto"` the caller fits the budget first
+/// ([`Ur5Env::fit_compute_budget`]); unfitted, each command goes out at once.
 pub fn measure_jitter_with<E, P>(
     env: &mut Ur5Env,
     steps: usize,
@@ -1221,7 +1268,7 @@ where
         tolerance_ms: JITTER_TOLERANCE_MS,
         overruns: env.overruns() - overruns_before,
         late: env.late_commands() - late_before,
-        compute_budget_ms: env.config().limits.compute_budget_ms,
+        compute_budget_ms: env.compute_budget_ms(),
         compute_p50_ms: percentile(&compute, 50.0),
         compute_p99_ms: percentile(&compute, 99.0),
         compute_max_ms: compute.iter().copied().fold(0.0, f64::max),

@@ -21,6 +21,11 @@ fn two_random_episodes_and_a_scripted_insertion() {
     assert!(instance.params["limits"]["max_steps"].is_u64());
     assert!(!instance.params.contains_key("controller"), "{instance:?}");
     assert!(!instance.params.contains_key("log_path"), "{instance:?}");
+    // The default budget is fitted to the planner: 1.5 × its worst step (here a stand-in's
+    // 40 ms), before any episode. Until then each command goes out at once.
+    assert_eq!(env.compute_budget_ms(), 0.0);
+    assert!(env.compute_calibration_steps() > 0);
+    assert_eq!(env.fit_compute_budget(40.0).unwrap(), 60.0);
 
     // Two episodes of random actions, at most 8 steps each to keep the test short.
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -117,7 +122,8 @@ fn two_random_episodes_and_a_scripted_insertion() {
     assert!(last["clamped"].is_array() && last["safety_mode"] == 1);
     // Every command waited for the compute budget after the sample it was planned on (the
     // random actions here take no time), so the latency is the budget, never less.
-    let budget = env.config().limits.compute_budget_ms;
+    let budget = env.compute_budget_ms();
+    assert_eq!(budget, 60.0, "fitted before the session");
     for r in rows.iter().filter(|r| r["event"] == "step") {
         let latency = r["command_latency_ms"].as_f64().unwrap();
         assert!(
