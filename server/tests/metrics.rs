@@ -168,12 +168,14 @@ async fn blob_cache_upload_bytes_and_token_refusals_are_counted() {
     assert_eq!(value(&s0, "transam_upload_bytes_total", &[]), size);
     assert_eq!(value(&s0, "transam_blob_cache_hits_total", &[]), 0.0);
 
-    // The first download misses the cache and fills it, the second one hits.
+    // The first download misses the cache and fills it as its body streams (so it is read
+    // to the end before the second starts), the second one hits.
     for _ in 0..2 {
         let r = reg
             .get(&format!("/api/v1/models/{digest}/download"), &reg.cell)
             .await;
         assert_eq!(r.status(), 200);
+        assert_eq!(r.bytes().await.unwrap().len() as f64, size);
     }
     let (_, s1) = scrape(&reg).await;
     assert_eq!(value(&s1, "transam_blob_cache_misses_total", &[]), 1.0);
