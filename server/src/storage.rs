@@ -22,7 +22,7 @@ use axum::body::Bytes;
 use futures_util::StreamExt;
 use futures_util::stream::BoxStream;
 use sha2::{Digest, Sha256};
-use tokio::io::{AsyncReadExt, AsyncSeekExt, AsyncWriteExt};
+use tokio::io::AsyncWriteExt;
 
 #[cfg(feature = "s3")]
 mod s3;
@@ -329,26 +329,21 @@ impl BlobStore {
         }
     }
 
-    /// Streams a blob, or the bytes `range` of it (end exclusive; the caller has checked it
-    /// against the blob's length), as the store delivers them: a download that missed the
-    /// cache never holds the whole blob. An error after the first chunk ends the stream
-    /// with it (the client sees a short body against its Content-Length).
+    /// Streams the bytes `range` of a blob (end exclusive; the caller has checked it
+    /// against the blob's registered length — `0..len` for the whole blob) as the store
+    /// delivers them: a download that missed the cache never holds the whole blob. An
+    /// error after the first chunk ends the stream with it (the client sees a short body
+    /// against its Content-Length).
     pub async fn read_stream(
         &self,
         digest: &Sha256Hex,
-        range: Option<Range<u64>>,
+        range: Range<u64>,
     ) -> Result<ByteStream, StoreError> {
         match &self.backend {
             Backend::File(f) => {
-                let mut file = tokio::fs::File::open(f.path_of(digest)).await?;
-                let (start, len) = match range {
-                    Some(r) => (r.start, r.end.saturating_sub(r.start)),
-                    None => (0, file.metadata().await?.len()),
-                };
-                if start > 0 {
-                    file.seek(io::SeekFrom::Start(start)).await?;
-                }
-                Ok(file_chunks(file.take(len)))
+                // Opened here, so a missing file is an error before any header is sent.
+                let file = tokio::fs::File::open(f.path_of(digest)).await?;
+                Ok(file_chunks(file.into_std().await, range))
             }
             #[cfg(feature = "s3")]
             Backend::S3(s) => Ok(s
@@ -421,17 +416,30 @@ impl FileStore {
 /// A blob's bytes as they arrive from the store.
 pub type ByteStream = BoxStream<'static, io::Result<Bytes>>;
 
-/// Bytes read from a file per chunk of a streamed download.
-const FILE_CHUNK_BYTES: usize = 64 * 1024;
+/// Bytes read from a file per chunk of a streamed download (a typical model is one chunk).
+const FILE_CHUNK_BYTES: u64 = 1024 * 1024;
 
-/// A file read as a stream of chunks.
-fn file_chunks(reader: tokio::io::Take<tokio::fs::File>) -> ByteStream {
-    futures_util::stream::try_unfold(reader, |mut reader| async move {
-        let mut buf = Vec::with_capacity(FILE_CHUNK_BYTES);
-        match reader.read_buf(&mut buf).await? {
-            0 => Ok(None),
-            _ => Ok(Some((Bytes::from(buf), reader))),
+/// The bytes `range` of a file as a stream of chunks, each read (seek and read) in one trip
+/// to tokio's blocking pool. tokio's `File` takes a trip per call and copies through its
+/// own buffer: with it, a 1 MB download from disk took 1.45× the server CPU of one whole
+/// `tokio::fs::read` (`server/bench/download_ab.sh`, cache off; docs/registry.md).
+fn file_chunks(file: std::fs::File, range: Range<u64>) -> ByteStream {
+    let end = range.end;
+    futures_util::stream::try_unfold((file, range.start), move |(mut file, at)| async move {
+        if at >= end {
+            return Ok(None);
         }
+        let n = (end - at).min(FILE_CHUNK_BYTES) as usize;
+        let (file, buf) = tokio::task::spawn_blocking(move || -> io::Result<_> {
+            use std::io::{Read, Seek};
+            file.seek(io::SeekFrom::Start(at))?;
+            let mut buf = vec![0u8; n];
+            file.read_exact(&mut buf)?;
+            Ok((file, buf))
+        })
+        .await
+        .map_err(io::Error::other)??;
+        Ok(Some((Bytes::from(buf), (file, at + n as u64))))
     })
     .boxed()
 }

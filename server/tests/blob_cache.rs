@@ -157,3 +157,32 @@ async fn the_cache_evicts_the_least_recently_used_blob_within_its_bound() {
     assert!(cache.contains(&key(2)));
     assert!(cache.stats().bytes <= bound);
 }
+
+#[tokio::test]
+async fn a_blob_larger_than_one_read_streams_whole_and_in_ranges() {
+    // More than the file store's 1 MiB chunk: the download is several reads.
+    let uncached = TestRegistry::start_with(|c| c.blob_cache_bytes = 0).await;
+    let bytes = model_bytes(5, 0.1, 8, &[512, 512], 2);
+    assert!(bytes.len() > 2 * 1024 * 1024, "{}", bytes.len());
+    let digest = upload(&uncached, &bytes).await;
+    let path = format!("/api/v1/models/{digest}/download");
+    let (status, _, body) = download(&uncached, &path, &[]).await;
+    assert_eq!(status, 200);
+    assert!(body == bytes, "the streamed body differs");
+    for (range, start, end) in [
+        ("bytes=100-", 100, bytes.len() - 1),
+        ("bytes=1048570-2097160", 1_048_570, 2_097_160),
+        (
+            "bytes=-3000000",
+            bytes.len().saturating_sub(3_000_000),
+            bytes.len() - 1,
+        ),
+    ] {
+        let (status, _, body) = download(&uncached, &path, &[("range", range)]).await;
+        assert_eq!(status, 206, "{range}");
+        assert!(
+            body == bytes[start..=end],
+            "{range}: the streamed range differs"
+        );
+    }
+}

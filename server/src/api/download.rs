@@ -142,12 +142,9 @@ pub async fn download_model(
                     Blob::Cached(bytes) => Body::from(bytes.slice(start as usize..=end as usize)),
                     // A range (a resumed download) is fetched as a range and not cached:
                     // the cache fills from whole downloads.
-                    Blob::InStore(_) => Body::from_stream(
-                        state
-                            .blobs
-                            .read_stream(&digest, Some(start..end + 1))
-                            .await?,
-                    ),
+                    Blob::InStore(_) => {
+                        Body::from_stream(state.blobs.read_stream(&digest, start..end + 1).await?)
+                    }
                 };
                 builder
                     .status(StatusCode::PARTIAL_CONTENT)
@@ -175,7 +172,7 @@ pub async fn download_model(
     let body = match blob {
         Blob::Cached(bytes) => Body::from(bytes),
         Blob::InStore(_) => {
-            let stream = state.blobs.read_stream(&digest, None).await?;
+            let stream = state.blobs.read_stream(&digest, 0..len).await?;
             Body::from_stream(state.blob_cache.fill_from(digest.clone(), len, stream))
         }
     };

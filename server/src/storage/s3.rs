@@ -120,14 +120,14 @@ impl S3Store {
         self.store.get(&self.blob_key(digest)).await?.bytes().await
     }
 
-    /// The object, or its bytes `range`, as a stream of the response's chunks.
+    /// The object's bytes `range` as a stream of the response's chunks.
     pub(super) async fn read_stream(
         &self,
         digest: &Sha256Hex,
-        range: Option<std::ops::Range<u64>>,
+        range: std::ops::Range<u64>,
     ) -> Result<BoxStream<'static, Result<Bytes, Error>>, Error> {
         let options = GetOptions {
-            range: range.map(GetRange::Bounded),
+            range: Some(GetRange::Bounded(range)),
             ..GetOptions::default()
         };
         Ok(self
