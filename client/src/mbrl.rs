@@ -22,7 +22,7 @@ use transam_models::data::Transitions;
 use transam_models::dynamics::Batch;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
-use transam_planner::{CemConfig, CemPlanner, Terminating};
+use transam_planner::{CemConfig, CemPlanner, Objective};
 
 /// The four methods of the paper's tables.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -166,6 +166,41 @@ pub struct SessionOutcome {
     pub buffer: Transitions,
 }
 
+/// What the planner maximises on a driver: its reward, and its termination predicate for
+/// the transitions after the episode's first `steps` steps.
+#[derive(Clone, Copy)]
+struct EnvObjective<'a> {
+    env: &'a dyn Environment,
+    steps: usize,
+    safety_margin: f32,
+}
+
+impl Objective for EnvObjective<'_> {
+    fn reward(&mut self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]) {
+        self.env.reward_batch(states, actions, next_states, out)
+    }
+
+    fn ends(
+        &mut self,
+        states: &[f32],
+        actions: &[f32],
+        next_states: &[f32],
+        step: usize,
+        ends: &mut [Option<f32>],
+    ) -> Result<(), String> {
+        self.env
+            .termination_batch(
+                states,
+                actions,
+                next_states,
+                self.steps + step + 1,
+                self.safety_margin,
+                ends,
+            )
+            .map_err(|e| e.to_string())
+    }
+}
+
 /// Runs (or resumes) one session.
 ///
 /// `checkpoint`, when given, is rewritten after every episode; with `resume` the session
@@ -248,30 +283,17 @@ pub fn run_session(
     let calibration = env.compute_calibration_steps();
     if calibration > 0 && records.len().max(config.random_episodes) < config.episodes {
         let zero = vec![0.0f32; d];
-        let worst = {
-            let env_ref: &dyn Environment = env;
-            let safety_margin = config.safety_margin;
-            transam_env::worst_step_ms(calibration, || {
-                let objective = Terminating {
-                    reward: |s: &[f32], act: &[f32], n: &[f32], out: &mut [f32]| {
-                        env_ref.reward_batch(s, act, n, out)
-                    },
-                    ends: |s: &[f32],
-                           act: &[f32],
-                           n: &[f32],
-                           h: usize,
-                           ends: &mut [Option<f32>]| {
-                        env_ref
-                            .termination_batch(s, act, n, h + 1, safety_margin, ends)
-                            .map_err(|e| e.to_string())
-                    },
-                };
-                planner
-                    .act(&mut model, &zero, objective)
-                    .map(|_| ())
-                    .with_context(|| format!("timing the planner for the {driver} driver"))
-            })?
+        let objective = EnvObjective {
+            env: &*env,
+            steps: 0,
+            safety_margin: config.safety_margin,
         };
+        let worst = transam_env::worst_step_ms(calibration, || {
+            planner
+                .act(&mut model, &zero, objective)
+                .map(|_| ())
+                .with_context(|| format!("timing the planner for the {driver} driver"))
+        })?;
         timing.compute_budget_ms = env
             .fit_compute_budget(worst)
             .with_context(|| format!("fitting the {driver} driver's compute budget"))?;
@@ -295,21 +317,10 @@ pub fn run_session(
                 }
             } else {
                 let t = Instant::now();
-                let env_ref: &dyn Environment = env;
-                let safety_margin = config.safety_margin;
-                let objective = Terminating {
-                    reward: |s: &[f32], act: &[f32], n: &[f32], out: &mut [f32]| {
-                        env_ref.reward_batch(s, act, n, out)
-                    },
-                    ends: |s: &[f32],
-                           act: &[f32],
-                           n: &[f32],
-                           h: usize,
-                           ends: &mut [Option<f32>]| {
-                        env_ref
-                            .termination_batch(s, act, n, steps + h + 1, safety_margin, ends)
-                            .map_err(|e| e.to_string())
-                    },
+                let objective = EnvObjective {
+                    env: &*env,
+                    steps,
+                    safety_margin: config.safety_margin,
                 };
                 let planned = planner
                     .act(&mut model, &state, objective)
