@@ -7,6 +7,7 @@ pub mod embedded;
 pub mod envs;
 pub mod experiment;
 pub mod mbrl;
+pub mod oracle;
 pub mod plots;
 pub mod registry;
 pub mod sources;

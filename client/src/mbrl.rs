@@ -169,10 +169,20 @@ pub struct SessionOutcome {
 /// What the planner maximises on a driver: its reward, and its termination predicate for
 /// the transitions after the episode's first `steps` steps.
 #[derive(Clone, Copy)]
-struct EnvObjective<'a> {
+pub(crate) struct EnvObjective<'a> {
     env: &'a dyn Environment,
     steps: usize,
     safety_margin: f32,
+}
+
+impl<'a> EnvObjective<'a> {
+    pub(crate) fn new(env: &'a dyn Environment, steps: usize, safety_margin: f32) -> Self {
+        EnvObjective {
+            env,
+            steps,
+            safety_margin,
+        }
+    }
 }
 
 impl Objective for EnvObjective<'_> {

@@ -54,6 +54,27 @@ fn eval_counts_what_each_reference_policy_achieves() {
 }
 
 #[test]
+fn the_oracle_plans_on_the_simulator_itself() {
+    // A small planner (the oracle costs a Box2D rollout per sample): it still inserts from
+    // above the hole, where random actions essentially never do.
+    let args = words(
+        "sim eval --policy oracle --phi 0 --episodes 2 --samples 60 --elites 12 --iterations 3 --threads 2 --json",
+    );
+    let report = json(&transam(&args));
+    let row = &report[0];
+    assert_eq!(row["episodes"], 2, "{report}");
+    assert!(row["successes"].as_u64().unwrap() >= 1, "{report}");
+    assert_eq!(json(&transam(&args)), report, "same seeds, same report");
+    let out = transam(&words("sim render --policy oracle --out /tmp/never.png"));
+    assert!(!out.status.success());
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("--policy oracle is evaluated by `transam sim eval`"),
+        "{e}"
+    );
+}
+
+#[test]
 fn difficulty_reports_sessions_and_random_trials_per_phi() {
     let mut args = words(
         "sim difficulty --phi 0 --seeds 2 --random-trials 3 --episodes 2 --random-episodes 1 --json",

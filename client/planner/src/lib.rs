@@ -126,6 +126,24 @@ pub enum Propagation {
     TsInf,
 }
 
+/// How a sequence's particles make its return.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParticleReturn {
+    /// The mean over particles (PETS).
+    #[default]
+    Mean,
+    /// The worst particle: a sequence is as good as its most pessimistic rollout, so a
+    /// safety stop that one member of the ensemble foresees is charged in full.
+    Worst,
+}
+
+impl ParticleReturn {
+    fn is_mean(&self) -> bool {
+        *self == ParticleReturn::Mean
+    }
+}
+
 /// Hyper-parameters of the planner. The defaults are the paper's (SPEC §3: horizon 3,
 /// 300 samples, 100 elites) and mbrl-lib's for what the paper leaves open (5 iterations,
 /// momentum 0.1, TS1 with 1 particle).
@@ -146,6 +164,11 @@ pub struct CemConfig {
     pub particles: usize,
     /// Member assignment of rollouts.
     pub propagation: Propagation,
+    /// How the particles' returns make the sequence's. Left out of the serialised form at
+    /// its default, so configurations (and session fingerprints) from before it read and
+    /// hash as they did.
+    #[serde(skip_serializing_if = "ParticleReturn::is_mean")]
+    pub particle_return: ParticleReturn,
     /// Seed of the sampling RNG.
     pub seed: u64,
 }
@@ -160,6 +183,7 @@ impl Default for CemConfig {
             alpha: 0.1,
             particles: 1,
             propagation: Propagation::Ts1,
+            particle_return: ParticleReturn::Mean,
             seed: 0,
         }
     }
@@ -285,6 +309,8 @@ pub struct CemPlanner {
     // Population (samples × horizon × A), returns and ranking (samples).
     population: Vec<f32>,
     returns: Vec<f32>,
+    /// Per-row returns, for [`ParticleReturn::Worst`] only (rows).
+    row_returns: Vec<f32>,
     order: Vec<u32>,
     // Rollout rows: row `s · particles + p` is particle p of sequence s.
     states: Vec<f32>,
@@ -368,6 +394,7 @@ impl CemPlanner {
             elite_var: vec![0.0; ha],
             population: vec![0.0; config.samples * ha],
             returns: vec![0.0; config.samples],
+            row_returns: Vec::new(),
             order: Vec::with_capacity(config.samples),
             states: Vec::new(),
             next_states: Vec::new(),
@@ -465,10 +492,20 @@ impl CemPlanner {
             alpha,
             particles,
             propagation,
+            particle_return,
             ..
         } = self.config;
         let ha = horizon * a;
         let rows = samples * particles;
+        // Worst-particle returns accumulate per row; the mean keeps its running sum per
+        // sequence (the order of additions every recorded run was made with).
+        let per_row = particle_return == ParticleReturn::Worst && particles > 1;
+        let (slots, per_slot) = if per_row {
+            (rows, 1)
+        } else {
+            (samples, particles)
+        };
+        self.row_returns.resize(if per_row { rows } else { 0 }, 0.0);
         // Grows only on the first call (or for a model with a larger state dimension).
         self.states.resize(rows * d, 0.0);
         self.next_states.resize(rows * d, 0.0);
@@ -487,6 +524,7 @@ impl CemPlanner {
                 row_state.copy_from_slice(state);
             }
             self.returns.fill(0.0);
+            self.row_returns.fill(0.0);
             self.alive.fill(true);
             for h in 0..horizon {
                 for s in 0..samples {
@@ -514,7 +552,12 @@ impl CemPlanner {
                             .copy_from_slice(&self.states[r * d..(r + 1) * d]);
                         if alive {
                             self.alive[r] = false;
-                            self.returns[r / particles] = f32::NEG_INFINITY;
+                            let acc = if per_row {
+                                &mut self.row_returns
+                            } else {
+                                &mut self.returns
+                            };
+                            acc[r / per_slot] = f32::NEG_INFINITY;
                         }
                     }
                 }
@@ -534,6 +577,11 @@ impl CemPlanner {
                         &mut self.ends,
                     )
                     .map_err(PlannerError::Termination)?;
+                let acc = if per_row {
+                    &mut self.row_returns
+                } else {
+                    &mut self.returns
+                };
                 for r in 0..rows {
                     if !self.alive[r] {
                         continue;
@@ -542,10 +590,10 @@ impl CemPlanner {
                     if !rew.is_finite() {
                         // −∞ absorbs every later finite reward; +∞ is never added.
                         self.alive[r] = false;
-                        self.returns[r / particles] = f32::NEG_INFINITY;
+                        acc[r / per_slot] = f32::NEG_INFINITY;
                         continue;
                     }
-                    self.returns[r / particles] += rew;
+                    acc[r / per_slot] += rew;
                     if let Some(charge) = self.ends[r] {
                         if !charge.is_finite() {
                             return Err(PlannerError::Termination(format!(
@@ -553,13 +601,25 @@ impl CemPlanner {
                                  a charge must be finite"
                             )));
                         }
-                        self.returns[r / particles] += charge;
+                        acc[r / per_slot] += charge;
                         self.alive[r] = false;
                     }
                 }
                 std::mem::swap(&mut self.states, &mut self.next_states);
             }
-            let inv_particles = 1.0 / particles as f32;
+            debug_assert_eq!(slots * per_slot, rows);
+            let inv_particles = if per_row {
+                for (ret, row) in self
+                    .returns
+                    .iter_mut()
+                    .zip(self.row_returns.chunks_exact(particles))
+                {
+                    *ret = row.iter().copied().fold(f32::INFINITY, f32::min);
+                }
+                1.0
+            } else {
+                1.0 / particles as f32
+            };
             let mut finite_count = 0usize;
             for ret in &mut self.returns {
                 *ret = if ret.is_finite() {

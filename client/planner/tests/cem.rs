@@ -5,7 +5,9 @@ use std::cell::Cell;
 
 use transam_models::dynamics::{Batch, FnDynamics};
 use transam_models::{Dynamics, ModelError};
-use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation, Terminating};
+use transam_planner::{
+    CemConfig, CemPlanner, ParticleReturn, PlannerError, Propagation, Terminating,
+};
 use transam_testkit::dynamics::{Call, Calls, MemberFn};
 
 const DT: f32 = 0.1;
@@ -604,4 +606,72 @@ fn a_non_finite_charge_or_a_failing_predicate_is_an_error() {
     };
     let err = p.act(&mut integrator(), &[0.0, 0.0], failing).unwrap_err();
     assert!(err.to_string().contains("sim driver"), "{err}");
+}
+
+/// Two members on state `[x, stopped]`: both move x by the action, but member 1 says a
+/// push above 0.5 ends the episode (`stopped` = 1, charge −0.6).
+fn one_member_foresees_a_stop() -> MemberFn<impl FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> {
+    MemberFn::new(2, 1, 2, |member, s: &[f32], a: &[f32], out: &mut [f32]| {
+        out[0] = s[0] + a[0];
+        out[1] = if member == Some(1) && a[0] > 0.5 {
+            1.0
+        } else {
+            0.0
+        };
+    })
+}
+
+#[test]
+fn the_worst_particle_heeds_a_stop_that_one_member_foresees() {
+    let plan = |particle_return: ParticleReturn| {
+        let config = CemConfig {
+            horizon: 1,
+            particles: 16,
+            propagation: Propagation::TsInf,
+            particle_return,
+            ..CemConfig::default()
+        };
+        let mut p = planner(config, 1);
+        let objective = Terminating {
+            reward: |s: &[f32], _a: &[f32], n: &[f32], out: &mut [f32]| {
+                for (o, (s, n)) in out.iter_mut().zip(s.chunks_exact(2).zip(n.chunks_exact(2))) {
+                    *o = n[0] - s[0];
+                }
+            },
+            ends: |_s: &[f32], _a: &[f32], n: &[f32], _h: usize, ends: &mut [Option<f32>]| {
+                for (e, n) in ends.iter_mut().zip(n.chunks_exact(2)) {
+                    if n[1] > 0.5 {
+                        *e = Some(-0.6);
+                    }
+                }
+                Ok(())
+            },
+        };
+        p.act(&mut one_member_foresees_a_stop(), &[0.0, 0.0], objective)
+            .unwrap()[0]
+    };
+    // The mean of a push to 1 is (1 + 1 − 0.6) / 2 = 0.7, above 0.5 without the stop.
+    let mean = plan(ParticleReturn::Mean);
+    assert!(mean > 0.7, "the mean chose {mean}");
+    // The worst particle of that push is 0.4: stopping short at 0.5 is better.
+    let worst = plan(ParticleReturn::Worst);
+    assert!(
+        (0.35..=0.55).contains(&worst),
+        "the worst particle chose {worst}"
+    );
+}
+
+#[test]
+fn the_default_particle_return_is_left_out_of_the_serialised_config() {
+    // Session fingerprints hash the configuration: one written before the field existed
+    // must hash as it did.
+    let text = serde_json::to_string(&CemConfig::default()).unwrap();
+    assert!(!text.contains("particle_return"), "{text}");
+    let worst = CemConfig {
+        particle_return: ParticleReturn::Worst,
+        ..CemConfig::default()
+    };
+    let text = serde_json::to_string(&worst).unwrap();
+    assert!(text.contains(r#""particle_return":"worst""#), "{text}");
+    assert_eq!(serde_json::from_str::<CemConfig>(&text).unwrap(), worst);
 }

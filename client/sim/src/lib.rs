@@ -15,7 +15,7 @@ pub use config::{SPRING_COUNT, SimConfig, SpringConfig, check_phi, default_sprin
 pub use scripted::{RandomPolicy, ScriptedController, StraightToHole};
 pub use sim::{
     ACTION_DIM, ACTION_NAMES, DRIVER, HoleFrame, PegInHoleSim, STATE_DIM, STATE_NAMES,
-    SceneGeometry, surface_polygons_local,
+    SceneGeometry, SceneSnapshot, surface_polygons_local,
 };
 
 /// The seven hole orientations of the paper's experiments (rad).

@@ -1,7 +1,7 @@
 //! The peg-in-hole cell on Box2D: scene construction, stepping, state, reward.
 
 use boxdd::{
-    BodyId, BodyType, Foundation, JointId, ShapeDef, SurfaceMaterial, Vec2, World, shapes,
+    BodyId, BodyType, Foundation, JointId, ShapeDef, Snapshot, SurfaceMaterial, Vec2, World, shapes,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -296,6 +296,35 @@ struct Observation {
     gripper_angle: f32,
 }
 
+/// A capture of one instant of an episode ([`PegInHoleSim::snapshot`]). Tied to the scene
+/// it came from and to this thread (Box2D worlds are not `Send`).
+pub struct SceneSnapshot {
+    world: Snapshot,
+    state: [f32; STATE_DIM],
+    steps: usize,
+    running: bool,
+}
+
+impl SceneSnapshot {
+    /// The state at the snapshot.
+    pub fn state(&self) -> &[f32; STATE_DIM] {
+        &self.state
+    }
+    /// Whether the episode was still running (a step after it is refused).
+    pub fn running(&self) -> bool {
+        self.running
+    }
+}
+
+impl std::fmt::Debug for SceneSnapshot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SceneSnapshot")
+            .field("steps", &self.steps)
+            .field("running", &self.running)
+            .finish_non_exhaustive()
+    }
+}
+
 /// The soft-robot peg-in-hole simulator of paper §IV-A as an [`Environment`].
 ///
 /// State (D = 8, scene units, hole entrance at the origin, world axes):
@@ -439,6 +468,40 @@ impl PegInHoleSim {
         self.steps = 0;
         self.running = true;
         Ok(self.state.to_vec())
+    }
+
+    /// The whole scene now — bodies with their velocities, springs, contacts and the
+    /// solver's warm-start caches (Box2D's in-place snapshot) — with the episode's step
+    /// count. [`PegInHoleSim::restore`] returns to it exactly: stepping after a restore
+    /// gives the same bits as stepping from the moment of the snapshot. This is what a
+    /// perfect model of the instance starts its imagined rollouts from (`transam sim eval
+    /// --policy oracle`).
+    pub fn snapshot(&self) -> Result<SceneSnapshot, EnvError> {
+        Ok(SceneSnapshot {
+            world: self.scene.world.snapshot().map_err(box2d("snapshot"))?,
+            state: self.state,
+            steps: self.steps,
+            running: self.running,
+        })
+    }
+
+    /// Returns the scene to `snapshot`, which must come from this episode: `reset` builds
+    /// a new scene, and a snapshot of an earlier one is refused.
+    pub fn restore(&mut self, snapshot: &SceneSnapshot) -> Result<(), EnvError> {
+        self.scene
+            .world
+            .restore(&snapshot.world)
+            .map_err(|e| match e {
+                boxdd::Error::ForeignSnapshot => EnvError::invalid(
+                    "snapshot",
+                    "was taken in another episode (reset builds a new scene); take one after the reset",
+                ),
+                other => box2d("restore")(other),
+            })?;
+        self.state = snapshot.state;
+        self.steps = snapshot.steps;
+        self.running = snapshot.running;
+        Ok(())
     }
 
     /// World outlines of the bodies and springs now, for drawing.

@@ -450,3 +450,55 @@ fn termination_batch_refuses_rows_of_the_wrong_width() {
         "{err}"
     );
 }
+
+/// Steps `actions` from wherever `env` is; every state and reward bit pattern, to the
+/// episode's end.
+fn step_bits(env: &mut PegInHoleSim, actions: &[[f32; 3]]) -> Vec<u32> {
+    let mut bits = Vec::new();
+    for a in actions {
+        let step = env.step(a).unwrap();
+        bits.extend(step.state.iter().map(|v| v.to_bits()));
+        bits.push(step.reward.to_bits());
+        if step.done {
+            break;
+        }
+    }
+    bits
+}
+
+#[test]
+fn restore_returns_to_the_snapshot_exactly() {
+    // Into contact: straight down onto the surface, so that contacts and the springs'
+    // solver state are part of what the snapshot must hold.
+    let mut env = sim(0.3);
+    env.reset(4).unwrap();
+    for _ in 0..6 {
+        env.step(&[0.0, -1.0, 0.0]).unwrap();
+    }
+    let snap = env.snapshot().unwrap();
+    assert_eq!(snap.state(), env.state());
+    let mut policy = RandomPolicy::new(env.spec(), 11);
+    let actions: Vec<[f32; 3]> = (0..12)
+        .map(|_| {
+            let mut a = [0.0f32; 3];
+            policy.act_into(&mut a);
+            a
+        })
+        .collect();
+    let first = step_bits(&mut env, &actions);
+    assert!(!first.is_empty());
+    // Other rollouts in between (what the oracle planner does) leave no trace.
+    for k in 0..3 {
+        env.restore(&snap).unwrap();
+        step_bits(&mut env, &[[0.5 * k as f32 - 0.5, 0.3, -0.2]; 4]);
+    }
+    env.restore(&snap).unwrap();
+    assert_eq!(env.state(), snap.state());
+    assert_eq!(env.steps_taken(), 6);
+    assert_eq!(step_bits(&mut env, &actions), first);
+
+    // A snapshot of an earlier episode is refused, naming it, and the episode goes on.
+    env.reset(5).unwrap();
+    assert_eq!(field_of(env.restore(&snap).unwrap_err()), "snapshot");
+    env.step(&[0.0, 0.0, 0.0]).unwrap();
+}

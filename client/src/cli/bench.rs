@@ -248,6 +248,7 @@ fn bench_planner(args: &PlannerBenchArgs) -> Result<BenchReport> {
     let config = CemConfig {
         particles: args.sampling.particles,
         propagation: args.sampling.propagation.into(),
+        particle_return: args.sampling.particle_return.into(),
         seed: args.seed,
         ..CemConfig::default()
     };
@@ -545,6 +546,7 @@ mod tests {
             sampling: SamplingArgs {
                 particles: 2,
                 propagation: PropagationArg::TsInf,
+                particle_return: crate::cli::common::ParticleReturnArg::Mean,
             },
             steps: 3,
             warmup: 1,

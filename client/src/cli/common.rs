@@ -4,7 +4,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::TransAmConfig;
-use transam_planner::{CemConfig, Propagation};
+use transam_planner::{CemConfig, ParticleReturn, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
@@ -98,6 +98,25 @@ pub struct SamplingArgs {
     /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
     #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
     pub propagation: PropagationArg,
+    /// A sequence's return from its particles': mean (PETS) or worst (the most pessimistic
+    /// rollout; with --propagation ts-inf, a stop one member foresees is charged in full).
+    #[arg(long, value_enum, default_value_t = ParticleReturnArg::Mean)]
+    pub particle_return: ParticleReturnArg,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ParticleReturnArg {
+    Mean,
+    Worst,
+}
+
+impl From<ParticleReturnArg> for ParticleReturn {
+    fn from(p: ParticleReturnArg) -> ParticleReturn {
+        match p {
+            ParticleReturnArg::Mean => ParticleReturn::Mean,
+            ParticleReturnArg::Worst => ParticleReturn::Worst,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -125,6 +144,7 @@ impl PlannerArgs {
             iterations: self.iterations,
             particles: self.sampling.particles,
             propagation: self.sampling.propagation.into(),
+            particle_return: self.sampling.particle_return.into(),
             ..CemConfig::default()
         }
     }

@@ -4,9 +4,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::cli::common::SessionArgs;
+use crate::cli::common::{PlannerArgs, SessionArgs};
 use crate::experiment::run::Progress;
 use crate::mbrl::{Method, run_session};
+use crate::oracle::oracle_episode;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use rayon::prelude::*;
@@ -38,6 +39,10 @@ pub enum PolicyKind {
     Random,
     /// Naive: peg straight at the hole, wrist never turned.
     Straight,
+    /// The CEM-MPC planner with a perfect model: its imagined rollouts run in the
+    /// simulator itself, from a snapshot of the scene (what planning could do if the
+    /// learned model made no error). Slow: seconds per step.
+    Oracle,
 }
 
 #[derive(Debug, Args)]
@@ -95,6 +100,12 @@ pub struct EvalArgs {
     /// Simulator constants as JSON (a `SimConfig`).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// The oracle's planner (the sessions' defaults; other policies ignore these).
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Worker threads for the oracle's episodes, which run in parallel (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
@@ -169,14 +180,19 @@ enum Policy {
 }
 
 impl Policy {
-    fn new(kind: PolicyKind, sim: &PegInHoleSim, seed: u64) -> Self {
-        match kind {
+    fn new(kind: PolicyKind, sim: &PegInHoleSim, seed: u64) -> anyhow::Result<Self> {
+        Ok(match kind {
             PolicyKind::Scripted => Policy::Scripted(ScriptedController::new(sim)),
             PolicyKind::Random => {
                 Policy::Random(Box::new(RandomPolicy::new(sim.spec(), policy_seed(seed))))
             }
             PolicyKind::Straight => Policy::Straight(StraightToHole::new(sim)),
-        }
+            // The oracle plans over the scene itself (`oracle_episode`), in `sim eval` only.
+            PolicyKind::Oracle => bail!(
+                "--policy oracle is evaluated by `transam sim eval`; \
+                 render a scripted, random or straight episode here"
+            ),
+        })
     }
     fn act(&mut self, state: &[f32]) -> [f32; 3] {
         match self {
@@ -212,7 +228,7 @@ fn render(args: RenderArgs) -> anyhow::Result<()> {
     for &phi in &args.phi {
         let mut sim = PegInHoleSim::new(config.clone(), phi)?;
         let frame = sim.hole_frame();
-        let mut policy = Policy::new(args.policy, &sim, args.seed);
+        let mut policy = Policy::new(args.policy, &sim, args.seed)?;
         let mut state = sim.reset(args.seed)?;
         let steps = args.steps.unwrap_or(sim.spec().max_steps);
         let mut path = vec![[state[6], state[7]]];
@@ -344,14 +360,26 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         bail!("--episodes must be at least 1");
     }
     let phis = phis_or_paper(&args.phi);
+    let outcomes = if args.policy == PolicyKind::Oracle {
+        oracle_outcomes(&args, &config, &phis)?
+    } else {
+        let mut all = Vec::with_capacity(phis.len());
+        for &phi in &phis {
+            let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+            all.push(
+                (0..args.episodes)
+                    .map(|seed| policy_episode(&mut sim, args.policy, seed))
+                    .collect::<anyhow::Result<Vec<_>>>()?,
+            );
+        }
+        all
+    };
     let mut rows = Vec::new();
-    for &phi in &phis {
-        let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+    for (&phi, episodes) in phis.iter().zip(&outcomes) {
         let (mut successes, mut safety, mut contact_episodes, mut steps_to_success) =
             (0u64, 0u64, 0u64, 0usize);
         let mut min_distance_sum = 0.0f64;
-        for seed in 0..args.episodes {
-            let outcome = policy_episode(&mut sim, args.policy, seed)?;
+        for outcome in episodes {
             match outcome.termination {
                 Some(Termination::Success) => {
                     successes += 1;
@@ -398,6 +426,60 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The oracle planner's episodes (seeds 0..N per φ), in parallel: each runs on its own
+/// simulator (Box2D worlds stay on their thread), so the order of finishing never changes
+/// a result.
+fn oracle_outcomes(
+    args: &EvalArgs,
+    config: &SimConfig,
+    phis: &[f64],
+) -> anyhow::Result<Vec<Vec<PolicyEpisode>>> {
+    let cem = args.planner.cem();
+    cem.validate()?;
+    for &phi in phis {
+        transam_sim::check_phi(phi)?;
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.unwrap_or(0))
+        .build()
+        .context("starting the worker threads")?;
+    let jobs: Vec<(f64, u64)> = phis
+        .iter()
+        .flat_map(|&phi| (0..args.episodes).map(move |seed| (phi, seed)))
+        .collect();
+    let progress = Progress::new(jobs.len() as u64, "oracle episodes");
+    let done: Vec<PolicyEpisode> = pool.install(|| {
+        jobs.par_iter()
+            .map(|&(phi, seed)| {
+                let mut sim = PegInHoleSim::new(config.clone(), phi)?;
+                let judge = PegInHoleSim::new(config.clone(), phi)?;
+                let e = oracle_episode(&mut sim, &judge, &cem, seed, policy_seed(seed), 0.0)
+                    .with_context(|| format!("oracle episode seed {seed} at phi {phi}"))?;
+                progress.episode();
+                progress.println(&format!(
+                    "phi {phi:+.2} seed {seed}: {} steps, ended {}",
+                    e.steps,
+                    describe_ending(e.termination.as_ref())
+                ));
+                Ok(PolicyEpisode {
+                    success: matches!(e.termination, Some(Termination::Success)),
+                    termination: e.termination,
+                    steps: e.steps,
+                    touched: e.touched,
+                    min_distance: e.min_distance,
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()
+    })?;
+    progress.finish();
+    let per_phi = args.episodes as usize;
+    let mut done = done.into_iter();
+    Ok(phis
+        .iter()
+        .map(|_| done.by_ref().take(per_phi).collect())
+        .collect())
+}
+
 /// How one scripted- or random-policy episode went.
 struct PolicyEpisode {
     /// The success condition held at the last step.
@@ -414,7 +496,7 @@ fn policy_episode(
     kind: PolicyKind,
     seed: u64,
 ) -> anyhow::Result<PolicyEpisode> {
-    let mut policy = Policy::new(kind, sim, seed);
+    let mut policy = Policy::new(kind, sim, seed)?;
     let mut state = sim.reset(seed)?;
     let (mut touched, mut min_distance) = (false, f32::INFINITY);
     loop {
