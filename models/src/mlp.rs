@@ -55,6 +55,8 @@ struct TrainCache<T> {
     grad_b: Vec<T>,
     sum1: Vec<T>,
     sum2: Vec<T>,
+    /// One row of ∂L/∂y through the ReLU (batch-norm backward).
+    dy: Vec<T>,
 }
 
 /// Batch norm folded into the dense layers and the result packed for the inference kernel,
@@ -375,6 +377,8 @@ impl<T: Float> Mlp<T> {
                 let sum2 = &mut c.sum2[..fan_out];
                 sum1.fill(T::zero());
                 sum2.fill(T::zero());
+                ensure_len(&mut c.dy, fan_out);
+                let dy = &mut c.dy[..fan_out];
                 let gamma = &self.params[ns.gamma..ns.beta];
                 for ((grow, xrow), arow) in g
                     .chunks_exact_mut(fan_out)
@@ -389,21 +393,20 @@ impl<T: Float> Mlp<T> {
                         &mut sum2[..fan_out],
                         &gamma[..fan_out],
                     );
-                    // Three simple passes (each vectorises; one fused loop did not).
+                    // Three simple passes (each vectorises; one fused loop did not). The
+                    // ReLU's select loads both operands first and writes its own row:
+                    // with `grow[j]` read only when `arow[j] > 0` and written back in place,
+                    // LLVM made it a branch per element (¼ of an epoch).
                     for j in 0..fan_out {
-                        let dy = if arow[j] > T::zero() {
-                            grow[j]
-                        } else {
-                            T::zero()
-                        };
-                        grow[j] = dy;
+                        let (g, a) = (grow[j], arow[j]);
+                        dy[j] = if a > T::zero() { g } else { T::zero() };
                     }
                     for j in 0..fan_out {
-                        dgamma[j] += grow[j] * xrow[j];
-                        dbeta[j] += grow[j];
+                        dgamma[j] += dy[j] * xrow[j];
+                        dbeta[j] += dy[j];
                     }
                     for j in 0..fan_out {
-                        let dxh = grow[j] * gamma[j];
+                        let dxh = dy[j] * gamma[j];
                         grow[j] = dxh;
                         sum1[j] += dxh;
                         sum2[j] += dxh * xrow[j];
