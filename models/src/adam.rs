@@ -110,23 +110,64 @@ impl<T: Float> Adam<T> {
         let bias1 = T::one() - b1.powi(t);
         let bias2 = T::one() - b2.powi(t);
         // Fold both bias corrections into the step size (as PyTorch does).
-        let step_size = T::lit(c.lr.into()) / bias1;
-        let inv_sqrt_bias2 = T::one() / bias2.sqrt();
-        let eps = T::lit(c.eps.into());
-        let (one_b1, one_b2) = (T::one() - b1, T::one() - b2);
-        let mut finite = true;
-        // Equal-length slices: no bounds checks, so the loop vectorises.
-        let len = params.len();
-        let (grads, m, v) = (&grads[..len], &mut self.m[..len], &mut self.v[..len]);
-        for i in 0..len {
-            let g = grads[i];
-            m[i] = b1 * m[i] + one_b1 * g;
-            v[i] = b2 * v[i] + one_b2 * g * g;
-            params[i] -= step_size * m[i] / (v[i].sqrt() * inv_sqrt_bias2 + eps);
-            finite &= params[i].finite();
-        }
-        finite
+        let k = StepConsts {
+            b1,
+            b2,
+            one_b1: T::one() - b1,
+            one_b2: T::one() - b2,
+            step_size: T::lit(c.lr.into()) / bias1,
+            inv_sqrt_bias2: T::one() / bias2.sqrt(),
+            eps: T::lit(c.eps.into()),
+        };
+        T::adam_update(params, grads, &mut self.m, &mut self.v, &k)
     }
+}
+
+/// One step's scalars of [`Adam::step`].
+#[derive(Debug, Clone, Copy)]
+pub struct StepConsts<T> {
+    pub b1: T,
+    pub b2: T,
+    pub one_b1: T,
+    pub one_b2: T,
+    pub step_size: T,
+    pub inv_sqrt_bias2: T,
+    pub eps: T,
+}
+
+/// The update loop of [`Adam::step`]; `false` when an updated parameter is not finite.
+/// Inlined into each caller, so [`crate::linalg::Float::adam_update`] can compile it for
+/// wider vectors too: its operations (no fused multiply-add; `sqrt` and `/` correctly
+/// rounded) give the same bits at any vector width.
+#[inline(always)]
+pub(crate) fn update<T: Float>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [T],
+    v: &mut [T],
+    k: &StepConsts<T>,
+) -> bool {
+    let StepConsts {
+        b1,
+        b2,
+        one_b1,
+        one_b2,
+        step_size,
+        inv_sqrt_bias2,
+        eps,
+    } = *k;
+    let mut finite = true;
+    // Equal-length slices: no bounds checks, so the loop vectorises.
+    let len = params.len();
+    let (grads, m, v) = (&grads[..len], &mut m[..len], &mut v[..len]);
+    for i in 0..len {
+        let g = grads[i];
+        m[i] = b1 * m[i] + one_b1 * g;
+        v[i] = b2 * v[i] + one_b2 * g * g;
+        params[i] -= step_size * m[i] / (v[i].sqrt() * inv_sqrt_bias2 + eps);
+        finite &= params[i].finite();
+    }
+    finite
 }
 
 impl Adam<f32> {
@@ -201,6 +242,44 @@ mod tests {
             (p[0] - 1.0).abs() < 1e-3 && (p[1] + 0.5).abs() < 1e-3,
             "{p:?}"
         );
+    }
+
+    /// The AVX-512 copy of the update loop (when this CPU has one) gives the baseline
+    /// copy's bits, parameters and moments, over several steps and a ragged length.
+    #[test]
+    fn every_compiled_update_gives_the_same_bits() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for len in [45_008usize, 17, 1] {
+            let mut random = |scale: f32| -> Vec<f32> {
+                (0..len).map(|_| rng.random_range(-scale..scale)).collect()
+            };
+            let p0 = random(1.0);
+            let (mut pa, mut pb) = (p0.clone(), p0);
+            let (mut ma, mut va) = (vec![0.0f32; len], vec![0.0f32; len]);
+            let (mut mb, mut vb) = (ma.clone(), va.clone());
+            for t in 1..=5 {
+                let g = random(1e-2);
+                let b1: f32 = 0.9;
+                let b2: f32 = 0.999;
+                let k = StepConsts {
+                    b1,
+                    b2,
+                    one_b1: 1.0 - b1,
+                    one_b2: 1.0 - b2,
+                    step_size: 1e-3 / (1.0 - b1.powi(t)),
+                    inv_sqrt_bias2: 1.0 / (1.0 - b2.powi(t)).sqrt(),
+                    eps: 1e-8,
+                };
+                let fa = update(&mut pa, &g, &mut ma, &mut va, &k);
+                let fb = crate::packed::f32_adam_update(&mut pb, &g, &mut mb, &mut vb, &k);
+                assert!(fa && fb);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+                assert_eq!(bits(&pa), bits(&pb), "len {len} step {t}");
+                assert_eq!(bits(&ma), bits(&mb));
+                assert_eq!(bits(&va), bits(&vb));
+            }
+        }
     }
 
     #[test]

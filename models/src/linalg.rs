@@ -9,6 +9,7 @@
 
 use nalgebra::{DMatrixView, DMatrixViewMut, RealField};
 
+use crate::adam::StepConsts;
 use crate::packed::{self, Kernel, PackedDense};
 
 /// A floating-point scalar the networks compute in.
@@ -22,6 +23,14 @@ pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 's
     /// `self · b + c` rounded once (a fused multiply-add, in hardware where the caller's
     /// target has it, else in software: the same bits either way).
     fn fma(self, b: Self, c: Self) -> Self;
+    /// [`crate::adam::update`] on the widest copy this CPU has (f32 has an AVX-512 one).
+    fn adam_update(
+        params: &mut [Self],
+        grads: &[Self],
+        m: &mut [Self],
+        v: &mut [Self],
+        k: &StepConsts<Self>,
+    ) -> bool;
     /// Runs a packed dense layer on `kernel` ([`crate::packed`]; f32 has an AVX-512 copy).
     fn packed_forward(
         kernel: Kernel,
@@ -33,6 +42,15 @@ pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 's
 }
 
 impl Float for f32 {
+    fn adam_update(
+        params: &mut [f32],
+        grads: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: &StepConsts<f32>,
+    ) -> bool {
+        packed::f32_adam_update(params, grads, m, v, k)
+    }
     fn packed_forward(k: Kernel, l: &PackedDense<f32>, x: &[f32], out: &mut [f32], relu: bool) {
         packed::f32_forward(k, l, x, out, relu);
     }
@@ -55,6 +73,15 @@ impl Float for f32 {
 }
 
 impl Float for f64 {
+    fn adam_update(
+        params: &mut [f64],
+        grads: &[f64],
+        m: &mut [f64],
+        v: &mut [f64],
+        k: &StepConsts<f64>,
+    ) -> bool {
+        crate::adam::update(params, grads, m, v, k)
+    }
     fn packed_forward(k: Kernel, l: &PackedDense<f64>, x: &[f64], out: &mut [f64], relu: bool) {
         packed::generic_forward(k, l, x, out, relu);
     }

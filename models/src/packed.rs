@@ -167,6 +167,23 @@ pub(crate) fn f32_forward(
     generic_forward(kernel, layer, x, out, relu);
 }
 
+/// Adam's update loop ([`crate::adam::update`]) for f32, compiled for AVX-512F when the CPU
+/// has it (16 lanes of `sqrt` and `/` instead of the baseline's 4: Adam was 16 % of a
+/// training epoch), else the baseline copy. Same bits either way.
+pub(crate) fn f32_adam_update(
+    params: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    k: &crate::adam::StepConsts<f32>,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(finite) = avx512::adam_update(params, grads, m, v, k) {
+        return finite;
+    }
+    crate::adam::update(params, grads, m, v, k)
+}
+
 /// Any [`Float`]: the portable tiles, compiled for AVX2 + FMA when asked for and present.
 pub(crate) fn generic_forward<T: Float>(
     kernel: Kernel,
@@ -244,6 +261,35 @@ mod avx512 {
     };
 
     use super::{LANES, PackedDense};
+    use crate::adam::StepConsts;
+
+    /// Runs Adam's update and returns whether every parameter stayed finite, or `None`
+    /// when the CPU lacks AVX-512F.
+    pub(super) fn adam_update(
+        params: &mut [f32],
+        grads: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: &StepConsts<f32>,
+    ) -> Option<bool> {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return None;
+        }
+        // SAFETY: the CPU has avx512f (checked above), the only feature `adam_sweep` is
+        // compiled with; its body is safe code.
+        Some(unsafe { adam_sweep(params, grads, m, v, k) })
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn adam_sweep(
+        params: &mut [f32],
+        grads: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: &StepConsts<f32>,
+    ) -> bool {
+        crate::adam::update(params, grads, m, v, k)
+    }
 
     /// Runs the layer and returns `true`, or returns `false` when the CPU lacks AVX-512F.
     pub(super) fn forward(
