@@ -7,7 +7,9 @@
 //! (`docs/performance.md` has the measurements). The `gemm` crate's pre-packed API is
 //! `unsafe`. The kernel below is safe Rust over fixed-size arrays, compiled three times
 //! (AVX-512, AVX2, baseline); the only `unsafe` is the call into a `#[target_feature]`
-//! copy after the CPU was checked to have that feature ([`dispatch`]).
+//! copy after the CPU was checked to have that feature ([`dispatch`]). Adam's update loop
+//! ([`crate::adam::update`], safe code) gets an AVX-512 copy the same way, here, so the
+//! workspace's `unsafe` stays in this one file.
 //!
 //! **Every path gives the same bits, and the same as before.** Each output is one fused
 //! multiply-add per input, in order `p = 0, 1, …, k−1`, starting from zero, then one add of
