@@ -11,7 +11,7 @@
 //! is what a session uses.
 
 use anyhow::{Context, Result};
-use transam_env::{Environment, Termination};
+use transam_env::Environment;
 use transam_models::dynamics::Batch;
 use transam_models::{Dynamics, ModelError};
 use transam_planner::{CemConfig, CemPlanner};
@@ -104,71 +104,63 @@ impl Dynamics for SimOracle<'_> {
     }
 }
 
-/// How one oracle-planned episode went.
-#[derive(Debug, Clone)]
-pub struct OracleEpisode {
-    pub termination: Option<Termination>,
-    pub steps: usize,
-    pub touched: bool,
-    pub min_distance: f32,
+/// The planner over a [`SimOracle`]: the action for the scene a simulator is in now.
+/// An episode is [`transam_sim::run_episode`] with [`OraclePlanner::act`] as its policy.
+pub struct OraclePlanner<'j> {
+    planner: CemPlanner,
+    judge: &'j PegInHoleSim,
+    horizon: usize,
+    safety_margin: f32,
 }
 
-/// Runs one episode from `reset(seed)` with the oracle planner; the planner's sampling is
-/// seeded by `planner_seed`, so the episode is the same every time.
-pub fn oracle_episode(
-    sim: &mut PegInHoleSim,
-    objective_env: &PegInHoleSim,
-    config: &CemConfig,
-    seed: u64,
-    planner_seed: u64,
-    safety_margin: f32,
-) -> Result<OracleEpisode> {
-    let spec = sim.spec().clone();
-    let mut planner = CemPlanner::new(
-        CemConfig {
-            seed: planner_seed,
-            ..config.clone()
-        },
-        &spec.action_low,
-        &spec.action_high,
-    )?;
-    let mut state = sim.reset(seed)?;
-    let (mut touched, mut min_distance) = (false, f32::INFINITY);
-    let mut action = [0.0f32; ACTION_DIM];
-    for steps in 0..spec.max_steps {
-        let mut oracle = SimOracle::new(sim, config.horizon)?;
-        let objective = EnvObjective::new(objective_env, steps, safety_margin);
-        let planned = planner
-            .act(&mut oracle, &state, objective)
-            .with_context(|| format!("planning step {} with the oracle", steps + 1))?;
-        action.copy_from_slice(planned);
-        oracle.finish()?;
-        let step = sim.step(&action)?;
-        state = step.state;
-        touched |= step.info.contact;
-        min_distance = min_distance.min(sim.peg_to_hole(&state));
-        if step.done {
-            return Ok(OracleEpisode {
-                termination: step.info.termination,
-                steps: sim.steps_taken(),
-                touched,
-                min_distance,
-            });
-        }
+impl<'j> OraclePlanner<'j> {
+    /// `judge` is a simulator of the same instance whose reward and termination predicate
+    /// score the rollouts (the oracle borrows the real one mutably); the planner's sampling
+    /// is seeded by `planner_seed`, so an episode is the same every time.
+    pub fn new(
+        judge: &'j PegInHoleSim,
+        config: &CemConfig,
+        planner_seed: u64,
+        safety_margin: f32,
+    ) -> Result<Self> {
+        let spec = judge.spec();
+        let planner = CemPlanner::new(
+            CemConfig {
+                seed: planner_seed,
+                ..config.clone()
+            },
+            &spec.action_low,
+            &spec.action_high,
+        )?;
+        Ok(OraclePlanner {
+            planner,
+            judge,
+            horizon: config.horizon,
+            safety_margin,
+        })
     }
-    Ok(OracleEpisode {
-        termination: None,
-        steps: sim.steps_taken(),
-        touched,
-        min_distance,
-    })
+
+    /// Plans from `state`, the state `sim` is in, and leaves the scene where it was.
+    pub fn act(&mut self, sim: &mut PegInHoleSim, state: &[f32]) -> Result<[f32; ACTION_DIM]> {
+        let steps = sim.steps_taken();
+        let mut oracle = SimOracle::new(sim, self.horizon)?;
+        let objective = EnvObjective::new(self.judge, steps, self.safety_margin);
+        let mut action = [0.0f32; ACTION_DIM];
+        action.copy_from_slice(
+            self.planner
+                .act(&mut oracle, state, objective)
+                .with_context(|| format!("planning step {} with the oracle", steps + 1))?,
+        );
+        oracle.finish()?;
+        Ok(action)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use transam_sim::SimConfig;
+    use transam_sim::{SimConfig, run_episode};
 
     fn sim(phi: f64) -> PegInHoleSim {
         PegInHoleSim::new(SimConfig::default(), phi).unwrap()
@@ -227,7 +219,8 @@ mod tests {
         let run = || {
             let mut env = sim(-0.3);
             let judge = sim(-0.3);
-            let e = oracle_episode(&mut env, &judge, &config, 2, 9, 0.0).unwrap();
+            let mut planner = OraclePlanner::new(&judge, &config, 9, 0.0).unwrap();
+            let e = run_episode(&mut env, 2, |sim, s| planner.act(sim, s)).unwrap();
             (
                 e.steps,
                 format!("{:?}", e.termination),

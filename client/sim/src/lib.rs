@@ -12,7 +12,7 @@ pub mod scripted;
 mod sim;
 
 pub use config::{SPRING_COUNT, SimConfig, SpringConfig, check_phi, default_springs};
-pub use scripted::{RandomPolicy, ScriptedController, StraightToHole};
+pub use scripted::{EpisodeSummary, RandomPolicy, ScriptedController, StraightToHole, run_episode};
 pub use sim::{
     ACTION_DIM, ACTION_NAMES, DRIVER, HoleFrame, PegInHoleSim, STATE_DIM, STATE_NAMES,
     SceneGeometry, SceneSnapshot, surface_polygons_local,

@@ -3,7 +3,7 @@
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use transam_env::{EnvError, EnvSpec};
+use transam_env::{EnvError, EnvSpec, Environment, Termination};
 
 use crate::config::{SimConfig, check_phi};
 use crate::sim::{HoleFrame, PegInHoleSim};
@@ -167,5 +167,45 @@ impl StraightToHole {
             (self.gain * (self.goal[1] - state[7])).clamp(-v, v),
             0.0,
         ]
+    }
+}
+
+/// How one policy episode went ([`run_episode`]).
+#[derive(Debug, Clone)]
+pub struct EpisodeSummary {
+    /// The success condition held at the last step.
+    pub success: bool,
+    pub termination: Option<Termination>,
+    pub steps: usize,
+    /// The peg touched the surface at some step.
+    pub touched: bool,
+    /// The closest the peg's bottom came to the hole's bottom-centre (su).
+    pub min_distance: f32,
+}
+
+/// Runs one episode from `reset(seed)` to its end, asking `act(sim, state)` for every
+/// action (the policy gets the simulator too: a planner that rolls out in the scene does).
+pub fn run_episode<E: From<EnvError>>(
+    sim: &mut PegInHoleSim,
+    seed: u64,
+    mut act: impl FnMut(&mut PegInHoleSim, &[f32]) -> Result<[f32; 3], E>,
+) -> Result<EpisodeSummary, E> {
+    let mut state = sim.reset(seed)?;
+    let (mut touched, mut min_distance) = (false, f32::INFINITY);
+    loop {
+        let action = act(sim, &state)?;
+        let step = sim.step(&action)?;
+        state = step.state;
+        touched |= step.info.contact;
+        min_distance = min_distance.min(sim.peg_to_hole(&state));
+        if step.done {
+            return Ok(EpisodeSummary {
+                success: step.info.success,
+                termination: step.info.termination,
+                steps: sim.steps_taken(),
+                touched,
+                min_distance,
+            });
+        }
     }
 }

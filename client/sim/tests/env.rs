@@ -15,6 +15,18 @@ fn field_of(err: EnvError) -> String {
     }
 }
 
+/// `n` actions of the random policy seeded by `seed`.
+fn random_actions(env: &PegInHoleSim, seed: u64, n: usize) -> Vec<[f32; 3]> {
+    let mut policy = RandomPolicy::new(env.spec(), seed);
+    (0..n)
+        .map(|_| {
+            let mut a = [0.0f32; 3];
+            policy.act_into(&mut a);
+            a
+        })
+        .collect()
+}
+
 /// Replays a seeded random action sequence; returns every state bit pattern.
 fn rollout_bits(phi: f64, seed: u64, steps: usize) -> Vec<u32> {
     let mut env = sim(phi);
@@ -24,17 +36,8 @@ fn rollout_bits(phi: f64, seed: u64, steps: usize) -> Vec<u32> {
         .iter()
         .map(|v| v.to_bits())
         .collect();
-    let mut policy = RandomPolicy::new(env.spec(), 99);
-    let mut a = [0.0f32; 3];
-    for _ in 0..steps {
-        policy.act_into(&mut a);
-        let step = env.step(&a).unwrap();
-        bits.extend(step.state.iter().map(|v| v.to_bits()));
-        bits.push(step.reward.to_bits());
-        if step.done {
-            break;
-        }
-    }
+    let actions = random_actions(&env, 99, steps);
+    bits.extend(step_bits(&mut env, &actions));
     bits
 }
 
@@ -477,14 +480,7 @@ fn restore_returns_to_the_snapshot_exactly() {
     }
     let snap = env.snapshot().unwrap();
     assert_eq!(snap.state(), env.state());
-    let mut policy = RandomPolicy::new(env.spec(), 11);
-    let actions: Vec<[f32; 3]> = (0..12)
-        .map(|_| {
-            let mut a = [0.0f32; 3];
-            policy.act_into(&mut a);
-            a
-        })
-        .collect();
+    let actions = random_actions(&env, 11, 12);
     let first = step_bits(&mut env, &actions);
     assert!(!first.is_empty());
     // Other rollouts in between (what the oracle planner does) leave no trace.

@@ -7,14 +7,15 @@ use std::time::Instant;
 use crate::cli::common::{PlannerArgs, SessionArgs};
 use crate::experiment::run::Progress;
 use crate::mbrl::{Method, run_session};
-use crate::oracle::oracle_episode;
+use crate::oracle::OraclePlanner;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use rayon::prelude::*;
 use transam_env::{Environment, Termination};
 use transam_sim::render::{Pixmap, View, draw_scene, encode_png, side_by_side, write_gif};
 use transam_sim::{
-    PAPER_PHIS, PegInHoleSim, RandomPolicy, ScriptedController, SimConfig, StraightToHole,
+    EpisodeSummary, PAPER_PHIS, PegInHoleSim, RandomPolicy, ScriptedController, SimConfig,
+    StraightToHole, run_episode,
 };
 
 #[derive(Debug, Subcommand)]
@@ -426,6 +427,24 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// A pool of `threads` workers (default: all cores) and the (φ, seed) jobs of `seeds` seeds
+/// per φ, in φ-major order — the layout the per-φ summaries slice back out.
+fn phi_seed_jobs(
+    threads: Option<usize>,
+    phis: &[f64],
+    seeds: u64,
+) -> anyhow::Result<(rayon::ThreadPool, Vec<(f64, u64)>)> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.unwrap_or(0))
+        .build()
+        .context("starting the worker threads")?;
+    let jobs = phis
+        .iter()
+        .flat_map(|&phi| (0..seeds).map(move |seed| (phi, seed)))
+        .collect();
+    Ok((pool, jobs))
+}
+
 /// The oracle planner's episodes (seeds 0..N per φ), in parallel: each runs on its own
 /// simulator (Box2D worlds stay on their thread), so the order of finishing never changes
 /// a result.
@@ -433,27 +452,21 @@ fn oracle_outcomes(
     args: &EvalArgs,
     config: &SimConfig,
     phis: &[f64],
-) -> anyhow::Result<Vec<Vec<PolicyEpisode>>> {
+) -> anyhow::Result<Vec<Vec<EpisodeSummary>>> {
     let cem = args.planner.cem();
     cem.validate()?;
     for &phi in phis {
         transam_sim::check_phi(phi)?;
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
-        .build()
-        .context("starting the worker threads")?;
-    let jobs: Vec<(f64, u64)> = phis
-        .iter()
-        .flat_map(|&phi| (0..args.episodes).map(move |seed| (phi, seed)))
-        .collect();
+    let (pool, jobs) = phi_seed_jobs(args.threads, phis, args.episodes)?;
     let progress = Progress::new(jobs.len() as u64, "oracle episodes");
-    let done: Vec<PolicyEpisode> = pool.install(|| {
+    let done: Vec<EpisodeSummary> = pool.install(|| {
         jobs.par_iter()
             .map(|&(phi, seed)| {
                 let mut sim = PegInHoleSim::new(config.clone(), phi)?;
                 let judge = PegInHoleSim::new(config.clone(), phi)?;
-                let e = oracle_episode(&mut sim, &judge, &cem, seed, policy_seed(seed), 0.0)
+                let mut planner = OraclePlanner::new(&judge, &cem, policy_seed(seed), 0.0)?;
+                let e = run_episode(&mut sim, seed, |sim, s| planner.act(sim, s))
                     .with_context(|| format!("oracle episode seed {seed} at phi {phi}"))?;
                 progress.episode();
                 progress.println(&format!(
@@ -461,13 +474,7 @@ fn oracle_outcomes(
                     e.steps,
                     describe_ending(e.termination.as_ref())
                 ));
-                Ok(PolicyEpisode {
-                    success: matches!(e.termination, Some(Termination::Success)),
-                    termination: e.termination,
-                    steps: e.steps,
-                    touched: e.touched,
-                    min_distance: e.min_distance,
-                })
+                Ok(e)
             })
             .collect::<anyhow::Result<Vec<_>>>()
     })?;
@@ -480,40 +487,14 @@ fn oracle_outcomes(
         .collect())
 }
 
-/// How one scripted- or random-policy episode went.
-struct PolicyEpisode {
-    /// The success condition held at the last step.
-    success: bool,
-    termination: Option<Termination>,
-    steps: usize,
-    touched: bool,
-    min_distance: f32,
-}
-
 /// Runs one episode of `kind` from episode seed `seed` to its end.
 fn policy_episode(
     sim: &mut PegInHoleSim,
     kind: PolicyKind,
     seed: u64,
-) -> anyhow::Result<PolicyEpisode> {
+) -> anyhow::Result<EpisodeSummary> {
     let mut policy = Policy::new(kind, sim, seed)?;
-    let mut state = sim.reset(seed)?;
-    let (mut touched, mut min_distance) = (false, f32::INFINITY);
-    loop {
-        let step = sim.step(&policy.act(&state))?;
-        state = step.state;
-        touched |= step.info.contact;
-        min_distance = min_distance.min(sim.peg_to_hole(&state));
-        if step.done {
-            return Ok(PolicyEpisode {
-                success: step.info.success,
-                termination: step.info.termination,
-                steps: sim.steps_taken(),
-                touched,
-                min_distance,
-            });
-        }
-    }
+    run_episode(sim, seed, |_, state| Ok(policy.act(state)))
 }
 
 /// Random-policy episodes out of `trials` that succeed at `phi`.
@@ -540,14 +521,7 @@ fn difficulty(args: DifficultyArgs) -> anyhow::Result<()> {
     for &phi in &phis {
         transam_sim::check_phi(phi)?;
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.unwrap_or(0))
-        .build()
-        .context("starting the worker threads")?;
-    let jobs: Vec<(f64, u64)> = phis
-        .iter()
-        .flat_map(|&phi| (0..args.seeds).map(move |seed| (phi, seed)))
-        .collect();
+    let (pool, jobs) = phi_seed_jobs(args.threads, &phis, args.seeds)?;
     let progress = Progress::new(
         jobs.len() as u64 * args.session.episodes as u64,
         "difficulty",
