@@ -54,9 +54,12 @@ async fn the_database_restarted_while_b_serves_reads_from_its_cache() {
         .unwrap()
         .to_string();
     let download = format!("{}/api/v1/models/{digest}/download", b.base_url());
-    // B's first download reads the store and fills its cache (and its token cache).
+    // B's first download reads the store and fills its cache (and its token cache). The
+    // cache is filled as the body streams, so the body must be read to its end before the
+    // database stops (a status-only read raced with the fill: 503 instead of 200).
     let r = get(download.clone(), &reader).await.unwrap();
     assert_eq!(r.status(), 200);
+    assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
 
     postgres::cluster().stop();
 
