@@ -8,7 +8,17 @@
 //! whether the predicted state is a safety stop.
 //!
 //! In-sample: the final model was trained on these very transitions, so what it foresees
-//! here bounds from above what the models foresaw while they planned.
+//! here bounds from above what the models foresaw while they planned. The prequential
+//! count — each episode judged by the model it was planned with — is in every session's
+//! records (`EpisodeRecord::foresight`, the same `transam::mbrl::stop_foresight`) and in
+//! the tables.
+//!
+//! Then, for every stop, whether it could have been avoided at its last step: the episode
+//! is replayed in the simulator up to the state before the stop, and from a snapshot of
+//! it each action of a 5 × 5 × 5 grid over the action bounds is stepped in the real scene
+//! and, one step ahead, by every member of the final model. A stop that some real action
+//! avoids was still avoidable there; one the model flags for every action looked
+//! unavoidable to the planner.
 //!
 //! ```sh
 //! cargo run --release -p transam --example stop_foresight -- --phi 0.3 \
@@ -20,12 +30,13 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use transam::cli::common::SessionArgs;
-use transam::mbrl::{Method, run_session};
+use transam::mbrl::{Method, episode_env_seed, run_session, stop_foresight};
 use transam::sources::LoadedSource;
-use transam_env::Environment;
+use transam_env::{Environment, Termination};
 use transam_models::Dynamics;
+use transam_models::data::Transitions;
 use transam_models::dynamics::Batch;
-use transam_sim::{PegInHoleSim, STATE_DIM, SimConfig};
+use transam_sim::{ACTION_DIM, PegInHoleSim, STATE_DIM, SimConfig};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -42,18 +53,87 @@ struct Args {
     session: SessionArgs,
 }
 
-/// Which predicted rows the predicate calls a safety stop (success is not a stop).
-fn stops(env: &PegInHoleSim, states: &[f32], actions: &[f32], next: &[f32]) -> Result<Vec<bool>> {
-    let n = states.len() / STATE_DIM;
+/// Five levels per action dimension over the bounds: 125 actions, row-major.
+fn action_grid(env: &PegInHoleSim) -> Vec<f32> {
+    let spec = env.spec();
+    let level = |i: usize, j: usize| {
+        let (lo, hi) = (spec.action_low[i], spec.action_high[i]);
+        lo + (hi - lo) * j as f32 / 4.0
+    };
+    let mut grid = Vec::with_capacity(125 * ACTION_DIM);
+    for x in 0..5 {
+        for y in 0..5 {
+            for w in 0..5 {
+                grid.extend([level(0, x), level(1, y), level(2, w)]);
+            }
+        }
+    }
+    grid
+}
+
+/// What the real scene and the model say about the actions at the state before a stop.
+struct Avoidance {
+    /// Grid actions that the real scene steps without a safety stop.
+    real_safe: usize,
+    /// Grid actions that no member predicts as a stop.
+    model_safe: usize,
+}
+
+/// Replays episode `e` (0-based; its transitions are `rows` of `buf`) up to the state
+/// before its last transition and tries every grid action there, in the scene and with
+/// every member of `model`.
+fn avoidance(
+    env: &mut PegInHoleSim,
+    model: &mut dyn Dynamics,
+    buf: &Transitions,
+    rows: std::ops::Range<usize>,
+    session: u64,
+    e: usize,
+    grid: &[f32],
+) -> Result<Avoidance> {
+    let mut state = env.reset(episode_env_seed(session, e))?;
+    for r in rows.start..rows.end - 1 {
+        state = env
+            .step(&buf.actions[r * ACTION_DIM..(r + 1) * ACTION_DIM])?
+            .state;
+    }
+    let last = rows.end - 1;
+    if state[..] != buf.states[last * STATE_DIM..(last + 1) * STATE_DIM] {
+        bail!(
+            "session {session} episode {}: the replay left the recorded states",
+            e + 1
+        );
+    }
+    let n = grid.len() / ACTION_DIM;
+    let snapshot = env.snapshot()?;
+    let mut real_safe = 0;
+    for a in grid.chunks_exact(ACTION_DIM) {
+        let step = env.step(a)?;
+        real_safe += usize::from(!matches!(
+            step.info.termination,
+            Some(Termination::Safety { .. })
+        ));
+        env.restore(&snapshot)?;
+    }
+    let states: Vec<f32> = state.iter().copied().cycle().take(n * STATE_DIM).collect();
+    let members = model.ensemble_size();
+    let mut flagged = vec![false; n];
+    let mut next = vec![0.0f32; n * STATE_DIM];
+    let mut which = vec![0u32; n];
     let mut ends = vec![None; n];
-    // steps_after = 1: never the step limit.
-    env.termination_batch(states, actions, next, 1, 0.0, &mut ends)?;
-    let goal = env.config().success_threshold;
-    Ok(ends
-        .iter()
-        .zip(next.chunks_exact(STATE_DIM))
-        .map(|(e, s)| e.is_some() && env.peg_to_hole(s) >= goal)
-        .collect())
+    for m in 0..members {
+        which.fill(m as u32);
+        let rows: &[u32] = if members > 1 { &which } else { &[] };
+        model.predict(Batch::new(&states, grid, rows), &mut next)?;
+        env.termination_batch(&states, grid, &next, 1, 0.0, &mut ends)?;
+        for (f, end) in flagged.iter_mut().zip(&ends) {
+            *f |= end.is_some_and(|c| c < 0.0);
+        }
+    }
+    Ok(Avoidance {
+        real_safe,
+        model_safe: flagged.iter().filter(|f| !**f).count(),
+    })
 }
 
 fn main() -> Result<()> {
@@ -73,11 +153,14 @@ fn main() -> Result<()> {
         Method::Transam
     };
     println!(
-        "phi {:+.2}, {} sources, {method:?}; per session: stop transitions, and how many the final model predicts as stops (any member / every member / the mean over members of the share), then the false alarms on the other transitions",
+        "phi {:+.2}, {} sources, {method:?}; per session: stop transitions, and how many the final model predicts as stops (any member / every member / the mean over members of the share), then the false alarms among the member predictions of the other transitions",
         args.phi,
         loaded.len()
     );
     let (mut all_stops, mut all_any, mut all_false, mut all_other) = (0, 0, 0, 0);
+    // Stops avoidable in the scene / that the model saw as avoidable, and the grid shares.
+    let (mut real_avoidable, mut model_avoidable, mut real_share, mut model_share) =
+        (0, 0, 0.0, 0.0);
     for seed in 0..args.seeds {
         let mut env = PegInHoleSim::new(SimConfig::default(), args.phi)?;
         let sources = loaded
@@ -88,46 +171,61 @@ fn main() -> Result<()> {
         let outcome = run_session(&mut env, sources, &ids, &config, None, false, &mut |_| {})
             .with_context(|| format!("session seed {seed}"))?;
         let (mut model, buf) = (outcome.model, outcome.buffer);
-        let truth = stops(&env, &buf.states, &buf.actions, &buf.next_states)?;
-        let n = buf.len();
-        let e = model.ensemble_size();
-        let mut flagged = vec![0usize; n];
-        let mut next = vec![0.0f32; n * STATE_DIM];
-        let mut members = vec![0u32; n];
-        for m in 0..e {
-            members.fill(m as u32);
-            let which: &[u32] = if e > 1 { &members } else { &[] };
-            model.predict(Batch::new(&buf.states, &buf.actions, which), &mut next)?;
-            for (f, s) in flagged
-                .iter_mut()
-                .zip(stops(&env, &buf.states, &buf.actions, &next)?)
-            {
-                *f += usize::from(s);
+        // Episode by episode, as the sessions record it, but with the final model.
+        let (mut from, mut stops, mut any, mut every, mut share) = (0, 0, 0, 0, 0.0);
+        let (mut false_alarms, mut other) = (0, 0);
+        let grid = action_grid(&env);
+        let cells = (grid.len() / ACTION_DIM) as f64;
+        for (e, record) in outcome.result.episodes.iter().enumerate() {
+            let rows = from..from + record.steps;
+            from = rows.end;
+            let stopped = matches!(record.termination, Termination::Safety { .. });
+            if stopped {
+                let av = avoidance(&mut env, &mut model, &buf, rows.clone(), seed, e, &grid)?;
+                real_avoidable += usize::from(av.real_safe > 0);
+                model_avoidable += usize::from(av.model_safe > 0);
+                real_share += av.real_safe as f64 / cells;
+                model_share += av.model_safe as f64 / cells;
             }
+            let f = stop_foresight(
+                &mut model,
+                &env,
+                &buf.states[rows.start * STATE_DIM..rows.end * STATE_DIM],
+                &buf.actions[rows.start * ACTION_DIM..rows.end * ACTION_DIM],
+                stopped,
+                0.0,
+            )?;
+            if let Some(k) = f.stop_members {
+                stops += 1;
+                any += usize::from(k > 0);
+                every += usize::from(k == f.members);
+                share += f64::from(k) / f64::from(f.members);
+            }
+            false_alarms += f.false_stops as usize;
+            other += f.other_predictions as usize;
         }
-        let stop_rows: Vec<usize> = (0..n).filter(|&r| truth[r]).collect();
-        let any = stop_rows.iter().filter(|&&r| flagged[r] > 0).count();
-        let every = stop_rows.iter().filter(|&&r| flagged[r] == e).count();
-        let share: f64 = stop_rows
-            .iter()
-            .map(|&r| flagged[r] as f64 / e as f64)
-            .sum::<f64>()
-            / stop_rows.len().max(1) as f64;
-        let other = n - stop_rows.len();
-        let false_alarms = (0..n).filter(|&r| !truth[r] && flagged[r] > 0).count();
+        let n = buf.len();
         println!(
-            "seed {seed}: {} stops in {n} transitions; foreseen by any member {any}, by every member {every}, mean share {share:.2}; false alarms (any member) {false_alarms} of {other}",
-            stop_rows.len()
+            "seed {seed}: {stops} stops in {n} transitions; foreseen by any member {any}, by every member {every}, mean share {:.2}; false alarms {false_alarms} of {other} member predictions",
+            share / f64::from(stops.max(1))
         );
-        all_stops += stop_rows.len();
+        all_stops += stops;
         all_any += any;
         all_false += false_alarms;
         all_other += other;
     }
     println!(
-        "all: {all_any} of {all_stops} stops foreseen by at least one member ({:.0} %); false alarms {all_false} of {all_other} ({:.1} %)",
+        "all: {all_any} of {all_stops} stops foreseen by at least one member ({:.0} %); false alarms {all_false} of {all_other} member predictions ({:.1} %)",
         100.0 * all_any as f64 / all_stops.max(1) as f64,
         100.0 * all_false as f64 / all_other.max(1) as f64
+    );
+    let stops = all_stops.max(1) as f64;
+    println!(
+        "at the state before each stop, over a 5x5x5 action grid: avoidable in the scene {real_avoidable} of {all_stops} ({:.0} %, mean share of grid actions that avoid it {:.2}); avoidable by every member of the final model {model_avoidable} of {all_stops} ({:.0} %, share {:.2})",
+        100.0 * real_avoidable as f64 / stops,
+        real_share / stops,
+        100.0 * model_avoidable as f64 / stops,
+        model_share / stops
     );
     Ok(())
 }

@@ -115,6 +115,31 @@ pub struct EpisodeRecord {
     /// before it was recorded.
     #[serde(default)]
     pub model_error: Option<f64>,
+    /// Prequential stop foresight: what the model this episode was planned with foresaw of
+    /// the episode's safety stop, and how often it predicted stops that did not happen.
+    /// `None` for the random episodes (no model planned them) and in results written
+    /// before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub foresight: Option<StopForesight>,
+}
+
+/// The driver's termination predicate — at the session's safety margin, as the planner
+/// applies it — on each ensemble member's one-step prediction of an episode's transitions
+/// from the true state and action. A "predicted stop" is an end the planner is charged
+/// for (a charge below zero); success and the step limit are not stops. This is what the
+/// planner could have known one step ahead: the oracle planner avoids every stop with one
+/// exact step of foresight (docs/results/planner-pilots/).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StopForesight {
+    /// Ensemble members asked.
+    pub members: u32,
+    /// For an episode that ended in a safety stop, the members that predicted a stop on
+    /// its last transition; `None` when the episode did not end in one.
+    pub stop_members: Option<u32>,
+    /// Predicted stops on the episode's other transitions (false alarms), out of
+    /// `other_predictions` = members × those transitions.
+    pub false_stops: u32,
+    pub other_predictions: u32,
 }
 
 /// Wall-clock split of a session (not part of the deterministic results).
@@ -125,6 +150,13 @@ pub struct Timing {
     pub env_s: f64,
     /// The compute budget a driver on a clock fitted to the planner (ms).
     pub compute_budget_ms: Option<f64>,
+}
+
+/// The seed `run_session` resets the driver with at episode `episode` (0-based) of the
+/// session seeded `session`: replaying an episode's recorded actions from it gives the
+/// episode again (diagnostics that revisit a recorded state).
+pub fn episode_env_seed(session: u64, episode: usize) -> u64 {
+    derive_seed(session, episode, STREAM_ENV)
 }
 
 /// The result of a whole session.
@@ -312,7 +344,7 @@ pub fn run_session(
     let mut action = vec![0.0f32; a];
     for e in records.len()..config.episodes {
         let t_env = Instant::now();
-        let mut state = env.reset(derive_seed(config.seed, e, STREAM_ENV))?;
+        let mut state = env.reset(episode_env_seed(config.seed, e))?;
         timing.env_s += t_env.elapsed().as_secs_f64();
         let mut action_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_ACTIONS));
         planner.reset();
@@ -359,6 +391,24 @@ pub fn run_session(
         }
         let model_error = one_step_error(&mut model, &buffer, buffer.len() - steps)
             .with_context(|| format!("scoring the model on episode {}", e + 1))?;
+        let foresight = if random {
+            None
+        } else {
+            let from = buffer.len() - steps;
+            Some(
+                stop_foresight(
+                    &mut model,
+                    &*env,
+                    &buffer.states[from * d..],
+                    &buffer.actions[from * a..],
+                    matches!(termination, Termination::Safety { .. }),
+                    config.safety_margin,
+                )
+                .with_context(|| {
+                    format!("scoring the model's stop foresight on episode {}", e + 1)
+                })?,
+            )
+        };
         let t = Instant::now();
         let mut train_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_TRAIN));
         let report = model
@@ -373,6 +423,7 @@ pub fn run_session(
             termination,
             train_loss: f64::from(report.final_loss),
             model_error,
+            foresight,
         };
         on_episode(&record);
         records.push(record);
@@ -426,6 +477,42 @@ fn one_step_error(model: &mut TransAm, buffer: &Transitions, from: usize) -> Res
         .map(|(&p, &t)| (f64::from(p) - f64::from(t)).powi(2))
         .sum();
     Ok(Some(sum / (n * d) as f64))
+}
+
+/// [`StopForesight`] of `model` on an episode's transitions (`states` and `actions`,
+/// row-major); `stopped`: the last transition was a safety stop. The predicate
+/// is asked with one step taken, so the step limit never ends a row.
+pub fn stop_foresight(
+    model: &mut dyn Dynamics,
+    env: &dyn Environment,
+    states: &[f32],
+    actions: &[f32],
+    stopped: bool,
+    safety_margin: f32,
+) -> Result<StopForesight> {
+    let d = model.state_dim();
+    let n = states.len() / d;
+    let members = model.ensemble_size().max(1);
+    let mut flagged = vec![0u32; n];
+    let mut predicted = vec![0.0f32; n * d];
+    let mut ends = vec![None; n];
+    let mut which = vec![0u32; n];
+    for m in 0..members {
+        which.fill(m as u32);
+        let rows: &[u32] = if members > 1 { &which } else { &[] };
+        model.predict(Batch::new(states, actions, rows), &mut predicted)?;
+        env.termination_batch(states, actions, &predicted, 1, safety_margin, &mut ends)?;
+        for (f, end) in flagged.iter_mut().zip(&ends) {
+            *f += u32::from(end.is_some_and(|charge| charge < 0.0));
+        }
+    }
+    let others = if stopped { n.saturating_sub(1) } else { n };
+    Ok(StopForesight {
+        members: members as u32,
+        stop_members: (stopped && n > 0).then(|| flagged[n - 1]),
+        false_stops: flagged[..others].iter().sum(),
+        other_predictions: (others * members) as u32,
+    })
 }
 
 /// A hash of everything that determines a session, so a checkpoint is never resumed into
@@ -504,5 +591,66 @@ impl Checkpoint {
             return Err(corrupt("checksum mismatch"));
         }
         serde_json::from_slice(body).map_err(|e| corrupt(&e.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use transam_models::ModelError;
+    use transam_sim::{PegInHoleSim, STATE_DIM, SimConfig};
+
+    /// Two members: member 0 predicts the gripper and peg dropped 0.5 su below the wrist
+    /// (every vertical spring stretched past its 0.2 su limit), member 1 predicts no motion.
+    struct OneMemberForeseesStops;
+
+    impl Dynamics for OneMemberForeseesStops {
+        fn state_dim(&self) -> usize {
+            STATE_DIM
+        }
+        fn action_dim(&self) -> usize {
+            3
+        }
+        fn ensemble_size(&self) -> usize {
+            2
+        }
+        fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
+            let n = batch.rows(STATE_DIM, 3, next)?;
+            next.copy_from_slice(batch.states);
+            for r in 0..n {
+                if batch.members[r] == 0 {
+                    // gripper_y and peg_bottom_y
+                    next[r * STATE_DIM + 5] -= 0.5;
+                    next[r * STATE_DIM + 7] -= 0.5;
+                }
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn stop_foresight_counts_each_members_predicted_stops() {
+        let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
+        let state = env.reset(1).unwrap();
+        let states: Vec<f32> = state.iter().copied().cycle().take(3 * STATE_DIM).collect();
+        let actions = vec![0.0f32; 3 * 3];
+        let mut model = OneMemberForeseesStops;
+
+        let stopped = stop_foresight(&mut model, &env, &states, &actions, true, 0.0).unwrap();
+        assert_eq!(
+            stopped,
+            StopForesight {
+                members: 2,
+                stop_members: Some(1),
+                false_stops: 2,
+                other_predictions: 4,
+            }
+        );
+        let not_stopped = stop_foresight(&mut model, &env, &states, &actions, false, 0.0).unwrap();
+        assert_eq!(not_stopped.stop_members, None);
+        assert_eq!(
+            (not_stopped.false_stops, not_stopped.other_predictions),
+            (3, 6)
+        );
     }
 }

@@ -104,6 +104,25 @@ fn table2_writes_every_output_and_reuses_its_cache() {
 
     // Paired, censored statistics beside Mann–Whitney's, consistent with the sessions.
     let episodes = 2;
+    // Every row counts its planned episodes' safety stops, and the table prints them.
+    assert!(
+        md.contains("#### Safety stops and the model's foresight of them"),
+        "{md}"
+    );
+    for r in rows {
+        let planned = r["sessions"].as_u64().unwrap() * (episodes as u64 - 1);
+        assert_eq!(r["planned_episodes"], planned, "{r}");
+        assert!(
+            r["stops_foreseen"].as_u64() <= r["safety_stops"].as_u64(),
+            "{r}"
+        );
+        let name = r["name"].as_str().unwrap();
+        let line = md
+            .lines()
+            .filter(|l| l.starts_with(&format!("| {name} | {planned} | ")))
+            .count();
+        assert_eq!(line, 1, "the stops row of {name}: {md}");
+    }
     for r in &rows[1..] {
         let sessions = r["sessions"].as_u64().unwrap() as f64;
         let never = r["never"].as_u64().unwrap() as f64;
@@ -173,26 +192,36 @@ fn table2_writes_every_output_and_reuses_its_cache() {
         let dir = entry.unwrap().path();
         let csv = read(&dir.join("episodes.csv"));
         let mut lines = csv.lines();
-        assert!(
-            lines.next().unwrap().ends_with(",train_loss,model_error"),
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        assert_eq!(
+            header[6..],
+            ["train_loss", "model_error", "stop_foreseen", "false_stops"],
             "{}",
             dir.display()
         );
+        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
         // Empty where an episode has no model error; the toy sessions score every episode.
-        let errors: Vec<f64> = lines
-            .map(|l| {
-                l.rsplit(',')
-                    .next()
-                    .unwrap()
-                    .parse()
-                    .expect("a model error")
-            })
+        let errors: Vec<f64> = rows
+            .iter()
+            .map(|r| r[7].parse().expect("a model error"))
             .collect();
         assert_eq!(errors.len(), episodes, "{}", dir.display());
         assert!(
             errors.iter().all(|e| e.is_finite() && *e >= 0.0),
             "{errors:?}"
         );
+        // The stop foresight: planned episodes only (the first is random); a share of
+        // members on exactly the episodes that ended in a safety stop.
+        for r in &rows {
+            let planned = r[1] != "1";
+            let stopped = r[5].starts_with("safety");
+            assert_eq!(!r[8].is_empty(), planned && stopped, "{r:?}");
+            assert_eq!(!r[9].is_empty(), planned, "{r:?}");
+            for share in r[8..].iter().filter(|c| !c.is_empty()) {
+                let x: f64 = share.parse().unwrap();
+                assert!((0.0..=1.0).contains(&x), "{r:?}");
+            }
+        }
         let summary: serde_json::Value =
             serde_json::from_str(&read(&dir.join("summary.json"))).unwrap();
         let means = summary["model_error_mean"].as_array().unwrap();
@@ -202,6 +231,14 @@ fn table2_writes_every_output_and_reuses_its_cache() {
             episodes
         );
         assert_eq!(summary["success_curve"].as_array().unwrap().len(), episodes);
+        let planned = rows.iter().filter(|r| r[1] != "1").count();
+        let stops = rows
+            .iter()
+            .filter(|r| r[1] != "1" && r[5].starts_with("safety"))
+            .count();
+        assert_eq!(summary["planned_episodes"], planned, "{}", dir.display());
+        assert_eq!(summary["safety_stops"], stops, "{}", dir.display());
+        assert!(summary["stops_foreseen"].as_u64().unwrap() <= stops as u64);
         let name = dir.file_name().unwrap().to_string_lossy().into_owned();
         if name.starts_with("scratch-") {
             for (e, m) in means.iter().enumerate() {

@@ -114,6 +114,16 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
             .is_some_and(|x| x.is_finite() && x >= 0.0)),
         "{episodes:?}"
     );
+    // And planned episodes (all but the random first) their stop foresight, which the run
+    // counts in its summary line.
+    assert!(
+        episodes[0].get("foresight").is_none()
+            && episodes[1..]
+                .iter()
+                .all(|e| e["foresight"]["members"].as_u64().is_some()),
+        "{episodes:?}"
+    );
+    assert!(stdout.contains("planned episodes"), "{stdout}");
     // A finished session keeps only its compact result, not its checkpoint.
     let kept: Vec<String> = std::fs::read_dir(a.join("checkpoints"))
         .unwrap()

@@ -45,6 +45,10 @@
 //!   This is mbrl-lib with `return_mean_elites=True` (what its PETS configuration and the
 //!   timing anchor use): that flag returns the final momentum-blended mean, not the
 //!   best single sample. The whole mean sequence is what the next `act` warm-starts from.
+//!   [`PlanChoice::BestSample`] returns the best sequence sampled instead (mbrl-lib's
+//!   `return_mean_elites=False`), and [`CemConfig::shield`] replaces a first action that
+//!   any member predicts as a costly end by the best sample's that none does; both are
+//!   off by default (issue 12's pilots, `docs/results/planner-pilots/`).
 //!
 //! `act` allocates nothing once its buffers have grown on the first call (all scratch lives
 //! in the planner); a counting-allocator test checks this.
@@ -144,6 +148,29 @@ impl ParticleReturn {
     }
 }
 
+/// Which sequence `act` returns the first action of (mbrl-lib's `return_mean_elites`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanChoice {
+    /// The final momentum-blended elite mean (`return_mean_elites=True`, PETS's setting):
+    /// a blend that was itself never rolled out.
+    #[default]
+    MeanElites,
+    /// The best sequence sampled in any iteration (`return_mean_elites=False`): the plan
+    /// is one the model actually scored.
+    BestSample,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+impl PlanChoice {
+    fn is_mean_elites(&self) -> bool {
+        *self == PlanChoice::MeanElites
+    }
+}
+
 /// Hyper-parameters of the planner. The defaults are the paper's (SPEC §3: horizon 3,
 /// 300 samples, 100 elites) and mbrl-lib's for what the paper leaves open (5 iterations,
 /// momentum 0.1, TS1 with 1 particle).
@@ -169,6 +196,17 @@ pub struct CemConfig {
     /// hash as they did.
     #[serde(skip_serializing_if = "ParticleReturn::is_mean")]
     pub particle_return: ParticleReturn,
+    /// The sequence `act` returns; left out of the serialised form at its default, as
+    /// `particle_return` is.
+    #[serde(skip_serializing_if = "PlanChoice::is_mean_elites")]
+    pub plan_choice: PlanChoice,
+    /// One-step ensemble shield: before the plan's first action is returned, every
+    /// ensemble member predicts it from the current state; if any member's prediction ends
+    /// the episode at a cost (a charge below zero), the plan becomes the best sample of the
+    /// last CEM iteration whose first action no member flags, else the best such sample of
+    /// the first (broadest) iteration; the plan is kept when every one is flagged. Off by default and then left out of the serialised form.
+    #[serde(skip_serializing_if = "is_false")]
+    pub shield: bool,
     /// Seed of the sampling RNG.
     pub seed: u64,
 }
@@ -184,6 +222,8 @@ impl Default for CemConfig {
             particles: 1,
             propagation: Propagation::Ts1,
             particle_return: ParticleReturn::Mean,
+            plan_choice: PlanChoice::MeanElites,
+            shield: false,
             seed: 0,
         }
     }
@@ -306,6 +346,9 @@ pub struct CemPlanner {
     std: Vec<f32>,
     elite_mean: Vec<f32>,
     elite_var: Vec<f32>,
+    /// The best sampled sequence of this `act` and its return ([`PlanChoice::BestSample`]).
+    best_plan: Vec<f32>,
+    best_return: f32,
     // Population (samples × horizon × A), returns and ranking (samples).
     population: Vec<f32>,
     returns: Vec<f32>,
@@ -321,6 +364,25 @@ pub struct CemPlanner {
     ends: Vec<Option<f32>>,
     /// Rows still running (not ended by the predicate or a non-finite prediction).
     alive: Vec<bool>,
+    /// Scratch of the one-step shield ([`CemConfig::shield`]).
+    shield: ShieldScratch,
+}
+
+/// Rows of the shield's one batched prediction: candidate c's first action under member m
+/// is row `c · members + m`.
+#[derive(Debug, Clone, Default)]
+struct ShieldScratch {
+    /// The first CEM iteration's population and returns.
+    first_population: Vec<f32>,
+    first_returns: Vec<f32>,
+    /// Candidates by return: `i < samples` is sample i of the last iteration, `samples + i`
+    /// sample i of the first.
+    candidates: Vec<u32>,
+    states: Vec<f32>,
+    actions: Vec<f32>,
+    next_states: Vec<f32>,
+    members: Vec<u32>,
+    ends: Vec<Option<f32>>,
 }
 
 impl CemPlanner {
@@ -392,12 +454,15 @@ impl CemPlanner {
             std: vec![0.0; ha],
             elite_mean: vec![0.0; ha],
             elite_var: vec![0.0; ha],
+            best_plan: vec![0.0; ha],
+            best_return: f32::NEG_INFINITY,
             population: vec![0.0; config.samples * ha],
             returns: vec![0.0; config.samples],
             row_returns: Vec::new(),
             order: Vec::with_capacity(config.samples),
             states: Vec::new(),
             next_states: Vec::new(),
+            shield: ShieldScratch::default(),
             step_actions: vec![0.0; config.samples * config.particles * a],
             members: vec![0; config.samples * config.particles],
             rewards: vec![0.0; config.samples * config.particles],
@@ -493,6 +558,7 @@ impl CemPlanner {
             particles,
             propagation,
             particle_return,
+            plan_choice,
             ..
         } = self.config;
         let ha = horizon * a;
@@ -512,6 +578,7 @@ impl CemPlanner {
 
         self.mean.copy_from_slice(&self.warm_start);
         fill_tiled(&mut self.var, &self.initial_var);
+        self.best_return = f32::NEG_INFINITY;
 
         for iteration in 0..iterations {
             self.sample_population(a);
@@ -633,11 +700,33 @@ impl CemPlanner {
                 return Err(PlannerError::NoFiniteReturn { iteration, samples });
             }
 
+            if plan_choice == PlanChoice::BestSample {
+                // The first of equal best returns, iteration by iteration: deterministic.
+                for (s, &ret) in self.returns.iter().enumerate() {
+                    if ret > self.best_return {
+                        self.best_return = ret;
+                        self.best_plan
+                            .copy_from_slice(&self.population[s * ha..(s + 1) * ha]);
+                    }
+                }
+            }
+            if self.config.shield && iteration == 0 {
+                // The broadest population: the shield's fallback candidates.
+                self.shield.first_population.clone_from(&self.population);
+                self.shield.first_returns.clone_from(&self.returns);
+            }
             self.select_elites(elites);
             self.refit(elites, alpha);
         }
 
-        self.last_plan.copy_from_slice(&self.mean);
+        match plan_choice {
+            PlanChoice::MeanElites => self.last_plan.copy_from_slice(&self.mean),
+            // At least one return was finite (checked above), so a sample was kept.
+            PlanChoice::BestSample => self.last_plan.copy_from_slice(&self.best_plan),
+        }
+        if self.config.shield {
+            self.shield(model, state, &mut objective)?;
+        }
         for (j, x) in self.last_plan.iter_mut().enumerate() {
             // The mean is a convex combination of in-bound samples; clip against rounding.
             *x = x.clamp(self.action_low[j % a], self.action_high[j % a]);
@@ -647,6 +736,97 @@ impl CemPlanner {
         self.warm_start[..ha - a].copy_from_slice(&self.last_plan[a..]);
         self.warm_start[ha - a..].copy_from_slice(&self.midpoint);
         Ok(&self.action)
+    }
+
+    /// [`CemConfig::shield`]: checks `last_plan`'s first action, then the last and the first
+    /// iteration's samples best first, under every member, in one batched prediction.
+    fn shield<M, O>(
+        &mut self,
+        model: &mut M,
+        state: &[f32],
+        objective: &mut O,
+    ) -> Result<(), PlannerError>
+    where
+        M: Dynamics + ?Sized,
+        O: Objective,
+    {
+        let (d, a, ha) = (state.len(), self.action_dim(), self.mean.len());
+        let members = model.ensemble_size();
+        let sh = &mut self.shield;
+        // Candidate 0 is the plan; then the last iteration's samples by return, then the
+        // first iteration's (the broadest), ties by index.
+        let samples = self.returns.len();
+        let (last, first) = (&self.returns, &sh.first_returns);
+        let ret = |i: u32| {
+            let i = i as usize;
+            if i < samples {
+                last[i]
+            } else {
+                first[i - samples]
+            }
+        };
+        let by_return = |x: &u32, y: &u32| ret(*y).total_cmp(&ret(*x)).then(x.cmp(y));
+        sh.candidates.clear();
+        sh.candidates.extend(0..samples as u32);
+        sh.candidates.sort_by(by_return);
+        let tail = sh.candidates.len();
+        sh.candidates.extend(samples as u32..2 * samples as u32);
+        sh.candidates[tail..].sort_by(by_return);
+        let count = sh.candidates.len();
+        let n = (1 + count) * members;
+        sh.states.resize(n * d, 0.0);
+        sh.next_states.resize(n * d, 0.0);
+        sh.actions.resize(n * a, 0.0);
+        sh.members.resize(n, 0);
+        sh.ends.resize(n, None);
+        for row in sh.states.chunks_exact_mut(d) {
+            row.copy_from_slice(state);
+        }
+        let sequence = |i: u32| {
+            let i = i as usize;
+            if i < samples {
+                &self.population[i * ha..(i + 1) * ha]
+            } else {
+                &sh.first_population[(i - samples) * ha..(i - samples + 1) * ha]
+            }
+        };
+        for c in 0..=count {
+            let first = if c == 0 {
+                &self.last_plan[..a]
+            } else {
+                &sequence(sh.candidates[c - 1])[..a]
+            };
+            for m in 0..members {
+                let r = c * members + m;
+                sh.actions[r * a..(r + 1) * a].copy_from_slice(first);
+                sh.members[r] = m as u32;
+            }
+        }
+        let rows: &[u32] = if members > 1 { &sh.members } else { &[] };
+        model.predict(
+            Batch::new(&sh.states, &sh.actions, rows),
+            &mut sh.next_states,
+        )?;
+        sh.ends.fill(None);
+        objective
+            .ends(&sh.states, &sh.actions, &sh.next_states, 0, &mut sh.ends)
+            .map_err(PlannerError::Termination)?;
+        let flagged = |c: usize| {
+            (0..members).any(|m| {
+                let r = c * members + m;
+                sh.ends[r].is_some_and(|charge| charge < 0.0)
+                    || !sh.next_states[r * d..(r + 1) * d]
+                        .iter()
+                        .all(|v| v.is_finite())
+            })
+        };
+        if flagged(0)
+            && let Some(c) = (1..=count).find(|&c| !flagged(c))
+        {
+            let chosen = sequence(sh.candidates[c - 1]);
+            self.last_plan.copy_from_slice(chosen);
+        }
+        Ok(())
     }
 
     /// Draws the population from the current mean and (bound-capped) variance.

@@ -6,7 +6,7 @@ use std::cell::Cell;
 use transam_models::dynamics::{Batch, FnDynamics};
 use transam_models::{Dynamics, ModelError};
 use transam_planner::{
-    CemConfig, CemPlanner, ParticleReturn, PlannerError, Propagation, Terminating,
+    CemConfig, CemPlanner, ParticleReturn, PlanChoice, PlannerError, Propagation, Terminating,
 };
 use transam_testkit::dynamics::{Call, Calls, MemberFn};
 
@@ -674,4 +674,95 @@ fn the_default_particle_return_is_left_out_of_the_serialised_config() {
     let text = serde_json::to_string(&worst).unwrap();
     assert!(text.contains(r#""particle_return":"worst""#), "{text}");
     assert_eq!(serde_json::from_str::<CemConfig>(&text).unwrap(), worst);
+}
+
+/// Reward: the step's progress `n[0] − s[0]`; member 1 predicts a stop (charge −0.6) for
+/// pushes above 0.5 — the setting of the worst-particle test, planned with `config`.
+fn plan_against_one_foreseeing_member(config: CemConfig) -> f32 {
+    let mut p = planner(config, 1);
+    let objective = Terminating {
+        reward: |s: &[f32], _a: &[f32], n: &[f32], out: &mut [f32]| {
+            for (o, (s, n)) in out.iter_mut().zip(s.chunks_exact(2).zip(n.chunks_exact(2))) {
+                *o = n[0] - s[0];
+            }
+        },
+        ends: |_s: &[f32], _a: &[f32], n: &[f32], _h: usize, ends: &mut [Option<f32>]| {
+            for (e, n) in ends.iter_mut().zip(n.chunks_exact(2)) {
+                if n[1] > 0.5 {
+                    *e = Some(-0.6);
+                }
+            }
+            Ok(())
+        },
+    };
+    p.act(&mut one_member_foresees_a_stop(), &[0.0, 0.0], objective)
+        .unwrap()[0]
+}
+
+#[test]
+fn the_shield_replaces_a_first_action_that_one_member_foresees_as_a_stop() {
+    let config = CemConfig {
+        horizon: 1,
+        ..CemConfig::default()
+    };
+    // TS1 with one particle: half the rollouts of a push meet the member that stops it, so
+    // lucky draws fill the elites and the mean pushes past 0.5.
+    let plain = plan_against_one_foreseeing_member(config.clone());
+    assert!(plain > 0.5, "without the shield the plan pushed {plain}");
+    let shielded = plan_against_one_foreseeing_member(CemConfig {
+        shield: true,
+        ..config
+    });
+    assert!(
+        (0.3..=0.5).contains(&shielded),
+        "the shield applied {shielded}"
+    );
+}
+
+#[test]
+fn best_sample_returns_a_sequence_the_model_scored() {
+    // Two equally good ends (push either way as far as possible); the elites split
+    // between them, and their mean lies between, where the reward is lowest.
+    let plan = |plan_choice: PlanChoice| {
+        let config = CemConfig {
+            horizon: 1,
+            iterations: 1,
+            plan_choice,
+            ..CemConfig::default()
+        };
+        let mut p = planner(config, 1);
+        let reward = |s: &[f32], _a: &[f32], n: &[f32], out: &mut [f32]| {
+            for (o, (s, n)) in out.iter_mut().zip(s.chunks_exact(1).zip(n.chunks_exact(1))) {
+                *o = (n[0] - s[0]).abs();
+            }
+        };
+        let mut model = FnDynamics::new(1, 1, |s: &[f32], a: &[f32], out: &mut [f32]| {
+            out[0] = s[0] + a[0];
+        });
+        p.act(&mut model, &[0.0], reward).unwrap()[0]
+    };
+    let mean = plan(PlanChoice::MeanElites);
+    let best = plan(PlanChoice::BestSample);
+    assert!(mean.abs() < 0.5, "the elite mean is {mean}");
+    assert!(best.abs() > 0.9, "the best sample is {best}");
+}
+
+#[test]
+fn the_plan_choice_and_shield_defaults_are_left_out_of_the_serialised_config() {
+    let text = serde_json::to_string(&CemConfig::default()).unwrap();
+    assert!(
+        !text.contains("plan_choice") && !text.contains("shield"),
+        "{text}"
+    );
+    let other = CemConfig {
+        plan_choice: PlanChoice::BestSample,
+        shield: true,
+        ..CemConfig::default()
+    };
+    let text = serde_json::to_string(&other).unwrap();
+    assert!(
+        text.contains(r#""plan_choice":"best_sample""#) && text.contains(r#""shield":true"#),
+        "{text}"
+    );
+    assert_eq!(serde_json::from_str::<CemConfig>(&text).unwrap(), other);
 }

@@ -4,7 +4,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::TransAmConfig;
-use transam_planner::{CemConfig, ParticleReturn, Propagation};
+use transam_planner::{CemConfig, ParticleReturn, PlanChoice, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
@@ -102,6 +102,30 @@ pub struct SamplingArgs {
     /// rollout; with --propagation ts-inf, a stop one member foresees is charged in full).
     #[arg(long, value_enum, default_value_t = ParticleReturnArg::Mean)]
     pub particle_return: ParticleReturnArg,
+    /// The sequence whose first action is applied: mean-elites (the final CEM mean, PETS)
+    /// or best-sample (the best sequence the model scored; mbrl-lib's
+    /// return_mean_elites=False).
+    #[arg(long, value_enum, default_value_t = PlanChoiceArg::MeanElites)]
+    pub plan_choice: PlanChoiceArg,
+    /// One-step ensemble shield: if any member predicts that the plan's first action ends
+    /// the episode at a cost, apply the first action of the best sample that no member flags.
+    #[arg(long)]
+    pub shield: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlanChoiceArg {
+    MeanElites,
+    BestSample,
+}
+
+impl From<PlanChoiceArg> for PlanChoice {
+    fn from(p: PlanChoiceArg) -> PlanChoice {
+        match p {
+            PlanChoiceArg::MeanElites => PlanChoice::MeanElites,
+            PlanChoiceArg::BestSample => PlanChoice::BestSample,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -145,6 +169,8 @@ impl PlannerArgs {
             particles: self.sampling.particles,
             propagation: self.sampling.propagation.into(),
             particle_return: self.sampling.particle_return.into(),
+            plan_choice: self.sampling.plan_choice.into(),
+            shield: self.sampling.shield,
             ..CemConfig::default()
         }
     }

@@ -116,6 +116,55 @@ impl EpisodeCurves {
     }
 }
 
+/// Safety stops over the planned episodes of a set of sessions (a setting's, or a table
+/// row's), and the prequential foresight of them ([`crate::mbrl::StopForesight`]).
+/// Counts only episodes that recorded a foresight (every planned episode of results
+/// written since it was recorded), so older results give zeros. Flattened into the
+/// records that carry it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StopStats {
+    /// Planned episodes (the random ones are not).
+    #[serde(default)]
+    pub planned_episodes: usize,
+    /// Of those, the ones that ended in a safety stop.
+    #[serde(default)]
+    pub safety_stops: usize,
+    /// Safety stops on which at least one member predicted a stop, one step ahead.
+    #[serde(default)]
+    pub stops_foreseen: usize,
+    /// Mean over safety stops of the share of members that predicted it.
+    #[serde(default)]
+    pub stop_member_share: Option<f64>,
+    /// Share of the member predictions on the other transitions that predicted a stop.
+    #[serde(default)]
+    pub false_stop_share: Option<f64>,
+}
+
+impl StopStats {
+    pub fn of<'a>(results: impl Iterator<Item = &'a SessionResult>) -> StopStats {
+        let mut st = StopStats::default();
+        let (mut share_sum, mut false_stops, mut other) = (0.0, 0u64, 0u64);
+        for f in results.flat_map(|r| r.episodes.iter().filter_map(|e| e.foresight)) {
+            st.planned_episodes += 1;
+            false_stops += u64::from(f.false_stops);
+            other += u64::from(f.other_predictions);
+            if let Some(k) = f.stop_members {
+                st.safety_stops += 1;
+                st.stops_foreseen += usize::from(k > 0);
+                share_sum += f64::from(k) / f64::from(f.members.max(1));
+            }
+        }
+        st.stop_member_share = (st.safety_stops > 0).then(|| share_sum / st.safety_stops as f64);
+        st.false_stop_share = (other > 0).then(|| false_stops as f64 / other as f64);
+        st
+    }
+
+    /// Share of the planned episodes that ended in a safety stop.
+    pub fn stop_share(&self) -> Option<f64> {
+        (self.planned_episodes > 0).then(|| self.safety_stops as f64 / self.planned_episodes as f64)
+    }
+}
+
 /// Aggregate statistics of the sessions of one setting.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -135,6 +184,9 @@ pub struct Summary {
     /// Success, return and model error by episode.
     #[serde(flatten)]
     pub curves: EpisodeCurves,
+    /// Safety stops and their prequential foresight.
+    #[serde(flatten)]
+    pub stops: StopStats,
     /// Labels of the rows of θ_agg ([`crate::sources::row_labels`]).
     pub weight_rows: Vec<String>,
     pub weight_cols: usize,
@@ -179,6 +231,7 @@ impl Summary {
             first_success,
             success,
             curves,
+            stops: StopStats::of(results.iter()),
             weight_rows,
             weight_cols: cols,
             weights_mean,
@@ -268,11 +321,14 @@ fn csv_field(s: &str) -> String {
 
 /// Writes `episodes.csv`, `sessions.csv`, `sessions.json`, `summary.json`, `returns.svg`
 /// and `weights.svg` into `dir`. `episodes.csv`'s `model_error` is the prequential one-step
-/// MSE (empty when the episode has none).
+/// MSE; `stop_foreseen` the share of members that predicted the episode's safety stop and
+/// `false_stops` the share of the other transitions' member predictions that predicted one
+/// ([`crate::mbrl::StopForesight`]); each empty when the episode has none.
 pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut episodes =
-        String::from("seed,episode,return,success,steps,termination,train_loss,model_error\n");
+    let mut episodes = String::from(
+        "seed,episode,return,success,steps,termination,train_loss,model_error,stop_foreseen,false_stops\n",
+    );
     for r in results {
         for e in &r.episodes {
             let term = serde_json::to_value(&e.termination)?;
@@ -286,7 +342,7 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
             };
             writeln!(
                 episodes,
-                "{},{},{:.6},{},{},{},{:.6e},{}",
+                "{},{},{:.6},{},{},{},{:.6e},{},{},{}",
                 r.seed,
                 e.episode,
                 e.ret,
@@ -294,7 +350,19 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
                 e.steps,
                 csv_field(&term),
                 e.train_loss,
-                e.model_error.map_or(String::new(), |m| format!("{m:.6e}"))
+                e.model_error.map_or(String::new(), |m| format!("{m:.6e}")),
+                e.foresight
+                    .and_then(|f| f
+                        .stop_members
+                        .map(|k| format!("{:.3}", f64::from(k) / f64::from(f.members.max(1)))))
+                    .unwrap_or_default(),
+                e.foresight
+                    .filter(|f| f.other_predictions > 0)
+                    .map(|f| format!(
+                        "{:.4}",
+                        f64::from(f.false_stops) / f64::from(f.other_predictions)
+                    ))
+                    .unwrap_or_default()
             )?;
         }
     }

@@ -34,7 +34,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{
-    EpisodeCurves, FirstSuccessStats, SourceInfo, Summary, row_weights_over, write_outputs,
+    EpisodeCurves, FirstSuccessStats, SourceInfo, StopStats, Summary, row_weights_over,
+    write_outputs,
 };
 use crate::experiment::run::{Progress, RunSpec, run_many};
 use crate::mbrl::{Method, SessionConfig, SessionResult, Timing};
@@ -103,6 +104,9 @@ pub struct Row {
     /// Success, return and model error by episode.
     #[serde(flatten)]
     pub curves: EpisodeCurves,
+    /// Safety stops over the planned episodes and their prequential foresight.
+    #[serde(flatten)]
+    pub stops: StopStats,
 }
 
 /// A paired comparison of censored first successes (never = `episodes + 1`), A against B:
@@ -399,6 +403,7 @@ pub(crate) fn row_from(
         logrank_vs_baseline: baseline
             .and_then(|(b, _)| stats::logrank(&times(results, episodes), &times(b, episodes))),
         curves: EpisodeCurves::of(results.iter().copied(), &firsts, episodes),
+        stops: StopStats::of(results.iter().copied()),
     }
 }
 
@@ -484,11 +489,60 @@ pub fn markdown(title: &str, rows: &[Row], decisive: Option<&Decisive>, episodes
          Mann–Whitney's as times to first success, a session that never succeeded censored \
          after episode {episodes}.\n"
     );
+    stops_markdown(&mut s, rows);
     if let Some(d) = decisive {
         s.push_str("\n#### Pre-registered decisive comparison");
         comparison_markdown(&mut s, d, "source set, target, seed", episodes);
     }
     s
+}
+
+/// The rows' safety stops and what the planning models foresaw of them, as a markdown
+/// block (omitted when no row recorded a foresight: results written before it was).
+fn stops_markdown(s: &mut String, rows: &[Row]) {
+    if rows.iter().all(|r| r.stops.planned_episodes == 0) {
+        return;
+    }
+    s.push_str(
+        "\n#### Safety stops and the model's foresight of them\n\n\
+         | | planned episodes | safety stops | share | foreseen by ≥ 1 member | member share on stops | false stops |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    let pct = |x: Option<f64>, digits: usize| {
+        x.map_or("—".into(), |x| format!("{:.digits$} %", 100.0 * x))
+    };
+    for r in rows {
+        let st = &r.stops;
+        let foreseen = if st.safety_stops > 0 {
+            format!(
+                "{} ({:.0} %)",
+                st.stops_foreseen,
+                100.0 * st.stops_foreseen as f64 / st.safety_stops as f64
+            )
+        } else {
+            "—".into()
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {foreseen} | {} | {} |",
+            r.name,
+            st.planned_episodes,
+            st.safety_stops,
+            pct(st.stop_share(), 0),
+            pct(st.stop_member_share, 0),
+            pct(st.false_stop_share, 2),
+        );
+    }
+    s.push_str(
+        "\nPlanned episodes: all but the random first ones. Safety stops: planned episodes that \
+         ended in one. Foresight, prequential: each member of the model the episode was planned \
+         with (trained on the episodes before it) predicts every transition of the episode one \
+         step ahead from the true state and action, and the driver's termination predicate — \
+         the planner's, at the session's safety margin — judges the prediction. Foreseen by ≥ 1 \
+         member: stops whose last transition at least one member predicted as a stop; member \
+         share: the mean share of members that did; false stops: the share of member \
+         predictions of the episodes' other transitions that predicted a stop.\n",
+    );
 }
 
 /// A paired comparison of two rows as a markdown block: a heading's tail (": A vs B"), the

@@ -184,6 +184,17 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
     for (e, rate) in &summary.success.success_rate {
         println!("  success rate up to e={e}: {rate:.2}");
     }
+    let st = &summary.stops;
+    if let Some(share) = st.stop_share() {
+        println!(
+            "  safety stops: {} of {} planned episodes ({:.0} %); foreseen one step ahead by ≥ 1 member of the planning model: {} of them; false stops {:.2} % of predictions",
+            st.safety_stops,
+            st.planned_episodes,
+            100.0 * share,
+            st.stops_foreseen,
+            100.0 * st.false_stop_share.unwrap_or(0.0)
+        );
+    }
     for (label, (m, se)) in summary
         .weight_rows
         .iter()
