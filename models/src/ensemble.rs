@@ -350,14 +350,16 @@ impl Ensemble {
         let n = data.len();
         let set = &mut self.train.set;
         set.rows = n;
+        let width = d + a;
         set.x.clear();
+        set.x.resize(n * width, 0.0);
         set.z.clear();
         for i in 0..n {
             normalize_row(
                 &self.input_norm,
                 &data.states[i * d..(i + 1) * d],
                 &data.actions[i * a..(i + 1) * a],
-                &mut set.x,
+                &mut set.x[i * width..(i + 1) * width],
             );
             for j in 0..d {
                 let delta = data.next_states[i * d + j] - data.states[i * d + j];
@@ -597,29 +599,56 @@ impl Ensemble {
         Ok(())
     }
 
-    /// Predicts normalised deltas `z` (`n × D`) for rows already normalised into
-    /// `self.predict.x`; `members` as in [`Dynamics::predict`].
-    fn predict_normalized(&mut self, n: usize, members: &[u32]) -> Result<(), ModelError> {
-        let (d, width) = (self.state_dim, self.state_dim + self.action_dim);
+    /// Predicted state deltas `s' − s` (`n × D`, in state units) into `deltas`; `members`
+    /// as in [`Dynamics::predict`]. Used by TRANS-AM, which aggregates in delta space.
+    ///
+    /// With `members`, rows are grouped by member (a counting sort) and z-scored straight
+    /// into their member's block, each member runs once over its rows, and the deltas are
+    /// read back straight from the members' blocks: no pass over an ungrouped copy.
+    pub fn predict_deltas(
+        &mut self,
+        batch: Batch<'_>,
+        deltas: &mut [f32],
+    ) -> Result<(), ModelError> {
+        let (d, a) = (self.state_dim, self.action_dim);
+        let n = batch.rows(d, a, deltas)?;
+        batch.check_members(self.members.len())?;
+        batch.check_finite()?;
+        let Batch {
+            states,
+            actions,
+            members,
+        } = batch;
+        let width = d + a;
         let e_count = self.members.len();
         let p = &mut self.predict;
-        ensure_len(&mut p.z, n * d);
-        let x = &p.x[..n * width];
-        if e_count == 1 {
-            return self.members[0].forward_eval(x, n, &mut p.z[..n * d]);
-        }
-        if members.is_empty() {
-            ensure_len(&mut p.tmp, n * d);
-            let z = &mut p.z[..n * d];
-            z.fill(0.0);
-            for m in &mut self.members {
-                m.forward_eval(x, n, &mut p.tmp[..n * d])?;
-                for (acc, &v) in z.iter_mut().zip(&p.tmp[..n * d]) {
-                    *acc += v;
-                }
+        let norm = &self.input_norm;
+        let row = |i: usize| (&states[i * d..(i + 1) * d], &actions[i * a..(i + 1) * a]);
+        if e_count == 1 || members.is_empty() {
+            ensure_len(&mut p.x, n * width);
+            for (i, out) in p.x[..n * width].chunks_exact_mut(width.max(1)).enumerate() {
+                let (s, act) = row(i);
+                normalize_row(norm, s, act, out);
             }
-            let inv = 1.0 / e_count as f32;
-            z.iter_mut().for_each(|v| *v *= inv);
+            ensure_len(&mut p.z, n * d);
+            let (x, z) = (&p.x[..n * width], &mut p.z[..n * d]);
+            if e_count == 1 {
+                self.members[0].forward_eval(x, n, z)?;
+            } else {
+                ensure_len(&mut p.tmp, n * d);
+                z.fill(0.0);
+                for m in &mut self.members {
+                    m.forward_eval(x, n, &mut p.tmp[..n * d])?;
+                    for (acc, &v) in z.iter_mut().zip(&p.tmp[..n * d]) {
+                        *acc += v;
+                    }
+                }
+                let inv = 1.0 / e_count as f32;
+                z.iter_mut().for_each(|v| *v *= inv);
+            }
+            for (drow, zrow) in deltas.chunks_exact_mut(d).zip(z.chunks_exact(d)) {
+                denormalize_row(&self.target_norm, zrow, drow);
+            }
             return Ok(());
         }
         // Group rows by member (counting sort), run each member once over its rows.
@@ -641,7 +670,8 @@ impl Ensemble {
             let slot = p.cursor[m as usize];
             p.cursor[m as usize] += 1;
             p.order[slot] = i as u32;
-            p.xg[slot * width..(slot + 1) * width].copy_from_slice(&x[i * width..(i + 1) * width]);
+            let (s, act) = row(i);
+            normalize_row(norm, s, act, &mut p.xg[slot * width..(slot + 1) * width]);
         }
         // Members in parallel (rayon's pool: both cores for one cell, work-stealing beside
         // other sessions). Each writes only its own block, so the bits do not depend on
@@ -669,57 +699,39 @@ impl Ensemble {
             let start = p.counts[e];
             for (k, &i) in p.order[start..p.counts[e + 1]].iter().enumerate() {
                 let i = i as usize;
-                p.z[i * d..(i + 1) * d].copy_from_slice(&p.zg[e][k * d..(k + 1) * d]);
-            }
-        }
-        Ok(())
-    }
-
-    /// Predicted state deltas `s' − s` (`n × D`, in state units) into `deltas`; `members`
-    /// as in [`Dynamics::predict`]. Used by TRANS-AM, which aggregates in delta space.
-    pub fn predict_deltas(
-        &mut self,
-        batch: Batch<'_>,
-        deltas: &mut [f32],
-    ) -> Result<(), ModelError> {
-        let (d, a) = (self.state_dim, self.action_dim);
-        let n = batch.rows(d, a, deltas)?;
-        batch.check_members(self.members.len())?;
-        batch.check_finite()?;
-        let Batch {
-            states,
-            actions,
-            members,
-        } = batch;
-        let p = &mut self.predict;
-        p.x.clear();
-        for i in 0..n {
-            normalize_row(
-                &self.input_norm,
-                &states[i * d..(i + 1) * d],
-                &actions[i * a..(i + 1) * a],
-                &mut p.x,
-            );
-        }
-        self.predict_normalized(n, members)?;
-        let (mean, std) = (&self.target_norm.mean, &self.target_norm.std);
-        for (drow, zrow) in deltas
-            .chunks_exact_mut(d)
-            .zip(self.predict.z.chunks_exact(d))
-        {
-            for j in 0..d {
-                drow[j] = mean[j] + std[j] * zrow[j];
+                denormalize_row(
+                    &self.target_norm,
+                    &p.zg[e][k * d..(k + 1) * d],
+                    &mut deltas[i * d..(i + 1) * d],
+                );
             }
         }
         Ok(())
     }
 }
 
-/// Appends the z-scored `[state, action]` row to `out`.
+/// Writes the z-scored `[state, action]` row into `out` (`D + A` long; the normaliser's
+/// lengths are checked where it is built). Two plain loops over equal-length slices, so
+/// the divisions vectorise.
 #[inline]
-fn normalize_row(norm: &Normalizer, state: &[f32], action: &[f32], out: &mut Vec<f32>) {
-    for ((&v, &m), &s) in state.iter().chain(action).zip(&norm.mean).zip(&norm.std) {
-        out.push((v - m) / s);
+fn normalize_row(norm: &Normalizer, state: &[f32], action: &[f32], out: &mut [f32]) {
+    let d = state.len();
+    let (out_s, out_a) = out.split_at_mut(d);
+    let (mean_s, mean_a) = norm.mean.split_at(d);
+    let (std_s, std_a) = norm.std.split_at(d);
+    for (((o, &v), &m), &s) in out_s.iter_mut().zip(state).zip(mean_s).zip(std_s) {
+        *o = (v - m) / s;
+    }
+    for (((o, &v), &m), &s) in out_a.iter_mut().zip(action).zip(mean_a).zip(std_a) {
+        *o = (v - m) / s;
+    }
+}
+
+/// `delta = mean + std ⊙ z` for one row.
+#[inline]
+fn denormalize_row(norm: &Normalizer, z: &[f32], delta: &mut [f32]) {
+    for (((o, &v), &m), &s) in delta.iter_mut().zip(z).zip(&norm.mean).zip(&norm.std) {
+        *o = m + s * v;
     }
 }
 

@@ -726,8 +726,8 @@ impl Dynamics for TransAm {
                 .zip(out.chunks_exact(d))
                 .zip(states.chunks_exact(d))
             {
-                for j in 0..d {
-                    nrow[j] += w[j] * (orow[j] - srow[j]);
+                for (((nv, &o), &s), &wj) in nrow.iter_mut().zip(orow).zip(srow).zip(w) {
+                    *nv += wj * (o - s);
                 }
             }
         }
@@ -737,8 +737,8 @@ impl Dynamics for TransAm {
                 .chunks_exact_mut(d)
                 .zip(aux_delta[..n * d].chunks_exact(d))
             {
-                for j in 0..d {
-                    nrow[j] += w[j] * arow[j];
+                for ((nv, &av), &wj) in nrow.iter_mut().zip(arow).zip(w) {
+                    *nv += wj * av;
                 }
             }
         }

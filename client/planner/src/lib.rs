@@ -306,7 +306,13 @@ pub struct CemPlanner {
     std: Vec<f32>,
     elite_mean: Vec<f32>,
     elite_var: Vec<f32>,
-    // Population (samples × horizon × A), returns and ranking (samples).
+    /// The action bounds tiled over the horizon (horizon × A), so that sampling indexes
+    /// them directly.
+    low_tiled: Vec<f32>,
+    high_tiled: Vec<f32>,
+    // Population, step-major (horizon × samples × A: step h of every sequence in one
+    // block, which is the batch's action block as it stands when there is one particle),
+    // returns and ranking (samples).
     population: Vec<f32>,
     returns: Vec<f32>,
     /// Per-row returns, for [`ParticleReturn::Worst`] only (rows).
@@ -315,6 +321,7 @@ pub struct CemPlanner {
     // Rollout rows: row `s · particles + p` is particle p of sequence s.
     states: Vec<f32>,
     next_states: Vec<f32>,
+    /// Step actions repeated per particle (rows × A); unused with one particle.
     step_actions: Vec<f32>,
     members: Vec<u32>,
     rewards: Vec<f32>,
@@ -378,6 +385,8 @@ impl CemPlanner {
             .map(|(&lo, &hi)| (hi - lo) * (hi - lo) / 16.0)
             .collect();
         let warm_start: Vec<f32> = midpoint.iter().copied().cycle().take(ha).collect();
+        let low_tiled = action_low.iter().copied().cycle().take(ha).collect();
+        let high_tiled = action_high.iter().copied().cycle().take(ha).collect();
         Ok(CemPlanner {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             action_low: action_low.to_vec(),
@@ -392,13 +401,19 @@ impl CemPlanner {
             std: vec![0.0; ha],
             elite_mean: vec![0.0; ha],
             elite_var: vec![0.0; ha],
+            low_tiled,
+            high_tiled,
             population: vec![0.0; config.samples * ha],
             returns: vec![0.0; config.samples],
             row_returns: Vec::new(),
             order: Vec::with_capacity(config.samples),
             states: Vec::new(),
             next_states: Vec::new(),
-            step_actions: vec![0.0; config.samples * config.particles * a],
+            step_actions: if config.particles > 1 {
+                vec![0.0; config.samples * config.particles * a]
+            } else {
+                Vec::new()
+            },
             members: vec![0; config.samples * config.particles],
             rewards: vec![0.0; config.samples * config.particles],
             ends: vec![None; config.samples * config.particles],
@@ -505,6 +520,8 @@ impl CemPlanner {
         } else {
             (samples, particles)
         };
+        // Row r's slot without an integer division per row in the common case.
+        let slot_of = |r: usize| if per_slot == 1 { r } else { r / per_slot };
         self.row_returns.resize(if per_row { rows } else { 0 }, 0.0);
         // Grows only on the first call (or for a model with a larger state dimension).
         self.states.resize(rows * d, 0.0);
@@ -520,26 +537,33 @@ impl CemPlanner {
             }
 
             // Roll every (sequence, particle) row out over the horizon.
-            for row_state in self.states.chunks_exact_mut(d) {
-                row_state.copy_from_slice(state);
-            }
+            fill_tiled(&mut self.states, state);
             self.returns.fill(0.0);
             self.row_returns.fill(0.0);
             self.alive.fill(true);
             for h in 0..horizon {
-                for s in 0..samples {
-                    let src = &self.population[s * ha + h * a..s * ha + (h + 1) * a];
-                    for p in 0..particles {
-                        let r = s * particles + p;
-                        self.step_actions[r * a..(r + 1) * a].copy_from_slice(src);
-                    }
-                }
                 if ensemble > 1 && propagation == Propagation::Ts1 {
                     self.draw_members(ensemble as u32);
                 }
+                // Step h of every sequence, one row each (step-major population), or
+                // repeated for each of its particles.
+                let step = &self.population[h * samples * a..(h + 1) * samples * a];
+                let step_actions: &[f32] = if particles == 1 {
+                    step
+                } else {
+                    for (src, dst) in step
+                        .chunks_exact(a)
+                        .zip(self.step_actions.chunks_exact_mut(particles * a))
+                    {
+                        for row in dst.chunks_exact_mut(a) {
+                            row.copy_from_slice(src);
+                        }
+                    }
+                    &self.step_actions
+                };
                 let members: &[u32] = if ensemble > 1 { &self.members } else { &[] };
                 model.predict(
-                    Batch::new(&self.states, &self.step_actions, members),
+                    Batch::new(&self.states, step_actions, members),
                     &mut self.next_states,
                 )?;
                 // Ended rows stay where they ended (finite), so the model never sees a
@@ -557,13 +581,13 @@ impl CemPlanner {
                             } else {
                                 &mut self.returns
                             };
-                            acc[r / per_slot] = f32::NEG_INFINITY;
+                            acc[slot_of(r)] = f32::NEG_INFINITY;
                         }
                     }
                 }
                 objective.reward(
                     &self.states,
-                    &self.step_actions,
+                    step_actions,
                     &self.next_states,
                     &mut self.rewards,
                 );
@@ -571,7 +595,7 @@ impl CemPlanner {
                 objective
                     .ends(
                         &self.states,
-                        &self.step_actions,
+                        step_actions,
                         &self.next_states,
                         h,
                         &mut self.ends,
@@ -590,10 +614,10 @@ impl CemPlanner {
                     if !rew.is_finite() {
                         // −∞ absorbs every later finite reward; +∞ is never added.
                         self.alive[r] = false;
-                        acc[r / per_slot] = f32::NEG_INFINITY;
+                        acc[slot_of(r)] = f32::NEG_INFINITY;
                         continue;
                     }
-                    acc[r / per_slot] += rew;
+                    acc[slot_of(r)] += rew;
                     if let Some(charge) = self.ends[r] {
                         if !charge.is_finite() {
                             return Err(PlannerError::Termination(format!(
@@ -601,7 +625,7 @@ impl CemPlanner {
                                  a charge must be finite"
                             )));
                         }
-                        acc[r / per_slot] += charge;
+                        acc[slot_of(r)] += charge;
                         self.alive[r] = false;
                     }
                 }
@@ -649,25 +673,30 @@ impl CemPlanner {
         Ok(&self.action)
     }
 
-    /// Draws the population from the current mean and (bound-capped) variance.
+    /// Draws the population from the current mean and (bound-capped) variance, sequence
+    /// by sequence (the RNG's order), into the step-major layout.
     fn sample_population(&mut self, a: usize) {
-        for (j, ((sd, &m), &v)) in self
+        for (((sd, &m), &v), (&lo, &hi)) in self
             .std
             .iter_mut()
             .zip(&self.mean)
             .zip(&self.var)
-            .enumerate()
+            .zip(self.low_tiled.iter().zip(&self.high_tiled))
         {
-            let (lo, hi) = (self.action_low[j % a], self.action_high[j % a]);
             let to_bound = ((m - lo).min(hi - m) * 0.5).max(0.0);
             *sd = v.min(to_bound * to_bound).max(0.0).sqrt();
         }
-        let ha = self.mean.len();
-        for seq in self.population.chunks_exact_mut(ha) {
-            for (j, x) in seq.iter_mut().enumerate() {
-                let z = truncated_standard_normal(&mut self.rng);
-                let (lo, hi) = (self.action_low[j % a], self.action_high[j % a]);
-                *x = (self.mean[j] + self.std[j] * z).clamp(lo, hi);
+        let samples = self.config.samples;
+        for s in 0..samples {
+            let mut j = 0;
+            for h in 0..self.config.horizon {
+                let row = &mut self.population[(h * samples + s) * a..(h * samples + s + 1) * a];
+                for x in row {
+                    let z = truncated_standard_normal(&mut self.rng);
+                    let (lo, hi) = (self.low_tiled[j], self.high_tiled[j]);
+                    *x = (self.mean[j] + self.std[j] * z).clamp(lo, hi);
+                    j += 1;
+                }
             }
         }
     }
@@ -695,21 +724,38 @@ impl CemPlanner {
     /// Refits mean and variance to the elites, with momentum.
     fn refit(&mut self, elites: usize, alpha: f32) {
         let ha = self.mean.len();
+        let a = self.action_dim();
+        let samples = self.config.samples;
         let inv = 1.0 / elites as f32;
+        // Sequence e's step h is row h · samples + e of the population.
+        let population = &self.population;
+        let steps = |e: u32| {
+            (0..self.config.horizon).map(move |h| {
+                let r = h * samples + e as usize;
+                &population[r * a..(r + 1) * a]
+            })
+        };
         self.elite_mean.fill(0.0);
         for &e in &self.order[..elites] {
-            let seq = &self.population[e as usize * ha..(e as usize + 1) * ha];
-            for (acc, &x) in self.elite_mean.iter_mut().zip(seq) {
-                *acc += x;
+            for (acc, x) in self.elite_mean.chunks_exact_mut(a).zip(steps(e)) {
+                for (acc, &x) in acc.iter_mut().zip(x) {
+                    *acc += x;
+                }
             }
         }
         self.elite_mean.iter_mut().for_each(|m| *m *= inv);
         // Two-pass variance (population variance, as torch.var(unbiased=False)).
         self.elite_var.fill(0.0);
         for &e in &self.order[..elites] {
-            let seq = &self.population[e as usize * ha..(e as usize + 1) * ha];
-            for ((acc, &x), &m) in self.elite_var.iter_mut().zip(seq).zip(&self.elite_mean) {
-                *acc += (x - m) * (x - m);
+            for ((acc, x), m) in self
+                .elite_var
+                .chunks_exact_mut(a)
+                .zip(steps(e))
+                .zip(self.elite_mean.chunks_exact(a))
+            {
+                for ((acc, &x), &m) in acc.iter_mut().zip(x).zip(m) {
+                    *acc += (x - m) * (x - m);
+                }
             }
         }
         for j in 0..ha {
@@ -729,9 +775,16 @@ fn truncated_standard_normal(rng: &mut ChaCha8Rng) -> f32 {
     }
 }
 
-/// Fills `dst` with repetitions of `pattern`.
+/// Fills `dst` with repetitions of `pattern` (`dst` at least as long), doubling the
+/// filled prefix with each copy instead of one copy per repetition.
 fn fill_tiled(dst: &mut [f32], pattern: &[f32]) {
-    for chunk in dst.chunks_mut(pattern.len()) {
-        chunk.copy_from_slice(&pattern[..chunk.len()]);
+    let first = pattern.len().min(dst.len());
+    dst[..first].copy_from_slice(&pattern[..first]);
+    // The filled prefix is a whole number of patterns, so copying it on continues the tiling.
+    let mut filled = first;
+    while filled > 0 && filled < dst.len() {
+        let take = filled.min(dst.len() - filled);
+        dst.copy_within(..take, filled);
+        filled += take;
     }
 }
