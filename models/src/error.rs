@@ -55,7 +55,7 @@ impl ModelError {
 
     /// Returns an error naming the first non-finite entry of `values`, if any.
     pub fn check_finite(what: &str, values: &[f32]) -> Result<(), ModelError> {
-        match values.iter().position(|v| !v.is_finite()) {
+        match first_non_finite(values) {
             Some(index) => Err(ModelError::NonFinite {
                 what: what.to_string(),
                 index,
@@ -63,4 +63,14 @@ impl ModelError {
             None => Ok(()),
         }
     }
+}
+
+/// The index of the first NaN or infinity in `values`. The common case — all finite — is
+/// one pass without an early exit, which vectorises (the planner checks every batch it
+/// predicts, ≈ 1 % of an act() as a scalar search); the position is searched only then.
+pub fn first_non_finite(values: &[f32]) -> Option<usize> {
+    if values.iter().fold(true, |all, v| all & v.is_finite()) {
+        return None;
+    }
+    values.iter().position(|v| !v.is_finite())
 }

@@ -258,8 +258,8 @@ mod avx2 {
 #[allow(unsafe_code)]
 mod avx512 {
     use std::arch::x86_64::{
-        __m512, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_max_ps,
-        _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+        __m512, __mmask16, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
+        _mm512_max_ps, _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
     };
 
     use super::{LANES, PackedDense};
@@ -353,6 +353,20 @@ mod avx512 {
         unsafe { _mm512_storeu_ps(dst.as_mut_ptr(), v) }
     }
 
+    /// Writes lanes `0..dst.len()` of `v` (fewer than 16: a last, partial panel) with one
+    /// masked store. It used to go through a 16-lane buffer and `copy_from_slice`, which
+    /// is a `memcpy` call per row per partial panel: three per row of every predict at the
+    /// planner's shapes (200 = 12.5 panels, 8 = half of one), ≈ 2 % of an act().
+    #[target_feature(enable = "avx512f")]
+    fn store_first(v: __m512, dst: &mut [f32]) {
+        let width = dst.len().min(LANES);
+        let mask = ((1u32 << width) - 1) as __mmask16;
+        // SAFETY: the mask enables exactly lanes 0..width, and `dst` holds `width` f32 from
+        // its start; masked-off lanes are neither written nor accessed (AVX-512 masked
+        // stores suppress faults on them), so nothing outside `dst` is touched.
+        unsafe { _mm512_mask_storeu_ps(dst.as_mut_ptr(), mask, v) }
+    }
+
     /// Two panels (32 outputs) × 6 rows per tile, 12 rows on a lone last panel; the last
     /// rows in tiles of 4, 2 and 1.
     // `i + 1 <= rows` is the macro's height-1 case, written like the others.
@@ -425,12 +439,7 @@ mod avx512 {
                 let j0 = (q0 + q) * LANES;
                 match dst[j0..].first_chunk_mut::<LANES>() {
                     Some(d) => store(v, d),
-                    None => {
-                        let mut last = [0.0f32; LANES];
-                        store(v, &mut last);
-                        let width = n - j0;
-                        dst[j0..].copy_from_slice(&last[..width]);
-                    }
+                    None => store_first(v, &mut dst[j0..]),
                 }
             }
         }
@@ -610,6 +619,51 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    /// Partial panels are stored lane-masked: every output is written, and nothing past a
+    /// row's last output (the next row's first ones) or past the last row.
+    #[test]
+    fn partial_panels_write_their_outputs_and_nothing_else() {
+        let mut rng = ChaCha8Rng::seed_from_u64(10);
+        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
+            .into_iter()
+            .filter(|k| k.available())
+            .collect();
+        for (rows, k, n) in [
+            (13, 11, 200),
+            (25, 200, 8),
+            (7, 5, 1),
+            (3, 4, 15),
+            (12, 9, 17),
+        ] {
+            let (x, w, b) = (
+                random(rows * k, &mut rng),
+                random(n * k, &mut rng),
+                random(n, &mut rng),
+            );
+            let want = reference(&x, &w, &b, rows, k, n);
+            let mut layer = PackedDense::default();
+            layer.pack(&w, &b, k, n);
+            for &kernel in &kernels {
+                let sentinel = f32::from_bits(0x7fc0_1234);
+                let mut got = vec![sentinel; rows * n + LANES];
+                layer.forward_with(kernel, &x, rows, &mut got, false);
+                for (idx, (g, v)) in got.iter().zip(&want).enumerate() {
+                    assert_eq!(
+                        g.to_bits(),
+                        v.to_bits(),
+                        "{kernel:?} {rows}x{k}->{n} at {idx}"
+                    );
+                }
+                assert!(
+                    got[rows * n..]
+                        .iter()
+                        .all(|v| v.to_bits() == sentinel.to_bits()),
+                    "{kernel:?} {rows}x{k}->{n} wrote past the last row"
+                );
             }
         }
     }

@@ -702,7 +702,14 @@ impl Dynamics for TransAm {
                             own
                         };
                         src.predict(batch.with_members(own), out)?;
-                        ModelError::check_finite(&format!("source {i} prediction"), out)
+                        // The name is formatted only for the error (no allocation per call).
+                        match crate::error::first_non_finite(out) {
+                            Some(index) => Err(ModelError::NonFinite {
+                                what: format!("source {i} prediction"),
+                                index,
+                            }),
+                            None => Ok(()),
+                        }
                     })
             },
             || {
