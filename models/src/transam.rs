@@ -702,7 +702,14 @@ impl Dynamics for TransAm {
                             own
                         };
                         src.predict(batch.with_members(own), out)?;
-                        ModelError::check_finite(&format!("source {i} prediction"), out)
+                        // The name is formatted only for the error (no allocation per call).
+                        match crate::error::first_non_finite(out) {
+                            Some(index) => Err(ModelError::NonFinite {
+                                what: format!("source {i} prediction"),
+                                index,
+                            }),
+                            None => Ok(()),
+                        }
                     })
             },
             || {
@@ -726,8 +733,8 @@ impl Dynamics for TransAm {
                 .zip(out.chunks_exact(d))
                 .zip(states.chunks_exact(d))
             {
-                for j in 0..d {
-                    nrow[j] += w[j] * (orow[j] - srow[j]);
+                for (((nv, &o), &s), &wj) in nrow.iter_mut().zip(orow).zip(srow).zip(w) {
+                    *nv += wj * (o - s);
                 }
             }
         }
@@ -737,8 +744,8 @@ impl Dynamics for TransAm {
                 .chunks_exact_mut(d)
                 .zip(aux_delta[..n * d].chunks_exact(d))
             {
-                for j in 0..d {
-                    nrow[j] += w[j] * arow[j];
+                for ((nv, &av), &wj) in nrow.iter_mut().zip(arow).zip(w) {
+                    *nv += wj * av;
                 }
             }
         }
