@@ -140,6 +140,12 @@ pub struct StopForesight {
     /// `other_predictions` = members × those transitions.
     pub false_stops: u32,
     pub other_predictions: u32,
+    /// For a safety stop, the members whose rollout of the episode's own actions from 2
+    /// and 3 steps before the stop (the planner's default horizon) predicts a stop on one
+    /// of those steps; `None` when the episode was shorter. Absent in results written
+    /// before it was recorded.
+    #[serde(default)]
+    pub stop_members_ahead: [Option<u32>; 2],
 }
 
 /// Wall-clock split of a session (not part of the deterministic results).
@@ -507,12 +513,60 @@ pub fn stop_foresight(
         }
     }
     let others = if stopped { n.saturating_sub(1) } else { n };
+    let a = model.action_dim();
+    let mut stop_members_ahead = [None; 2];
+    if stopped {
+        for (lead, slot) in (2..).zip(stop_members_ahead.iter_mut()) {
+            if n >= lead {
+                *slot = Some(rollout_foresees_stop(
+                    model,
+                    env,
+                    &states[(n - lead) * d..(n - lead + 1) * d],
+                    &actions[(n - lead) * a..],
+                    safety_margin,
+                )?);
+            }
+        }
+    }
     Ok(StopForesight {
         members: members as u32,
         stop_members: (stopped && n > 0).then(|| flagged[n - 1]),
         false_stops: flagged[..others].iter().sum(),
         other_predictions: (others * members) as u32,
+        stop_members_ahead,
     })
+}
+
+/// How many members, each rolling `actions` (row-major, one per step) out from `start`,
+/// predict a costly end on one of those steps.
+fn rollout_foresees_stop(
+    model: &mut dyn Dynamics,
+    env: &dyn Environment,
+    start: &[f32],
+    actions: &[f32],
+    safety_margin: f32,
+) -> Result<u32> {
+    let (d, a) = (model.state_dim(), model.action_dim());
+    let members = model.ensemble_size().max(1);
+    let mut states: Vec<f32> = start.iter().copied().cycle().take(members * d).collect();
+    let mut next = vec![0.0f32; members * d];
+    let mut step_actions = vec![0.0f32; members * a];
+    let which: Vec<u32> = (0..members as u32).collect();
+    let rows: &[u32] = if members > 1 { &which } else { &[] };
+    let mut ends = vec![None; members];
+    let mut foresaw = vec![false; members];
+    for action in actions.chunks_exact(a) {
+        for row in step_actions.chunks_exact_mut(a) {
+            row.copy_from_slice(action);
+        }
+        model.predict(Batch::new(&states, &step_actions, rows), &mut next)?;
+        env.termination_batch(&states, &step_actions, &next, 1, safety_margin, &mut ends)?;
+        for (f, end) in foresaw.iter_mut().zip(&ends) {
+            *f |= end.is_some_and(|charge| charge < 0.0);
+        }
+        std::mem::swap(&mut states, &mut next);
+    }
+    Ok(foresaw.iter().filter(|f| **f).count() as u32)
 }
 
 /// A hash of everything that determines a session, so a checkpoint is never resumed into
@@ -644,10 +698,24 @@ mod tests {
                 stop_members: Some(1),
                 false_stops: 2,
                 other_predictions: 4,
+                // Member 0's rollouts stop on their first step, member 1's never.
+                stop_members_ahead: [Some(1), Some(1)],
             }
         );
         let not_stopped = stop_foresight(&mut model, &env, &states, &actions, false, 0.0).unwrap();
         assert_eq!(not_stopped.stop_members, None);
+        assert_eq!(not_stopped.stop_members_ahead, [None, None]);
+        // Two rows: a stop two steps ahead can be asked, three cannot.
+        let short = stop_foresight(
+            &mut model,
+            &env,
+            &states[..2 * STATE_DIM],
+            &actions[..2 * 3],
+            true,
+            0.0,
+        )
+        .unwrap();
+        assert_eq!(short.stop_members_ahead, [Some(1), None]);
         assert_eq!(
             (not_stopped.false_stops, not_stopped.other_predictions),
             (3, 6)

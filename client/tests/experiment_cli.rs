@@ -116,6 +116,14 @@ fn table2_writes_every_output_and_reuses_its_cache() {
             r["stops_foreseen"].as_u64() <= r["safety_stops"].as_u64(),
             "{r}"
         );
+        for i in 0..2 {
+            let with_lead = r["stops_with_lead"][i].as_u64().unwrap();
+            assert!(
+                r["stops_foreseen_ahead"][i].as_u64().unwrap() <= with_lead,
+                "{r}"
+            );
+            assert!(with_lead <= r["safety_stops"].as_u64().unwrap(), "{r}");
+        }
         let name = r["name"].as_str().unwrap();
         let line = md
             .lines()

@@ -138,6 +138,12 @@ pub struct StopStats {
     /// Share of the member predictions on the other transitions that predicted a stop.
     #[serde(default)]
     pub false_stop_share: Option<f64>,
+    /// Safety stops that at least one member's rollout of the episode's own actions
+    /// foresaw from 2 and 3 steps before, out of the stops with that many steps.
+    #[serde(default)]
+    pub stops_foreseen_ahead: [usize; 2],
+    #[serde(default)]
+    pub stops_with_lead: [usize; 2],
 }
 
 impl StopStats {
@@ -152,6 +158,12 @@ impl StopStats {
                 st.safety_stops += 1;
                 st.stops_foreseen += usize::from(k > 0);
                 share_sum += f64::from(k) / f64::from(f.members.max(1));
+                for (i, ahead) in f.stop_members_ahead.iter().enumerate() {
+                    if let Some(k) = ahead {
+                        st.stops_with_lead[i] += 1;
+                        st.stops_foreseen_ahead[i] += usize::from(*k > 0);
+                    }
+                }
             }
         }
         st.stop_member_share = (st.safety_stops > 0).then(|| share_sum / st.safety_stops as f64);

@@ -505,8 +505,8 @@ fn stops_markdown(s: &mut String, rows: &[Row]) {
     }
     s.push_str(
         "\n#### Safety stops and the model's foresight of them\n\n\
-         | | planned episodes | safety stops | share | foreseen by ≥ 1 member | member share on stops | false stops |\n\
-         |---|---|---|---|---|---|---|\n",
+         | | planned episodes | safety stops | share | foreseen by ≥ 1 member | member share on stops | false stops | foreseen 2 steps ahead | 3 steps ahead |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     let pct = |x: Option<f64>, digits: usize| {
         x.map_or("—".into(), |x| format!("{:.digits$} %", 100.0 * x))
@@ -522,15 +522,21 @@ fn stops_markdown(s: &mut String, rows: &[Row]) {
         } else {
             "—".into()
         };
+        let ahead = |i: usize| match st.stops_with_lead[i] {
+            0 => "—".to_string(),
+            n => format!("{} of {n}", st.stops_foreseen_ahead[i]),
+        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {foreseen} | {} | {} |",
+            "| {} | {} | {} | {} | {foreseen} | {} | {} | {} | {} |",
             r.name,
             st.planned_episodes,
             st.safety_stops,
             pct(st.stop_share(), 0),
             pct(st.stop_member_share, 0),
             pct(st.false_stop_share, 2),
+            ahead(0),
+            ahead(1),
         );
     }
     s.push_str(
@@ -541,7 +547,10 @@ fn stops_markdown(s: &mut String, rows: &[Row]) {
          the planner's, at the session's safety margin — judges the prediction. Foreseen by ≥ 1 \
          member: stops whose last transition at least one member predicted as a stop; member \
          share: the mean share of members that did; false stops: the share of member \
-         predictions of the episodes' other transitions that predicted a stop.\n",
+         predictions of the episodes' other transitions that predicted a stop; foreseen k \
+         steps ahead: stops (of those with k steps) for which at least one member, rolling \
+         the episode's own actions out from the true state k steps before the stop, \
+         predicted a stop on one of those steps.\n",
     );
 }
 
