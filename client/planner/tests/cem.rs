@@ -624,31 +624,13 @@ fn one_member_foresees_a_stop() -> MemberFn<impl FnMut(Option<u32>, &[f32], &[f3
 #[test]
 fn the_worst_particle_heeds_a_stop_that_one_member_foresees() {
     let plan = |particle_return: ParticleReturn| {
-        let config = CemConfig {
+        plan_against_one_foreseeing_member(CemConfig {
             horizon: 1,
             particles: 16,
             propagation: Propagation::TsInf,
             particle_return,
             ..CemConfig::default()
-        };
-        let mut p = planner(config, 1);
-        let objective = Terminating {
-            reward: |s: &[f32], _a: &[f32], n: &[f32], out: &mut [f32]| {
-                for (o, (s, n)) in out.iter_mut().zip(s.chunks_exact(2).zip(n.chunks_exact(2))) {
-                    *o = n[0] - s[0];
-                }
-            },
-            ends: |_s: &[f32], _a: &[f32], n: &[f32], _h: usize, ends: &mut [Option<f32>]| {
-                for (e, n) in ends.iter_mut().zip(n.chunks_exact(2)) {
-                    if n[1] > 0.5 {
-                        *e = Some(-0.6);
-                    }
-                }
-                Ok(())
-            },
-        };
-        p.act(&mut one_member_foresees_a_stop(), &[0.0, 0.0], objective)
-            .unwrap()[0]
+        })
     };
     // The mean of a push to 1 is (1 + 1 − 0.6) / 2 = 0.7, above 0.5 without the stop.
     let mean = plan(ParticleReturn::Mean);
@@ -677,7 +659,7 @@ fn the_default_particle_return_is_left_out_of_the_serialised_config() {
 }
 
 /// Reward: the step's progress `n[0] − s[0]`; member 1 predicts a stop (charge −0.6) for
-/// pushes above 0.5 — the setting of the worst-particle test, planned with `config`.
+/// pushes above 0.5; plans one step from the origin with `config`.
 fn plan_against_one_foreseeing_member(config: CemConfig) -> f32 {
     let mut p = planner(config, 1);
     let objective = Terminating {
