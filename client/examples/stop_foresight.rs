@@ -20,6 +20,13 @@
 //! avoids was still avoidable there; one the model flags for every action looked
 //! unavoidable to the planner.
 //!
+//! Last, where each stop happened, from the replay: how many steps the peg had been in
+//! contact before the stopping step, the largest spring deflection in the state before
+//! it, and where the peg's bottom was (along the surface from the hole's axis, and above
+//! it), split by whether the planning model (prequentially) foresaw the stop. It tells
+//! apart a stop at first touch from one after a stretch of contact — what the shield's
+//! avoided stops became (`--shield`).
+//!
 //! ```sh
 //! cargo run --release -p transam --example stop_foresight -- --phi 0.3 \
 //!     --sources S/sim-m06.safetensors,S/sim-p06.safetensors --seeds 4
@@ -49,6 +56,10 @@ struct Args {
     /// Sessions (seeds 0..N).
     #[arg(long, default_value_t = 4)]
     seeds: u64,
+    /// Print every stop episode's replay to stderr, one line per step before the stop:
+    /// contact, largest spring deflection, peg angle error, peg-to-hole distance, action.
+    #[arg(long)]
+    trace: bool,
     #[command(flatten)]
     session: SessionArgs,
 }
@@ -77,26 +88,118 @@ struct Avoidance {
     real_safe: usize,
     /// Grid actions that no member predicts as a stop.
     model_safe: usize,
+    /// Where the stop happened.
+    place: StopPlace,
 }
 
-/// Replays episode `e` (0-based; its transitions are `rows` of `buf`) up to the state
-/// before its last transition and tries every grid action there, in the scene and with
-/// every member of `model`.
+/// The replay's view of the moments before a stop.
+#[derive(Debug, Clone, Copy, Default)]
+struct StopPlace {
+    /// Consecutive steps before the stopping one that ended with the peg in contact.
+    contact_run: usize,
+    /// The largest spring deflection (su) in the state before the stop.
+    deflection: f64,
+    /// The peg's bottom-centre before the stop in the hole frame: along the surface
+    /// from the hole's axis, and along its normal (above the entrance: > 0).
+    along: f32,
+    above: f32,
+}
+
+/// Mean of [`StopPlace`] fields over a group of stops, printed as one line.
+#[derive(Debug, Default)]
+struct PlaceStats {
+    n: usize,
+    first_touch: usize,
+    contact_run: f64,
+    deflection: f64,
+    at_hole: usize,
+    in_hole: usize,
+}
+
+impl PlaceStats {
+    fn add(&mut self, p: &StopPlace) {
+        self.n += 1;
+        self.first_touch += usize::from(p.contact_run == 0);
+        self.contact_run += p.contact_run as f64;
+        self.deflection += p.deflection;
+        // Within the hole's half-width plus the peg's: the lips or the hole itself.
+        self.at_hole += usize::from(p.along.abs() < 0.25);
+        self.in_hole += usize::from(p.above < 0.0);
+    }
+
+    fn line(&self, what: &str) -> String {
+        let n = self.n.max(1) as f64;
+        format!(
+            "{what}: {} stops; at first touch (no contact the step before) {}, mean contact run before the stop {:.1} steps, mean deflection before it {:.3} su, peg within 0.25 su of the hole axis {}, of them below the entrance (in the hole) {}",
+            self.n,
+            self.first_touch,
+            self.contact_run / n,
+            self.deflection / n,
+            self.at_hole,
+            self.in_hole
+        )
+    }
+}
+
+/// One episode of a session's buffer.
+struct Episode {
+    session: u64,
+    /// 0-based episode index.
+    e: usize,
+    /// Its transitions in the buffer.
+    rows: std::ops::Range<usize>,
+}
+
+/// Replays `episode` up to the state before its last transition and tries every grid
+/// action there, in the scene and with every member of `model`; with `trace`, prints the
+/// replay's steps to stderr.
 fn avoidance(
     env: &mut PegInHoleSim,
     model: &mut dyn Dynamics,
     buf: &Transitions,
-    rows: std::ops::Range<usize>,
-    session: u64,
-    e: usize,
+    episode: Episode,
     grid: &[f32],
+    trace: bool,
 ) -> Result<Avoidance> {
+    let Episode { session, e, rows } = episode;
     let mut state = env.reset(episode_env_seed(session, e))?;
+    let mut place = StopPlace::default();
     for r in rows.start..rows.end - 1 {
-        state = env
-            .step(&buf.actions[r * ACTION_DIM..(r + 1) * ACTION_DIM])?
-            .state;
+        let action = &buf.actions[r * ACTION_DIM..(r + 1) * ACTION_DIM];
+        let step = env.step(action)?;
+        place.contact_run = if step.info.contact {
+            place.contact_run + 1
+        } else {
+            0
+        };
+        let raw = |name: &str| {
+            step.info
+                .raw
+                .iter()
+                .find(|(k, _)| k == name)
+                .map_or(0.0, |(_, v)| *v)
+        };
+        place.deflection = raw("max_spring_deflection");
+        if trace {
+            eprintln!(
+                "seed {session} episode {} step {}: contact {} deflection {:.3} peg angle error {:+.3} peg to hole {:.3} action {:+.2} {:+.2} {:+.2}",
+                e + 1,
+                r - rows.start + 1,
+                u8::from(step.info.contact),
+                place.deflection,
+                raw("peg_angle_error"),
+                raw("peg_to_hole"),
+                action[0],
+                action[1],
+                action[2]
+            );
+        }
+        state = step.state;
     }
+    let frame = env.hole_frame();
+    let peg = [state[6], state[7]];
+    place.along = peg[0] * frame.t[0] + peg[1] * frame.t[1];
+    place.above = peg[0] * frame.n[0] + peg[1] * frame.n[1];
     let last = rows.end - 1;
     if state[..] != buf.states[last * STATE_DIM..(last + 1) * STATE_DIM] {
         bail!(
@@ -133,6 +236,7 @@ fn avoidance(
     Ok(Avoidance {
         real_safe,
         model_safe: flagged.iter().filter(|f| !**f).count(),
+        place,
     })
 }
 
@@ -161,6 +265,10 @@ fn main() -> Result<()> {
     // Stops avoidable in the scene / that the model saw as avoidable, and the grid shares.
     let (mut real_avoidable, mut model_avoidable, mut real_share, mut model_share) =
         (0, 0, 0.0, 0.0);
+    // Where the stops happened, by whether the model they were planned with foresaw them
+    // one step ahead (the session's own prequential record).
+    let (mut foreseen_places, mut unforeseen_places) =
+        (PlaceStats::default(), PlaceStats::default());
     for seed in 0..args.seeds {
         let mut env = PegInHoleSim::new(SimConfig::default(), args.phi)?;
         let sources = loaded
@@ -181,11 +289,25 @@ fn main() -> Result<()> {
             from = rows.end;
             let stopped = matches!(record.termination, Termination::Safety { .. });
             if stopped {
-                let av = avoidance(&mut env, &mut model, &buf, rows.clone(), seed, e, &grid)?;
+                let episode = Episode {
+                    session: seed,
+                    e,
+                    rows: rows.clone(),
+                };
+                let av = avoidance(&mut env, &mut model, &buf, episode, &grid, args.trace)?;
                 real_avoidable += usize::from(av.real_safe > 0);
                 model_avoidable += usize::from(av.model_safe > 0);
                 real_share += av.real_safe as f64 / cells;
                 model_share += av.model_safe as f64 / cells;
+                let foreseen = record
+                    .foresight
+                    .and_then(|f| f.stop_members)
+                    .is_some_and(|k| k > 0);
+                if foreseen {
+                    foreseen_places.add(&av.place);
+                } else {
+                    unforeseen_places.add(&av.place);
+                }
             }
             let f = stop_foresight(
                 &mut model,
@@ -227,5 +349,10 @@ fn main() -> Result<()> {
         100.0 * model_avoidable as f64 / stops,
         model_share / stops
     );
+    println!(
+        "{}",
+        foreseen_places.line("stops the planning model foresaw")
+    );
+    println!("{}", unforeseen_places.line("stops it did not foresee"));
     Ok(())
 }

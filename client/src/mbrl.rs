@@ -91,7 +91,17 @@ pub struct SessionConfig {
     /// fingerprint.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub safety_margin: f32,
+    /// A soft barrier under the safety limits (planner pilot, issue 12): the planner's
+    /// reward of a predicted state loses this much for each of the levels
+    /// [`BARRIER_LEVELS`] at whose tightened limits it would be a safety stop. 0 (the
+    /// default, left out of the serialised form) plans with the driver's reward alone.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub safety_barrier: f32,
 }
+
+/// Margins at which [`SessionConfig::safety_barrier`] judges a predicted state: a
+/// deflection limit of 0.2 su is approached in steps at 0.14, 0.16 and 0.18 su.
+pub const BARRIER_LEVELS: [f32; 3] = [0.3, 0.2, 0.1];
 
 fn is_zero(x: &f32) -> bool {
     *x == 0.0
@@ -206,26 +216,54 @@ pub struct SessionOutcome {
 
 /// What the planner maximises on a driver: its reward, and its termination predicate for
 /// the transitions after the episode's first `steps` steps.
-#[derive(Clone, Copy)]
+#[derive(Clone)]
 pub(crate) struct EnvObjective<'a> {
     env: &'a dyn Environment,
     steps: usize,
     safety_margin: f32,
+    safety_barrier: f32,
+    /// The barrier's predicate results (empty while the barrier is off).
+    levels: Vec<Option<f32>>,
 }
 
 impl<'a> EnvObjective<'a> {
-    pub(crate) fn new(env: &'a dyn Environment, steps: usize, safety_margin: f32) -> Self {
+    pub(crate) fn new(
+        env: &'a dyn Environment,
+        steps: usize,
+        safety_margin: f32,
+        safety_barrier: f32,
+    ) -> Self {
         EnvObjective {
             env,
             steps,
             safety_margin,
+            safety_barrier,
+            levels: Vec::new(),
         }
     }
 }
 
 impl Objective for EnvObjective<'_> {
     fn reward(&mut self, states: &[f32], actions: &[f32], next_states: &[f32], out: &mut [f32]) {
-        self.env.reward_batch(states, actions, next_states, out)
+        self.env.reward_batch(states, actions, next_states, out);
+        if self.safety_barrier > 0.0 {
+            self.levels.resize(out.len(), None);
+            for margin in BARRIER_LEVELS {
+                // Rows of a wrong width are refused by `ends` on these same rows.
+                if self
+                    .env
+                    .termination_batch(states, actions, next_states, 1, margin, &mut self.levels)
+                    .is_err()
+                {
+                    return;
+                }
+                for (r, end) in out.iter_mut().zip(&self.levels) {
+                    if end.is_some_and(|c| c < 0.0) {
+                        *r -= self.safety_barrier;
+                    }
+                }
+            }
+        }
     }
 
     fn ends(
@@ -331,14 +369,10 @@ pub fn run_session(
     let calibration = env.compute_calibration_steps();
     if calibration > 0 && records.len().max(config.random_episodes) < config.episodes {
         let zero = vec![0.0f32; d];
-        let objective = EnvObjective {
-            env: &*env,
-            steps: 0,
-            safety_margin: config.safety_margin,
-        };
+        let objective = EnvObjective::new(&*env, 0, config.safety_margin, config.safety_barrier);
         let worst = transam_env::worst_step_ms(calibration, || {
             planner
-                .act(&mut model, &zero, objective)
+                .act(&mut model, &zero, objective.clone())
                 .map(|_| ())
                 .with_context(|| format!("timing the planner for the {driver} driver"))
         })?;
@@ -365,11 +399,8 @@ pub fn run_session(
                 }
             } else {
                 let t = Instant::now();
-                let objective = EnvObjective {
-                    env: &*env,
-                    steps,
-                    safety_margin: config.safety_margin,
-                };
+                let objective =
+                    EnvObjective::new(&*env, steps, config.safety_margin, config.safety_barrier);
                 let planned = planner
                     .act(&mut model, &state, objective)
                     .with_context(|| format!("planning with the {driver} driver"))?;
@@ -680,6 +711,60 @@ mod tests {
             }
             Ok(())
         }
+    }
+
+    /// The barrier charges a predicted state once per tightened limit it crosses, and
+    /// nothing below the loosest: the gripper dropped by δ below the settled pose
+    /// stretches the vertical springs by δ plus the sag (≈ 0.005 su), against the levels'
+    /// deflection limits 0.14, 0.16 and 0.18 su.
+    #[test]
+    fn safety_barrier_charges_each_tightened_limit_a_predicted_state_crosses() {
+        let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
+        let state = env.reset(1).unwrap();
+        let drops = [0.0f32, 0.1, 0.15, 0.17, 0.19];
+        let n = drops.len();
+        let states: Vec<f32> = state.iter().copied().cycle().take(n * STATE_DIM).collect();
+        let actions = vec![0.0f32; n * 3];
+        let mut next = states.clone();
+        for (r, drop) in drops.iter().enumerate() {
+            next[r * STATE_DIM + 5] -= drop;
+            next[r * STATE_DIM + 7] -= drop;
+        }
+        let rewards = |barrier: f32| {
+            let mut out = vec![0.0f32; n];
+            EnvObjective::new(&env, 0, 0.0, barrier).reward(&states, &actions, &next, &mut out);
+            out
+        };
+        let plain = rewards(0.0);
+        let barred = rewards(0.25);
+        let charged: Vec<f32> = plain.iter().zip(&barred).map(|(p, b)| p - b).collect();
+        for (got, want) in charged.iter().zip([0.0, 0.0, 0.25, 0.5, 0.75]) {
+            assert!((got - want).abs() < 1e-6, "{charged:?}");
+        }
+        // None of them is a stop at the driver's own limit: the barrier is all that differs.
+        let mut ends = vec![None; n];
+        env.termination_batch(&states, &actions, &next, 1, 0.0, &mut ends)
+            .unwrap();
+        assert!(ends.iter().all(Option::is_none), "{ends:?}");
+    }
+
+    /// A session planned without the barrier serialises as before it existed, so its
+    /// checkpoint fingerprint and recorded results are unchanged; one with it names it.
+    #[test]
+    fn the_barrier_enters_the_fingerprint_only_when_set() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            session: crate::cli::common::SessionArgs,
+        }
+        let config = |args: &[&str]| {
+            let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
+            serde_json::to_value(cli.session.to_config(Method::Transam, 0)).unwrap()
+        };
+        assert!(config(&[]).get("safety_barrier").is_none());
+        let set = config(&["--safety-barrier", "0.02"]);
+        assert_eq!(set["safety_barrier"], serde_json::json!(0.02f32));
     }
 
     #[test]

@@ -144,7 +144,7 @@ impl<'j> OraclePlanner<'j> {
     pub fn act(&mut self, sim: &mut PegInHoleSim, state: &[f32]) -> Result<[f32; ACTION_DIM]> {
         let steps = sim.steps_taken();
         let mut oracle = SimOracle::new(sim, self.horizon)?;
-        let objective = EnvObjective::new(self.judge, steps, self.safety_margin);
+        let objective = EnvObjective::new(self.judge, steps, self.safety_margin, 0.0);
         let mut action = [0.0f32; ACTION_DIM];
         action.copy_from_slice(
             self.planner

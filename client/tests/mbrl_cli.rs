@@ -240,6 +240,21 @@ fn a_safety_margin_outside_0_to_1_is_refused_naming_the_flag() {
 }
 
 #[test]
+fn a_negative_or_non_finite_safety_barrier_is_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
+    for barrier in ["-0.1", "NaN", "inf", "some"] {
+        let err = common::failed(&run(
+            &dir.path().join("x"),
+            &source,
+            &[&format!("--safety-barrier={barrier}")],
+        ));
+        assert!(err.contains("--safety-barrier"), "{barrier}: {err}");
+    }
+    assert!(!dir.path().join("x").exists());
+}
+
+#[test]
 fn bad_particle_and_propagation_flags_are_refused_naming_them() {
     let dir = tempfile::tempdir().unwrap();
     let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");

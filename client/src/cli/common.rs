@@ -45,6 +45,11 @@ pub struct SessionArgs {
     /// still steers clear of it (the driver's own limits never change).
     #[arg(long, default_value_t = 0.0, value_parser = parse_safety_margin)]
     pub safety_margin: f32,
+    /// A soft barrier under the safety limits (a pilot, off at 0): the planner's reward of
+    /// a predicted state loses this much for each of the tightened limits (margins 0.3,
+    /// 0.2, 0.1) it crosses, so it keeps clear of a limit it is already near.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_safety_barrier)]
+    pub safety_barrier: f32,
 }
 
 /// A count that must be at least 1 (`--particles`): clap names the flag in the error.
@@ -66,6 +71,20 @@ fn parse_safety_margin(text: &str) -> Result<f32, String> {
     } else {
         Err(format!(
             "{m} is outside [0, 1): 0 plans with the driver's own limits, 0.25 judges each at 75 % of it"
+        ))
+    }
+}
+
+/// `--safety-barrier`: a finite cost ≥ 0 in the reward's units.
+fn parse_safety_barrier(text: &str) -> Result<f32, String> {
+    let b: f32 = text
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number"))?;
+    if b.is_finite() && b >= 0.0 {
+        Ok(b)
+    } else {
+        Err(format!(
+            "{b} is not a cost ≥ 0: 0 plans with the driver's reward alone, 0.02 charges 0.02 per tightened limit crossed"
         ))
     }
 }
@@ -197,6 +216,7 @@ impl SessionArgs {
             agg_lr: self.agg_lr,
             aux_init: self.aux_init,
             safety_margin: self.safety_margin,
+            safety_barrier: self.safety_barrier,
         }
     }
 }
