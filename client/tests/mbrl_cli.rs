@@ -224,32 +224,25 @@ fn mismatched_sources_are_refused_naming_the_file() {
     assert!(!dir.path().join("x").join("sessions.json").exists());
 }
 
+/// A safety margin outside [0, 1), or a barrier that is negative or not finite, is refused
+/// naming the flag, and nothing is written.
 #[test]
-fn a_safety_margin_outside_0_to_1_is_refused_naming_the_flag() {
+fn bad_safety_margins_and_barriers_are_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
-    for margin in ["1", "-0.1", "NaN", "half"] {
-        let err = common::failed(&run(
-            &dir.path().join("x"),
-            &source,
-            &[&format!("--safety-margin={margin}")],
-        ));
-        assert!(err.contains("--safety-margin"), "{margin}: {err}");
-    }
-    assert!(!dir.path().join("x").exists());
-}
-
-#[test]
-fn a_negative_or_non_finite_safety_barrier_is_refused_naming_the_flag() {
-    let dir = tempfile::tempdir().unwrap();
-    let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
-    for barrier in ["-0.1", "NaN", "inf", "some"] {
-        let err = common::failed(&run(
-            &dir.path().join("x"),
-            &source,
-            &[&format!("--safety-barrier={barrier}")],
-        ));
-        assert!(err.contains("--safety-barrier"), "{barrier}: {err}");
+    let cases = [
+        ("--safety-margin", ["1", "-0.1", "NaN", "half"]),
+        ("--safety-barrier", ["-0.1", "NaN", "inf", "some"]),
+    ];
+    for (flag, values) in cases {
+        for value in values {
+            let err = common::failed(&run(
+                &dir.path().join("x"),
+                &source,
+                &[&format!("{flag}={value}")],
+            ));
+            assert!(err.contains(flag), "{flag}={value}: {err}");
+        }
     }
     assert!(!dir.path().join("x").exists());
 }
