@@ -91,10 +91,11 @@ pub struct SessionConfig {
     /// fingerprint.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub safety_margin: f32,
-    /// A soft barrier under the safety limits (planner pilot, issue 12): the planner's
-    /// reward of a predicted state loses this much for each of the levels
-    /// [`BARRIER_LEVELS`] at whose tightened limits it would be a safety stop. 0 (the
-    /// default, left out of the serialised form) plans with the driver's reward alone.
+    /// A soft barrier under the safety limits: the planner's reward of a predicted state
+    /// loses this much for each of the levels [`BARRIER_LEVELS`] at whose tightened limits
+    /// it would be a safety stop. 0 (the default, left out of the serialised form) plans
+    /// with the driver's reward alone. On the simulator 0.02 halves the stops and delays
+    /// the first success (docs/method.md, "Termination-aware planning").
     #[serde(default, skip_serializing_if = "is_zero")]
     pub safety_barrier: f32,
 }

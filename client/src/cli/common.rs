@@ -45,9 +45,10 @@ pub struct SessionArgs {
     /// still steers clear of it (the driver's own limits never change).
     #[arg(long, default_value_t = 0.0, value_parser = parse_safety_margin)]
     pub safety_margin: f32,
-    /// A soft barrier under the safety limits (a pilot, off at 0): the planner's reward of
-    /// a predicted state loses this much for each of the tightened limits (margins 0.3,
-    /// 0.2, 0.1) it crosses, so it keeps clear of a limit it is already near.
+    /// A soft barrier under the safety limits (off at 0): the planner's reward of a
+    /// predicted state loses this much for each of the tightened limits (margins 0.3, 0.2,
+    /// 0.1) it crosses, so it keeps clear of a limit it is already near. On the simulator
+    /// 0.02 halves the safety stops and delays the first success.
     #[arg(long, default_value_t = 0.0, value_parser = parse_safety_barrier)]
     pub safety_barrier: f32,
 }
