@@ -98,6 +98,13 @@ pub struct SessionConfig {
     /// the first success (docs/method.md, "Termination-aware planning").
     #[serde(default, skip_serializing_if = "is_zero")]
     pub safety_barrier: f32,
+    /// How many times each transition near a safety limit (its true next state flagged by
+    /// the driver's predicate at [`NEAR_LIMIT_MARGIN`]) counts in training: it is repeated
+    /// in the training set, so the model fits the jams that end in a stop that much
+    /// harder. 1 (the default, left out of the serialised form) trains on every
+    /// transition once.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub near_limit_weight: usize,
 }
 
 /// Margins at which [`SessionConfig::safety_barrier`] judges a predicted state: a
@@ -106,6 +113,14 @@ pub const BARRIER_LEVELS: [f32; 3] = [0.3, 0.2, 0.1];
 
 fn is_zero(x: &f32) -> bool {
     *x == 0.0
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 /// The outcome of one episode.
@@ -132,6 +147,34 @@ pub struct EpisodeRecord {
     /// before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub foresight: Option<StopForesight>,
+    /// The same prequential error on this episode's transitions near a safety limit alone
+    /// (the jams that end in a stop). `None` in results written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub near_limit: Option<NearLimitError>,
+}
+
+/// Margin at which the driver's termination predicate marks a true next state as near a
+/// safety limit for [`NearLimitError`]: the simulator's spring limit of 0.2 su at 0.15 su.
+/// The stops are jams held at 0.16–0.18 su (docs/results/planner-pilots/, "Where the
+/// stops happen"), so this takes in the steps of a jam and few others.
+pub const NEAR_LIMIT_MARGIN: f32 = 0.25;
+
+/// [`EpisodeRecord::model_error`] restricted to the transitions whose true next state the
+/// driver's predicate, at [`NEAR_LIMIT_MARGIN`], would stop (the stops themselves among
+/// them). The episode-level error averages these few steps with the free motion around
+/// them; this is the error where the planner decides whether pushing on frees the peg.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NearLimitError {
+    /// Transitions near a limit.
+    pub rows: u32,
+    /// Of them, those whose predicted next state is near a limit too (by the same rule):
+    /// how often the model sees the load coming at all, where the error says how far off
+    /// it is. Absent (0) in results written before it was recorded.
+    #[serde(default)]
+    pub predicted_near: u32,
+    /// Their mean squared one-step error (state units², over rows and state dimensions);
+    /// `None` when `rows` is 0.
+    pub model_error: Option<f64>,
 }
 
 /// The driver's termination predicate — at the session's safety margin, as the planner
@@ -427,8 +470,9 @@ pub fn run_session(
         if success && !matches!(termination, Termination::Success) {
             termination = Termination::Success;
         }
-        let model_error = one_step_error(&mut model, &buffer, buffer.len() - steps)
-            .with_context(|| format!("scoring the model on episode {}", e + 1))?;
+        let (model_error, near_limit) =
+            one_step_error(&mut model, &*env, &buffer, buffer.len() - steps)
+                .with_context(|| format!("scoring the model on episode {}", e + 1))?;
         let foresight = if random {
             None
         } else {
@@ -449,8 +493,15 @@ pub fn run_session(
         };
         let t = Instant::now();
         let mut train_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_TRAIN));
+        let weighted;
+        let training = if config.near_limit_weight > 1 {
+            weighted = weight_near_limit(&*env, &buffer, config.near_limit_weight)?;
+            &weighted
+        } else {
+            &buffer
+        };
         let report = model
-            .train(&buffer, config.train_epochs, &mut train_rng)
+            .train(training, config.train_epochs, &mut train_rng)
             .with_context(|| format!("training after episode {}", e + 1))?;
         timing.train_s += t.elapsed().as_secs_f64();
         let record = EpisodeRecord {
@@ -462,6 +513,7 @@ pub fn run_session(
             train_loss: f64::from(report.final_loss),
             model_error,
             foresight,
+            near_limit,
         };
         on_episode(&record);
         records.push(record);
@@ -496,25 +548,97 @@ pub fn run_session(
 }
 
 /// Mean squared one-step error of `model`'s mean prediction on the buffer's rows from
-/// `from` on (`None` when there are none).
-fn one_step_error(model: &mut TransAm, buffer: &Transitions, from: usize) -> Result<Option<f64>> {
+/// `from` on (`None` when there are none), and the same on those of them whose true next
+/// state is near a safety limit ([`NearLimitError`]).
+fn one_step_error(
+    model: &mut dyn Dynamics,
+    env: &dyn Environment,
+    buffer: &Transitions,
+    from: usize,
+) -> Result<(Option<f64>, Option<NearLimitError>)> {
     let (d, a) = (buffer.state_dim, buffer.action_dim);
     let n = buffer.len().saturating_sub(from);
     if n == 0 {
-        return Ok(None);
+        return Ok((None, None));
     }
-    let states = &buffer.states[from * d..];
+    let (states, actions) = (&buffer.states[from * d..], &buffer.actions[from * a..]);
+    let truth = &buffer.next_states[from * d..];
     let mut predicted = vec![0.0f32; n * d];
-    model.predict(
-        Batch::mean(states, &buffer.actions[from * a..]),
-        &mut predicted,
+    model.predict(Batch::mean(states, actions), &mut predicted)?;
+    let near = near_limit(env, states, actions, truth)?;
+    let predicted_near = near_limit(env, states, actions, &predicted)?;
+    let (mut sum, mut near_sum, mut near_rows) = (0.0f64, 0.0f64, 0u32);
+    for ((p, t), &near) in predicted
+        .chunks_exact(d)
+        .zip(truth.chunks_exact(d))
+        .zip(&near)
+    {
+        // Element by element into `sum`: the order the episode error was always summed in.
+        let mut row = 0.0f64;
+        for (&p, &t) in p.iter().zip(t) {
+            let squared = (f64::from(p) - f64::from(t)).powi(2);
+            sum += squared;
+            row += squared;
+        }
+        if near {
+            near_sum += row;
+            near_rows += 1;
+        }
+    }
+    let near_limit = NearLimitError {
+        rows: near_rows,
+        predicted_near: near
+            .iter()
+            .zip(&predicted_near)
+            .filter(|(t, p)| **t && **p)
+            .count() as u32,
+        model_error: (near_rows > 0).then(|| near_sum / (near_rows as usize * d) as f64),
+    };
+    Ok((Some(sum / (n * d) as f64), Some(near_limit)))
+}
+
+/// Which of the transitions (row-major) end in a true next state near a safety limit:
+/// one the driver's predicate, at [`NEAR_LIMIT_MARGIN`], would stop. One step taken, so
+/// the step limit never marks a row.
+fn near_limit(
+    env: &dyn Environment,
+    states: &[f32],
+    actions: &[f32],
+    next_states: &[f32],
+) -> Result<Vec<bool>> {
+    let mut ends = vec![None; next_states.len() / env.spec().state_dim.max(1)];
+    env.termination_batch(
+        states,
+        actions,
+        next_states,
+        1,
+        NEAR_LIMIT_MARGIN,
+        &mut ends,
     )?;
-    let sum: f64 = predicted
+    Ok(ends
         .iter()
-        .zip(&buffer.next_states[from * d..])
-        .map(|(&p, &t)| (f64::from(p) - f64::from(t)).powi(2))
-        .sum();
-    Ok(Some(sum / (n * d) as f64))
+        .map(|end| end.is_some_and(|charge| charge < 0.0))
+        .collect())
+}
+
+/// The training set of [`SessionConfig::near_limit_weight`]: the buffer with every
+/// transition near a safety limit repeated `weight − 1` more times after it (the order
+/// of the others unchanged; minibatches are drawn at random anyway).
+fn weight_near_limit(
+    env: &dyn Environment,
+    buffer: &Transitions,
+    weight: usize,
+) -> Result<Transitions> {
+    let near = near_limit(env, &buffer.states, &buffer.actions, &buffer.next_states)?;
+    let mut weighted = Transitions::new(buffer.state_dim, buffer.action_dim);
+    for (i, &near) in near.iter().enumerate() {
+        if let Some((s, a, next)) = buffer.row(i) {
+            for _ in 0..if near { weight } else { 1 } {
+                weighted.push(s, a, next)?;
+            }
+        }
+    }
+    Ok(weighted)
 }
 
 /// [`StopForesight`] of `model` on an episode's transitions (`states` and `actions`,
@@ -749,10 +873,11 @@ mod tests {
         assert!(ends.iter().all(Option::is_none), "{ends:?}");
     }
 
-    /// A session planned without the barrier serialises as before it existed, so its
-    /// checkpoint fingerprint and recorded results are unchanged; one with it names it.
+    /// A session planned without the barrier and trained without the near-limit weight
+    /// serialises as before they existed, so its checkpoint fingerprint and recorded
+    /// results are unchanged; one with them names them.
     #[test]
-    fn the_barrier_enters_the_fingerprint_only_when_set() {
+    fn the_barrier_and_the_near_limit_weight_enter_the_fingerprint_only_when_set() {
         use clap::Parser;
         #[derive(Parser)]
         struct Cli {
@@ -763,9 +888,119 @@ mod tests {
             let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
             serde_json::to_value(cli.session.to_config(Method::Transam, 0)).unwrap()
         };
-        assert!(config(&[]).get("safety_barrier").is_none());
-        let set = config(&["--safety-barrier", "0.02"]);
+        let default = config(&[]);
+        assert!(default.get("safety_barrier").is_none());
+        assert!(default.get("near_limit_weight").is_none());
+        let set = config(&["--safety-barrier", "0.02", "--near-limit-weight", "3"]);
         assert_eq!(set["safety_barrier"], serde_json::json!(0.02f32));
+        assert_eq!(set["near_limit_weight"], serde_json::json!(3));
+        // A recorded configuration without the field reads back as weight 1.
+        let back: SessionConfig = serde_json::from_value(default).unwrap();
+        assert_eq!(back.near_limit_weight, 1);
+    }
+
+    /// Predicts the gripper and the peg's bottom dropped by this much (su), nothing else
+    /// moving: at 0 its error on a transition is the transition's own motion.
+    struct Dropped(f32);
+
+    impl Dynamics for Dropped {
+        fn state_dim(&self) -> usize {
+            STATE_DIM
+        }
+        fn action_dim(&self) -> usize {
+            3
+        }
+        fn ensemble_size(&self) -> usize {
+            1
+        }
+        fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
+            batch.rows(STATE_DIM, 3, next)?;
+            next.copy_from_slice(batch.states);
+            for row in next.chunks_exact_mut(STATE_DIM) {
+                row[5] -= self.0;
+                row[7] -= self.0;
+            }
+            Ok(())
+        }
+    }
+
+    /// The near-limit error takes exactly the transitions whose true next state is within
+    /// the near-limit margin of a safety limit (0.15 su of the springs' 0.2; a stop past
+    /// the limit among them), and the episode's error is unchanged by it.
+    #[test]
+    fn near_limit_error_is_the_error_on_the_transitions_near_a_limit() {
+        let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
+        let state = env.reset(1).unwrap();
+        // The gripper and the peg's bottom dropped δ below the settled pose stretch the
+        // vertical springs by δ plus the sag (≈ 0.005 su).
+        let drops = [0.0f32, 0.1, 0.13, 0.17, 0.3];
+        let n = drops.len();
+        let mut buffer = Transitions::new(STATE_DIM, 3);
+        for drop in drops {
+            let mut next = state.clone();
+            next[5] -= drop;
+            next[7] -= drop;
+            buffer.push(&state, &[0.0; 3], &next).unwrap();
+        }
+        // Each row's squared error is 2 δ² over D = 8 dimensions.
+        let mse = |ds: &[f32]| {
+            ds.iter().map(|&d| 2.0 * f64::from(d).powi(2)).sum::<f64>()
+                / (ds.len() * STATE_DIM) as f64
+        };
+        let (all, near) = one_step_error(&mut Dropped(0.0), &env, &buffer, 0).unwrap();
+        // f32 states: equal to about 1e-6 relative.
+        let close = |got: f64, want: f64| (got - want).abs() < 1e-5 * want;
+        assert!(close(all.unwrap(), mse(&drops)));
+        let near = near.unwrap();
+        assert_eq!((near.rows, near.predicted_near), (2, 0));
+        // A model that always predicts a load near the limit sees both coming.
+        let (_, loaded) = one_step_error(&mut Dropped(0.17), &env, &buffer, 0).unwrap();
+        assert_eq!(loaded.unwrap().predicted_near, 2);
+        assert!(close(near.model_error.unwrap(), mse(&[0.17, 0.3])));
+        // From the third row on; none near a limit in the first two.
+        let (_, near) = one_step_error(&mut Dropped(0.0), &env, &buffer, 3).unwrap();
+        assert_eq!(near.unwrap().rows, 2);
+        let mut free = Transitions::new(STATE_DIM, 3);
+        free.push(&state, &[0.0; 3], &state).unwrap();
+        let (_, near) = one_step_error(&mut Dropped(0.0), &env, &free, 0).unwrap();
+        assert_eq!(
+            near,
+            Some(NearLimitError {
+                rows: 0,
+                predicted_near: 0,
+                model_error: None
+            })
+        );
+        assert_eq!(
+            one_step_error(&mut Dropped(0.0), &env, &buffer, n).unwrap(),
+            (None, None)
+        );
+    }
+
+    /// The weighted training set repeats exactly the transitions near a limit, each right
+    /// after itself, and leaves the buffer as it was at weight 1.
+    #[test]
+    fn near_limit_weight_repeats_the_transitions_near_a_limit() {
+        let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
+        let state = env.reset(1).unwrap();
+        let mut buffer = Transitions::new(STATE_DIM, 3);
+        for (i, drop) in [0.0f32, 0.17, 0.1, 0.3].into_iter().enumerate() {
+            let mut next = state.clone();
+            next[5] -= drop;
+            next[7] -= drop;
+            buffer.push(&state, &[i as f32 * 0.1; 3], &next).unwrap();
+        }
+        let weighted = weight_near_limit(&env, &buffer, 3).unwrap();
+        let order: Vec<usize> = (0..weighted.len())
+            .map(|i| (weighted.row(i).unwrap().1[0] * 10.0).round() as usize)
+            .collect();
+        assert_eq!(order, [0, 1, 1, 1, 2, 3, 3, 3]);
+        for (i, &from) in order.iter().enumerate() {
+            assert_eq!(weighted.row(i).unwrap(), buffer.row(from).unwrap());
+        }
+        let once = weight_near_limit(&env, &buffer, 1).unwrap();
+        assert_eq!(once.next_states, buffer.next_states);
+        assert_eq!(once.actions, buffer.actions);
     }
 
     #[test]

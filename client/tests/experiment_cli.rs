@@ -203,7 +203,15 @@ fn table2_writes_every_output_and_reuses_its_cache() {
         let header: Vec<&str> = lines.next().unwrap().split(',').collect();
         assert_eq!(
             header[6..],
-            ["train_loss", "model_error", "stop_foreseen", "false_stops"],
+            [
+                "train_loss",
+                "model_error",
+                "stop_foreseen",
+                "false_stops",
+                "near_limit_rows",
+                "near_limit_predicted",
+                "near_limit_error"
+            ],
             "{}",
             dir.display()
         );
@@ -225,9 +233,22 @@ fn table2_writes_every_output_and_reuses_its_cache() {
             let stopped = r[5].starts_with("safety");
             assert_eq!(!r[8].is_empty(), planned && stopped, "{r:?}");
             assert_eq!(!r[9].is_empty(), planned, "{r:?}");
-            for share in r[8..].iter().filter(|c| !c.is_empty()) {
+            for share in r[8..10].iter().filter(|c| !c.is_empty()) {
                 let x: f64 = share.parse().unwrap();
                 assert!((0.0..=1.0).contains(&x), "{r:?}");
+            }
+            // Near the limits: a count of the episode's steps, those of them predicted
+            // near a limit too, and an error exactly when there is one; a safety stop is
+            // itself past the limit, so it is among them.
+            let near: usize = r[10].parse().unwrap();
+            let predicted: usize = r[11].parse().unwrap();
+            let steps: usize = r[4].parse().unwrap();
+            assert!(predicted <= near && near <= steps, "{r:?}");
+            assert!(!stopped || near >= 1, "{r:?}");
+            assert_eq!(r[12].is_empty(), near == 0, "{r:?}");
+            if near > 0 {
+                let e: f64 = r[12].parse().unwrap();
+                assert!(e.is_finite() && e >= 0.0, "{r:?}");
             }
         }
         let summary: serde_json::Value =

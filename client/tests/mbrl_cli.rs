@@ -227,12 +227,13 @@ fn mismatched_sources_are_refused_naming_the_file() {
 /// A safety margin outside [0, 1), or a barrier that is negative or not finite, is refused
 /// naming the flag, and nothing is written.
 #[test]
-fn bad_safety_margins_and_barriers_are_refused_naming_the_flag() {
+fn bad_safety_margins_barriers_and_weights_are_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
     let cases = [
         ("--safety-margin", ["1", "-0.1", "NaN", "half"]),
         ("--safety-barrier", ["-0.1", "NaN", "inf", "some"]),
+        ("--near-limit-weight", ["0", "-1", "1.5", "many"]),
     ];
     for (flag, values) in cases {
         for value in values {

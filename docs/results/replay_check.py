@@ -6,8 +6,8 @@
 NEW_DIR and OLD_DIR are `--out` directories of `transam experiment table1` (or any study):
 each finished session is `runs/SETTING/checkpoints/session-SEED.result.json`. The
 `fingerprint` field is left out: it hashes the source files, which record when they were
-trained. So is each episode's `foresight` when the recorded session has none (it was
-written before sessions recorded it). Prints how many sessions match to the bit, per number of sources K, and every one
+trained. So is each episode's `foresight` or `near_limit` when the recorded session has
+none (it was written before sessions recorded it). Prints how many sessions match to the bit, per number of sources K, and every one
 that does not.
 """
 import collections
@@ -30,9 +30,10 @@ for path in sorted(glob.glob(os.path.join(new, "*", "checkpoints", "session-*.re
     a.pop("fingerprint", None)
     b.pop("fingerprint", None)
     episodes = lambda x: x.get("result", {}).get("episodes", [])
-    if not any("foresight" in e for e in episodes(b)):
-        for e in episodes(a):
-            e.pop("foresight", None)
+    for field in ("foresight", "near_limit"):
+        if not any(field in e for e in episodes(b)):
+            for e in episodes(a):
+                e.pop(field, None)
     setting = rel.split(os.sep)[0]
     k = 0 if setting.startswith("scratch") else setting.split("-")[1].count("_") + 1
     if a == b:

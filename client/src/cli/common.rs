@@ -51,6 +51,11 @@ pub struct SessionArgs {
     /// 0.02 halves the safety stops and delays the first success.
     #[arg(long, default_value_t = 0.0, value_parser = parse_safety_barrier)]
     pub safety_barrier: f32,
+    /// How many times each transition near a safety limit (a spring past 0.15 of its 0.2
+    /// su on the simulator; the stops are jams held there) counts in training. 1: every
+    /// transition once.
+    #[arg(long, default_value_t = 1, value_parser = parse_count)]
+    pub near_limit_weight: usize,
 }
 
 /// A count that must be at least 1 (`--particles`): clap names the flag in the error.
@@ -218,6 +223,7 @@ impl SessionArgs {
             aux_init: self.aux_init,
             safety_margin: self.safety_margin,
             safety_barrier: self.safety_barrier,
+            near_limit_weight: self.near_limit_weight,
         }
     }
 }

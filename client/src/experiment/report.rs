@@ -335,11 +335,14 @@ fn csv_field(s: &str) -> String {
 /// and `weights.svg` into `dir`. `episodes.csv`'s `model_error` is the prequential one-step
 /// MSE; `stop_foreseen` the share of members that predicted the episode's safety stop and
 /// `false_stops` the share of the other transitions' member predictions that predicted one
-/// ([`crate::mbrl::StopForesight`]); each empty when the episode has none.
+/// ([`crate::mbrl::StopForesight`]); `near_limit_rows`, `near_limit_predicted` and
+/// `near_limit_error` the transitions near a safety limit, those of them the model also
+/// predicted near one, and the prequential MSE on them ([`crate::mbrl::NearLimitError`]);
+/// each empty when the episode has none.
 pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut episodes = String::from(
-        "seed,episode,return,success,steps,termination,train_loss,model_error,stop_foreseen,false_stops\n",
+        "seed,episode,return,success,steps,termination,train_loss,model_error,stop_foreseen,false_stops,near_limit_rows,near_limit_predicted,near_limit_error\n",
     );
     for r in results {
         for e in &r.episodes {
@@ -354,7 +357,7 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
             };
             writeln!(
                 episodes,
-                "{},{},{:.6},{},{},{},{:.6e},{},{},{}",
+                "{},{},{:.6},{},{},{},{:.6e},{},{},{},{},{},{}",
                 r.seed,
                 e.episode,
                 e.ret,
@@ -374,7 +377,14 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
                         "{:.4}",
                         f64::from(f.false_stops) / f64::from(f.other_predictions)
                     ))
-                    .unwrap_or_default()
+                    .unwrap_or_default(),
+                e.near_limit.map(|n| n.rows.to_string()).unwrap_or_default(),
+                e.near_limit
+                    .map(|n| n.predicted_near.to_string())
+                    .unwrap_or_default(),
+                e.near_limit
+                    .and_then(|n| n.model_error)
+                    .map_or(String::new(), |m| format!("{m:.6e}")),
             )?;
         }
     }
