@@ -147,6 +147,14 @@ pub struct EpisodeRecord {
     /// before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub foresight: Option<StopForesight>,
+    /// Prequential reward optimism: the mean, over this episode's transitions, of the
+    /// driver's reward of the planning model's (mean) prediction less the reward of the
+    /// true next state. Above 0, the model expected more progress than came. On a planned
+    /// episode the planner chose the actions for their predicted reward, so an error in
+    /// the model's favour is what an optimiser selects. `None` in results written before
+    /// it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reward_optimism: Option<f64>,
     /// The same prequential error on this episode's transitions near a safety limit alone
     /// (the jams that end in a stop). `None` in results written before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -169,12 +177,13 @@ pub struct NearLimitError {
     pub rows: u32,
     /// Of them, those whose predicted next state is near a limit too (by the same rule):
     /// how often the model sees the load coming at all, where the error says how far off
-    /// it is. Absent (0) in results written before it was recorded.
-    #[serde(default)]
+    /// it is.
     pub predicted_near: u32,
     /// Their mean squared one-step error (state units², over rows and state dimensions);
     /// `None` when `rows` is 0.
     pub model_error: Option<f64>,
+    /// Their [`EpisodeRecord::reward_optimism`]; `None` when `rows` is 0.
+    pub reward_optimism: Option<f64>,
 }
 
 /// The driver's termination predicate — at the session's safety margin, as the planner
@@ -470,9 +479,12 @@ pub fn run_session(
         if success && !matches!(termination, Termination::Success) {
             termination = Termination::Success;
         }
-        let (model_error, near_limit) =
-            one_step_error(&mut model, &*env, &buffer, buffer.len() - steps)
-                .with_context(|| format!("scoring the model on episode {}", e + 1))?;
+        let OneStepError {
+            model_error,
+            reward_optimism,
+            near_limit,
+        } = one_step_error(&mut model, &*env, &buffer, buffer.len() - steps)
+            .with_context(|| format!("scoring the model on episode {}", e + 1))?;
         let foresight = if random {
             None
         } else {
@@ -513,6 +525,7 @@ pub fn run_session(
             train_loss: f64::from(report.final_loss),
             model_error,
             foresight,
+            reward_optimism,
             near_limit,
         };
         on_episode(&record);
@@ -547,19 +560,31 @@ pub fn run_session(
     })
 }
 
+/// What [`one_step_error`] scores of a model on an episode's transitions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct OneStepError {
+    model_error: Option<f64>,
+    reward_optimism: Option<f64>,
+    near_limit: Option<NearLimitError>,
+}
+
 /// Mean squared one-step error of `model`'s mean prediction on the buffer's rows from
-/// `from` on (`None` when there are none), and the same on those of them whose true next
-/// state is near a safety limit ([`NearLimitError`]).
+/// `from` on, its reward optimism, and the same on those of them whose true next state is
+/// near a safety limit ([`NearLimitError`]); all `None` when there are no rows.
 fn one_step_error(
     model: &mut dyn Dynamics,
     env: &dyn Environment,
     buffer: &Transitions,
     from: usize,
-) -> Result<(Option<f64>, Option<NearLimitError>)> {
+) -> Result<OneStepError> {
     let (d, a) = (buffer.state_dim, buffer.action_dim);
     let n = buffer.len().saturating_sub(from);
     if n == 0 {
-        return Ok((None, None));
+        return Ok(OneStepError {
+            model_error: None,
+            reward_optimism: None,
+            near_limit: None,
+        });
     }
     let (states, actions) = (&buffer.states[from * d..], &buffer.actions[from * a..]);
     let truth = &buffer.next_states[from * d..];
@@ -567,11 +592,16 @@ fn one_step_error(
     model.predict(Batch::mean(states, actions), &mut predicted)?;
     let near = near_limit(env, states, actions, truth)?;
     let predicted_near = near_limit(env, states, actions, &predicted)?;
+    let (mut predicted_reward, mut true_reward) = (vec![0.0f32; n], vec![0.0f32; n]);
+    env.reward_batch(states, actions, &predicted, &mut predicted_reward);
+    env.reward_batch(states, actions, truth, &mut true_reward);
     let (mut sum, mut near_sum, mut near_rows) = (0.0f64, 0.0f64, 0u32);
-    for ((p, t), &near) in predicted
+    let (mut optimism, mut near_optimism) = (0.0f64, 0.0f64);
+    for (r, ((p, t), &near)) in predicted
         .chunks_exact(d)
         .zip(truth.chunks_exact(d))
         .zip(&near)
+        .enumerate()
     {
         // Element by element into `sum`: the order the episode error was always summed in.
         let mut row = 0.0f64;
@@ -580,21 +610,29 @@ fn one_step_error(
             sum += squared;
             row += squared;
         }
+        let gain = f64::from(predicted_reward[r]) - f64::from(true_reward[r]);
+        optimism += gain;
         if near {
             near_sum += row;
+            near_optimism += gain;
             near_rows += 1;
         }
     }
-    let near_limit = NearLimitError {
-        rows: near_rows,
-        predicted_near: near
-            .iter()
-            .zip(&predicted_near)
-            .filter(|(t, p)| **t && **p)
-            .count() as u32,
-        model_error: (near_rows > 0).then(|| near_sum / (near_rows as usize * d) as f64),
-    };
-    Ok((Some(sum / (n * d) as f64), Some(near_limit)))
+    let near_n = f64::from(near_rows);
+    Ok(OneStepError {
+        model_error: Some(sum / (n * d) as f64),
+        reward_optimism: Some(optimism / n as f64),
+        near_limit: Some(NearLimitError {
+            rows: near_rows,
+            predicted_near: near
+                .iter()
+                .zip(&predicted_near)
+                .filter(|(t, p)| **t && **p)
+                .count() as u32,
+            model_error: (near_rows > 0).then(|| near_sum / (near_n * d as f64)),
+            reward_optimism: (near_rows > 0).then(|| near_optimism / near_n),
+        }),
+    })
 }
 
 /// Which of the transitions (row-major) end in a true next state near a safety limit:
@@ -810,6 +848,13 @@ mod tests {
     use transam_models::ModelError;
     use transam_sim::{PegInHoleSim, STATE_DIM, SimConfig};
 
+    /// Lowers a state's gripper and peg bottom (`gripper_y`, `peg_bottom_y`) by `drop` su,
+    /// the wrist staying put: every vertical spring stretches by `drop`.
+    fn drop_gripper(state: &mut [f32], drop: f32) {
+        state[5] -= drop;
+        state[7] -= drop;
+    }
+
     /// Two members: member 0 predicts the gripper and peg dropped 0.5 su below the wrist
     /// (every vertical spring stretched past its 0.2 su limit), member 1 predicts no motion.
     struct OneMemberForeseesStops;
@@ -829,9 +874,7 @@ mod tests {
             next.copy_from_slice(batch.states);
             for r in 0..n {
                 if batch.members[r] == 0 {
-                    // gripper_y and peg_bottom_y
-                    next[r * STATE_DIM + 5] -= 0.5;
-                    next[r * STATE_DIM + 7] -= 0.5;
+                    drop_gripper(&mut next[r * STATE_DIM..(r + 1) * STATE_DIM], 0.5);
                 }
             }
             Ok(())
@@ -852,8 +895,7 @@ mod tests {
         let actions = vec![0.0f32; n * 3];
         let mut next = states.clone();
         for (r, drop) in drops.iter().enumerate() {
-            next[r * STATE_DIM + 5] -= drop;
-            next[r * STATE_DIM + 7] -= drop;
+            drop_gripper(&mut next[r * STATE_DIM..(r + 1) * STATE_DIM], *drop);
         }
         let rewards = |barrier: f32| {
             let mut out = vec![0.0f32; n];
@@ -917,8 +959,7 @@ mod tests {
             batch.rows(STATE_DIM, 3, next)?;
             next.copy_from_slice(batch.states);
             for row in next.chunks_exact_mut(STATE_DIM) {
-                row[5] -= self.0;
-                row[7] -= self.0;
+                drop_gripper(row, self.0);
             }
             Ok(())
         }
@@ -926,7 +967,8 @@ mod tests {
 
     /// The near-limit error takes exactly the transitions whose true next state is within
     /// the near-limit margin of a safety limit (0.15 su of the springs' 0.2; a stop past
-    /// the limit among them), and the episode's error is unchanged by it.
+    /// the limit among them), and the episode's error is unchanged by it. The optimism is
+    /// the driver's reward of the prediction less that of the truth.
     #[test]
     fn near_limit_error_is_the_error_on_the_transitions_near_a_limit() {
         let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
@@ -936,44 +978,56 @@ mod tests {
         let drops = [0.0f32, 0.1, 0.13, 0.17, 0.3];
         let n = drops.len();
         let mut buffer = Transitions::new(STATE_DIM, 3);
+        let mut gains = Vec::new();
         for drop in drops {
             let mut next = state.clone();
-            next[5] -= drop;
-            next[7] -= drop;
+            drop_gripper(&mut next, drop);
             buffer.push(&state, &[0.0; 3], &next).unwrap();
+            // What a model that predicts no motion gains over the truth.
+            gains.push(f64::from(env.reward_of(&state)) - f64::from(env.reward_of(&next)));
         }
         // Each row's squared error is 2 δ² over D = 8 dimensions.
         let mse = |ds: &[f32]| {
             ds.iter().map(|&d| 2.0 * f64::from(d).powi(2)).sum::<f64>()
                 / (ds.len() * STATE_DIM) as f64
         };
-        let (all, near) = one_step_error(&mut Dropped(0.0), &env, &buffer, 0).unwrap();
+        let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
+        let all = one_step_error(&mut Dropped(0.0), &env, &buffer, 0).unwrap();
         // f32 states: equal to about 1e-6 relative.
-        let close = |got: f64, want: f64| (got - want).abs() < 1e-5 * want;
-        assert!(close(all.unwrap(), mse(&drops)));
-        let near = near.unwrap();
+        let close = |got: f64, want: f64| (got - want).abs() < 1e-5 * want.abs().max(1e-3);
+        assert!(close(all.model_error.unwrap(), mse(&drops)));
+        assert!(close(all.reward_optimism.unwrap(), mean(&gains)));
+        let near = all.near_limit.unwrap();
         assert_eq!((near.rows, near.predicted_near), (2, 0));
-        // A model that always predicts a load near the limit sees both coming.
-        let (_, loaded) = one_step_error(&mut Dropped(0.17), &env, &buffer, 0).unwrap();
-        assert_eq!(loaded.unwrap().predicted_near, 2);
         assert!(close(near.model_error.unwrap(), mse(&[0.17, 0.3])));
+        assert!(close(near.reward_optimism.unwrap(), mean(&gains[3..])));
+        // A model that always predicts a load near the limit sees both coming.
+        let loaded = one_step_error(&mut Dropped(0.17), &env, &buffer, 0).unwrap();
+        assert_eq!(loaded.near_limit.unwrap().predicted_near, 2);
         // From the third row on; none near a limit in the first two.
-        let (_, near) = one_step_error(&mut Dropped(0.0), &env, &buffer, 3).unwrap();
-        assert_eq!(near.unwrap().rows, 2);
+        let tail = one_step_error(&mut Dropped(0.0), &env, &buffer, 3).unwrap();
+        assert_eq!(tail.near_limit.unwrap().rows, 2);
         let mut free = Transitions::new(STATE_DIM, 3);
         free.push(&state, &[0.0; 3], &state).unwrap();
-        let (_, near) = one_step_error(&mut Dropped(0.0), &env, &free, 0).unwrap();
+        let exact = one_step_error(&mut Dropped(0.0), &env, &free, 0).unwrap();
+        assert_eq!(exact.reward_optimism, Some(0.0));
         assert_eq!(
-            near,
+            exact.near_limit,
             Some(NearLimitError {
                 rows: 0,
                 predicted_near: 0,
-                model_error: None
+                model_error: None,
+                reward_optimism: None,
             })
         );
+        let none = one_step_error(&mut Dropped(0.0), &env, &buffer, n).unwrap();
         assert_eq!(
-            one_step_error(&mut Dropped(0.0), &env, &buffer, n).unwrap(),
-            (None, None)
+            none,
+            OneStepError {
+                model_error: None,
+                reward_optimism: None,
+                near_limit: None
+            }
         );
     }
 
@@ -986,8 +1040,7 @@ mod tests {
         let mut buffer = Transitions::new(STATE_DIM, 3);
         for (i, drop) in [0.0f32, 0.17, 0.1, 0.3].into_iter().enumerate() {
             let mut next = state.clone();
-            next[5] -= drop;
-            next[7] -= drop;
+            drop_gripper(&mut next, drop);
             buffer.push(&state, &[i as f32 * 0.1; 3], &next).unwrap();
         }
         let weighted = weight_near_limit(&env, &buffer, 3).unwrap();

@@ -210,7 +210,9 @@ fn table2_writes_every_output_and_reuses_its_cache() {
                 "false_stops",
                 "near_limit_rows",
                 "near_limit_predicted",
-                "near_limit_error"
+                "near_limit_error",
+                "reward_optimism",
+                "near_limit_optimism"
             ],
             "{}",
             dir.display()
@@ -246,10 +248,13 @@ fn table2_writes_every_output_and_reuses_its_cache() {
             assert!(predicted <= near && near <= steps, "{r:?}");
             assert!(!stopped || near >= 1, "{r:?}");
             assert_eq!(r[12].is_empty(), near == 0, "{r:?}");
+            assert_eq!(r[14].is_empty(), near == 0, "{r:?}");
             if near > 0 {
                 let e: f64 = r[12].parse().unwrap();
                 assert!(e.is_finite() && e >= 0.0, "{r:?}");
+                assert!(r[14].parse::<f64>().unwrap().is_finite(), "{r:?}");
             }
+            assert!(r[13].parse::<f64>().unwrap().is_finite(), "{r:?}");
         }
         let summary: serde_json::Value =
             serde_json::from_str(&read(&dir.join("summary.json"))).unwrap();

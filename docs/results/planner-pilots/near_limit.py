@@ -10,8 +10,11 @@ model it was planned with, trained on the episodes before it — pools the squar
         see the load coming?);
   free: all the others (from model_error × steps less the near part).
 Prints rows and MSE of each, their ratio, the near MSE per seed, and for episodes 2–7
-against 8–N (does the near error fall as the session learns?)."""
+against 8–N (does the near error fall as the session learns?). Where recorded, also the
+reward optimism per step (the reward of the model's prediction less the true one; > 0:
+the model expected more progress than came), over all planned steps and near the limits."""
 import csv
+import os
 import sys
 
 D = 8  # state dimensions (the simulator's)
@@ -35,6 +38,8 @@ def pooled(rows):
 
 
 for d in sys.argv[1:]:
+    if not os.path.isfile(os.path.join(d, "episodes.csv")):
+        continue  # e.g. the pilots' script beside their folders
     rows = [x for x in csv.DictReader(open(d + "/episodes.csv")) if int(x["episode"]) >= 2]
     if not rows or "near_limit_rows" not in rows[0]:
         print(d, ": no near-limit columns (written before they were recorded)")
@@ -44,8 +49,15 @@ for d in sys.argv[1:]:
     per_seed = " ".join("s%s %.2e" % (s, pooled([x for x in rows if x["seed"] == s])[1]) for s in seeds)
     early = pooled([x for x in rows if int(x["episode"]) <= 7])
     late = pooled([x for x in rows if int(x["episode"]) >= 8])
+    optimism = ""
+    if "reward_optimism" in rows[0]:
+        steps = sum(int(x["steps"]) for x in rows)
+        total = sum(float(x["reward_optimism"]) * int(x["steps"]) for x in rows)
+        near = sum(float(x["near_limit_optimism"]) * int(x["near_limit_rows"])
+                   for x in rows if x["near_limit_optimism"])
+        optimism = " | optimism/step %+.4f, near %+.4f" % (total / steps, near / max(1, nn))
     print(
         "%-10s near %4d rows (%.0f%%), predicted near %.0f%%, MSE %.2e | free %5d rows MSE %.2e | "
-        "near/free %.1f | near MSE ep 2-7 %.2e, 8- %.2e | %s"
-        % (d, nn, 100 * nn / (nn + fn), 100 * seen / max(1, nn), nm, fn, fm, nm / fm, early[1], late[1], per_seed)
+        "near/free %.1f | near MSE ep 2-7 %.2e, 8- %.2e%s | %s"
+        % (d, nn, 100 * nn / (nn + fn), 100 * seen / max(1, nn), nm, fn, fm, nm / fm, early[1], late[1], optimism, per_seed)
     )
