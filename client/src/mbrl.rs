@@ -155,6 +155,11 @@ pub struct EpisodeRecord {
     /// it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reward_optimism: Option<f64>,
+    /// The same prequential error and optimism on this episode's transitions in contact
+    /// (the driver's `StepInfo::contact` after the step), and on those that enter contact.
+    /// `None` in results written before it was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact: Option<ContactError>,
     /// The same prequential error on this episode's transitions near a safety limit alone
     /// (the jams that end in a stop). `None` in results written before it was recorded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -184,6 +189,24 @@ pub struct NearLimitError {
     pub model_error: Option<f64>,
     /// Their [`EpisodeRecord::reward_optimism`]; `None` when `rows` is 0.
     pub reward_optimism: Option<f64>,
+}
+
+/// [`EpisodeRecord::model_error`] and [`EpisodeRecord::reward_optimism`] on the
+/// transitions that end in contact, and the optimism on those that begin it (in contact
+/// after the step, not before): where the peg meets the hole, which approach the model
+/// believes slides in.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ContactError {
+    /// Transitions ending in contact.
+    pub rows: u32,
+    /// Of them, those entering contact (the first step of a contact run).
+    pub entries: u32,
+    /// MSE on the contact rows (state units²); `None` when `rows` is 0.
+    pub model_error: Option<f64>,
+    /// Optimism on the contact rows; `None` when `rows` is 0.
+    pub reward_optimism: Option<f64>,
+    /// Optimism on the entering rows; `None` when `entries` is 0.
+    pub entry_optimism: Option<f64>,
 }
 
 /// The driver's termination predicate — at the session's safety margin, as the planner
@@ -435,6 +458,8 @@ pub fn run_session(
     }
     let mut state_buf = vec![0.0f32; d];
     let mut action = vec![0.0f32; a];
+    // The driver's contact flag after each step of the episode.
+    let mut contact = Vec::with_capacity(spec.max_steps);
     for e in records.len()..config.episodes {
         let t_env = Instant::now();
         let mut state = env.reset(episode_env_seed(config.seed, e))?;
@@ -444,6 +469,7 @@ pub fn run_session(
         planner.reseed(derive_seed(config.seed, e, STREAM_PLANNER));
         let random = e < config.random_episodes;
         let (mut ret, mut success, mut steps) = (0.0f64, false, 0usize);
+        contact.clear();
         let mut termination = Termination::StepLimit;
         for _ in 0..spec.max_steps {
             if random {
@@ -467,6 +493,7 @@ pub fn run_session(
             buffer.push(&state_buf, &action, &step.state)?;
             ret += f64::from(step.reward);
             steps += 1;
+            contact.push(step.info.contact);
             success |= step.info.success;
             state = step.state;
             if step.done {
@@ -483,7 +510,8 @@ pub fn run_session(
             model_error,
             reward_optimism,
             near_limit,
-        } = one_step_error(&mut model, &*env, &buffer, buffer.len() - steps)
+            contact: contact_error,
+        } = one_step_error(&mut model, &*env, &buffer, buffer.len() - steps, &contact)
             .with_context(|| format!("scoring the model on episode {}", e + 1))?;
         let foresight = if random {
             None
@@ -526,6 +554,7 @@ pub fn run_session(
             model_error,
             foresight,
             reward_optimism,
+            contact: contact_error,
             near_limit,
         };
         on_episode(&record);
@@ -566,16 +595,19 @@ struct OneStepError {
     model_error: Option<f64>,
     reward_optimism: Option<f64>,
     near_limit: Option<NearLimitError>,
+    contact: Option<ContactError>,
 }
 
 /// Mean squared one-step error of `model`'s mean prediction on the buffer's rows from
-/// `from` on, its reward optimism, and the same on those of them whose true next state is
-/// near a safety limit ([`NearLimitError`]); all `None` when there are no rows.
+/// `from` on, its reward optimism, and the same on those of them near a safety limit
+/// ([`NearLimitError`]) and in contact ([`ContactError`]; `contact[r]`: row `from + r`
+/// ended in contact, shorter means not); all `None` when there are no rows.
 fn one_step_error(
     model: &mut dyn Dynamics,
     env: &dyn Environment,
     buffer: &Transitions,
     from: usize,
+    contact: &[bool],
 ) -> Result<OneStepError> {
     let (d, a) = (buffer.state_dim, buffer.action_dim);
     let n = buffer.len().saturating_sub(from);
@@ -584,6 +616,7 @@ fn one_step_error(
             model_error: None,
             reward_optimism: None,
             near_limit: None,
+            contact: None,
         });
     }
     let (states, actions) = (&buffer.states[from * d..], &buffer.actions[from * a..]);
@@ -595,42 +628,54 @@ fn one_step_error(
     let (mut predicted_reward, mut true_reward) = (vec![0.0f32; n], vec![0.0f32; n]);
     env.reward_batch(states, actions, &predicted, &mut predicted_reward);
     env.reward_batch(states, actions, truth, &mut true_reward);
-    let (mut sum, mut near_sum, mut near_rows) = (0.0f64, 0.0f64, 0u32);
-    let (mut optimism, mut near_optimism) = (0.0f64, 0.0f64);
-    for (r, ((p, t), &near)) in predicted
+    // Per row: its squared error summed over dimensions, and the reward it gains.
+    let (mut sum, mut squared, mut gain) = (0.0f64, vec![0.0f64; n], vec![0.0f64; n]);
+    for (r, (p, t)) in predicted
         .chunks_exact(d)
         .zip(truth.chunks_exact(d))
-        .zip(&near)
         .enumerate()
     {
         // Element by element into `sum`: the order the episode error was always summed in.
-        let mut row = 0.0f64;
         for (&p, &t) in p.iter().zip(t) {
-            let squared = (f64::from(p) - f64::from(t)).powi(2);
-            sum += squared;
-            row += squared;
+            let e = (f64::from(p) - f64::from(t)).powi(2);
+            sum += e;
+            squared[r] += e;
         }
-        let gain = f64::from(predicted_reward[r]) - f64::from(true_reward[r]);
-        optimism += gain;
-        if near {
-            near_sum += row;
-            near_optimism += gain;
-            near_rows += 1;
-        }
+        gain[r] = f64::from(predicted_reward[r]) - f64::from(true_reward[r]);
     }
-    let near_n = f64::from(near_rows);
+    // Rows, MSE and mean gain over the rows `keep` selects (`None`s when it selects none).
+    let subset = |keep: &dyn Fn(usize) -> bool| {
+        let rows: Vec<usize> = (0..n).filter(|&r| keep(r)).collect();
+        let k = rows.len() as f64;
+        let mse = rows.iter().map(|&r| squared[r]).sum::<f64>() / (k * d as f64);
+        let optimism = rows.iter().map(|&r| gain[r]).sum::<f64>() / k;
+        (
+            rows.len() as u32,
+            (k > 0.0).then_some(mse),
+            (k > 0.0).then_some(optimism),
+        )
+    };
+    let all = subset(&|_| true);
+    let (near_rows, near_error, near_optimism) = subset(&|r| near[r]);
+    let in_contact = |r: usize| contact.get(r).copied().unwrap_or(false);
+    let (contact_rows, contact_error, contact_optimism) = subset(&in_contact);
+    let entering = |r: usize| in_contact(r) && (r == 0 || !in_contact(r - 1));
+    let (entries, _, entry_optimism) = subset(&entering);
     Ok(OneStepError {
         model_error: Some(sum / (n * d) as f64),
-        reward_optimism: Some(optimism / n as f64),
+        reward_optimism: all.2,
         near_limit: Some(NearLimitError {
             rows: near_rows,
-            predicted_near: near
-                .iter()
-                .zip(&predicted_near)
-                .filter(|(t, p)| **t && **p)
-                .count() as u32,
-            model_error: (near_rows > 0).then(|| near_sum / (near_n * d as f64)),
-            reward_optimism: (near_rows > 0).then(|| near_optimism / near_n),
+            predicted_near: (0..n).filter(|&r| near[r] && predicted_near[r]).count() as u32,
+            model_error: near_error,
+            reward_optimism: near_optimism,
+        }),
+        contact: Some(ContactError {
+            rows: contact_rows,
+            entries,
+            model_error: contact_error,
+            reward_optimism: contact_optimism,
+            entry_optimism,
         }),
     })
 }
@@ -968,7 +1013,8 @@ mod tests {
     /// The near-limit error takes exactly the transitions whose true next state is within
     /// the near-limit margin of a safety limit (0.15 su of the springs' 0.2; a stop past
     /// the limit among them), and the episode's error is unchanged by it. The optimism is
-    /// the driver's reward of the prediction less that of the truth.
+    /// the driver's reward of the prediction less that of the truth; the contact subsets
+    /// follow the driver's flags.
     #[test]
     fn near_limit_error_is_the_error_on_the_transitions_near_a_limit() {
         let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
@@ -992,7 +1038,8 @@ mod tests {
                 / (ds.len() * STATE_DIM) as f64
         };
         let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len() as f64;
-        let all = one_step_error(&mut Dropped(0.0), &env, &buffer, 0).unwrap();
+        let contact = [false, true, true, false, true];
+        let all = one_step_error(&mut Dropped(0.0), &env, &buffer, 0, &contact).unwrap();
         // f32 states: equal to about 1e-6 relative.
         let close = |got: f64, want: f64| (got - want).abs() < 1e-5 * want.abs().max(1e-3);
         assert!(close(all.model_error.unwrap(), mse(&drops)));
@@ -1001,15 +1048,29 @@ mod tests {
         assert_eq!((near.rows, near.predicted_near), (2, 0));
         assert!(close(near.model_error.unwrap(), mse(&[0.17, 0.3])));
         assert!(close(near.reward_optimism.unwrap(), mean(&gains[3..])));
+        // In contact: rows 1, 2 and 4; entering it: rows 1 and 4.
+        let touch = all.contact.unwrap();
+        assert_eq!((touch.rows, touch.entries), (3, 2));
+        let pick = |xs: &[f64], rows: &[usize]| rows.iter().map(|&r| xs[r]).collect::<Vec<_>>();
+        assert!(close(touch.model_error.unwrap(), mse(&[0.1, 0.13, 0.3])));
+        assert!(close(
+            touch.reward_optimism.unwrap(),
+            mean(&pick(&gains, &[1, 2, 4]))
+        ));
+        assert!(close(
+            touch.entry_optimism.unwrap(),
+            mean(&pick(&gains, &[1, 4]))
+        ));
         // A model that always predicts a load near the limit sees both coming.
-        let loaded = one_step_error(&mut Dropped(0.17), &env, &buffer, 0).unwrap();
+        let loaded = one_step_error(&mut Dropped(0.17), &env, &buffer, 0, &[]).unwrap();
         assert_eq!(loaded.near_limit.unwrap().predicted_near, 2);
         // From the third row on; none near a limit in the first two.
-        let tail = one_step_error(&mut Dropped(0.0), &env, &buffer, 3).unwrap();
+        let tail = one_step_error(&mut Dropped(0.0), &env, &buffer, 3, &contact[3..]).unwrap();
         assert_eq!(tail.near_limit.unwrap().rows, 2);
+        assert_eq!(tail.contact.unwrap().entries, 1);
         let mut free = Transitions::new(STATE_DIM, 3);
         free.push(&state, &[0.0; 3], &state).unwrap();
-        let exact = one_step_error(&mut Dropped(0.0), &env, &free, 0).unwrap();
+        let exact = one_step_error(&mut Dropped(0.0), &env, &free, 0, &[]).unwrap();
         assert_eq!(exact.reward_optimism, Some(0.0));
         assert_eq!(
             exact.near_limit,
@@ -1020,13 +1081,16 @@ mod tests {
                 reward_optimism: None,
             })
         );
-        let none = one_step_error(&mut Dropped(0.0), &env, &buffer, n).unwrap();
+        assert_eq!(exact.contact.unwrap().rows, 0);
+        assert_eq!(exact.contact.unwrap().entry_optimism, None);
+        let none = one_step_error(&mut Dropped(0.0), &env, &buffer, n, &[]).unwrap();
         assert_eq!(
             none,
             OneStepError {
                 model_error: None,
                 reward_optimism: None,
-                near_limit: None
+                near_limit: None,
+                contact: None
             }
         );
     }

@@ -212,7 +212,12 @@ fn table2_writes_every_output_and_reuses_its_cache() {
                 "near_limit_predicted",
                 "near_limit_error",
                 "reward_optimism",
-                "near_limit_optimism"
+                "near_limit_optimism",
+                "contact_rows",
+                "contact_entries",
+                "contact_error",
+                "contact_optimism",
+                "entry_optimism"
             ],
             "{}",
             dir.display()
@@ -255,6 +260,15 @@ fn table2_writes_every_output_and_reuses_its_cache() {
                 assert!(r[14].parse::<f64>().unwrap().is_finite(), "{r:?}");
             }
             assert!(r[13].parse::<f64>().unwrap().is_finite(), "{r:?}");
+            // In contact: at most every step, entries at most the contact steps, and each
+            // score exactly when it has rows.
+            let touching: usize = r[15].parse().unwrap();
+            let entries: usize = r[16].parse().unwrap();
+            assert!(entries <= touching && touching <= steps, "{r:?}");
+            assert!(entries >= 1 || touching == 0, "{r:?}");
+            assert_eq!(r[17].is_empty(), touching == 0, "{r:?}");
+            assert_eq!(r[18].is_empty(), touching == 0, "{r:?}");
+            assert_eq!(r[19].is_empty(), entries == 0, "{r:?}");
         }
         let summary: serde_json::Value =
             serde_json::from_str(&read(&dir.join("summary.json"))).unwrap();

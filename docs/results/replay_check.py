@@ -6,7 +6,7 @@
 NEW_DIR and OLD_DIR are `--out` directories of `transam experiment table1` (or any study):
 each finished session is `runs/SETTING/checkpoints/session-SEED.result.json`. The
 `fingerprint` field is left out: it hashes the source files, which record when they were
-trained. So is each episode's `foresight`, `near_limit` or `reward_optimism` when the recorded session has
+trained. So is each episode's `foresight`, `near_limit`, `reward_optimism` or `contact` when the recorded session has
 none (it was written before sessions recorded it). Prints how many sessions match to the bit, per number of sources K, and every one
 that does not.
 """
@@ -30,7 +30,7 @@ for path in sorted(glob.glob(os.path.join(new, "*", "checkpoints", "session-*.re
     a.pop("fingerprint", None)
     b.pop("fingerprint", None)
     episodes = lambda x: x.get("result", {}).get("episodes", [])
-    for field in ("foresight", "near_limit", "reward_optimism"):
+    for field in ("foresight", "near_limit", "reward_optimism", "contact"):
         if not any(field in e for e in episodes(b)):
             for e in episodes(a):
                 e.pop(field, None)

@@ -339,11 +339,13 @@ fn csv_field(s: &str) -> String {
 /// `near_limit_error` the transitions near a safety limit, those of them the model also
 /// predicted near one, and the prequential MSE on them ([`crate::mbrl::NearLimitError`]);
 /// `reward_optimism` and `near_limit_optimism` the mean reward of the prediction less that
-/// of the truth, over the episode and near the limits; each empty when the episode has none.
+/// of the truth, over the episode and near the limits; `contact_*` and `entry_optimism` the
+/// same on the steps in contact and entering it ([`crate::mbrl::ContactError`]); each empty
+/// when the episode has none.
 pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut episodes = String::from(
-        "seed,episode,return,success,steps,termination,train_loss,model_error,stop_foreseen,false_stops,near_limit_rows,near_limit_predicted,near_limit_error,reward_optimism,near_limit_optimism\n",
+        "seed,episode,return,success,steps,termination,train_loss,model_error,stop_foreseen,false_stops,near_limit_rows,near_limit_predicted,near_limit_error,reward_optimism,near_limit_optimism,contact_rows,contact_entries,contact_error,contact_optimism,entry_optimism\n",
     );
     for r in results {
         for e in &r.episodes {
@@ -358,7 +360,7 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
             };
             writeln!(
                 episodes,
-                "{},{},{:.6},{},{},{},{:.6e},{},{},{},{},{},{},{},{}",
+                "{},{},{:.6},{},{},{},{:.6e},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 r.seed,
                 e.episode,
                 e.ret,
@@ -390,6 +392,17 @@ pub fn write_outputs(dir: &Path, summary: &Summary, results: &[SessionResult]) -
                     .map_or(String::new(), |m| format!("{m:.6e}")),
                 e.near_limit
                     .and_then(|n| n.reward_optimism)
+                    .map_or(String::new(), |m| format!("{m:.6e}")),
+                e.contact.map(|c| c.rows.to_string()).unwrap_or_default(),
+                e.contact.map(|c| c.entries.to_string()).unwrap_or_default(),
+                e.contact
+                    .and_then(|c| c.model_error)
+                    .map_or(String::new(), |m| format!("{m:.6e}")),
+                e.contact
+                    .and_then(|c| c.reward_optimism)
+                    .map_or(String::new(), |m| format!("{m:.6e}")),
+                e.contact
+                    .and_then(|c| c.entry_optimism)
                     .map_or(String::new(), |m| format!("{m:.6e}")),
             )?;
         }

@@ -12,7 +12,9 @@ model it was planned with, trained on the episodes before it — pools the squar
 Prints rows and MSE of each, their ratio, the near MSE per seed, and for episodes 2–7
 against 8–N (does the near error fall as the session learns?). Where recorded, also the
 reward optimism per step (the reward of the model's prediction less the true one; > 0:
-the model expected more progress than came), over all planned steps and near the limits."""
+the model expected more progress than came), over all planned steps and near the limits,
+and on the steps in contact: their share, MSE and optimism, the optimism on the steps that
+enter contact, and the contact runs per planned episode."""
 import csv
 import os
 import sys
@@ -56,6 +58,15 @@ for d in sys.argv[1:]:
         near = sum(float(x["near_limit_optimism"]) * int(x["near_limit_rows"])
                    for x in rows if x["near_limit_optimism"])
         optimism = " | optimism/step %+.4f, near %+.4f" % (total / steps, near / max(1, nn))
+    if "contact_rows" in rows[0]:
+        touching = sum(int(x["contact_rows"]) for x in rows)
+        entries = sum(int(x["contact_entries"]) for x in rows)
+        sse = sum(float(x["contact_error"]) * int(x["contact_rows"]) for x in rows if x["contact_error"])
+        gain = sum(float(x["contact_optimism"]) * int(x["contact_rows"]) for x in rows if x["contact_optimism"])
+        entry = sum(float(x["entry_optimism"]) * int(x["contact_entries"]) for x in rows if x["entry_optimism"])
+        optimism += " | contact %.0f%% of steps, MSE %.2e, optimism %+.4f, entering %+.4f, %.1f runs/episode" % (
+            100 * touching / max(1, nn + fn), sse / max(1, touching), gain / max(1, touching),
+            entry / max(1, entries), entries / len(rows))
     print(
         "%-10s near %4d rows (%.0f%%), predicted near %.0f%%, MSE %.2e | free %5d rows MSE %.2e | "
         "near/free %.1f | near MSE ep 2-7 %.2e, 8- %.2e%s | %s"
