@@ -20,6 +20,14 @@ pub trait Dynamics {
     }
     /// Predicts next states for every row of `batch` into `next` (`n × state_dim()`).
     fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError>;
+    /// Whether each row's prediction depends on that row's state, action and member alone:
+    /// never on the other rows, their number or order, or on earlier calls. A caller may
+    /// then predict any subset of its rows (the planner leaves out rollouts that have
+    /// ended). `false` unless a model promises it: a simulator that keeps one scene per
+    /// row between calls does not.
+    fn rows_independent(&self) -> bool {
+        false
+    }
 }
 
 /// The rows of one [`Dynamics::predict`] call.

@@ -775,6 +775,11 @@ impl Dynamics for Ensemble {
     fn ensemble_size(&self) -> usize {
         self.members.len()
     }
+    /// Inference is per row: batch norm is folded into the layers, and every output is
+    /// one fixed-order chain of FMAs (`packed`), whatever the row's place in the batch.
+    fn rows_independent(&self) -> bool {
+        true
+    }
     fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
         self.predict_deltas(batch, next)?;
         for (n, &s) in next.iter_mut().zip(batch.states) {

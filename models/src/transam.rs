@@ -662,6 +662,11 @@ impl Dynamics for TransAm {
                 .unwrap_or(1)
         }
     }
+    /// The weighted sum is per row, so rows are independent when every source's are (the
+    /// auxiliary ensemble's are).
+    fn rows_independent(&self) -> bool {
+        self.sources.iter().all(|s| s.rows_independent())
+    }
     fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
         let n = batch.rows(d, a, next)?;

@@ -26,6 +26,17 @@ ROOT = Path(__file__).resolve().parents[3]
 ANCHOR = ROOT.parent / "shared" / "anchors" / "pets_step.py"
 
 
+def cpu_model() -> str | None:
+    """The CPU's model name: figures from machines with other cores are not comparable."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def venv_python(venv: Path) -> Path:
     python = venv / "bin" / "python"
     probe = [str(python), "-c", "import mbrl, torch, hydra, omegaconf, gymnasium"]
@@ -117,8 +128,10 @@ def main() -> None:
                 print(f"round {r} K={k} particles={parts} threads={t}: ours {row['ours_ms']:.2f} ms"
                       f"{vs} (ours {row['ours_over_floor']:.2f}x its floor)", flush=True)
     if python is not None:
-        lines = ["| K | particles | our threads | rounds | per-round ratio (mbrl-lib / ours) | median ratio | ours / floor (median) |",
-                 "|---|---|---|---|---|---|---|"]
+        # mbrl-lib's time over our floor: the ratio a kernel running at this machine's GEMM
+        # peak would reach, so the most any change of ours could show.
+        lines = ["| K | particles | our threads | rounds | per-round ratio (mbrl-lib / ours) | median ratio | ours / floor (median) | ratio at the floor (median) |",
+                 "|---|---|---|---|---|---|---|---|"]
     else:
         lines = ["| K | particles | threads | rounds | GFLOP per act() | act() median of rounds (ms) | floor (ms) | act() / floor (median) |",
                  "|---|---|---|---|---|---|---|---|"]
@@ -128,8 +141,10 @@ def main() -> None:
             floors = [x["ours_over_floor"] for x in sel]
             if python is not None:
                 ratios = [x["ratio"] for x in sel]
+                ceilings = [x["mbrl_ms"] / x["floor_ms"] for x in sel]
                 lines.append(f"| {k} | {parts} | {t} | {len(sel)} | {', '.join(f'{v:.2f}' for v in ratios)} | "
-                             f"**{statistics.median(ratios):.2f}×** | {statistics.median(floors):.2f} |")
+                             f"**{statistics.median(ratios):.2f}×** | {statistics.median(floors):.2f} | "
+                             f"{statistics.median(ceilings):.2f}× |")
             else:
                 ms = statistics.median(x["ours_ms"] for x in sel)
                 fl = statistics.median(x["floor_ms"] for x in sel)
@@ -141,6 +156,8 @@ def main() -> None:
         args.out.mkdir(parents=True, exist_ok=True)
         meta = {"when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "machine": platform.processor() or platform.machine(),
+                "cpu": cpu_model(),
+                "kernel": rows[0]["gemm_probe"].get("kernel") if rows and rows[0]["gemm_probe"] else None,
                 "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:])}
         (args.out / "rounds.json").write_text(json.dumps({"meta": meta, "rounds": rows}, indent=1) + "\n")
         (args.out / "summary.md").write_text(summary + "\n")

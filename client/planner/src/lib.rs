@@ -371,8 +371,22 @@ pub struct CemPlanner {
     ends: Vec<Option<f32>>,
     /// Rows still running (not ended by the predicate or a non-finite prediction).
     alive: Vec<bool>,
+    /// The running rows gathered for one prediction when some have ended: an ended row's
+    /// prediction is never used, and each row's prediction is computed on its own (no
+    /// batch statistic), so leaving ended rows out changes no bit of the others'.
+    live: LiveRows,
     /// Scratch of the one-step shield ([`CemConfig::shield`]).
     shield: ShieldScratch,
+}
+
+/// Scratch of the compacted prediction over the running rows (see `CemPlanner::live`).
+#[derive(Debug, Clone, Default)]
+struct LiveRows {
+    rows: Vec<usize>,
+    states: Vec<f32>,
+    actions: Vec<f32>,
+    members: Vec<u32>,
+    next_states: Vec<f32>,
 }
 
 /// Rows of the shield's one batched prediction: candidate c's first action under member m
@@ -492,6 +506,7 @@ impl CemPlanner {
             rewards: vec![0.0; config.samples * config.particles],
             ends: vec![None; config.samples * config.particles],
             alive: vec![true; config.samples * config.particles],
+            live: LiveRows::default(),
             config,
         })
     }
@@ -602,6 +617,9 @@ impl CemPlanner {
         self.states.resize(rows * d, 0.0);
         self.next_states.resize(rows * d, 0.0);
 
+        // Rollouts that have ended are left out of later predictions when the model's rows
+        // are independent (then no bit of the others' changes).
+        let compact = model.rows_independent();
         self.mean.copy_from_slice(&self.warm_start);
         fill_tiled(&mut self.var, &self.initial_var);
         self.best_return = f32::NEG_INFINITY;
@@ -638,10 +656,42 @@ impl CemPlanner {
                     &self.step_actions
                 };
                 let members: &[u32] = if ensemble > 1 { &self.members } else { &[] };
-                model.predict(
-                    Batch::new(&self.states, step_actions, members),
-                    &mut self.next_states,
-                )?;
+                let live = &mut self.live;
+                live.rows.clear();
+                if compact {
+                    live.rows.extend((0..rows).filter(|&r| self.alive[r]));
+                }
+                if !compact || live.rows.len() == rows {
+                    model.predict(
+                        Batch::new(&self.states, step_actions, members),
+                        &mut self.next_states,
+                    )?;
+                } else if !live.rows.is_empty() {
+                    // Near contact many sampled sequences end early; predicting only
+                    // the running rows saves their share of the horizon's products.
+                    let n = live.rows.len();
+                    live.states.clear();
+                    live.actions.clear();
+                    live.members.clear();
+                    for &r in &live.rows {
+                        live.states
+                            .extend_from_slice(&self.states[r * d..(r + 1) * d]);
+                        live.actions
+                            .extend_from_slice(&step_actions[r * a..(r + 1) * a]);
+                        if !members.is_empty() {
+                            live.members.push(members[r]);
+                        }
+                    }
+                    live.next_states.resize(n * d, 0.0);
+                    model.predict(
+                        Batch::new(&live.states, &live.actions, &live.members),
+                        &mut live.next_states,
+                    )?;
+                    for (i, &r) in live.rows.iter().enumerate() {
+                        self.next_states[r * d..(r + 1) * d]
+                            .copy_from_slice(&live.next_states[i * d..(i + 1) * d]);
+                    }
+                }
                 // Ended rows stay where they ended (finite), so the model never sees a
                 // diverged state.
                 for r in 0..rows {

@@ -748,3 +748,59 @@ fn the_plan_choice_and_shield_defaults_are_left_out_of_the_serialised_config() {
     );
     assert_eq!(serde_json::from_str::<CemConfig>(&text).unwrap(), other);
 }
+
+#[test]
+fn ended_rollouts_are_left_out_of_later_predictions_and_no_bit_changes() {
+    // Members differ in gain, so a row that took another row's member or place would show.
+    let gain = |member: Option<u32>, s: &[f32], a: &[f32], out: &mut [f32]| {
+        let g = 1.0 + 0.1 * member.map_or(0.0, |m| m as f32);
+        out[0] = s[0] + DT * g * a[0];
+        out[1] = s[1] + DT * g * a[1];
+    };
+    let plan = |independent: bool| {
+        let calls = Calls::default();
+        let model = MemberFn::new(2, 2, 3, gain).recording(&calls);
+        let mut model = if independent {
+            model.independent_rows()
+        } else {
+            model
+        };
+        let mut p = planner(with(|c| c.seed = 3), 2);
+        let mut state = [0.0f32, 0.0];
+        let mut actions = Vec::new();
+        for _ in 0..4 {
+            let objective = Terminating {
+                reward: goal_reward([0.3, 0.0]),
+                ends: wall_ends(-1.0),
+            };
+            let a = p.act(&mut model, &state, objective).unwrap().to_vec();
+            state = [state[0] + DT * a[0], state[1] + DT * a[1]];
+            actions.extend(a.iter().map(|v| v.to_bits()));
+        }
+        (actions, calls.get())
+    };
+    let (full_actions, full_calls) = plan(false);
+    let (live_actions, live_calls) = plan(true);
+    assert_eq!(
+        live_actions, full_actions,
+        "leaving ended rows out changed the plan"
+    );
+    assert_eq!(live_calls.len(), full_calls.len());
+    assert!(full_calls.iter().all(|c| c.rows == 300));
+    let full: usize = full_calls.iter().map(|c| c.rows).sum();
+    let live: usize = live_calls.iter().map(|c| c.rows).sum();
+    assert!(
+        live < full,
+        "no rollout ended: the test does not test ({live} of {full})"
+    );
+    // Each compacted call asks for the running rows' members, in row order: a subsequence
+    // of the full call's.
+    for (l, f) in live_calls.iter().zip(&full_calls) {
+        let mut rest = f.members.iter();
+        assert!(
+            l.members.iter().all(|m| rest.any(|x| x == m)),
+            "members out of order"
+        );
+        assert_eq!(l.members.len(), l.rows);
+    }
+}

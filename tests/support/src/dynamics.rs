@@ -57,6 +57,7 @@ pub struct MemberFn<F> {
     ensemble_size: usize,
     f: F,
     calls: Option<Calls>,
+    independent_rows: bool,
 }
 
 impl<F: FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> MemberFn<F> {
@@ -68,7 +69,15 @@ impl<F: FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> MemberFn<F> {
             ensemble_size,
             f,
             calls: None,
+            independent_rows: false,
         }
+    }
+
+    /// Promises that `f` is a pure function of its row ([`Dynamics::rows_independent`]),
+    /// so a caller may predict any subset of its rows.
+    pub fn independent_rows(mut self) -> Self {
+        self.independent_rows = true;
+        self
     }
 
     /// Also records every call (its rows and member list) into `calls`.
@@ -87,6 +96,9 @@ impl<F: FnMut(Option<u32>, &[f32], &[f32], &mut [f32])> Dynamics for MemberFn<F>
     }
     fn ensemble_size(&self) -> usize {
         self.ensemble_size
+    }
+    fn rows_independent(&self) -> bool {
+        self.independent_rows
     }
     fn predict(&mut self, batch: Batch<'_>, next: &mut [f32]) -> Result<(), ModelError> {
         let (d, a) = (self.state_dim, self.action_dim);
