@@ -21,31 +21,16 @@
 //!     --sources S/sim-m06.safetensors,S/sim-p06.safetensors --seeds 4
 //! ```
 
-use std::path::PathBuf;
-
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use transam::cli::common::SessionArgs;
 use transam::mbrl::{Method, episode_env_seed, run_session};
 use transam::oracle::OraclePlanner;
 use transam::sources::LoadedSource;
 use transam_env::{Environment, Termination};
 use transam_sim::{ACTION_DIM, PegInHoleSim, SimConfig};
 
-#[derive(Debug, Parser)]
-struct Args {
-    /// Target hole orientation φ (rad).
-    #[arg(long, default_value_t = 0.3, allow_hyphen_values = true)]
-    phi: f64,
-    /// Source model files (none: the scratch baseline).
-    #[arg(long, value_delimiter = ',')]
-    sources: Vec<PathBuf>,
-    /// Sessions (seeds 0..N), run two at a time.
-    #[arg(long, default_value_t = 4)]
-    seeds: u64,
-    #[command(flatten)]
-    session: SessionArgs,
-}
+mod pilot;
+use pilot::{Pilot, PilotArgs as Args};
 
 /// Where the oracle takes over a stopped episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -177,24 +162,19 @@ fn first_contact(env: &mut PegInHoleSim, seed: u64, actions: &[f32]) -> Result<O
 }
 
 /// Runs session `seed` with the learned planner and the oracle's takeovers of its stops.
-fn session(
-    args: &Args,
-    loaded: &[LoadedSource],
-    ids: &[String],
-    seed: u64,
-) -> Result<(Vec<Planned>, Vec<Takeover>)> {
-    let method = if loaded.is_empty() {
-        Method::Scratch
-    } else {
-        Method::Transam
-    };
+fn session(args: &Args, pilot: &Pilot, seed: u64) -> Result<(Vec<Planned>, Vec<Takeover>)> {
+    let Pilot {
+        loaded,
+        ids,
+        method,
+    } = pilot;
     let mut env = PegInHoleSim::new(SimConfig::default(), args.phi)?;
     let judge = PegInHoleSim::new(SimConfig::default(), args.phi)?;
     let sources = loaded
         .iter()
         .map(LoadedSource::instantiate)
         .collect::<Result<Vec<_>>>()?;
-    let config = args.session.to_config(method, seed);
+    let config = args.session.to_config(*method, seed);
     let outcome = run_session(&mut env, sources, ids, &config, None, false, &mut |_| {})
         .with_context(|| format!("session seed {seed}"))?;
     let buf = outcome.buffer;
@@ -240,15 +220,7 @@ fn session(
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    if args.seeds == 0 {
-        bail!("--seeds must be at least 1");
-    }
-    let loaded = args
-        .sources
-        .iter()
-        .map(|p| LoadedSource::load(p))
-        .collect::<Result<Vec<_>>>()?;
-    let ids: Vec<String> = loaded.iter().map(|s| s.digest.clone()).collect();
+    let pilot = args.load()?;
     let seeds: Vec<u64> = (0..args.seeds).collect();
     let (mut all_planned, mut all) = (Vec::new(), Vec::new());
     // Two sessions at a time: Box2D worlds are not Send, so each thread builds its own.
@@ -257,8 +229,8 @@ fn main() -> Result<()> {
             let handles: Vec<_> = pair
                 .iter()
                 .map(|&seed| {
-                    let (args, loaded, ids) = (&args, &loaded, &ids);
-                    s.spawn(move || session(args, loaded, ids, seed))
+                    let (args, pilot) = (&args, &pilot);
+                    s.spawn(move || session(args, pilot, seed))
                 })
                 .collect();
             handles
@@ -278,7 +250,7 @@ fn main() -> Result<()> {
     println!(
         "phi {:+.2}, {} sources: the oracle planner takes over each stopped planned episode",
         args.phi,
-        loaded.len()
+        pilot.loaded.len()
     );
     println!(
         "| takeover at | episodes | oracle succeeds | stops | step limit | mean steps to success | mean episode step taken over | with a retreat and retry |"

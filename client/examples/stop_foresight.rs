@@ -32,12 +32,9 @@
 //!     --sources S/sim-m06.safetensors,S/sim-p06.safetensors --seeds 4
 //! ```
 
-use std::path::PathBuf;
-
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use transam::cli::common::SessionArgs;
-use transam::mbrl::{Method, episode_env_seed, run_session, stop_foresight};
+use transam::mbrl::{episode_env_seed, run_session, stop_foresight};
 use transam::sources::LoadedSource;
 use transam_env::{Environment, Termination};
 use transam_models::Dynamics;
@@ -45,23 +42,16 @@ use transam_models::data::Transitions;
 use transam_models::dynamics::Batch;
 use transam_sim::{ACTION_DIM, PegInHoleSim, STATE_DIM, SimConfig};
 
+mod pilot;
+
 #[derive(Debug, Parser)]
 struct Args {
-    /// Target hole orientation φ (rad).
-    #[arg(long, default_value_t = 0.3, allow_hyphen_values = true)]
-    phi: f64,
-    /// Source model files (none: the scratch baseline).
-    #[arg(long, value_delimiter = ',')]
-    sources: Vec<PathBuf>,
-    /// Sessions (seeds 0..N).
-    #[arg(long, default_value_t = 4)]
-    seeds: u64,
+    #[command(flatten)]
+    pilot: pilot::PilotArgs,
     /// Print every stop episode's replay to stderr, one line per step before the stop:
     /// contact, largest spring deflection, peg angle error, peg-to-hole distance, action.
     #[arg(long)]
     trace: bool,
-    #[command(flatten)]
-    session: SessionArgs,
 }
 
 /// Five levels per action dimension over the bounds: 125 actions, row-major.
@@ -241,21 +231,12 @@ fn avoidance(
 }
 
 fn main() -> Result<()> {
-    let args = Args::parse();
-    if args.seeds == 0 {
-        bail!("--seeds must be at least 1");
-    }
-    let loaded = args
-        .sources
-        .iter()
-        .map(|p| LoadedSource::load(p))
-        .collect::<Result<Vec<_>>>()?;
-    let ids: Vec<String> = loaded.iter().map(|s| s.digest.clone()).collect();
-    let method = if loaded.is_empty() {
-        Method::Scratch
-    } else {
-        Method::Transam
-    };
+    let Args { pilot: args, trace } = Args::parse();
+    let pilot::Pilot {
+        loaded,
+        ids,
+        method,
+    } = args.load()?;
     println!(
         "phi {:+.2}, {} sources, {method:?}; per session: stop transitions, and how many the final model predicts as stops (any member / every member / the mean over members of the share), then the false alarms among the member predictions of the other transitions",
         args.phi,
@@ -294,7 +275,7 @@ fn main() -> Result<()> {
                     e,
                     rows: rows.clone(),
                 };
-                let av = avoidance(&mut env, &mut model, &buf, episode, &grid, args.trace)?;
+                let av = avoidance(&mut env, &mut model, &buf, episode, &grid, trace)?;
                 real_avoidable += usize::from(av.real_safe > 0);
                 model_avoidable += usize::from(av.model_safe > 0);
                 real_share += av.real_safe as f64 / cells;
