@@ -4,8 +4,9 @@
 //! Runs sessions on the simulator with the learned planner, then, for every planned
 //! episode that ended in a safety stop, replays its actions in the simulator and hands the
 //! scene to the oracle planner (the same CEM planner over the simulator itself, no model
-//! error; `transam sim eval --policy oracle`) at two points:
+//! error; `transam sim eval --policy oracle`) at three points:
 //!
+//! - **start**: the episode's reset (the oracle's own episode, for comparison);
 //! - **entry**: the state after the first step that ended in contact;
 //! - **jam**: the state before the stopping step.
 //!
@@ -23,7 +24,7 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use transam::mbrl::{Method, episode_env_seed, run_session};
+use transam::mbrl::{episode_env_seed, run_session};
 use transam::oracle::OraclePlanner;
 use transam::sources::LoadedSource;
 use transam_env::{Environment, Termination};
@@ -75,18 +76,11 @@ struct Planned {
     entry: Option<Entry>,
 }
 
-fn raw(info: &transam_env::StepInfo, name: &str) -> f32 {
-    info.raw
-        .iter()
-        .find(|(k, _)| k == name)
-        .map_or(f32::NAN, |(_, v)| *v as f32)
-}
-
 fn entry_of(env: &PegInHoleSim, step: usize, s: &transam_env::Step) -> Entry {
     let frame = env.hole_frame();
     Entry {
         step,
-        angle_error: raw(&s.info, "peg_angle_error"),
+        angle_error: pilot::raw(&s.info, "peg_angle_error").map_or(f32::NAN, |v| v as f32),
         offset: s.state[6] * frame.t[0] + s.state[7] * frame.t[1],
     }
 }
@@ -116,8 +110,8 @@ fn take_over(
         in_contact = step.info.contact;
         state = step.state;
     }
-    let config = args.session.to_config(Method::Scratch, session).planner;
-    let mut oracle = OraclePlanner::new(judge, &config, seed, 0.0)?;
+    // The session's planner settings at the driver's own limits, as `sim eval` runs it.
+    let mut oracle = OraclePlanner::new(judge, &args.session.planner.cem(), seed, 0.0)?;
     let (mut steps, mut retries, mut entry) = (0, 0, None);
     // The peg has touched before the takeover at every point but the start.
     let mut touched = point != Point::Start;

@@ -162,13 +162,7 @@ fn avoidance(
         } else {
             0
         };
-        let raw = |name: &str| {
-            step.info
-                .raw
-                .iter()
-                .find(|(k, _)| k == name)
-                .map_or(0.0, |(_, v)| *v)
-        };
+        let raw = |name: &str| pilot::raw(&step.info, name).unwrap_or(0.0);
         place.deflection = raw("max_spring_deflection");
         if trace {
             eprintln!(

@@ -8,6 +8,7 @@ use clap::Parser;
 use transam::cli::common::SessionArgs;
 use transam::mbrl::Method;
 use transam::sources::LoadedSource;
+use transam_env::StepInfo;
 
 // The pilot setting: one target, its sources, N sessions (a plain comment: the doc comment
 // would become every example's --help summary).
@@ -56,4 +57,9 @@ impl PilotArgs {
             method,
         })
     }
+}
+
+/// The driver's raw reading `name` of a step (`StepInfo::raw`), if it reports one.
+pub fn raw(info: &StepInfo, name: &str) -> Option<f64> {
+    info.raw.iter().find(|(k, _)| k == name).map(|(_, v)| *v)
 }
