@@ -60,6 +60,8 @@ impl PilotArgs {
 }
 
 /// The driver's raw reading `name` of a step (`StepInfo::raw`), if it reports one.
+// (Each example compiles this module on its own; not every one reads raw values.)
+#[allow(dead_code)]
 pub fn raw(info: &StepInfo, name: &str) -> Option<f64> {
     info.raw.iter().find(|(k, _)| k == name).map(|(_, v)| *v)
 }

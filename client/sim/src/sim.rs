@@ -418,6 +418,21 @@ impl PegInHoleSim {
     pub fn state(&self) -> &[f32; STATE_DIM] {
         &self.state
     }
+    /// The gripper body's velocity now, `[v_x, v_y, ω]` (su/s, rad/s, world axes): what
+    /// the positions-only state leaves out (the wrist is kinematic, so its velocity is the
+    /// last action). For studies of what the state misses
+    /// (`client/examples/velocity_information.rs`); the learner never sees it.
+    pub fn gripper_velocity(&mut self) -> Result<[f32; 3], EnvError> {
+        let body = self
+            .scene
+            .world
+            .body(self.scene.gripper)
+            .map_err(box2d("read gripper"))?;
+        let v = body.linear_velocity().map_err(box2d("read gripper"))?;
+        let w = body.angular_velocity().map_err(box2d("read gripper"))?;
+        Ok([v.x, v.y, w])
+    }
+
     /// Control steps taken in this episode.
     pub fn steps_taken(&self) -> usize {
         self.steps
