@@ -17,6 +17,10 @@
 //! jam. For each takeover it records the outcome, the steps it took, and how often the
 //! peg left contact and came back (a retreat and retry).
 //!
+//! `--oracle-horizon H` lets the oracle see further than the learned planner did (does an
+//! exact planner that looks further ahead back off and retry?), and `--at entry` limits the
+//! takeovers to the points named.
+//!
 //! ```sh
 //! cargo run --release -p transam --example oracle_takeover -- --phi 0.3 \
 //!     --sources S/sim-m06.safetensors,S/sim-p06.safetensors --seeds 4
@@ -31,10 +35,23 @@ use transam_env::{Environment, Termination};
 use transam_sim::{ACTION_DIM, PegInHoleSim, SimConfig};
 
 mod pilot;
-use pilot::{Pilot, PilotArgs as Args};
+use pilot::{Pilot, PilotArgs};
+
+#[derive(Debug, Parser)]
+struct Args {
+    #[command(flatten)]
+    pilot: PilotArgs,
+    /// The oracle's horizon (default: the session's `--horizon`, the learned planner's).
+    /// A longer one asks whether an exact planner that sees further backs off and retries.
+    #[arg(long)]
+    oracle_horizon: Option<usize>,
+    /// Where the oracle takes over, comma-separated (default: all three).
+    #[arg(long, value_enum, value_delimiter = ',', default_values_t = [Point::Start, Point::Entry, Point::Jam])]
+    at: Vec<Point>,
+}
 
 /// Where the oracle takes over a stopped episode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 enum Point {
     Start,
     Entry,
@@ -111,7 +128,9 @@ fn take_over(
         state = step.state;
     }
     // The session's planner settings at the driver's own limits, as `sim eval` runs it.
-    let mut oracle = OraclePlanner::new(judge, &args.session.planner.cem(), seed, 0.0)?;
+    let mut cem = args.pilot.session.planner.cem();
+    cem.horizon = args.oracle_horizon.unwrap_or(cem.horizon);
+    let mut oracle = OraclePlanner::new(judge, &cem, seed, 0.0)?;
     let (mut steps, mut retries, mut entry) = (0, 0, None);
     // The peg has touched before the takeover at every point but the start.
     let mut touched = point != Point::Start;
@@ -162,13 +181,13 @@ fn session(args: &Args, pilot: &Pilot, seed: u64) -> Result<(Vec<Planned>, Vec<T
         ids,
         method,
     } = pilot;
-    let mut env = PegInHoleSim::new(SimConfig::default(), args.phi)?;
-    let judge = PegInHoleSim::new(SimConfig::default(), args.phi)?;
+    let mut env = PegInHoleSim::new(SimConfig::default(), args.pilot.phi)?;
+    let judge = PegInHoleSim::new(SimConfig::default(), args.pilot.phi)?;
     let sources = loaded
         .iter()
         .map(LoadedSource::instantiate)
         .collect::<Result<Vec<_>>>()?;
-    let config = args.session.to_config(*method, seed);
+    let config = args.pilot.session.to_config(*method, seed);
     let outcome = run_session(&mut env, sources, ids, &config, None, false, &mut |_| {})
         .with_context(|| format!("session seed {seed}"))?;
     let buf = outcome.buffer;
@@ -197,6 +216,9 @@ fn session(args: &Args, pilot: &Pilot, seed: u64) -> Result<(Vec<Planned>, Vec<T
             (Point::Entry, entry.step.min(jam)),
             (Point::Jam, jam),
         ] {
+            if !args.at.contains(&point) {
+                continue;
+            }
             out.push(take_over(
                 &mut env,
                 &judge,
@@ -214,8 +236,11 @@ fn session(args: &Args, pilot: &Pilot, seed: u64) -> Result<(Vec<Planned>, Vec<T
 
 fn main() -> Result<()> {
     let args = Args::parse();
-    let pilot = args.load()?;
-    let seeds: Vec<u64> = (0..args.seeds).collect();
+    let pilot = args.pilot.load()?;
+    if args.oracle_horizon == Some(0) {
+        bail!("--oracle-horizon must be at least 1");
+    }
+    let seeds: Vec<u64> = (0..args.pilot.seeds).collect();
     let (mut all_planned, mut all) = (Vec::new(), Vec::new());
     // Two sessions at a time: Box2D worlds are not Send, so each thread builds its own.
     for pair in seeds.chunks(2) {
@@ -241,9 +266,12 @@ fn main() -> Result<()> {
             all.extend(takeovers);
         }
     }
+    let horizon = args
+        .oracle_horizon
+        .map_or(String::new(), |h| format!(" (oracle horizon {h})"));
     println!(
-        "phi {:+.2}, {} sources: the oracle planner takes over each stopped planned episode",
-        args.phi,
+        "phi {:+.2}, {} sources: the oracle planner takes over each stopped planned episode{horizon}",
+        args.pilot.phi,
         pilot.loaded.len()
     );
     println!(
@@ -255,6 +283,9 @@ fn main() -> Result<()> {
         (Point::Entry, "entry (first contact)"),
         (Point::Jam, "jam (state before the stop)"),
     ] {
+        if !args.at.contains(&point) {
+            continue;
+        }
         let sel: Vec<&Takeover> = all.iter().filter(|t| t.point == point).collect();
         let n = sel.len();
         let succ: Vec<&&Takeover> = sel.iter().filter(|t| t.success).collect();

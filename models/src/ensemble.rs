@@ -31,7 +31,7 @@ use crate::adam::{AdamConfig, AdamState};
 use crate::data::Transitions;
 use crate::dynamics::Batch;
 use crate::linalg::ensure_len;
-use crate::mlp::{Mlp, MlpState};
+use crate::mlp::{EvalScratch, Mlp, MlpState};
 use crate::params::{EnsembleParams, Normalizer};
 use crate::{Dynamics, ModelError};
 
@@ -170,6 +170,24 @@ struct PredictScratch {
     xg: Vec<f32>,
     /// One output block per member, so the members can run on different cores.
     zg: Vec<Vec<f32>>,
+    /// Activation buffers per member and block of its rows ([`split_rows`]).
+    blocks: Vec<Vec<EvalScratch<f32>>>,
+}
+
+/// The fewest rows a block of one member's rows gets: eight of the kernel's 6-row tiles.
+/// So the planner's default batch (300 samples, one particle: 60 rows per member) is not
+/// split; split, it measured 9 % faster at K = 0 on two threads but 2 % slower at K = 4,
+/// whose 25 whole-member tasks already keep two cores busy (`docs/performance.md`).
+const MIN_BLOCK_ROWS: usize = 48;
+
+/// How many rows each block of a member's `rows` rows gets when the pool has `threads`
+/// threads: whole members alone leave cores idle at the end (five members on two cores
+/// run as three rounds, 20 % of the time one core waits), so with PETS's particles each
+/// member's rows are split in up to `threads` blocks, rounded up to whole 6-row tiles.
+/// `rows` itself (one block) on one thread or for fewer than two blocks' rows.
+fn split_rows(rows: usize, threads: usize) -> usize {
+    let blocks = (rows / MIN_BLOCK_ROWS).clamp(1, threads.max(1));
+    rows.div_ceil(blocks).next_multiple_of(6).min(rows).max(1)
 }
 
 /// Reusable buffers of training.
@@ -677,23 +695,38 @@ impl Ensemble {
         // other sessions). Each writes only its own block, so the bits do not depend on
         // where or in which order the members ran.
         let (counts, xg) = (&p.counts, &p.xg);
+        let threads = rayon::current_num_threads();
+        p.blocks.resize_with(e_count, Vec::new);
         // (forward_eval fails only on shapes, which are right by construction here, so
-        // which member's error would win a race does not matter.)
+        // which member's error would win a race does not matter.) Each member's rows run
+        // in blocks on any core; rows are independent in eval mode, so the bits do not
+        // depend on the split either.
         self.members
             .par_iter_mut()
             .zip(p.zg.par_iter_mut())
+            .zip(p.blocks.par_iter_mut())
             .enumerate()
-            .try_for_each(|(e, (member, zg))| {
+            .try_for_each(|(e, ((member, zg), blocks))| {
                 let (start, end) = (counts[e], counts[e + 1]);
-                if end == start {
+                let rows = end - start;
+                if rows == 0 {
                     return Ok(());
                 }
-                ensure_len(zg, (end - start) * d);
-                member.forward_eval(
-                    &xg[start * width..end * width],
-                    end - start,
-                    &mut zg[..(end - start) * d],
-                )
+                ensure_len(zg, rows * d);
+                let (x, out) = (&xg[start * width..end * width], &mut zg[..rows * d]);
+                let block = split_rows(rows, threads);
+                if block == rows {
+                    return member.forward_eval(x, rows, out);
+                }
+                member.prepare_eval();
+                blocks.resize_with(rows.div_ceil(block), EvalScratch::default);
+                let member = &*member;
+                out.par_chunks_mut(block * d)
+                    .zip(x.par_chunks(block * width))
+                    .zip(blocks.par_iter_mut())
+                    .try_for_each(|((out, x), scratch)| {
+                        member.forward_eval_rows(scratch, x, out.len() / d, out)
+                    })
             })?;
         for e in 0..e_count {
             let start = p.counts[e];
@@ -786,5 +819,27 @@ impl Dynamics for Ensemble {
             *n += s;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::split_rows;
+
+    #[test]
+    fn rows_split_in_whole_tiles_per_thread_and_not_below_the_minimum() {
+        // PETS's 20 particles at 300 samples: 1,200 rows per member.
+        assert_eq!(split_rows(1200, 2), 600);
+        assert_eq!(split_rows(1200, 3), 402);
+        // The planner's default 60 rows per member stay one block.
+        assert_eq!(split_rows(60, 2), 60);
+        // One thread, or too few rows for two blocks: one block.
+        assert_eq!(split_rows(1200, 1), 1200);
+        assert_eq!(split_rows(95, 2), 95);
+        assert_eq!(split_rows(5, 8), 5);
+        assert_eq!(split_rows(0, 2), 1);
+        // Rounded up to 6-row tiles, never past the rows.
+        assert_eq!(split_rows(96, 2), 48);
+        assert_eq!(split_rows(100, 4), 54);
     }
 }

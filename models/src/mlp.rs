@@ -69,6 +69,15 @@ struct EvalCache<T> {
     weights: Vec<Vec<T>>,
     biases: Vec<Vec<T>>,
     layers: Vec<PackedDense<T>>,
+    /// The network's own activation buffers ([`Mlp::forward_eval`]).
+    scratch: EvalScratch<T>,
+}
+
+/// The activation buffers of one inference pass, apart from the network so that several
+/// blocks of rows can run through one network at once, each with its own
+/// ([`Mlp::forward_eval_rows`]).
+#[derive(Debug, Clone, Default)]
+pub struct EvalScratch<T> {
     buf_a: Vec<T>,
     buf_b: Vec<T>,
 }
@@ -465,6 +474,12 @@ impl<T: Float> Mlp<T> {
         self.adam.step(&mut self.params, &self.grads)
     }
 
+    /// Folds and packs the weights for inference if a parameter changed since the last
+    /// time ([`Mlp::forward_eval_rows`] needs it done; [`Mlp::forward_eval`] does it).
+    pub fn prepare_eval(&mut self) {
+        self.refresh_folded();
+    }
+
     fn refresh_folded(&mut self) {
         if self.eval.valid {
             return;
@@ -501,6 +516,33 @@ impl<T: Float> Mlp<T> {
     /// Eval-mode forward pass (running statistics, batch norm folded, weights packed) of
     /// `rows` rows of `x` into `out` (`rows × outputs`).
     pub fn forward_eval(&mut self, x: &[T], rows: usize, out: &mut [T]) -> Result<(), ModelError> {
+        self.refresh_folded();
+        let mut scratch = std::mem::take(&mut self.eval.scratch);
+        let result = self.forward_eval_rows(&mut scratch, x, rows, out);
+        self.eval.scratch = scratch;
+        result
+    }
+
+    /// [`Mlp::forward_eval`] through shared weights and the caller's buffers, so blocks of
+    /// rows can run through one network on several threads. Rows are independent in eval
+    /// mode (batch norm is folded; each output is one fixed-order FMA chain), so a block
+    /// gives the bits it would give inside a larger batch. The weights must be current:
+    /// call [`Mlp::prepare_eval`] after training (an error otherwise, never stale weights).
+    pub fn forward_eval_rows(
+        &self,
+        scratch: &mut EvalScratch<T>,
+        x: &[T],
+        rows: usize,
+        out: &mut [T],
+    ) -> Result<(), ModelError> {
+        if !self.eval.valid {
+            return Err(ModelError::InvalidConfig {
+                field: "eval weights".into(),
+                reason:
+                    "the parameters changed since the weights were packed; call prepare_eval first"
+                        .into(),
+            });
+        }
         self.check_rows("inference batch", x, rows)?;
         if out.len() != rows * self.outputs() {
             return Err(ModelError::dim(
@@ -510,20 +552,24 @@ impl<T: Float> Mlp<T> {
                 rows * self.outputs(),
             ));
         }
-        self.refresh_folded();
         let layers = self.dense.len();
         let max_width = self.sizes[1..layers].iter().copied().max().unwrap_or(0);
-        let e = &mut self.eval;
-        ensure_len(&mut e.buf_a, rows * max_width);
-        ensure_len(&mut e.buf_b, rows * max_width);
+        let e = &self.eval;
+        let buf = scratch;
+        ensure_len(&mut buf.buf_a, rows * max_width);
+        ensure_len(&mut buf.buf_b, rows * max_width);
         for l in 0..layers {
             let (fan_in, fan_out) = (self.sizes[l], self.sizes[l + 1]);
-            let prev: &[T] = if l == 0 { x } else { &e.buf_a[..rows * fan_in] };
+            let prev: &[T] = if l == 0 {
+                x
+            } else {
+                &buf.buf_a[..rows * fan_in]
+            };
             let last = l + 1 == layers;
             let dst: &mut [T] = if last {
                 &mut *out
             } else {
-                &mut e.buf_b[..rows * fan_out]
+                &mut buf.buf_b[..rows * fan_out]
             };
             if is_small(rows, fan_in, fan_out) {
                 // Products with a side ≤ 5 (a short episode's transitions) keep the plain
@@ -542,7 +588,7 @@ impl<T: Float> Mlp<T> {
                 e.layers[l].forward(prev, rows, dst, !last);
             }
             if !last {
-                std::mem::swap(&mut e.buf_a, &mut e.buf_b);
+                std::mem::swap(&mut buf.buf_a, &mut buf.buf_b);
             }
         }
         Ok(())
@@ -744,6 +790,40 @@ mod tests {
     fn loss(m: &mut Mlp<f64>, x: &[f64], rows: usize, c: &[f64]) -> f64 {
         let out = m.forward_train(x, rows).unwrap();
         out.iter().zip(c).map(|(o, c)| o * c).sum()
+    }
+
+    #[test]
+    fn row_blocks_through_shared_weights_match_the_whole_batch_and_never_see_stale_weights() {
+        let sizes = [5, 40, 40, 4];
+        let rows = 61;
+        let mut m = net(&sizes, 4);
+        let x = batch(rows, 5, 5);
+        // Running statistics away from the initial ones, so the fold matters.
+        m.forward_train(&x, rows).unwrap();
+        let mut whole = vec![0.0; rows * 4];
+        m.forward_eval(&x, rows, &mut whole).unwrap();
+        let mut blocks = vec![0.0; rows * 4];
+        let mut scratch = EvalScratch::default();
+        for (xb, ob) in x.chunks(24 * 5).zip(blocks.chunks_mut(24 * 4)) {
+            m.forward_eval_rows(&mut scratch, xb, xb.len() / 5, ob)
+                .unwrap();
+        }
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&blocks), bits(&whole));
+        // A parameter change unpacks the weights: the shared path refuses until prepared.
+        let c = batch(rows, 4, 6);
+        m.forward_train(&x, rows).unwrap();
+        m.backward(&c).unwrap();
+        assert!(m.adam_step());
+        let err = m
+            .forward_eval_rows(&mut scratch, &x, rows, &mut blocks)
+            .unwrap_err();
+        assert!(err.to_string().contains("prepare_eval"), "{err}");
+        m.prepare_eval();
+        m.forward_eval_rows(&mut scratch, &x, rows, &mut blocks)
+            .unwrap();
+        m.forward_eval(&x, rows, &mut whole).unwrap();
+        assert_eq!(bits(&blocks), bits(&whole));
     }
 
     #[test]

@@ -218,3 +218,31 @@ fn assign_members_draws_per_step_or_per_plan() {
     members.iter().for_each(|&m| seen[m as usize] = true);
     assert!(seen.iter().all(|&s| s));
 }
+
+#[test]
+fn members_rows_split_across_threads_give_the_bits_of_one_thread() {
+    let data = dataset(400, 9);
+    let model = trained(&data, 11, 3, 12);
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    // Up to 400 rows per member: one block, two, three or four.
+    for n in [4, 30, 61, 300, 1201] {
+        let s: Vec<f32> = (0..n * 2).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let a: Vec<f32> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let members: Vec<u32> = (0..n).map(|i| ((i * 7) % 3) as u32).collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let mut m = model.clone();
+            let mut out = vec![0.0f32; n * 2];
+            pool.install(|| m.predict(Batch::new(&s, &a, &members), &mut out))
+                .unwrap();
+            out.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        let one = run(1);
+        for threads in [2, 3, 4] {
+            assert_eq!(run(threads), one, "{n} rows on {threads} threads");
+        }
+    }
+}
