@@ -14,3 +14,5 @@ run h5 --sources $SRC --horizon 5 &
 run h5-b0.02 --sources $SRC --horizon 5 --safety-barrier 0.02; wait
 run b0.005 --sources $SRC --safety-barrier 0.005 &
 run b0.01 --sources $SRC --safety-barrier 0.01; wait
+# Session 18 (README.md, "A longer horizon repairs the entry"): the learned planner at horizon 8.
+run h8 --sources $SRC --horizon 8
