@@ -18,6 +18,12 @@ pub enum EnvKind {
 }
 
 impl EnvKind {
+    /// Whether this driver's sessions must run one after another: a real arm runs one
+    /// session at a time. The worker threads then all go to that session's planner.
+    pub fn one_session_at_a_time(self) -> bool {
+        matches!(self, EnvKind::Ur5)
+    }
+
     pub fn driver(self) -> &'static str {
         match self {
             EnvKind::Sim => transam_sim::DRIVER,

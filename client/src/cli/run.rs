@@ -39,7 +39,8 @@ pub struct RunArgs {
     /// Continue killed sessions from their checkpoints in OUT/checkpoints.
     #[arg(long)]
     pub resume: bool,
-    /// Worker threads for parallel sessions (default: all cores).
+    /// Worker threads (default: all cores): sessions side by side on the simulator; on a
+    /// UR5 cell the sessions run one at a time and the threads share its planning.
     #[arg(long)]
     pub threads: Option<usize>,
     #[command(flatten)]

@@ -87,6 +87,8 @@ pub fn run_sessions(
             checkpoint_dir: None,
             resume: false,
             name: m.name().to_string(),
+            // The demo's cell is the simulator (`cell_target`).
+            one_at_a_time: false,
         })
         .collect();
     let reporters = METHODS

@@ -5,7 +5,7 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
@@ -27,6 +27,10 @@ pub struct RunSpec<'a> {
     pub resume: bool,
     /// Short name shown on the progress line.
     pub name: String,
+    /// Run the sessions one after another instead of in parallel (a real arm runs one at a
+    /// time: `EnvKind::one_session_at_a_time`); the pool's threads then all go to the one
+    /// session's planner, which predicts on them (sources, members, row blocks).
+    pub one_at_a_time: bool,
 }
 
 /// Progress shown while sessions run: a bar on a terminal, plain lines otherwise.
@@ -110,10 +114,12 @@ pub fn run_sessions_with(
     on_episode: &(dyn Fn(u64, &EpisodeRecord) + Sync),
 ) -> Result<Vec<SessionResult>> {
     create_checkpoint_dir(spec)?;
-    (0..spec.seeds as u64)
-        .into_par_iter()
-        .map(|i| run_one(spec, spec.first_seed + i, progress, on_episode))
-        .collect()
+    let run = |i: u64| run_one(spec, spec.first_seed + i, progress, on_episode);
+    if spec.one_at_a_time {
+        (0..spec.seeds as u64).map(run).collect()
+    } else {
+        (0..spec.seeds as u64).into_par_iter().map(run).collect()
+    }
 }
 
 /// The sessions of several settings as one pool of work, so no core idles while the last
@@ -132,6 +138,12 @@ pub fn run_many_with(
 ) -> Result<Vec<Vec<SessionResult>>> {
     for spec in specs {
         create_checkpoint_dir(spec)?;
+        if spec.one_at_a_time {
+            bail!(
+                "{}: sessions that must run one at a time cannot share a pool with others",
+                spec.name
+            );
+        }
     }
     let jobs: Vec<(usize, u64)> = specs
         .iter()
@@ -278,4 +290,90 @@ pub fn finished_path(dir: &Path, seed: u64) -> PathBuf {
 
 pub fn checkpoint_path(dir: &Path, seed: u64) -> PathBuf {
     dir.join(format!("session-{seed}.ckpt"))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use std::sync::Mutex;
+
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::common::SessionArgs;
+    use crate::envs::EnvKind;
+    use crate::mbrl::Method;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        session: SessionArgs,
+    }
+
+    fn spec(one_at_a_time: bool) -> RunSpec<'static> {
+        let flags = Flags::parse_from([
+            "t",
+            "--episodes",
+            "2",
+            "--hidden",
+            "16",
+            "--members",
+            "2",
+            "--train-epochs",
+            "1",
+            "--samples",
+            "20",
+            "--elites",
+            "5",
+            "--iterations",
+            "1",
+        ]);
+        RunSpec {
+            env: EnvChoice {
+                kind: EnvKind::Sim,
+                phi: 0.3,
+                cell: None,
+            },
+            sources: &[],
+            session: flags.session.to_config(Method::Scratch, 0),
+            first_seed: 0,
+            seeds: 3,
+            checkpoint_dir: None,
+            resume: false,
+            name: "test".into(),
+            one_at_a_time,
+        }
+    }
+
+    #[test]
+    fn sessions_one_at_a_time_run_in_seed_order_with_every_thread_and_the_same_results() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let progress = Progress::new(6, "test");
+        let log = Mutex::new(Vec::new());
+        let one = pool
+            .install(|| {
+                run_sessions_with(&spec(true), &progress, &|seed, record| {
+                    let threads = rayon::current_num_threads();
+                    log.lock().unwrap().push((seed, record.episode, threads));
+                })
+            })
+            .unwrap();
+        let log = log.into_inner().unwrap();
+        let order: Vec<(u64, usize)> = log.iter().map(|&(s, e, _)| (s, e)).collect();
+        assert_eq!(order, [(0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2)]);
+        // The planner of the one running session has the whole pool.
+        assert!(log.iter().all(|&(_, _, threads)| threads == 2), "{log:?}");
+        let side_by_side = pool
+            .install(|| run_sessions(&spec(false), &progress))
+            .unwrap();
+        let episodes =
+            |r: &[SessionResult]| r.iter().map(|s| s.episodes.clone()).collect::<Vec<_>>();
+        assert_eq!(episodes(&one), episodes(&side_by_side));
+        // A pool shared with other settings cannot keep sessions one at a time.
+        let err = run_many(&[spec(true)], &progress).unwrap_err();
+        assert!(err.to_string().contains("one at a time"), "{err}");
+    }
 }

@@ -272,6 +272,7 @@ impl Setting<'_> {
             checkpoint_dir: Some(self.dir(cfg).join("checkpoints")),
             resume: true,
             name: self.name(),
+            one_at_a_time: false,
         }
     }
 

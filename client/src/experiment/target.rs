@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 
-use crate::envs::{EnvChoice, EnvKind};
+use crate::envs::EnvChoice;
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
 use crate::experiment::run::{Progress, RunSpec, run_sessions_with};
 use crate::mbrl::{Method, SessionConfig};
@@ -103,18 +103,16 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
         checkpoint_dir: Some(args.out.join("checkpoints")),
         resume: args.resume,
         name: args.method.name().to_string(),
+        one_at_a_time: env.kind.one_session_at_a_time(),
     };
     let progress = Progress::new(
         (args.seeds * args.session.episodes) as u64,
         args.method.name(),
     );
+    // On an arm the sessions run one at a time (`spec.one_at_a_time`) and the threads
+    // plan; on the simulator they run sessions side by side.
     let pool = rayon::ThreadPoolBuilder::new()
-        // One arm runs one session at a time.
-        .num_threads(if env.kind == EnvKind::Ur5 {
-            1
-        } else {
-            args.threads.unwrap_or(0)
-        })
+        .num_threads(args.threads.unwrap_or(0))
         .build()
         .context("starting the worker threads")?;
     let reporter = if let Some(to) = &args.report {
