@@ -17,13 +17,12 @@
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use transam::mbrl::{SessionResult, run_session};
-use transam::sources::LoadedSource;
+use transam::mbrl::SessionResult;
 use transam_env::Termination;
-use transam_sim::{PegInHoleSim, SimConfig};
+use transam_sim::SimConfig;
 
 mod pilot;
-use pilot::{Pilot, PilotArgs};
+use pilot::{Pilot, PilotArgs, two_at_a_time};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -40,23 +39,9 @@ fn session(args: &PilotArgs, pilot: &Pilot, weight: f32, seed: u64) -> Result<Se
         ..SimConfig::default()
     };
     config.validate()?;
-    let mut env = PegInHoleSim::new(config, args.phi)?;
-    let sources = pilot
-        .loaded
-        .iter()
-        .map(LoadedSource::instantiate)
-        .collect::<Result<Vec<_>>>()?;
-    let session = args.session.to_config(pilot.method, seed);
-    let outcome = run_session(
-        &mut env,
-        sources,
-        &pilot.ids,
-        &session,
-        None,
-        false,
-        &mut |_| {},
-    )
-    .with_context(|| format!("session seed {seed} at alignment weight {weight}"))?;
+    let (_, outcome) = pilot
+        .session(args, config, seed)
+        .with_context(|| format!("alignment weight {weight}"))?;
     Ok(outcome.result)
 }
 
@@ -78,29 +63,7 @@ fn main() -> Result<()> {
     );
     println!("|---|---|---|---|---|---|");
     for &weight in &args.weights {
-        let mut results = Vec::new();
-        // Two sessions at a time: Box2D worlds are not Send, so each thread builds its own.
-        for pair in seeds.chunks(2) {
-            let done = std::thread::scope(|s| {
-                let handles: Vec<_> = pair
-                    .iter()
-                    .map(|&seed| {
-                        let (args, pilot) = (&args.pilot, &pilot);
-                        s.spawn(move || session(args, pilot, weight, seed))
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| {
-                        h.join()
-                            .unwrap_or_else(|_| bail!("a session thread panicked"))
-                    })
-                    .collect::<Vec<_>>()
-            });
-            for r in done {
-                results.push(r?);
-            }
-        }
+        let results = two_at_a_time(&seeds, &|seed| session(&args.pilot, &pilot, weight, seed))?;
         let random = args.pilot.session.random_episodes;
         let planned: Vec<_> = results
             .iter()

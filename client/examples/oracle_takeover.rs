@@ -26,16 +26,15 @@
 //!     --sources S/sim-m06.safetensors,S/sim-p06.safetensors --seeds 4
 //! ```
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Parser;
-use transam::mbrl::{episode_env_seed, run_session};
+use transam::mbrl::episode_env_seed;
 use transam::oracle::OraclePlanner;
-use transam::sources::LoadedSource;
 use transam_env::{Environment, Termination};
 use transam_sim::{ACTION_DIM, PegInHoleSim, SimConfig};
 
 mod pilot;
-use pilot::{Pilot, PilotArgs};
+use pilot::{Pilot, PilotArgs, two_at_a_time};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -176,27 +175,16 @@ fn first_contact(env: &mut PegInHoleSim, seed: u64, actions: &[f32]) -> Result<O
 
 /// Runs session `seed` with the learned planner and the oracle's takeovers of its stops.
 fn session(args: &Args, pilot: &Pilot, seed: u64) -> Result<(Vec<Planned>, Vec<Takeover>)> {
-    let Pilot {
-        loaded,
-        ids,
-        method,
-    } = pilot;
-    let mut env = PegInHoleSim::new(SimConfig::default(), args.pilot.phi)?;
+    let (mut env, outcome) = pilot.session(&args.pilot, SimConfig::default(), seed)?;
     let judge = PegInHoleSim::new(SimConfig::default(), args.pilot.phi)?;
-    let sources = loaded
-        .iter()
-        .map(LoadedSource::instantiate)
-        .collect::<Result<Vec<_>>>()?;
-    let config = args.pilot.session.to_config(*method, seed);
-    let outcome = run_session(&mut env, sources, ids, &config, None, false, &mut |_| {})
-        .with_context(|| format!("session seed {seed}"))?;
+    let random_episodes = args.pilot.session.random_episodes;
     let buf = outcome.buffer;
     let mut from = 0;
     let (mut planned, mut out) = (Vec::new(), Vec::new());
     for (e, record) in outcome.result.episodes.iter().enumerate() {
         let rows = from..from + record.steps;
         from = rows.end;
-        if e < config.random_episodes {
+        if e < random_episodes {
             continue;
         }
         let actions = &buf.actions[rows.start * ACTION_DIM..rows.end * ACTION_DIM];
@@ -242,29 +230,9 @@ fn main() -> Result<()> {
     }
     let seeds: Vec<u64> = (0..args.pilot.seeds).collect();
     let (mut all_planned, mut all) = (Vec::new(), Vec::new());
-    // Two sessions at a time: Box2D worlds are not Send, so each thread builds its own.
-    for pair in seeds.chunks(2) {
-        let results = std::thread::scope(|s| {
-            let handles: Vec<_> = pair
-                .iter()
-                .map(|&seed| {
-                    let (args, pilot) = (&args, &pilot);
-                    s.spawn(move || session(args, pilot, seed))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| bail!("a session thread panicked"))
-                })
-                .collect::<Vec<_>>()
-        });
-        for r in results {
-            let (planned, takeovers) = r?;
-            all_planned.extend(planned);
-            all.extend(takeovers);
-        }
+    for (planned, takeovers) in two_at_a_time(&seeds, &|seed| session(&args, &pilot, seed))? {
+        all_planned.extend(planned);
+        all.extend(takeovers);
     }
     let horizon = args
         .oracle_horizon

@@ -34,20 +34,19 @@
 //!     --sources S/sim-m06.safetensors,S/sim-p06.safetensors --seeds 4
 //! ```
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Parser;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use transam::mbrl::{episode_env_seed, run_session};
-use transam::sources::LoadedSource;
+use transam::mbrl::episode_env_seed;
 use transam_env::Environment;
 use transam_models::data::Transitions;
 use transam_models::dynamics::Batch;
 use transam_models::ensemble::{Ensemble, EnsembleConfig};
-use transam_sim::{ACTION_DIM, PegInHoleSim, STATE_DIM, SimConfig};
+use transam_sim::{ACTION_DIM, STATE_DIM, SimConfig};
 
 mod pilot;
-use pilot::{Pilot, PilotArgs};
+use pilot::{Pilot, PilotArgs, two_at_a_time};
 
 #[derive(Debug, Parser)]
 struct Args {
@@ -169,23 +168,7 @@ fn peg_angle(s: &[f32]) -> f32 {
 
 /// Runs session `seed` and replays its episodes, recording what the state leaves out.
 fn session_rows(args: &PilotArgs, pilot: &Pilot, seed: u64) -> Result<Vec<Row>> {
-    let mut env = PegInHoleSim::new(SimConfig::default(), args.phi)?;
-    let sources = pilot
-        .loaded
-        .iter()
-        .map(LoadedSource::instantiate)
-        .collect::<Result<Vec<_>>>()?;
-    let config = args.session.to_config(pilot.method, seed);
-    let outcome = run_session(
-        &mut env,
-        sources,
-        &pilot.ids,
-        &config,
-        None,
-        false,
-        &mut |_| {},
-    )
-    .with_context(|| format!("session seed {seed}"))?;
+    let (mut env, outcome) = pilot.session(args, SimConfig::default(), seed)?;
     let buf = outcome.buffer;
     let mut rows = Vec::with_capacity(buf.len());
     let mut from = 0;
@@ -295,29 +278,7 @@ fn main() -> Result<()> {
         bail!("--fit-epochs must be at least 1");
     }
     let seeds: Vec<u64> = (0..args.pilot.seeds).collect();
-    let mut sessions: Vec<Vec<Row>> = Vec::new();
-    // Two sessions at a time: Box2D worlds are not Send, so each thread builds its own.
-    for pair in seeds.chunks(2) {
-        let results = std::thread::scope(|s| {
-            let handles: Vec<_> = pair
-                .iter()
-                .map(|&seed| {
-                    let (args, pilot) = (&args.pilot, &pilot);
-                    s.spawn(move || session_rows(args, pilot, seed))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| bail!("a session thread panicked"))
-                })
-                .collect::<Vec<_>>()
-        });
-        for r in results {
-            sessions.push(r?);
-        }
-    }
+    let sessions = two_at_a_time(&seeds, &|seed| session_rows(&args.pilot, &pilot, seed))?;
     let all: usize = sessions.iter().map(Vec::len).sum();
     let count = |p: Phase| sessions.iter().flatten().filter(|r| r.phase() == p).count();
     println!(

@@ -3,12 +3,13 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::Parser;
 use transam::cli::common::SessionArgs;
-use transam::mbrl::Method;
+use transam::mbrl::{Method, SessionOutcome, run_session};
 use transam::sources::LoadedSource;
 use transam_env::StepInfo;
+use transam_sim::{PegInHoleSim, SimConfig};
 
 // The pilot setting: one target, its sources, N sessions (a plain comment: the doc comment
 // would become every example's --help summary).
@@ -57,6 +58,65 @@ impl PilotArgs {
             method,
         })
     }
+}
+
+impl Pilot {
+    /// Runs session `seed` of the pilot on a simulator built from `config`, as `transam
+    /// run` would; returns the simulator (for replays) with the outcome.
+    // (Not every example runs its sessions through this.)
+    #[allow(dead_code)]
+    pub fn session(
+        &self,
+        args: &PilotArgs,
+        config: SimConfig,
+        seed: u64,
+    ) -> Result<(PegInHoleSim, SessionOutcome)> {
+        let mut env = PegInHoleSim::new(config, args.phi)?;
+        let sources = self
+            .loaded
+            .iter()
+            .map(LoadedSource::instantiate)
+            .collect::<Result<Vec<_>>>()?;
+        let session = args.session.to_config(self.method, seed);
+        let outcome = run_session(
+            &mut env,
+            sources,
+            &self.ids,
+            &session,
+            None,
+            false,
+            &mut |_| {},
+        )
+        .with_context(|| format!("session seed {seed}"))?;
+        Ok((env, outcome))
+    }
+}
+
+/// `f` for every seed, two at a time (the machine's two cores; Box2D worlds are not Send,
+/// so each thread builds its own). Results in seed order.
+// (Each example compiles this module on its own; not every one runs sessions this way.)
+#[allow(dead_code)]
+pub fn two_at_a_time<T: Send>(
+    seeds: &[u64],
+    f: &(dyn Fn(u64) -> Result<T> + Sync),
+) -> Result<Vec<T>> {
+    let mut out = Vec::with_capacity(seeds.len());
+    for pair in seeds.chunks(2) {
+        let results = std::thread::scope(|s| {
+            let handles: Vec<_> = pair.iter().map(|&seed| s.spawn(move || f(seed))).collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| bail!("a session thread panicked"))
+                })
+                .collect::<Vec<_>>()
+        });
+        for r in results {
+            out.push(r?);
+        }
+    }
+    Ok(out)
 }
 
 /// The driver's raw reading `name` of a step (`StepInfo::raw`), if it reports one.
