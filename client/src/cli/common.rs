@@ -67,32 +67,35 @@ pub fn parse_count(text: &str) -> Result<usize, String> {
     }
 }
 
-/// `--safety-margin`: a fraction in [0, 1) (1 would forbid every state).
-fn parse_safety_margin(text: &str) -> Result<f32, String> {
-    let m: f32 = text
+/// A finite number that `ok` accepts, for a clap value parser (clap names the flag); the
+/// error reads "{value} {expected}".
+pub fn parse_bounded(text: &str, ok: fn(f32) -> bool, expected: &str) -> Result<f32, String> {
+    let v: f32 = text
         .parse()
         .map_err(|_| format!("{text:?} is not a number"))?;
-    if (0.0..1.0).contains(&m) {
-        Ok(m)
+    if v.is_finite() && ok(v) {
+        Ok(v)
     } else {
-        Err(format!(
-            "{m} is outside [0, 1): 0 plans with the driver's own limits, 0.25 judges each at 75 % of it"
-        ))
+        Err(format!("{v} {expected}"))
     }
+}
+
+/// `--safety-margin`: a fraction in [0, 1) (1 would forbid every state).
+fn parse_safety_margin(text: &str) -> Result<f32, String> {
+    parse_bounded(
+        text,
+        |m| (0.0..1.0).contains(&m),
+        "is outside [0, 1): 0 plans with the driver's own limits, 0.25 judges each at 75 % of it",
+    )
 }
 
 /// `--safety-barrier`: a finite cost ≥ 0 in the reward's units.
 fn parse_safety_barrier(text: &str) -> Result<f32, String> {
-    let b: f32 = text
-        .parse()
-        .map_err(|_| format!("{text:?} is not a number"))?;
-    if b.is_finite() && b >= 0.0 {
-        Ok(b)
-    } else {
-        Err(format!(
-            "{b} is not a cost ≥ 0: 0 plans with the driver's reward alone, 0.02 charges 0.02 per tightened limit crossed"
-        ))
-    }
+    parse_bounded(
+        text,
+        |b| b >= 0.0,
+        "is not a cost ≥ 0: 0 plans with the driver's reward alone, 0.02 charges 0.02 per tightened limit crossed",
+    )
 }
 
 /// The CEM-MPC planner (defaults: the paper's, SPEC §3, and mbrl-lib's where it is silent).
@@ -246,5 +249,27 @@ impl RegistryArgs {
             bail!("no registry given: pass --registry URL or set TRANSAM_REGISTRY");
         };
         Ok(RegistryClient::new(url, self.token.as_deref())?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_bounded;
+
+    #[test]
+    fn bounded_numbers_refuse_text_non_finite_values_and_what_the_bound_refuses() {
+        let positive = |v: f32| v > 0.0;
+        assert_eq!(parse_bounded("0.5", positive, "is not > 0"), Ok(0.5));
+        assert_eq!(
+            parse_bounded("-1", positive, "is not > 0"),
+            Err("-1 is not > 0".to_string())
+        );
+        // A bound that holds for infinity still refuses it, and NaN.
+        assert!(parse_bounded("inf", positive, "is not > 0").is_err());
+        assert!(parse_bounded("NaN", |_| true, "is no number").is_err());
+        assert_eq!(
+            parse_bounded("half", positive, "is not > 0"),
+            Err("\"half\" is not a number".to_string())
+        );
     }
 }

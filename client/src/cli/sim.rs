@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::cli::common::{PlannerArgs, SessionArgs};
+use crate::cli::common::{PlannerArgs, SessionArgs, parse_bounded};
 use crate::experiment::run::Progress;
 use crate::mbrl::{Method, run_session};
 use crate::oracle::{FIELD_LENGTH, NoiseKind, OraclePlanner};
@@ -129,20 +129,12 @@ pub struct EvalArgs {
 
 /// `--oracle-noise-length`: a finite length > 0 (su).
 fn parse_length(text: &str) -> Result<f32, String> {
-    match text.parse::<f32>() {
-        Ok(l) if l.is_finite() && l > 0.0 => Ok(l),
-        Ok(l) => Err(format!("{l} is not a length scale > 0 (su)")),
-        Err(_) => Err(format!("{text:?} is not a number")),
-    }
+    parse_bounded(text, |l| l > 0.0, "is not a length scale > 0 (su)")
 }
 
 /// `--oracle-noise`: a finite standard deviation ≥ 0 (su).
 fn parse_noise_sd(text: &str) -> Result<f32, String> {
-    match text.parse::<f32>() {
-        Ok(sd) if sd.is_finite() && sd >= 0.0 => Ok(sd),
-        Ok(sd) => Err(format!("{sd} is not a standard deviation ≥ 0 (su)")),
-        Err(_) => Err(format!("{text:?} is not a number")),
-    }
+    parse_bounded(text, |sd| sd >= 0.0, "is not a standard deviation ≥ 0 (su)")
 }
 
 #[derive(Debug, Args)]
