@@ -136,14 +136,15 @@ pub fn run_many_with(
     progress: &Progress,
     on_episode: &(dyn Fn(usize, u64, &EpisodeRecord) + Sync),
 ) -> Result<Vec<Vec<SessionResult>>> {
+    // Refused before any directory is made, so a refusal leaves nothing behind.
+    if let Some(spec) = specs.iter().find(|s| s.one_at_a_time) {
+        bail!(
+            "{}: sessions that must run one at a time cannot share a pool with others",
+            spec.name
+        );
+    }
     for spec in specs {
         create_checkpoint_dir(spec)?;
-        if spec.one_at_a_time {
-            bail!(
-                "{}: sessions that must run one at a time cannot share a pool with others",
-                spec.name
-            );
-        }
     }
     let jobs: Vec<(usize, u64)> = specs
         .iter()
