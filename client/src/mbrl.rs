@@ -16,12 +16,13 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use transam_env::{Environment, Termination};
+use transam_env::{Environment, Termination, stop_charge};
 use transam_models::Dynamics;
 use transam_models::data::Transitions;
 use transam_models::dynamics::Batch;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
+use transam_models::value::{StateValue, ValueConfig};
 use transam_planner::{CemConfig, CemPlanner, Objective};
 
 /// The four methods of the paper's tables.
@@ -105,6 +106,14 @@ pub struct SessionConfig {
     /// transition once.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub near_limit_weight: usize,
+    /// Weight of a learned terminal value (docs/method.md, "A value beyond the horizon").
+    /// Before every planned episode a state value V is fitted to the buffer: from each
+    /// state, the mean reward per step left that its real episode went on to collect (a
+    /// safety stop's charge included). The planner adds `weight · V(s_H) · steps left` to
+    /// every rollout that runs its whole horizon. 0 (the default, left out of the
+    /// serialised form) plans without it.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub terminal_value: f32,
 }
 
 /// Margins at which [`SessionConfig::safety_barrier`] judges a predicted state: a
@@ -282,6 +291,7 @@ const STREAM_ACTIONS: u64 = 2;
 const STREAM_PLANNER: u64 = 3;
 const STREAM_TRAIN: u64 = 4;
 const STREAM_MODEL: u64 = 5;
+const STREAM_VALUE: u64 = 6;
 
 /// What a finished session leaves: its result, the trained target model and the data.
 pub struct SessionOutcome {
@@ -292,7 +302,6 @@ pub struct SessionOutcome {
 
 /// What the planner maximises on a driver: its reward, and its termination predicate for
 /// the transitions after the episode's first `steps` steps.
-#[derive(Clone)]
 pub(crate) struct EnvObjective<'a> {
     env: &'a dyn Environment,
     steps: usize,
@@ -300,6 +309,16 @@ pub(crate) struct EnvObjective<'a> {
     safety_barrier: f32,
     /// The barrier's predicate results (empty while the barrier is off).
     levels: Vec<Option<f32>>,
+    /// [`SessionConfig::terminal_value`], when on.
+    value: Option<TerminalValue<'a>>,
+}
+
+/// The terminal term of [`EnvObjective`]: `weight · V(s) · left`, with `left` the steps the
+/// episode has after a whole rollout.
+struct TerminalValue<'a> {
+    value: &'a mut StateValue,
+    weight: f32,
+    left: usize,
 }
 
 impl<'a> EnvObjective<'a> {
@@ -315,7 +334,26 @@ impl<'a> EnvObjective<'a> {
             safety_margin,
             safety_barrier,
             levels: Vec::new(),
+            value: None,
         }
+    }
+
+    /// Adds `weight · value(s_H) · left` to every rollout that runs the whole `horizon`,
+    /// where `left` is what the episode's `max_steps` leave after it.
+    pub(crate) fn with_value(
+        mut self,
+        value: &'a mut StateValue,
+        weight: f32,
+        horizon: usize,
+        max_steps: usize,
+    ) -> Self {
+        let left = max_steps.saturating_sub(self.steps + horizon);
+        self.value = Some(TerminalValue {
+            value,
+            weight,
+            left,
+        });
+        self
     }
 }
 
@@ -361,6 +399,64 @@ impl Objective for EnvObjective<'_> {
             )
             .map_err(|e| e.to_string())
     }
+
+    fn terminal(&mut self, states: &[f32], out: &mut [f32]) -> Result<bool, String> {
+        let Some(t) = &mut self.value else {
+            return Ok(false);
+        };
+        t.value
+            .predict(states, out)
+            .map_err(|e| format!("the terminal value: {e}"))?;
+        let scale = t.weight * t.left as f32;
+        for v in out.iter_mut() {
+            *v *= scale;
+        }
+        Ok(true)
+    }
+}
+
+/// The targets of [`SessionConfig::terminal_value`], one per transition of `buffer` (whose
+/// episodes `records` describe, in order): the rewards its episode collected from the
+/// transition's state on — the driver's reward of each transition, plus a safety stop's
+/// charge on the last — divided by the steps the episode had left at that state.
+fn value_targets(
+    env: &dyn Environment,
+    buffer: &Transitions,
+    records: &[EpisodeRecord],
+    max_steps: usize,
+) -> Result<Vec<f32>> {
+    let n = buffer.len();
+    let recorded: usize = records.iter().map(|r| r.steps).sum();
+    if recorded != n {
+        bail!(
+            "the replay buffer holds {n} transitions but the episode records {recorded};              the checkpoint is inconsistent"
+        );
+    }
+    let mut rewards = vec![0.0f32; n];
+    env.reward_batch(
+        &buffer.states,
+        &buffer.actions,
+        &buffer.next_states,
+        &mut rewards,
+    );
+    let mut targets = vec![0.0f32; n];
+    let mut from = 0;
+    for record in records {
+        let episode = &mut rewards[from..from + record.steps];
+        if record.termination.is_abort()
+            && let Some(last) = episode.last_mut()
+        {
+            *last += stop_charge(*last, max_steps, record.steps);
+        }
+        let mut to_go = 0.0f64;
+        for t in (0..record.steps).rev() {
+            to_go += f64::from(episode[t]);
+            let left = max_steps.saturating_sub(t).max(1);
+            targets[from + t] = (to_go / left as f64) as f32;
+        }
+        from += record.steps;
+    }
+    Ok(targets)
 }
 
 /// Runs (or resumes) one session.
@@ -445,10 +541,11 @@ pub fn run_session(
     let calibration = env.compute_calibration_steps();
     if calibration > 0 && records.len().max(config.random_episodes) < config.episodes {
         let zero = vec![0.0f32; d];
-        let objective = EnvObjective::new(&*env, 0, config.safety_margin, config.safety_barrier);
         let worst = transam_env::worst_step_ms(calibration, || {
+            let objective =
+                EnvObjective::new(&*env, 0, config.safety_margin, config.safety_barrier);
             planner
-                .act(&mut model, &zero, objective.clone())
+                .act(&mut model, &zero, objective)
                 .map(|_| ())
                 .with_context(|| format!("timing the planner for the {driver} driver"))
         })?;
@@ -468,6 +565,24 @@ pub fn run_session(
         planner.reset();
         planner.reseed(derive_seed(config.seed, e, STREAM_PLANNER));
         let random = e < config.random_episodes;
+        // A fresh fit on the whole buffer from a seed of its own: a function of the
+        // buffer, so a resumed session refits it exactly.
+        let mut value = if !random && config.terminal_value > 0.0 && buffer.len() >= 2 {
+            let t = Instant::now();
+            let targets = value_targets(&*env, &buffer, &records, spec.max_steps)?;
+            let fitted = StateValue::fit(
+                d,
+                &buffer.states,
+                &targets,
+                &ValueConfig::default(),
+                derive_seed(config.seed, e, STREAM_VALUE),
+            )
+            .with_context(|| format!("fitting the terminal value before episode {}", e + 1))?;
+            timing.train_s += t.elapsed().as_secs_f64();
+            Some(fitted)
+        } else {
+            None
+        };
         let (mut ret, mut success, mut steps) = (0.0f64, false, 0usize);
         contact.clear();
         let mut termination = Termination::StepLimit;
@@ -478,8 +593,16 @@ pub fn run_session(
                 }
             } else {
                 let t = Instant::now();
-                let objective =
+                let mut objective =
                     EnvObjective::new(&*env, steps, config.safety_margin, config.safety_barrier);
+                if let Some(value) = value.as_mut() {
+                    objective = objective.with_value(
+                        value,
+                        config.terminal_value,
+                        config.planner.horizon,
+                        spec.max_steps,
+                    );
+                }
                 let planned = planner
                     .act(&mut model, &state, objective)
                     .with_context(|| format!("planning with the {driver} driver"))?;

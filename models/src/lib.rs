@@ -14,6 +14,7 @@ pub mod mlp;
 pub mod packed;
 pub mod params;
 pub mod transam;
+pub mod value;
 
 pub use dynamics::Dynamics;
 pub use error::ModelError;

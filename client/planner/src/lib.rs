@@ -81,6 +81,13 @@ pub trait Objective {
     ) -> Result<(), String> {
         Ok(())
     }
+    /// The worth of what follows the rollout: `out[r]` (arriving as 0) is added to the
+    /// return of every row still running after the whole horizon, whose state is row r of
+    /// `states`. Returns `false` (the default) when the objective has no such term, and
+    /// then `out` is ignored. A non-finite value is an error.
+    fn terminal(&mut self, _states: &[f32], _out: &mut [f32]) -> Result<bool, String> {
+        Ok(false)
+    }
 }
 
 impl<F> Objective for F
@@ -371,6 +378,8 @@ pub struct CemPlanner {
     ends: Vec<Option<f32>>,
     /// Rows still running (not ended by the predicate or a non-finite prediction).
     alive: Vec<bool>,
+    /// The objective's terminal values of the rows' last states (rows).
+    terminal: Vec<f32>,
     /// The running rows gathered for one prediction when some have ended: an ended row's
     /// prediction is never used, and each row's prediction is computed on its own (no
     /// batch statistic), so leaving ended rows out changes no bit of the others'.
@@ -506,6 +515,7 @@ impl CemPlanner {
             rewards: vec![0.0; config.samples * config.particles],
             ends: vec![None; config.samples * config.particles],
             alive: vec![true; config.samples * config.particles],
+            terminal: Vec::new(),
             live: LiveRows::default(),
             config,
         })
@@ -756,6 +766,30 @@ impl CemPlanner {
                     }
                 }
                 std::mem::swap(&mut self.states, &mut self.next_states);
+            }
+            self.terminal.clear();
+            self.terminal.resize(rows, 0.0);
+            if objective
+                .terminal(&self.states, &mut self.terminal)
+                .map_err(PlannerError::Termination)?
+            {
+                let acc = if per_row {
+                    &mut self.row_returns
+                } else {
+                    &mut self.returns
+                };
+                for r in 0..rows {
+                    if !self.alive[r] {
+                        continue;
+                    }
+                    let value = self.terminal[r];
+                    if !value.is_finite() {
+                        return Err(PlannerError::Termination(format!(
+                            "terminal value {value} for row {r}; a value must be finite"
+                        )));
+                    }
+                    acc[slot_of(r)] += value;
+                }
             }
             debug_assert_eq!(slots * per_slot, rows);
             let inv_particles = if per_row {

@@ -804,3 +804,125 @@ fn ended_rollouts_are_left_out_of_later_predictions_and_no_bit_changes() {
         assert_eq!(l.members.len(), l.rows);
     }
 }
+
+/// A reward closure plus a terminal value `value(state) -> f32` over the rollouts' last
+/// states (the planner crate has no such adapter: the MBRL loop's objective is its one
+/// user).
+struct WithValue<R, V> {
+    reward: R,
+    value: V,
+    /// Rows the last `terminal` call was asked about.
+    rows: std::rc::Rc<Cell<usize>>,
+}
+
+impl<R, V> transam_planner::Objective for WithValue<R, V>
+where
+    R: FnMut(&[f32], &[f32], &[f32], &mut [f32]),
+    V: FnMut(&[f32]) -> f32,
+{
+    fn reward(&mut self, states: &[f32], actions: &[f32], next: &[f32], out: &mut [f32]) {
+        (self.reward)(states, actions, next, out)
+    }
+    fn ends(
+        &mut self,
+        _s: &[f32],
+        _a: &[f32],
+        next: &[f32],
+        _h: usize,
+        ends: &mut [Option<f32>],
+    ) -> Result<(), String> {
+        // Rows that leave the band |y| < 0.25 end at no charge, and so earn no value.
+        for (e, n) in ends.iter_mut().zip(next.chunks_exact(2)) {
+            if n[1].abs() >= 0.25 {
+                *e = Some(0.0);
+            }
+        }
+        Ok(())
+    }
+    fn terminal(&mut self, states: &[f32], out: &mut [f32]) -> Result<bool, String> {
+        self.rows.set(out.len());
+        for (o, s) in out.iter_mut().zip(states.chunks_exact(2)) {
+            *o = (self.value)(s);
+        }
+        Ok(true)
+    }
+}
+
+/// Final state of the planned sequence from the origin.
+fn plan_end(p: &CemPlanner) -> [f32; 2] {
+    let mut s = [0.0f32, 0.0];
+    for a in p.last_plan().chunks_exact(2) {
+        s = [s[0] + DT * a[0], s[1] + DT * a[1]];
+    }
+    s
+}
+
+#[test]
+fn a_terminal_value_steers_the_plan_away_from_what_lies_beyond_the_horizon() {
+    let config = with(|c| c.seed = 5);
+    // The goal is straight ahead; beyond the horizon, on the straight path, lies a cliff
+    // (x past 0.1 with y under 0.1) that only the terminal value knows of.
+    let cliff = |s: &[f32]| {
+        if s[0] > 0.1 && s[1] < 0.1 {
+            -100.0
+        } else {
+            0.0
+        }
+    };
+    let mut blind = planner(config.clone(), 2);
+    blind
+        .act(&mut integrator(), &[0.0, 0.0], goal_reward([0.3, 0.0]))
+        .unwrap();
+    let end = plan_end(&blind);
+    assert!(end[0] > 0.1 && end[1] < 0.1, "{end:?}");
+
+    let mut seeing = planner(config, 2);
+    let rows = std::rc::Rc::new(Cell::new(0));
+    let objective = WithValue {
+        reward: goal_reward([0.3, 0.0]),
+        value: cliff,
+        rows: rows.clone(),
+    };
+    seeing
+        .act(&mut integrator(), &[0.0, 0.0], objective)
+        .unwrap();
+    let end = plan_end(&seeing);
+    assert!(!(end[0] > 0.1 && end[1] < 0.1), "{end:?}");
+    // Every row's last state is offered; only the running rows' values count (below).
+    assert_eq!(rows.get(), CemConfig::default().samples);
+}
+
+#[test]
+fn an_ended_row_earns_no_terminal_value_and_a_non_finite_value_is_an_error() {
+    // A large value for every state outside the band would pull the plan out of it if
+    // ended rows earned it: they do not, so the plan stays inside (and goes for the goal).
+    let mut p = planner(with(|c| c.seed = 2), 2);
+    let objective = WithValue {
+        reward: goal_reward([0.3, 0.0]),
+        value: |s: &[f32]| if s[1].abs() >= 0.25 { 1000.0 } else { 0.0 },
+        rows: Default::default(),
+    };
+    p.act(&mut integrator(), &[0.0, 0.0], objective).unwrap();
+    let mut y = 0.0f32;
+    for a in p.last_plan().chunks_exact(2) {
+        y += DT * a[1];
+        assert!(
+            y.abs() < 0.25,
+            "the plan left the band: {:?}",
+            p.last_plan()
+        );
+    }
+
+    let objective = WithValue {
+        reward: goal_reward([0.3, 0.0]),
+        value: |_s: &[f32]| f32::NAN,
+        rows: Default::default(),
+    };
+    let err = p
+        .act(&mut integrator(), &[0.0, 0.0], objective)
+        .unwrap_err();
+    assert!(
+        matches!(&err, PlannerError::Termination(m) if m.contains("terminal value NaN")),
+        "{err}"
+    );
+}

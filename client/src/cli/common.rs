@@ -56,6 +56,13 @@ pub struct SessionArgs {
     /// transition once.
     #[arg(long, default_value_t = 1, value_parser = parse_count)]
     pub near_limit_weight: usize,
+    /// Weight of a learned terminal value (off at 0): before every planned episode a value
+    /// of the state — the mean reward per step left that the real episodes went on to
+    /// collect from it, a safety stop's charge included — is fitted to the buffer, and the
+    /// planner adds weight × value × steps left at the end of every whole rollout, so it
+    /// sees where a state leads beyond its horizon.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_terminal_value)]
+    pub terminal_value: f32,
 }
 
 /// A count that must be at least 1 (`--particles`): clap names the flag in the error.
@@ -95,6 +102,15 @@ fn parse_safety_barrier(text: &str) -> Result<f32, String> {
         text,
         |b| b >= 0.0,
         "is not a cost ≥ 0: 0 plans with the driver's reward alone, 0.02 charges 0.02 per tightened limit crossed",
+    )
+}
+
+/// `--terminal-value`: a finite weight ≥ 0.
+fn parse_terminal_value(text: &str) -> Result<f32, String> {
+    parse_bounded(
+        text,
+        |w| w >= 0.0,
+        "is not a weight ≥ 0: 0 plans without a terminal value, 1 adds it as fitted",
     )
 }
 
@@ -227,6 +243,7 @@ impl SessionArgs {
             safety_margin: self.safety_margin,
             safety_barrier: self.safety_barrier,
             near_limit_weight: self.near_limit_weight,
+            terminal_value: self.terminal_value,
         }
     }
 }
