@@ -106,15 +106,22 @@ pub struct SessionConfig {
     /// transition once.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub near_limit_weight: usize,
-    /// Weight of a learned terminal value (docs/method.md, "A value beyond the horizon").
-    /// Before every planned episode a state value V is fitted to the buffer: from each
-    /// state, the mean reward per step left that its real episode went on to collect (a
-    /// safety stop's charge included). The planner adds `weight · V(s_H) · steps left` to
-    /// every rollout that runs its whole horizon. 0 (the default, left out of the
-    /// serialised form) plans without it.
+    /// Weight of the learned stop risk beyond the horizon (docs/method.md, "A stop risk
+    /// beyond the horizon"). Before every planned episode a network is fitted to the
+    /// buffer's states: 1 where the real episode ended in a safety stop within
+    /// [`STOP_RISK_STEPS`] steps, else 0. The planner charges every rollout that runs its
+    /// whole horizon `weight · risk(s_H)` times the stop charge at its last state. 0 (the
+    /// default, left out of the serialised form) plans without it.
     #[serde(default, skip_serializing_if = "is_zero")]
-    pub terminal_value: f32,
+    pub stop_risk: f32,
 }
+
+/// How far beyond the horizon [`SessionConfig::stop_risk`] looks: a state is labelled
+/// risky when its episode's safety stop came at most this many steps after it. With the
+/// default horizon 3 the planner then sees 8 steps ahead, the oracle horizon from which
+/// the exact planner repaired every stopped entry (docs/results/planner-pilots, "A longer
+/// horizon repairs the entry").
+pub const STOP_RISK_STEPS: usize = 5;
 
 /// Margins at which [`SessionConfig::safety_barrier`] judges a predicted state: a
 /// deflection limit of 0.2 su is approached in steps at 0.14, 0.16 and 0.18 su.
@@ -291,7 +298,7 @@ const STREAM_ACTIONS: u64 = 2;
 const STREAM_PLANNER: u64 = 3;
 const STREAM_TRAIN: u64 = 4;
 const STREAM_MODEL: u64 = 5;
-const STREAM_VALUE: u64 = 6;
+const STREAM_STOP_RISK: u64 = 6;
 
 /// What a finished session leaves: its result, the trained target model and the data.
 pub struct SessionOutcome {
@@ -309,14 +316,15 @@ pub(crate) struct EnvObjective<'a> {
     safety_barrier: f32,
     /// The barrier's predicate results (empty while the barrier is off).
     levels: Vec<Option<f32>>,
-    /// [`SessionConfig::terminal_value`], when on.
-    value: Option<TerminalValue<'a>>,
+    /// [`SessionConfig::stop_risk`], when on.
+    stop_risk: Option<StopRisk<'a>>,
 }
 
-/// The terminal term of [`EnvObjective`]: `weight · V(s) · left`, with `left` the steps the
-/// episode has after a whole rollout.
-struct TerminalValue<'a> {
-    value: &'a mut StateValue,
+/// The terminal term of [`EnvObjective`]: `weight · risk(s_H) · r_H · left`, a safety
+/// stop's charge at the rollout's last state (reward `r_H`, `left` steps after it) weighted
+/// by how likely the fitted risk says a stop is within [`STOP_RISK_STEPS`].
+struct StopRisk<'a> {
+    risk: &'a mut StateValue,
     weight: f32,
     left: usize,
 }
@@ -334,25 +342,21 @@ impl<'a> EnvObjective<'a> {
             safety_margin,
             safety_barrier,
             levels: Vec::new(),
-            value: None,
+            stop_risk: None,
         }
     }
 
-    /// Adds `weight · value(s_H) · left` to every rollout that runs the whole `horizon`,
-    /// where `left` is what the episode's `max_steps` leave after it.
-    pub(crate) fn with_value(
+    /// Charges every rollout that runs the whole `horizon` the stop risk of its last
+    /// state (see [`StopRisk`]); `left` is what the episode's `max_steps` leave after it.
+    pub(crate) fn with_stop_risk(
         mut self,
-        value: &'a mut StateValue,
+        risk: &'a mut StateValue,
         weight: f32,
         horizon: usize,
         max_steps: usize,
     ) -> Self {
         let left = max_steps.saturating_sub(self.steps + horizon);
-        self.value = Some(TerminalValue {
-            value,
-            weight,
-            left,
-        });
+        self.stop_risk = Some(StopRisk { risk, weight, left });
         self
     }
 }
@@ -400,63 +404,48 @@ impl Objective for EnvObjective<'_> {
             .map_err(|e| e.to_string())
     }
 
-    fn terminal(&mut self, states: &[f32], out: &mut [f32]) -> Result<bool, String> {
-        let Some(t) = &mut self.value else {
+    fn terminal(
+        &mut self,
+        states: &[f32],
+        rewards: &[f32],
+        out: &mut [f32],
+    ) -> Result<bool, String> {
+        let Some(t) = &mut self.stop_risk else {
             return Ok(false);
         };
-        t.value
+        t.risk
             .predict(states, out)
-            .map_err(|e| format!("the terminal value: {e}"))?;
-        let scale = t.weight * t.left as f32;
-        for v in out.iter_mut() {
-            *v *= scale;
+            .map_err(|e| format!("the stop risk: {e}"))?;
+        for (v, &r) in out.iter_mut().zip(rewards) {
+            *v = t.weight * *v * stop_charge(r, t.left, 0);
         }
         Ok(true)
     }
 }
 
-/// The targets of [`SessionConfig::terminal_value`], one per transition of `buffer` (whose
-/// episodes `records` describe, in order): the rewards its episode collected from the
-/// transition's state on — the driver's reward of each transition, plus a safety stop's
-/// charge on the last — divided by the steps the episode had left at that state.
-fn value_targets(
-    env: &dyn Environment,
-    buffer: &Transitions,
-    records: &[EpisodeRecord],
-    max_steps: usize,
-) -> Result<Vec<f32>> {
+/// The labels of [`SessionConfig::stop_risk`], one per transition of `buffer` (whose
+/// episodes `records` describe, in order): 1 when the transition's state came at most
+/// [`STOP_RISK_STEPS`] steps before its episode's safety stop, else 0.
+fn stop_labels(buffer: &Transitions, records: &[EpisodeRecord]) -> Result<Vec<f32>> {
     let n = buffer.len();
     let recorded: usize = records.iter().map(|r| r.steps).sum();
     if recorded != n {
         bail!(
-            "the replay buffer holds {n} transitions but the episode records {recorded};              the checkpoint is inconsistent"
+            "the replay buffer holds {n} transitions but the episode records {recorded}; \
+             the checkpoint is inconsistent"
         );
     }
-    let mut rewards = vec![0.0f32; n];
-    env.reward_batch(
-        &buffer.states,
-        &buffer.actions,
-        &buffer.next_states,
-        &mut rewards,
-    );
-    let mut targets = vec![0.0f32; n];
+    let mut labels = vec![0.0f32; n];
     let mut from = 0;
     for record in records {
-        let episode = &mut rewards[from..from + record.steps];
-        if record.termination.is_abort()
-            && let Some(last) = episode.last_mut()
-        {
-            *last += stop_charge(*last, max_steps, record.steps);
-        }
-        let mut to_go = 0.0f64;
-        for t in (0..record.steps).rev() {
-            to_go += f64::from(episode[t]);
-            let left = max_steps.saturating_sub(t).max(1);
-            targets[from + t] = (to_go / left as f64) as f32;
+        if record.termination.is_abort() {
+            // The state before the stopping transition is 1 step from the stop.
+            let risky = record.steps.min(STOP_RISK_STEPS);
+            labels[from + record.steps - risky..from + record.steps].fill(1.0);
         }
         from += record.steps;
     }
-    Ok(targets)
+    Ok(labels)
 }
 
 /// Runs (or resumes) one session.
@@ -566,23 +555,24 @@ pub fn run_session(
         planner.reseed(derive_seed(config.seed, e, STREAM_PLANNER));
         let random = e < config.random_episodes;
         // A fresh fit on the whole buffer from a seed of its own: a function of the
-        // buffer, so a resumed session refits it exactly.
-        let mut value = if !random && config.terminal_value > 0.0 && buffer.len() >= 2 {
-            let t = Instant::now();
-            let targets = value_targets(&*env, &buffer, &records, spec.max_steps)?;
-            let fitted = StateValue::fit(
-                d,
-                &buffer.states,
-                &targets,
-                &ValueConfig::default(),
-                derive_seed(config.seed, e, STREAM_VALUE),
-            )
-            .with_context(|| format!("fitting the terminal value before episode {}", e + 1))?;
-            timing.train_s += t.elapsed().as_secs_f64();
-            Some(fitted)
-        } else {
-            None
-        };
+        // buffer, so a resumed session refits it exactly. No stop yet: no risk.
+        let mut stop_risk = None;
+        if !random && config.stop_risk > 0.0 {
+            let labels = stop_labels(&buffer, &records)?;
+            if labels.contains(&1.0) {
+                let t = Instant::now();
+                let fitted = StateValue::fit(
+                    d,
+                    &buffer.states,
+                    &labels,
+                    &ValueConfig::default(),
+                    derive_seed(config.seed, e, STREAM_STOP_RISK),
+                )
+                .with_context(|| format!("fitting the stop risk before episode {}", e + 1))?;
+                timing.train_s += t.elapsed().as_secs_f64();
+                stop_risk = Some(fitted);
+            }
+        }
         let (mut ret, mut success, mut steps) = (0.0f64, false, 0usize);
         contact.clear();
         let mut termination = Termination::StepLimit;
@@ -595,10 +585,10 @@ pub fn run_session(
                 let t = Instant::now();
                 let mut objective =
                     EnvObjective::new(&*env, steps, config.safety_margin, config.safety_barrier);
-                if let Some(value) = value.as_mut() {
-                    objective = objective.with_value(
-                        value,
-                        config.terminal_value,
+                if let Some(risk) = stop_risk.as_mut() {
+                    objective = objective.with_stop_risk(
+                        risk,
+                        config.stop_risk,
                         config.planner.horizon,
                         spec.max_steps,
                     );
@@ -1220,6 +1210,79 @@ mod tests {
 
     /// The weighted training set repeats exactly the transitions near a limit, each right
     /// after itself, and leaves the buffer as it was at weight 1.
+    fn ended(steps: usize, termination: Termination) -> EpisodeRecord {
+        EpisodeRecord {
+            episode: 1,
+            ret: 0.0,
+            success: false,
+            steps,
+            termination,
+            train_loss: 0.0,
+            model_error: None,
+            foresight: None,
+            reward_optimism: None,
+            contact: None,
+            near_limit: None,
+        }
+    }
+
+    #[test]
+    fn stop_labels_mark_the_states_at_most_five_steps_before_a_safety_stop() {
+        let stop = || Termination::Safety {
+            reason: "spring 0 deflected".into(),
+        };
+        let records = [
+            ended(7, stop()),
+            ended(3, Termination::StepLimit),
+            ended(2, stop()),
+            ended(4, Termination::Success),
+        ];
+        let mut buffer = Transitions::new(1, 1);
+        for i in 0..16 {
+            buffer.push(&[i as f32], &[0.0], &[i as f32 + 1.0]).unwrap();
+        }
+        let labels = stop_labels(&buffer, &records).unwrap();
+        let expected = [
+            0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, // 7 steps, the last 5 before the stop
+            0.0, 0.0, 0.0, // a step limit
+            1.0, 1.0, // a stop after 2 steps
+            0.0, 0.0, 0.0, 0.0, // a success
+        ];
+        assert_eq!(labels, expected);
+        assert_eq!(STOP_RISK_STEPS, 5);
+        let err = stop_labels(&buffer, &records[..3]).unwrap_err();
+        assert!(err.to_string().contains("inconsistent"), "{err}");
+    }
+
+    #[test]
+    fn the_stop_risk_charges_a_whole_rollout_its_risk_times_the_stop_charge() {
+        let env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
+        // A risk fitted to "x above 0.5 is risky" on one coordinate of a 1-d state.
+        let states: Vec<f32> = (0..200).map(|i| i as f32 / 200.0).collect();
+        let labels: Vec<f32> = states.iter().map(|&x| f32::from(x > 0.5)).collect();
+        let mut risk = StateValue::fit(1, &states, &labels, &ValueConfig::default(), 3).unwrap();
+        let mut out = [0.0f32; 2];
+        risk.predict(&[0.9, 0.1], &mut out).unwrap();
+        let (p_hi, p_lo) = (out[0], out[1]);
+        assert!(p_hi > 0.8 && p_lo < 0.2, "{out:?}");
+        // After 10 steps and a horizon of 3, 50 − 13 = 37 steps are left.
+        let mut objective =
+            EnvObjective::new(&env, 10, 0.0, 0.0).with_stop_risk(&mut risk, 0.5, 3, 50);
+        let mut charged = [0.0f32; 2];
+        assert!(
+            objective
+                .terminal(&[0.9, 0.1], &[-2.0, -2.0], &mut charged)
+                .unwrap()
+        );
+        assert_eq!(
+            charged,
+            [0.5 * p_hi * -2.0 * 37.0, 0.5 * p_lo * -2.0 * 37.0]
+        );
+        // Off: no terminal term.
+        let mut plain = EnvObjective::new(&env, 10, 0.0, 0.0);
+        assert!(!plain.terminal(&[0.9], &[-2.0], &mut [0.0]).unwrap());
+    }
+
     #[test]
     fn near_limit_weight_repeats_the_transitions_near_a_limit() {
         let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();

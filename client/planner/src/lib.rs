@@ -82,10 +82,16 @@ pub trait Objective {
         Ok(())
     }
     /// The worth of what follows the rollout: `out[r]` (arriving as 0) is added to the
-    /// return of every row still running after the whole horizon, whose state is row r of
-    /// `states`. Returns `false` (the default) when the objective has no such term, and
-    /// then `out` is ignored. A non-finite value is an error.
-    fn terminal(&mut self, _states: &[f32], _out: &mut [f32]) -> Result<bool, String> {
+    /// return of every row still running after the whole horizon; its last state is row r
+    /// of `states` and `rewards[r]` the reward of its last transition. Returns `false`
+    /// (the default) when the objective has no such term, and then `out` is ignored. A
+    /// non-finite value is an error.
+    fn terminal(
+        &mut self,
+        _states: &[f32],
+        _rewards: &[f32],
+        _out: &mut [f32],
+    ) -> Result<bool, String> {
         Ok(false)
     }
 }
@@ -770,7 +776,7 @@ impl CemPlanner {
             self.terminal.clear();
             self.terminal.resize(rows, 0.0);
             if objective
-                .terminal(&self.states, &mut self.terminal)
+                .terminal(&self.states, &self.rewards, &mut self.terminal)
                 .map_err(PlannerError::Termination)?
             {
                 let acc = if per_row {

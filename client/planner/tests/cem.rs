@@ -839,7 +839,13 @@ where
         }
         Ok(())
     }
-    fn terminal(&mut self, states: &[f32], out: &mut [f32]) -> Result<bool, String> {
+    fn terminal(
+        &mut self,
+        states: &[f32],
+        rewards: &[f32],
+        out: &mut [f32],
+    ) -> Result<bool, String> {
+        assert_eq!(rewards.len(), out.len());
         self.rows.set(out.len());
         for (o, s) in out.iter_mut().zip(states.chunks_exact(2)) {
             *o = (self.value)(s);

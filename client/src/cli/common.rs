@@ -56,13 +56,12 @@ pub struct SessionArgs {
     /// transition once.
     #[arg(long, default_value_t = 1, value_parser = parse_count)]
     pub near_limit_weight: usize,
-    /// Weight of a learned terminal value (off at 0): before every planned episode a value
-    /// of the state — the mean reward per step left that the real episodes went on to
-    /// collect from it, a safety stop's charge included — is fitted to the buffer, and the
-    /// planner adds weight × value × steps left at the end of every whole rollout, so it
-    /// sees where a state leads beyond its horizon.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_terminal_value)]
-    pub terminal_value: f32,
+    /// Weight of a learned stop risk beyond the horizon (off at 0): before every planned
+    /// episode a network learns which states came at most 5 steps before a real safety
+    /// stop, and the planner charges every whole rollout weight × that risk × the stop's
+    /// charge at its last state, so it sees a jam 8 steps ahead with a 3-step horizon.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_stop_risk)]
+    pub stop_risk: f32,
 }
 
 /// A count that must be at least 1 (`--particles`): clap names the flag in the error.
@@ -105,12 +104,12 @@ fn parse_safety_barrier(text: &str) -> Result<f32, String> {
     )
 }
 
-/// `--terminal-value`: a finite weight ≥ 0.
-fn parse_terminal_value(text: &str) -> Result<f32, String> {
+/// `--stop-risk`: a finite weight ≥ 0.
+fn parse_stop_risk(text: &str) -> Result<f32, String> {
     parse_bounded(
         text,
         |w| w >= 0.0,
-        "is not a weight ≥ 0: 0 plans without a terminal value, 1 adds it as fitted",
+        "is not a weight ≥ 0: 0 plans without the stop risk, 1 charges it as fitted",
     )
 }
 
@@ -243,7 +242,7 @@ impl SessionArgs {
             safety_margin: self.safety_margin,
             safety_barrier: self.safety_barrier,
             near_limit_weight: self.near_limit_weight,
-            terminal_value: self.terminal_value,
+            stop_risk: self.stop_risk,
         }
     }
 }
