@@ -37,6 +37,9 @@
 //!   and nothing after it, and its state is frozen for the rest of the horizon. A row
 //!   whose prediction is non-finite ends too, at −∞. A plain reward closure never ends a
 //!   row.
+//! - **Beyond the horizon.** [`Objective::terminal`] may add a value of a rollout's last
+//!   state (and last reward) to every row still running after the whole horizon, as POLO
+//!   and TD-MPC add a terminal value; by default it adds nothing.
 //! - **Update.** The `elites` best sequences give the elite mean and (biased, population)
 //!   variance; with momentum `alpha` the new parameters are
 //!   `alpha · old + (1 − alpha) · elite` — mbrl-lib's `alpha` (default 0.1: the elites
