@@ -37,6 +37,8 @@
 //!   and nothing after it, and its state is frozen for the rest of the horizon. A row
 //!   whose prediction is non-finite ends too, at −∞. A plain reward closure never ends a
 //!   row.
+//! - **Smoothness.** [`CemConfig::smoothness`] (off by default) charges a sequence for
+//!   how much its actions change, from the action applied last on.
 //! - **Beyond the horizon.** [`Objective::terminal`] may add a value of a rollout's last
 //!   state (and last reward) to every row still running after the whole horizon, as POLO
 //!   and TD-MPC add a terminal value; by default it adds nothing.
@@ -181,6 +183,10 @@ fn is_false(b: &bool) -> bool {
     !*b
 }
 
+fn is_zero(x: &f32) -> bool {
+    *x == 0.0
+}
+
 impl PlanChoice {
     fn is_mean_elites(&self) -> bool {
         *self == PlanChoice::MeanElites
@@ -223,6 +229,12 @@ pub struct CemConfig {
     /// the first (broadest) iteration; the plan is kept when every one is flagged. Off by default and then left out of the serialised form.
     #[serde(skip_serializing_if = "is_false")]
     pub shield: bool,
+    /// Weight of a penalty on how much a sequence's actions change: its return loses
+    /// `smoothness · Σ_h Σ_j ((a_h,j − a_h−1,j) / (high_j − low_j))²`, where a_−1 is the
+    /// action applied last (the bounds' midpoint after [`CemPlanner::reset`]). 0 (the
+    /// default, left out of the serialised form) plans without it.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub smoothness: f32,
     /// Seed of the sampling RNG.
     pub seed: u64,
 }
@@ -240,6 +252,7 @@ impl Default for CemConfig {
             particle_return: ParticleReturn::Mean,
             plan_choice: PlanChoice::MeanElites,
             shield: false,
+            smoothness: 0.0,
             seed: 0,
         }
     }
@@ -286,6 +299,12 @@ impl CemConfig {
                     "momentum must be in [0, 1), got {} (1 would never move)",
                     self.alpha
                 ),
+            ));
+        }
+        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
+            return Err(PlannerError::config(
+                "smoothness",
+                format!("must be a finite weight ≥ 0, got {}", self.smoothness),
             ));
         }
         let rows = self.samples.checked_mul(self.particles);
@@ -424,6 +443,32 @@ struct ShieldScratch {
     ends: Vec<Option<f32>>,
 }
 
+/// How much sequence `s` of a step-major population (`horizon × samples × A`) changes
+/// its action, from `previous` on: `Σ_h Σ_j ((a_h,j − a_h−1,j) / (high_j − low_j))²`.
+fn sequence_change(
+    population: &[f32],
+    samples: usize,
+    s: usize,
+    previous: &[f32],
+    low: &[f32],
+    high: &[f32],
+) -> f32 {
+    let a = previous.len();
+    let horizon = population.len() / (samples * a);
+    let mut last = previous;
+    let mut sum = 0.0f32;
+    for h in 0..horizon {
+        let r = h * samples + s;
+        let step = &population[r * a..(r + 1) * a];
+        for j in 0..a {
+            let d = (step[j] - last[j]) / (high[j] - low[j]);
+            sum += d * d;
+        }
+        last = step;
+    }
+    sum
+}
+
 /// Copies sequence `s` of a step-major population (`horizon × samples × A`) into `out`
 /// (`horizon × A`).
 fn gather_sequence(population: &[f32], samples: usize, a: usize, s: usize, out: &mut [f32]) {
@@ -545,6 +590,8 @@ impl CemPlanner {
     /// restart it).
     pub fn reset(&mut self) {
         fill_tiled(&mut self.warm_start, &self.midpoint);
+        // The action before an episode's first, for `smoothness`: the arm at rest.
+        self.action.copy_from_slice(&self.midpoint);
     }
 
     /// Restarts the sampling RNG from `seed`.
@@ -814,10 +861,24 @@ impl CemPlanner {
                 1.0 / particles as f32
             };
             let mut finite_count = 0usize;
-            for ret in &mut self.returns {
+            let smoothness = self.config.smoothness;
+            for (s, ret) in self.returns.iter_mut().enumerate() {
                 *ret = if ret.is_finite() {
                     finite_count += 1;
-                    *ret * inv_particles
+                    let mean = *ret * inv_particles;
+                    if smoothness > 0.0 {
+                        let change = sequence_change(
+                            &self.population,
+                            samples,
+                            s,
+                            &self.action,
+                            &self.action_low,
+                            &self.action_high,
+                        );
+                        mean - smoothness * change
+                    } else {
+                        mean
+                    }
                 } else {
                     f32::NEG_INFINITY
                 };

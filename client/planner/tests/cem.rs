@@ -932,3 +932,67 @@ fn an_ended_row_earns_no_terminal_value_and_a_non_finite_value_is_an_error() {
         "{err}"
     );
 }
+
+#[test]
+fn smoothness_keeps_the_plan_near_the_action_applied_last() {
+    // The goal pulls the point mass to +x; a smooth plan starts from the last action
+    // (the midpoint, 0, after a reset) and changes it less per step than a plain one.
+    let change = |p: &CemPlanner| {
+        let mut last = [0.0f32, 0.0];
+        let mut sum = 0.0f32;
+        for a in p.last_plan().chunks_exact(2) {
+            // Each dimension's range is 2.
+            sum += ((a[0] - last[0]) / 2.0).powi(2) + ((a[1] - last[1]) / 2.0).powi(2);
+            last = [a[0], a[1]];
+        }
+        sum
+    };
+    let mut plain = planner(with(|c| c.seed = 4), 2);
+    plain
+        .act(&mut integrator(), &[0.0, 0.0], goal_reward([0.3, 0.0]))
+        .unwrap();
+    let mut smooth = planner(
+        with(|c| {
+            c.seed = 4;
+            c.smoothness = 1.0;
+        }),
+        2,
+    );
+    smooth
+        .act(&mut integrator(), &[0.0, 0.0], goal_reward([0.3, 0.0]))
+        .unwrap();
+    assert!(
+        change(&smooth) < 0.5 * change(&plain),
+        "smooth {:?} against plain {:?}",
+        smooth.last_plan(),
+        plain.last_plan()
+    );
+    // Still heading for the goal.
+    assert!(smooth.last_plan()[0] > 0.0, "{:?}", smooth.last_plan());
+
+    for bad in [-0.1, f32::NAN, f32::INFINITY] {
+        let config = with(|c| c.smoothness = 0.0);
+        let err = CemPlanner::new(
+            CemConfig {
+                smoothness: bad,
+                ..config
+            },
+            &[-1.0, -1.0],
+            &[1.0, 1.0],
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("smoothness"), "{bad}: {err}");
+    }
+}
+
+#[test]
+fn the_smoothness_default_is_left_out_of_the_serialised_config() {
+    let json = serde_json::to_string(&CemConfig::default()).unwrap();
+    assert!(!json.contains("smoothness"), "{json}");
+    let smooth = CemConfig {
+        smoothness: 0.5,
+        ..CemConfig::default()
+    };
+    let back: CemConfig = serde_json::from_str(&serde_json::to_string(&smooth).unwrap()).unwrap();
+    assert_eq!(back, smooth);
+}

@@ -128,8 +128,23 @@ pub struct PlannerArgs {
     /// CEM iterations per step.
     #[arg(long, default_value_t = CemConfig::default().iterations)]
     pub iterations: usize,
+    /// Weight of a penalty on changing the action (off at 0): a sequence's return loses
+    /// this much per unit of squared change between consecutive actions, each dimension
+    /// scaled by its range, from the action applied last on. Smooth commands excite the
+    /// gripper's springs less.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_smoothness)]
+    pub smoothness: f32,
     #[command(flatten)]
     pub sampling: SamplingArgs,
+}
+
+/// `--smoothness`: a finite weight ≥ 0.
+fn parse_smoothness(text: &str) -> Result<f32, String> {
+    parse_bounded(
+        text,
+        |w| w >= 0.0,
+        "is not a weight ≥ 0: 0 plans without it, 1 charges a full-range step 1 per dimension",
+    )
 }
 
 /// PETS's trajectory sampling: particles per action sequence and how they propagate.
@@ -214,6 +229,7 @@ impl PlannerArgs {
             particle_return: self.sampling.particle_return.into(),
             plan_choice: self.sampling.plan_choice.into(),
             shield: self.sampling.shield,
+            smoothness: self.smoothness,
             ..CemConfig::default()
         }
     }
