@@ -106,8 +106,8 @@ pub struct SessionConfig {
     /// transition once.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub near_limit_weight: usize,
-    /// Weight of the learned stop risk beyond the horizon (docs/method.md, "A stop risk
-    /// beyond the horizon"). Before every planned episode a network is fitted to the
+    /// Weight of the learned stop risk beyond the horizon (docs/method.md, "Termination-aware
+    /// planning"). Before every planned episode a network is fitted to the
     /// buffer's states: 1 where the real episode ended in a safety stop within
     /// [`STOP_RISK_STEPS`] steps, else 0. The planner charges every rollout that runs its
     /// whole horizon `weight · risk(s_H)` times the stop charge at its last state. 0 (the
@@ -1208,8 +1208,7 @@ mod tests {
         );
     }
 
-    /// The weighted training set repeats exactly the transitions near a limit, each right
-    /// after itself, and leaves the buffer as it was at weight 1.
+    /// The record of an episode of `steps` steps that ended by `termination`.
     fn ended(steps: usize, termination: Termination) -> EpisodeRecord {
         EpisodeRecord {
             episode: 1,
@@ -1283,6 +1282,8 @@ mod tests {
         assert!(!plain.terminal(&[0.9], &[-2.0], &mut [0.0]).unwrap());
     }
 
+    /// The weighted training set repeats exactly the transitions near a limit, each right
+    /// after itself, and leaves the buffer as it was at weight 1.
     #[test]
     fn near_limit_weight_repeats_the_transitions_near_a_limit() {
         let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();

@@ -1,12 +1,12 @@
-//! A learned state value: what the rest of an episode is worth from a state, per step
-//! left, fitted to the returns the real episodes went on to collect (Monte Carlo, as in
-//! LOOP's and POLO's terminal values). The planner adds it at the end of its short
-//! rollouts, so a state from which the episode tends to end in a safety stop scores as
-//! that stop's charge before the rollout reaches it.
+//! A learned function of the state alone, fitted to one target per state: the MBRL loop's
+//! stop risk beyond the planner's horizon (its targets: 1 for a state that came at most a
+//! few steps before a real safety stop, else 0), or any other value of what a state leads
+//! to (docs/results/planner-pilots, "A learned term beyond the horizon", also tried the
+//! Monte Carlo return per step left).
 //!
-//! The value is refitted from scratch on the whole replay buffer (a fresh network from a
-//! given seed), so it is a pure function of the buffer and the seed: nothing of it needs
-//! to be checkpointed.
+//! It is fitted from scratch (a fresh network from a given seed), so it is a pure function
+//! of its data and the seed: a caller that refits it on the same buffer needs nothing of it
+//! checkpointed. Predictions are clamped to the range of the training targets.
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
