@@ -84,6 +84,28 @@ fn assert_same_files(a: &Path, b: &Path, files: &[&str], what: &str) {
     }
 }
 
+/// Starts `command`, a run into `out`, and kills it once its checkpoint `checkpoint`
+/// exists, before the run has finished.
+fn kill_once_written(mut command: std::process::Command, out: &Path, checkpoint: &str) {
+    let mut child = command
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let ckpt = out.join("checkpoints").join(checkpoint);
+    let start = Instant::now();
+    while !ckpt.exists() && start.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(ckpt.exists(), "no checkpoint {checkpoint} was written");
+    assert!(
+        !out.join("sessions.json").exists(),
+        "the run finished before it could be killed"
+    );
+}
+
 fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
@@ -142,23 +164,7 @@ fn same_seed_same_numbers_and_kill_resume_matches() {
 
     // Kill a run once its first checkpoint exists, then resume it.
     let c = dir.path().join("c");
-    let mut child = run_command(&c, &src, &[])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let ckpt = c.join("checkpoints").join("session-0.ckpt");
-    let start = Instant::now();
-    while !ckpt.exists() && start.elapsed() < Duration::from_secs(120) {
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
-    assert!(ckpt.exists(), "no checkpoint was written");
-    assert!(
-        !c.join("sessions.json").exists(),
-        "the run finished before it could be killed"
-    );
+    kill_once_written(run_command(&c, &src, &[]), &c, "session-0.ckpt");
     common::ok(&run(&c, &src, &["--resume"]));
     assert_same_files(
         &a,
@@ -259,23 +265,7 @@ fn a_run_with_the_stop_risk_changes_the_plans_and_resumes_to_the_same_result() {
 
     // Killed once the second session has its first checkpoint, then resumed.
     let c = dir.path().join("c");
-    let mut child = scratch_command(&c, &risk)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let ckpt = c.join("checkpoints").join("session-1.ckpt");
-    let start = Instant::now();
-    while !ckpt.exists() && start.elapsed() < Duration::from_secs(120) {
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    child.kill().unwrap();
-    child.wait().unwrap();
-    assert!(ckpt.exists(), "no checkpoint was written");
-    assert!(
-        !c.join("sessions.json").exists(),
-        "the run finished before it could be killed"
-    );
+    kill_once_written(scratch_command(&c, &risk), &c, "session-1.ckpt");
     common::ok(
         &scratch_command(&c, &["--stop-risk", "3", "--resume"])
             .output()
