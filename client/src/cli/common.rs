@@ -59,7 +59,8 @@ pub struct SessionArgs {
     /// Weight of a learned stop risk beyond the horizon (off at 0): before every planned
     /// episode a network learns which states came at most 5 steps before a real safety
     /// stop, and the planner charges every whole rollout weight × that risk × the stop's
-    /// charge at its last state, so it sees a jam 8 steps ahead with a 3-step horizon.
+    /// charge at its last state, to weigh a stop up to 8 steps ahead with a 3-step horizon.
+    /// On the simulator it traded stops for step limits (docs/results/planner-pilots).
     #[arg(long, default_value_t = 0.0, value_parser = parse_stop_risk)]
     pub stop_risk: f32,
 }
@@ -130,8 +131,8 @@ pub struct PlannerArgs {
     pub iterations: usize,
     /// Weight of a penalty on changing the action (off at 0): a sequence's return loses
     /// this much per unit of squared change between consecutive actions, each dimension
-    /// scaled by its range, from the action applied last on. Smooth commands excite the
-    /// gripper's springs less.
+    /// scaled by its range, from the action applied last on. Smooth commands are kinder to
+    /// an arm; on the simulator they did not remove the stops (docs/results/planner-pilots).
     #[arg(long, default_value_t = 0.0, value_parser = parse_smoothness)]
     pub smoothness: f32,
     #[command(flatten)]
