@@ -279,8 +279,8 @@ fn a_run_with_the_stop_risk_changes_the_plans_and_resumes_to_the_same_result() {
     );
 }
 
-/// A safety margin outside [0, 1), or a barrier or stop risk that is negative or not
-/// finite, is refused naming the flag, and nothing is written.
+/// A safety margin outside [0, 1), or a barrier, stop risk or smoothness weight that is
+/// negative or not finite, is refused naming the flag, and nothing is written.
 #[test]
 fn bad_safety_margins_barriers_and_weights_are_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
@@ -290,6 +290,7 @@ fn bad_safety_margins_barriers_and_weights_are_refused_naming_the_flag() {
         ("--safety-barrier", ["-0.1", "NaN", "inf", "some"]),
         ("--near-limit-weight", ["0", "-1", "1.5", "many"]),
         ("--stop-risk", ["-1", "NaN", "inf", "high"]),
+        ("--smoothness", ["-0.5", "NaN", "inf", "smooth"]),
     ];
     for (flag, values) in cases {
         for value in values {

@@ -443,6 +443,17 @@ struct ShieldScratch {
     ends: Vec<Option<f32>>,
 }
 
+/// The running returns the rollout rows add into: one per row when the worst particle
+/// scores a sequence, else one per sequence. A function of the two fields, not of the
+/// planner, so the caller can borrow its alive flags beside it.
+fn accumulator<'a>(
+    per_row: bool,
+    row_returns: &'a mut [f32],
+    returns: &'a mut [f32],
+) -> &'a mut [f32] {
+    if per_row { row_returns } else { returns }
+}
+
 /// How much sequence `s` of a step-major population (`horizon × samples × A`) changes
 /// its action, from `previous` on: `Σ_h Σ_j ((a_h,j − a_h−1,j) / (high_j − low_j))²`.
 fn sequence_change(
@@ -768,11 +779,8 @@ impl CemPlanner {
                             .copy_from_slice(&self.states[r * d..(r + 1) * d]);
                         if alive {
                             self.alive[r] = false;
-                            let acc = if per_row {
-                                &mut self.row_returns
-                            } else {
-                                &mut self.returns
-                            };
+                            let acc =
+                                accumulator(per_row, &mut self.row_returns, &mut self.returns);
                             acc[slot_of(r)] = f32::NEG_INFINITY;
                         }
                     }
@@ -793,11 +801,7 @@ impl CemPlanner {
                         &mut self.ends,
                     )
                     .map_err(PlannerError::Termination)?;
-                let acc = if per_row {
-                    &mut self.row_returns
-                } else {
-                    &mut self.returns
-                };
+                let acc = accumulator(per_row, &mut self.row_returns, &mut self.returns);
                 for r in 0..rows {
                     if !self.alive[r] {
                         continue;
@@ -829,11 +833,7 @@ impl CemPlanner {
                 .terminal(&self.states, &self.rewards, &mut self.terminal)
                 .map_err(PlannerError::Termination)?
             {
-                let acc = if per_row {
-                    &mut self.row_returns
-                } else {
-                    &mut self.returns
-                };
+                let acc = accumulator(per_row, &mut self.row_returns, &mut self.returns);
                 for r in 0..rows {
                     if !self.alive[r] {
                         continue;
