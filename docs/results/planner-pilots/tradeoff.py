@@ -125,6 +125,17 @@ def table_rows(runs):
     return out
 
 
+def frame(axis, ylim, ylabel, title):
+    """Both panels: stop share on x, the 40 % stop target, the grid."""
+    axis.axvline(0.40, color="crimson", ls="--", lw=1)
+    axis.set_xlim(0, 1)
+    axis.set_ylim(*ylim)
+    axis.set_xlabel("planned episodes ending in a safety stop")
+    axis.set_ylabel(ylabel)
+    axis.set_title(title, fontsize=9.5)
+    axis.grid(alpha=0.3)
+
+
 def main():
     out = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE / "tradeoff.svg"
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(13, 5.6), width_ratios=[1.35, 1])
@@ -152,16 +163,10 @@ def main():
     s, c = pilot(DEFAULT)
     print(f"| default | TRANS-AM | {s:.2f} | {c:.2f} |")
     ax.scatter([s], [c], marker="*", s=260, color="black", zorder=4, label="default planner")
-    ax.axvline(0.40, color="crimson", ls="--", lw=1)
     ax.text(0.29, 0.58, "issue 12: stops ≤ 0.40", color="crimson", fontsize=8)
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 0.6)
-    ax.set_xlabel("planned episodes ending in a safety stop")
-    ax.set_ylabel("planned episodes that succeed")
-    ax.set_title("Pilot setting (TRANS-AM, φ = +0.3, K = 2, seeds 0–3; 76 planned episodes each)",
-                 fontsize=9.5)
+    frame(ax, (0, 0.6), "planned episodes that succeed",
+          "Pilot setting (TRANS-AM, φ = +0.3, K = 2, seeds 0–3; 76 planned episodes each)")
     ax.legend(fontsize=7, loc="upper right", framealpha=0.9)
-    ax.grid(alpha=0.3)
 
     a = table_rows(RESULTS / "table1-10seeds-term" / "runs")
     b = table_rows(RESULTS / "table1-10seeds-barrier" / "runs")
@@ -176,15 +181,10 @@ def main():
         bx.scatter([s0], [n0], color=color, s=40, zorder=3)
         bx.scatter([s1], [n1], color=color, s=40, marker="s", zorder=3)
         bx.annotate(label, (s0, n0), textcoords="offset points", xytext=(5, 2), fontsize=8, color=color)
-    bx.axvline(0.40, color="crimson", ls="--", lw=1)
     bx.axhline(0.90, color="crimson", ls="--", lw=1)
     bx.text(0.02, 0.905, "success by 20 ≥ 0.9 (K ≥ 2)", color="crimson", fontsize=8)
-    bx.set_xlim(0, 1)
-    bx.set_ylim(0.5, 1.02)
-    bx.set_xlabel("planned episodes ending in a safety stop")
-    bx.set_ylabel("sessions that succeeded by episode 20")
-    bx.set_title("Table I, 10 seeds: default (●) → --safety-barrier 0.02 (■)", fontsize=9.5)
-    bx.grid(alpha=0.3)
+    frame(bx, (0.5, 1.02), "sessions that succeeded by episode 20",
+          "Table I, 10 seeds: default (●) → --safety-barrier 0.02 (■)")
     fig.tight_layout()
     fig.savefig(out, metadata={"Date": None})
     print(f"\nwrote {out.name}")
