@@ -142,7 +142,6 @@ def main():
     families = list(dict.fromkeys(f for f, _, _ in PILOTS)) + ["reward's alignment weight"]
     print("| lever | pilot | stops | successes |\n|---|---|---|---|")
     for i, fam in enumerate(families):
-        pts = []
         if fam == "reward's alignment weight":
             pts = [(f"alignment {w}", s, c) for w, s, c in alignment_rows()]
         else:
