@@ -1,4 +1,4 @@
-//! Statistics of the evaluation protocol (SPEC §5): first success, success rate up to e,
+//! Statistics of docs/reference.md "Evaluation protocol": first success, success rate up to e,
 //! mean ± standard deviation / standard error, and tests that fit its data — the
 //! Mann–Whitney U test (unpaired), the Wilcoxon signed-rank test (paired: two methods'
 //! sessions on the same target with the same seed share every episode's initial
@@ -34,7 +34,8 @@ pub fn first_success(successes: &[bool]) -> Option<usize> {
     successes.iter().position(|&s| s).map(|i| i + 1)
 }
 
-/// Fraction of sessions whose first success is at or before episode `e` (SPEC §5).
+/// Fraction of sessions whose first success is at or before episode `e`
+/// (docs/reference.md "Evaluation protocol").
 pub fn success_rate_up_to(first_successes: &[Option<usize>], e: usize) -> f64 {
     if first_successes.is_empty() {
         return 0.0;
@@ -184,7 +185,8 @@ pub struct FirstSuccess {
 }
 
 /// Mean ± standard error (and sample s.d.) of the first success over the sessions that
-/// succeeded, and how many never did (SPEC §5, the paper's Tables I–II).
+/// succeeded, and how many never did (docs/reference.md "Evaluation protocol", the
+/// paper's Tables I–II).
 pub fn first_success_summary(first_successes: &[Option<usize>]) -> FirstSuccess {
     let succeeded: Vec<f64> = first_successes
         .iter()

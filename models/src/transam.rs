@@ -1,7 +1,7 @@
-//! The TRANS-AM target model (paper §III, Eq. (1)–(3); SPEC §2): K frozen source models
-//! and an auxiliary ensemble, combined per state dimension by a learned (K+1)×D matrix
-//! θ_agg, trained jointly with the auxiliary model by back-propagating the one-step
-//! prediction loss.
+//! The TRANS-AM target model (paper §III, Eq. (1)–(3); docs/reference.md "Method"): K
+//! frozen source models and an auxiliary ensemble, combined per state dimension by a
+//! learned (K+1)×D matrix θ_agg, trained jointly with the auxiliary model by
+//! back-propagating the one-step prediction loss.
 //!
 //! # Decisions the paper leaves open
 //!

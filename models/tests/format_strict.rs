@@ -1,5 +1,6 @@
-//! One test per rule of the strict reader (SPEC §7, docs/model-format.md "Validation"),
-//! each asserting the specific error variant and that its message names the culprit.
+//! One test per rule of the strict reader (docs/reference.md "Model files",
+//! docs/model-format.md "Validation rules"), each asserting the specific error variant and
+//! that its message names the culprit.
 
 // Test helpers panic on failure, which is how a test fails.
 #![allow(clippy::unwrap_used, clippy::expect_used)]

@@ -1,4 +1,4 @@
-//! The TRANS-AM model registry (SPEC §1, §7): source models and transfer runs over HTTP,
+//! The TRANS-AM model registry (docs/reference.md "Product", "Model files"): source models and transfer runs over HTTP,
 //! stored in SQLite (WAL) or PostgreSQL (`db`) with content-addressed blobs, bearer-token auth with scopes,
 //! RFC 9457 problem details for every error, an OpenAPI document generated from the
 //! handlers, and a server-rendered web view of weight matrices and learning curves.

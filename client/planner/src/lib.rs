@@ -4,8 +4,8 @@
 //! [`CemPlanner::act`] optimises a sequence of `horizon` actions by the cross-entropy method
 //! and returns the first one; the MBRL loop applies it, observes the next state, and calls
 //! `act` again (receding horizon). The planner is a re-implementation of mbrl-lib's
-//! `CEMOptimizer` + `TrajectoryOptimizer` (the reference PETS code, SPEC §3), with these
-//! semantics, chosen to match it:
+//! `CEMOptimizer` + `TrajectoryOptimizer` (the reference PETS code, docs/reference.md
+//! "Hyper-parameters"), with these semantics, chosen to match it:
 //!
 //! - **Distribution.** A diagonal Gaussian over the `horizon × action_dim` sequence. The
 //!   mean starts at the bounds' midpoint (after [`CemPlanner::reset`]) or at the previous
@@ -193,9 +193,9 @@ impl PlanChoice {
     }
 }
 
-/// Hyper-parameters of the planner. The defaults are the paper's (SPEC §3: horizon 3,
+/// Hyper-parameters of the planner. The defaults are the paper's (horizon 3,
 /// 300 samples, 100 elites) and mbrl-lib's for what the paper leaves open (5 iterations,
-/// momentum 0.1, TS1 with 1 particle).
+/// momentum 0.1, TS1 with 1 particle; docs/reference.md "Hyper-parameters").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CemConfig {

@@ -1,4 +1,5 @@
-//! The built-in soft-robot peg-in-hole simulator on Box2D (paper §IV-A, SPEC §4).
+//! The built-in soft-robot peg-in-hole simulator on Box2D (paper §IV-A; docs/reference.md
+//! "Simulator").
 //!
 //! A kinematic (velocity-controlled) wrist carries a dynamic gripper holding a peg on
 //! eight spring-loaded distance joints; a static surface tilted by φ has a hole whose

@@ -18,7 +18,7 @@ use transam_planner::{CemConfig, CemPlanner};
 
 use crate::cli::common::{SamplingArgs, parse_count};
 
-/// State and action sizes of the simulated peg-in-hole task (SPEC §4).
+/// State and action sizes of the simulated peg-in-hole task (docs/reference.md "Simulator").
 const STATE_DIM: usize = 8;
 const ACTION_DIM: usize = 3;
 
@@ -234,7 +234,7 @@ fn target_model(k: usize, aux: &EnsembleConfig, seed: u64) -> Result<TransAm> {
     TransAm::new(sources, STATE_DIM, ACTION_DIM, &config, seed).context("building the target model")
 }
 
-/// The reward of the mbrl-lib anchor (`shared/anchors/pets_step.py`): −‖peg position‖²,
+/// The reward of the mbrl-lib anchor (`client/planner/bench/pets_step.py`): −‖peg position‖²,
 /// the hole being at the origin.
 fn peg_distance_reward(_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]) {
     for (o, n) in out.iter_mut().zip(next.chunks_exact(STATE_DIM)) {

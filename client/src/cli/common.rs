@@ -114,7 +114,8 @@ fn parse_stop_risk(text: &str) -> Result<f32, String> {
     )
 }
 
-/// The CEM-MPC planner (defaults: the paper's, SPEC §3, and mbrl-lib's where it is silent).
+/// The CEM-MPC planner (defaults: the paper's, and mbrl-lib's where it is silent; see
+/// docs/reference.md "Hyper-parameters").
 #[derive(Debug, Clone, Args)]
 pub struct PlannerArgs {
     /// MPC horizon.

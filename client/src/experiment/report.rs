@@ -12,7 +12,7 @@ use crate::plots::{self, AUX_COLOR, Curve, Curve3};
 use crate::sources::{LoadedSource, row_labels};
 use crate::stats;
 
-/// Episodes at which the success rate is reported (SPEC §5).
+/// Episodes at which the success rate is reported (docs/reference.md "Evaluation protocol").
 pub const SUCCESS_RATE_AT: [usize; 4] = [5, 10, 15, 20];
 
 /// A source as it appears in reports.

@@ -1,9 +1,10 @@
 //! The paper's simulation study (Tables I–II, Figs. 4–5) on our simulator.
 //!
-//! Protocol (SPEC §4–5): one source model per φ, trained once by MBRL from scratch and
-//! cached; for every source set of a row, every target φ of the seven except the set's
-//! own; `seeds` sessions per (source set, target); the scratch baseline on every target.
-//! A row's first-success sample pools its sessions over source sets and targets.
+//! Protocol (docs/reference.md, "Simulator" and "Evaluation protocol"): one source model
+//! per φ, trained once by MBRL from scratch and cached; for every source set of a row,
+//! every target φ of the seven except the set's own; `seeds` sessions per (source set,
+//! target); the scratch baseline on every target. A row's first-success sample pools its
+//! sessions over source sets and targets.
 //!
 //! Each row is compared with the baseline three ways (every test two-sided):
 //! - **Mann–Whitney U**, unpaired: the row's sessions against the baseline sessions on the
@@ -47,7 +48,8 @@ use crate::training::{SourceTraining, train_source_file};
 /// The seven hole orientations.
 pub const PHIS: [f64; 7] = transam_sim::PAPER_PHIS;
 
-/// Source sets of Table I by K (SPEC §4, with the paper's two typos read as documented).
+/// Source sets of Table I by K (the paper's two typos read as docs/reference.md "Simulator"
+/// documents).
 pub fn table1_source_sets() -> Vec<(usize, Vec<Vec<f64>>)> {
     vec![
         (1, vec![vec![-0.6], vec![0.0], vec![0.6]]),

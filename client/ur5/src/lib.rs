@@ -1,4 +1,4 @@
-//! The UR5 bridge environment driver (paper §V, SPEC §6).
+//! The UR5 bridge environment driver (paper §V, docs/reference.md "UR5 and RTDE").
 //!
 //! - [`rtde`]: the RTDE protocol (framing, recipes, data packages) and a blocking client.
 //! - [`emulator`]: a protocol-faithful controller emulator (RTDE, secondary interface,

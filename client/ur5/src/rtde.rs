@@ -1,5 +1,5 @@
 //! RTDE (Real-Time Data Exchange, UR controller TCP 30004): framing, messages, data
-//! packages, and a blocking client (SPEC §6).
+//! packages, and a blocking client (docs/reference.md "UR5 and RTDE").
 //!
 //! A packet is `u16 size` (including the 3 header bytes) + `u8 type` + payload, all
 //! big-endian. [`FrameDecoder`] turns an arbitrary byte stream (split or coalesced TCP
@@ -139,7 +139,8 @@ impl FrameDecoder {
     }
 }
 
-/// RTDE data types (SPEC §6 type codes), named as the controller names them.
+/// RTDE data types (type codes: docs/reference.md "UR5 and RTDE"), named as the
+/// controller names them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DataType {
     Bool,

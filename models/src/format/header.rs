@@ -1,5 +1,5 @@
-//! The strict safetensors header reader: every rule of SPEC §7 is checked here, before any
-//! tensor is built, with one [`FormatError`] variant per violation.
+//! The strict safetensors header reader: every rule of docs/reference.md "Model files" is
+//! checked here, before any tensor is built, with one [`FormatError`] variant per violation.
 
 use std::collections::{BTreeMap, HashSet};
 use std::fmt;

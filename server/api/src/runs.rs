@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-/// The values of e for "success rate up to e" (SPEC §5).
+/// The values of e for "success rate up to e" (docs/reference.md "Evaluation protocol").
 pub const SUCCESS_HORIZONS: [u32; 4] = [5, 10, 15, 20];
 
 pub const METHODS: [&str; 4] = ["transam", "no-aux", "mean-agg", "scratch"];

@@ -350,7 +350,7 @@ async fn model_page(
     Ok(page(&format!("Model {}", short(&m.digest)), false, &b))
 }
 
-/// Column names for the state dimensions (SPEC §4 for the simulator).
+/// Column names for the state dimensions (docs/reference.md "Simulator" for the simulator).
 fn state_names(run: &RunRecord) -> Vec<String> {
     let d = run.state_dim as usize;
     if run.instance.driver == "sim" && d == 8 {
