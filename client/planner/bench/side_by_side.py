@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Our act() against mbrl-lib's PETS act(), side by side on this machine, now.
 
-Runs `transam bench planner --json` and `shared/anchors/pets_step.py` alternately (the
+Runs `transam bench planner --json` and `pets_step.py` (beside this script) alternately (the
 order flips every round), N rounds of each configuration, and prints every round's ratio
 (mbrl-lib time / ours) and their median. The machine is shared and noisy: a figure from
 another run is not a ratio, so only ratios measured here, round by round, are quoted.
@@ -23,7 +23,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[3]
-ANCHOR = ROOT.parent / "shared" / "anchors" / "pets_step.py"
+# mbrl-lib's PETS act(), timed by our driver beside this script.
+ANCHOR = Path(__file__).resolve().parent / "pets_step.py"
 
 
 def cpu_model() -> str | None:
