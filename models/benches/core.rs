@@ -3,8 +3,8 @@
 //! epoch over 2,000 transitions, and the matrix product behind them (nalgebra's
 //! matrixmultiply vs the packed inference kernel).
 //!
-//! `CARGO_TARGET_DIR=/work/target-core cargo bench -p transam-models --bench core`
-//! (single thread; numbers in docs/method.md).
+//! `CARGO_TARGET_DIR=$SCRATCH/target-core cargo bench -p transam-models --bench core`
+//! (`$SCRATCH`: any directory outside the repository; single thread; numbers in docs/method.md).
 //!
 //! Times are the benchmark thread's **CPU time** (`CLOCK_THREAD_CPUTIME_ID`), not wall
 //! time: the 2 cores here are shared with other builds, and CPU time stays meaningful under

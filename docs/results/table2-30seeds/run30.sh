@@ -3,9 +3,11 @@
 # two differed most over seeds 0-9 (|difference of the censored means|: 3.3, then a tie of
 # three at 1.7).
 set -e
-B=/work/exp/transam-t2
-S=/work/exp/t1/sources
-X=/work/exp/t1/extra
+# B: the transam binary (Table II's, dfe2d30); S: the sources/ directory of the Table II run;
+# X: where the sessions go (analyze.py reads them from DIR/extra, DIR the Table II run).
+B=${B:?set B to the transam binary}
+S=${S:?set S to the sources/ directory of the Table II run}
+X=${X:?set X to the output directory, DIR/extra for the Table II run DIR}
 for setting in "m06_m03 0.0" "m06_m03 0.3" "m06_m03 0.6" "m06_p06 0.9"; do
   set -- $setting
   case $1 in

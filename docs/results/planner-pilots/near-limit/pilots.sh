@@ -1,6 +1,6 @@
 #!/bin/bash
 # The near-limit pilots of session 16 (docs/results/planner-pilots/README.md, "The error near the limits").
-T=${T:-transam}; S=/work/exp/t1/sources; SRC=$S/sim-m06.safetensors,$S/sim-p06.safetensors
+T=${T:-transam}; S=${S:?set S to the sources/ directory of a Table I run: transam experiment table1 --out DIR writes DIR/sources}; SRC=$S/sim-m06.safetensors,$S/sim-p06.safetensors
 run() { out=$1; shift; $T run --phi 0.3 --seeds 4 --threads 1 "$@" --out $out > $out.log 2>&1; }
 run transam --sources $SRC &
 run mean-agg --sources $SRC --method mean-agg; wait

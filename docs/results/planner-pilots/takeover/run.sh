@@ -5,7 +5,7 @@
 # weights come from `transam experiment table1 --seeds 1 --out DIR`, DIR/sources).
 # About 12 min per command on 2 cores.
 set -eu
-S=${S:-/work/exp/t1/sources}
+S=${S:?set S to the sources/ directory of a Table I run: transam experiment table1 --out DIR writes DIR/sources}
 cargo run --release -p transam --example oracle_takeover -- --phi 0.3 \
     --sources $S/sim-m06.safetensors,$S/sim-p06.safetensors --seeds 4 > transam.txt
 cargo run --release -p transam --example oracle_takeover -- --phi 0.3 --seeds 4 > scratch.txt

@@ -3,7 +3,7 @@
 # horizon"). T: the transam binary of the revision named per run; S as in the other pilots.
 # About 3 min per line, two at a time on 2 cores.
 set -eu
-T=${T:-transam}; S=${S:-/work/exp/t1/sources}; SRC=$S/sim-m06.safetensors,$S/sim-p06.safetensors
+T=${T:-transam}; S=${S:?set S to the sources/ directory of a Table I run: transam experiment table1 --out DIR writes DIR/sources}; SRC=$S/sim-m06.safetensors,$S/sim-p06.safetensors
 run() { out=$1; shift; $T run --phi 0.3 --seeds 4 --threads 1 "$@" --out $out > $out.log 2>&1; }
 # Revision 357edf9 (--terminal-value: the Monte Carlo return per step left, clamped to the
 # targets' range); return-w1-unclamped is the same without the clamp (its diff: the
