@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
-use crate::linalg::Float;
+use crate::float::Float;
 
 /// Adam's moments as plain data (checkpoints resume training exactly where it stopped).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -65,6 +65,26 @@ impl AdamConfig {
     }
 }
 
+/// A [`Float`] with its compiled copy of Adam's update loop: [`update`] on the widest
+/// vectors this CPU has. f64 runs the baseline copy (the default); f32's AVX-512 copy sits
+/// with the workspace's other `#[target_feature]` code in the `packed` module, which
+/// implements this trait for f32.
+pub trait AdamStep: Float {
+    /// [`update`] on the widest copy this CPU has; `false` when an updated parameter is
+    /// not finite.
+    fn adam_update(
+        params: &mut [Self],
+        grads: &[Self],
+        m: &mut [Self],
+        v: &mut [Self],
+        k: &StepConsts<Self>,
+    ) -> bool {
+        update(params, grads, m, v, k)
+    }
+}
+
+impl AdamStep for f64 {}
+
 /// Adam's state: first and second moment estimates, one per parameter.
 #[derive(Debug, Clone)]
 pub struct Adam<T: Float = f32> {
@@ -96,7 +116,9 @@ impl<T: Float> Adam<T> {
         self.m.iter_mut().for_each(|x| *x = T::zero());
         self.v.iter_mut().for_each(|x| *x = T::zero());
     }
+}
 
+impl<T: AdamStep> Adam<T> {
     /// One update `params -= lr · m̂ / (√v̂ + ε)`; `params` and `grads` have the length given
     /// at construction. Returns `false` when any updated parameter is not finite (checked in
     /// the same pass, so divergence detection costs no extra sweep over the parameters).
@@ -136,7 +158,7 @@ pub struct StepConsts<T> {
 }
 
 /// The update loop of [`Adam::step`]; `false` when an updated parameter is not finite.
-/// Inlined into each caller, so [`crate::linalg::Float::adam_update`] can compile it for
+/// Inlined into each caller, so [`AdamStep::adam_update`] can compile it for
 /// wider vectors too: its operations (no fused multiply-add; `sqrt` and `/` correctly
 /// rounded) give the same bits at any vector width.
 #[inline(always)]
@@ -272,7 +294,7 @@ mod tests {
                     eps: 1e-8,
                 };
                 let fa = update(&mut pa, &g, &mut ma, &mut va, &k);
-                let fb = crate::packed::f32_adam_update(&mut pb, &g, &mut mb, &mut vb, &k);
+                let fb = f32::adam_update(&mut pb, &g, &mut mb, &mut vb, &k);
                 assert!(fa && fb);
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
                 assert_eq!(bits(&pa), bits(&pb), "len {len} step {t}");

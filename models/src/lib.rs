@@ -8,6 +8,7 @@ pub mod data;
 pub mod dynamics;
 pub mod ensemble;
 pub mod error;
+pub mod float;
 pub mod format;
 pub mod linalg;
 pub mod mlp;

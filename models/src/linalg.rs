@@ -1,107 +1,14 @@
-//! Row-major matrix products on flat slices, and the scalar trait the networks are generic
-//! over (f32 for models, f64 for gradient checks).
+//! Row-major matrix products on flat slices, generic over [`Float`].
 //!
 //! The products go through nalgebra's strided views, which call `matrixmultiply`'s
 //! runtime-dispatched (AVX2/FMA/AVX-512) kernels; strides express the transposes, so no
 //! operand is ever copied. Training uses them; inference runs on weights packed once after
-//! each training ([`crate::packed`], same bits), except products with a side ≤ 5.
+//! each training (the `packed` module, same bits), except products with a side ≤ 5.
 //! `docs/performance.md` has the measurements behind both choices.
 
-use nalgebra::{DMatrixView, DMatrixViewMut, RealField};
+use nalgebra::{DMatrixView, DMatrixViewMut};
 
-use crate::adam::StepConsts;
-use crate::packed::{self, Kernel, PackedDense};
-
-/// A floating-point scalar the networks compute in.
-pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 'static {
-    /// Converts a literal or statistic into this type.
-    fn lit(x: f64) -> Self;
-    /// Widens to f64 (for file output and checks).
-    fn to_f64(self) -> f64;
-    /// `true` unless NaN or ±∞.
-    fn finite(self) -> bool;
-    /// `self · b + c` rounded once (a fused multiply-add, in hardware where the caller's
-    /// target has it, else in software: the same bits either way).
-    fn fma(self, b: Self, c: Self) -> Self;
-    /// [`crate::adam::update`] on the widest copy this CPU has (f32 has an AVX-512 one).
-    fn adam_update(
-        params: &mut [Self],
-        grads: &[Self],
-        m: &mut [Self],
-        v: &mut [Self],
-        k: &StepConsts<Self>,
-    ) -> bool;
-    /// Runs a packed dense layer on `kernel` ([`crate::packed`]; f32 has an AVX-512 copy).
-    fn packed_forward(
-        kernel: Kernel,
-        layer: &PackedDense<Self>,
-        x: &[Self],
-        out: &mut [Self],
-        relu: bool,
-    );
-}
-
-impl Float for f32 {
-    fn adam_update(
-        params: &mut [f32],
-        grads: &[f32],
-        m: &mut [f32],
-        v: &mut [f32],
-        k: &StepConsts<f32>,
-    ) -> bool {
-        packed::f32_adam_update(params, grads, m, v, k)
-    }
-    fn packed_forward(k: Kernel, l: &PackedDense<f32>, x: &[f32], out: &mut [f32], relu: bool) {
-        packed::f32_forward(k, l, x, out, relu);
-    }
-    #[inline(always)]
-    fn fma(self, b: Self, c: Self) -> Self {
-        self.mul_add(b, c)
-    }
-    #[inline]
-    fn lit(x: f64) -> Self {
-        x as f32
-    }
-    #[inline]
-    fn to_f64(self) -> f64 {
-        f64::from(self)
-    }
-    #[inline]
-    fn finite(self) -> bool {
-        self.is_finite()
-    }
-}
-
-impl Float for f64 {
-    fn adam_update(
-        params: &mut [f64],
-        grads: &[f64],
-        m: &mut [f64],
-        v: &mut [f64],
-        k: &StepConsts<f64>,
-    ) -> bool {
-        crate::adam::update(params, grads, m, v, k)
-    }
-    fn packed_forward(k: Kernel, l: &PackedDense<f64>, x: &[f64], out: &mut [f64], relu: bool) {
-        packed::generic_forward(k, l, x, out, relu);
-    }
-    #[inline(always)]
-    fn fma(self, b: Self, c: Self) -> Self {
-        self.mul_add(b, c)
-    }
-    #[inline]
-    fn lit(x: f64) -> Self {
-        x
-    }
-    #[inline]
-    fn to_f64(self) -> f64 {
-        self
-    }
-    #[inline]
-    fn finite(self) -> bool {
-        self.is_finite()
-    }
-}
+use crate::float::Float;
 
 /// nalgebra hands products with a side ≤ 5 to its own strided gemv fallback, which
 /// mis-indexes strided views (it panics on them); such small products take a plain loop here.

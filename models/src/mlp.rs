@@ -17,9 +17,10 @@
 use rand::{Rng, RngExt};
 
 use crate::ModelError;
-use crate::adam::{Adam, AdamConfig};
-use crate::linalg::{Float, ensure_len, gemm_nn, gemm_nt, gemm_tn, is_small};
-use crate::packed::PackedDense;
+use crate::adam::{Adam, AdamConfig, AdamStep};
+use crate::float::Float;
+use crate::linalg::{ensure_len, gemm_nn, gemm_nt, gemm_tn, is_small};
+use crate::packed::{PackedDense, PackedForward};
 use crate::params::{BatchNormParams, DenseParams, MlpParams};
 
 /// Batch-norm ε (PyTorch's default).
@@ -129,7 +130,7 @@ fn layout(sizes: &[usize]) -> (Vec<DenseSlot>, Vec<NormSlot>, usize) {
     (dense, norms, off)
 }
 
-impl<T: Float> Mlp<T> {
+impl<T: AdamStep + PackedForward> Mlp<T> {
     /// A network with layer widths `sizes = [inputs, hidden…, outputs]`, initialised like
     /// PyTorch's `nn.Linear` (weights and biases uniform in ±1/√fan_in), γ = 1, β = 0,
     /// running mean 0 and variance 1.
@@ -865,7 +866,7 @@ mod tests {
 
     /// Eval mode computed from the parameters as written, in f64: dense →
     /// (z − μ_run)/√(σ²_run + ε) · γ + β → ReLU, nothing folded or packed.
-    fn explicit_eval<T: Float>(m: &Mlp<T>, x: &[T], rows: usize) -> Vec<f64> {
+    fn explicit_eval<T: AdamStep + PackedForward>(m: &Mlp<T>, x: &[T], rows: usize) -> Vec<f64> {
         let layers = m.dense.len();
         let p = |i: usize| m.params[i].to_f64();
         let mut out = Vec::new();

@@ -8,8 +8,9 @@
 //! `unsafe`. The kernel below is safe Rust over fixed-size arrays, compiled three times
 //! (AVX-512, AVX2, baseline); the only `unsafe` is the call into a `#[target_feature]`
 //! copy after the CPU was checked to have that feature ([`dispatch`]). Adam's update loop
-//! ([`crate::adam::update`], safe code) gets an AVX-512 copy the same way, here, so the
-//! workspace's `unsafe` stays in this one file.
+//! ([`crate::adam::update`], safe code) gets an AVX-512 copy the same way, here (this
+//! module implements [`AdamStep`] for f32), so the workspace's `unsafe` stays in this one
+//! file.
 //!
 //! **Every path gives the same bits, and the same as before.** Each output is one fused
 //! multiply-add per input, in order `p = 0, 1, …, k−1`, starting from zero, then one add of
@@ -20,7 +21,8 @@
 //! does not depend on which copy a CPU runs, and sessions recorded before the packed
 //! kernel replay byte for byte (tests check both).
 
-use crate::linalg::Float;
+use crate::adam::{AdamStep, StepConsts};
+use crate::float::Float;
 
 /// Outputs per panel: one AVX-512 register of f32, two of AVX2.
 pub const LANES: usize = 16;
@@ -120,10 +122,12 @@ impl<T: Float> PackedDense<T> {
         let pair = &self.panels[(q / 2) * 2 * k * LANES..(q / 2 + 1) * 2 * k * LANES];
         (pair.as_chunks::<LANES>().0, q % 2)
     }
+}
 
+impl<T: PackedForward> PackedDense<T> {
     /// `out (rows × outputs) = x (rows × inputs) · Wᵀ + b`, then ReLU when `relu`, on the
     /// fastest kernel this CPU has. Slice lengths are the caller's invariant (checked in
-    /// debug builds); [`crate::mlp::Mlp::forward_eval`] checks user-facing shapes.
+    /// debug builds); the network's `Mlp::forward_eval` checks user-facing shapes.
     pub fn forward(&self, x: &[T], rows: usize, out: &mut [T], relu: bool) {
         self.forward_with(Kernel::best(), x, rows, out, relu);
     }
@@ -154,40 +158,70 @@ pub fn fma_peak_gflops() -> Option<f64> {
     }
 }
 
+/// A [`Float`] with its compiled copies of the packed layer: what
+/// [`PackedDense::forward_with`] runs for this type.
+pub trait PackedForward: Float {
+    /// Runs a packed dense layer on `kernel` (f32 has an AVX-512 copy; a kernel this CPU
+    /// lacks runs the next one down).
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<Self>,
+        x: &[Self],
+        out: &mut [Self],
+        relu: bool,
+    );
+}
+
 /// The f32 entry: AVX-512 intrinsics when asked for and present, else [`generic_forward`].
-pub(crate) fn f32_forward(
-    kernel: Kernel,
-    layer: &PackedDense<f32>,
-    x: &[f32],
-    out: &mut [f32],
-    relu: bool,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx512 && avx512::forward(layer, x, out, relu) {
-        return;
+impl PackedForward for f32 {
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<f32>,
+        x: &[f32],
+        out: &mut [f32],
+        relu: bool,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if kernel == Kernel::Avx512 && avx512::forward(layer, x, out, relu) {
+            return;
+        }
+        generic_forward(kernel, layer, x, out, relu);
     }
-    generic_forward(kernel, layer, x, out, relu);
+}
+
+impl PackedForward for f64 {
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<f64>,
+        x: &[f64],
+        out: &mut [f64],
+        relu: bool,
+    ) {
+        generic_forward(kernel, layer, x, out, relu);
+    }
 }
 
 /// Adam's update loop ([`crate::adam::update`]) for f32, compiled for AVX-512F when the CPU
 /// has it (16 lanes of `sqrt` and `/` instead of the baseline's 4: Adam was 16 % of a
 /// training epoch), else the baseline copy. Same bits either way.
-pub(crate) fn f32_adam_update(
-    params: &mut [f32],
-    grads: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    k: &crate::adam::StepConsts<f32>,
-) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if let Some(finite) = avx512::adam_update(params, grads, m, v, k) {
-        return finite;
+impl AdamStep for f32 {
+    fn adam_update(
+        params: &mut [f32],
+        grads: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: &StepConsts<f32>,
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(finite) = avx512::adam_update(params, grads, m, v, k) {
+            return finite;
+        }
+        crate::adam::update(params, grads, m, v, k)
     }
-    crate::adam::update(params, grads, m, v, k)
 }
 
 /// Any [`Float`]: the portable tiles, compiled for AVX2 + FMA when asked for and present.
-pub(crate) fn generic_forward<T: Float>(
+fn generic_forward<T: Float>(
     kernel: Kernel,
     layer: &PackedDense<T>,
     x: &[T],
@@ -224,7 +258,7 @@ macro_rules! tiles {
 #[allow(unsafe_code)]
 mod avx2 {
     use super::{PackedDense, forward_tiles};
-    use crate::linalg::Float;
+    use crate::float::Float;
 
     /// Runs the layer and returns `true`, or returns `false` when the CPU lacks AVX2 or FMA.
     pub(super) fn forward<T: Float>(
@@ -262,8 +296,7 @@ mod avx512 {
         _mm512_max_ps, _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
     };
 
-    use super::{LANES, PackedDense};
-    use crate::adam::StepConsts;
+    use super::{LANES, PackedDense, StepConsts};
 
     /// Runs Adam's update and returns whether every parameter stayed finite, or `None`
     /// when the CPU lacks AVX-512F.
