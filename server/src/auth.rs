@@ -1,5 +1,8 @@
-//! Bearer tokens with scopes. Tokens are random, shown once, and stored only as the hex
-//! sha256 of the token string. There is no sign-up: tokens are minted by
+//! Bearer tokens with scopes, from a request to its [`Caller`]: the token from the header
+//! or cookie, its row through a TTL cache, the scope check, and the extractors
+//! ([`Authorized`], [`WebViewer`], [`MetricsViewer`]) that do it before anything else is
+//! parsed. The tokens themselves (their format, minting, listing, revocation) are
+//! `crate::tokens`'s; there is no sign-up: tokens are minted by
 //! `transam-registry token create` or by an admin through `POST /api/v1/tokens`.
 
 use std::collections::HashMap;
@@ -10,49 +13,15 @@ use std::time::{Duration, Instant};
 use axum::extract::FromRequestParts;
 use axum::http::request::Parts;
 use axum::http::{StatusCode, header};
-use base64::Engine;
-use sha2::{Digest, Sha256};
 use sqlx::Row;
 
 use crate::db::Pool;
 
 use crate::AppState;
 use crate::error::ApiError;
+use crate::tokens::hash_token;
 
 pub use transam_registry_api::auth::{Scope, parse_scopes, scopes_to_string};
-
-/// Hex sha256 of a token string: what the database stores.
-pub fn hash_token(token: &str) -> String {
-    hex::encode(Sha256::digest(token.as_bytes()))
-}
-
-/// A fresh token: `tam_` + 32 random bytes, base64url.
-pub fn generate_token() -> Result<String, getrandom::Error> {
-    let mut buf = [0u8; 32];
-    getrandom::fill(&mut buf)?;
-    Ok(format!(
-        "tam_{}",
-        base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(buf)
-    ))
-}
-
-/// Mints a token that never expires, stores its hash, returns the token (to be shown
-/// once). [`crate::tokens::mint`] is the same with an expiry and the new row's id.
-pub async fn create_token(pool: &Pool, name: &str, scopes: &[Scope]) -> Result<String, ApiError> {
-    crate::tokens::mint(pool, name, scopes, None)
-        .await
-        .map(|(_, token)| token)
-}
-
-pub fn validate_token_name(name: &str) -> Result<(), ApiError> {
-    if name.is_empty() || name.chars().count() > 100 || name.chars().any(char::is_control) {
-        return Err(ApiError::unprocessable(
-            "name",
-            "a token name must be 1 to 100 printable characters",
-        ));
-    }
-    Ok(())
-}
 
 /// The authenticated caller of a request. Handlers get one only through [`Authorized`],
 /// which has checked the scope already.
@@ -391,18 +360,6 @@ impl FromRequestParts<AppState> for MetricsViewer {
     }
 }
 
-/// Number of tokens that are neither revoked nor expired, for tests and diagnostics.
-pub async fn count_tokens(pool: &Pool) -> Result<i64, sqlx::Error> {
-    let row = sqlx::query(
-        "SELECT COUNT(*) AS n FROM tokens WHERE revoked_at IS NULL \
-         AND (expires_at IS NULL OR expires_at > $1)",
-    )
-    .bind(crate::time::now_millis())
-    .fetch_one(pool)
-    .await?;
-    row.try_get("n")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -419,15 +376,6 @@ mod tests {
                 .contains("models:delete")
         );
         assert!(parse_scopes("").is_err());
-    }
-
-    #[test]
-    fn tokens_are_random_and_hash_is_hex() {
-        let a = generate_token().unwrap();
-        let b = generate_token().unwrap();
-        assert_ne!(a, b);
-        assert!(a.starts_with("tam_") && a.len() == 4 + 43);
-        assert_eq!(hash_token(&a).len(), 64);
     }
 
     #[test]

@@ -4,7 +4,8 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 
-use crate::auth::{Scope, create_token};
+use crate::auth::Scope;
+use crate::tokens::create_token;
 use crate::{Config, RunningRegistry, StartError};
 
 /// A registry serving on its own runtime (one worker thread) until shut down.

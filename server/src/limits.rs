@@ -244,7 +244,7 @@ async fn client_of(app: &AppState, token: Option<String>, peer: Option<SocketAdd
     if let Some(token) = token
         && auth::is_valid(app, &token).await
     {
-        return Client::Token(auth::hash_token(&token));
+        return Client::Token(crate::tokens::hash_token(&token));
     }
     match peer {
         Some(addr) => Client::Peer(peer_bucket(addr.ip())),

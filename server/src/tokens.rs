@@ -1,25 +1,53 @@
-//! The token lifecycle: mint (optionally expiring), list, revoke. The CLI
+//! The token lifecycle: mint (optionally expiring), list, revoke, and the token format
+//! (`tam_` + 32 random bytes, stored only as its hex sha256). The CLI
 //! (`transam-registry token create|list|revoke`) and the admin API (`/api/v1/tokens`)
-//! both call these. Neither the token nor its hash ever leaves this module: a
+//! both call these; `crate::auth` turns a request's token into a caller with
+//! [`hash_token`]. Neither the token nor its hash ever leaves this module otherwise: a
 //! [`TokenRecord`] has the id, name, scopes and times only.
 //!
 //! Times are unix milliseconds in the database (`tokens.created_at`, `expires_at`,
 //! `last_used_at`, `revoked_at`) and RFC 3339 UTC on the wire.
 
+use base64::Engine;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
 use sqlx::Row;
-
-use crate::db::Pool;
+use transam_registry_api::auth::{Scope, parse_scopes, scopes_to_string};
 use utoipa::{IntoParams, ToSchema};
 
 use crate::AppState;
-use crate::auth::{Scope, generate_token, hash_token, parse_scopes, validate_token_name};
+use crate::db::Pool;
 use crate::error::{ApiError, ApiResult};
 use crate::pagination::{decode_page_token, next_page_token, page_limit};
 use crate::time::{now_millis, rfc3339};
 
 /// The longest lifetime a token may be given: ten years (365-day years).
 pub const MAX_LIFETIME_SECS: i64 = 10 * 365 * 86_400;
+
+/// Hex sha256 of a token string: what the database stores.
+pub fn hash_token(token: &str) -> String {
+    hex::encode(Sha256::digest(token.as_bytes()))
+}
+
+/// A fresh token: `tam_` + 32 random bytes, base64url.
+pub fn generate_token() -> Result<String, getrandom::Error> {
+    let mut buf = [0u8; 32];
+    getrandom::fill(&mut buf)?;
+    Ok(format!(
+        "tam_{}",
+        base64::engine::general_purpose::URL_SAFE_NO_PAD.encode(buf)
+    ))
+}
+
+pub fn validate_token_name(name: &str) -> Result<(), ApiError> {
+    if name.is_empty() || name.chars().count() > 100 || name.chars().any(char::is_control) {
+        return Err(ApiError::unprocessable(
+            "name",
+            "a token name must be 1 to 100 printable characters",
+        ));
+    }
+    Ok(())
+}
 
 /// Body of `POST /api/v1/tokens`.
 #[derive(Debug, Deserialize, ToSchema)]
@@ -110,12 +138,18 @@ pub async fn mint(
     )
     .bind(name)
     .bind(hash_token(&token))
-    .bind(crate::auth::scopes_to_string(scopes))
+    .bind(scopes_to_string(scopes))
     .bind(now)
     .bind(expires_at)
     .fetch_one(pool)
     .await?;
     Ok((row.try_get("id")?, token))
+}
+
+/// Mints a token that never expires, stores its hash, returns the token (to be shown
+/// once). [`mint`] is the same with an expiry and the new row's id.
+pub async fn create_token(pool: &Pool, name: &str, scopes: &[Scope]) -> Result<String, ApiError> {
+    mint(pool, name, scopes, None).await.map(|(_, token)| token)
 }
 
 /// `POST /api/v1/tokens`: checks the request and mints the token.
@@ -292,6 +326,18 @@ pub async fn get(pool: &Pool, id: i64) -> ApiResult<TokenRecord> {
     Ok(record(&row)?)
 }
 
+/// Number of tokens that are neither revoked nor expired, for tests and diagnostics.
+pub async fn count_tokens(pool: &Pool) -> Result<i64, sqlx::Error> {
+    let row = sqlx::query(
+        "SELECT COUNT(*) AS n FROM tokens WHERE revoked_at IS NULL \
+         AND (expires_at IS NULL OR expires_at > $1)",
+    )
+    .bind(now_millis())
+    .fetch_one(pool)
+    .await?;
+    row.try_get("n")
+}
+
 /// What [`revoke`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Revocation {
@@ -341,6 +387,15 @@ pub async fn revoke_in(state: &AppState, id: i64) -> ApiResult<Revocation> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn tokens_are_random_and_hash_is_hex() {
+        let a = generate_token().unwrap();
+        let b = generate_token().unwrap();
+        assert_ne!(a, b);
+        assert!(a.starts_with("tam_") && a.len() == 4 + 43);
+        assert_eq!(hash_token(&a).len(), 64);
+    }
 
     #[test]
     fn lifetimes() {

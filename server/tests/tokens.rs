@@ -11,8 +11,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use reqwest::Method;
 use serde_json::{Value, json};
-use transam_registry::auth::{Scope, hash_token};
-use transam_registry::tokens;
+use transam_registry::auth::Scope;
+use transam_registry::tokens::{self, hash_token};
 use transam_testkit::registry::TestRegistry;
 
 const BIN: &str = env!("CARGO_BIN_EXE_transam-registry");
@@ -229,9 +229,7 @@ async fn an_expired_token_is_refused_even_from_the_cache() {
     assert_eq!(s, 401, "{b}");
     assert!(b["detail"].as_str().unwrap().contains("expired"), "{b}");
     assert_eq!(
-        transam_registry::auth::count_tokens(&reg.server.state().db)
-            .await
-            .unwrap(),
+        tokens::count_tokens(&reg.server.state().db).await.unwrap(),
         3,
         "the testkit's three tokens are the only valid ones"
     );

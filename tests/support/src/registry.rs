@@ -14,8 +14,9 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
 
-use transam_registry::auth::{Scope, create_token};
+use transam_registry::auth::Scope;
 use transam_registry::db::DatabaseUrl;
+use transam_registry::tokens::create_token;
 use transam_registry::{AppState, Config, RunningRegistry};
 
 /// A registry serving a data directory on 127.0.0.1.
