@@ -627,13 +627,15 @@ pub async fn restore(from: &Path, data_dir: &Path, force: bool) -> Result<Manife
     .await
     .map_err(|e| BackupError::invalid("--data", data_dir, format!("restore task failed: {e}")))??;
     // Upgrade an older backup to this build's schema.
-    let db = crate::open_database(data_dir, None).await.map_err(|e| {
-        BackupError::invalid(
-            "--data",
-            data_dir,
-            format!("opening the restored database: {e}"),
-        )
-    })?;
+    let db = crate::startup::open_database(data_dir, None)
+        .await
+        .map_err(|e| {
+            BackupError::invalid(
+                "--data",
+                data_dir,
+                format!("opening the restored database: {e}"),
+            )
+        })?;
     db.close().await;
     Ok(manifest)
 }

@@ -270,31 +270,3 @@ fn document_refusals(op: &mut Value) {
         );
     }
 }
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn contract_rules_all_land() {
-        // `apply` panics on a rule or link without a place; the router applies it.
-        let doc: serde_json::Value =
-            serde_json::from_str(crate::router::openapi_document()).unwrap_or_default();
-        assert_eq!(
-            doc["components"]["schemas"]["Episode"]["properties"]["index"]["minimum"],
-            1
-        );
-        let run = &doc["paths"]["/api/v1/runs"]["post"]["responses"]["201"]["links"]["GetRun"];
-        assert_eq!(run["operationId"], "get_run");
-        let limit = serde_json::json!({"minimum": 1, "maximum": 500});
-        let params = doc["paths"]["/api/v1/models"]["get"]["parameters"]
-            .as_array()
-            .cloned();
-        let limit_schema = params
-            .unwrap_or_default()
-            .into_iter()
-            .find(|p| p["name"] == "limit")
-            .map(|p| p["schema"].clone())
-            .unwrap_or_default();
-        assert_eq!(limit_schema["minimum"], limit["minimum"]);
-        assert_eq!(limit_schema["maximum"], limit["maximum"]);
-    }
-}

@@ -5,8 +5,9 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use crate::auth::Scope;
+use crate::startup::{RunningRegistry, StartError};
+use crate::state::Config;
 use crate::tokens::create_token;
-use crate::{Config, RunningRegistry, StartError};
 
 /// A registry serving on its own runtime (one worker thread) until shut down.
 pub struct EmbeddedRegistry {
@@ -25,7 +26,7 @@ impl EmbeddedRegistry {
             .map_err(StartError::Serve)?;
         let mut config = Config::new(data_dir);
         config.bind = bind;
-        let running = runtime.block_on(crate::spawn(config))?;
+        let running = runtime.block_on(crate::startup::spawn(config))?;
         Ok(EmbeddedRegistry { runtime, running })
     }
 

@@ -1,6 +1,6 @@
 //! The service's Prometheus metrics, served as text by `GET /metrics` (router.rs).
 //!
-//! Every [`AppState`](crate::AppState) owns its recorder (`metrics-exporter-prometheus`
+//! Every `AppState` owns its recorder (`metrics-exporter-prometheus`
 //! without its HTTP listener): no global recorder, so two registries in one process (the
 //! tests) never count each other's requests. What is recorded:
 //!
@@ -13,6 +13,7 @@
 //! | `transam_blob_cache_hits_total`, `_misses_total`, `_evictions_total` | counter | the download cache's (blob_cache.rs) |
 //! | `transam_blob_cache_bytes`, `transam_blob_cache_entries` | gauge | |
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use axum::extract::{MatchedPath, Request, State};
@@ -23,7 +24,6 @@ use metrics_exporter_prometheus::{
     Matcher, PrometheusBuilder, PrometheusHandle, PrometheusRecorder,
 };
 
-use crate::AppState;
 use crate::blob_cache::BlobCacheStats;
 
 pub const REQUESTS: &str = "transam_http_requests_total";
@@ -102,7 +102,7 @@ impl Metrics {
         self.with(|| metrics::counter!(UPLOAD_BYTES).increment(n));
     }
 
-    /// Folds histogram samples into their buckets; [`crate::spawn`] runs it every
+    /// Folds histogram samples into their buckets; a running server (`startup::spawn`) runs it every
     /// [`UPKEEP_INTERVAL`].
     pub fn upkeep(&self) {
         self.handle.run_upkeep();
@@ -163,7 +163,7 @@ fn describe() {
 
 /// Middleware (on every route, so the matched path is known): counts the request by its
 /// route template and final status, and times it to the response head.
-pub async fn track(State(state): State<AppState>, req: Request, next: Next) -> Response {
+pub async fn track(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let started = Instant::now();
     let method = req.method().clone();
     let route = req
@@ -171,7 +171,7 @@ pub async fn track(State(state): State<AppState>, req: Request, next: Next) -> R
         .get::<MatchedPath>()
         .map(|p| p.as_str().to_string());
     let res = next.run(req).await;
-    state.metrics.request(
+    metrics.request(
         method.as_str(),
         route.as_deref().unwrap_or("unmatched"),
         res.status().as_u16(),

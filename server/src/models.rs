@@ -13,10 +13,10 @@ use serde::Deserialize;
 use sqlx::Row;
 use utoipa::IntoParams;
 
-use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
 use crate::pagination::{decode_page_token, next_page_token, page_limit};
+use crate::state::AppState;
 use crate::storage::Sha256Hex;
 
 /// Query parameters of `POST /api/v1/models` (the body is the raw safetensors file).

@@ -16,10 +16,10 @@ use utoipa::{Modify, OpenApi, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::AppState;
 use crate::auth::MetricsViewer;
 use crate::error::responses::{Forbidden, InternalError, Unauthorized};
 use crate::error::{self, ApiError, ApiResult, Problem};
+use crate::state::AppState;
 
 struct SecurityAddon;
 
@@ -87,7 +87,7 @@ pub fn router(state: AppState) -> Router {
         .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
         .layer(tower_http::catch_panic::CatchPanicLayer::new())
         .layer(axum::middleware::from_fn_with_state(
-            state.clone(),
+            state.metrics.clone(),
             crate::metrics::track,
         ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
@@ -195,4 +195,32 @@ async fn metrics(_viewer: MetricsViewer, State(state): State<AppState>) -> Respo
         text,
     )
         .into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn contract_rules_all_land() {
+        // `contract::apply` panics on a rule or link without a place; the document applies it.
+        let doc: serde_json::Value =
+            serde_json::from_str(super::openapi_document()).unwrap_or_default();
+        assert_eq!(
+            doc["components"]["schemas"]["Episode"]["properties"]["index"]["minimum"],
+            1
+        );
+        let run = &doc["paths"]["/api/v1/runs"]["post"]["responses"]["201"]["links"]["GetRun"];
+        assert_eq!(run["operationId"], "get_run");
+        let limit = serde_json::json!({"minimum": 1, "maximum": 500});
+        let params = doc["paths"]["/api/v1/models"]["get"]["parameters"]
+            .as_array()
+            .cloned();
+        let limit_schema = params
+            .unwrap_or_default()
+            .into_iter()
+            .find(|p| p["name"] == "limit")
+            .map(|p| p["schema"].clone())
+            .unwrap_or_default();
+        assert_eq!(limit_schema["minimum"], limit["minimum"]);
+        assert_eq!(limit_schema["maximum"], limit["maximum"]);
+    }
 }

@@ -15,10 +15,10 @@ use sqlx::Row;
 use transam_registry_api::auth::{Scope, parse_scopes, scopes_to_string};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::AppState;
 use crate::db::Pool;
 use crate::error::{ApiError, ApiResult};
 use crate::pagination::{decode_page_token, next_page_token, page_limit};
+use crate::state::AppState;
 use crate::time::{now_millis, rfc3339};
 
 /// The longest lifetime a token may be given: ten years (365-day years).

@@ -12,10 +12,10 @@ use sqlx::Row;
 
 use crate::db::Connection;
 
-use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
 use crate::models::{self, ModelRecord, ModelRef};
+use crate::state::AppState;
 use crate::storage::Sha256Hex;
 
 pub use transam_registry_api::models::{

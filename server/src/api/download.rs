@@ -8,13 +8,13 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::Response;
 use base64::Engine;
 
-use crate::AppState;
 use crate::auth::Authorized;
 use crate::auth::scope::ModelsRead;
 use crate::error::responses::{BadRequest, Forbidden, NotFound, RangeNotSatisfiable, Unauthorized};
 use crate::error::{ApiError, ApiResult};
 use crate::extract::ApiPath;
 use crate::models::{self, ModelRef};
+use crate::state::AppState;
 
 /// True when an `If-None-Match` / `If-Range` list matches the strong tag `etag`.
 fn etag_matches(list: &str, etag: &str, weak_ok: bool) -> bool {

@@ -14,7 +14,7 @@ use axum::http::StatusCode;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::AppState;
+use crate::state::AppState;
 
 /// The routes of `/api/v1` (models, their yanks, runs, tokens), in the order the document lists them.
 pub fn routes() -> OpenApiRouter<AppState> {

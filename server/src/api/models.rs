@@ -7,7 +7,6 @@ use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
 use super::created_or_ok;
-use crate::AppState;
 use crate::auth::Authorized;
 use crate::auth::scope::{ModelsRead, ModelsWrite};
 use crate::error::responses::{
@@ -19,6 +18,7 @@ use crate::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::models::{
     self, ModelFilter, ModelPage, ModelPatch, ModelRecord, ModelRef, UploadParams,
 };
+use crate::state::AppState;
 
 /// List models, newest first, filtered, with keyset pagination.
 #[utoipa::path(get, path = "/api/v1/models", tag = "models", params(ModelFilter),

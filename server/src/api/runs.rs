@@ -6,7 +6,6 @@ use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
 use super::created_or_ok;
-use crate::AppState;
 use crate::auth::Authorized;
 use crate::auth::scope::{ModelsRead, RunsWrite};
 use crate::error::responses::{
@@ -15,6 +14,7 @@ use crate::error::responses::{
 use crate::error::{ApiResult, Problem};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::runs::{self, CompleteRun, CreateRun, Episode, RunFilter, RunPage, RunRecord};
+use crate::state::AppState;
 
 /// List transfer runs, newest first (e.g. by target `driver` + `phi`).
 #[utoipa::path(get, path = "/api/v1/runs", tag = "runs", params(RunFilter),

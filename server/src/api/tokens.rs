@@ -6,12 +6,12 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 
-use crate::AppState;
 use crate::auth::Authorized;
 use crate::auth::scope::Admin;
 use crate::error::ApiResult;
 use crate::error::responses::{BadRequest, Forbidden, NotFound, Unauthorized, Unprocessable};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::state::AppState;
 use crate::tokens::{self, CreateToken, CreatedToken, TokenFilter, TokenPage};
 
 /// Mint a token (admin only; there is no sign-up), optionally expiring.

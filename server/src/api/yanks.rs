@@ -3,7 +3,6 @@
 use axum::Json;
 use axum::extract::State;
 
-use crate::AppState;
 use crate::auth::Authorized;
 use crate::auth::scope::{ModelsRead, ModelsWrite};
 use crate::error::ApiResult;
@@ -13,6 +12,7 @@ use crate::error::responses::{
 };
 use crate::extract::{ApiJson, ApiPath};
 use crate::models::{ModelRecord, ModelRef};
+use crate::state::AppState;
 use crate::yanks::{self, YankHistory, YankRequest};
 
 /// Yank a model: it stays downloadable by digest (runs that used it stay reproducible)

@@ -12,9 +12,9 @@ use super::{
     Episode, RankedCandidate, RunPage, RunRecord, RunSelection, RunSource, first_success,
     success_up_to,
 };
-use crate::AppState;
 use crate::error::{ApiError, ApiResult};
 use crate::pagination::{decode_page_token, next_page_token, page_limit};
+use crate::state::AppState;
 
 /// Filters of `GET /api/v1/runs`.
 #[derive(Debug, Default, Deserialize, IntoParams)]

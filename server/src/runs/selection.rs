@@ -2,9 +2,9 @@
 //! nearest φ, best-fit by one-step error, or explicit), before it is stored.
 
 use super::{MAX_SELECTION_CANDIDATES, SELECTION_METHODS, SourceSelection};
-use crate::AppState;
 use crate::error::{ApiError, ApiResult};
 use crate::models;
+use crate::state::AppState;
 use crate::storage::Sha256Hex;
 
 /// A selection after validation, ready to store: candidates as (rank, model id, error).

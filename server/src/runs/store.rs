@@ -9,9 +9,9 @@ use super::validate::{
 use super::{CompleteRun, CreateRun, Episode, RunRecord, selection};
 use sqlx::Row;
 
-use crate::AppState;
 use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
+use crate::state::AppState;
 
 /// Creates a run after checking its sources exist and agree on D.
 pub async fn create(state: &AppState, caller: &Caller, c: CreateRun) -> ApiResult<RunRecord> {

@@ -3,9 +3,9 @@
 //! of an episode that was not appended are 409).
 
 use super::{CompleteRun, CreateRun, Episode, METHODS, RunRecord, first_success, success_up_to};
-use crate::AppState;
 use crate::error::{ApiError, ApiResult};
 use crate::models::{self, ModelRef};
+use crate::state::AppState;
 use crate::storage::Sha256Hex;
 
 pub(super) fn check_method(field: &str, m: &str) -> ApiResult<()> {

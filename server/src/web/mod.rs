@@ -21,13 +21,13 @@ use utoipa::IntoParams;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::AppState;
 use crate::auth::WebViewer;
 use crate::error::ApiResult;
 use crate::error::responses::{BadRequest, Forbidden, NotFound, Unauthorized};
 use crate::extract::{ApiPath, ApiQuery, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
 use crate::runs::{self, RunFilter, RunRecord, RunSelection, SUCCESS_HORIZONS};
+use crate::state::AppState;
 use crate::yanks::{self, Yank};
 
 pub fn routes() -> OpenApiRouter<AppState> {

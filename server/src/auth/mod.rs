@@ -5,10 +5,8 @@
 //! `crate::tokens`'s; there is no sign-up: tokens are minted by
 //! `transam-registry token create` or by an admin through `POST /api/v1/tokens`.
 
-use std::collections::HashMap;
 use std::marker::PhantomData;
-use std::sync::RwLock;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use axum::extract::FromRequestParts;
 use axum::http::request::Parts;
@@ -16,118 +14,15 @@ use axum::http::{StatusCode, header};
 use sqlx::Row;
 
 use crate::db::Pool;
-
-use crate::AppState;
 use crate::error::ApiError;
+use crate::state::AppState;
 use crate::tokens::hash_token;
 
+pub mod cache;
+
+use cache::CachedToken;
+pub use cache::{Caller, LAST_USED_GRANULARITY, TOKEN_CACHE_TTL, TokenCache};
 pub use transam_registry_api::auth::{Scope, parse_scopes, scopes_to_string};
-
-/// The authenticated caller of a request. Handlers get one only through [`Authorized`],
-/// which has checked the scope already.
-#[derive(Debug, Clone)]
-pub struct Caller {
-    /// The token's row id.
-    pub id: i64,
-    pub name: String,
-    pub scopes: Vec<Scope>,
-}
-
-impl Caller {
-    pub fn has(&self, scope: Scope) -> bool {
-        self.scopes.contains(&Scope::Admin) || self.scopes.contains(&scope)
-    }
-
-    fn lacks(&self, scope: Scope) -> ApiError {
-        ApiError::new(
-            StatusCode::FORBIDDEN,
-            "insufficient-scope",
-            format!(
-                "token {:?} lacks the scope {} (it has: {})",
-                self.name,
-                scope.as_str(),
-                scopes_to_string(&self.scopes)
-            ),
-        )
-        .field("scope")
-    }
-}
-
-/// Default lifetime of a token cache entry: how long a token revoked by another process
-/// (`transam-registry token revoke`) may still be accepted. A revocation through the API
-/// evicts the entry at once, and expiry is checked on every request, cached or not.
-pub const TOKEN_CACHE_TTL: Duration = Duration::from_secs(10);
-
-/// `last_used_at` is written at most once per this interval per token (and server
-/// process), so a busy token costs one write a minute, not one a request.
-pub const LAST_USED_GRANULARITY: Duration = Duration::from_secs(60);
-
-#[derive(Debug, Clone)]
-struct CachedToken {
-    caller: Caller,
-    /// Unix ms; checked on every hit.
-    expires_at: Option<i64>,
-    /// Unix ms of the last write of `last_used_at` known to this process.
-    last_used_at: Option<i64>,
-    fetched: Instant,
-}
-
-/// Positive lookups, cached for [`Config::token_cache_ttl`](crate::Config) so that hot
-/// paths do not query the token table on every request.
-#[derive(Debug)]
-pub struct TokenCache {
-    ttl: Duration,
-    entries: RwLock<HashMap<String, CachedToken>>,
-}
-
-impl TokenCache {
-    pub fn new(ttl: Duration) -> Self {
-        TokenCache {
-            ttl,
-            entries: RwLock::default(),
-        }
-    }
-
-    fn get(&self, hash: &str) -> Option<CachedToken> {
-        let map = self.entries.read().ok()?;
-        let entry = map.get(hash)?;
-        (entry.fetched.elapsed() < self.ttl).then(|| entry.clone())
-    }
-
-    fn put(&self, hash: String, entry: CachedToken) {
-        if let Ok(mut map) = self.entries.write() {
-            if map.len() > 10_000 {
-                map.clear();
-            }
-            map.insert(hash, entry);
-        }
-    }
-
-    /// Drops the entry of token `id` (after it was revoked in this process).
-    pub fn evict(&self, id: i64) {
-        if let Ok(mut map) = self.entries.write() {
-            map.retain(|_, e| e.caller.id != id);
-        }
-    }
-
-    /// Whether this use of the token should be written as its `last_used_at` (at most once
-    /// per [`LAST_USED_GRANULARITY`]); if so, the entry now says it was.
-    fn claim_last_use(&self, hash: &str, now: i64) -> bool {
-        let Ok(mut map) = self.entries.write() else {
-            return false;
-        };
-        let Some(entry) = map.get_mut(hash) else {
-            return false;
-        };
-        let due = entry
-            .last_used_at
-            .is_none_or(|t| now.saturating_sub(t) >= LAST_USED_GRANULARITY.as_millis() as i64);
-        if due {
-            entry.last_used_at = Some(now);
-        }
-        due
-    }
-}
 
 /// Why a request's token was refused: the problem it gets and the `reason` label of
 /// `transam_auth_refusals_total`.
@@ -376,47 +271,5 @@ mod tests {
                 .contains("models:delete")
         );
         assert!(parse_scopes("").is_err());
-    }
-
-    #[test]
-    fn admin_implies_everything() {
-        let c = Caller {
-            id: 1,
-            name: "a".into(),
-            scopes: vec![Scope::Admin],
-        };
-        assert!(Scope::ALL.iter().all(|&s| c.has(s)));
-        let r = Caller {
-            id: 2,
-            name: "r".into(),
-            scopes: vec![Scope::ModelsRead],
-        };
-        assert!(!r.has(Scope::ModelsWrite));
-        let e = r.lacks(Scope::ModelsWrite);
-        assert_eq!(e.status, StatusCode::FORBIDDEN);
-        assert!(e.detail.contains("models:write"));
-    }
-
-    #[test]
-    fn last_use_is_claimed_once_per_granularity() {
-        let cache = TokenCache::new(TOKEN_CACHE_TTL);
-        let entry = CachedToken {
-            caller: Caller {
-                id: 7,
-                name: "c".into(),
-                scopes: vec![Scope::ModelsRead],
-            },
-            expires_at: None,
-            last_used_at: None,
-            fetched: Instant::now(),
-        };
-        cache.put("h".into(), entry);
-        let minute = LAST_USED_GRANULARITY.as_millis() as i64;
-        assert!(cache.claim_last_use("h", 1_000));
-        assert!(!cache.claim_last_use("h", 1_000 + minute - 1));
-        assert!(cache.claim_last_use("h", 1_000 + minute));
-        assert!(!cache.claim_last_use("unknown", 0));
-        cache.evict(7);
-        assert!(cache.get("h").is_none());
     }
 }
