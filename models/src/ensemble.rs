@@ -22,6 +22,9 @@
 //! row at every horizon step; for TS∞ it draws one per particle at the start of a plan and
 //! reuses it for the whole horizon ([`assign_members`] does both). An empty slice gives the
 //! mean prediction over members.
+//!
+//! One file, though long: bootstrap, training with its roll-back and member routing act on
+//! the same members and normalisers and change together.
 
 use rand::{Rng, RngExt};
 use rayon::prelude::*;

@@ -13,6 +13,11 @@
 //! Parameters live in one flat vector (per dense layer `W` then `b`; per hidden layer `γ`
 //! then `β`), which makes Adam, finiteness checks and snapshots single loops. All batch
 //! buffers live inside the struct and only grow, so steady-state calls do not allocate.
+//!
+//! One file, though long: the forward passes, the backward pass and the flat parameter
+//! layout are one reason to change (a layer change touches all of them together), and a
+//! quarter of the file is the tests that hold them together (gradient checks, folded and
+//! packed eval against the explicit one).
 
 use rand::{Rng, RngExt};
 

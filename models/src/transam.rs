@@ -46,6 +46,10 @@
 //! | [`AggregationMode::NoAux`] (w/o aux) | learned, init 1/K | fixed 0, never evaluated | not used |
 //! | [`AggregationMode::MeanAgg`] (w/o adaptive agg.) | fixed 1/K | fixed 1 | learned |
 //! | [`AggregationMode::Scratch`] (baseline) | none (K = 0) | fixed 1 | learned = plain ensemble |
+//!
+//! One file, though long: prediction, loss and joint training are the one model the
+//! decisions above describe (a change of pairing or loss changes all three); what follows
+//! them is their tests.
 
 use rand::Rng;
 use rayon::prelude::*;
