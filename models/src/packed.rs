@@ -569,6 +569,30 @@ mod tests {
         (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect()
     }
 
+    /// A random layer `rows × k → n`: its input, weights and bias, drawn in that order.
+    fn random_case(
+        rows: usize,
+        k: usize,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        (random(rows * k, rng), random(n * k, rng), random(n, rng))
+    }
+
+    fn packed(w: &[f32], b: &[f32], k: usize, n: usize) -> PackedDense<f32> {
+        let mut layer = PackedDense::default();
+        layer.pack(w, b, k, n);
+        layer
+    }
+
+    /// The kernels this CPU can run.
+    fn available_kernels() -> Vec<Kernel> {
+        [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
+            .into_iter()
+            .filter(|k| k.available())
+            .collect()
+    }
+
     /// The definition: one fused multiply-add per input, in input order, from zero; then
     /// the bias added.
     fn reference(x: &[f32], w: &[f32], b: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
@@ -591,18 +615,13 @@ mod tests {
     fn packed_layers_give_matrixmultiplys_bits() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for (rows, k, n) in [(60, 11, 200), (60, 200, 200), (57, 200, 8), (300, 200, 200)] {
-            let (x, w, b) = (
-                random(rows * k, &mut rng),
-                random(n * k, &mut rng),
-                random(n, &mut rng),
-            );
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
             let mut want = Vec::with_capacity(rows * n);
             for _ in 0..rows {
                 want.extend_from_slice(&b);
             }
             crate::linalg::gemm_nt(&mut want, &x, &w, rows, k, n, 1.0);
-            let mut layer = PackedDense::default();
-            layer.pack(&w, &b, k, n);
+            let layer = packed(&w, &b, k, n);
             let mut got = vec![0.0; rows * n];
             layer.forward(&x, rows, &mut got, false);
             let same = got
@@ -616,10 +635,7 @@ mod tests {
     #[test]
     fn every_kernel_gives_the_definitions_bits_at_every_shape() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
-            .into_iter()
-            .filter(|k| k.available())
-            .collect();
+        let kernels = available_kernels();
         // Row counts around the 6-row tile, widths around 16 and 32 lanes, tiny and wide k.
         for (rows, k, n) in [
             (1, 1, 1),
@@ -631,14 +647,9 @@ mod tests {
             (300, 200, 48),
             (2, 17, 15),
         ] {
-            let (x, w, b) = (
-                random(rows * k, &mut rng),
-                random(n * k, &mut rng),
-                random(n, &mut rng),
-            );
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
             let want = reference(&x, &w, &b, rows, k, n);
-            let mut layer = PackedDense::default();
-            layer.pack(&w, &b, k, n);
+            let layer = packed(&w, &b, k, n);
             for &kernel in &kernels {
                 for relu in [false, true] {
                     let mut got = vec![f32::NAN; rows * n];
@@ -661,10 +672,7 @@ mod tests {
     #[test]
     fn partial_panels_write_their_outputs_and_nothing_else() {
         let mut rng = ChaCha8Rng::seed_from_u64(10);
-        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
-            .into_iter()
-            .filter(|k| k.available())
-            .collect();
+        let kernels = available_kernels();
         for (rows, k, n) in [
             (13, 11, 200),
             (25, 200, 8),
@@ -672,14 +680,9 @@ mod tests {
             (3, 4, 15),
             (12, 9, 17),
         ] {
-            let (x, w, b) = (
-                random(rows * k, &mut rng),
-                random(n * k, &mut rng),
-                random(n, &mut rng),
-            );
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
             let want = reference(&x, &w, &b, rows, k, n);
-            let mut layer = PackedDense::default();
-            layer.pack(&w, &b, k, n);
+            let layer = packed(&w, &b, k, n);
             for &kernel in &kernels {
                 let sentinel = f32::from_bits(0x7fc0_1234);
                 let mut got = vec![sentinel; rows * n + LANES];

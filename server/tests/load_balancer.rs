@@ -193,21 +193,15 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
     let models = nginx.url("/api/v1/models?cell=line-1");
     let digest = upload(&http, models.clone(), &writer, model.clone()).await;
     let download = nginx.url(&format!("/api/v1/models/{digest}/download"));
+    let get_download = || http.get(&download).bearer_auth(&reader);
 
-    let r = http
-        .get(&download)
-        .bearer_auth(&reader)
-        .send()
-        .await
-        .unwrap();
+    let r = get_download().send().await.unwrap();
     assert_eq!(r.status(), 200);
     let etag = r.headers()["etag"].to_str().unwrap().to_string();
     assert!(etag.contains(&digest), "{etag}");
     assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
 
-    let r = http
-        .get(&download)
-        .bearer_auth(&reader)
+    let r = get_download()
         .header("range", "bytes=100-199")
         .send()
         .await
@@ -219,9 +213,7 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
     );
     assert_eq!(r.bytes().await.unwrap().as_ref(), &model[100..200]);
 
-    let r = http
-        .get(&download)
-        .bearer_auth(&reader)
+    let r = get_download()
         .header("if-none-match", &etag)
         .send()
         .await
@@ -235,12 +227,7 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
         downloads_served(&http, &b).await,
     );
     for _ in 0..20 {
-        let r = http
-            .get(&download)
-            .bearer_auth(&reader)
-            .send()
-            .await
-            .unwrap();
+        let r = get_download().send().await.unwrap();
         assert_eq!(r.status(), 200);
         assert_eq!(r.bytes().await.unwrap().len(), model.len());
     }
@@ -269,12 +256,7 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
         "no upload was refused by A and passed on:\n{log}"
     );
     for _ in 0..6 {
-        let r = http
-            .get(&download)
-            .bearer_auth(&reader)
-            .send()
-            .await
-            .unwrap();
+        let r = get_download().send().await.unwrap();
         assert_eq!(r.status(), 200, "{}", nginx.error_log());
         assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
     }
