@@ -8,8 +8,9 @@
 //! `unsafe`. The kernel below is safe Rust over fixed-size arrays, compiled three times
 //! (AVX-512, AVX2, baseline); the only `unsafe` is the call into a `#[target_feature]`
 //! copy after the CPU was checked to have that feature ([`dispatch`]). Adam's update loop
-//! ([`crate::adam::update`], safe code) gets an AVX-512 copy the same way, here, so the
-//! workspace's `unsafe` stays in this one file.
+//! ([`crate::adam::update`], safe code) gets an AVX-512 copy the same way, here (this
+//! module implements [`AdamStep`] for f32), so the workspace's `unsafe` stays in this one
+//! file.
 //!
 //! **Every path gives the same bits, and the same as before.** Each output is one fused
 //! multiply-add per input, in order `p = 0, 1, …, k−1`, starting from zero, then one add of
@@ -20,7 +21,8 @@
 //! does not depend on which copy a CPU runs, and sessions recorded before the packed
 //! kernel replay byte for byte (tests check both).
 
-use crate::linalg::Float;
+use crate::adam::{AdamStep, StepConsts};
+use crate::float::Float;
 
 /// Outputs per panel: one AVX-512 register of f32, two of AVX2.
 pub const LANES: usize = 16;
@@ -120,10 +122,12 @@ impl<T: Float> PackedDense<T> {
         let pair = &self.panels[(q / 2) * 2 * k * LANES..(q / 2 + 1) * 2 * k * LANES];
         (pair.as_chunks::<LANES>().0, q % 2)
     }
+}
 
+impl<T: PackedForward> PackedDense<T> {
     /// `out (rows × outputs) = x (rows × inputs) · Wᵀ + b`, then ReLU when `relu`, on the
     /// fastest kernel this CPU has. Slice lengths are the caller's invariant (checked in
-    /// debug builds); [`crate::mlp::Mlp::forward_eval`] checks user-facing shapes.
+    /// debug builds); the network's `Mlp::forward_eval` checks user-facing shapes.
     pub fn forward(&self, x: &[T], rows: usize, out: &mut [T], relu: bool) {
         self.forward_with(Kernel::best(), x, rows, out, relu);
     }
@@ -154,40 +158,70 @@ pub fn fma_peak_gflops() -> Option<f64> {
     }
 }
 
+/// A [`Float`] with its compiled copies of the packed layer: what
+/// [`PackedDense::forward_with`] runs for this type.
+pub trait PackedForward: Float {
+    /// Runs a packed dense layer on `kernel` (f32 has an AVX-512 copy; a kernel this CPU
+    /// lacks runs the next one down).
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<Self>,
+        x: &[Self],
+        out: &mut [Self],
+        relu: bool,
+    );
+}
+
 /// The f32 entry: AVX-512 intrinsics when asked for and present, else [`generic_forward`].
-pub(crate) fn f32_forward(
-    kernel: Kernel,
-    layer: &PackedDense<f32>,
-    x: &[f32],
-    out: &mut [f32],
-    relu: bool,
-) {
-    #[cfg(target_arch = "x86_64")]
-    if kernel == Kernel::Avx512 && avx512::forward(layer, x, out, relu) {
-        return;
+impl PackedForward for f32 {
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<f32>,
+        x: &[f32],
+        out: &mut [f32],
+        relu: bool,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if kernel == Kernel::Avx512 && avx512::forward(layer, x, out, relu) {
+            return;
+        }
+        generic_forward(kernel, layer, x, out, relu);
     }
-    generic_forward(kernel, layer, x, out, relu);
+}
+
+impl PackedForward for f64 {
+    fn packed_forward(
+        kernel: Kernel,
+        layer: &PackedDense<f64>,
+        x: &[f64],
+        out: &mut [f64],
+        relu: bool,
+    ) {
+        generic_forward(kernel, layer, x, out, relu);
+    }
 }
 
 /// Adam's update loop ([`crate::adam::update`]) for f32, compiled for AVX-512F when the CPU
 /// has it (16 lanes of `sqrt` and `/` instead of the baseline's 4: Adam was 16 % of a
 /// training epoch), else the baseline copy. Same bits either way.
-pub(crate) fn f32_adam_update(
-    params: &mut [f32],
-    grads: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    k: &crate::adam::StepConsts<f32>,
-) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    if let Some(finite) = avx512::adam_update(params, grads, m, v, k) {
-        return finite;
+impl AdamStep for f32 {
+    fn adam_update(
+        params: &mut [f32],
+        grads: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        k: &StepConsts<f32>,
+    ) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(finite) = avx512::adam_update(params, grads, m, v, k) {
+            return finite;
+        }
+        crate::adam::update(params, grads, m, v, k)
     }
-    crate::adam::update(params, grads, m, v, k)
 }
 
 /// Any [`Float`]: the portable tiles, compiled for AVX2 + FMA when asked for and present.
-pub(crate) fn generic_forward<T: Float>(
+fn generic_forward<T: Float>(
     kernel: Kernel,
     layer: &PackedDense<T>,
     x: &[T],
@@ -224,7 +258,7 @@ macro_rules! tiles {
 #[allow(unsafe_code)]
 mod avx2 {
     use super::{PackedDense, forward_tiles};
-    use crate::linalg::Float;
+    use crate::float::Float;
 
     /// Runs the layer and returns `true`, or returns `false` when the CPU lacks AVX2 or FMA.
     pub(super) fn forward<T: Float>(
@@ -262,8 +296,7 @@ mod avx512 {
         _mm512_max_ps, _mm512_reduce_add_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
     };
 
-    use super::{LANES, PackedDense};
-    use crate::adam::StepConsts;
+    use super::{LANES, PackedDense, StepConsts};
 
     /// Runs Adam's update and returns whether every parameter stayed finite, or `None`
     /// when the CPU lacks AVX-512F.
@@ -536,6 +569,30 @@ mod tests {
         (0..len).map(|_| rng.random_range(-1.0f32..1.0)).collect()
     }
 
+    /// A random layer `rows × k → n`: its input, weights and bias, drawn in that order.
+    fn random_case(
+        rows: usize,
+        k: usize,
+        n: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+        (random(rows * k, rng), random(n * k, rng), random(n, rng))
+    }
+
+    fn packed(w: &[f32], b: &[f32], k: usize, n: usize) -> PackedDense<f32> {
+        let mut layer = PackedDense::default();
+        layer.pack(w, b, k, n);
+        layer
+    }
+
+    /// The kernels this CPU can run.
+    fn available_kernels() -> Vec<Kernel> {
+        [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
+            .into_iter()
+            .filter(|k| k.available())
+            .collect()
+    }
+
     /// The definition: one fused multiply-add per input, in input order, from zero; then
     /// the bias added.
     fn reference(x: &[f32], w: &[f32], b: &[f32], rows: usize, k: usize, n: usize) -> Vec<f32> {
@@ -558,18 +615,13 @@ mod tests {
     fn packed_layers_give_matrixmultiplys_bits() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         for (rows, k, n) in [(60, 11, 200), (60, 200, 200), (57, 200, 8), (300, 200, 200)] {
-            let (x, w, b) = (
-                random(rows * k, &mut rng),
-                random(n * k, &mut rng),
-                random(n, &mut rng),
-            );
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
             let mut want = Vec::with_capacity(rows * n);
             for _ in 0..rows {
                 want.extend_from_slice(&b);
             }
             crate::linalg::gemm_nt(&mut want, &x, &w, rows, k, n, 1.0);
-            let mut layer = PackedDense::default();
-            layer.pack(&w, &b, k, n);
+            let layer = packed(&w, &b, k, n);
             let mut got = vec![0.0; rows * n];
             layer.forward(&x, rows, &mut got, false);
             let same = got
@@ -583,10 +635,7 @@ mod tests {
     #[test]
     fn every_kernel_gives_the_definitions_bits_at_every_shape() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
-            .into_iter()
-            .filter(|k| k.available())
-            .collect();
+        let kernels = available_kernels();
         // Row counts around the 6-row tile, widths around 16 and 32 lanes, tiny and wide k.
         for (rows, k, n) in [
             (1, 1, 1),
@@ -598,14 +647,9 @@ mod tests {
             (300, 200, 48),
             (2, 17, 15),
         ] {
-            let (x, w, b) = (
-                random(rows * k, &mut rng),
-                random(n * k, &mut rng),
-                random(n, &mut rng),
-            );
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
             let want = reference(&x, &w, &b, rows, k, n);
-            let mut layer = PackedDense::default();
-            layer.pack(&w, &b, k, n);
+            let layer = packed(&w, &b, k, n);
             for &kernel in &kernels {
                 for relu in [false, true] {
                     let mut got = vec![f32::NAN; rows * n];
@@ -628,10 +672,7 @@ mod tests {
     #[test]
     fn partial_panels_write_their_outputs_and_nothing_else() {
         let mut rng = ChaCha8Rng::seed_from_u64(10);
-        let kernels: Vec<Kernel> = [Kernel::Portable, Kernel::Avx2, Kernel::Avx512]
-            .into_iter()
-            .filter(|k| k.available())
-            .collect();
+        let kernels = available_kernels();
         for (rows, k, n) in [
             (13, 11, 200),
             (25, 200, 8),
@@ -639,14 +680,9 @@ mod tests {
             (3, 4, 15),
             (12, 9, 17),
         ] {
-            let (x, w, b) = (
-                random(rows * k, &mut rng),
-                random(n * k, &mut rng),
-                random(n, &mut rng),
-            );
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
             let want = reference(&x, &w, &b, rows, k, n);
-            let mut layer = PackedDense::default();
-            layer.pack(&w, &b, k, n);
+            let layer = packed(&w, &b, k, n);
             for &kernel in &kernels {
                 let sentinel = f32::from_bits(0x7fc0_1234);
                 let mut got = vec![sentinel; rows * n + LANES];
