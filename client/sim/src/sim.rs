@@ -1,7 +1,8 @@
 //! The peg-in-hole cell on Box2D: scene construction, stepping, state, reward.
 
 use boxdd::{
-    BodyId, BodyType, Foundation, JointId, ShapeDef, Snapshot, SurfaceMaterial, Vec2, World, shapes,
+    BodyId, BodyType, Foundation, JointId, Polygon, ShapeDef, Snapshot, SurfaceMaterial, Vec2,
+    World, shapes,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -135,6 +136,7 @@ impl Scene {
         wrist_pos: [f32; 2],
         wrist_angle: f32,
     ) -> Result<Scene, EnvError> {
+        use BodyType::{Dynamic, Kinematic, Static};
         let foundation = Foundation::initialize_default().map_err(box2d("initialize"))?;
         let def = foundation
             .world_builder()
@@ -153,15 +155,7 @@ impl Scene {
             .and_then(|m| m.with_restitution(config.restitution))
             .map_err(box2d("material"))?;
 
-        let surface_def = world
-            .body_builder()
-            .body_type(BodyType::Static)
-            .angle(phi)
-            .build()
-            .map_err(box2d("surface body"))?;
-        let surface = world
-            .create_body(surface_def)
-            .map_err(box2d("surface body"))?;
+        let surface = add_body(&mut world, Static, [0.0; 2], phi, "surface body")?;
         let static_shape = ShapeDef::builder()
             .material(material)
             .build()
@@ -169,43 +163,33 @@ impl Scene {
         for poly in surface_polygons_local(config) {
             let polygon =
                 shapes::polygon_from_points(poly, 0.0).map_err(box2d("surface polygon"))?;
-            world
-                .body(surface)
-                .and_then(|mut b| b.create_polygon(&static_shape, &polygon))
-                .map_err(box2d("surface polygon"))?;
+            add_polygon(
+                &mut world,
+                surface,
+                &static_shape,
+                &polygon,
+                "surface polygon",
+            )?;
         }
 
-        let wrist_def = world
-            .body_builder()
-            .body_type(BodyType::Kinematic)
-            .position(wrist_pos)
-            .angle(wrist_angle)
-            .build()
-            .map_err(box2d("wrist body"))?;
-        let wrist = world.create_body(wrist_def).map_err(box2d("wrist body"))?;
+        let wrist = add_body(&mut world, Kinematic, wrist_pos, wrist_angle, "wrist body")?;
         let wrist_shape = ShapeDef::builder()
             .material(material)
             .build()
             .map_err(box2d("wrist shape"))?;
         let wrist_box = shapes::box_polygon(config.wrist_half_width, config.wrist_half_height)
             .map_err(box2d("wrist box"))?;
-        world
-            .body(wrist)
-            .and_then(|mut b| b.create_polygon(&wrist_shape, &wrist_box))
-            .map_err(box2d("wrist box"))?;
+        add_polygon(&mut world, wrist, &wrist_shape, &wrist_box, "wrist box")?;
 
         let wrist_pose = pose_from(wrist_pos, wrist_angle);
         let gripper_pos = wrist_pose.apply([0.0, -config.wrist_to_gripper()]);
-        let gripper_def = world
-            .body_builder()
-            .body_type(BodyType::Dynamic)
-            .position(gripper_pos)
-            .angle(wrist_angle)
-            .build()
-            .map_err(box2d("gripper body"))?;
-        let gripper = world
-            .create_body(gripper_def)
-            .map_err(box2d("gripper body"))?;
+        let gripper = add_body(
+            &mut world,
+            Dynamic,
+            gripper_pos,
+            wrist_angle,
+            "gripper body",
+        )?;
         let (ghw, ghh) = (config.gripper_half_width, config.gripper_half_height);
         let gripper_density = config.gripper_mass / (4.0 * ghw * ghh);
         let gripper_shape = ShapeDef::builder()
@@ -231,13 +215,14 @@ impl Scene {
             0.0,
         )
         .map_err(box2d("peg box"))?;
-        {
-            let mut body = world.body(gripper).map_err(box2d("gripper body"))?;
-            body.create_polygon(&gripper_shape, &gripper_box)
-                .map_err(box2d("gripper box"))?;
-            body.create_polygon(&peg_shape, &peg_box)
-                .map_err(box2d("peg box"))?;
-        }
+        add_polygon(
+            &mut world,
+            gripper,
+            &gripper_shape,
+            &gripper_box,
+            "gripper box",
+        )?;
+        add_polygon(&mut world, gripper, &peg_shape, &peg_box, "peg box")?;
 
         let gripper_pose = pose_from(gripper_pos, wrist_angle);
         let mut joints = Vec::with_capacity(SPRING_COUNT);
@@ -274,6 +259,39 @@ impl Scene {
             s: r.sine(),
         })
     }
+}
+
+/// A new body of `body_type` at `position` and `angle`; `what` names it in errors.
+fn add_body(
+    world: &mut World,
+    body_type: BodyType,
+    position: [f32; 2],
+    angle: f32,
+    what: &'static str,
+) -> Result<BodyId, EnvError> {
+    let def = world
+        .body_builder()
+        .body_type(body_type)
+        .position(position)
+        .angle(angle)
+        .build()
+        .map_err(box2d(what))?;
+    world.create_body(def).map_err(box2d(what))
+}
+
+/// Attaches `polygon` with `shape` to `body`; `what` names it in errors.
+fn add_polygon(
+    world: &mut World,
+    body: BodyId,
+    shape: &ShapeDef,
+    polygon: &Polygon,
+    what: &'static str,
+) -> Result<(), EnvError> {
+    world
+        .body(body)
+        .and_then(|mut b| b.create_polygon(shape, polygon))
+        .map(drop)
+        .map_err(box2d(what))
 }
 
 fn step_world(world: &mut World, config: &SimConfig) -> Result<(), EnvError> {

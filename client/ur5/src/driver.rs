@@ -473,6 +473,19 @@ impl Ur5Env {
             .map_err(link_err)
     }
 
+    /// Writes the stop command with sequence number `seq` into the registers, if
+    /// connected: the first command a program reads, and the watchdog's food while the
+    /// driver waits.
+    fn hold_stop(&mut self, seq: i32) -> Result<(), EnvError> {
+        match self.link.as_mut() {
+            Some(link) => link
+                .rtde
+                .send_inputs(&link.inputs, &stop_values(seq))
+                .map_err(link_err),
+            None => Ok(()),
+        }
+    }
+
     /// Zero velocity and stopl: the stop command in the registers, then `stopl` on the
     /// secondary interface. Returns what could not be sent.
     fn stop_arm(&mut self) -> Vec<String> {
@@ -530,21 +543,13 @@ impl Ur5Env {
         // The registers hold a stop command before the program starts reading them.
         let seq = self.sequence.wrapping_add(1);
         self.sequence = seq;
-        if let Some(link) = self.link.as_mut() {
-            link.rtde
-                .send_inputs(&link.inputs, &stop_values(seq))
-                .map_err(link_err)?;
-        }
+        self.hold_stop(seq)?;
         self.send_secondary(&urscript::render(&self.script_params()))?;
         let deadline = Instant::now() + Duration::from_secs(3);
         loop {
             std::thread::sleep(Duration::from_millis(20));
             // Keep the watchdog fed while waiting.
-            if let Some(link) = self.link.as_mut() {
-                link.rtde
-                    .send_inputs(&link.inputs, &stop_values(seq))
-                    .map_err(link_err)?;
-            }
+            self.hold_stop(seq)?;
             let s = self.sample().map_err(link_err)?;
             if s.runtime_state == runtime_state::PLAYING {
                 return Ok(());
@@ -645,20 +650,12 @@ impl Ur5Env {
         }
         self.sequence = self.sequence.wrapping_add(1);
         let seq = self.sequence;
-        if let Some(link) = self.link.as_mut() {
-            link.rtde
-                .send_inputs(&link.inputs, &stop_values(seq))
-                .map_err(link_err)?;
-        }
+        self.hold_stop(seq)?;
         // Wait until the arm is still, feeding the watchdog.
         let settle = Instant::now() + Duration::from_secs(2);
         loop {
             std::thread::sleep(Duration::from_millis(40));
-            if let Some(link) = self.link.as_mut() {
-                link.rtde
-                    .send_inputs(&link.inputs, &stop_values(seq))
-                    .map_err(link_err)?;
-            }
+            self.hold_stop(seq)?;
             if self.sample().map_err(link_err)?.tcp_speed < 1e-4 || Instant::now() > settle {
                 break;
             }

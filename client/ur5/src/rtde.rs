@@ -946,6 +946,15 @@ mod tests {
         (bytes, packets)
     }
 
+    /// Every complete packet the decoder holds, in order.
+    fn complete_packets(dec: &mut FrameDecoder) -> Vec<Packet> {
+        let mut got = Vec::new();
+        while let Some(p) = dec.next_packet().unwrap() {
+            got.push(p);
+        }
+        got
+    }
+
     #[test]
     fn decoder_survives_split_reads() {
         let (bytes, packets) = stream_of_packets();
@@ -953,9 +962,7 @@ mod tests {
         let mut got = Vec::new();
         for b in &bytes {
             dec.push(std::slice::from_ref(b));
-            while let Some(p) = dec.next_packet().unwrap() {
-                got.push(p);
-            }
+            got.extend(complete_packets(&mut dec));
         }
         assert_eq!(got, packets);
         assert_eq!(dec.pending(), 0);
@@ -967,11 +974,7 @@ mod tests {
         let mut dec = FrameDecoder::new();
         dec.push(&bytes);
         dec.push(&bytes[..3]); // start of a fifth packet, incomplete
-        let mut got = Vec::new();
-        while let Some(p) = dec.next_packet().unwrap() {
-            got.push(p);
-        }
-        assert_eq!(got, packets);
+        assert_eq!(complete_packets(&mut dec), packets);
         assert_eq!(dec.pending(), 3);
     }
 

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use transam_env::{Environment, Termination};
 use transam_testkit::ur5::{cell_config, emulator};
 use transam_ur5::Ur5Env;
-use transam_ur5::emulator::{Emulator, Event};
+use transam_ur5::emulator::{ArmStatus, Emulator, Event};
 
 /// Steps with a small motion until `steps` are done; the episode must still be running.
 fn run_steps(env: &mut Ur5Env, steps: usize) {
@@ -99,16 +99,18 @@ fn no_motion_after(emu: &Emulator, t: f64, expect_stop: bool) {
     }
 }
 
-fn wait_still(emu: &Emulator) {
-    let deadline = Instant::now() + Duration::from_secs(2);
-    while emu.status().tip_speed > 1e-6 {
-        assert!(
-            Instant::now() < deadline,
-            "arm still moving: {:?}",
-            emu.status()
-        );
+/// Waits up to `seconds` until the emulator's status satisfies `done`; fails with `what`
+/// and the last status otherwise.
+fn wait_for(emu: &Emulator, seconds: u64, what: &str, done: impl Fn(&ArmStatus) -> bool) {
+    let deadline = Instant::now() + Duration::from_secs(seconds);
+    while !done(&emu.status()) {
+        assert!(Instant::now() < deadline, "{what}: {:?}", emu.status());
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+fn wait_still(emu: &Emulator) {
+    wait_for(emu, 2, "arm still moving", |s| s.tip_speed <= 1e-6);
 }
 
 #[test]
@@ -190,15 +192,9 @@ fn link_cut_mid_episode_stops_the_arm_by_watchdog() {
     assert!(f.reason.contains("lost link"), "{}", f.reason);
     no_motion_after(&f.emu, f.t, false);
     // The controller side: the RTDE watchdog (2 Hz) stops the program and the arm.
-    let deadline = Instant::now() + Duration::from_secs(3);
-    while f.emu.status().program_running || f.emu.status().tip_speed > 1e-6 {
-        assert!(
-            Instant::now() < deadline,
-            "watchdog did not stop the arm: {:?}",
-            f.emu.status()
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for(&f.emu, 3, "watchdog did not stop the arm", |s| {
+        !s.program_running && s.tip_speed <= 1e-6
+    });
     assert!(f.emu.events().iter().any(|(_, e)| e.contains("watchdog")));
     // While the link is down reset fails clearly; after it returns, reset reconnects.
     let err = f.env.reset(7).unwrap_err().to_string();
