@@ -192,19 +192,11 @@ impl Scene {
         )?;
         let (ghw, ghh) = (config.gripper_half_width, config.gripper_half_height);
         let gripper_density = config.gripper_mass / (4.0 * ghw * ghh);
-        let gripper_shape = ShapeDef::builder()
-            .material(material)
-            .density(gripper_density)
-            .build()
-            .map_err(box2d("gripper shape"))?;
+        let gripper_shape = solid_shape(material, gripper_density, "gripper shape")?;
         let gripper_box = shapes::box_polygon(ghw, ghh).map_err(box2d("gripper box"))?;
         let (phw, pl) = (config.peg_half_width, config.peg_length);
         let peg_density = config.peg_mass / (2.0 * phw * pl);
-        let peg_shape = ShapeDef::builder()
-            .material(material)
-            .density(peg_density)
-            .build()
-            .map_err(box2d("peg shape"))?;
+        let peg_shape = solid_shape(material, peg_density, "peg shape")?;
         let peg_box = shapes::polygon_from_points(
             [
                 [-phw, -ghh],
@@ -277,6 +269,19 @@ fn add_body(
         .build()
         .map_err(box2d(what))?;
     world.create_body(def).map_err(box2d(what))
+}
+
+/// A shape definition of `material` at `density`; `what` names it in errors.
+fn solid_shape(
+    material: SurfaceMaterial,
+    density: f32,
+    what: &'static str,
+) -> Result<ShapeDef, EnvError> {
+    ShapeDef::builder()
+        .material(material)
+        .density(density)
+        .build()
+        .map_err(box2d(what))
 }
 
 /// Attaches `polygon` with `shape` to `body`; `what` names it in errors.

@@ -667,21 +667,18 @@ impl RtdeClient {
     }
 
     pub fn start(&mut self, timeout: Duration) -> Result<(), RtdeError> {
-        let r = self.request(kind::START, &[], timeout)?;
-        if r.first() != Some(&1) {
-            return Err(RtdeError::Refused {
-                what: "start".into(),
-            });
-        }
-        Ok(())
+        self.control(kind::START, "start", timeout)
     }
 
     pub fn pause(&mut self, timeout: Duration) -> Result<(), RtdeError> {
-        let r = self.request(kind::PAUSE, &[], timeout)?;
+        self.control(kind::PAUSE, "pause", timeout)
+    }
+
+    /// Sends the payload-less request `k`; the controller's reply byte 1 accepts it.
+    fn control(&mut self, k: u8, what: &str, timeout: Duration) -> Result<(), RtdeError> {
+        let r = self.request(k, &[], timeout)?;
         if r.first() != Some(&1) {
-            return Err(RtdeError::Refused {
-                what: "pause".into(),
-            });
+            return Err(RtdeError::Refused { what: what.into() });
         }
         Ok(())
     }

@@ -19,12 +19,11 @@ fn run_steps(env: &mut Ur5Env, steps: usize) {
     }
 }
 
-/// A cell on a fresh emulator whose episode `event` ended: the emulator, the driver, the
-/// safety reason and the emulator time of the event.
+/// A cell on a fresh emulator whose episode `event` ended: the emulator, the driver and
+/// the emulator time of the event.
 struct Faulted {
     emu: Emulator,
     env: Ur5Env,
-    reason: String,
     t: f64,
 }
 
@@ -39,16 +38,15 @@ impl Faulted {
     }
 }
 
-fn faulted(event: Event) -> Faulted {
+/// [`Faulted`] by `event`, whose safety reason must name each of `naming`.
+fn faulted(event: Event, naming: &[&str]) -> Faulted {
     let emu = emulator(0.0);
     let mut env = Ur5Env::connect(cell_config(&emu, 0.0, None)).unwrap();
     let (reason, t) = fault_episode(&emu, &mut env, event);
-    Faulted {
-        emu,
-        env,
-        reason,
-        t,
+    for words in naming {
+        assert!(reason.contains(words), "{words:?} not in {reason:?}");
     }
+    Faulted { emu, env, t }
 }
 
 /// Triggers `event` between two steps (while the "planner" computes), then steps until the
@@ -115,8 +113,7 @@ fn wait_still(emu: &Emulator) {
 
 #[test]
 fn protective_stop_ends_the_episode_and_needs_the_operator() {
-    let mut f = faulted(Event::ProtectiveStop);
-    assert!(f.reason.contains("protective stop"), "{}", f.reason);
+    let mut f = faulted(Event::ProtectiveStop, &["protective stop"]);
     no_motion_after(&f.emu, f.t, true);
     wait_still(&f.emu);
     // step after the end is refused; reset refuses while the stop is active.
@@ -132,8 +129,7 @@ fn protective_stop_ends_the_episode_and_needs_the_operator() {
 
 #[test]
 fn emergency_stop_is_never_reset_automatically() {
-    let mut f = faulted(Event::EmergencyStop);
-    assert!(f.reason.contains("emergency stop"), "{}", f.reason);
+    let mut f = faulted(Event::EmergencyStop, &["emergency stop"]);
     no_motion_after(&f.emu, f.t, true);
     for _ in 0..2 {
         let err = f.env.reset(5).unwrap_err().to_string();
@@ -144,37 +140,23 @@ fn emergency_stop_is_never_reset_automatically() {
         7,
         "the driver must not have released the e-stop"
     );
-    assert!(
-        !f.emu
-            .commands()
-            .iter()
-            .any(|c| c.time > f.t && c.is_motion())
-    );
+    no_motion_after(&f.emu, f.t, false);
 }
 
 #[test]
 fn force_spike_ends_the_episode() {
-    let f = faulted(Event::ForceSpike {
+    let force_spike = Event::ForceSpike {
         force: [0.0, 0.0, 80.0],
         seconds: 0.5,
-    });
-    assert!(
-        f.reason.contains("force") && f.reason.contains("above the limit"),
-        "{}",
-        f.reason
-    );
+    };
+    let f = faulted(force_spike, &["force", "above the limit"]);
     no_motion_after(&f.emu, f.t, true);
     wait_still(&f.emu);
 }
 
 #[test]
 fn stale_ft_data_ends_the_episode() {
-    let mut f = faulted(Event::FtStall);
-    assert!(
-        f.reason.contains("stale sensor") && f.reason.contains("FT300"),
-        "{}",
-        f.reason
-    );
+    let mut f = faulted(Event::FtStall, &["stale sensor", "FT300"]);
     // The stall is only detectable once the newest frame is older than ft300.stale_ms,
     // so the check is on the driver's stop: nothing moves the arm after it.
     let t_stop = f.emu.status().time;
@@ -188,8 +170,7 @@ fn stale_ft_data_ends_the_episode() {
 
 #[test]
 fn link_cut_mid_episode_stops_the_arm_by_watchdog() {
-    let mut f = faulted(Event::LinkCut);
-    assert!(f.reason.contains("lost link"), "{}", f.reason);
+    let mut f = faulted(Event::LinkCut, &["lost link"]);
     no_motion_after(&f.emu, f.t, false);
     // The controller side: the RTDE watchdog (2 Hz) stops the program and the arm.
     wait_for(&f.emu, 3, "watchdog did not stop the arm", |s| {
