@@ -16,6 +16,10 @@
 //! period and the state-to-command latency is the budget, whatever the compute takes, as
 //! long as it fits the budget (a later command goes out at once and is counted late; one
 //! later than the whole period re-bases the clock and is counted as an overrun).
+//!
+//! The task's rule (reward, state endings) is in `driver/task.rs` and the jitter
+//! measurement in `driver/jitter.rs`; the rest stays one file because it is one session
+//! with the cell (link, program, clock, episode), whose parts change together.
 
 use std::io::{BufWriter, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -37,6 +41,15 @@ use crate::kinematics;
 use crate::mocap::NatNetGripper;
 use crate::rtde::{self, Recipe, RtdeClient, RtdeStream, Value};
 use crate::urscript::{self, ScriptParams};
+
+mod jitter;
+mod task;
+pub use jitter::{
+    JITTER_TOLERANCE_MS, JitterReport, busy_compute, measure_jitter, measure_jitter_with,
+    percentile,
+};
+pub use task::Reward;
+use task::{StateEnding, hole_coordinates, state_ending};
 
 /// A command this much after its send time counts as late (sleep granularity).
 const LATE_MARGIN: Duration = Duration::from_millis(1);
@@ -729,94 +742,6 @@ fn unix_time() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// The reward of Eq. (6), `r = −‖p̃_grp − p̃_rest‖² − ‖f̃‖²`, on a scaled state. The
-/// state's positions are relative to the hole entry; the reward's are relative to the
-/// rest point, the centre of the hole's bottom (`hole.depth` along its axis), so it
-/// "reaches zero when the peg comes to rest in the hole" (paper §V-B) and insertion
-/// raises it. (Relative to the entry, the best reward would be a peg hovering over the
-/// hole, and inserting would lower it.)
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Reward {
-    /// The rest point relative to the hole entry, in state units.
-    pub rest: [f32; 3],
-}
-
-impl Reward {
-    /// The reward of the cell described by `config`.
-    pub fn of_config(config: &CellConfig) -> Reward {
-        let h = &config.hole;
-        let axis = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), h.phi)
-            * Vector3::new(0.0, 0.0, -h.depth);
-        let s = config.scaling.position;
-        Reward {
-            rest: [
-                (axis.x / s) as f32,
-                (axis.y / s) as f32,
-                (axis.z / s) as f32,
-            ],
-        }
-    }
-
-    /// The reward of one scaled state.
-    pub fn of_state(&self, s: &[f32]) -> f32 {
-        let p: f32 = (0..3).map(|k| (s[k] - self.rest[k]).powi(2)).sum();
-        let f: f32 = s[12..15].iter().map(|x| x * x).sum();
-        -p - f
-    }
-
-    /// [`Reward::of_state`] of every row of `next_states` (row-major, [`STATE_DIM`] wide):
-    /// `Ur5Env::reward_batch`, usable while the driver is borrowed.
-    pub fn batch(&self, next_states: &[f32], out: &mut [f32]) {
-        for (row, o) in next_states.chunks_exact(STATE_DIM).zip(out.iter_mut()) {
-            *o = self.of_state(row);
-        }
-    }
-}
-
-/// How a (scaled) state ends an episode, judged from the state alone: the part of the
-/// driver's rules the planner can apply to predicted states. (Robot and safety modes,
-/// stale sensors and lost links are not in the state.)
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum StateEnding {
-    Inserted,
-    Unsafe,
-}
-
-/// `limit_scale` multiplies the force and distance limits (1 in `step`, 1 − the planner's
-/// safety margin in the predicate).
-fn state_ending(config: &CellConfig, s: &[f32], limit_scale: f64) -> Option<StateEnding> {
-    let (ps, fs) = (config.scaling.position, config.scaling.force);
-    let h = config.hole.position;
-    let p = [0, 1, 2].map(|k| f64::from(s[k]) * ps + h[k]);
-    let force = (12..15)
-        .map(|k| (f64::from(s[k]) * fs).powi(2))
-        .sum::<f64>()
-        .sqrt();
-    let distance = (0..3).map(|k| (p[k] - h[k]).powi(2)).sum::<f64>().sqrt();
-    // Written as "within", so that a non-finite (diverged) prediction is not within.
-    let within = force <= config.limits.force_limit * limit_scale
-        && distance <= config.limits.distance_limit * limit_scale;
-    if !within {
-        return Some(StateEnding::Unsafe);
-    }
-    let (depth, radial) = hole_coordinates(config, &p);
-    if depth >= config.hole.insert_depth
-        && radial <= config.hole.capture_radius
-        && force < config.hole.success_force_max
-    {
-        return Some(StateEnding::Inserted);
-    }
-    None
-}
-
-/// Peg depth along the hole axis and radial offset from it (m).
-fn hole_coordinates(config: &CellConfig, p: &[f64; 3]) -> (f64, f64) {
-    let h = &config.hole;
-    let rh = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), h.phi);
-    let q = rh.inverse() * (Vector3::from(*p) - Vector3::from(h.position));
-    (-q.z, (q.x * q.x + q.y * q.y).sqrt())
-}
-
 impl Environment for Ur5Env {
     fn spec(&self) -> &EnvSpec {
         &self.spec
@@ -1107,206 +1032,5 @@ impl Drop for Ur5Env {
         if self.running {
             self.stop_arm();
         }
-    }
-}
-
-/// Percentile (nearest rank) of a sample, in its units.
-pub fn percentile(values: &[f64], p: f64) -> f64 {
-    if values.is_empty() {
-        return f64::NAN;
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let rank = ((p / 100.0) * v.len() as f64).ceil().max(1.0) as usize;
-    v[rank.min(v.len()) - 1]
-}
-
-/// Step-period and compute-time statistics of a jitter run.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct JitterReport {
-    /// Periods measured (between successive commands within an episode).
-    pub steps: usize,
-    pub episodes: usize,
-    /// What computed the actions (the busy stand-in or the planner).
-    pub policy: String,
-    /// The busy stand-in's compute per step (ms); `None` when a real policy ran.
-    pub compute_ms: Option<f64>,
-    /// The control period, `1000 / limits.control_hz` (ms).
-    pub target_ms: f64,
-    pub p50_ms: f64,
-    pub p99_ms: f64,
-    pub min_ms: f64,
-    pub max_ms: f64,
-    /// Periods farther than [`JITTER_TOLERANCE_MS`] from the target.
-    pub outside_tolerance: usize,
-    pub tolerance_ms: f64,
-    /// Commands sent after their tick: the compute took longer than the period.
-    pub overruns: usize,
-    /// Commands sent after `limits.compute_budget_ms` (but within the period).
-    pub late: usize,
-    /// The compute budget in effect (ms; fitted when `limits.compute_budget_ms = "auto"`).
-    pub compute_budget_ms: f64,
-    /// Time the policy took per step (ms), measured around each call.
-    pub compute_p50_ms: f64,
-    pub compute_p99_ms: f64,
-    pub compute_max_ms: f64,
-}
-
-/// The jitter target: p99 of the period within ±10 ms of the control period.
-pub const JITTER_TOLERANCE_MS: f64 = 10.0;
-
-/// Busy-computes for `d` (a stand-in for the planner: it occupies a core like planning).
-pub fn busy_compute(d: Duration) -> u64 {
-    let end = Instant::now() + d;
-    let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
-    while Instant::now() < end {
-        for _ in 0..1000 {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-        }
-    }
-    std::hint::black_box(x)
-}
-
-/// Runs episodes of small seeded random actions with `compute` of busy work before each
-/// step until `steps` step periods are measured; reports the period between commands.
-pub fn measure_jitter(
-    env: &mut Ur5Env,
-    steps: usize,
-    compute: Duration,
-    seed: u64,
-) -> Result<JitterReport, EnvError> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let bound = f64::from(env.spec().action_high[0]) * 0.3;
-    let worst = transam_env::worst_step_ms(env.compute_calibration_steps(), || {
-        busy_compute(compute);
-        Ok::<(), EnvError>(())
-    })?;
-    if env.compute_calibration_steps() > 0 {
-        env.fit_compute_budget(worst)?;
-    }
-    let mut report = measure_jitter_with(
-        env,
-        steps,
-        seed,
-        &format!(
-            "busy {:.1} ms + random actions",
-            compute.as_secs_f64() * 1e3
-        ),
-        |_, _, action: &mut [f32]| {
-            busy_compute(compute);
-            // Small random motion: a random walk that rarely reaches the surface.
-            for v in action.iter_mut() {
-                *v = rng.random_range(-bound..=bound) as f32;
-            }
-            Ok::<(), EnvError>(())
-        },
-    )?;
-    report.compute_ms = Some(compute.as_secs_f64() * 1e3);
-    Ok(report)
-}
-
-/// Runs episodes with `policy(step_in_episode, state, action)` choosing every action
-/// (step 0 follows a reset) until `steps` step periods are measured; reports the period
-/// between commands and the time `policy` took. Episode `i` resets with `seed + i`.
-/// With `limits.compute_budget_ms = "auto"` the caller fits the budget first
-/// ([`Ur5Env::fit_compute_budget`]); unfitted, each command goes out at once.
-pub fn measure_jitter_with<E, P>(
-    env: &mut Ur5Env,
-    steps: usize,
-    seed: u64,
-    policy_name: &str,
-    mut policy: P,
-) -> Result<JitterReport, E>
-where
-    E: From<EnvError>,
-    P: FnMut(usize, &[f32], &mut [f32]) -> Result<(), E>,
-{
-    let mut periods = Vec::with_capacity(steps);
-    let mut compute = Vec::with_capacity(steps + 1);
-    let mut action = vec![0.0f32; env.spec().action_dim];
-    let mut episodes = 0;
-    let overruns_before = env.overruns();
-    let late_before = env.late_commands();
-    while periods.len() < steps {
-        let mut state = env.reset(seed.wrapping_add(episodes as u64))?;
-        episodes += 1;
-        let from = env.step_periods().len();
-        for k in 0.. {
-            let t = Instant::now();
-            policy(k, &state, &mut action)?;
-            compute.push(t.elapsed().as_secs_f64() * 1e3);
-            let s = env.step(&action)?;
-            state = s.state;
-            if s.done || env.step_periods().len() - from + periods.len() >= steps {
-                break;
-            }
-        }
-        periods.extend_from_slice(&env.step_periods()[from..]);
-    }
-    periods.truncate(steps);
-    let ms: Vec<f64> = periods.iter().map(|p| p * 1e3).collect();
-    let target_ms = 1e3 / env.config().limits.control_hz;
-    Ok(JitterReport {
-        steps: ms.len(),
-        episodes,
-        policy: policy_name.to_string(),
-        compute_ms: None,
-        target_ms,
-        p50_ms: percentile(&ms, 50.0),
-        p99_ms: percentile(&ms, 99.0),
-        min_ms: ms.iter().copied().fold(f64::INFINITY, f64::min),
-        max_ms: ms.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        outside_tolerance: ms
-            .iter()
-            .filter(|p| (*p - target_ms).abs() > JITTER_TOLERANCE_MS)
-            .count(),
-        tolerance_ms: JITTER_TOLERANCE_MS,
-        overruns: env.overruns() - overruns_before,
-        late: env.late_commands() - late_before,
-        compute_budget_ms: env.compute_budget_ms(),
-        compute_p50_ms: percentile(&compute, 50.0),
-        compute_p99_ms: percentile(&compute, 99.0),
-        compute_max_ms: compute.iter().copied().fold(0.0, f64::max),
-    })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn state_at(p: [f32; 3], f: [f32; 3]) -> Vec<f32> {
-        let mut s = vec![0.0; STATE_DIM];
-        s[0..3].copy_from_slice(&p);
-        s[12..15].copy_from_slice(&f);
-        s
-    }
-
-    #[test]
-    fn the_reward_is_zero_at_rest_in_the_hole_and_lower_at_the_entry() {
-        let mut config = CellConfig::from_toml(
-            "[controller]\nhost = \"127.0.0.1\"\n[hole]\nposition = [0.0, 0.0, 0.0]\nphi = 0.0\n",
-        )
-        .unwrap();
-        let r = Reward::of_config(&config);
-        // depth 10 mm = 1 unit straight down.
-        assert_eq!(r.rest, [0.0, 0.0, -1.0]);
-        assert_eq!(r.of_state(&state_at([0.0, 0.0, -1.0], [0.0; 3])), 0.0);
-        assert_eq!(r.of_state(&state_at([0.0, 0.0, 0.0], [0.0; 3])), -1.0);
-        assert_eq!(
-            r.of_state(&state_at([0.0, 0.0, -1.0], [0.0, 0.0, 2.0])),
-            -4.0
-        );
-        // A tilted hole: the bottom lies along the tilted axis.
-        config.hole.phi = 0.5;
-        let r = Reward::of_config(&config);
-        assert!((r.rest[0] + 0.5f32.sin()).abs() < 1e-6, "{:?}", r.rest);
-        assert!((r.rest[2] + 0.5f32.cos()).abs() < 1e-6, "{:?}", r.rest);
-        let mut out = [0.0; 2];
-        let rows = [state_at(r.rest, [0.0; 3]), state_at([0.0; 3], [0.0; 3])].concat();
-        r.batch(&rows, &mut out);
-        assert_eq!(out[0], 0.0);
-        assert!((out[1] + 1.0).abs() < 1e-6);
     }
 }
