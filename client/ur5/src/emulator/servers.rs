@@ -35,11 +35,7 @@ fn output_type(name: &str) -> Option<DataType> {
         "runtime_state" | "safety_status_bits" | "robot_status_bits" => Uint32,
         "joint_mode" => Vector6Int32,
         _ => {
-            let (prefix, idx) = name.rsplit_once('_')?;
-            let idx: usize = idx.parse().ok()?;
-            if idx >= REGISTERS {
-                return None;
-            }
+            let (prefix, _) = register(name)?;
             match prefix {
                 "output_int_register" | "input_int_register" => Int32,
                 "output_double_register" | "input_double_register" => Double,
@@ -88,12 +84,17 @@ fn output_value(name: &str, st: &CellState) -> Value {
     }
 }
 
-fn input_type(name: &str) -> Option<DataType> {
+/// A register variable's name split into its prefix and index, e.g.
+/// `input_int_register_24` → (`input_int_register`, 24); `None` when the name has no
+/// index or the index is past the registers.
+fn register(name: &str) -> Option<(&str, usize)> {
     let (prefix, idx) = name.rsplit_once('_')?;
     let idx: usize = idx.parse().ok()?;
-    if idx >= REGISTERS {
-        return None;
-    }
+    (idx < REGISTERS).then_some((prefix, idx))
+}
+
+fn input_type(name: &str) -> Option<DataType> {
+    let (prefix, _) = register(name)?;
     match prefix {
         "input_int_register" => Some(DataType::Int32),
         "input_double_register" => Some(DataType::Double),
@@ -352,15 +353,9 @@ fn handle_rtde_packet(
 fn apply_inputs(st: &mut CellState, names: &[String], values: &[Value]) {
     let mut touched_command = false;
     for (n, v) in names.iter().zip(values) {
-        let Some((prefix, idx)) = n.rsplit_once('_') else {
+        let Some((prefix, idx)) = register(n) else {
             continue;
         };
-        let Ok(idx) = idx.parse::<usize>() else {
-            continue;
-        };
-        if idx >= REGISTERS {
-            continue;
-        }
         match (prefix, v) {
             ("input_int_register", Value::Int32(x)) => {
                 st.in_int[idx] = *x;
