@@ -35,7 +35,16 @@ fn dependencies(package: &str, extra: &[&str]) -> BTreeSet<String> {
         .collect()
 }
 
-fn assert_none_of(package: &str, names: &BTreeSet<String>, forbidden: &[&str]) {
+/// `package`'s dependency tree (`extra`: feature flags) holds every crate of `required`
+/// and none of `forbidden`.
+fn check_tree(package: &str, extra: &[&str], required: &[&str], forbidden: &[&str]) {
+    let names = dependencies(package, extra);
+    for krate in required {
+        assert!(
+            names.contains(*krate),
+            "{krate} is missing from {package}'s dependency tree: {names:?}"
+        );
+    }
     for krate in forbidden {
         assert!(
             !names.contains(*krate),
@@ -56,9 +65,8 @@ const SERVER_SIDE: [&str; 6] = [
 
 #[test]
 fn the_cell_without_the_embedded_registry_links_no_server_crate() {
-    let names = dependencies("transam", &["--no-default-features"]);
-    assert!(names.contains("transam-registry-api"), "{names:?}");
-    assert_none_of("transam", &names, &SERVER_SIDE);
+    let flags = ["--no-default-features"];
+    check_tree("transam", &flags, &["transam-registry-api"], &SERVER_SIDE);
 }
 
 /// The README's first command (`cargo run --release -p transam -- demo`) builds the
@@ -66,87 +74,59 @@ fn the_cell_without_the_embedded_registry_links_no_server_crate() {
 /// previous attempt's object_store built aws-lc-sys, about five minutes of C).
 #[test]
 fn the_demo_build_links_no_object_store_or_tls() {
-    let names = dependencies("transam", &[]);
-    assert!(names.contains("transam-registry"), "{names:?}");
-    assert_none_of(
-        "transam",
-        &names,
-        &[
-            "object_store",
-            "rustls",
-            "ring",
-            "hyper-rustls",
-            "aws-lc-sys",
-            "aws-lc-rs",
-        ],
-    );
+    let tls = [
+        "object_store",
+        "rustls",
+        "ring",
+        "hyper-rustls",
+        "aws-lc-sys",
+        "aws-lc-rs",
+    ];
+    check_tree("transam", &[], &["transam-registry"], &tls);
 }
 
 /// The registry's own build has the S3 store, on rustls with ring, never aws-lc.
 #[test]
 fn the_registry_reaches_s3_without_aws_lc() {
-    let names = dependencies("transam-registry", &[]);
-    for krate in ["object_store", "rustls", "ring"] {
-        assert!(names.contains(krate), "{krate} missing: {names:?}");
-    }
-    assert_none_of("transam-registry", &names, &["aws-lc-sys", "aws-lc-rs"]);
+    let s3 = ["object_store", "rustls", "ring"];
+    check_tree("transam-registry", &[], &s3, &["aws-lc-sys", "aws-lc-rs"]);
 }
 
 /// The check above can fail: the default build does pull the server in.
 #[test]
 fn the_default_cell_build_links_the_embedded_registry() {
-    let names = dependencies("transam", &[]);
-    for krate in ["transam-registry", "axum", "sqlx"] {
-        assert!(names.contains(krate), "{krate} missing: {names:?}");
-    }
+    check_tree("transam", &[], &["transam-registry", "axum", "sqlx"], &[]);
 }
 
 #[test]
 fn the_registry_never_links_the_simulator_the_planner_or_the_cell() {
-    let names = dependencies("transam-registry", &[]);
-    assert!(names.contains("transam-models"), "{names:?}");
-    assert_none_of(
-        "transam-registry",
-        &names,
-        &[
-            "transam",
-            "transam-sim",
-            "boxdd",
-            "transam-planner",
-            "transam-ur5",
-            "reqwest",
-        ],
-    );
+    let cell_side = [
+        "transam",
+        "transam-sim",
+        "boxdd",
+        "transam-planner",
+        "transam-ur5",
+        "reqwest",
+    ];
+    check_tree("transam-registry", &[], &["transam-models"], &cell_side);
 }
 
 #[test]
 fn the_learning_core_does_no_network_and_no_async() {
-    let names = dependencies("transam-models", &[]);
-    assert_none_of(
-        "transam-models",
-        &names,
-        &["tokio", "reqwest", "hyper", "axum", "sqlx", "transam-env"],
-    );
+    let network = ["tokio", "reqwest", "hyper", "axum", "sqlx", "transam-env"];
+    check_tree("transam-models", &[], &[], &network);
 }
 
 #[test]
 fn the_planner_knows_no_environment() {
-    let names = dependencies("transam-planner", &[]);
-    assert_none_of(
-        "transam-planner",
-        &names,
-        &["transam-env", "transam-sim", "transam-ur5", "boxdd"],
-    );
+    let environments = ["transam-env", "transam-sim", "transam-ur5", "boxdd"];
+    check_tree("transam-planner", &[], &[], &environments);
 }
 
 #[test]
 fn the_wire_types_need_no_framework() {
-    let names = dependencies("transam-registry-api", &[]);
-    assert_none_of(
-        "transam-registry-api",
-        &names,
-        &["utoipa", "axum", "sqlx", "tokio", "reqwest"],
-    );
+    let frameworks = ["utoipa", "axum", "sqlx", "tokio", "reqwest"];
+    check_tree("transam-registry-api", &[], &[], &frameworks);
 }
 
 /// Rust files under `dir`, recursively.
