@@ -16,13 +16,12 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
-use transam_env::{Environment, Termination, stop_charge};
+use transam_env::{Environment, Termination};
 use transam_models::Dynamics;
 use transam_models::data::Transitions;
 use transam_models::dynamics::Batch;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig, TransAmState};
-use transam_models::value::{StateValue, ValueConfig};
 use transam_planner::{CemConfig, CemPlanner, Objective};
 
 /// The four methods of the paper's tables.
@@ -86,12 +85,6 @@ pub struct SessionConfig {
     /// the fingerprint: a checkpoint written before the default became 1 lacks the field,
     /// so it is not mistaken for a session started at 1.
     pub aux_init: f32,
-    /// The planner's caution about safety stops: its termination predicate judges each
-    /// safety limit at L·(1 − margin) (`Environment::termination_batch`). Left out of the
-    /// serialised form when 0, so sessions planned with the driver's own limits keep their
-    /// fingerprint.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub safety_margin: f32,
     /// A soft barrier under the safety limits: the planner's reward of a predicted state
     /// loses this much for each of the levels [`BARRIER_LEVELS`] at whose tightened limits
     /// it would be a safety stop. 0 (the default, left out of the serialised form) plans
@@ -99,29 +92,7 @@ pub struct SessionConfig {
     /// the first success (docs/method.md, "Termination-aware planning").
     #[serde(default, skip_serializing_if = "is_zero")]
     pub safety_barrier: f32,
-    /// How many times each transition near a safety limit (its true next state flagged by
-    /// the driver's predicate at [`NEAR_LIMIT_MARGIN`]) counts in training: it is repeated
-    /// in the training set, so the model fits the jams that end in a stop that much
-    /// harder. 1 (the default, left out of the serialised form) trains on every
-    /// transition once.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
-    pub near_limit_weight: usize,
-    /// Weight of the learned stop risk beyond the horizon (docs/method.md, "Termination-aware
-    /// planning"). Before every planned episode a network is fitted to the
-    /// buffer's states: 1 where the real episode ended in a safety stop within
-    /// [`STOP_RISK_STEPS`] steps, else 0. The planner charges every rollout that runs its
-    /// whole horizon `weight · risk(s_H)` times the stop charge at its last state. 0 (the
-    /// default, left out of the serialised form) plans without it.
-    #[serde(default, skip_serializing_if = "is_zero")]
-    pub stop_risk: f32,
 }
-
-/// How far beyond the horizon [`SessionConfig::stop_risk`] looks: a state is labelled
-/// risky when its episode's safety stop came at most this many steps after it. With the
-/// default horizon 3 the planner then sees 8 steps ahead, the oracle horizon from which
-/// the exact planner repaired every stopped entry (docs/results/planner-pilots, "A longer
-/// horizon repairs the entry").
-pub const STOP_RISK_STEPS: usize = 5;
 
 /// Margins at which [`SessionConfig::safety_barrier`] judges a predicted state: a
 /// deflection limit of 0.2 su is approached in steps at 0.14, 0.16 and 0.18 su.
@@ -129,14 +100,6 @@ pub const BARRIER_LEVELS: [f32; 3] = [0.3, 0.2, 0.1];
 
 fn is_zero(x: &f32) -> bool {
     *x == 0.0
-}
-
-fn one() -> usize {
-    1
-}
-
-fn is_one(n: &usize) -> bool {
-    *n == 1
 }
 
 /// The outcome of one episode.
@@ -225,8 +188,7 @@ pub struct ContactError {
     pub entry_optimism: Option<f64>,
 }
 
-/// The driver's termination predicate — at the session's safety margin, as the planner
-/// applies it — on each ensemble member's one-step prediction of an episode's transitions
+/// The driver's termination predicate — as the planner applies it — on each ensemble member's one-step prediction of an episode's transitions
 /// from the true state and action. A "predicted stop" is an end the planner is charged
 /// for (a charge below zero); success and the step limit are not stops. This is what the
 /// planner could have known one step ahead: the oracle planner avoids every stop with one
@@ -298,7 +260,6 @@ const STREAM_ACTIONS: u64 = 2;
 const STREAM_PLANNER: u64 = 3;
 const STREAM_TRAIN: u64 = 4;
 const STREAM_MODEL: u64 = 5;
-const STREAM_STOP_RISK: u64 = 6;
 
 /// What a finished session leaves: its result, the trained target model and the data.
 pub struct SessionOutcome {
@@ -312,52 +273,19 @@ pub struct SessionOutcome {
 pub(crate) struct EnvObjective<'a> {
     env: &'a dyn Environment,
     steps: usize,
-    safety_margin: f32,
     safety_barrier: f32,
     /// The barrier's predicate results (empty while the barrier is off).
     levels: Vec<Option<f32>>,
-    /// [`SessionConfig::stop_risk`], when on.
-    stop_risk: Option<StopRisk<'a>>,
-}
-
-/// The terminal term of [`EnvObjective`]: `weight · risk(s_H) · r_H · left`, a safety
-/// stop's charge at the rollout's last state (reward `r_H`, `left` steps after it) weighted
-/// by how likely the fitted risk says a stop is within [`STOP_RISK_STEPS`].
-struct StopRisk<'a> {
-    risk: &'a mut StateValue,
-    weight: f32,
-    left: usize,
 }
 
 impl<'a> EnvObjective<'a> {
-    pub(crate) fn new(
-        env: &'a dyn Environment,
-        steps: usize,
-        safety_margin: f32,
-        safety_barrier: f32,
-    ) -> Self {
+    pub(crate) fn new(env: &'a dyn Environment, steps: usize, safety_barrier: f32) -> Self {
         EnvObjective {
             env,
             steps,
-            safety_margin,
             safety_barrier,
             levels: Vec::new(),
-            stop_risk: None,
         }
-    }
-
-    /// Charges every rollout that runs the whole `horizon` the stop risk of its last
-    /// state (see [`StopRisk`]); `left` is what the episode's `max_steps` leave after it.
-    pub(crate) fn with_stop_risk(
-        mut self,
-        risk: &'a mut StateValue,
-        weight: f32,
-        horizon: usize,
-        max_steps: usize,
-    ) -> Self {
-        let left = max_steps.saturating_sub(self.steps + horizon);
-        self.stop_risk = Some(StopRisk { risk, weight, left });
-        self
     }
 }
 
@@ -398,54 +326,11 @@ impl Objective for EnvObjective<'_> {
                 actions,
                 next_states,
                 self.steps + step + 1,
-                self.safety_margin,
+                0.0,
                 ends,
             )
             .map_err(|e| e.to_string())
     }
-
-    fn terminal(
-        &mut self,
-        states: &[f32],
-        rewards: &[f32],
-        out: &mut [f32],
-    ) -> Result<bool, String> {
-        let Some(t) = &mut self.stop_risk else {
-            return Ok(false);
-        };
-        t.risk
-            .predict(states, out)
-            .map_err(|e| format!("the stop risk: {e}"))?;
-        for (v, &r) in out.iter_mut().zip(rewards) {
-            *v = t.weight * *v * stop_charge(r, t.left, 0);
-        }
-        Ok(true)
-    }
-}
-
-/// The labels of [`SessionConfig::stop_risk`], one per transition of `buffer` (whose
-/// episodes `records` describe, in order): 1 when the transition's state came at most
-/// [`STOP_RISK_STEPS`] steps before its episode's safety stop, else 0.
-fn stop_labels(buffer: &Transitions, records: &[EpisodeRecord]) -> Result<Vec<f32>> {
-    let n = buffer.len();
-    let recorded: usize = records.iter().map(|r| r.steps).sum();
-    if recorded != n {
-        bail!(
-            "the replay buffer holds {n} transitions but the episode records {recorded}; \
-             the checkpoint is inconsistent"
-        );
-    }
-    let mut labels = vec![0.0f32; n];
-    let mut from = 0;
-    for record in records {
-        if record.termination.is_abort() {
-            // The state before the stopping transition is 1 step from the stop.
-            let risky = record.steps.min(STOP_RISK_STEPS);
-            labels[from + record.steps - risky..from + record.steps].fill(1.0);
-        }
-        from += record.steps;
-    }
-    Ok(labels)
 }
 
 /// Runs (or resumes) one session.
@@ -531,8 +416,7 @@ pub fn run_session(
     if calibration > 0 && records.len().max(config.random_episodes) < config.episodes {
         let zero = vec![0.0f32; d];
         let worst = transam_env::worst_step_ms(calibration, || {
-            let objective =
-                EnvObjective::new(&*env, 0, config.safety_margin, config.safety_barrier);
+            let objective = EnvObjective::new(&*env, 0, config.safety_barrier);
             planner
                 .act(&mut model, &zero, objective)
                 .map(|_| ())
@@ -554,25 +438,6 @@ pub fn run_session(
         planner.reset();
         planner.reseed(derive_seed(config.seed, e, STREAM_PLANNER));
         let random = e < config.random_episodes;
-        // A fresh fit on the whole buffer from a seed of its own: a function of the
-        // buffer, so a resumed session refits it exactly. No stop yet: no risk.
-        let mut stop_risk = None;
-        if !random && config.stop_risk > 0.0 {
-            let labels = stop_labels(&buffer, &records)?;
-            if labels.contains(&1.0) {
-                let t = Instant::now();
-                let fitted = StateValue::fit(
-                    d,
-                    &buffer.states,
-                    &labels,
-                    &ValueConfig::default(),
-                    derive_seed(config.seed, e, STREAM_STOP_RISK),
-                )
-                .with_context(|| format!("fitting the stop risk before episode {}", e + 1))?;
-                timing.train_s += t.elapsed().as_secs_f64();
-                stop_risk = Some(fitted);
-            }
-        }
         let (mut ret, mut success, mut steps) = (0.0f64, false, 0usize);
         contact.clear();
         let mut termination = Termination::StepLimit;
@@ -583,16 +448,7 @@ pub fn run_session(
                 }
             } else {
                 let t = Instant::now();
-                let mut objective =
-                    EnvObjective::new(&*env, steps, config.safety_margin, config.safety_barrier);
-                if let Some(risk) = stop_risk.as_mut() {
-                    objective = objective.with_stop_risk(
-                        risk,
-                        config.stop_risk,
-                        config.planner.horizon,
-                        spec.max_steps,
-                    );
-                }
+                let objective = EnvObjective::new(&*env, steps, config.safety_barrier);
                 let planned = planner
                     .act(&mut model, &state, objective)
                     .with_context(|| format!("planning with the {driver} driver"))?;
@@ -637,7 +493,6 @@ pub fn run_session(
                     &buffer.states[from * d..],
                     &buffer.actions[from * a..],
                     matches!(termination, Termination::Safety { .. }),
-                    config.safety_margin,
                 )
                 .with_context(|| {
                     format!("scoring the model's stop foresight on episode {}", e + 1)
@@ -646,15 +501,8 @@ pub fn run_session(
         };
         let t = Instant::now();
         let mut train_rng = ChaCha8Rng::seed_from_u64(derive_seed(config.seed, e, STREAM_TRAIN));
-        let weighted;
-        let training = if config.near_limit_weight > 1 {
-            weighted = weight_near_limit(&*env, &buffer, config.near_limit_weight)?;
-            &weighted
-        } else {
-            &buffer
-        };
         let report = model
-            .train(training, config.train_epochs, &mut train_rng)
+            .train(&buffer, config.train_epochs, &mut train_rng)
             .with_context(|| format!("training after episode {}", e + 1))?;
         timing.train_s += t.elapsed().as_secs_f64();
         let record = EpisodeRecord {
@@ -817,26 +665,6 @@ fn near_limit(
         .collect())
 }
 
-/// The training set of [`SessionConfig::near_limit_weight`]: the buffer with every
-/// transition near a safety limit repeated `weight − 1` more times after it (the order
-/// of the others unchanged; minibatches are drawn at random anyway).
-fn weight_near_limit(
-    env: &dyn Environment,
-    buffer: &Transitions,
-    weight: usize,
-) -> Result<Transitions> {
-    let near = near_limit(env, &buffer.states, &buffer.actions, &buffer.next_states)?;
-    let mut weighted = Transitions::new(buffer.state_dim, buffer.action_dim);
-    for (i, &near) in near.iter().enumerate() {
-        if let Some((s, a, next)) = buffer.row(i) {
-            for _ in 0..if near { weight } else { 1 } {
-                weighted.push(s, a, next)?;
-            }
-        }
-    }
-    Ok(weighted)
-}
-
 /// [`StopForesight`] of `model` on an episode's transitions (`states` and `actions`,
 /// row-major); `stopped`: the last transition was a safety stop. The predicate
 /// is asked with one step taken, so the step limit never ends a row.
@@ -846,7 +674,6 @@ pub fn stop_foresight(
     states: &[f32],
     actions: &[f32],
     stopped: bool,
-    safety_margin: f32,
 ) -> Result<StopForesight> {
     let d = model.state_dim();
     let n = states.len() / d;
@@ -859,7 +686,7 @@ pub fn stop_foresight(
         which.fill(m as u32);
         let rows: &[u32] = if members > 1 { &which } else { &[] };
         model.predict(Batch::new(states, actions, rows), &mut predicted)?;
-        env.termination_batch(states, actions, &predicted, 1, safety_margin, &mut ends)?;
+        env.termination_batch(states, actions, &predicted, 1, 0.0, &mut ends)?;
         for (f, end) in flagged.iter_mut().zip(&ends) {
             *f += u32::from(end.is_some_and(|charge| charge < 0.0));
         }
@@ -875,7 +702,6 @@ pub fn stop_foresight(
                     env,
                     &states[(n - lead) * d..(n - lead + 1) * d],
                     &actions[(n - lead) * a..],
-                    safety_margin,
                 )?);
             }
         }
@@ -896,7 +722,6 @@ fn rollout_foresees_stop(
     env: &dyn Environment,
     start: &[f32],
     actions: &[f32],
-    safety_margin: f32,
 ) -> Result<u32> {
     let (d, a) = (model.state_dim(), model.action_dim());
     let members = model.ensemble_size().max(1);
@@ -912,7 +737,7 @@ fn rollout_foresees_stop(
             row.copy_from_slice(action);
         }
         model.predict(Batch::new(&states, &step_actions, rows), &mut next)?;
-        env.termination_batch(&states, &step_actions, &next, 1, safety_margin, &mut ends)?;
+        env.termination_batch(&states, &step_actions, &next, 1, 0.0, &mut ends)?;
         for (f, end) in foresaw.iter_mut().zip(&ends) {
             *f |= end.is_some_and(|charge| charge < 0.0);
         }
@@ -1057,7 +882,7 @@ mod tests {
         }
         let rewards = |barrier: f32| {
             let mut out = vec![0.0f32; n];
-            EnvObjective::new(&env, 0, 0.0, barrier).reward(&states, &actions, &next, &mut out);
+            EnvObjective::new(&env, 0, barrier).reward(&states, &actions, &next, &mut out);
             out
         };
         let plain = rewards(0.0);
@@ -1073,11 +898,10 @@ mod tests {
         assert!(ends.iter().all(Option::is_none), "{ends:?}");
     }
 
-    /// A session planned without the barrier and trained without the near-limit weight
-    /// serialises as before they existed, so its checkpoint fingerprint and recorded
-    /// results are unchanged; one with them names them.
+    /// A session planned without the barrier serialises as before it existed, so its
+    /// checkpoint fingerprint and recorded results are unchanged; one with it names it.
     #[test]
-    fn the_barrier_and_the_near_limit_weight_enter_the_fingerprint_only_when_set() {
+    fn the_barrier_enters_the_fingerprint_only_when_set() {
         use clap::Parser;
         #[derive(Parser)]
         struct Cli {
@@ -1090,13 +914,11 @@ mod tests {
         };
         let default = config(&[]);
         assert!(default.get("safety_barrier").is_none());
-        assert!(default.get("near_limit_weight").is_none());
-        let set = config(&["--safety-barrier", "0.02", "--near-limit-weight", "3"]);
+        let set = config(&["--safety-barrier", "0.02"]);
         assert_eq!(set["safety_barrier"], serde_json::json!(0.02f32));
-        assert_eq!(set["near_limit_weight"], serde_json::json!(3));
-        // A recorded configuration without the field reads back as weight 1.
+        // A recorded configuration without the field reads back as no barrier.
         let back: SessionConfig = serde_json::from_value(default).unwrap();
-        assert_eq!(back.near_limit_weight, 1);
+        assert_eq!(back.safety_barrier, 0.0);
     }
 
     /// Predicts the gripper and the peg's bottom dropped by this much (su), nothing else
@@ -1208,105 +1030,6 @@ mod tests {
         );
     }
 
-    /// The record of an episode of `steps` steps that ended by `termination`.
-    fn ended(steps: usize, termination: Termination) -> EpisodeRecord {
-        EpisodeRecord {
-            episode: 1,
-            ret: 0.0,
-            success: false,
-            steps,
-            termination,
-            train_loss: 0.0,
-            model_error: None,
-            foresight: None,
-            reward_optimism: None,
-            contact: None,
-            near_limit: None,
-        }
-    }
-
-    #[test]
-    fn stop_labels_mark_the_states_at_most_five_steps_before_a_safety_stop() {
-        let stop = || Termination::Safety {
-            reason: "spring 0 deflected".into(),
-        };
-        let records = [
-            ended(7, stop()),
-            ended(3, Termination::StepLimit),
-            ended(2, stop()),
-            ended(4, Termination::Success),
-        ];
-        let mut buffer = Transitions::new(1, 1);
-        for i in 0..16 {
-            buffer.push(&[i as f32], &[0.0], &[i as f32 + 1.0]).unwrap();
-        }
-        let labels = stop_labels(&buffer, &records).unwrap();
-        let expected = [
-            0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, // 7 steps, the last 5 before the stop
-            0.0, 0.0, 0.0, // a step limit
-            1.0, 1.0, // a stop after 2 steps
-            0.0, 0.0, 0.0, 0.0, // a success
-        ];
-        assert_eq!(labels, expected);
-        assert_eq!(STOP_RISK_STEPS, 5);
-        let err = stop_labels(&buffer, &records[..3]).unwrap_err();
-        assert!(err.to_string().contains("inconsistent"), "{err}");
-    }
-
-    #[test]
-    fn the_stop_risk_charges_a_whole_rollout_its_risk_times_the_stop_charge() {
-        let env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
-        // A risk fitted to "x above 0.5 is risky" on one coordinate of a 1-d state.
-        let states: Vec<f32> = (0..200).map(|i| i as f32 / 200.0).collect();
-        let labels: Vec<f32> = states.iter().map(|&x| f32::from(x > 0.5)).collect();
-        let mut risk = StateValue::fit(1, &states, &labels, &ValueConfig::default(), 3).unwrap();
-        let mut out = [0.0f32; 2];
-        risk.predict(&[0.9, 0.1], &mut out).unwrap();
-        let (p_hi, p_lo) = (out[0], out[1]);
-        assert!(p_hi > 0.8 && p_lo < 0.2, "{out:?}");
-        // After 10 steps and a horizon of 3, 50 − 13 = 37 steps are left.
-        let mut objective =
-            EnvObjective::new(&env, 10, 0.0, 0.0).with_stop_risk(&mut risk, 0.5, 3, 50);
-        let mut charged = [0.0f32; 2];
-        assert!(
-            objective
-                .terminal(&[0.9, 0.1], &[-2.0, -2.0], &mut charged)
-                .unwrap()
-        );
-        assert_eq!(
-            charged,
-            [0.5 * p_hi * -2.0 * 37.0, 0.5 * p_lo * -2.0 * 37.0]
-        );
-        // Off: no terminal term.
-        let mut plain = EnvObjective::new(&env, 10, 0.0, 0.0);
-        assert!(!plain.terminal(&[0.9], &[-2.0], &mut [0.0]).unwrap());
-    }
-
-    /// The weighted training set repeats exactly the transitions near a limit, each right
-    /// after itself, and leaves the buffer as it was at weight 1.
-    #[test]
-    fn near_limit_weight_repeats_the_transitions_near_a_limit() {
-        let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
-        let state = env.reset(1).unwrap();
-        let mut buffer = Transitions::new(STATE_DIM, 3);
-        for (i, drop) in [0.0f32, 0.17, 0.1, 0.3].into_iter().enumerate() {
-            let mut next = state.clone();
-            drop_gripper(&mut next, drop);
-            buffer.push(&state, &[i as f32 * 0.1; 3], &next).unwrap();
-        }
-        let weighted = weight_near_limit(&env, &buffer, 3).unwrap();
-        let order: Vec<usize> = (0..weighted.len())
-            .map(|i| (weighted.row(i).unwrap().1[0] * 10.0).round() as usize)
-            .collect();
-        assert_eq!(order, [0, 1, 1, 1, 2, 3, 3, 3]);
-        for (i, &from) in order.iter().enumerate() {
-            assert_eq!(weighted.row(i).unwrap(), buffer.row(from).unwrap());
-        }
-        let once = weight_near_limit(&env, &buffer, 1).unwrap();
-        assert_eq!(once.next_states, buffer.next_states);
-        assert_eq!(once.actions, buffer.actions);
-    }
-
     #[test]
     fn stop_foresight_counts_each_members_predicted_stops() {
         let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
@@ -1315,7 +1038,7 @@ mod tests {
         let actions = vec![0.0f32; 3 * 3];
         let mut model = OneMemberForeseesStops;
 
-        let stopped = stop_foresight(&mut model, &env, &states, &actions, true, 0.0).unwrap();
+        let stopped = stop_foresight(&mut model, &env, &states, &actions, true).unwrap();
         assert_eq!(
             stopped,
             StopForesight {
@@ -1327,7 +1050,7 @@ mod tests {
                 stop_members_ahead: [Some(1), Some(1)],
             }
         );
-        let not_stopped = stop_foresight(&mut model, &env, &states, &actions, false, 0.0).unwrap();
+        let not_stopped = stop_foresight(&mut model, &env, &states, &actions, false).unwrap();
         assert_eq!(not_stopped.stop_members, None);
         assert_eq!(not_stopped.stop_members_ahead, [None, None]);
         // Two rows: a stop two steps ahead can be asked, three cannot.
@@ -1337,7 +1060,6 @@ mod tests {
             &states[..2 * STATE_DIM],
             &actions[..2 * 3],
             true,
-            0.0,
         )
         .unwrap();
         assert_eq!(short.stop_members_ahead, [Some(1), None]);

@@ -230,68 +230,13 @@ fn mismatched_sources_are_refused_naming_the_file() {
     assert!(!dir.path().join("x").join("sessions.json").exists());
 }
 
-/// `transam run` of eight tiny scratch episodes on two seeds with `extra`, not yet
-/// started: long enough for safety stops before the last episode.
-fn scratch_command(out: &Path, extra: &[&str]) -> std::process::Command {
-    let mut command = common::command();
-    command
-        .args(["run", "--phi", "0.0", "--method", "scratch", "--seeds", "2"])
-        .args(["--threads", "1", "--episodes", "8"])
-        .arg("--out")
-        .arg(out)
-        .args(TINY)
-        .args(extra);
-    command
-}
-
-/// The stop risk is fitted afresh before every planned episode from the buffer alone, so a
-/// killed run resumes to the uninterrupted result; once stops are in the buffer it changes
-/// the plans.
+/// A barrier that is negative or not finite is refused naming the flag, and nothing is
+/// written.
 #[test]
-fn a_run_with_the_stop_risk_changes_the_plans_and_resumes_to_the_same_result() {
-    let dir = tempfile::tempdir().unwrap();
-    let risk = ["--stop-risk", "3"];
-    let a = dir.path().join("a");
-    common::ok(&scratch_command(&a, &risk).output().unwrap());
-    let plain = dir.path().join("plain");
-    common::ok(&scratch_command(&plain, &[]).output().unwrap());
-    let stops = read(&plain.join("episodes.csv")).matches("safety").count();
-    assert!(stops > 1, "{stops} safety stops for the risk to learn from");
-    assert_ne!(
-        read(&a.join("episodes.csv")),
-        read(&plain.join("episodes.csv")),
-        "the stop risk changed nothing"
-    );
-
-    // Killed once the second session has its first checkpoint, then resumed.
-    let c = dir.path().join("c");
-    kill_once_written(scratch_command(&c, &risk), &c, "session-1.ckpt");
-    common::ok(
-        &scratch_command(&c, &["--stop-risk", "3", "--resume"])
-            .output()
-            .unwrap(),
-    );
-    assert_same_files(
-        &a,
-        &c,
-        &["episodes.csv", "sessions.csv", "sessions.json"],
-        ": resumed run with the stop risk differs from the uninterrupted run",
-    );
-}
-
-/// A safety margin outside [0, 1), or a barrier, stop risk or smoothness weight that is
-/// negative or not finite, is refused naming the flag, and nothing is written.
-#[test]
-fn bad_safety_margins_barriers_and_weights_are_refused_naming_the_flag() {
+fn bad_safety_barriers_are_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
-    let cases = [
-        ("--safety-margin", ["1", "-0.1", "NaN", "half"]),
-        ("--safety-barrier", ["-0.1", "NaN", "inf", "some"]),
-        ("--near-limit-weight", ["0", "-1", "1.5", "many"]),
-        ("--stop-risk", ["-1", "NaN", "inf", "high"]),
-        ("--smoothness", ["-0.5", "NaN", "inf", "smooth"]),
-    ];
+    let cases = [("--safety-barrier", ["-0.1", "NaN", "inf", "some"])];
     for (flag, values) in cases {
         for value in values {
             let err = common::failed(&run(

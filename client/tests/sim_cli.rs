@@ -104,38 +104,4 @@ fn bad_flags_are_named() {
     assert!(e.contains("--seeds must be at least 1"), "{e}");
     let e = err(&["sim", "eval", "--config", "/nonexistent/sim.json"]);
     assert!(e.contains("/nonexistent/sim.json"), "{e}");
-    for sd in ["-0.01", "NaN", "inf", "loud"] {
-        let e = err(&[
-            "sim",
-            "eval",
-            "--policy",
-            "oracle",
-            &format!("--oracle-noise={sd}"),
-        ]);
-        assert!(e.contains("--oracle-noise"), "{sd}: {e}");
-    }
-    for length in ["0", "-1", "inf", "far"] {
-        let flag = format!("--oracle-noise-length={length}");
-        let e = err(&[
-            "sim",
-            "eval",
-            "--policy",
-            "oracle",
-            "--oracle-noise=0.01",
-            &flag,
-        ]);
-        assert!(e.contains("--oracle-noise-length"), "{length}: {e}");
-    }
-    let e = err(&[
-        "sim",
-        "eval",
-        "--policy",
-        "random",
-        "--oracle-noise",
-        "0.01",
-    ]);
-    assert!(
-        e.contains("--oracle-noise applies to --policy oracle only"),
-        "{e}"
-    );
 }

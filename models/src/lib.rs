@@ -14,7 +14,6 @@ pub mod mlp;
 pub mod packed;
 pub mod params;
 pub mod transam;
-pub mod value;
 
 pub use dynamics::Dynamics;
 pub use error::ModelError;

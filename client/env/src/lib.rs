@@ -130,17 +130,17 @@ pub trait Environment {
     /// after these transitions. `ends[r]` becomes `None` (the episode goes on) or
     /// `Some(charge)`: the episode ends and its return gains `charge` (0 for a success or
     /// the step limit; for a safety stop, what `step` charges for the steps never taken).
-    /// `safety_margin` in `[0, 1)` is the planner's caution: each safety limit L is judged
-    /// at L·(1 − safety_margin), so a model that predicts a limit late still stops short
-    /// of it; 0 is exactly the rule `step` applies. Success and the step limit are never
-    /// tightened. Rows of the wrong width are refused.
+    /// `limit_margin` in `[0, 1)` judges each safety limit L at L·(1 − limit_margin):
+    /// how near a limit a state is (the planner's soft safety barrier, the run
+    /// diagnostics' near-limit transitions); 0 is exactly the rule `step` applies.
+    /// Success and the step limit are never tightened. Rows of the wrong width are refused.
     fn termination_batch(
         &self,
         states: &[f32],
         actions: &[f32],
         next_states: &[f32],
         steps_after: usize,
-        safety_margin: f32,
+        limit_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError>;
     /// How many timed planner steps the driver wants before the first episode to set its
@@ -205,12 +205,12 @@ pub struct TerminationRule<'a> {
 impl TerminationRule<'_> {
     /// Fills `ends` from `next_states` (see [`Environment::termination_batch`]).
     /// `ending(state, limit_scale)` judges one row with every safety limit multiplied by
-    /// `limit_scale` (`1 − safety_margin`).
+    /// `limit_scale` (`1 − limit_margin`).
     pub fn apply(
         &self,
         next_states: &[f32],
         steps_after: usize,
-        safety_margin: f32,
+        limit_margin: f32,
         ends: &mut [Option<f32>],
         mut ending: impl FnMut(&[f32], f32) -> Option<RowEnding>,
     ) -> Result<(), EnvError> {
@@ -225,13 +225,13 @@ impl TerminationRule<'_> {
                 ),
             ));
         }
-        if !(0.0..1.0).contains(&safety_margin) {
+        if !(0.0..1.0).contains(&limit_margin) {
             return Err(EnvError::invalid(
-                "safety_margin",
-                format!("{driver} termination predicate got {safety_margin}; it must be in [0, 1)"),
+                "limit_margin",
+                format!("{driver} termination predicate got {limit_margin}; it must be in [0, 1)"),
             ));
         }
-        let limit_scale = 1.0 - safety_margin;
+        let limit_scale = 1.0 - limit_margin;
         for (end, s) in ends.iter_mut().zip(next_states.chunks_exact(state_dim)) {
             *end = match ending(s, limit_scale) {
                 Some(RowEnding::Success) => Some(0.0),

@@ -37,11 +37,6 @@
 //!   and nothing after it, and its state is frozen for the rest of the horizon. A row
 //!   whose prediction is non-finite ends too, at −∞. A plain reward closure never ends a
 //!   row.
-//! - **Smoothness.** [`CemConfig::smoothness`] (off by default) charges a sequence for
-//!   how much its actions change, from the action applied last on.
-//! - **Beyond the horizon.** [`Objective::terminal`] may add a value of a rollout's last
-//!   state (and last reward) to every row still running after the whole horizon, as POLO
-//!   and TD-MPC add a terminal value; by default it adds nothing.
 //! - **Update.** The `elites` best sequences give the elite mean and (biased, population)
 //!   variance; with momentum `alpha` the new parameters are
 //!   `alpha · old + (1 − alpha) · elite` — mbrl-lib's `alpha` (default 0.1: the elites
@@ -50,10 +45,6 @@
 //!   This is mbrl-lib with `return_mean_elites=True` (what its PETS configuration and the
 //!   timing anchor use): that flag returns the final momentum-blended mean, not the
 //!   best single sample. The whole mean sequence is what the next `act` warm-starts from.
-//!   [`PlanChoice::BestSample`] returns the best sequence sampled instead (mbrl-lib's
-//!   `return_mean_elites=False`), and [`CemConfig::shield`] replaces a first action that
-//!   any member predicts as a costly end by the best sample's that none does; both are
-//!   off by default (issue 12's pilots, `docs/results/planner-pilots/`).
 //!
 //! `act` allocates nothing once its buffers have grown on the first call (all scratch lives
 //! in the planner); a counting-allocator test checks this.
@@ -85,19 +76,6 @@ pub trait Objective {
         _ends: &mut [Option<f32>],
     ) -> Result<(), String> {
         Ok(())
-    }
-    /// The worth of what follows the rollout: `out[r]` (arriving as 0) is added to the
-    /// return of every row still running after the whole horizon; its last state is row r
-    /// of `states` and `rewards[r]` the reward of its last transition. Returns `false`
-    /// (the default) when the objective has no such term, and then `out` is ignored. A
-    /// non-finite value is an error.
-    fn terminal(
-        &mut self,
-        _states: &[f32],
-        _rewards: &[f32],
-        _out: &mut [f32],
-    ) -> Result<bool, String> {
-        Ok(false)
     }
 }
 
@@ -148,51 +126,6 @@ pub enum Propagation {
     TsInf,
 }
 
-/// How a sequence's particles make its return.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ParticleReturn {
-    /// The mean over particles (PETS).
-    #[default]
-    Mean,
-    /// The worst particle: a sequence is as good as its most pessimistic rollout, so a
-    /// safety stop that one member of the ensemble foresees is charged in full.
-    Worst,
-}
-
-impl ParticleReturn {
-    fn is_mean(&self) -> bool {
-        *self == ParticleReturn::Mean
-    }
-}
-
-/// Which sequence `act` returns the first action of (mbrl-lib's `return_mean_elites`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum PlanChoice {
-    /// The final momentum-blended elite mean (`return_mean_elites=True`, PETS's setting):
-    /// a blend that was itself never rolled out.
-    #[default]
-    MeanElites,
-    /// The best sequence sampled in any iteration (`return_mean_elites=False`): the plan
-    /// is one the model actually scored.
-    BestSample,
-}
-
-fn is_false(b: &bool) -> bool {
-    !*b
-}
-
-fn is_zero(x: &f32) -> bool {
-    *x == 0.0
-}
-
-impl PlanChoice {
-    fn is_mean_elites(&self) -> bool {
-        *self == PlanChoice::MeanElites
-    }
-}
-
 /// Hyper-parameters of the planner. The defaults are the paper's (SPEC §3: horizon 3,
 /// 300 samples, 100 elites) and mbrl-lib's for what the paper leaves open (5 iterations,
 /// momentum 0.1, TS1 with 1 particle).
@@ -213,28 +146,6 @@ pub struct CemConfig {
     pub particles: usize,
     /// Member assignment of rollouts.
     pub propagation: Propagation,
-    /// How the particles' returns make the sequence's. Left out of the serialised form at
-    /// its default, so configurations (and session fingerprints) from before it read and
-    /// hash as they did.
-    #[serde(skip_serializing_if = "ParticleReturn::is_mean")]
-    pub particle_return: ParticleReturn,
-    /// The sequence `act` returns; left out of the serialised form at its default, as
-    /// `particle_return` is.
-    #[serde(skip_serializing_if = "PlanChoice::is_mean_elites")]
-    pub plan_choice: PlanChoice,
-    /// One-step ensemble shield: before the plan's first action is returned, every
-    /// ensemble member predicts it from the current state; if any member's prediction ends
-    /// the episode at a cost (a charge below zero), the plan becomes the best sample of the
-    /// last CEM iteration whose first action no member flags, else the best such sample of
-    /// the first (broadest) iteration; the plan is kept when every one is flagged. Off by default and then left out of the serialised form.
-    #[serde(skip_serializing_if = "is_false")]
-    pub shield: bool,
-    /// Weight of a penalty on how much a sequence's actions change: its return loses
-    /// `smoothness · Σ_h Σ_j ((a_h,j − a_h−1,j) / (high_j − low_j))²`, where a_−1 is the
-    /// action applied last (the bounds' midpoint after [`CemPlanner::reset`]). 0 (the
-    /// default, left out of the serialised form) plans without it.
-    #[serde(skip_serializing_if = "is_zero")]
-    pub smoothness: f32,
     /// Seed of the sampling RNG.
     pub seed: u64,
 }
@@ -249,10 +160,6 @@ impl Default for CemConfig {
             alpha: 0.1,
             particles: 1,
             propagation: Propagation::Ts1,
-            particle_return: ParticleReturn::Mean,
-            plan_choice: PlanChoice::MeanElites,
-            shield: false,
-            smoothness: 0.0,
             seed: 0,
         }
     }
@@ -299,12 +206,6 @@ impl CemConfig {
                     "momentum must be in [0, 1), got {} (1 would never move)",
                     self.alpha
                 ),
-            ));
-        }
-        if !(self.smoothness.is_finite() && self.smoothness >= 0.0) {
-            return Err(PlannerError::config(
-                "smoothness",
-                format!("must be a finite weight ≥ 0, got {}", self.smoothness),
             ));
         }
         let rows = self.samples.checked_mul(self.particles);
@@ -381,9 +282,6 @@ pub struct CemPlanner {
     std: Vec<f32>,
     elite_mean: Vec<f32>,
     elite_var: Vec<f32>,
-    /// The best sampled sequence of this `act` and its return ([`PlanChoice::BestSample`]).
-    best_plan: Vec<f32>,
-    best_return: f32,
     /// The action bounds tiled over the horizon (horizon × A), so that sampling indexes
     /// them directly.
     low_tiled: Vec<f32>,
@@ -393,8 +291,6 @@ pub struct CemPlanner {
     // returns and ranking (samples).
     population: Vec<f32>,
     returns: Vec<f32>,
-    /// Per-row returns, for [`ParticleReturn::Worst`] only (rows).
-    row_returns: Vec<f32>,
     order: Vec<u32>,
     // Rollout rows: row `s · particles + p` is particle p of sequence s.
     states: Vec<f32>,
@@ -406,14 +302,10 @@ pub struct CemPlanner {
     ends: Vec<Option<f32>>,
     /// Rows still running (not ended by the predicate or a non-finite prediction).
     alive: Vec<bool>,
-    /// The objective's terminal values of the rows' last states (rows).
-    terminal: Vec<f32>,
     /// The running rows gathered for one prediction when some have ended: an ended row's
     /// prediction is never used, and each row's prediction is computed on its own (no
     /// batch statistic), so leaving ended rows out changes no bit of the others'.
     live: LiveRows,
-    /// Scratch of the one-step shield ([`CemConfig::shield`]).
-    shield: ShieldScratch,
 }
 
 /// Scratch of the compacted prediction over the running rows (see `CemPlanner::live`).
@@ -424,69 +316,6 @@ struct LiveRows {
     actions: Vec<f32>,
     members: Vec<u32>,
     next_states: Vec<f32>,
-}
-
-/// Rows of the shield's one batched prediction: candidate c's first action under member m
-/// is row `c · members + m`.
-#[derive(Debug, Clone, Default)]
-struct ShieldScratch {
-    /// The first CEM iteration's population and returns.
-    first_population: Vec<f32>,
-    first_returns: Vec<f32>,
-    /// Candidates by return: `i < samples` is sample i of the last iteration, `samples + i`
-    /// sample i of the first.
-    candidates: Vec<u32>,
-    states: Vec<f32>,
-    actions: Vec<f32>,
-    next_states: Vec<f32>,
-    members: Vec<u32>,
-    ends: Vec<Option<f32>>,
-}
-
-/// The running returns the rollout rows add into: one per row when the worst particle
-/// scores a sequence, else one per sequence. A function of the two fields, not of the
-/// planner, so the caller can borrow its alive flags beside it.
-fn accumulator<'a>(
-    per_row: bool,
-    row_returns: &'a mut [f32],
-    returns: &'a mut [f32],
-) -> &'a mut [f32] {
-    if per_row { row_returns } else { returns }
-}
-
-/// How much sequence `s` of a step-major population (`horizon × samples × A`) changes
-/// its action, from `previous` on: `Σ_h Σ_j ((a_h,j − a_h−1,j) / (high_j − low_j))²`.
-fn sequence_change(
-    population: &[f32],
-    samples: usize,
-    s: usize,
-    previous: &[f32],
-    low: &[f32],
-    high: &[f32],
-) -> f32 {
-    let a = previous.len();
-    let horizon = population.len() / (samples * a);
-    let mut last = previous;
-    let mut sum = 0.0f32;
-    for h in 0..horizon {
-        let r = h * samples + s;
-        let step = &population[r * a..(r + 1) * a];
-        for j in 0..a {
-            let d = (step[j] - last[j]) / (high[j] - low[j]);
-            sum += d * d;
-        }
-        last = step;
-    }
-    sum
-}
-
-/// Copies sequence `s` of a step-major population (`horizon × samples × A`) into `out`
-/// (`horizon × A`).
-fn gather_sequence(population: &[f32], samples: usize, a: usize, s: usize, out: &mut [f32]) {
-    for (h, step) in out.chunks_exact_mut(a).enumerate() {
-        let r = h * samples + s;
-        step.copy_from_slice(&population[r * a..(r + 1) * a]);
-    }
 }
 
 impl CemPlanner {
@@ -560,17 +389,13 @@ impl CemPlanner {
             std: vec![0.0; ha],
             elite_mean: vec![0.0; ha],
             elite_var: vec![0.0; ha],
-            best_plan: vec![0.0; ha],
-            best_return: f32::NEG_INFINITY,
             low_tiled,
             high_tiled,
             population: vec![0.0; config.samples * ha],
             returns: vec![0.0; config.samples],
-            row_returns: Vec::new(),
             order: Vec::with_capacity(config.samples),
             states: Vec::new(),
             next_states: Vec::new(),
-            shield: ShieldScratch::default(),
             step_actions: if config.particles > 1 {
                 vec![0.0; config.samples * config.particles * a]
             } else {
@@ -580,7 +405,6 @@ impl CemPlanner {
             rewards: vec![0.0; config.samples * config.particles],
             ends: vec![None; config.samples * config.particles],
             alive: vec![true; config.samples * config.particles],
-            terminal: Vec::new(),
             live: LiveRows::default(),
             config,
         })
@@ -601,8 +425,6 @@ impl CemPlanner {
     /// restart it).
     pub fn reset(&mut self) {
         fill_tiled(&mut self.warm_start, &self.midpoint);
-        // The action before an episode's first, for `smoothness`: the arm at rest.
-        self.action.copy_from_slice(&self.midpoint);
     }
 
     /// Restarts the sampling RNG from `seed`.
@@ -673,23 +495,15 @@ impl CemPlanner {
             alpha,
             particles,
             propagation,
-            particle_return,
-            plan_choice,
             ..
         } = self.config;
         let ha = horizon * a;
         let rows = samples * particles;
-        // Worst-particle returns accumulate per row; the mean keeps its running sum per
-        // sequence (the order of additions every recorded run was made with).
-        let per_row = particle_return == ParticleReturn::Worst && particles > 1;
-        let (slots, per_slot) = if per_row {
-            (rows, 1)
-        } else {
-            (samples, particles)
-        };
-        // Row r's slot without an integer division per row in the common case.
+        // Every row adds into its sequence's running sum (the order of additions every
+        // recorded run was made with).
+        let per_slot = particles;
+        // Row r's sequence without an integer division per row in the common case.
         let slot_of = |r: usize| if per_slot == 1 { r } else { r / per_slot };
-        self.row_returns.resize(if per_row { rows } else { 0 }, 0.0);
         // Grows only on the first call (or for a model with a larger state dimension).
         self.states.resize(rows * d, 0.0);
         self.next_states.resize(rows * d, 0.0);
@@ -699,7 +513,6 @@ impl CemPlanner {
         let compact = model.rows_independent();
         self.mean.copy_from_slice(&self.warm_start);
         fill_tiled(&mut self.var, &self.initial_var);
-        self.best_return = f32::NEG_INFINITY;
 
         for iteration in 0..iterations {
             self.sample_population(a);
@@ -710,7 +523,6 @@ impl CemPlanner {
             // Roll every (sequence, particle) row out over the horizon.
             fill_tiled(&mut self.states, state);
             self.returns.fill(0.0);
-            self.row_returns.fill(0.0);
             self.alive.fill(true);
             for h in 0..horizon {
                 if ensemble > 1 && propagation == Propagation::Ts1 {
@@ -779,9 +591,7 @@ impl CemPlanner {
                             .copy_from_slice(&self.states[r * d..(r + 1) * d]);
                         if alive {
                             self.alive[r] = false;
-                            let acc =
-                                accumulator(per_row, &mut self.row_returns, &mut self.returns);
-                            acc[slot_of(r)] = f32::NEG_INFINITY;
+                            self.returns[slot_of(r)] = f32::NEG_INFINITY;
                         }
                     }
                 }
@@ -801,7 +611,7 @@ impl CemPlanner {
                         &mut self.ends,
                     )
                     .map_err(PlannerError::Termination)?;
-                let acc = accumulator(per_row, &mut self.row_returns, &mut self.returns);
+                let acc = &mut self.returns;
                 for r in 0..rows {
                     if !self.alive[r] {
                         continue;
@@ -827,58 +637,13 @@ impl CemPlanner {
                 }
                 std::mem::swap(&mut self.states, &mut self.next_states);
             }
-            self.terminal.clear();
-            self.terminal.resize(rows, 0.0);
-            if objective
-                .terminal(&self.states, &self.rewards, &mut self.terminal)
-                .map_err(PlannerError::Termination)?
-            {
-                let acc = accumulator(per_row, &mut self.row_returns, &mut self.returns);
-                for r in 0..rows {
-                    if !self.alive[r] {
-                        continue;
-                    }
-                    let value = self.terminal[r];
-                    if !value.is_finite() {
-                        return Err(PlannerError::Termination(format!(
-                            "terminal value {value} for row {r}; a value must be finite"
-                        )));
-                    }
-                    acc[slot_of(r)] += value;
-                }
-            }
-            debug_assert_eq!(slots * per_slot, rows);
-            let inv_particles = if per_row {
-                for (ret, row) in self
-                    .returns
-                    .iter_mut()
-                    .zip(self.row_returns.chunks_exact(particles))
-                {
-                    *ret = row.iter().copied().fold(f32::INFINITY, f32::min);
-                }
-                1.0
-            } else {
-                1.0 / particles as f32
-            };
+            debug_assert_eq!(samples * per_slot, rows);
+            let inv_particles = 1.0 / particles as f32;
             let mut finite_count = 0usize;
-            let smoothness = self.config.smoothness;
-            for (s, ret) in self.returns.iter_mut().enumerate() {
+            for ret in self.returns.iter_mut() {
                 *ret = if ret.is_finite() {
                     finite_count += 1;
-                    let mean = *ret * inv_particles;
-                    if smoothness > 0.0 {
-                        let change = sequence_change(
-                            &self.population,
-                            samples,
-                            s,
-                            &self.action,
-                            &self.action_low,
-                            &self.action_high,
-                        );
-                        mean - smoothness * change
-                    } else {
-                        mean
-                    }
+                    *ret * inv_particles
                 } else {
                     f32::NEG_INFINITY
                 };
@@ -887,32 +652,11 @@ impl CemPlanner {
                 return Err(PlannerError::NoFiniteReturn { iteration, samples });
             }
 
-            if plan_choice == PlanChoice::BestSample {
-                // The first of equal best returns, iteration by iteration: deterministic.
-                for (s, &ret) in self.returns.iter().enumerate() {
-                    if ret > self.best_return {
-                        self.best_return = ret;
-                        gather_sequence(&self.population, samples, a, s, &mut self.best_plan);
-                    }
-                }
-            }
-            if self.config.shield && iteration == 0 {
-                // The broadest population: the shield's fallback candidates.
-                self.shield.first_population.clone_from(&self.population);
-                self.shield.first_returns.clone_from(&self.returns);
-            }
             self.select_elites(elites);
             self.refit(elites, alpha);
         }
 
-        match plan_choice {
-            PlanChoice::MeanElites => self.last_plan.copy_from_slice(&self.mean),
-            // At least one return was finite (checked above), so a sample was kept.
-            PlanChoice::BestSample => self.last_plan.copy_from_slice(&self.best_plan),
-        }
-        if self.config.shield {
-            self.shield(model, state, &mut objective)?;
-        }
+        self.last_plan.copy_from_slice(&self.mean);
         for (j, x) in self.last_plan.iter_mut().enumerate() {
             // The mean is a convex combination of in-bound samples; clip against rounding.
             *x = x.clamp(self.action_low[j % a], self.action_high[j % a]);
@@ -922,101 +666,6 @@ impl CemPlanner {
         self.warm_start[..ha - a].copy_from_slice(&self.last_plan[a..]);
         self.warm_start[ha - a..].copy_from_slice(&self.midpoint);
         Ok(&self.action)
-    }
-
-    /// [`CemConfig::shield`]: checks `last_plan`'s first action, then the last and the first
-    /// iteration's samples best first, under every member, in one batched prediction.
-    fn shield<M, O>(
-        &mut self,
-        model: &mut M,
-        state: &[f32],
-        objective: &mut O,
-    ) -> Result<(), PlannerError>
-    where
-        M: Dynamics + ?Sized,
-        O: Objective,
-    {
-        let (d, a) = (state.len(), self.action_dim());
-        let members = model.ensemble_size();
-        let sh = &mut self.shield;
-        // Candidate 0 is the plan; then the last iteration's samples by return, then the
-        // first iteration's (the broadest), ties by index.
-        let samples = self.returns.len();
-        let (last, first) = (&self.returns, &sh.first_returns);
-        let ret = |i: u32| {
-            let i = i as usize;
-            if i < samples {
-                last[i]
-            } else {
-                first[i - samples]
-            }
-        };
-        let by_return = |x: &u32, y: &u32| ret(*y).total_cmp(&ret(*x)).then(x.cmp(y));
-        sh.candidates.clear();
-        sh.candidates.extend(0..samples as u32);
-        sh.candidates.sort_by(by_return);
-        let tail = sh.candidates.len();
-        sh.candidates.extend(samples as u32..2 * samples as u32);
-        sh.candidates[tail..].sort_by(by_return);
-        let count = sh.candidates.len();
-        let n = (1 + count) * members;
-        sh.states.resize(n * d, 0.0);
-        sh.next_states.resize(n * d, 0.0);
-        sh.actions.resize(n * a, 0.0);
-        sh.members.resize(n, 0);
-        sh.ends.resize(n, None);
-        for row in sh.states.chunks_exact_mut(d) {
-            row.copy_from_slice(state);
-        }
-        // Candidate i's population and its index there (step-major: its first action is
-        // row i of step 0).
-        let (population, first_population) = (&self.population, &sh.first_population);
-        let source = |i: u32| {
-            let i = i as usize;
-            if i < samples {
-                (population, i)
-            } else {
-                (first_population, i - samples)
-            }
-        };
-        for c in 0..=count {
-            let first = if c == 0 {
-                &self.last_plan[..a]
-            } else {
-                let (pop, i) = source(sh.candidates[c - 1]);
-                &pop[i * a..(i + 1) * a]
-            };
-            for m in 0..members {
-                let r = c * members + m;
-                sh.actions[r * a..(r + 1) * a].copy_from_slice(first);
-                sh.members[r] = m as u32;
-            }
-        }
-        let rows: &[u32] = if members > 1 { &sh.members } else { &[] };
-        model.predict(
-            Batch::new(&sh.states, &sh.actions, rows),
-            &mut sh.next_states,
-        )?;
-        sh.ends.fill(None);
-        objective
-            .ends(&sh.states, &sh.actions, &sh.next_states, 0, &mut sh.ends)
-            .map_err(PlannerError::Termination)?;
-        let flagged = |c: usize| {
-            (0..members).any(|m| {
-                let r = c * members + m;
-                sh.ends[r].is_some_and(|charge| charge < 0.0)
-                    || !sh.next_states[r * d..(r + 1) * d]
-                        .iter()
-                        .all(|v| v.is_finite())
-            })
-        };
-        if flagged(0)
-            && let Some(c) = (1..=count).find(|&c| !flagged(c))
-        {
-            let (pop, i) = source(sh.candidates[c - 1]);
-            gather_sequence(pop, samples, a, i, &mut self.last_plan);
-        }
-        Ok(())
     }
 
     /// Draws the population from the current mean and (bound-capped) variance, sequence

@@ -418,21 +418,6 @@ impl PegInHoleSim {
     pub fn state(&self) -> &[f32; STATE_DIM] {
         &self.state
     }
-    /// The gripper body's velocity now, `[v_x, v_y, ω]` (su/s, rad/s, world axes): what
-    /// the positions-only state leaves out (the wrist is kinematic, so its velocity is the
-    /// last action). For studies of what the state misses
-    /// (`client/examples/velocity_information.rs`); the learner never sees it.
-    pub fn gripper_velocity(&mut self) -> Result<[f32; 3], EnvError> {
-        let body = self
-            .scene
-            .world
-            .body(self.scene.gripper)
-            .map_err(box2d("read gripper"))?;
-        let v = body.linear_velocity().map_err(box2d("read gripper"))?;
-        let w = body.angular_velocity().map_err(box2d("read gripper"))?;
-        Ok([v.x, v.y, w])
-    }
-
     /// Control steps taken in this episode.
     pub fn steps_taken(&self) -> usize {
         self.steps
@@ -808,7 +793,7 @@ impl Environment for PegInHoleSim {
         _actions: &[f32],
         next_states: &[f32],
         steps_after: usize,
-        safety_margin: f32,
+        limit_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError> {
         let c = &self.config;
@@ -820,7 +805,7 @@ impl Environment for PegInHoleSim {
         rule.apply(
             next_states,
             steps_after,
-            safety_margin,
+            limit_margin,
             ends,
             |s, limit_scale| {
                 Some(match ending_of(c, &self.frame, s, limit_scale)? {

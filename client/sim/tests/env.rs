@@ -437,7 +437,7 @@ fn termination_batch_refuses_a_margin_outside_0_to_1() {
         let err = env
             .termination_batch(&state, &[0.0; 3], &state, 1, margin, &mut [None])
             .unwrap_err();
-        assert!(err.to_string().contains("safety_margin"), "{err}");
+        assert!(err.to_string().contains("limit_margin"), "{err}");
     }
 }
 
@@ -497,33 +497,4 @@ fn restore_returns_to_the_snapshot_exactly() {
     env.reset(5).unwrap();
     assert_eq!(field_of(env.restore(&snap).unwrap_err()), "snapshot");
     env.step(&[0.0, 0.0, 0.0]).unwrap();
-}
-
-#[test]
-fn gripper_velocity_is_at_rest_after_the_reset_and_follows_a_moving_wrist() {
-    let mut env = sim(0.0);
-    env.reset(3).unwrap();
-    let rest = env.gripper_velocity().unwrap();
-    assert!(
-        rest.iter().all(|v| v.abs() < 1e-3),
-        "settled gripper moves: {rest:?}"
-    );
-    // The wrist sideways at 0.5 su/s in free space: the gripper catches up on its springs
-    // within a few control periods, and its velocity is the centroid's rate of change.
-    let mut last_x = env.state()[4];
-    let mut v = [0.0f32; 3];
-    for _ in 0..6 {
-        let step = env.step(&[0.5, 0.0, 0.0]).unwrap();
-        assert!(!step.info.contact && !step.done);
-        v = env.gripper_velocity().unwrap();
-        let moved = (step.state[4] - last_x) / 0.1;
-        last_x = step.state[4];
-        assert!(moved > 0.0 && v[0] > 0.0, "gripper not following: {v:?}");
-    }
-    assert!(
-        (v[0] - 0.5).abs() < 0.05,
-        "gripper x velocity {} after 0.6 s",
-        v[0]
-    );
-    assert!(v[1].abs() < 0.05 && v[2].abs() < 0.1, "{v:?}");
 }

@@ -248,9 +248,6 @@ fn bench_planner(args: &PlannerBenchArgs) -> Result<BenchReport> {
     let config = CemConfig {
         particles: args.sampling.particles,
         propagation: args.sampling.propagation.into(),
-        particle_return: args.sampling.particle_return.into(),
-        plan_choice: args.sampling.plan_choice.into(),
-        shield: args.sampling.shield,
         seed: args.seed,
         ..CemConfig::default()
     };
@@ -548,9 +545,6 @@ mod tests {
             sampling: SamplingArgs {
                 particles: 2,
                 propagation: PropagationArg::TsInf,
-                particle_return: crate::cli::common::ParticleReturnArg::Mean,
-                plan_choice: crate::cli::common::PlanChoiceArg::MeanElites,
-                shield: false,
             },
             steps: 3,
             warmup: 1,

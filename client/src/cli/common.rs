@@ -4,7 +4,7 @@ use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::TransAmConfig;
-use transam_planner::{CemConfig, ParticleReturn, PlanChoice, Propagation};
+use transam_planner::{CemConfig, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
@@ -40,29 +40,12 @@ pub struct SessionArgs {
     pub aux_init: f32,
     #[command(flatten)]
     pub planner: PlannerArgs,
-    /// The planner's caution about safety stops, in [0, 1): its termination predicate
-    /// judges every safety limit L at L·(1 − margin), so a model that foresees a stop late
-    /// still steers clear of it (the driver's own limits never change).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_safety_margin)]
-    pub safety_margin: f32,
     /// A soft barrier under the safety limits (off at 0): the planner's reward of a
     /// predicted state loses this much for each of the tightened limits (margins 0.3, 0.2,
     /// 0.1) it crosses, so it keeps clear of a limit it is already near. On the simulator
     /// 0.02 halves the safety stops and delays the first success.
     #[arg(long, default_value_t = 0.0, value_parser = parse_safety_barrier)]
     pub safety_barrier: f32,
-    /// How many times each transition near a safety limit (a spring past 0.15 of its 0.2
-    /// su on the simulator; the stops are jams held there) counts in training. 1: every
-    /// transition once.
-    #[arg(long, default_value_t = 1, value_parser = parse_count)]
-    pub near_limit_weight: usize,
-    /// Weight of a learned stop risk beyond the horizon (off at 0): before every planned
-    /// episode a network learns which states came at most 5 steps before a real safety
-    /// stop, and the planner charges every whole rollout weight × that risk × the stop's
-    /// charge at its last state, to weigh a stop up to 8 steps ahead with a 3-step horizon.
-    /// On the simulator it traded stops for step limits (docs/results/planner-pilots).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_stop_risk)]
-    pub stop_risk: f32,
 }
 
 /// A count that must be at least 1 (`--particles`): clap names the flag in the error.
@@ -87,30 +70,12 @@ pub fn parse_bounded(text: &str, ok: fn(f32) -> bool, expected: &str) -> Result<
     }
 }
 
-/// `--safety-margin`: a fraction in [0, 1) (1 would forbid every state).
-fn parse_safety_margin(text: &str) -> Result<f32, String> {
-    parse_bounded(
-        text,
-        |m| (0.0..1.0).contains(&m),
-        "is outside [0, 1): 0 plans with the driver's own limits, 0.25 judges each at 75 % of it",
-    )
-}
-
 /// `--safety-barrier`: a finite cost ≥ 0 in the reward's units.
 fn parse_safety_barrier(text: &str) -> Result<f32, String> {
     parse_bounded(
         text,
         |b| b >= 0.0,
         "is not a cost ≥ 0: 0 plans with the driver's reward alone, 0.02 charges 0.02 per tightened limit crossed",
-    )
-}
-
-/// `--stop-risk`: a finite weight ≥ 0.
-fn parse_stop_risk(text: &str) -> Result<f32, String> {
-    parse_bounded(
-        text,
-        |w| w >= 0.0,
-        "is not a weight ≥ 0: 0 plans without the stop risk, 1 charges it as fitted",
     )
 }
 
@@ -129,23 +94,8 @@ pub struct PlannerArgs {
     /// CEM iterations per step.
     #[arg(long, default_value_t = CemConfig::default().iterations)]
     pub iterations: usize,
-    /// Weight of a penalty on changing the action (off at 0): a sequence's return loses
-    /// this much per unit of squared change between consecutive actions, each dimension
-    /// scaled by its range, from the action applied last on. Smooth commands are kinder to
-    /// an arm; on the simulator they did not remove the stops (docs/results/planner-pilots).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_smoothness)]
-    pub smoothness: f32,
     #[command(flatten)]
     pub sampling: SamplingArgs,
-}
-
-/// `--smoothness`: a finite weight ≥ 0.
-fn parse_smoothness(text: &str) -> Result<f32, String> {
-    parse_bounded(
-        text,
-        |w| w >= 0.0,
-        "is not a weight ≥ 0: 0 plans without it, 1 charges a full-range step 1 per dimension",
-    )
 }
 
 /// PETS's trajectory sampling: particles per action sequence and how they propagate.
@@ -157,49 +107,6 @@ pub struct SamplingArgs {
     /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
     #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
     pub propagation: PropagationArg,
-    /// A sequence's return from its particles': mean (PETS) or worst (the most pessimistic
-    /// rollout; with --propagation ts-inf, a stop one member foresees is charged in full).
-    #[arg(long, value_enum, default_value_t = ParticleReturnArg::Mean)]
-    pub particle_return: ParticleReturnArg,
-    /// The sequence whose first action is applied: mean-elites (the final CEM mean, PETS)
-    /// or best-sample (the best sequence the model scored; mbrl-lib's
-    /// return_mean_elites=False).
-    #[arg(long, value_enum, default_value_t = PlanChoiceArg::MeanElites)]
-    pub plan_choice: PlanChoiceArg,
-    /// One-step ensemble shield: if any member predicts that the plan's first action ends
-    /// the episode at a cost, apply the first action of the best sample that no member flags.
-    #[arg(long)]
-    pub shield: bool,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PlanChoiceArg {
-    MeanElites,
-    BestSample,
-}
-
-impl From<PlanChoiceArg> for PlanChoice {
-    fn from(p: PlanChoiceArg) -> PlanChoice {
-        match p {
-            PlanChoiceArg::MeanElites => PlanChoice::MeanElites,
-            PlanChoiceArg::BestSample => PlanChoice::BestSample,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ParticleReturnArg {
-    Mean,
-    Worst,
-}
-
-impl From<ParticleReturnArg> for ParticleReturn {
-    fn from(p: ParticleReturnArg) -> ParticleReturn {
-        match p {
-            ParticleReturnArg::Mean => ParticleReturn::Mean,
-            ParticleReturnArg::Worst => ParticleReturn::Worst,
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -227,10 +134,6 @@ impl PlannerArgs {
             iterations: self.iterations,
             particles: self.sampling.particles,
             propagation: self.sampling.propagation.into(),
-            particle_return: self.sampling.particle_return.into(),
-            plan_choice: self.sampling.plan_choice.into(),
-            shield: self.sampling.shield,
-            smoothness: self.smoothness,
             ..CemConfig::default()
         }
     }
@@ -256,10 +159,7 @@ impl SessionArgs {
             seed,
             agg_lr: self.agg_lr,
             aux_init: self.aux_init,
-            safety_margin: self.safety_margin,
             safety_barrier: self.safety_barrier,
-            near_limit_weight: self.near_limit_weight,
-            stop_risk: self.stop_risk,
         }
     }
 }

@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::cli::common::{PlannerArgs, SessionArgs, parse_bounded};
+use crate::cli::common::{PlannerArgs, SessionArgs};
 use crate::experiment::run::Progress;
 use crate::mbrl::{Method, run_session};
-use crate::oracle::{FIELD_LENGTH, NoiseKind, OraclePlanner};
+use crate::oracle::OraclePlanner;
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use rayon::prelude::*;
@@ -107,34 +107,9 @@ pub struct EvalArgs {
     /// Worker threads for the oracle's episodes, which run in parallel (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
-    /// The oracle's planner sees every predicted state with Gaussian noise of this SD (su)
-    /// per coordinate, drawn afresh at every step (the rollout goes on from the true scene):
-    /// how accurate a model must be for the planner to avoid the stops. 0: exact.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_noise_sd)]
-    oracle_noise: f32,
-    /// What the oracle's error depends on: `fresh` draws it anew every time; `field` is a
-    /// fixed smooth random function of the predicted state and the action, the same every
-    /// time the planner asks (as a learned model's error is), which the planner can seek out.
-    #[arg(long, value_enum, default_value_t = NoiseKind::Fresh)]
-    oracle_noise_kind: NoiseKind,
-    /// The field's length scale in the state (su; in the action, ten times it per unit):
-    /// short, and neighbouring samples see unrelated errors; long, and a whole plan's
-    /// samples share one bias.
-    #[arg(long, default_value_t = FIELD_LENGTH, value_parser = parse_length)]
-    oracle_noise_length: f32,
     /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
-}
-
-/// `--oracle-noise-length`: a finite length > 0 (su).
-fn parse_length(text: &str) -> Result<f32, String> {
-    parse_bounded(text, |l| l > 0.0, "is not a length scale > 0 (su)")
-}
-
-/// `--oracle-noise`: a finite standard deviation ≥ 0 (su).
-fn parse_noise_sd(text: &str) -> Result<f32, String> {
-    parse_bounded(text, |sd| sd >= 0.0, "is not a standard deviation ≥ 0 (su)")
 }
 
 #[derive(Debug, Args)]
@@ -385,9 +360,6 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
     if args.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    if args.oracle_noise > 0.0 && args.policy != PolicyKind::Oracle {
-        bail!("--oracle-noise applies to --policy oracle only");
-    }
     let phis = phis_or_paper(&args.phi);
     let outcomes = if args.policy == PolicyKind::Oracle {
         oracle_outcomes(&args, &config, &phis)?
@@ -493,12 +465,7 @@ fn oracle_outcomes(
             .map(|&(phi, seed)| {
                 let mut sim = PegInHoleSim::new(config.clone(), phi)?;
                 let judge = PegInHoleSim::new(config.clone(), phi)?;
-                let mut planner = OraclePlanner::new(&judge, &cem, policy_seed(seed), 0.0)?
-                    .with_noise(
-                        args.oracle_noise_kind,
-                        args.oracle_noise,
-                        args.oracle_noise_length,
-                    )?;
+                let mut planner = OraclePlanner::new(&judge, &cem, policy_seed(seed))?;
                 let e = run_episode(&mut sim, seed, |sim, s| planner.act(sim, s))
                     .with_context(|| format!("oracle episode seed {seed} at phi {phi}"))?;
                 progress.episode();

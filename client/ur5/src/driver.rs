@@ -1068,7 +1068,7 @@ impl Environment for Ur5Env {
         _actions: &[f32],
         next_states: &[f32],
         steps_after: usize,
-        safety_margin: f32,
+        limit_margin: f32,
         ends: &mut [Option<f32>],
     ) -> Result<(), EnvError> {
         let c = &self.config;
@@ -1080,7 +1080,7 @@ impl Environment for Ur5Env {
         rule.apply(
             next_states,
             steps_after,
-            safety_margin,
+            limit_margin,
             ends,
             |s, limit_scale| {
                 Some(match state_ending(c, s, f64::from(limit_scale))? {

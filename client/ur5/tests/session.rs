@@ -204,7 +204,7 @@ fn the_termination_predicate_flags_what_the_state_shows_unsafe() {
             "row {r}: {charge} vs {expected}"
         );
     }
-    // A safety margin m judges the limits at (1 − m)·limit: 0.9 of the force limit goes
+    // A limit margin m judges the limits at (1 − m)·limit: 0.9 of the force limit goes
     // on with the driver's own rule and ends with m = 0.2; margins outside [0, 1) are
     // refused.
     let mut near = vec![0.0f32; STATE_DIM];
@@ -220,7 +220,7 @@ fn the_termination_predicate_flags_what_the_state_shows_unsafe() {
     let err = env
         .termination_batch(&[], &[], &near, 1, 1.0, &mut ends)
         .unwrap_err();
-    assert!(err.to_string().contains("safety_margin"), "{err}");
+    assert!(err.to_string().contains("limit_margin"), "{err}");
     // At the step limit every row ends, at no extra charge.
     let mut ends = [None; 3];
     env.termination_batch(&[], &[], &rows, limits.max_steps, 0.0, &mut ends)
