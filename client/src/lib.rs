@@ -10,6 +10,7 @@ pub mod mbrl;
 pub mod oracle;
 pub mod plots;
 pub mod registry;
+pub mod removed;
 pub mod sources;
 pub mod stats;
 pub mod training;

@@ -94,6 +94,27 @@ pub struct SessionConfig {
     pub safety_barrier: f32,
 }
 
+/// The library's defaults, which `transam run` and `transam experiment` use without
+/// options: the paper's session (20 episodes, 1 random, 10 epochs after each), the
+/// auxiliary model [`EnsembleConfig::default`], the planner [`CemConfig::default`],
+/// θ_agg's defaults and no safety barrier.
+impl Default for SessionConfig {
+    fn default() -> Self {
+        SessionConfig {
+            method: Method::Transam,
+            episodes: 20,
+            random_episodes: 1,
+            train_epochs: 10,
+            aux: EnsembleConfig::default(),
+            planner: CemConfig::default(),
+            seed: 0,
+            agg_lr: None,
+            aux_init: TransAmConfig::default().aux_init,
+            safety_barrier: 0.0,
+        }
+    }
+}
+
 /// Margins at which [`SessionConfig::safety_barrier`] judges a predicted state: a
 /// deflection limit of 0.2 su is approached in steps at 0.14, 0.16 and 0.18 su.
 pub const BARRIER_LEVELS: [f32; 3] = [0.3, 0.2, 0.1];
@@ -395,11 +416,20 @@ pub fn run_session(
     {
         let cp = Checkpoint::load(path)?;
         if cp.fingerprint != fingerprint {
-            bail!(
-                "checkpoint {} belongs to a different session (other config, instance or sources); \
-                 remove it or run without --resume",
-                path.display()
-            );
+            return Err(crate::removed::refuse_mismatch(
+                config,
+                &instance,
+                source_ids,
+                &cp.fingerprint,
+                path,
+                || {
+                    anyhow::anyhow!(
+                        "checkpoint {} belongs to a different session (other config, instance \
+                         or sources); remove it or run without --resume",
+                        path.display()
+                    )
+                },
+            ));
         }
         model
             .restore(&cp.model)
@@ -1027,6 +1057,60 @@ mod tests {
                 near_limit: None,
                 contact: None
             }
+        );
+    }
+
+    /// A checkpoint whose session ran with a removed option (here `--shield`, by the
+    /// fingerprint revision 5148485 gave it) is refused naming the flag.
+    #[test]
+    fn a_checkpoint_written_with_a_removed_option_is_refused_naming_the_flag() {
+        let mut env = PegInHoleSim::new(SimConfig::default(), 0.3).unwrap();
+        let config = SessionConfig {
+            method: Method::Scratch,
+            episodes: 1,
+            aux: EnsembleConfig {
+                members: 2,
+                hidden: vec![8, 8],
+                ..EnsembleConfig::default()
+            },
+            ..SessionConfig::default()
+        };
+        let stored =
+            crate::removed::legacy_fingerprint(&config, &env.describe(), &[], "shield", "true")
+                .unwrap();
+        let model_config = TransAmConfig {
+            mode: AggregationMode::Scratch,
+            aux: config.aux.clone(),
+            agg_lr: None,
+            aux_init: config.aux_init,
+        };
+        let model = TransAm::new(Vec::new(), STATE_DIM, 3, &model_config, 0).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("session-0.ckpt");
+        Checkpoint {
+            fingerprint: stored,
+            records: Vec::new(),
+            buffer: Transitions::new(STATE_DIM, 3),
+            model: model.snapshot(),
+        }
+        .save(&path)
+        .unwrap();
+        let run = run_session(
+            &mut env,
+            Vec::new(),
+            &[],
+            &config,
+            Some(&path),
+            true,
+            &mut |_| {},
+        );
+        let Err(err) = run else {
+            panic!("resumed a checkpoint of another session");
+        };
+        let err = err.to_string();
+        assert!(
+            err.contains("was written with --shield, which transam no longer has"),
+            "{err}"
         );
     }
 

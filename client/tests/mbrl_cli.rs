@@ -268,3 +268,44 @@ fn bad_particle_and_propagation_flags_are_refused_naming_them() {
     assert!(err.contains("particles") && err.contains("41"), "{err}");
     assert!(!dir.path().join("x").exists());
 }
+
+/// A finished session that revision 5148485 wrote with `--stop-risk 3` (the fixture: the
+/// tiny scratch session below, one seed, two episodes) is refused naming the flag when a
+/// resumed run would reuse it, and nothing runs.
+#[test]
+fn a_session_written_with_a_removed_option_is_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x");
+    let checkpoints = out.join("checkpoints");
+    std::fs::create_dir_all(&checkpoints).unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests")
+        .join("fixtures")
+        .join("stop-risk-5148485.result.json");
+    std::fs::copy(&fixture, checkpoints.join("session-0.result.json")).unwrap();
+    let mut command = common::command();
+    command
+        .args(["run", "--phi", "0.0", "--method", "scratch", "--seeds", "1"])
+        .args(["--threads", "1", "--episodes", "2", "--resume"])
+        .arg("--out")
+        .arg(&out)
+        .args(TINY);
+    let err = common::failed(&command.output().unwrap());
+    assert!(
+        err.contains("was written with --stop-risk, which transam no longer has")
+            && err.contains("docs/results/planner-pilots/")
+            && err.contains("5148485"),
+        "{err}"
+    );
+    assert!(!out.join("episodes.csv").exists());
+}
+
+/// A removed flag is no flag at all: clap refuses it by name.
+#[test]
+fn a_removed_flag_is_an_unexpected_argument() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
+    let err = common::failed(&run(&dir.path().join("x"), &source, &["--shield"]));
+    assert!(err.contains("unexpected argument '--shield'"), "{err}");
+    assert!(!dir.path().join("x").exists());
+}

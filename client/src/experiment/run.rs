@@ -11,6 +11,7 @@ use rayon::prelude::*;
 
 use crate::envs::EnvChoice;
 use crate::mbrl::{EpisodeRecord, SessionConfig, SessionResult, fingerprint, run_session};
+use crate::removed::RemovedOption;
 use crate::sources::LoadedSource;
 
 /// One setting, run for `seeds` sessions with session seeds `first_seed..first_seed+seeds`.
@@ -199,12 +200,15 @@ fn run_one(
         .checkpoint_dir
         .as_deref()
         .map(|d| finished_path(d, seed));
-    let print = fingerprint(&config, &env.describe(), &source_ids)?;
+    let instance = env.describe();
+    let print = fingerprint(&config, &instance, &source_ids)?;
     if spec.resume
         && let Some(path) = &finished
         && path.exists()
     {
-        let result = FinishedSession::load(path, &print)?;
+        let result = FinishedSession::load(path, &print, |stored| {
+            crate::removed::diagnose(&config, &instance, &source_ids, stored)
+        })?;
         progress.session(&spec.name, &result);
         return Ok(result);
     }
@@ -258,7 +262,14 @@ impl FinishedSession {
         std::fs::rename(&tmp, path).with_context(|| format!("renaming into {}", path.display()))
     }
 
-    fn load(path: &Path, fingerprint: &str) -> Result<SessionResult> {
+    /// The result in `path`, refused unless its session's fingerprint is `fingerprint`;
+    /// `removed` says which removed option, if any, a file with another fingerprint was
+    /// written with ([`crate::removed::diagnose`]).
+    fn load(
+        path: &Path,
+        fingerprint: &str,
+        removed: impl FnOnce(&str) -> Result<Option<(&'static RemovedOption, &'static str)>>,
+    ) -> Result<SessionResult> {
         let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
         let finished: FinishedSession = serde_json::from_slice(&bytes).map_err(|e| {
             anyhow::anyhow!(
@@ -274,6 +285,9 @@ impl FinishedSession {
             );
         }
         if finished.fingerprint != fingerprint {
+            if let Some((option, _)) = removed(&finished.fingerprint)? {
+                return Err(option.refusal(path));
+            }
             anyhow::bail!(
                 "{} belongs to a different session (other config, instance or sources); \
                  remove it or run without --resume",
