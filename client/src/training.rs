@@ -22,10 +22,52 @@ pub struct SourceTraining {
     pub cell: Option<String>,
 }
 
-/// Episodes of an experiment's source sessions (default of --source-episodes).
-pub const SOURCE_EPISODES: usize = 50;
-/// Extra epochs after a source's last episode (default of --source-final-epochs).
-pub const SOURCE_FINAL_EPOCHS: usize = 50;
+/// How a source model is learned, wherever one is learned (`transam source train`,
+/// `transam experiment`, the demo): a scratch MBRL session of `episodes` episodes whose
+/// model has hidden width `hidden`, then `final_epochs` extra epochs over all its data.
+/// A source stands for a line that has run its task for a while: at 20 episodes some
+/// source sessions had not yet inserted once (docs/results/README.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SourceSettings {
+    pub episodes: usize,
+    pub final_epochs: usize,
+    pub hidden: usize,
+}
+
+impl SourceSettings {
+    /// The one definition of a source's settings: 50 episodes, 50 final epochs, hidden
+    /// width 200 (what Table I's and Table II's sources and the demo's were learned with).
+    pub const DEFAULT: SourceSettings = SourceSettings {
+        episodes: 50,
+        final_epochs: 50,
+        hidden: 200,
+    };
+
+    /// The source training of these settings on top of `session` (its method, seed,
+    /// episodes and hidden width replaced; the seed is set per source by
+    /// [`source_seed`]), naming the cell `cell`.
+    pub fn training(&self, session: &SessionConfig, cell: &str) -> SourceTraining {
+        let mut session = SessionConfig {
+            method: Method::Scratch,
+            seed: SOURCE_SEED,
+            episodes: self.episodes,
+            ..session.clone()
+        };
+        session.aux.hidden = vec![self.hidden, self.hidden];
+        SourceTraining {
+            session,
+            final_epochs: self.final_epochs,
+            cell: Some(cell.into()),
+        }
+    }
+}
+
+impl Default for SourceSettings {
+    fn default() -> Self {
+        SourceSettings::DEFAULT
+    }
+}
+
 /// Base of the session seeds of the sources an experiment learns ([`source_seed`]).
 pub const SOURCE_SEED: u64 = 1000;
 
@@ -33,27 +75,6 @@ pub const SOURCE_SEED: u64 = 1000;
 /// own (all sources once shared seed 1000, so their episodes shared every random draw).
 pub fn source_seed(phi: f64) -> u64 {
     crate::mbrl::derive_seed(SOURCE_SEED, 0, phi.to_bits())
-}
-
-/// How an experiment learns its sources: a scratch session with the experiment's session
-/// settings (`session`'s method and seed are replaced) and `episodes` episodes (the seed is set per source by [`source_seed`]), then
-/// `final_epochs` epochs.
-pub fn source_training(
-    session: &SessionConfig,
-    episodes: usize,
-    final_epochs: usize,
-    cell: &str,
-) -> SourceTraining {
-    SourceTraining {
-        session: SessionConfig {
-            method: Method::Scratch,
-            seed: SOURCE_SEED,
-            episodes,
-            ..session.clone()
-        },
-        final_epochs,
-        cell: Some(cell.into()),
-    }
 }
 
 /// Where a source session keeps its progress so a failed one can continue.

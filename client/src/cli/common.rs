@@ -3,32 +3,42 @@
 use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
-use transam_models::transam::TransAmConfig;
 use transam_planner::{CemConfig, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
 
-/// The MBRL session: episodes, training schedule, model architecture, planner.
+/// The library's session settings, which every option of [`SessionArgs`] defaults to.
+fn defaults() -> SessionConfig {
+    SessionConfig::default()
+}
+
+/// The auxiliary model's default hidden width (both hidden layers).
+fn default_hidden() -> usize {
+    defaults().aux.hidden.first().copied().unwrap_or_default()
+}
+
+/// The MBRL session: episodes, training schedule, model architecture, planner. Every
+/// default is [`SessionConfig::default`]'s.
 #[derive(Debug, Clone, Args)]
 pub struct SessionArgs {
     /// Episodes per session.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = defaults().episodes)]
     pub episodes: usize,
     /// Leading episodes with uniformly random actions.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = defaults().random_episodes)]
     pub random_episodes: usize,
     /// Training epochs over the whole replay buffer after every episode.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = defaults().train_epochs)]
     pub train_epochs: usize,
     /// Hidden width of the auxiliary model (two hidden layers; sources define their own).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = default_hidden())]
     pub hidden: usize,
     /// Ensemble members of the auxiliary model.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = defaults().aux.members)]
     pub members: usize,
     /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = defaults().aux.lr)]
     pub lr: f32,
     /// Adam learning rate of the aggregation weights θ_agg (default: --lr).
     #[arg(long)]
@@ -36,7 +46,7 @@ pub struct SessionArgs {
     /// Initial weight of the auxiliary model's row of θ_agg (default 1: start as "w/o
     /// adaptive agg.", source mean plus residual; 0: start as the plain source mean, which
     /// traps the row near 0 in the loop — docs/method.md).
-    #[arg(long, allow_hyphen_values = true, default_value_t = TransAmConfig::default().aux_init)]
+    #[arg(long, allow_hyphen_values = true, default_value_t = defaults().aux_init)]
     pub aux_init: f32,
     #[command(flatten)]
     pub planner: PlannerArgs,
@@ -44,7 +54,7 @@ pub struct SessionArgs {
     /// predicted state loses this much for each of the tightened limits (margins 0.3, 0.2,
     /// 0.1) it crosses, so it keeps clear of a limit it is already near. On the simulator
     /// 0.02 halves the safety stops and delays the first success.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_safety_barrier)]
+    #[arg(long, default_value_t = defaults().safety_barrier, value_parser = parse_safety_barrier)]
     pub safety_barrier: f32,
 }
 
@@ -105,7 +115,7 @@ pub struct SamplingArgs {
     #[arg(long, default_value_t = CemConfig::default().particles, value_parser = parse_count)]
     pub particles: usize,
     /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
-    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
+    #[arg(long, value_enum, default_value_t = CemConfig::default().propagation.into())]
     pub propagation: PropagationArg,
 }
 
@@ -113,6 +123,15 @@ pub struct SamplingArgs {
 pub enum PropagationArg {
     Ts1,
     TsInf,
+}
+
+impl From<Propagation> for PropagationArg {
+    fn from(p: Propagation) -> PropagationArg {
+        match p {
+            Propagation::Ts1 => PropagationArg::Ts1,
+            Propagation::TsInf => PropagationArg::TsInf,
+        }
+    }
 }
 
 impl From<PropagationArg> for Propagation {
@@ -187,7 +206,24 @@ impl RegistryArgs {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_bounded;
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// Without options the session is the library's default one.
+    #[test]
+    fn the_options_default_to_the_library_defaults() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            session: SessionArgs,
+        }
+        let cli = Cli::try_parse_from(["t"]).unwrap();
+        assert_eq!(
+            cli.session.to_config(Method::Transam, 0),
+            SessionConfig::default()
+        );
+    }
 
     #[test]
     fn bounded_numbers_refuse_text_non_finite_values_and_what_the_bound_refuses() {

@@ -10,7 +10,7 @@ use crate::cli::common::SessionArgs;
 use crate::experiment::selection::run_selection;
 use crate::experiment::tables::{ExperimentConfig, Table, run_table};
 use crate::mbrl::Method;
-use crate::training::{SOURCE_EPISODES, SOURCE_FINAL_EPOCHS, source_training};
+use crate::training::SourceSettings;
 
 /// The studies `transam experiment` runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -35,13 +35,12 @@ pub struct ExperimentArgs {
     /// Output directory; sources and finished sessions in it are reused.
     #[arg(long, default_value = "experiment")]
     pub out: PathBuf,
-    /// Episodes of the MBRL session that learns each source model. A source stands for a
-    /// line that has run its task for a while: at 20 episodes some source sessions had not
-    /// yet inserted once (docs/results/README.md).
-    #[arg(long, default_value_t = SOURCE_EPISODES)]
+    /// Episodes of the MBRL session that learns each source model (the sources have the
+    /// sessions' --hidden; `training::SourceSettings`).
+    #[arg(long, default_value_t = SourceSettings::DEFAULT.episodes)]
     pub source_episodes: usize,
     /// Extra epochs over all data after a source's last episode.
-    #[arg(long, default_value_t = SOURCE_FINAL_EPOCHS)]
+    #[arg(long, default_value_t = SourceSettings::DEFAULT.final_epochs)]
     pub source_final_epochs: usize,
     /// Worker threads (default: all cores).
     #[arg(long)]
@@ -55,12 +54,12 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let cfg = ExperimentConfig {
         seeds: args.seeds,
         session: session.clone(),
-        source_training: source_training(
-            &session,
-            args.source_episodes,
-            args.source_final_epochs,
-            "sim-line",
-        ),
+        source_training: SourceSettings {
+            episodes: args.source_episodes,
+            final_epochs: args.source_final_epochs,
+            hidden: args.session.hidden,
+        }
+        .training(&session, "sim-line"),
         out: args.out.clone(),
     };
     let pool = rayon::ThreadPoolBuilder::new()

@@ -9,12 +9,23 @@ use clap::{Args, Subcommand};
 use crate::cli::common::SessionArgs;
 use crate::envs::{EnvChoice, EnvKind};
 use crate::mbrl::Method;
-use crate::training::{Checkpointing, SourceTraining, train_source_file_checkpointed};
+use crate::training::{Checkpointing, SourceSettings, train_source_file_checkpointed};
 
 #[derive(Debug, Subcommand)]
 pub enum SourceCommand {
     /// Learn a source dynamics model by MBRL from scratch and write it as a model file.
+    /// Episodes, hidden width and final epochs default to the experiments' sources'
+    /// (`training::SourceSettings`).
+    #[command(
+        mut_arg("episodes", |a| a.default_value(text(SourceSettings::DEFAULT.episodes))),
+        mut_arg("hidden", |a| a.default_value(text(SourceSettings::DEFAULT.hidden)))
+    )]
     Train(TrainArgs),
+}
+
+/// A default's text for clap (built once, with the command).
+fn text(n: usize) -> &'static str {
+    Box::leak(n.to_string().into_boxed_str())
 }
 
 #[derive(Debug, Args)]
@@ -40,7 +51,7 @@ pub struct TrainArgs {
     #[arg(long)]
     pub cell_name: Option<String>,
     /// Extra training epochs over all data after the last episode.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = SourceSettings::DEFAULT.final_epochs)]
     pub final_epochs: usize,
     /// Continue a session that stopped (an error, a kill) from its checkpoint
     /// OUT.checkpoint, rewritten after every episode and removed when OUT is written.
@@ -71,11 +82,15 @@ pub fn run(cmd: SourceCommand) -> anyhow::Result<()> {
     match cmd {
         SourceCommand::Train(args) => {
             let (env, cell_name) = args.resolve()?;
-            let training = SourceTraining {
-                session: args.session.to_config(Method::Scratch, args.seed),
+            let session = args.session.to_config(Method::Scratch, args.seed);
+            let mut training = SourceSettings {
+                episodes: args.session.episodes,
                 final_epochs: args.final_epochs,
-                cell: cell_name,
-            };
+                hidden: args.session.hidden,
+            }
+            .training(&session, "");
+            training.session.seed = args.seed;
+            training.cell = cell_name;
             let checkpoint = checkpoint_path(&args.out);
             let result = train_source_file_checkpointed(
                 &env,
@@ -116,4 +131,29 @@ fn checkpoint_path(out: &Path) -> PathBuf {
     let mut name = out.as_os_str().to_os_string();
     name.push(".checkpoint");
     PathBuf::from(name)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use clap::Parser;
+
+    use super::*;
+    use crate::cli::{Cli, Command};
+
+    /// `source train` learns, without options, what the experiments and the demo learn.
+    #[test]
+    fn source_train_defaults_to_the_shared_source_settings() {
+        let cli = Cli::try_parse_from(["transam", "source", "train", "--phi", "0", "--out", "s"])
+            .unwrap();
+        let Command::Source(SourceCommand::Train(args)) = cli.command else {
+            panic!("not source train");
+        };
+        let settings = SourceSettings {
+            episodes: args.session.episodes,
+            final_epochs: args.final_epochs,
+            hidden: args.session.hidden,
+        };
+        assert_eq!(settings, SourceSettings::default());
+    }
 }

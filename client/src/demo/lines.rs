@@ -16,9 +16,7 @@ use crate::mbrl::{SessionConfig, SessionResult};
 use crate::registry::RegistryClient;
 use crate::registry::push::push_file;
 use crate::sources::{LoadedSource, hex};
-use crate::training::{
-    SOURCE_FINAL_EPOCHS, SourceTraining, source_seed, source_training, train_source_observed,
-};
+use crate::training::{SourceSettings, SourceTraining, source_seed, train_source_observed};
 
 /// How a source model was obtained.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -48,8 +46,12 @@ pub fn plan(config: &DemoConfig, session: &SessionConfig, demo_cache: &Path) -> 
     for (i, &phi) in config.source_phis.iter().enumerate() {
         let letter = char::from(b'a' + u8::try_from(i)?);
         let cell = format!("line-{letter}");
-        let mut training =
-            source_training(session, config.source_episodes, SOURCE_FINAL_EPOCHS, &cell);
+        let mut training = SourceSettings {
+            episodes: config.source_episodes,
+            hidden: config.hidden,
+            ..SourceSettings::DEFAULT
+        }
+        .training(session, &cell);
         // The seed the experiment learns this orientation's source with.
         training.session.seed = source_seed(phi);
         let env = EnvChoice {

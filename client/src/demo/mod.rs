@@ -28,7 +28,7 @@ use crate::experiment::report::SourceInfo;
 use crate::experiment::run::Progress;
 use crate::mbrl::SessionConfig;
 use crate::registry::cache;
-use crate::training::{SOURCE_EPISODES, SOURCE_FINAL_EPOCHS};
+use crate::training::SourceSettings;
 use result::first_text;
 
 /// The demo's tunable settings (each is also a command-line option).
@@ -44,15 +44,13 @@ pub struct Defaults {
     pub source_phis: [f64; 2],
     /// Episodes of each source's MBRL session.
     pub source_episodes: usize,
-    /// Extra epochs over a source's data after its last episode.
-    pub source_final_epochs: usize,
     /// Hidden width of every model the demo learns (sources and the auxiliary model).
     pub hidden: usize,
 }
 
-/// The defaults. Sources are learned as `transam experiment` learns them (its episodes,
-/// final epochs and per-orientation seed, and the session settings of `transam
-/// run`/`experiment`, hidden width 200 included), so the demo's sources are the
+/// The defaults. Sources are learned as `transam experiment` learns them
+/// ([`SourceSettings::DEFAULT`], the per-orientation seed and the library's session
+/// settings [`crate::mbrl::SessionConfig::default`]), so the demo's sources are the
 /// experiment's.
 ///
 /// 8 paired sessions × 12 episodes (Table I has 10 × 20): the demo's whole session budget
@@ -66,9 +64,8 @@ pub const DEFAULTS: Defaults = Defaults {
     episodes: 12,
     target_phi: 0.3,
     source_phis: [-0.6, 0.6],
-    source_episodes: SOURCE_EPISODES,
-    source_final_epochs: SOURCE_FINAL_EPOCHS,
-    hidden: 200,
+    source_episodes: SourceSettings::DEFAULT.episodes,
+    hidden: SourceSettings::DEFAULT.hidden,
 };
 
 /// Sources the target cell pulls.
