@@ -18,43 +18,56 @@ fn default_hidden() -> usize {
     defaults().aux.hidden.first().copied().unwrap_or_default()
 }
 
+/// Help headings of the shared options (`transam run --help`).
+pub const RUN: &str = "Run";
+pub const SESSION: &str = "Session";
+pub const MODEL: &str = "Model";
+pub const PLANNER: &str = "Planner";
+pub const REGISTRY: &str = "Registry";
+
 /// The MBRL session: episodes, training schedule, model architecture, planner. Every
 /// default is [`SessionConfig::default`]'s.
 #[derive(Debug, Clone, Args)]
 pub struct SessionArgs {
-    /// Episodes per session.
-    #[arg(long, default_value_t = defaults().episodes)]
+    /// Episodes per session: more give the method more tries to succeed and take longer.
+    #[arg(long, help_heading = SESSION, default_value_t = defaults().episodes)]
     pub episodes: usize,
-    /// Leading episodes with uniformly random actions.
-    #[arg(long, default_value_t = defaults().random_episodes)]
+    /// Leading episodes with uniformly random actions, which collect the first data
+    /// before any episode is planned.
+    #[arg(long, help_heading = SESSION, default_value_t = defaults().random_episodes)]
     pub random_episodes: usize,
-    /// Training epochs over the whole replay buffer after every episode.
-    #[arg(long, default_value_t = defaults().train_epochs)]
+    /// Training epochs over the whole replay buffer after every episode: a closer fit to
+    /// the data for more time between episodes.
+    #[arg(long, help_heading = SESSION, default_value_t = defaults().train_epochs)]
     pub train_epochs: usize,
     /// Hidden width of the auxiliary model (two hidden layers; sources define their own).
-    #[arg(long, default_value_t = default_hidden())]
+    #[arg(long, help_heading = MODEL, default_value_t = default_hidden())]
     pub hidden: usize,
-    /// Ensemble members of the auxiliary model.
-    #[arg(long, default_value_t = defaults().aux.members)]
+    /// Ensemble members of the auxiliary model: a better estimate of what it does not
+    /// know for proportionally more training and planning time.
+    #[arg(long, help_heading = MODEL, default_value_t = defaults().aux.members)]
     pub members: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = defaults().aux.lr)]
+    /// Adam learning rate of the auxiliary model.
+    #[arg(long, help_heading = MODEL, default_value_t = defaults().aux.lr)]
     pub lr: f32,
     /// Adam learning rate of the aggregation weights θ_agg (default: --lr).
-    #[arg(long)]
+    #[arg(long, help_heading = MODEL)]
     pub agg_lr: Option<f32>,
-    /// Initial weight of the auxiliary model's row of θ_agg (default 1: start as "w/o
-    /// adaptive agg.", source mean plus residual; 0: start as the plain source mean, which
-    /// traps the row near 0 in the loop — docs/method.md).
-    #[arg(long, allow_hyphen_values = true, default_value_t = defaults().aux_init)]
+    /// Initial weight of the auxiliary model's row of θ_agg: 1 starts as "w/o adaptive
+    /// agg." (the source mean plus the auxiliary model's residual), 0 as the plain source
+    /// mean (docs/method.md).
+    #[arg(long, help_heading = MODEL, allow_hyphen_values = true, default_value_t = defaults().aux_init)]
     pub aux_init: f32,
     #[command(flatten)]
     pub planner: PlannerArgs,
-    /// A soft barrier under the safety limits (off at 0): the planner's reward of a
-    /// predicted state loses this much for each of the tightened limits (margins 0.3, 0.2,
-    /// 0.1) it crosses, so it keeps clear of a limit it is already near. On the simulator
-    /// 0.02 halves the safety stops and delays the first success.
-    #[arg(long, default_value_t = defaults().safety_barrier, value_parser = parse_safety_barrier)]
+    /// Soft safety barrier, in reward units per step (off at 0): the planner's reward of a
+    /// predicted state loses this much for each tightened safety limit (at 70, 80 and 90 %
+    /// of the limit) it crosses, so plans keep clear of a limit they are near. It trades
+    /// fewer safety stops for a later first success: on the simulator's pilot setting
+    /// 0.02 cut the safety-stop share of planned episodes from 0.50 to 0.39 and their
+    /// success share from 0.49 to 0.42; in Table I (K = 2) stops 0.64 → 0.32, success by
+    /// episode 20 0.85 → 0.77, mean first success 6.2 → 7.0 (docs/results/planner-pilots/).
+    #[arg(long, help_heading = PLANNER, default_value_t = defaults().safety_barrier, value_parser = parse_safety_barrier)]
     pub safety_barrier: f32,
 }
 
@@ -89,20 +102,21 @@ fn parse_safety_barrier(text: &str) -> Result<f32, String> {
     )
 }
 
-/// The CEM-MPC planner (defaults: the paper's, SPEC §3, and mbrl-lib's where it is silent).
+/// The CEM-MPC planner (defaults: the paper's, SPEC §3, and mbrl-lib's where it is silent:
+/// [`CemConfig::default`]). Every option trades planning time per step for a better plan.
 #[derive(Debug, Clone, Args)]
 pub struct PlannerArgs {
-    /// MPC horizon.
-    #[arg(long, default_value_t = CemConfig::default().horizon)]
+    /// MPC horizon: steps of the planned action sequence.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().horizon)]
     pub horizon: usize,
-    /// CEM samples per iteration.
-    #[arg(long, default_value_t = CemConfig::default().samples)]
+    /// CEM samples (action sequences) per iteration.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().samples)]
     pub samples: usize,
-    /// CEM elites.
-    #[arg(long, default_value_t = CemConfig::default().elites)]
+    /// CEM elites: the best samples that refit the sampling distribution.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().elites)]
     pub elites: usize,
     /// CEM iterations per step.
-    #[arg(long, default_value_t = CemConfig::default().iterations)]
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().iterations)]
     pub iterations: usize,
     #[command(flatten)]
     pub sampling: SamplingArgs,
@@ -111,11 +125,14 @@ pub struct PlannerArgs {
 /// PETS's trajectory sampling: particles per action sequence and how they propagate.
 #[derive(Debug, Clone, Args)]
 pub struct SamplingArgs {
-    /// Particles per sampled action sequence (at most --samples).
-    #[arg(long, default_value_t = CemConfig::default().particles, value_parser = parse_count)]
+    /// Particles (model rollouts) per sampled action sequence, at most --samples: a
+    /// sequence's return averages over more of the ensemble's predictions for
+    /// proportionally more model evaluations.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().particles, value_parser = parse_count)]
     pub particles: usize,
-    /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
-    #[arg(long, value_enum, default_value_t = CemConfig::default().propagation.into())]
+    /// Trajectory sampling: ts1 (a new ensemble member every step) or ts-inf (one member
+    /// per particle for the whole horizon).
+    #[arg(long, help_heading = PLANNER, value_enum, default_value_t = CemConfig::default().propagation.into())]
     pub propagation: PropagationArg,
 }
 
@@ -187,10 +204,10 @@ impl SessionArgs {
 #[derive(Debug, Clone, Args)]
 pub struct RegistryArgs {
     /// Registry base URL, e.g. http://127.0.0.1:8080.
-    #[arg(long, env = "TRANSAM_REGISTRY")]
+    #[arg(long, help_heading = REGISTRY, env = "TRANSAM_REGISTRY")]
     pub registry: Option<String>,
     /// Bearer token (scopes models:read, models:write, runs:write as needed).
-    #[arg(long, env = "TRANSAM_TOKEN", hide_env_values = true)]
+    #[arg(long, help_heading = REGISTRY, env = "TRANSAM_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
 }
 

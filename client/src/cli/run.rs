@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::cli::common::{RegistryArgs, SessionArgs};
+use crate::cli::common::{REGISTRY, RUN, RegistryArgs, SessionArgs};
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::target::{ReportTo, TargetRun, run_target};
 use crate::mbrl::Method;
@@ -12,55 +12,58 @@ use crate::registry::report::unsent_error;
 
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// Environment driver.
-    #[arg(long, value_enum, default_value_t = EnvKind::Sim)]
+    /// Environment driver: sim (the built-in Box2D simulator) or ur5 (a real or emulated
+    /// UR5 cell through RTDE, with --cell).
+    #[arg(long, help_heading = RUN, value_enum, hide_possible_values = true, default_value_t = EnvKind::Sim)]
     pub env: EnvKind,
     /// Hole orientation φ of the target instance (rad).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(long, help_heading = RUN, allow_hyphen_values = true)]
     pub phi: f64,
     /// Cell configuration of a UR5 cell (with --env ur5; see client/ur5/cell.example.toml).
-    #[arg(long)]
+    #[arg(long, help_heading = RUN)]
     pub cell: Option<PathBuf>,
     /// Source model files, comma-separated, in row order of θ_agg.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, help_heading = RUN, value_delimiter = ',')]
     pub sources: Vec<PathBuf>,
-    /// Method.
-    #[arg(long, value_enum, default_value_t = Method::Transam)]
+    /// Method: transam (adaptive aggregation of the sources plus the auxiliary model),
+    /// no-aux (the sources' aggregation only), mean-agg (a fixed mean of the sources plus
+    /// the auxiliary model) or scratch (the same MBRL without sources).
+    #[arg(long, help_heading = RUN, value_enum, hide_possible_values = true, default_value_t = Method::Transam)]
     pub method: Method,
     /// Number of sessions (seeds first-seed .. first-seed + seeds).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, help_heading = RUN, default_value_t = 1)]
     pub seeds: usize,
     /// Seed of the first session.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, help_heading = RUN, default_value_t = 0)]
     pub first_seed: u64,
     /// Output directory (CSV, JSON, plots, checkpoints).
-    #[arg(long)]
+    #[arg(long, help_heading = RUN)]
     pub out: PathBuf,
     /// Continue killed sessions from their checkpoints in OUT/checkpoints.
-    #[arg(long)]
+    #[arg(long, help_heading = RUN)]
     pub resume: bool,
     /// Worker threads (default: all cores): sessions side by side on the simulator; on a
     /// UR5 cell the sessions run one at a time and the threads share its planning.
-    #[arg(long)]
+    #[arg(long, help_heading = RUN)]
     pub threads: Option<usize>,
     #[command(flatten)]
     pub session: SessionArgs,
     /// Stream every session to the registry as a run (needs --registry and a token with
     /// runs:write); reports queue in OUT/report and are retried if the network is lost.
-    #[arg(long)]
+    #[arg(long, help_heading = REGISTRY)]
     pub report: bool,
     #[command(flatten)]
     pub registry: RegistryArgs,
     /// This cell's name in reports.
-    #[arg(long, env = "TRANSAM_CELL", default_value = "cell")]
+    #[arg(long, help_heading = REGISTRY, env = "TRANSAM_CELL", default_value = "cell")]
     pub target_cell: String,
     /// Seconds to keep retrying unsent reports after the sessions end.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, help_heading = REGISTRY, default_value_t = 30.0)]
     pub report_grace: f64,
     /// A best-fit ranking from `transam pull --select best-fit`: checked against this run
     /// (target, sources) before it starts, copied into OUT/selection.json, and sent with
     /// the --report runs.
-    #[arg(long)]
+    #[arg(long, help_heading = REGISTRY)]
     pub selection: Option<PathBuf>,
 }
 
