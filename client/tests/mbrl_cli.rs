@@ -230,68 +230,13 @@ fn mismatched_sources_are_refused_naming_the_file() {
     assert!(!dir.path().join("x").join("sessions.json").exists());
 }
 
-/// `transam run` of eight tiny scratch episodes on two seeds with `extra`, not yet
-/// started: long enough for safety stops before the last episode.
-fn scratch_command(out: &Path, extra: &[&str]) -> std::process::Command {
-    let mut command = common::command();
-    command
-        .args(["run", "--phi", "0.0", "--method", "scratch", "--seeds", "2"])
-        .args(["--threads", "1", "--episodes", "8"])
-        .arg("--out")
-        .arg(out)
-        .args(TINY)
-        .args(extra);
-    command
-}
-
-/// The stop risk is fitted afresh before every planned episode from the buffer alone, so a
-/// killed run resumes to the uninterrupted result; once stops are in the buffer it changes
-/// the plans.
+/// A barrier that is negative or not finite is refused naming the flag, and nothing is
+/// written.
 #[test]
-fn a_run_with_the_stop_risk_changes_the_plans_and_resumes_to_the_same_result() {
-    let dir = tempfile::tempdir().unwrap();
-    let risk = ["--stop-risk", "3"];
-    let a = dir.path().join("a");
-    common::ok(&scratch_command(&a, &risk).output().unwrap());
-    let plain = dir.path().join("plain");
-    common::ok(&scratch_command(&plain, &[]).output().unwrap());
-    let stops = read(&plain.join("episodes.csv")).matches("safety").count();
-    assert!(stops > 1, "{stops} safety stops for the risk to learn from");
-    assert_ne!(
-        read(&a.join("episodes.csv")),
-        read(&plain.join("episodes.csv")),
-        "the stop risk changed nothing"
-    );
-
-    // Killed once the second session has its first checkpoint, then resumed.
-    let c = dir.path().join("c");
-    kill_once_written(scratch_command(&c, &risk), &c, "session-1.ckpt");
-    common::ok(
-        &scratch_command(&c, &["--stop-risk", "3", "--resume"])
-            .output()
-            .unwrap(),
-    );
-    assert_same_files(
-        &a,
-        &c,
-        &["episodes.csv", "sessions.csv", "sessions.json"],
-        ": resumed run with the stop risk differs from the uninterrupted run",
-    );
-}
-
-/// A safety margin outside [0, 1), or a barrier, stop risk or smoothness weight that is
-/// negative or not finite, is refused naming the flag, and nothing is written.
-#[test]
-fn bad_safety_margins_barriers_and_weights_are_refused_naming_the_flag() {
+fn bad_safety_barriers_are_refused_naming_the_flag() {
     let dir = tempfile::tempdir().unwrap();
     let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
-    let cases = [
-        ("--safety-margin", ["1", "-0.1", "NaN", "half"]),
-        ("--safety-barrier", ["-0.1", "NaN", "inf", "some"]),
-        ("--near-limit-weight", ["0", "-1", "1.5", "many"]),
-        ("--stop-risk", ["-1", "NaN", "inf", "high"]),
-        ("--smoothness", ["-0.5", "NaN", "inf", "smooth"]),
-    ];
+    let cases = [("--safety-barrier", ["-0.1", "NaN", "inf", "some"])];
     for (flag, values) in cases {
         for value in values {
             let err = common::failed(&run(
@@ -322,4 +267,61 @@ fn bad_particle_and_propagation_flags_are_refused_naming_them() {
     let err = common::failed(&run(&dir.path().join("x"), &source, &["--particles", "41"]));
     assert!(err.contains("particles") && err.contains("41"), "{err}");
     assert!(!dir.path().join("x").exists());
+}
+
+/// A finished session that revision 5148485 wrote with `--stop-risk 3` (the fixture: the
+/// tiny scratch session below, one seed, two episodes) is refused naming the flag when a
+/// resumed run would reuse it, and nothing runs.
+#[test]
+fn a_session_written_with_a_removed_option_is_refused_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("x");
+    let checkpoints = out.join("checkpoints");
+    std::fs::create_dir_all(&checkpoints).unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests")
+        .join("fixtures")
+        .join("stop-risk-5148485.result.json");
+    std::fs::copy(&fixture, checkpoints.join("session-0.result.json")).unwrap();
+    let mut command = common::command();
+    command
+        .args(["run", "--phi", "0.0", "--method", "scratch", "--seeds", "1"])
+        .args(["--threads", "1", "--episodes", "2", "--resume"])
+        .arg("--out")
+        .arg(&out)
+        .args(TINY);
+    let err = common::failed(&command.output().unwrap());
+    assert!(
+        err.contains("was written with --stop-risk, which transam no longer has")
+            && err.contains("docs/results/planner-pilots/")
+            && err.contains("5148485"),
+        "{err}"
+    );
+    assert!(!out.join("episodes.csv").exists());
+}
+
+/// A removed flag is no flag at all: clap refuses it by name.
+#[test]
+fn a_removed_flag_is_an_unexpected_argument() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = source_file(dir.path(), "s.safetensors", 0.3, 8, "sim");
+    let err = common::failed(&run(&dir.path().join("x"), &source, &["--shield"]));
+    assert!(err.contains("unexpected argument '--shield'"), "{err}");
+    assert!(!dir.path().join("x").exists());
+}
+
+/// `transam run --help` stays a product's page: at most 32 options besides --help,
+/// grouped under headings.
+#[test]
+fn run_help_has_at_most_32_options_under_headings() {
+    let out = common::transam(&["run", "--help"]);
+    let help = String::from_utf8_lossy(&out.stdout).to_string();
+    let options = help
+        .lines()
+        .filter(|l| l.trim_start().starts_with('-') && !l.contains("--help"))
+        .count();
+    assert!(options <= 32, "{options} options:\n{help}");
+    for heading in ["Run:", "Session:", "Model:", "Planner:", "Registry:"] {
+        assert!(help.lines().any(|l| l == heading), "no {heading}\n{help}");
+    }
 }

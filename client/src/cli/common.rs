@@ -3,66 +3,72 @@
 use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
-use transam_models::transam::TransAmConfig;
-use transam_planner::{CemConfig, ParticleReturn, PlanChoice, Propagation};
+use transam_planner::{CemConfig, Propagation};
 
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
 
-/// The MBRL session: episodes, training schedule, model architecture, planner.
+/// The library's session settings, which every option of [`SessionArgs`] defaults to.
+fn defaults() -> SessionConfig {
+    SessionConfig::default()
+}
+
+/// The auxiliary model's default hidden width (both hidden layers).
+fn default_hidden() -> usize {
+    defaults().aux.hidden.first().copied().unwrap_or_default()
+}
+
+/// Help headings of the shared options (`transam run --help`).
+pub const RUN: &str = "Run";
+pub const SESSION: &str = "Session";
+pub const MODEL: &str = "Model";
+pub const PLANNER: &str = "Planner";
+pub const REGISTRY: &str = "Registry";
+
+/// The MBRL session: episodes, training schedule, model architecture, planner. Every
+/// default is [`SessionConfig::default`]'s.
 #[derive(Debug, Clone, Args)]
 pub struct SessionArgs {
-    /// Episodes per session.
-    #[arg(long, default_value_t = 20)]
+    /// Episodes per session: more give the method more tries to succeed and take longer.
+    #[arg(long, help_heading = SESSION, default_value_t = defaults().episodes)]
     pub episodes: usize,
-    /// Leading episodes with uniformly random actions.
-    #[arg(long, default_value_t = 1)]
+    /// Leading episodes with uniformly random actions, which collect the first data
+    /// before any episode is planned.
+    #[arg(long, help_heading = SESSION, default_value_t = defaults().random_episodes)]
     pub random_episodes: usize,
-    /// Training epochs over the whole replay buffer after every episode.
-    #[arg(long, default_value_t = 10)]
+    /// Training epochs over the whole replay buffer after every episode: a closer fit to
+    /// the data for more time between episodes.
+    #[arg(long, help_heading = SESSION, default_value_t = defaults().train_epochs)]
     pub train_epochs: usize,
     /// Hidden width of the auxiliary model (two hidden layers; sources define their own).
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, help_heading = MODEL, default_value_t = default_hidden())]
     pub hidden: usize,
-    /// Ensemble members of the auxiliary model.
-    #[arg(long, default_value_t = 5)]
+    /// Ensemble members of the auxiliary model: a better estimate of what it does not
+    /// know for proportionally more training and planning time.
+    #[arg(long, help_heading = MODEL, default_value_t = defaults().aux.members)]
     pub members: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-3)]
+    /// Adam learning rate of the auxiliary model.
+    #[arg(long, help_heading = MODEL, default_value_t = defaults().aux.lr)]
     pub lr: f32,
     /// Adam learning rate of the aggregation weights θ_agg (default: --lr).
-    #[arg(long)]
+    #[arg(long, help_heading = MODEL)]
     pub agg_lr: Option<f32>,
-    /// Initial weight of the auxiliary model's row of θ_agg (default 1: start as "w/o
-    /// adaptive agg.", source mean plus residual; 0: start as the plain source mean, which
-    /// traps the row near 0 in the loop — docs/method.md).
-    #[arg(long, allow_hyphen_values = true, default_value_t = TransAmConfig::default().aux_init)]
+    /// Initial weight of the auxiliary model's row of θ_agg: 1 starts as "w/o adaptive
+    /// agg." (the source mean plus the auxiliary model's residual), 0 as the plain source
+    /// mean (docs/method.md).
+    #[arg(long, help_heading = MODEL, allow_hyphen_values = true, default_value_t = defaults().aux_init)]
     pub aux_init: f32,
     #[command(flatten)]
     pub planner: PlannerArgs,
-    /// The planner's caution about safety stops, in [0, 1): its termination predicate
-    /// judges every safety limit L at L·(1 − margin), so a model that foresees a stop late
-    /// still steers clear of it (the driver's own limits never change).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_safety_margin)]
-    pub safety_margin: f32,
-    /// A soft barrier under the safety limits (off at 0): the planner's reward of a
-    /// predicted state loses this much for each of the tightened limits (margins 0.3, 0.2,
-    /// 0.1) it crosses, so it keeps clear of a limit it is already near. On the simulator
-    /// 0.02 halves the safety stops and delays the first success.
-    #[arg(long, default_value_t = 0.0, value_parser = parse_safety_barrier)]
+    /// Soft safety barrier, in reward units per step (off at 0): the planner's reward of a
+    /// predicted state loses this much for each tightened safety limit (at 70, 80 and 90 %
+    /// of the limit) it crosses, so plans keep clear of a limit they are near. It trades
+    /// fewer safety stops for a later first success: on the simulator's pilot setting
+    /// 0.02 cut the safety-stop share of planned episodes from 0.50 to 0.39 and their
+    /// success share from 0.49 to 0.42; in Table I (K = 2) stops 0.64 → 0.32, success by
+    /// episode 20 0.85 → 0.77, mean first success 6.2 → 7.0 (docs/results/planner-pilots/).
+    #[arg(long, help_heading = PLANNER, default_value_t = defaults().safety_barrier, value_parser = parse_safety_barrier)]
     pub safety_barrier: f32,
-    /// How many times each transition near a safety limit (a spring past 0.15 of its 0.2
-    /// su on the simulator; the stops are jams held there) counts in training. 1: every
-    /// transition once.
-    #[arg(long, default_value_t = 1, value_parser = parse_count)]
-    pub near_limit_weight: usize,
-    /// Weight of a learned stop risk beyond the horizon (off at 0): before every planned
-    /// episode a network learns which states came at most 5 steps before a real safety
-    /// stop, and the planner charges every whole rollout weight × that risk × the stop's
-    /// charge at its last state, to weigh a stop up to 8 steps ahead with a 3-step horizon.
-    /// On the simulator it traded stops for step limits (docs/results/planner-pilots).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_stop_risk)]
-    pub stop_risk: f32,
 }
 
 /// A count that must be at least 1 (`--particles`): clap names the flag in the error.
@@ -87,15 +93,6 @@ pub fn parse_bounded(text: &str, ok: fn(f32) -> bool, expected: &str) -> Result<
     }
 }
 
-/// `--safety-margin`: a fraction in [0, 1) (1 would forbid every state).
-fn parse_safety_margin(text: &str) -> Result<f32, String> {
-    parse_bounded(
-        text,
-        |m| (0.0..1.0).contains(&m),
-        "is outside [0, 1): 0 plans with the driver's own limits, 0.25 judges each at 75 % of it",
-    )
-}
-
 /// `--safety-barrier`: a finite cost ≥ 0 in the reward's units.
 fn parse_safety_barrier(text: &str) -> Result<f32, String> {
     parse_bounded(
@@ -105,108 +102,53 @@ fn parse_safety_barrier(text: &str) -> Result<f32, String> {
     )
 }
 
-/// `--stop-risk`: a finite weight ≥ 0.
-fn parse_stop_risk(text: &str) -> Result<f32, String> {
-    parse_bounded(
-        text,
-        |w| w >= 0.0,
-        "is not a weight ≥ 0: 0 plans without the stop risk, 1 charges it as fitted",
-    )
-}
-
-/// The CEM-MPC planner (defaults: the paper's, and mbrl-lib's where it is silent; see
-/// docs/reference.md "Hyper-parameters").
+/// The CEM-MPC planner (defaults: the paper's, docs/reference.md "Hyper-parameters", and mbrl-lib's where it is silent:
+/// [`CemConfig::default`]). Every option trades planning time per step for a better plan.
 #[derive(Debug, Clone, Args)]
 pub struct PlannerArgs {
-    /// MPC horizon.
-    #[arg(long, default_value_t = CemConfig::default().horizon)]
+    /// MPC horizon: steps of the planned action sequence.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().horizon)]
     pub horizon: usize,
-    /// CEM samples per iteration.
-    #[arg(long, default_value_t = CemConfig::default().samples)]
+    /// CEM samples (action sequences) per iteration.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().samples)]
     pub samples: usize,
-    /// CEM elites.
-    #[arg(long, default_value_t = CemConfig::default().elites)]
+    /// CEM elites: the best samples that refit the sampling distribution.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().elites)]
     pub elites: usize,
     /// CEM iterations per step.
-    #[arg(long, default_value_t = CemConfig::default().iterations)]
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().iterations)]
     pub iterations: usize,
-    /// Weight of a penalty on changing the action (off at 0): a sequence's return loses
-    /// this much per unit of squared change between consecutive actions, each dimension
-    /// scaled by its range, from the action applied last on. Smooth commands are kinder to
-    /// an arm; on the simulator they did not remove the stops (docs/results/planner-pilots).
-    #[arg(long, default_value_t = 0.0, value_parser = parse_smoothness)]
-    pub smoothness: f32,
     #[command(flatten)]
     pub sampling: SamplingArgs,
-}
-
-/// `--smoothness`: a finite weight ≥ 0.
-fn parse_smoothness(text: &str) -> Result<f32, String> {
-    parse_bounded(
-        text,
-        |w| w >= 0.0,
-        "is not a weight ≥ 0: 0 plans without it, 1 charges a full-range step 1 per dimension",
-    )
 }
 
 /// PETS's trajectory sampling: particles per action sequence and how they propagate.
 #[derive(Debug, Clone, Args)]
 pub struct SamplingArgs {
-    /// Particles per sampled action sequence (at most --samples).
-    #[arg(long, default_value_t = CemConfig::default().particles, value_parser = parse_count)]
+    /// Particles (model rollouts) per sampled action sequence, at most --samples: a
+    /// sequence's return averages over more of the ensemble's predictions for
+    /// proportionally more model evaluations.
+    #[arg(long, help_heading = PLANNER, default_value_t = CemConfig::default().particles, value_parser = parse_count)]
     pub particles: usize,
-    /// Trajectory sampling: ts1 (new member every step) or ts-inf (one member per particle).
-    #[arg(long, value_enum, default_value_t = PropagationArg::Ts1)]
+    /// Trajectory sampling: ts1 (a new ensemble member every step) or ts-inf (one member
+    /// per particle for the whole horizon).
+    #[arg(long, help_heading = PLANNER, value_enum, default_value_t = CemConfig::default().propagation.into())]
     pub propagation: PropagationArg,
-    /// A sequence's return from its particles': mean (PETS) or worst (the most pessimistic
-    /// rollout; with --propagation ts-inf, a stop one member foresees is charged in full).
-    #[arg(long, value_enum, default_value_t = ParticleReturnArg::Mean)]
-    pub particle_return: ParticleReturnArg,
-    /// The sequence whose first action is applied: mean-elites (the final CEM mean, PETS)
-    /// or best-sample (the best sequence the model scored; mbrl-lib's
-    /// return_mean_elites=False).
-    #[arg(long, value_enum, default_value_t = PlanChoiceArg::MeanElites)]
-    pub plan_choice: PlanChoiceArg,
-    /// One-step ensemble shield: if any member predicts that the plan's first action ends
-    /// the episode at a cost, apply the first action of the best sample that no member flags.
-    #[arg(long)]
-    pub shield: bool,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum PlanChoiceArg {
-    MeanElites,
-    BestSample,
-}
-
-impl From<PlanChoiceArg> for PlanChoice {
-    fn from(p: PlanChoiceArg) -> PlanChoice {
-        match p {
-            PlanChoiceArg::MeanElites => PlanChoice::MeanElites,
-            PlanChoiceArg::BestSample => PlanChoice::BestSample,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum ParticleReturnArg {
-    Mean,
-    Worst,
-}
-
-impl From<ParticleReturnArg> for ParticleReturn {
-    fn from(p: ParticleReturnArg) -> ParticleReturn {
-        match p {
-            ParticleReturnArg::Mean => ParticleReturn::Mean,
-            ParticleReturnArg::Worst => ParticleReturn::Worst,
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PropagationArg {
     Ts1,
     TsInf,
+}
+
+impl From<Propagation> for PropagationArg {
+    fn from(p: Propagation) -> PropagationArg {
+        match p {
+            Propagation::Ts1 => PropagationArg::Ts1,
+            Propagation::TsInf => PropagationArg::TsInf,
+        }
+    }
 }
 
 impl From<PropagationArg> for Propagation {
@@ -228,10 +170,6 @@ impl PlannerArgs {
             iterations: self.iterations,
             particles: self.sampling.particles,
             propagation: self.sampling.propagation.into(),
-            particle_return: self.sampling.particle_return.into(),
-            plan_choice: self.sampling.plan_choice.into(),
-            shield: self.sampling.shield,
-            smoothness: self.smoothness,
             ..CemConfig::default()
         }
     }
@@ -257,10 +195,7 @@ impl SessionArgs {
             seed,
             agg_lr: self.agg_lr,
             aux_init: self.aux_init,
-            safety_margin: self.safety_margin,
             safety_barrier: self.safety_barrier,
-            near_limit_weight: self.near_limit_weight,
-            stop_risk: self.stop_risk,
         }
     }
 }
@@ -269,10 +204,10 @@ impl SessionArgs {
 #[derive(Debug, Clone, Args)]
 pub struct RegistryArgs {
     /// Registry base URL, e.g. http://127.0.0.1:8080.
-    #[arg(long, env = "TRANSAM_REGISTRY")]
+    #[arg(long, help_heading = REGISTRY, env = "TRANSAM_REGISTRY")]
     pub registry: Option<String>,
     /// Bearer token (scopes models:read, models:write, runs:write as needed).
-    #[arg(long, env = "TRANSAM_TOKEN", hide_env_values = true)]
+    #[arg(long, help_heading = REGISTRY, env = "TRANSAM_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
 }
 
@@ -288,7 +223,24 @@ impl RegistryArgs {
 
 #[cfg(test)]
 mod tests {
-    use super::parse_bounded;
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    /// Without options the session is the library's default one.
+    #[test]
+    fn the_options_default_to_the_library_defaults() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            session: SessionArgs,
+        }
+        let cli = Cli::try_parse_from(["t"]).unwrap();
+        assert_eq!(
+            cli.session.to_config(Method::Transam, 0),
+            SessionConfig::default()
+        );
+    }
 
     #[test]
     fn bounded_numbers_refuse_text_non_finite_values_and_what_the_bound_refuses() {
