@@ -3,7 +3,7 @@
 //! built without the feature speaks the registry's API over HTTP and nothing else.
 
 #[cfg(feature = "embedded-registry")]
-pub use transam_registry::embedded::EmbeddedRegistry as Embedded;
+pub use transam_registry::{StartError, embedded::EmbeddedRegistry as Embedded};
 
 /// Stands in for the embedded registry in a build without it: no value of it exists.
 #[cfg(not(feature = "embedded-registry"))]

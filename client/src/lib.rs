@@ -1,16 +1,20 @@
 //! The `transam` cell client: command-line front end over the learning core, the planner
 //! and the environment drivers.
+//!
+//! The binary needs [`cli`]; the end-to-end tests drive the demo, the registry's cell side
+//! and the environment choice directly. Everything else is the binary's own.
 
 pub mod cli;
 pub mod demo;
-pub mod embedded;
 pub mod envs;
-pub mod experiment;
-pub mod mbrl;
-pub mod oracle;
-pub mod plots;
 pub mod registry;
-pub mod removed;
-pub mod sources;
-pub mod stats;
-pub mod training;
+
+mod embedded;
+mod experiment;
+mod mbrl;
+mod oracle;
+mod plots;
+mod removed;
+mod sources;
+mod stats;
+mod training;

@@ -10,8 +10,7 @@
 //! its default it was left out, so every default session keeps its fingerprint). Such a
 //! file's fingerprint matches no configuration this transam can express; [`diagnose`]
 //! finds which removed option (at one of the values the pilots used) reproduces it, so
-//! the refusal can name the flag, and [`refuse_removed_keys`] refuses a configuration
-//! whose JSON spells a removed key out.
+//! the refusal can name the flag.
 
 use std::path::Path;
 
@@ -32,9 +31,8 @@ pub const REMOVED_AT: &str = "5148485";
 /// results are, and the values the committed runs used (JSON text, as serialised).
 #[derive(Debug, Clone, Copy)]
 pub struct RemovedOption {
-    /// Key in `SessionConfig` (or, with `planner`, in its `CemConfig`).
+    /// Key in `SessionConfig` (or in its `CemConfig`).
     pub key: &'static str,
-    pub planner: bool,
     pub flag: &'static str,
     /// Where the committed results of the option are.
     pub results: &'static str,
@@ -48,49 +46,42 @@ const PILOTS: &str = "docs/results/planner-pilots/";
 pub const REMOVED_OPTIONS: &[RemovedOption] = &[
     RemovedOption {
         key: "safety_margin",
-        planner: false,
         flag: "--safety-margin",
         results: PILOTS,
         tried: &["0.05", "0.1", "0.15", "0.2", "0.25", "0.3", "0.5"],
     },
     RemovedOption {
         key: "near_limit_weight",
-        planner: false,
         flag: "--near-limit-weight",
         results: PILOTS,
         tried: &["2", "3", "5", "10"],
     },
     RemovedOption {
         key: "stop_risk",
-        planner: false,
         flag: "--stop-risk",
         results: PILOTS,
         tried: &["0.1", "0.3", "0.5", "1.0", "2.0", "3.0", "5.0", "10.0"],
     },
     RemovedOption {
         key: "particle_return",
-        planner: true,
         flag: "--particle-return",
         results: PILOTS,
         tried: &["\"worst\""],
     },
     RemovedOption {
         key: "plan_choice",
-        planner: true,
         flag: "--plan-choice",
         results: PILOTS,
         tried: &["\"best_sample\""],
     },
     RemovedOption {
         key: "shield",
-        planner: true,
         flag: "--shield",
         results: PILOTS,
         tried: &["true"],
     },
     RemovedOption {
         key: "smoothness",
-        planner: true,
         flag: "--smoothness",
         results: PILOTS,
         tried: &["0.1", "0.2", "0.5", "1.0", "2.0", "5.0"],
@@ -108,22 +99,6 @@ impl RemovedOption {
             self.results
         )
     }
-}
-
-/// Refuses a session configuration's JSON (`file`'s) that sets a removed option: a key of
-/// [`REMOVED_OPTIONS`] at the top level or in its `planner`.
-pub fn refuse_removed_keys(config: &Value, file: &Path) -> Result<()> {
-    for option in REMOVED_OPTIONS {
-        let scope = if option.planner {
-            config.get("planner")
-        } else {
-            Some(config)
-        };
-        if scope.and_then(|s| s.get(option.key)).is_some() {
-            return Err(option.refusal(file));
-        }
-    }
-    Ok(())
 }
 
 /// The removed option (and its value's JSON) that makes `config`'s session, on `instance`
@@ -169,6 +144,7 @@ pub fn refuse_mismatch(
 
 /// The fingerprint revision [`REMOVED_AT`] gave `config`'s session with the removed
 /// option `key` set to `value` (JSON text): what a file that session wrote carries.
+#[cfg(test)]
 pub fn legacy_fingerprint(
     config: &SessionConfig,
     instance: &InstanceDescription,
@@ -353,9 +329,8 @@ mod tests {
             let text = option.tried[option.tried.len() - 1];
             let legacy =
                 Legacy::with(&config, option.key, serde_json::from_str(text).unwrap()).unwrap();
-            let json = serde_json::to_value(&legacy).unwrap();
             let file = Path::new("OUT/checkpoints/session-0.ckpt");
-            let err = refuse_removed_keys(&json, file).unwrap_err().to_string();
+            let err = option.refusal(file).to_string();
             assert!(err.contains(option.flag), "{err}");
             let stored = legacy.fingerprint(&instance(), &sources).unwrap();
             let (found, value) = diagnose(&config, &instance(), &sources, &stored)
@@ -369,7 +344,5 @@ mod tests {
                 .unwrap()
                 .is_none()
         );
-        let json = serde_json::to_value(&config).unwrap();
-        assert!(refuse_removed_keys(&json, Path::new("x")).is_ok());
     }
 }

@@ -221,8 +221,18 @@ pub struct Wilcoxon {
     pub earlier: Option<bool>,
 }
 
-/// Two-sided Wilcoxon signed-rank test of the paired samples `x[i]`, `y[i]`
-/// (`None` when the lengths differ or there are no pairs).
+/// The test on two paired samples (the unit tests' entry point).
+#[cfg(test)]
+pub fn wilcoxon_signed_rank(x: &[f64], y: &[f64]) -> Option<Wilcoxon> {
+    if x.len() != y.len() || x.is_empty() {
+        return None;
+    }
+    let d: Vec<f64> = x.iter().zip(y).map(|(a, b)| a - b).collect();
+    Some(wilcoxon_of_differences(&d))
+}
+
+/// The paired Wilcoxon signed-rank test on the differences `x[i] − y[i]`, computed exactly
+/// by the caller (so equal magnitudes tie bit for bit).
 ///
 /// Matches `scipy.stats.wilcoxon(x, y, zero_method="wilcox", correction=False,
 /// method="approx")` (scipy ≥ 1.9; "approx" is the older name of "asymptotic"): zero
@@ -240,16 +250,6 @@ pub struct Wilcoxon {
 /// statistic towards the middle by an amount set by the same count. Dropping them keeps the
 /// test about the pairs that differ, and the count of zeros is reported beside it. When no
 /// pair differs there is no evidence either way and the p-value is 1 (scipy: NaN).
-pub fn wilcoxon_signed_rank(x: &[f64], y: &[f64]) -> Option<Wilcoxon> {
-    if x.len() != y.len() || x.is_empty() {
-        return None;
-    }
-    let d: Vec<f64> = x.iter().zip(y).map(|(a, b)| a - b).collect();
-    Some(wilcoxon_of_differences(&d))
-}
-
-/// [`wilcoxon_signed_rank`] on the differences `x[i] − y[i]` themselves (for differences
-/// computed exactly elsewhere, so equal magnitudes tie bit for bit).
 pub fn wilcoxon_of_differences(d: &[f64]) -> Wilcoxon {
     let zeros = d.iter().filter(|&&v| v == 0.0).count();
     let mut nz: Vec<f64> = d.iter().copied().filter(|&v| v != 0.0).collect();

@@ -86,15 +86,7 @@ pub struct Checkpointing<'a> {
     pub resume: bool,
 }
 
-/// Runs the source session and returns the model file (not yet written).
-pub fn train_source(
-    env: &EnvChoice,
-    training: &SourceTraining,
-) -> Result<(ModelFile, crate::mbrl::SessionResult)> {
-    train_source_checkpointed(env, training, None)
-}
-
-/// [`train_source`] with a checkpoint after every episode: a session on a real cell runs
+/// Runs the source session, with a checkpoint after every episode: a session on a real cell runs
 /// for many minutes, and an episode that ends in an error (a lost link at reset, an
 /// operator's stop) must not cost the episodes before it.
 pub fn train_source_checkpointed(

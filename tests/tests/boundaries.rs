@@ -141,15 +141,15 @@ fn rust_files(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
     }
 }
 
-/// The cell reaches the server crate through one door: `embedded.rs` (the type) and the
-/// demo step that starts it. Everything else speaks the API crate.
+/// The cell reaches the server crate through one door, `embedded.rs`, which re-exports
+/// what the demo needs. Everything else speaks the API crate.
 #[test]
 fn the_cell_uses_the_server_crate_only_through_the_embedded_registry() {
     let client_src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../client/src");
     let mut files = Vec::new();
     rust_files(&client_src, &mut files);
     assert!(files.len() > 20, "{files:?}");
-    let allowed = ["embedded.rs", "demo/registry.rs"];
+    let allowed = ["embedded.rs"];
     for path in files {
         let text = std::fs::read_to_string(&path).unwrap();
         let relative = path.strip_prefix(&client_src).unwrap().to_string_lossy();
@@ -160,4 +160,28 @@ fn the_cell_uses_the_server_crate_only_through_the_embedded_registry() {
             );
         }
     }
+}
+
+/// The client library exports what its binary (`cli`) and the end-to-end tests (the demo,
+/// the registry's cell side, the environment choice) need; the rest is private, so no
+/// test or example reaches into the loop's internals.
+#[test]
+fn the_client_library_exports_only_what_its_binary_and_tests_use() {
+    let lib = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../client/src/lib.rs");
+    let text = std::fs::read_to_string(&lib).unwrap();
+    let public: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("pub mod "))
+        .map(|l| l.trim_end_matches(';'))
+        .collect();
+    assert_eq!(
+        public,
+        ["cli", "demo", "envs", "registry"],
+        "{}",
+        lib.display()
+    );
+    assert!(
+        !text.contains("pub use"),
+        "client/src/lib.rs re-exports something"
+    );
 }

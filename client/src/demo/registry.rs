@@ -91,8 +91,8 @@ fn check_registry(client: &RegistryClient) -> Result<()> {
 /// tokens in it.
 #[cfg(feature = "embedded-registry")]
 fn start_embedded(data: &Path, bind: SocketAddr) -> Result<(Embedded, String, String)> {
+    use crate::embedded::StartError;
     use anyhow::anyhow;
-    use transam_registry::StartError;
     let registry = Embedded::start(data.join("registry"), bind).map_err(|e| match &e {
         StartError::Bind { addr, source } if source.kind() == std::io::ErrorKind::AddrInUse => {
             anyhow!(

@@ -117,7 +117,7 @@ impl EpisodeCurves {
 }
 
 /// Safety stops over the planned episodes of a set of sessions (a setting's, or a table
-/// row's), and the prequential foresight of them ([`crate::mbrl::StopForesight`]).
+/// row's), and the prequential foresight of them ([`crate::mbrl::records::StopForesight`]).
 /// Counts only episodes that recorded a foresight (every planned episode of results
 /// written since it was recorded), so older results give zeros. Flattened into the
 /// records that carry it.
@@ -335,9 +335,9 @@ fn csv_field(s: &str) -> String {
 /// and `weights.svg` into `dir`. `episodes.csv`'s `model_error` is the prequential one-step
 /// MSE; `stop_foreseen` the share of members that predicted the episode's safety stop and
 /// `false_stops` the share of the other transitions' member predictions that predicted one
-/// ([`crate::mbrl::StopForesight`]); `near_limit_rows`, `near_limit_predicted` and
+/// ([`crate::mbrl::records::StopForesight`]); `near_limit_rows`, `near_limit_predicted` and
 /// `near_limit_error` the transitions near a safety limit, those of them the model also
-/// predicted near one, and the prequential MSE on them ([`crate::mbrl::NearLimitError`]);
+/// predicted near one, and the prequential MSE on them ([`crate::mbrl::records::NearLimitError`]);
 /// `reward_optimism` and `near_limit_optimism` the mean reward of the prediction less that
 /// of the truth, over the episode and near the limits; `contact_*` and `entry_optimism` the
 /// same on the steps in contact and entering it ([`crate::mbrl::ContactError`]); each empty

@@ -102,13 +102,9 @@ impl Progress {
     }
 }
 
-/// Runs every session of `spec` on the current rayon pool; results are in seed order.
-pub fn run_sessions(spec: &RunSpec<'_>, progress: &Progress) -> Result<Vec<SessionResult>> {
-    run_sessions_with(spec, progress, &|_, _| {})
-}
-
-/// [`run_sessions`] with a hook called after every finished episode with the session seed
-/// (streaming reports to the registry).
+/// Runs every session of `spec` on the current rayon pool, results in seed order, with a
+/// hook called after every finished episode with the session seed (streaming reports to
+/// the registry).
 pub fn run_sessions_with(
     spec: &RunSpec<'_>,
     progress: &Progress,
@@ -382,7 +378,7 @@ mod tests {
         // The planner of the one running session has the whole pool.
         assert!(log.iter().all(|&(_, _, threads)| threads == 2), "{log:?}");
         let side_by_side = pool
-            .install(|| run_sessions(&spec(false), &progress))
+            .install(|| run_sessions_with(&spec(false), &progress, &|_, _| {}))
             .unwrap();
         let episodes =
             |r: &[SessionResult]| r.iter().map(|s| s.episodes.clone()).collect::<Vec<_>>();

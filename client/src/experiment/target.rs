@@ -1,7 +1,6 @@
 //! One target instance: a method's seeded sessions on it (`transam run`), their results
 //! on disk, and (when asked) every session reported to the registry as it runs.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -53,9 +52,6 @@ pub struct ReportTo {
 
 /// What `transam run` produced.
 pub struct RunOutcome {
-    pub summary: Summary,
-    /// Session seed → registry run id (with --report).
-    pub runs: BTreeMap<u64, i64>,
     /// How reporting ended (with --report).
     pub delivery: Option<Delivery>,
 }
@@ -209,16 +205,9 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
         }
     }
     println!("results in {}", args.out.display());
-    let (runs, delivery) = match reporter {
-        Some(r) => {
-            let (delivery, runs) = r.finish()?;
-            (runs, Some(delivery))
-        }
-        None => (BTreeMap::new(), None),
+    let delivery = match reporter {
+        Some(r) => Some(r.finish()?.0),
+        None => None,
     };
-    Ok(RunOutcome {
-        summary,
-        runs,
-        delivery,
-    })
+    Ok(RunOutcome { delivery })
 }

@@ -22,11 +22,7 @@ mod session;
 mod tests;
 
 pub use checkpoint::fingerprint;
-pub use config::{BARRIER_LEVELS, Method, SessionConfig};
-pub use diagnostics::{NEAR_LIMIT_MARGIN, stop_foresight};
+pub use config::{Method, SessionConfig};
 pub(crate) use objective::EnvObjective;
-pub use records::{
-    ContactError, EpisodeRecord, NearLimitError, SessionOutcome, SessionResult, StopForesight,
-    Timing,
-};
-pub use session::{derive_seed, episode_env_seed, run_session};
+pub use records::{EpisodeRecord, SessionResult, Timing};
+pub use session::{derive_seed, run_session};

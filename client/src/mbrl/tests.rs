@@ -8,7 +8,8 @@ use transam_planner::Objective;
 use transam_sim::{PegInHoleSim, STATE_DIM, SimConfig};
 
 use super::checkpoint::Checkpoint;
-use super::diagnostics::{OneStepError, one_step_error};
+use super::diagnostics::{OneStepError, one_step_error, stop_foresight};
+use super::records::{NearLimitError, StopForesight};
 use super::*;
 
 /// Lowers a state's gripper and peg bottom (`gripper_y`, `peg_bottom_y`) by `drop` su,

@@ -48,7 +48,7 @@ use figures::{WeightPoint, compliant_dims, time_split, weight_plots, zip};
 pub(crate) use figures::row_plots;
 pub(crate) use markdown::comparison_markdown;
 pub use markdown::markdown;
-pub use rows::{Decisive, Paired, Row};
+pub use rows::{Decisive, Row};
 pub(crate) use rows::{Tagged, decisive, paired_with_baseline, row_from};
 
 pub const PHIS: [f64; 7] = transam_sim::PAPER_PHIS;

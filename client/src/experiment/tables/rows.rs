@@ -44,7 +44,7 @@ pub struct Row {
 
 /// A paired comparison of censored first successes (never = `episodes + 1`), A against B:
 /// the pairs, which way each went, and the Wilcoxon signed-rank test on the differences
-/// A − B (`stats::wilcoxon_signed_rank`: zero differences dropped, tie-corrected normal
+/// A − B (`stats::wilcoxon_of_differences`: zero differences dropped, tie-corrected normal
 /// approximation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Paired {

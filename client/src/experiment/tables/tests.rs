@@ -1,3 +1,4 @@
+use super::rows::Paired;
 use super::*;
 
 fn session(seed: u64, first_success: Option<usize>) -> SessionResult {
