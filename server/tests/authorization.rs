@@ -101,6 +101,19 @@ fn operations() -> Vec<Operation> {
     ops
 }
 
+/// `op` answered `status` past authorization (neither 401 nor 403), a status it documents.
+fn assert_let_through(op: &Operation, status: u16, how: &str) {
+    let name = op.name();
+    assert!(
+        status != 401 && status != 403,
+        "{name} refused {status} {how}"
+    );
+    assert!(
+        op.statuses.contains(&status),
+        "{name} answered the undocumented {status} {how}"
+    );
+}
+
 /// The request of `op` with everything malformed, with `auth` applied.
 async fn malformed(
     reg: &TestRegistry,
@@ -206,14 +219,7 @@ async fn every_route_checks_the_token_and_its_scope_before_parsing_anything() {
             .token(&format!("holds-{scope}"), &[required])
             .await;
         let (status, _, body) = malformed(&reg, op, |r| r.bearer_auth(&holder)).await;
-        assert!(
-            status != 401 && status != 403,
-            "{name} refused a token holding {scope}: {body}"
-        );
-        assert!(
-            op.statuses.contains(&status),
-            "{name} answered the malformed request with the undocumented {status}: {body}"
-        );
+        assert_let_through(op, status, &format!("with a token holding {scope}: {body}"));
         walked += 1;
     }
     assert_eq!(walked, ops.len() - PUBLIC.len());
@@ -241,15 +247,7 @@ async fn public_routes_and_the_unflagged_web_view_and_metrics_need_no_token() {
             .send()
             .await
             .unwrap();
-        let status = r.status().as_u16();
-        assert!(
-            status != 401 && status != 403,
-            "{name} without a token: {status}"
-        );
-        assert!(
-            op.statuses.contains(&status),
-            "{name}: undocumented {status}"
-        );
+        assert_let_through(op, r.status().as_u16(), "without a token");
     }
     // A protected one, for contrast.
     let (s, _) = reg.get_json("/api/v1/models", "").await;

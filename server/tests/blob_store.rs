@@ -12,12 +12,12 @@ use std::net::TcpStream;
 use std::time::Duration;
 
 use common::model_bytes;
-use serde_json::Value;
 use sha2::{Digest, Sha256};
 use transam_registry::auth::Scope;
 use transam_registry::storage::BlobStoreSpec;
 use transam_registry::{Config, StartError};
 use transam_testkit::registry::{Server, TestRegistry};
+use transam_testkit::requests::{assert_problem, assert_range, assert_serves, get_as, uploaded};
 use transam_testkit::s3::{Moto, S3Bucket, spec};
 
 /// A registry on `bucket`, without the download cache (every download reads the store).
@@ -46,9 +46,8 @@ async fn upload_and_download_on_s3_keep_etag_range_and_304() {
 
     let path = format!("/api/v1/models/{digest}/download");
     let r = reg.get(&path, &reg.cell).await;
-    assert_eq!(r.status(), 200);
     assert_eq!(r.headers()["etag"], format!("\"{digest}\"").as_str());
-    assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
+    assert_serves(r, &model).await;
     let r = reg
         .http
         .get(reg.url(&path))
@@ -57,12 +56,7 @@ async fn upload_and_download_on_s3_keep_etag_range_and_304() {
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 206);
-    assert_eq!(
-        r.headers()["content-range"],
-        format!("bytes 10-19/{}", model.len()).as_str()
-    );
-    assert_eq!(r.bytes().await.unwrap().as_ref(), &model[10..20]);
+    assert_range(r, 10, 19, &model).await;
     let r = reg
         .http
         .get(reg.url(&path))
@@ -153,9 +147,7 @@ async fn a_download_that_misses_the_cache_while_the_store_is_down_is_503() {
         async move { reg.get(&path, &reg.cell).await }
     };
     // Streamed from the store on the miss, and cached as it passed.
-    let r = download(&a).await;
-    assert_eq!(r.status(), 200);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), cached.as_slice());
+    assert_serves(download(&a).await, &cached).await;
     let cache = &reg.server.state().blob_cache;
     assert!(cache.contains(&transam_registry::storage::Sha256Hex::parse(&a).unwrap()));
 
@@ -163,26 +155,14 @@ async fn a_download_that_misses_the_cache_while_the_store_is_down_is_503() {
     let r = download(&a).await;
     assert_eq!(r.status(), 200, "a cached blob needs no store");
     assert_eq!(r.bytes().await.unwrap().as_ref(), cached.as_slice());
-    let r = download(&b).await;
-    assert_eq!(r.status(), 503);
-    assert_eq!(r.headers()["content-type"], "application/problem+json");
-    let problem: Value = r.json().await.unwrap();
-    assert!(
-        problem["type"]
-            .as_str()
-            .unwrap()
-            .ends_with("blob-store-unavailable"),
-        "{problem}"
-    );
+    let problem = assert_problem(download(&b).await, 503, "blob-store-unavailable").await;
     assert!(
         problem["detail"].as_str().unwrap().contains(&bucket.bucket),
         "{problem}"
     );
 
     bucket.proxy.restore();
-    let r = download(&b).await;
-    assert_eq!(r.status(), 200);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), streamed.as_slice());
+    assert_serves(download(&b).await, &streamed).await;
 }
 
 #[tokio::test]
@@ -332,25 +312,8 @@ async fn two_replicas_on_one_bucket_and_one_database() {
     let reader = a.token("cell-7", &[Scope::ModelsRead]).await;
     let http = reqwest::Client::new();
     let model = model_bytes(4, 0.7, 8, &[32], 2);
-    let r = http
-        .post(format!("{}/api/v1/models?cell=line-1", a.base_url()))
-        .bearer_auth(&writer)
-        .header("content-type", "application/octet-stream")
-        .body(model.clone())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 201);
-    let digest = r.json::<Value>().await.unwrap()["digest"]
-        .as_str()
-        .unwrap()
-        .to_string();
-    let r = http
-        .get(format!("{}/api/v1/models/{digest}/download", b.base_url()))
-        .bearer_auth(&reader)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
+    let models = format!("{}/api/v1/models?cell=line-1", a.base_url());
+    let digest = uploaded(&http, models, &writer, model.clone()).await;
+    let download = format!("{}/api/v1/models/{digest}/download", b.base_url());
+    assert_serves(get_as(&http, download, &reader).await, &model).await;
 }

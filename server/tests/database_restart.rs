@@ -17,6 +17,9 @@ use transam_registry::auth::Scope;
 use transam_registry::db::DatabaseUrl;
 use transam_testkit::postgres;
 use transam_testkit::registry::Server;
+use transam_testkit::requests::{
+    assert_problem, assert_serves, get_as, get_json_as, upload_to, uploaded,
+};
 use transam_testkit::s3::S3Bucket;
 
 #[tokio::test]
@@ -37,58 +40,30 @@ async fn the_database_restarted_while_b_serves_reads_from_its_cache() {
     let writer = b.token("line-1", &[Scope::ModelsWrite]).await;
     let reader = b.token("cell-7", &[Scope::ModelsRead]).await;
     let http = reqwest::Client::new();
-    let get = |url: String, token: &str| http.get(url).bearer_auth(token.to_string()).send();
-    let post_model = |base: String, bytes: Vec<u8>| {
-        http.post(format!("{base}/api/v1/models?cell=line-1"))
-            .bearer_auth(&writer)
-            .header("content-type", "application/octet-stream")
-            .body(bytes)
-            .send()
-    };
+    let models = format!("{}/api/v1/models?cell=line-1", b.base_url());
+    let metadata = |digest: &str| format!("{}/api/v1/models/{digest}", b.base_url());
+    let health = || http.get(format!("{}/health", b.base_url())).send();
 
     let model = model_bytes(31, 0.5, 8, &[64, 64], 3);
-    let r = post_model(b.base_url(), model.clone()).await.unwrap();
-    assert_eq!(r.status(), 201);
-    let digest = r.json::<Value>().await.unwrap()["digest"]
-        .as_str()
-        .unwrap()
-        .to_string();
+    let digest = uploaded(&http, &models, &writer, model.clone()).await;
     let download = format!("{}/api/v1/models/{digest}/download", b.base_url());
     // B's first download reads the store and fills its cache (and its token cache). The
     // cache is filled as the body streams, so the body must be read to its end before the
     // database stops (a status-only read raced with the fill: 503 instead of 200).
-    let r = get(download.clone(), &reader).await.unwrap();
-    assert_eq!(r.status(), 200);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
+    assert_serves(get_as(&http, &download, &reader).await, &model).await;
 
     postgres::cluster().stop();
 
     // Cached: served without the database, bytes intact.
-    let r = get(download.clone(), &reader).await.unwrap();
-    assert_eq!(r.status(), 200);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
+    assert_serves(get_as(&http, &download, &reader).await, &model).await;
     // A read that needs the database: retried, then a 503 problem naming it.
-    let r = get(format!("{}/api/v1/models/{digest}", b.base_url()), &reader)
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 503);
-    let problem: Value = r.json().await.unwrap();
-    assert!(
-        problem["type"]
-            .as_str()
-            .unwrap()
-            .ends_with("database-unavailable"),
-        "{problem}"
-    );
+    let r = get_as(&http, metadata(&digest), &reader).await;
+    assert_problem(r, 503, "database-unavailable").await;
     // A write: refused with the same problem, and no row appears later.
     let other = model_bytes(32, -0.5, 8, &[64, 64], 3);
-    let r = post_model(b.base_url(), other.clone()).await.unwrap();
-    assert_eq!(r.status(), 503);
-    let r = http
-        .get(format!("{}/health", b.base_url()))
-        .send()
-        .await
-        .unwrap();
+    let (status, answer) = upload_to(&http, &models, &writer, other.clone()).await;
+    assert_eq!(status, 503, "{answer}");
+    let r = health().await.unwrap();
     assert_eq!(r.status(), 503);
     let problem: Value = r.json().await.unwrap();
     assert_eq!(problem["field"], "database", "{problem}");
@@ -96,27 +71,14 @@ async fn the_database_restarted_while_b_serves_reads_from_its_cache() {
     postgres::cluster().start_again();
 
     // Back: B reads metadata and accepts the write it refused, with no restart of its own.
-    let r = get(format!("{}/api/v1/models/{digest}", b.base_url()), &reader)
-        .await
-        .unwrap();
+    let r = get_as(&http, metadata(&digest), &reader).await;
     assert_eq!(r.status(), 200);
-    let r = http
-        .get(format!("{}/health", b.base_url()))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
-    let page: Value = get(format!("{}/api/v1/models", b.base_url()), &reader)
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    assert_eq!(health().await.unwrap().status(), 200);
+    let page = get_json_as(&http, format!("{}/api/v1/models", b.base_url()), &reader).await;
     assert_eq!(
         page["models"].as_array().unwrap().len(),
         1,
         "the refused write left a row: {page}"
     );
-    let r = post_model(b.base_url(), other).await.unwrap();
-    assert_eq!(r.status(), 201);
+    uploaded(&http, &models, &writer, other).await;
 }

@@ -16,12 +16,12 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::model_bytes;
-use serde_json::Value;
 use transam_registry::Config;
 use transam_registry::auth::Scope;
 use transam_registry::db::DatabaseUrl;
 use transam_testkit::process::free_port;
 use transam_testkit::registry::Server;
+use transam_testkit::requests::{assert_range, assert_serves, get_as, uploaded};
 use transam_testkit::s3::S3Bucket;
 
 const CONF: &str = include_str!("../deploy/nginx.conf");
@@ -150,22 +150,6 @@ async fn downloads_served(http: &reqwest::Client, replica: &Server) -> f64 {
         .sum()
 }
 
-async fn upload(http: &reqwest::Client, url: String, token: &str, body: Vec<u8>) -> String {
-    let r = http
-        .post(url)
-        .bearer_auth(token)
-        .header("content-type", "application/octet-stream")
-        .body(body)
-        .send()
-        .await
-        .unwrap();
-    let status = r.status();
-    let text = r.text().await.unwrap();
-    assert_eq!(status, 201, "{text}");
-    let v: Value = serde_json::from_str(&text).unwrap();
-    v["digest"].as_str().unwrap().to_string()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
     let bucket = S3Bucket::new();
@@ -191,7 +175,7 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
     let model = model_bytes(11, 0.6, 8, &[240, 240], 5);
     assert!(model.len() > 1 << 20, "{} bytes", model.len());
     let models = nginx.url("/api/v1/models?cell=line-1");
-    let digest = upload(&http, models.clone(), &writer, model.clone()).await;
+    let digest = uploaded(&http, &models, &writer, model.clone()).await;
     let download = nginx.url(&format!("/api/v1/models/{digest}/download"));
     let get_download = || http.get(&download).bearer_auth(&reader);
 
@@ -206,12 +190,7 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 206);
-    assert_eq!(
-        r.headers()["content-range"].to_str().unwrap(),
-        format!("bytes 100-199/{}", model.len())
-    );
-    assert_eq!(r.bytes().await.unwrap().as_ref(), &model[100..200]);
+    assert_range(r, 100, 199, &model).await;
 
     let r = get_download()
         .header("if-none-match", &etag)
@@ -246,7 +225,7 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
     let mut digests = Vec::new();
     for i in 0..5 {
         let m = model_bytes(20 + i, 0.3, 8, &[32], 2);
-        digests.push((upload(&http, models.clone(), &writer, m.clone()).await, m));
+        digests.push((uploaded(&http, &models, &writer, m.clone()).await, m));
     }
     let log = nginx.error_log();
     assert!(
@@ -261,14 +240,8 @@ async fn nginx_conf_balances_two_replicas_and_survives_one_stopping() {
         assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
     }
     for (d, m) in &digests {
-        let r = http
-            .get(nginx.url(&format!("/api/v1/models/{d}/download")))
-            .bearer_auth(&reader)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 200);
-        assert_eq!(r.bytes().await.unwrap().as_ref(), m.as_slice());
+        let download = nginx.url(&format!("/api/v1/models/{d}/download"));
+        assert_serves(get_as(&http, download, &reader).await, m).await;
     }
     assert_eq!(downloads_served(&http, &b).await - b0 - db_, 6.0 + 5.0);
     drop(nginx);

@@ -19,15 +19,8 @@ fn concrete(path: &str) -> String {
 #[tokio::test]
 async fn every_route_is_documented_and_every_documented_route_exists() {
     let reg = TestRegistry::start().await;
-    let doc: Value = reg
-        .http
-        .get(reg.url("/api/v1/openapi.json"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let (status, doc) = reg.get_json("/api/v1/openapi.json", "").await;
+    assert_eq!(status, 200, "{doc}");
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     let mut documented = BTreeSet::new();
     for (path, item) in doc["paths"].as_object().unwrap() {

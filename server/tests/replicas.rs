@@ -20,7 +20,9 @@ use transam_registry::auth::Scope;
 use transam_registry::db::DatabaseUrl;
 use transam_testkit::postgres;
 use transam_testkit::registry::Server;
-use transam_testkit::requests::run_body;
+use transam_testkit::requests::{
+    assert_range, assert_serves, get_as, get_json_as, run_body, upload_to, uploaded,
+};
 use transam_testkit::s3::S3Bucket;
 
 /// The shared stores of a replica set: a fresh database and a fresh bucket.
@@ -57,17 +59,9 @@ fn digest_of(answer: &Value) -> String {
     answer["digest"].as_str().unwrap().to_string()
 }
 
-async fn upload(http: &reqwest::Client, base: &str, token: &str, bytes: Vec<u8>) -> (u16, Value) {
-    let r = http
-        .post(format!("{base}/api/v1/models?cell=line-1"))
-        .bearer_auth(token)
-        .header("content-type", "application/octet-stream")
-        .body(bytes)
-        .send()
-        .await
-        .unwrap();
-    let status = r.status().as_u16();
-    (status, r.json().await.unwrap_or(Value::Null))
+/// `{base}/api/v1/models?cell=line-1`: where the tests upload, on replica `base`.
+fn models_on(base: &str) -> String {
+    format!("{base}/api/v1/models?cell=line-1")
 }
 
 #[tokio::test]
@@ -80,14 +74,11 @@ async fn upload_on_a_download_on_b_and_the_same_bytes_on_both_at_once_give_one_m
 
     // Upload on A, download on B: the bytes, the ETag and a Range.
     let model = model_bytes(11, 0.3, 8, &[64, 64], 3);
-    let (status, answer) = upload(&http, &a.base_url(), &writer, model.clone()).await;
-    assert_eq!(status, 201, "{answer}");
-    let digest = digest_of(&answer);
+    let digest = uploaded(&http, models_on(&a.base_url()), &writer, model.clone()).await;
     let url = format!("{}/api/v1/models/{digest}/download", b.base_url());
-    let r = http.get(&url).bearer_auth(&reader).send().await.unwrap();
-    assert_eq!(r.status(), 200);
+    let r = get_as(&http, &url, &reader).await;
     assert_eq!(r.headers()["etag"], format!("\"{digest}\"").as_str());
-    assert_eq!(r.bytes().await.unwrap().as_ref(), model.as_slice());
+    assert_serves(r, &model).await;
     let r = http
         .get(&url)
         .bearer_auth(&reader)
@@ -95,8 +86,7 @@ async fn upload_on_a_download_on_b_and_the_same_bytes_on_both_at_once_give_one_m
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 206);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), &model[10..20]);
+    assert_range(r, 10, 19, &model).await;
 
     // The same new bytes, four times on each replica at once: one model, one object.
     let same = model_bytes(12, -0.4, 8, &[64, 64], 3);
@@ -109,7 +99,7 @@ async fn upload_on_a_download_on_b_and_the_same_bytes_on_both_at_once_give_one_m
         };
         let (http, writer, same) = (http.clone(), writer.clone(), same.clone());
         tasks.push(tokio::spawn(async move {
-            upload(&http, &base, &writer, same).await
+            upload_to(&http, models_on(&base), &writer, same).await
         }));
     }
     let mut statuses = Vec::new();
@@ -122,15 +112,7 @@ async fn upload_on_a_download_on_b_and_the_same_bytes_on_both_at_once_give_one_m
     statuses.sort_unstable();
     assert_eq!(statuses, [200, 200, 200, 200, 200, 200, 200, 201]);
     assert_eq!(digests.len(), 1, "{digests:?}");
-    let page: Value = http
-        .get(format!("{}/api/v1/models", a.base_url()))
-        .bearer_auth(&reader)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let page = get_json_as(&http, format!("{}/api/v1/models", a.base_url()), &reader).await;
     assert_eq!(page["models"].as_array().unwrap().len(), 2, "{page}");
     assert_eq!(stores.bucket.keys("blobs/").len(), 2);
     assert!(stores.bucket.keys("tmp/").is_empty());
@@ -192,9 +174,7 @@ async fn a_replica_killed_halfway_through_an_upload_leaves_no_row_no_object_and_
     let reader = b.token("cell-7", &[Scope::ModelsRead]).await;
     let http = reqwest::Client::new();
     let kept = model_bytes(21, 0.2, 8, &[64], 2);
-    let (status, answer) = upload(&http, &b.base_url(), &writer, kept.clone()).await;
-    assert_eq!(status, 201, "{answer}");
-    let kept_digest = digest_of(&answer);
+    let kept_digest = uploaded(&http, models_on(&b.base_url()), &writer, kept.clone()).await;
 
     // Replica A: the real binary, configured as a deployment would be (environment).
     let data_a = stores.dir.path().join("a");
@@ -248,16 +228,12 @@ async fn a_replica_killed_halfway_through_an_upload_leaves_no_row_no_object_and_
     // No row: B does not know the digest; no object: nothing under blobs/ but the kept
     // model's, nothing under tmp/ (an unfinished multipart upload is no object).
     let big_digest = transam_registry::storage::Sha256Hex::of(&big);
-    let r = http
-        .get(format!(
-            "{}/api/v1/models/{}",
-            b.base_url(),
-            big_digest.as_str()
-        ))
-        .bearer_auth(&reader)
-        .send()
-        .await
-        .unwrap();
+    let r = get_as(
+        &http,
+        format!("{}/api/v1/models/{}", b.base_url(), big_digest.as_str()),
+        &reader,
+    )
+    .await;
     assert_eq!(r.status(), 404);
     let blobs = stores.bucket.keys("blobs/");
     assert_eq!(blobs.len(), 1, "{blobs:?}");
@@ -270,18 +246,8 @@ async fn a_replica_killed_halfway_through_an_upload_leaves_no_row_no_object_and_
     );
 
     // B still serves the kept model, and the retried upload succeeds on B.
-    let r = http
-        .get(format!(
-            "{}/api/v1/models/{kept_digest}/download",
-            b.base_url()
-        ))
-        .bearer_auth(&reader)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200);
-    assert_eq!(r.bytes().await.unwrap().as_ref(), kept.as_slice());
-    let (status, answer) = upload(&http, &b.base_url(), &writer, big).await;
-    assert_eq!(status, 201, "{answer}");
-    assert_eq!(digest_of(&answer), big_digest.as_str());
+    let download = format!("{}/api/v1/models/{kept_digest}/download", b.base_url());
+    assert_serves(get_as(&http, download, &reader).await, &kept).await;
+    let digest = uploaded(&http, models_on(&b.base_url()), &writer, big).await;
+    assert_eq!(digest, big_digest.as_str());
 }

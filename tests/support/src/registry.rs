@@ -144,11 +144,8 @@ impl TestRegistry {
 
     /// POSTs a model file with the writer's token.
     pub async fn upload(&self, bytes: Vec<u8>, query: &str) -> reqwest::Response {
-        self.http
-            .post(self.url(&format!("/api/v1/models?{query}")))
-            .bearer_auth(&self.writer)
-            .header("content-type", "application/octet-stream")
-            .body(bytes)
+        let url = self.url(&format!("/api/v1/models?{query}"));
+        crate::requests::model_upload(&self.http, url, &self.writer, bytes)
             .send()
             .await
             .unwrap()
@@ -236,7 +233,7 @@ impl TestRegistry {
 }
 
 /// Sends `request`: the status and the JSON body (null if there is none).
-async fn status_and_json(request: reqwest::RequestBuilder) -> (u16, serde_json::Value) {
+pub async fn status_and_json(request: reqwest::RequestBuilder) -> (u16, serde_json::Value) {
     let r = request.send().await.unwrap();
     let status = r.status().as_u16();
     (status, r.json().await.unwrap_or(serde_json::Value::Null))

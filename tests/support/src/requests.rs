@@ -1,10 +1,13 @@
 //! The requests the registry tests send most: runs as a cell reports them (a create-run
 //! body; a run created, given episodes and completed, each step asserted accepted) and
-//! token creation.
+//! token creation; for the tests that hold a plain client (replicas, a load balancer): a
+//! model upload, a GET with a token, and the answers they check most (a whole download,
+//! a range of one, a problem).
 
+use reqwest::{Client, IntoUrl, RequestBuilder, Response};
 use serde_json::{Value, json};
 
-use crate::registry::TestRegistry;
+use crate::registry::{TestRegistry, status_and_json};
 
 /// A create-run body for a simulator instance with state dimension 8.
 pub fn run_body(target_cell: &str, phi: f64, sources: &[String], method: &str) -> Value {
@@ -65,4 +68,74 @@ impl TestRegistry {
             assert_eq!(b["field"], *field, "{path}?{query}: {b}");
         }
     }
+}
+
+/// A model file POSTed to `url` (`…/api/v1/models?…`) with `token`, not yet sent.
+pub fn model_upload(
+    http: &Client,
+    url: impl IntoUrl,
+    token: &str,
+    bytes: Vec<u8>,
+) -> RequestBuilder {
+    http.post(url)
+        .bearer_auth(token)
+        .header("content-type", "application/octet-stream")
+        .body(bytes)
+}
+
+/// Uploads a model file to `url` with `token`: the status and the JSON answer (null if
+/// there is none).
+pub async fn upload_to(
+    http: &Client,
+    url: impl IntoUrl,
+    token: &str,
+    bytes: Vec<u8>,
+) -> (u16, Value) {
+    status_and_json(model_upload(http, url, token, bytes)).await
+}
+
+/// Uploads a model file to `url` with `token` that must be created (201): its digest.
+pub async fn uploaded(http: &Client, url: impl IntoUrl, token: &str, bytes: Vec<u8>) -> String {
+    let (status, answer) = upload_to(http, url, token, bytes).await;
+    assert_eq!(status, 201, "{answer}");
+    answer["digest"].as_str().unwrap().to_string()
+}
+
+/// GET `url` with `token`: the response, whatever its status.
+pub async fn get_as(http: &Client, url: impl IntoUrl, token: &str) -> Response {
+    http.get(url).bearer_auth(token).send().await.unwrap()
+}
+
+/// GET `url` with `token`: the JSON answer, whatever the status.
+pub async fn get_json_as(http: &Client, url: impl IntoUrl, token: &str) -> Value {
+    get_as(http, url, token).await.json().await.unwrap()
+}
+
+/// `r` is a 200 whose body is `want`, byte for byte.
+pub async fn assert_serves(r: Response, want: &[u8]) {
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.bytes().await.unwrap().as_ref(), want);
+}
+
+/// `r` is the 206 of bytes `first..=last` of `whole`: its `content-range` and its body.
+pub async fn assert_range(r: Response, first: usize, last: usize, whole: &[u8]) {
+    assert_eq!(r.status(), 206);
+    assert_eq!(
+        r.headers()["content-range"].to_str().unwrap(),
+        format!("bytes {first}-{last}/{}", whole.len())
+    );
+    assert_eq!(r.bytes().await.unwrap().as_ref(), &whole[first..=last]);
+}
+
+/// `r` is a `status` problem (`application/problem+json`) whose type ends with
+/// `type_suffix`: the problem.
+pub async fn assert_problem(r: Response, status: u16, type_suffix: &str) -> Value {
+    assert_eq!(r.status(), status);
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
+    let problem: Value = r.json().await.unwrap();
+    assert!(
+        problem["type"].as_str().unwrap().ends_with(type_suffix),
+        "{problem}"
+    );
+    problem
 }
