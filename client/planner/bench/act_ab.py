@@ -15,68 +15,42 @@ measured here, round by round, are quoted.
 
 Builds nothing: build both binaries first (`cargo build --release -p transam`).
 """
-import argparse
-import json
 import statistics
-import subprocess
 import sys
+from pathlib import Path
+
+# The A/B machinery shared with models/bench/train_ab.py.
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "models" / "bench"))
+import ab  # noqa: E402
 
 
 def run(binary: str, sources: int, steps: int, threads: int, extra: list) -> dict:
-    cmd = [binary, "bench", "planner", "--json", "--sources", str(sources),
-           "--steps", str(steps), "--threads", str(threads)] + extra
-    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
+    return ab.run_json([binary, "bench", "planner", "--json", "--sources", str(sources),
+                        "--steps", str(steps), "--threads", str(threads)] + extra)
 
 
-def load() -> str:
-    try:
-        with open("/proc/loadavg") as f:
-            return " ".join(f.read().split()[:3])
-    except OSError:
-        return "?"
+def detail(rep: dict) -> str:
+    e = rep["extra"]
+    return (f"  /floor {e['median_over_floor']:.3f} "
+            f"(peak {e['gemm_probe']['peak_gflops']:.1f} GFLOP/s)  checksum "
+            f"{e['action_checksum']!r}")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--base", required=True, help="the binary before the change")
-    ap.add_argument("--new", required=True, help="the binary with the change")
-    ap.add_argument("--base-label", default="base")
-    ap.add_argument("--new-label", default="new")
+    ap = ab.parser(__doc__)
     ap.add_argument("--sources", default="0,4", help="values of K, comma-separated")
-    ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--extra", default="", help="more `bench planner` arguments, space-separated")
-    a = ap.parse_args()
-    extra = a.extra.split()
-    sides = [("base", a.base, a.base_label), ("new", a.new, a.new_label)]
+    a = ab.parse(ap, "bench planner")
     ok = True
-    print(f"# transam bench planner --json --steps {a.steps} --threads {a.threads} "
-          f"{' '.join(extra)}".rstrip())
-    print(f"# base = {a.base_label}, new = {a.new_label}; order flips every round")
+    ab.header(a, f"bench planner --json --steps {a.steps} --threads {a.threads}")
     summary = []
     for k in [int(x) for x in a.sources.split(",")]:
-        ratios, over = [], {"base": [], "new": []}
-        sums = {"base": set(), "new": set()}
-        for r in range(a.rounds):
-            order = sides if r % 2 == 0 else sides[::-1]
-            got = {}
-            for key, binary, label in order:
-                before = load()
-                rep = run(binary, k, a.steps, a.threads, extra)
-                e = rep["extra"]
-                got[key] = rep["median_ms"]
-                over[key].append(e["median_over_floor"])
-                sums[key].add(e["action_checksum"])
-                print(f"K={k} round {r + 1} {key:4} ({label}): median {rep['median_ms']:.2f} ms "
-                      f"min {rep['min_ms']:.2f}  /floor {e['median_over_floor']:.3f} "
-                      f"(peak {e['gemm_probe']['peak_gflops']:.1f} GFLOP/s)  checksum "
-                      f"{e['action_checksum']!r}  load {before}")
-            ratio = got["base"] / got["new"]
-            ratios.append(ratio)
-            print(f"K={k} round {r + 1} ratio base/new {ratio:.3f}")
-        same = sums["base"] == sums["new"] and len(sums["base"]) == 1
+        ratios, reports = ab.alternate(
+            a, lambda binary: run(binary, k, a.steps, a.threads, a.extra), detail, f"K={k} ")
+        over = {key: [rep["extra"]["median_over_floor"] for rep in reps]
+                for key, reps in reports.items()}
+        same, _ = ab.identical(reports, "action_checksum")
         ok = ok and same
         line = (f"K={k}: per-round ratios (base / new): " + ", ".join(f"{x:.3f}" for x in ratios)
                 + f"; median {statistics.median(ratios):.3f} over {a.rounds} rounds; "
