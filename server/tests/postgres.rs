@@ -17,13 +17,19 @@ use transam_registry::db::DatabaseUrl;
 use transam_registry::{Config, StartError};
 use transam_testkit::postgres;
 use transam_testkit::registry::TestRegistry;
-use transam_testkit::requests::run_body;
+use transam_testkit::requests::{at_once, model_upload, run_body};
 
 const BIN: &str = env!("CARGO_BIN_EXE_transam-registry");
 
 async fn pg_registry() -> TestRegistry {
     let url = postgres::fresh_database().await;
     TestRegistry::start_with(move |c| c.database_url = Some(DatabaseUrl::parse(&url).unwrap()))
+        .await
+}
+
+/// Uploads a small model (8 → 8, hidden 8, 2 members) from line-1: its digest.
+async fn upload_small(reg: &TestRegistry, seed: u64, phi: f64) -> String {
+    reg.upload_model(model_bytes(seed, phi, 8, &[8], 2), "cell=line-1")
         .await
 }
 
@@ -141,12 +147,8 @@ async fn concurrent_uploads_of_the_same_bytes_make_one_model() {
     let reg = pg_registry().await;
     let bytes = model_bytes(3, 0.2, 8, &[8], 2);
     let url = reg.url("/api/v1/models?cell=line-1&tags=a,b");
-    let mut statuses: Vec<u16> = at_once(8, || {
-        reg.http
-            .post(&url)
-            .bearer_auth(&reg.writer)
-            .header("content-type", "application/octet-stream")
-            .body(bytes.clone())
+    let mut statuses: Vec<u16> = at_once(8, |_| {
+        model_upload(&reg.http, &url, &reg.writer, bytes.clone())
     })
     .await
     .into_iter()
@@ -164,12 +166,10 @@ async fn concurrent_uploads_of_the_same_bytes_make_one_model() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn concurrent_run_creation_gives_distinct_ids() {
     let reg = pg_registry().await;
-    let digest = reg
-        .upload_model(model_bytes(4, 0.1, 8, &[8], 2), "cell=line-1")
-        .await;
+    let digest = upload_small(&reg, 4, 0.1).await;
     let body = run_body("cell-7", 0.4, &[digest], "transam");
     let url = reg.url("/api/v1/runs");
-    let ids: HashSet<i64> = at_once(16, || {
+    let ids: HashSet<i64> = at_once(16, |_| {
         reg.http.post(&url).bearer_auth(&reg.cell).json(&body)
     })
     .await
@@ -185,12 +185,8 @@ async fn concurrent_run_creation_gives_distinct_ids() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn concurrent_alias_swaps_neither_deadlock_nor_split_an_alias() {
     let reg = pg_registry().await;
-    let a = reg
-        .upload_model(model_bytes(5, 0.1, 8, &[8], 2), "cell=line-1")
-        .await;
-    let b = reg
-        .upload_model(model_bytes(6, 0.2, 8, &[8], 2), "cell=line-1")
-        .await;
+    let a = upload_small(&reg, 5, 0.1).await;
+    let b = upload_small(&reg, 6, 0.2).await;
     let patch = |digest: String, aliases: Value| {
         let reg = &reg;
         async move {
@@ -230,25 +226,6 @@ async fn concurrent_alias_swaps_neither_deadlock_nor_split_an_alias() {
         all.sort();
         assert_eq!(all, ["blue", "green"], "round {round}: {page}");
     }
-}
-
-/// Sends `n` copies of a request at once (each on its own task): the statuses and bodies.
-async fn at_once(n: usize, request: impl Fn() -> reqwest::RequestBuilder) -> Vec<(u16, Value)> {
-    let tasks: Vec<_> = (0..n)
-        .map(|_| {
-            let r = request();
-            tokio::spawn(async move {
-                let r = r.send().await.unwrap();
-                let status = r.status().as_u16();
-                (status, r.json().await.unwrap_or(Value::Null))
-            })
-        })
-        .collect();
-    let mut out = Vec::new();
-    for t in tasks {
-        out.push(t.await.unwrap());
-    }
-    out
 }
 
 #[tokio::test]

@@ -21,7 +21,7 @@ use transam_registry::db::DatabaseUrl;
 use transam_testkit::postgres;
 use transam_testkit::registry::Server;
 use transam_testkit::requests::{
-    assert_range, assert_serves, get_as, get_json_as, run_body, upload_to, uploaded,
+    assert_range, assert_serves, at_once, get_as, get_json_as, model_upload, run_body, uploaded,
 };
 use transam_testkit::s3::S3Bucket;
 
@@ -90,22 +90,14 @@ async fn upload_on_a_download_on_b_and_the_same_bytes_on_both_at_once_give_one_m
 
     // The same new bytes, four times on each replica at once: one model, one object.
     let same = model_bytes(12, -0.4, 8, &[64, 64], 3);
-    let mut tasks = Vec::new();
-    for i in 0..8 {
-        let base = if i % 2 == 0 {
-            a.base_url()
-        } else {
-            b.base_url()
-        };
-        let (http, writer, same) = (http.clone(), writer.clone(), same.clone());
-        tasks.push(tokio::spawn(async move {
-            upload_to(&http, models_on(&base), &writer, same).await
-        }));
-    }
+    let bases = [a.base_url(), b.base_url()];
+    let answers = at_once(8, |i| {
+        model_upload(&http, models_on(&bases[i % 2]), &writer, same.clone())
+    })
+    .await;
     let mut statuses = Vec::new();
     let mut digests = std::collections::HashSet::new();
-    for t in tasks {
-        let (status, answer) = t.await.unwrap();
+    for (status, answer) in answers {
         statuses.push(status);
         digests.insert(digest_of(&answer));
     }
@@ -126,30 +118,17 @@ async fn runs_created_on_both_replicas_at_once_get_distinct_ids() {
         .token("cell-7", &[Scope::RunsWrite, Scope::ModelsRead])
         .await;
     let http = reqwest::Client::new();
-    let mut tasks = Vec::new();
-    for i in 0..16 {
-        let base = if i % 2 == 0 {
-            a.base_url()
-        } else {
-            b.base_url()
-        };
-        let (http, cell) = (http.clone(), cell.clone());
-        tasks.push(tokio::spawn(async move {
-            let body = run_body("cell-7", 0.1 * f64::from(i), &[], "scratch");
-            let r = http
-                .post(format!("{base}/api/v1/runs"))
-                .bearer_auth(&cell)
-                .json(&body)
-                .send()
-                .await
-                .unwrap();
-            assert_eq!(r.status(), 201);
-            r.json::<Value>().await.unwrap()["id"].as_i64().unwrap()
-        }));
-    }
+    let bases = [a.base_url(), b.base_url()];
+    let answers = at_once(16, |i| {
+        let body = run_body("cell-7", 0.1 * i as f64, &[], "scratch");
+        let runs = format!("{}/api/v1/runs", bases[i % 2]);
+        http.post(runs).bearer_auth(&cell).json(&body)
+    })
+    .await;
     let mut ids = Vec::new();
-    for t in tasks {
-        ids.push(t.await.unwrap());
+    for (status, run) in answers {
+        assert_eq!(status, 201, "{run}");
+        ids.push(run["id"].as_i64().unwrap());
     }
     ids.sort_unstable();
     ids.dedup();

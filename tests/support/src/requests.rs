@@ -101,6 +101,19 @@ pub async fn uploaded(http: &Client, url: impl IntoUrl, token: &str, bytes: Vec<
     answer["digest"].as_str().unwrap().to_string()
 }
 
+/// Sends `n` requests at once, each on its own task (`request(i)` is the `i`th): their
+/// statuses and JSON answers (null where there is none), in order.
+pub async fn at_once(n: usize, request: impl Fn(usize) -> RequestBuilder) -> Vec<(u16, Value)> {
+    let tasks: Vec<_> = (0..n)
+        .map(|i| tokio::spawn(status_and_json(request(i))))
+        .collect();
+    let mut out = Vec::new();
+    for t in tasks {
+        out.push(t.await.unwrap());
+    }
+    out
+}
+
 /// GET `url` with `token`: the response, whatever its status.
 pub async fn get_as(http: &Client, url: impl IntoUrl, token: &str) -> Response {
     http.get(url).bearer_auth(token).send().await.unwrap()
