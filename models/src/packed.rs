@@ -624,20 +624,41 @@ mod tests {
             let layer = packed(&w, &b, k, n);
             let mut got = vec![0.0; rows * n];
             layer.forward(&x, rows, &mut got, false);
-            let same = got
-                .iter()
-                .zip(&want)
-                .filter(|(g, w)| g.to_bits() == w.to_bits());
-            assert_eq!(same.count(), rows * n, "rows {rows} k {k} n {n}");
+            assert_same_bits(&got, &want, &format!("rows {rows} k {k} n {n}"));
+        }
+    }
+
+    /// For each `(rows, k, n)` of `shapes`, a random layer and input (drawn from `seed`, in
+    /// that order) and the definition's output: `check(kernel, layer, x, want, shape)` on
+    /// every kernel this CPU can run.
+    fn on_every_kernel(
+        seed: u64,
+        shapes: &[(usize, usize, usize)],
+        mut check: impl FnMut(Kernel, &PackedDense<f32>, &[f32], &[f32], (usize, usize, usize)),
+    ) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let kernels = available_kernels();
+        for &(rows, k, n) in shapes {
+            let (x, w, b) = random_case(rows, k, n, &mut rng);
+            let want = reference(&x, &w, &b, rows, k, n);
+            let layer = packed(&w, &b, k, n);
+            for &kernel in &kernels {
+                check(kernel, &layer, &x, &want, (rows, k, n));
+            }
+        }
+    }
+
+    /// `got` starts with `want`, bit for bit; `what` names the case.
+    fn assert_same_bits(got: &[f32], want: &[f32], what: &str) {
+        for (idx, (g, v)) in got.iter().zip(want).enumerate() {
+            assert_eq!(g.to_bits(), v.to_bits(), "{what} at {idx}");
         }
     }
 
     #[test]
     fn every_kernel_gives_the_definitions_bits_at_every_shape() {
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let kernels = available_kernels();
         // Row counts around the 6-row tile, widths around 16 and 32 lanes, tiny and wide k.
-        for (rows, k, n) in [
+        let shapes = [
             (1, 1, 1),
             (5, 11, 200),
             (6, 200, 200),
@@ -646,62 +667,44 @@ mod tests {
             (13, 3, 33),
             (300, 200, 48),
             (2, 17, 15),
-        ] {
-            let (x, w, b) = random_case(rows, k, n, &mut rng);
-            let want = reference(&x, &w, &b, rows, k, n);
-            let layer = packed(&w, &b, k, n);
-            for &kernel in &kernels {
-                for relu in [false, true] {
-                    let mut got = vec![f32::NAN; rows * n];
-                    layer.forward_with(kernel, &x, rows, &mut got, relu);
-                    for (idx, (g, &v)) in got.iter().zip(&want).enumerate() {
-                        let v = if !relu || v > 0.0 { v } else { 0.0 };
-                        assert_eq!(
-                            g.to_bits(),
-                            v.to_bits(),
-                            "{kernel:?} rows {rows} k {k} n {n} relu {relu} at {idx}"
-                        );
-                    }
-                }
+        ];
+        on_every_kernel(7, &shapes, |kernel, layer, x, want, (rows, k, n)| {
+            for relu in [false, true] {
+                let mut got = vec![f32::NAN; rows * n];
+                layer.forward_with(kernel, x, rows, &mut got, relu);
+                let want: Vec<f32> = want
+                    .iter()
+                    .map(|&v| if !relu || v > 0.0 { v } else { 0.0 })
+                    .collect();
+                let what = format!("{kernel:?} rows {rows} k {k} n {n} relu {relu}");
+                assert_same_bits(&got, &want, &what);
             }
-        }
+        });
     }
 
     /// Partial panels are stored lane-masked: every output is written, and nothing past a
     /// row's last output (the next row's first ones) or past the last row.
     #[test]
     fn partial_panels_write_their_outputs_and_nothing_else() {
-        let mut rng = ChaCha8Rng::seed_from_u64(10);
-        let kernels = available_kernels();
-        for (rows, k, n) in [
+        let shapes = [
             (13, 11, 200),
             (25, 200, 8),
             (7, 5, 1),
             (3, 4, 15),
             (12, 9, 17),
-        ] {
-            let (x, w, b) = random_case(rows, k, n, &mut rng);
-            let want = reference(&x, &w, &b, rows, k, n);
-            let layer = packed(&w, &b, k, n);
-            for &kernel in &kernels {
-                let sentinel = f32::from_bits(0x7fc0_1234);
-                let mut got = vec![sentinel; rows * n + LANES];
-                layer.forward_with(kernel, &x, rows, &mut got, false);
-                for (idx, (g, v)) in got.iter().zip(&want).enumerate() {
-                    assert_eq!(
-                        g.to_bits(),
-                        v.to_bits(),
-                        "{kernel:?} {rows}x{k}->{n} at {idx}"
-                    );
-                }
-                assert!(
-                    got[rows * n..]
-                        .iter()
-                        .all(|v| v.to_bits() == sentinel.to_bits()),
-                    "{kernel:?} {rows}x{k}->{n} wrote past the last row"
-                );
-            }
-        }
+        ];
+        on_every_kernel(10, &shapes, |kernel, layer, x, want, (rows, k, n)| {
+            let sentinel = f32::from_bits(0x7fc0_1234);
+            let mut got = vec![sentinel; rows * n + LANES];
+            layer.forward_with(kernel, x, rows, &mut got, false);
+            assert_same_bits(&got, want, &format!("{kernel:?} {rows}x{k}->{n}"));
+            assert!(
+                got[rows * n..]
+                    .iter()
+                    .all(|v| v.to_bits() == sentinel.to_bits()),
+                "{kernel:?} {rows}x{k}->{n} wrote past the last row"
+            );
+        });
     }
 
     #[test]
