@@ -88,6 +88,12 @@ impl ApiError {
         ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", detail)
     }
 
+    /// A 503: a component (`code` names it: `database-unavailable`, …) does not answer,
+    /// or the registry is at a limit; the client may try again.
+    pub fn unavailable(code: &str, detail: impl Into<String>) -> Self {
+        ApiError::new(StatusCode::SERVICE_UNAVAILABLE, code, detail)
+    }
+
     pub fn problem(&self) -> Problem {
         Problem {
             type_uri: format!("{PROBLEM_TYPE_PREFIX}{}", self.code),
@@ -126,8 +132,7 @@ impl From<sqlx::Error> for ApiError {
         if crate::db::is_unavailable(&e) {
             // Not the request's fault and not a bug: the database is down or restarting
             // (reads were retried already); the client may try again.
-            return ApiError::new(
-                StatusCode::SERVICE_UNAVAILABLE,
+            return ApiError::unavailable(
                 "database-unavailable",
                 format!("the database is unavailable: {e}"),
             );

@@ -1,7 +1,7 @@
 //! `transam-registry`: serve, migrate, mint tokens, back up and restore.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
 
@@ -37,6 +37,14 @@ struct DataArg {
 impl DataArg {
     async fn open(&self) -> anyhow::Result<transam_registry::db::Pool> {
         Ok(transam_registry::open_database(&self.data, self.database_url.as_ref()).await?)
+    }
+
+    /// For the commands that copy the data directory's files (backup, restore): refuses
+    /// PostgreSQL and any blob store but the directory's own; the directory.
+    fn files_only(&self, blob_store: &BlobStoreArg, command: &str) -> anyhow::Result<&Path> {
+        self.sqlite_only(command)?;
+        blob_store.require_file_store(&self.data, command)?;
+        Ok(&self.data)
     }
 
     /// Refuses PostgreSQL for the commands that copy the SQLite file.
@@ -106,7 +114,7 @@ struct BlobStoreArg {
 
 impl BlobStoreArg {
     /// The backup and restore commands read and write the file layout directly.
-    fn require_file_store(&self, data: &std::path::Path, command: &str) -> anyhow::Result<()> {
+    fn require_file_store(&self, data: &Path, command: &str) -> anyhow::Result<()> {
         match &self.blob_store {
             None => Ok(()),
             Some(BlobStoreSpec::File(dir)) if dir == data => Ok(()),
@@ -343,12 +351,11 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             blob_store,
             to,
         } => {
-            data.sqlite_only("backup")?;
-            blob_store.require_file_store(&data.data, "backup")?;
-            let m = transam_registry::backup::backup(&data.data, &to).await?;
+            let dir = data.files_only(&blob_store, "backup")?;
+            let m = transam_registry::backup::backup(dir, &to).await?;
             eprintln!(
                 "backup of {} in {}: {}",
-                data.data.display(),
+                dir.display(),
                 to.display(),
                 summary(&m)
             );
@@ -360,13 +367,12 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             blob_store,
             force,
         } => {
-            data.sqlite_only("restore")?;
-            blob_store.require_file_store(&data.data, "restore")?;
-            let m = transam_registry::backup::restore(&from, &data.data, force).await?;
+            let dir = data.files_only(&blob_store, "restore")?;
+            let m = transam_registry::backup::restore(&from, dir, force).await?;
             eprintln!(
                 "restored {} into {}: {} (taken {})",
                 from.display(),
-                data.data.display(),
+                dir.display(),
                 summary(&m),
                 m.created_at
             );

@@ -331,29 +331,54 @@ pub async fn id_by_digest(state: &AppState, digest: &Sha256Hex) -> ApiResult<Opt
     Ok(row.map(|r| r.try_get("id")).transpose()?)
 }
 
-/// Adds a tag row (`?1` the model id, `?2` the tag).
-const INSERT_TAG: &str = "INSERT INTO model_tags (model_id, tag) VALUES ($1, $2)";
-/// Adds an alias row, moving the alias from any model that had it (`?1` the model id,
-/// `?2` the alias).
-const INSERT_ALIAS: &str = "INSERT INTO model_aliases (alias, model_id) VALUES ($2, $1) \
-     ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id";
+/// A model's labels of one kind, one row each: how to add one (`$1` the model id, `$2`
+/// the label) and how to remove them all (`$1` the model id).
+struct Labels {
+    insert: &'static str,
+    delete_all: &'static str,
+}
 
-/// Inserts one row per value for model `id` with `insert` (`INSERT_TAG`, `INSERT_ALIAS`),
-/// inside the caller's transaction.
+/// Tags.
+const TAGS: Labels = Labels {
+    insert: "INSERT INTO model_tags (model_id, tag) VALUES ($1, $2)",
+    delete_all: "DELETE FROM model_tags WHERE model_id = $1",
+};
+/// Aliases: adding one moves it from any model that had it.
+const ALIASES: Labels = Labels {
+    insert: "INSERT INTO model_aliases (alias, model_id) VALUES ($2, $1) \
+     ON CONFLICT (alias) DO UPDATE SET model_id = excluded.model_id",
+    delete_all: "DELETE FROM model_aliases WHERE model_id = $1",
+};
+
+/// Inserts one row per value of `kind` for model `id`, inside the caller's transaction.
 async fn insert_labels(
     conn: &mut Connection,
     id: i64,
-    insert: &'static str,
+    kind: &Labels,
     values: &[String],
 ) -> Result<(), sqlx::Error> {
     for v in values {
-        sqlx::query(insert)
+        sqlx::query(kind.insert)
             .bind(id)
             .bind(v)
             .execute(&mut *conn)
             .await?;
     }
     Ok(())
+}
+
+/// Replaces model `id`'s labels of `kind` with `values`, inside the caller's transaction.
+async fn replace_labels(
+    conn: &mut Connection,
+    id: i64,
+    kind: &Labels,
+    values: &[String],
+) -> Result<(), sqlx::Error> {
+    sqlx::query(kind.delete_all)
+        .bind(id)
+        .execute(&mut *conn)
+        .await?;
+    insert_labels(conn, id, kind, values).await
 }
 
 /// Streams an upload into the blob store under a temp name (hashing as it goes),
@@ -446,7 +471,7 @@ pub async fn upload(
     // No row: a concurrent upload of the same bytes committed first (one model per digest).
     let created = inserted.is_some();
     if let Some(row) = inserted {
-        insert_labels(&mut tx, row.try_get("id")?, INSERT_TAG, &tags).await?;
+        insert_labels(&mut tx, row.try_get("id")?, &TAGS, &tags).await?;
     }
     tx.commit().await?;
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
@@ -548,18 +573,10 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
             .await?;
     }
     if let Some(tags) = &tags {
-        sqlx::query("DELETE FROM model_tags WHERE model_id = $1")
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        insert_labels(&mut tx, id, INSERT_TAG, tags).await?;
+        replace_labels(&mut tx, id, &TAGS, tags).await?;
     }
     if let Some(aliases) = &aliases {
-        sqlx::query("DELETE FROM model_aliases WHERE model_id = $1")
-            .bind(id)
-            .execute(&mut *tx)
-            .await?;
-        insert_labels(&mut tx, id, INSERT_ALIAS, aliases).await?;
+        replace_labels(&mut tx, id, &ALIASES, aliases).await?;
     }
     tx.commit().await?;
     get(

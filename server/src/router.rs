@@ -141,20 +141,12 @@ async fn health(State(state): State<AppState>) -> ApiResult<Json<Health>> {
     let store = state.blobs.spec().to_string();
     let (db, blobs) = tokio::join!(crate::db::ping(&state.db), state.blobs.check());
     if let Err(e) = db {
-        return Err(ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "database-unavailable",
-            format!("database: {e}"),
-        )
-        .field("database"));
+        let detail = format!("database: {e}");
+        return Err(ApiError::unavailable("database-unavailable", detail).field("database"));
     }
     if let Err(e) = blobs {
-        return Err(ApiError::new(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "blob-store-unavailable",
-            format!("blob store {store}: {e}"),
-        )
-        .field("blob_store"));
+        let detail = format!("blob store {store}: {e}");
+        return Err(ApiError::unavailable("blob-store-unavailable", detail).field("blob_store"));
     }
     let ok = |name: Option<String>| ComponentHealth {
         status: "ok".into(),

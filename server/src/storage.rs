@@ -155,11 +155,9 @@ impl From<StoreError> for crate::ApiError {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::Io(e) => e.into(),
-            e @ StoreError::Unavailable { .. } => crate::ApiError::new(
-                axum::http::StatusCode::SERVICE_UNAVAILABLE,
-                "blob-store-unavailable",
-                e.to_string(),
-            ),
+            e @ StoreError::Unavailable { .. } => {
+                crate::ApiError::unavailable("blob-store-unavailable", e.to_string())
+            }
         }
     }
 }

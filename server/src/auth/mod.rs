@@ -15,7 +15,7 @@ use sqlx::Row;
 
 use crate::db::Pool;
 use crate::error::ApiError;
-use crate::state::AppState;
+use crate::state::{AppState, Config};
 use crate::tokens::hash_token;
 
 pub mod cache;
@@ -224,36 +224,55 @@ impl<S: RequiredScope> FromRequestParts<AppState> for Authorized<S> {
     }
 }
 
-/// For the web view: when `Config::web_requires_token` is set, a token with
-/// `models:read` (header or cookie) is required; otherwise anyone may look. The first
-/// extractor of every page, like [`Authorized`] of the API.
-pub struct WebViewer;
+/// A part of the registry open to anyone unless the configuration asks for a token: for
+/// [`OpenUnlessFlagged`].
+pub trait Gate: Send + Sync + 'static {
+    /// The scope the token needs when one is required.
+    const SCOPE: Scope;
+    /// Whether `config` requires a token.
+    fn token_required(config: &Config) -> bool;
+}
 
-impl FromRequestParts<AppState> for WebViewer {
+/// Anyone may pass, unless `G`'s flag is set in the configuration: then a token with
+/// `G::SCOPE` (header or cookie) is required. The first extractor of a gated handler,
+/// like [`Authorized`] of the API.
+pub struct OpenUnlessFlagged<G: Gate>(PhantomData<fn() -> G>);
+
+impl<G: Gate> FromRequestParts<AppState> for OpenUnlessFlagged<G> {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        if state.config.web_requires_token {
-            authorize(state, parts, Scope::ModelsRead).await?;
+        if G::token_required(&state.config) {
+            authorize(state, parts, G::SCOPE).await?;
         }
-        Ok(WebViewer)
+        Ok(OpenUnlessFlagged(PhantomData))
     }
 }
 
-/// For `/metrics`: a token with `metrics:read` when `Config::metrics_requires_token` is
-/// set, open otherwise.
-pub struct MetricsViewer;
+/// The web view: `models:read` when `Config::web_requires_token` is set.
+pub struct WebView;
 
-impl FromRequestParts<AppState> for MetricsViewer {
-    type Rejection = ApiError;
-
-    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        if state.config.metrics_requires_token {
-            authorize(state, parts, Scope::MetricsRead).await?;
-        }
-        Ok(MetricsViewer)
+impl Gate for WebView {
+    const SCOPE: Scope = Scope::ModelsRead;
+    fn token_required(config: &Config) -> bool {
+        config.web_requires_token
     }
 }
+
+/// `/metrics`: `metrics:read` when `Config::metrics_requires_token` is set.
+pub struct Metrics;
+
+impl Gate for Metrics {
+    const SCOPE: Scope = Scope::MetricsRead;
+    fn token_required(config: &Config) -> bool {
+        config.metrics_requires_token
+    }
+}
+
+/// The first extractor of every web page.
+pub type WebViewer = OpenUnlessFlagged<WebView>;
+/// The first extractor of `/metrics`.
+pub type MetricsViewer = OpenUnlessFlagged<Metrics>;
 
 #[cfg(test)]
 mod tests {

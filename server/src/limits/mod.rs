@@ -284,8 +284,7 @@ async fn cap_uploads(State(limits): State<Arc<Limits>>, req: Request, next: Next
             res
         }
         Err(_) => refusal(
-            ApiError::new(
-                StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::unavailable(
                 "too-many-uploads",
                 format!(
                     "{} uploads are in progress, the most this registry accepts at once; retry after {UPLOAD_RETRY_AFTER_SECS} s",
