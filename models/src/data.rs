@@ -96,27 +96,10 @@ impl Transitions {
                 reason: "must be positive".into(),
             });
         }
-        if !self.states.len().is_multiple_of(d) {
-            return Err(ModelError::dim(
-                "states length",
-                self.states.len(),
-                "a multiple of state dim",
-                d,
-            ));
-        }
-        let n = self.len();
-        ModelError::check_dim(
-            "actions length",
-            self.actions.len(),
-            format!("{n} rows × action dim {a}"),
-            n * a,
-        )?;
-        ModelError::check_dim(
-            "next_states length",
-            self.next_states.len(),
-            format!("{n} rows × state dim {d}"),
-            n * d,
-        )?;
+        let n = ModelError::whole_rows("states length", self.states.len(), "state dim", d)?;
+        ModelError::check_rows("actions length", self.actions.len(), n, "action dim", a)?;
+        let next = self.next_states.len();
+        ModelError::check_rows("next_states length", next, n, "state dim", d)?;
         ModelError::check_finite("states", &self.states)?;
         ModelError::check_finite("actions", &self.actions)?;
         ModelError::check_finite("next_states", &self.next_states)?;

@@ -79,23 +79,8 @@ impl<'a> Batch<'a> {
             actions,
             members,
         } = *self;
-        if state_dim == 0 || !states.len().is_multiple_of(state_dim) {
-            return Err(ModelError::dim(
-                "states length",
-                states.len(),
-                "a multiple of state dim",
-                state_dim,
-            ));
-        }
-        let n = states.len() / state_dim;
-        if actions.len() != n * action_dim {
-            return Err(ModelError::dim(
-                "actions length",
-                actions.len(),
-                format!("{n} rows × action dim {action_dim}"),
-                n * action_dim,
-            ));
-        }
+        let n = ModelError::whole_rows("states length", states.len(), "state dim", state_dim)?;
+        ModelError::check_rows("actions length", actions.len(), n, "action dim", action_dim)?;
         ModelError::check_dim("output length", out.len(), "states length", states.len())?;
         if !members.is_empty() && members.len() != n {
             return Err(ModelError::dim(

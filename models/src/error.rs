@@ -53,6 +53,44 @@ impl ModelError {
         }
     }
 
+    /// The number of rows of a row-major buffer of `len` values in rows `width` wide
+    /// (`width_name`: "state dim"); [`ModelError::dim`] when `len` is no whole number of
+    /// rows or `width` is 0.
+    pub fn whole_rows(
+        what: &str,
+        len: usize,
+        width_name: &str,
+        width: usize,
+    ) -> Result<usize, ModelError> {
+        if width == 0 || !len.is_multiple_of(width) {
+            return Err(ModelError::dim(
+                what,
+                len,
+                format!("a multiple of {width_name}"),
+                width,
+            ));
+        }
+        Ok(len / width)
+    }
+
+    /// [`ModelError::dim`] unless a row-major buffer of `len` values is `rows` rows
+    /// `width` wide (`width_name`: "action dim", "output width"). Allocates only on a
+    /// mismatch.
+    pub fn check_rows(
+        what: &str,
+        len: usize,
+        rows: usize,
+        width_name: &str,
+        width: usize,
+    ) -> Result<(), ModelError> {
+        let expected = rows * width;
+        if len == expected {
+            return Ok(());
+        }
+        let expected_from = format!("{rows} rows × {width_name} {width}");
+        Err(ModelError::dim(what, len, expected_from, expected))
+    }
+
     /// Returns an error naming the first non-finite entry of `values`, if any.
     pub fn check_finite(what: &str, values: &[f32]) -> Result<(), ModelError> {
         match first_non_finite(values) {

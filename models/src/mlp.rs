@@ -361,14 +361,8 @@ impl<T: AdamStep + PackedForward> Mlp<T> {
                 reason: "needs a training forward pass first".into(),
             });
         }
-        if grad_out.len() != rows * outputs {
-            return Err(ModelError::dim(
-                "output gradient length",
-                grad_out.len(),
-                format!("{rows} rows × output width {outputs}"),
-                rows * outputs,
-            ));
-        }
+        let len = grad_out.len();
+        ModelError::check_rows("output gradient length", len, rows, "output width", outputs)?;
         let max_width = self.sizes.iter().copied().max().unwrap_or(0);
         ensure_len(&mut c.grad_a, rows * max_width);
         ensure_len(&mut c.grad_b, rows * max_width);
@@ -550,14 +544,8 @@ impl<T: AdamStep + PackedForward> Mlp<T> {
             });
         }
         self.check_rows("inference batch", x, rows)?;
-        if out.len() != rows * self.outputs() {
-            return Err(ModelError::dim(
-                "inference output length",
-                out.len(),
-                format!("{rows} rows × output width {}", self.outputs()),
-                rows * self.outputs(),
-            ));
-        }
+        let (len, width) = (out.len(), self.outputs());
+        ModelError::check_rows("inference output length", len, rows, "output width", width)?;
         let layers = self.dense.len();
         let max_width = self.sizes[1..layers].iter().copied().max().unwrap_or(0);
         let e = &self.eval;
