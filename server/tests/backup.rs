@@ -18,7 +18,7 @@ use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 use transam_registry::backup::{BackupError, Manifest};
 use transam_testkit::registry::{Server, TestRegistry};
-use transam_testkit::requests::{episode, run_body};
+use transam_testkit::requests::{episode, model_upload, run_body};
 
 const BIN: &str = env!("CARGO_BIN_EXE_transam-registry");
 
@@ -233,16 +233,8 @@ async fn backup_while_writing_restores_every_model_and_run() {
                     break;
                 }
                 let bytes = model_bytes(100 + w * 1000 + i, 0.01 * i as f64, 8, &[32, 32], 2);
-                let s = http
-                    .post(&url)
-                    .bearer_auth(&token)
-                    .header("content-type", "application/octet-stream")
-                    .body(bytes)
-                    .send()
-                    .await
-                    .unwrap()
-                    .status();
-                assert_eq!(s, 201);
+                let r = model_upload(&http, &url, &token, bytes).send().await;
+                assert_eq!(r.unwrap().status(), 201);
                 uploaded.fetch_add(1, Ordering::SeqCst);
             }
         }));

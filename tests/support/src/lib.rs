@@ -11,7 +11,7 @@
 //! | `postgres` | a throw-away PostgreSQL cluster; `TRANSAM_TEST_DATABASE=postgres` puts every `Server` on it | `registry` |
 //! | `registry` | the registry in-process on loopback: async `TestRegistry`, blocking `Registry` | `registry` (`cli` adds the client side) |
 //! | `s3` | moto's S3 server once per process, a bucket per test, a proxy a test can cut; `TRANSAM_TEST_BLOB_STORE=s3` puts the registry's blobs there | `registry` |
-//! | `requests` | the requests the registry tests send most: run and episode bodies, `TestRegistry::{create_run, add_episodes, complete_run, post_token}` | `registry` |
+//! | `requests` | the requests the registry tests send most: run and episode bodies, `TestRegistry::{create_run, add_episodes, complete_run, post_token}`; for a plain client (replicas, nginx): a model upload, a GET with a token, requests sent at once, and the download, range and problem checks | `registry` |
 //! | `ur5` | the controller emulator on ephemeral ports and a cell configuration for it | `ur5` |
 //!
 //! Features keep what a test crate builds to what it uses: `transam-models`' tests take
