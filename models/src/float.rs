@@ -18,40 +18,31 @@ pub trait Float: RealField + Copy + Default + std::fmt::Debug + Send + Sync + 's
     fn fma(self, b: Self, c: Self) -> Self;
 }
 
-impl Float for f32 {
-    #[inline(always)]
-    fn fma(self, b: Self, c: Self) -> Self {
-        self.mul_add(b, c)
-    }
-    #[inline]
-    fn lit(x: f64) -> Self {
-        x as f32
-    }
-    #[inline]
-    fn to_f64(self) -> f64 {
-        f64::from(self)
-    }
-    #[inline]
-    fn finite(self) -> bool {
-        self.is_finite()
-    }
+/// `Float` for a primitive float: `fma` and `finite` are its inherent `mul_add` and
+/// `is_finite` (the same code for f32 and f64), `lit` and `to_f64` the conversions given.
+macro_rules! primitive_float {
+    ($t:ty, lit: |$x:ident| $lit:expr, to_f64: |$v:ident| $wide:expr) => {
+        impl Float for $t {
+            #[inline(always)]
+            fn fma(self, b: Self, c: Self) -> Self {
+                self.mul_add(b, c)
+            }
+            #[inline]
+            fn lit($x: f64) -> Self {
+                $lit
+            }
+            #[inline]
+            fn to_f64(self) -> f64 {
+                let $v = self;
+                $wide
+            }
+            #[inline]
+            fn finite(self) -> bool {
+                self.is_finite()
+            }
+        }
+    };
 }
 
-impl Float for f64 {
-    #[inline(always)]
-    fn fma(self, b: Self, c: Self) -> Self {
-        self.mul_add(b, c)
-    }
-    #[inline]
-    fn lit(x: f64) -> Self {
-        x
-    }
-    #[inline]
-    fn to_f64(self) -> f64 {
-        self
-    }
-    #[inline]
-    fn finite(self) -> bool {
-        self.is_finite()
-    }
-}
+primitive_float!(f32, lit: |x| x as f32, to_f64: |v| f64::from(v));
+primitive_float!(f64, lit: |x| x, to_f64: |v| v);
