@@ -1,5 +1,6 @@
 //! The TRANS-AM learning core (paper §III): batched dynamics models, MLP ensembles,
-//! the aggregated target model, and the safetensors model format.
+//! the aggregated target model, the safetensors model format (sources and aggregates), and
+//! loading an aggregate with its parents.
 //!
 //! Pure computation: no network, no async, no simulator.
 
@@ -11,6 +12,7 @@ pub mod error;
 pub mod float;
 pub mod format;
 pub mod linalg;
+pub mod lineage;
 pub mod mlp;
 pub mod packed;
 pub mod params;

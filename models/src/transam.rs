@@ -164,42 +164,8 @@ impl TransAm {
         config: &TransAmConfig,
         seed: u64,
     ) -> Result<Self, ModelError> {
+        check_sources(config.mode, &sources, state_dim, action_dim)?;
         let k = sources.len();
-        match config.mode {
-            AggregationMode::Scratch if k > 0 => {
-                return Err(ModelError::InvalidConfig {
-                    field: "sources".into(),
-                    reason: format!("scratch mode takes no source models, got {k}"),
-                });
-            }
-            AggregationMode::Full | AggregationMode::NoAux | AggregationMode::MeanAgg if k == 0 => {
-                return Err(ModelError::InvalidConfig {
-                    field: "sources".into(),
-                    reason: format!("{:?} mode needs at least one source model", config.mode),
-                });
-            }
-            _ => {}
-        }
-        for (i, s) in sources.iter().enumerate() {
-            ModelError::check_dim(
-                format!("source {i} state dim"),
-                s.state_dim(),
-                "the target's state dim",
-                state_dim,
-            )?;
-            ModelError::check_dim(
-                format!("source {i} action dim"),
-                s.action_dim(),
-                "the target's action dim",
-                action_dim,
-            )?;
-            if s.ensemble_size() == 0 {
-                return Err(ModelError::InvalidConfig {
-                    field: format!("source {i} ensemble size"),
-                    reason: "must be at least 1".into(),
-                });
-            }
-        }
         if !config.aux_init.is_finite() {
             return Err(ModelError::InvalidConfig {
                 field: "aux_init".into(),
@@ -228,10 +194,47 @@ impl TransAm {
         };
         weights[..k * d].fill(src_w);
         weights[k * d..].fill(aux_w);
-        Ok(TransAm {
-            mode: config.mode,
-            state_dim,
-            action_dim,
+        Ok(Self::assemble(config.mode, sources, weights, aux, agg))
+    }
+
+    /// A target model rebuilt from stored parts (an aggregate file and its parents,
+    /// `crate::lineage`): the sources in θ row order, θ_agg (`(K+1) × D` row-major) and the
+    /// auxiliary ensemble, whose dimensions are the model's. It predicts what the model
+    /// these parts were taken from predicted. The optimisers start fresh, θ_agg's at the
+    /// auxiliary ensemble's learning rate.
+    pub fn from_parts(
+        sources: Vec<Box<dyn Dynamics + Send>>,
+        mode: AggregationMode,
+        weights: Vec<f32>,
+        aux: Ensemble,
+    ) -> Result<Self, ModelError> {
+        let (d, a) = (aux.state_dim(), aux.action_dim());
+        check_sources(mode, &sources, d, a)?;
+        ModelError::check_dim(
+            "θ_agg length",
+            weights.len(),
+            format!("(K+1) × D = {} × {d}", sources.len() + 1),
+            (sources.len() + 1) * d,
+        )?;
+        ModelError::check_finite("θ_agg", &weights)?;
+        let agg = AdamConfig {
+            lr: aux.config().lr,
+            ..AdamConfig::default()
+        };
+        Ok(Self::assemble(mode, sources, weights, aux, agg))
+    }
+
+    fn assemble(
+        mode: AggregationMode,
+        sources: Vec<Box<dyn Dynamics + Send>>,
+        weights: Vec<f32>,
+        aux: Ensemble,
+        agg: AdamConfig,
+    ) -> Self {
+        TransAm {
+            mode,
+            state_dim: aux.state_dim(),
+            action_dim: aux.action_dim(),
             sources,
             agg_adam: Adam::new(agg, weights.len()),
             agg_grad: vec![0.0; weights.len()],
@@ -244,7 +247,7 @@ impl TransAm {
             train_src_start: Vec::new(),
             train_delta: Vec::new(),
             perm: Vec::new(),
-        })
+        }
     }
 
     /// The variant.
@@ -496,6 +499,53 @@ impl TransAm {
         self.weights.copy_from_slice(&state.weights);
         Ok(())
     }
+}
+
+/// The number of sources fits `mode` (`Scratch` takes none, every other mode at least one)
+/// and every source has the target's dimensions and at least one member.
+fn check_sources(
+    mode: AggregationMode,
+    sources: &[Box<dyn Dynamics + Send>],
+    state_dim: usize,
+    action_dim: usize,
+) -> Result<(), ModelError> {
+    let k = sources.len();
+    match mode {
+        AggregationMode::Scratch if k > 0 => {
+            return Err(ModelError::InvalidConfig {
+                field: "sources".into(),
+                reason: format!("scratch mode takes no source models, got {k}"),
+            });
+        }
+        AggregationMode::Full | AggregationMode::NoAux | AggregationMode::MeanAgg if k == 0 => {
+            return Err(ModelError::InvalidConfig {
+                field: "sources".into(),
+                reason: format!("{mode:?} mode needs at least one source model"),
+            });
+        }
+        _ => {}
+    }
+    for (i, s) in sources.iter().enumerate() {
+        ModelError::check_dim(
+            format!("source {i} state dim"),
+            s.state_dim(),
+            "the target's state dim",
+            state_dim,
+        )?;
+        ModelError::check_dim(
+            format!("source {i} action dim"),
+            s.action_dim(),
+            "the target's action dim",
+            action_dim,
+        )?;
+        if s.ensemble_size() == 0 {
+            return Err(ModelError::InvalidConfig {
+                field: format!("source {i} ensemble size"),
+                reason: "must be at least 1".into(),
+            });
+        }
+    }
+    Ok(())
 }
 
 fn with_epoch(e: ModelError, epoch: usize) -> ModelError {

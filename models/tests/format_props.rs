@@ -1,5 +1,6 @@
 //! Property tests: the reader never panics on arbitrary bytes or on mutations of a valid
-//! file, and whatever it accepts is a valid model that writes back to the same model.
+//! file (a source or an aggregate), and whatever it accepts is a valid model that writes
+//! back to the same model.
 
 // Test helpers panic on failure, which is how a test fails.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -8,7 +9,12 @@ mod format_common;
 
 use format_common::*;
 use proptest::prelude::*;
-use transam_models::format::{ModelFile, ModelMetadata, inspect, read_model, write_model};
+use transam_models::format::{
+    AGGREGATE_FORMAT_VERSION, AggregateFile, AnyModelFile, ModelFile, ModelMetadata, inspect,
+    read_aggregate, read_any, read_model, write_aggregate, write_model,
+};
+use transam_models::lineage::sha256_hex;
+use transam_models::transam::AggregationMode;
 use transam_testkit::ensemble::random_ensemble;
 use transam_testkit::raw;
 
@@ -28,7 +34,63 @@ fn check_any(bytes: &[u8]) -> Result<(), TestCaseError> {
             prop_assert!(!e.to_string().is_empty());
         }
     }
+    // Either kind: an aggregate that is accepted writes back to itself too.
+    match read_any(bytes) {
+        Ok(AnyModelFile::Aggregate(file)) => {
+            prop_assert!(listing.is_ok(), "read_any accepted what inspect rejects");
+            prop_assert!(read_model(bytes).is_err());
+            let again = write_aggregate(&file).map_err(|e| TestCaseError::fail(e.to_string()))?;
+            prop_assert_eq!(read_aggregate(&again).ok(), Some(file));
+        }
+        Ok(AnyModelFile::Source(file)) => prop_assert_eq!(read_model(bytes).ok(), Some(file)),
+        Err(e) => prop_assert!(!e.code().is_empty()),
+    }
     Ok(())
+}
+
+fn small_aggregate() -> Vec<u8> {
+    let aux = random_ensemble(6, 3, 2, &[4], 2);
+    let mut metadata =
+        ModelMetadata::for_params(&aux, sample_env(0.3), "2026-12-24T04:05:06Z", "t");
+    metadata.format_version = AGGREGATE_FORMAT_VERSION;
+    let file = AggregateFile {
+        metadata,
+        mode: AggregationMode::Full,
+        parents: vec![sha256_hex(b"a"), sha256_hex(b"b")],
+        weights: (0..9).map(|i| i as f32 * 0.1).collect(),
+        aux,
+    };
+    write_aggregate(&file).unwrap()
+}
+
+/// `bytes` with its header JSON edited by `edits` (replace, insert or remove a JSON
+/// character) and the length prefix recomputed, so the JSON parser and the layout checks,
+/// not the length checks, see the damage.
+fn edit_header(
+    bytes: &[u8],
+    edits: Vec<(prop::sample::Index, prop::sample::Index, u8)>,
+) -> Vec<u8> {
+    let (header, data) = split(bytes);
+    let mut h = header.into_bytes();
+    for (at, ch, op) in edits {
+        let c = JSON_CHARS[ch.index(JSON_CHARS.len())];
+        match op {
+            0 if !h.is_empty() => {
+                let i = at.index(h.len());
+                h[i] = c;
+            }
+            1 => {
+                let i = at.index(h.len() + 1);
+                h.insert(i, c);
+            }
+            _ if !h.is_empty() => {
+                let i = at.index(h.len());
+                h.remove(i);
+            }
+            _ => {}
+        }
+    }
+    raw::join(&h, &data)
 }
 
 fn small_valid() -> Vec<u8> {
@@ -102,20 +164,25 @@ proptest! {
         edits in proptest::collection::vec(
             (any::<prop::sample::Index>(), any::<prop::sample::Index>(), 0u8..3), 1..6),
     ) {
-        // The length prefix is recomputed, so the JSON parser and the layout checks, not
-        // the length checks, see the damage.
-        let (header, data) = split(&small_valid());
-        let mut h = header.into_bytes();
-        for (at, ch, op) in edits {
-            let c = JSON_CHARS[ch.index(JSON_CHARS.len())];
-            match op {
-                0 if !h.is_empty() => { let i = at.index(h.len()); h[i] = c; }
-                1 => { let i = at.index(h.len() + 1); h.insert(i, c); }
-                _ if !h.is_empty() => { let i = at.index(h.len()); h.remove(i); }
-                _ => {}
-            }
+        check_any(&edit_header(&small_valid(), edits))?;
+    }
+
+    #[test]
+    fn edited_aggregate_header_json(
+        edits in proptest::collection::vec(
+            (any::<prop::sample::Index>(), any::<prop::sample::Index>(), 0u8..3), 1..6),
+    ) {
+        check_any(&edit_header(&small_aggregate(), edits))?;
+    }
+
+    #[test]
+    fn flipped_aggregate_bytes(flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..8)) {
+        let mut bytes = small_aggregate();
+        for (i, x) in flips {
+            let i = i.index(bytes.len());
+            bytes[i] ^= x;
         }
-        check_any(&raw::join(&h, &data))?;
+        check_any(&bytes)?;
     }
 
     #[test]

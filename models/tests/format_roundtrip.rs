@@ -202,7 +202,7 @@ fn writer_refuses_what_the_reader_would_reject() {
     assert_eq!(write_model(&f).unwrap_err().code(), "invalid_name");
 
     let mut f = sample_file(4);
-    f.metadata.format_version = 2;
+    f.metadata.format_version = 3;
     assert_eq!(write_model(&f).unwrap_err().code(), "unsupported_version");
 
     // A header above the cap (a huge free metadata entry) is refused, not written.

@@ -373,16 +373,16 @@ fn valid_raw() -> RawFile {
 
 #[test]
 fn unsupported_format_version() {
-    for v in ["2", "0", "999"] {
+    for v in ["3", "0", "999"] {
         let mut raw = valid_raw();
         raw.metadata.insert(keys::FORMAT_VERSION.into(), v.into());
         // A newer version may add keys; the version error must still come first.
-        raw.metadata.insert("transam.new_in_v2".into(), "x".into());
+        raw.metadata.insert("transam.new_in_v3".into(), "x".into());
         assert_eq!(
             model_error(&raw),
             FormatError::UnsupportedVersion {
                 found: v.into(),
-                supported: 1
+                supported: "1 and 2"
             }
         );
     }

@@ -1,5 +1,6 @@
-//! Errors of the model file format: one variant per rule of the strict reader, each naming
-//! the offending tensor, key or field, each with a stable machine code.
+//! Errors of the model file format: one variant per rule of the strict reader (sources and
+//! aggregates), each naming the offending tensor, key or field, each with a stable machine
+//! code.
 
 use thiserror::Error;
 
@@ -82,8 +83,18 @@ pub enum FormatError {
     #[error("rejected by the safetensors parser: {reason}")]
     RejectedBySafetensors { reason: String },
     /// `transam.format_version` names a version this reader does not know.
-    #[error("unsupported format version {found}; this reader supports version {supported}")]
-    UnsupportedVersion { found: String, supported: u32 },
+    #[error("unsupported format version {found}; this reader supports versions {supported}")]
+    UnsupportedVersion {
+        found: String,
+        supported: &'static str,
+    },
+    /// The file is of another kind than the one asked for (a source where an aggregate was
+    /// expected, or the other way round).
+    #[error("the file is {found}, not {expected}")]
+    WrongKind {
+        expected: &'static str,
+        found: &'static str,
+    },
     /// A required metadata key is absent.
     #[error("metadata key `{key}` is missing")]
     MissingMetadataKey { key: &'static str },
@@ -118,6 +129,40 @@ pub enum FormatError {
         index: usize,
         value: f32,
     },
+    /// `theta_agg` has a row count other than K + 1 (K = the number of parents).
+    #[error(
+        "tensor `theta_agg` has {rows} rows but the aggregate lists {parents} parents, so it needs K + 1 = {expected} (one per parent, then the auxiliary row)"
+    )]
+    ThetaRowsMismatch {
+        rows: u64,
+        parents: usize,
+        expected: u64,
+    },
+    /// `theta_agg` has a column count other than the state dimension D.
+    #[error(
+        "tensor `theta_agg` has {columns} columns but transam.state_dim is {state_dim} (one weight per state dimension)"
+    )]
+    ThetaColumnsMismatch { columns: u64, state_dim: usize },
+    /// A parent digest that is not 64 lowercase hexadecimal characters.
+    #[error(
+        "transam.parents[{index}] is {value:?}: a parent is named by the sha256 of its model file, 64 lowercase hex characters"
+    )]
+    InvalidParentDigest { index: usize, value: String },
+    /// The same parent listed twice.
+    #[error(
+        "transam.parents lists {digest} twice (rows {first} and {second}); each parent has one row of theta_agg"
+    )]
+    DuplicateParent {
+        digest: String,
+        first: usize,
+        second: usize,
+    },
+    /// A `no_aux` aggregate whose auxiliary row is not zero: the model never evaluates the
+    /// auxiliary ensemble, so the row would be silently ignored.
+    #[error(
+        "transam.aggregation_mode is no_aux but theta_agg's auxiliary row (row {row}) is {value} at state dimension {dim}; without the auxiliary model that row must be 0"
+    )]
+    AuxRowNotZero { row: usize, dim: usize, value: f32 },
     /// The decoded parameters fail [`crate::params::EnsembleParams::validate`] (e.g. a
     /// non-positive standard deviation), or the parameters handed to the writer do.
     #[error("invalid model parameters: {0}")]
@@ -163,6 +208,7 @@ impl FormatError {
             MetadataNotStringMap { .. } => "metadata_not_string_map",
             RejectedBySafetensors { .. } => "rejected_by_safetensors",
             UnsupportedVersion { .. } => "unsupported_version",
+            WrongKind { .. } => "wrong_kind",
             MissingMetadataKey { .. } => "missing_metadata_key",
             UnknownMetadataKey { .. } => "unknown_metadata_key",
             InvalidMetadataValue { .. } => "invalid_metadata_value",
@@ -170,6 +216,11 @@ impl FormatError {
             UnknownTensor { .. } => "unknown_tensor",
             ShapeMismatch { .. } => "shape_mismatch",
             NonFinite { .. } => "non_finite",
+            ThetaRowsMismatch { .. } => "theta_rows_mismatch",
+            ThetaColumnsMismatch { .. } => "theta_columns_mismatch",
+            InvalidParentDigest { .. } => "invalid_parent_digest",
+            DuplicateParent { .. } => "duplicate_parent",
+            AuxRowNotZero { .. } => "aux_row_not_zero",
             InvalidParams(_) => "invalid_params",
             MetadataMismatch { .. } => "metadata_mismatch",
             Io { .. } => "io",

@@ -1,5 +1,8 @@
-//! Typed `__metadata__`: the scalars of a model file (format version, sizes, environment,
-//! provenance), each under one documented `transam.*` key, all values strings.
+//! Typed `__metadata__`: the scalars of a model file (format version, kind, sizes,
+//! environment, provenance), each under one documented `transam.*` key, all values strings.
+//!
+//! Version 1 files are sources and have no `transam.kind`; version 2 adds `transam.kind`
+//! (`source` or `aggregate`) and the aggregate's own keys, which `format::aggregate` reads.
 
 use std::collections::BTreeMap;
 
@@ -10,14 +13,53 @@ use time::format_description::well_known::Rfc3339;
 use super::FormatError;
 use crate::params::EnsembleParams;
 
-/// The format version this crate writes and the only one it reads.
+/// The version a source file is written as. Sources have not changed since version 1, so
+/// writing them as 1 keeps their bytes — and the sha256 the registry addresses them by —
+/// those of earlier builds, and keeps them readable by readers that know only version 1.
 pub const FORMAT_VERSION: u32 = 1;
+
+/// The version that introduced aggregates (`transam.kind`), and the newest this crate knows.
+pub const AGGREGATE_FORMAT_VERSION: u32 = 2;
+
+/// Every version this reader accepts: 1 (sources) and 2 (sources and aggregates).
+pub const SUPPORTED_VERSIONS: [u32; 2] = [FORMAT_VERSION, AGGREGATE_FORMAT_VERSION];
+
+/// [`SUPPORTED_VERSIONS`] in words, for error messages.
+const SUPPORTED_TEXT: &str = "1 and 2";
+
+/// What a model file holds (`transam.kind` in version 2; version 1 holds sources only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelKind {
+    /// An ensemble learned on one environment instance.
+    Source,
+    /// A TRANS-AM target model: θ_agg, an auxiliary ensemble and the parents' digests.
+    Aggregate,
+}
+
+impl ModelKind {
+    /// The value of `transam.kind`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ModelKind::Source => "source",
+            ModelKind::Aggregate => "aggregate",
+        }
+    }
+
+    fn described(self) -> &'static str {
+        match self {
+            ModelKind::Source => "a source model",
+            ModelKind::Aggregate => "an aggregate model",
+        }
+    }
+}
 
 /// Prefix of every key this format defines. Keys outside it are free entries
 /// ([`ModelMetadata::extra`]); unknown keys inside it are errors.
 pub const KEY_PREFIX: &str = "transam.";
 
-/// The metadata keys of format version 1.
+/// The metadata keys: [`keys::ALL`] are version 1's (every file has them), [`keys::KIND`]
+/// is new in version 2, [`keys::AGGREGATE`] are an aggregate's own.
 pub mod keys {
     pub const FORMAT_VERSION: &str = "transam.format_version";
     pub const STATE_DIM: &str = "transam.state_dim";
@@ -28,7 +70,15 @@ pub mod keys {
     pub const ENV: &str = "transam.env";
     pub const CREATED_AT: &str = "transam.created_at";
     pub const TRAINER: &str = "transam.trainer";
-    /// Every key above, in the order they are documented.
+    /// Version 2: `source` or `aggregate`.
+    pub const KIND: &str = "transam.kind";
+    /// Aggregates: the parents' sha256 digests, a JSON array in θ row order.
+    pub const PARENTS: &str = "transam.parents";
+    /// Aggregates: `full`, `no_aux` or `mean_agg`.
+    pub const AGGREGATION_MODE: &str = "transam.aggregation_mode";
+    /// An aggregate's own keys.
+    pub const AGGREGATE: [&str; 2] = [PARENTS, AGGREGATION_MODE];
+    /// The keys of version 1, which every file has, in the order they are documented.
     pub const ALL: [&str; 9] = [
         FORMAT_VERSION,
         STATE_DIM,
@@ -56,10 +106,13 @@ pub struct EnvironmentMeta {
     pub params: serde_json::Map<String, serde_json::Value>,
 }
 
-/// The typed content of a model file's `__metadata__`.
+/// The typed content of a model file's `__metadata__`: for a source, its ensemble; for an
+/// aggregate, its auxiliary ensemble, the target environment and provenance (the
+/// aggregate's own keys are `format::AggregateFile`'s).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelMetadata {
-    /// `transam.format_version`; [`FORMAT_VERSION`].
+    /// `transam.format_version`: [`FORMAT_VERSION`] for a source as this crate writes it
+    /// (2 is accepted too), [`AGGREGATE_FORMAT_VERSION`] for an aggregate.
     pub format_version: u32,
     /// `transam.state_dim`: D.
     pub state_dim: usize,
@@ -115,9 +168,22 @@ impl ModelMetadata {
         }
     }
 
-    /// The string map stored as `__metadata__`. Fails, naming the field, on anything the
-    /// reader would reject, so a written file always reads back.
+    /// The string map stored as `__metadata__` of a source file (`transam.kind = source`
+    /// from version 2 on). Fails, naming the field, on anything the reader would reject, so
+    /// a written file always reads back.
     pub fn to_map(&self) -> Result<BTreeMap<String, String>, FormatError> {
+        let mut map = self.common_map()?;
+        if self.format_version >= AGGREGATE_FORMAT_VERSION {
+            map.insert(keys::KIND.into(), ModelKind::Source.as_str().into());
+        }
+        // The writer accepts exactly what the reader accepts.
+        self.check_reads_back(&Self::from_map(&map)?)?;
+        Ok(map)
+    }
+
+    /// The keys every file has, and the free entries (not `transam.kind` nor an aggregate's
+    /// keys).
+    pub(crate) fn common_map(&self) -> Result<BTreeMap<String, String>, FormatError> {
         let env = serde_json::to_string(&self.env)
             .map_err(|e| invalid(keys::ENV, "", format!("cannot encode: {e}")))?;
         let hidden = serde_json::to_string(&self.hidden)
@@ -153,36 +219,53 @@ impl ModelMetadata {
         ] {
             map.insert(key.to_string(), value);
         }
-        // The writer accepts exactly what the reader accepts.
-        let back = Self::from_map(&map)?;
-        if back != *self {
+        Ok(map)
+    }
+
+    /// Fails unless `back`, parsed from the map this metadata wrote, equals it.
+    pub(crate) fn check_reads_back(&self, back: &ModelMetadata) -> Result<(), FormatError> {
+        if back != self {
             return Err(invalid(
                 super::header::METADATA_KEY,
                 "",
                 "the encoded metadata does not read back to the same value",
             ));
         }
-        Ok(map)
+        Ok(())
     }
 
-    /// Parses and checks a raw `__metadata__` map.
+    /// Parses and checks a source file's raw `__metadata__` map.
     pub fn from_map(map: &BTreeMap<String, String>) -> Result<Self, FormatError> {
-        // The version first: a newer file should say so, not fail on its new keys.
-        let raw_version = get(map, keys::FORMAT_VERSION)?;
-        let format_version = parse_count(keys::FORMAT_VERSION, raw_version)?;
-        if format_version != FORMAT_VERSION as usize {
-            return Err(FormatError::UnsupportedVersion {
-                found: raw_version.to_string(),
-                supported: FORMAT_VERSION,
+        Self::parse(map, ModelKind::Source)
+    }
+
+    /// Parses and checks the keys every file has, for a file of kind `expected`: the
+    /// version first, then the kind, then that no `transam.*` key is unknown to that
+    /// version and kind, then each value.
+    pub(crate) fn parse(
+        map: &BTreeMap<String, String>,
+        expected: ModelKind,
+    ) -> Result<Self, FormatError> {
+        let format_version = version(map)?;
+        let found = kind(map, format_version)?;
+        if found != expected {
+            return Err(FormatError::WrongKind {
+                expected: expected.described(),
+                found: found.described(),
             });
         }
+        let known = |k: &str| {
+            keys::ALL.contains(&k)
+                || (format_version >= AGGREGATE_FORMAT_VERSION && k == keys::KIND)
+                || (found == ModelKind::Aggregate && keys::AGGREGATE.contains(&k))
+        };
         if let Some(key) = map
             .keys()
-            .find(|k| k.starts_with(KEY_PREFIX) && !keys::ALL.contains(&k.as_str()))
+            .find(|k| k.starts_with(KEY_PREFIX) && !known(k.as_str()))
         {
             return Err(FormatError::UnknownMetadataKey {
                 key: key.clone(),
-                version: FORMAT_VERSION,
+                version: format_version,
             });
         }
 
@@ -258,7 +341,7 @@ impl ModelMetadata {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         Ok(ModelMetadata {
-            format_version: FORMAT_VERSION,
+            format_version,
             state_dim,
             action_dim,
             hidden,
@@ -330,13 +413,43 @@ impl ModelMetadata {
 /// ε used when a model has no batch-norm layer (PyTorch's default).
 pub const DEFAULT_BN_EPS: f32 = 1e-5;
 
-fn get<'m>(map: &'m BTreeMap<String, String>, key: &'static str) -> Result<&'m str, FormatError> {
+/// `transam.format_version`, checked before anything else: a newer file should say so, not
+/// fail on its new keys.
+pub(crate) fn version(map: &BTreeMap<String, String>) -> Result<u32, FormatError> {
+    let raw = get(map, keys::FORMAT_VERSION)?;
+    let found = parse_count(keys::FORMAT_VERSION, raw)?;
+    SUPPORTED_VERSIONS
+        .into_iter()
+        .find(|&v| v as usize == found)
+        .ok_or_else(|| FormatError::UnsupportedVersion {
+            found: raw.to_string(),
+            supported: SUPPORTED_TEXT,
+        })
+}
+
+/// The kind of a file of `version`: always a source in version 1 (where `transam.kind` is
+/// an unknown key), `transam.kind` from version 2 on.
+pub(crate) fn kind(map: &BTreeMap<String, String>, version: u32) -> Result<ModelKind, FormatError> {
+    if version < AGGREGATE_FORMAT_VERSION {
+        return Ok(ModelKind::Source);
+    }
+    let raw = get(map, keys::KIND)?;
+    [ModelKind::Source, ModelKind::Aggregate]
+        .into_iter()
+        .find(|k| k.as_str() == raw)
+        .ok_or_else(|| invalid(keys::KIND, raw, "expected `source` or `aggregate`"))
+}
+
+pub(crate) fn get<'m>(
+    map: &'m BTreeMap<String, String>,
+    key: &'static str,
+) -> Result<&'m str, FormatError> {
     map.get(key)
         .map(String::as_str)
         .ok_or(FormatError::MissingMetadataKey { key })
 }
 
-fn invalid(key: &str, value: &str, reason: impl Into<String>) -> FormatError {
+pub(crate) fn invalid(key: &str, value: &str, reason: impl Into<String>) -> FormatError {
     FormatError::InvalidMetadataValue {
         key: key.to_string(),
         value: value.to_string(),

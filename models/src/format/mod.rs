@@ -1,31 +1,37 @@
-//! The model file format: a source ensemble as a safetensors file with typed metadata, and
-//! a strict reader that rejects every malformed or inconsistent file with a specific error.
+//! The model file format: a source ensemble, or an aggregate (θ_agg, an auxiliary ensemble
+//! and its parents' digests), as a safetensors file with typed metadata, and a strict
+//! reader that rejects every malformed or inconsistent file with a specific error.
 //! `docs/model-format.md` is the user-facing specification; this module implements it.
 //!
-//! Writing goes `EnsembleParams` + [`ModelMetadata`] → bytes ([`write_model`]); reading runs
-//! the strict header checks ([`inspect`]), the `safetensors` crate's own parser, the
-//! metadata checks, the layout checks (names, shapes against the metadata), the finiteness
-//! check per tensor and finally [`EnsembleParams::validate`].
+//! Writing goes `EnsembleParams` + [`ModelMetadata`] → bytes ([`write_model`]; an
+//! aggregate: [`write_aggregate`]); reading runs the strict header checks ([`inspect`]), the
+//! `safetensors` crate's own parser, the metadata checks (version and kind first), the
+//! layout checks (names, shapes against the metadata), the finiteness check per tensor and
+//! finally [`EnsembleParams::validate`]. Loading an aggregate with its parents is
+//! `crate::lineage`'s.
 
+mod aggregate;
 mod error;
 mod header;
 mod layout;
 mod metadata;
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 use std::fs;
 use std::io::Write;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use safetensors::SafeTensors;
 use serde::Serialize;
 
+pub use aggregate::{AggregateFile, THETA_TENSOR, is_digest, read_aggregate, write_aggregate};
 pub use error::FormatError;
 pub use header::{ALLOWED_DTYPE, HEADER_CAP, METADATA_KEY, TensorEntry, TensorListing, inspect};
 pub use layout::{BnStat, NormStat, TensorRole, layout, layout_len};
 pub use metadata::{
-    DEFAULT_BN_EPS, EnvironmentMeta, FORMAT_VERSION, KEY_PREFIX, ModelMetadata, keys,
-    timestamp_rfc3339,
+    AGGREGATE_FORMAT_VERSION, DEFAULT_BN_EPS, EnvironmentMeta, FORMAT_VERSION, KEY_PREFIX,
+    ModelKind, ModelMetadata, SUPPORTED_VERSIONS, keys, timestamp_rfc3339,
 };
 
 use crate::params::{BatchNormParams, DenseParams, EnsembleParams, MlpParams, Normalizer};
@@ -37,31 +43,97 @@ pub struct ModelFile {
     pub params: EnsembleParams,
 }
 
-/// Parses and fully validates a model file.
+/// Parses and fully validates a source model file (an aggregate is refused as
+/// [`FormatError::WrongKind`]; [`read_any`] reads either kind).
 pub fn read_model(bytes: &[u8]) -> Result<ModelFile, FormatError> {
-    let listing = header::parse_strict(bytes)?;
-    let tensors = safetensors::SafeTensors::deserialize(bytes).map_err(|e| {
-        FormatError::RejectedBySafetensors {
-            reason: e.to_string(),
-        }
-    })?;
-    let metadata = ModelMetadata::from_map(&listing.metadata)?;
+    let (listing, tensors) = parse_both(bytes)?;
+    source_from(&listing, &tensors)
+}
 
+/// A model file of either kind, fully validated.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AnyModelFile {
+    Source(ModelFile),
+    Aggregate(AggregateFile),
+}
+
+impl AnyModelFile {
+    /// The metadata every file has (for an aggregate: its auxiliary ensemble's sizes, its
+    /// target environment and provenance).
+    pub fn metadata(&self) -> &ModelMetadata {
+        match self {
+            AnyModelFile::Source(f) => &f.metadata,
+            AnyModelFile::Aggregate(f) => &f.metadata,
+        }
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            AnyModelFile::Source(_) => ModelKind::Source,
+            AnyModelFile::Aggregate(_) => ModelKind::Aggregate,
+        }
+    }
+}
+
+/// Parses and fully validates a model file of either kind: the version, then
+/// `transam.kind`, decide which rules apply.
+pub fn read_any(bytes: &[u8]) -> Result<AnyModelFile, FormatError> {
+    let (listing, tensors) = parse_both(bytes)?;
+    let version = metadata::version(&listing.metadata)?;
+    match metadata::kind(&listing.metadata, version)? {
+        ModelKind::Source => source_from(&listing, &tensors).map(AnyModelFile::Source),
+        ModelKind::Aggregate => {
+            aggregate::aggregate_from(&listing, &tensors).map(AnyModelFile::Aggregate)
+        }
+    }
+}
+
+/// The strict header checks, then the `safetensors` crate's own parser.
+fn parse_both(bytes: &[u8]) -> Result<(TensorListing, SafeTensors<'_>), FormatError> {
+    let listing = header::parse_strict(bytes)?;
+    let tensors = SafeTensors::deserialize(bytes).map_err(rejected)?;
+    Ok((listing, tensors))
+}
+
+fn rejected(e: safetensors::SafeTensorError) -> FormatError {
+    FormatError::RejectedBySafetensors {
+        reason: e.to_string(),
+    }
+}
+
+fn source_from(
+    listing: &TensorListing,
+    tensors: &SafeTensors<'_>,
+) -> Result<ModelFile, FormatError> {
+    let metadata = ModelMetadata::from_map(&listing.metadata)?;
+    let entries: Vec<&TensorEntry> = listing.tensors.iter().collect();
+    let params = read_ensemble(&entries, tensors, &metadata)?;
+    Ok(ModelFile { metadata, params })
+}
+
+/// The ensemble stored under `meta` in the source layout, from exactly `entries` (a
+/// source's tensors; an aggregate's less `theta_agg`): names, shapes, presence, values,
+/// then [`EnsembleParams::validate`].
+fn read_ensemble(
+    entries: &[&TensorEntry],
+    tensors: &SafeTensors<'_>,
+    meta: &ModelMetadata,
+) -> Result<EnsembleParams, FormatError> {
     // Names and shapes first; nothing is allocated from the metadata's sizes until the
     // file's own tensors have shown that those sizes are real.
-    let mut roles = Vec::with_capacity(listing.tensors.len());
-    for t in &listing.tensors {
+    let mut roles = Vec::with_capacity(entries.len());
+    for t in entries {
         let role = TensorRole::parse(&t.name).ok_or_else(|| FormatError::UnknownTensor {
             name: t.name.clone(),
             reason: "not a tensor name of the layout (see docs/model-format.md)".into(),
         })?;
-        if let Some(reason) = role.out_of_range(&metadata) {
+        if let Some(reason) = role.out_of_range(meta) {
             return Err(FormatError::UnknownTensor {
                 name: t.name.clone(),
                 reason,
             });
         }
-        let (expected, from) = role.shape(&metadata);
+        let (expected, from) = role.shape(meta);
         if t.shape != expected {
             return Err(FormatError::ShapeMismatch {
                 name: t.name.clone(),
@@ -74,46 +146,54 @@ pub fn read_model(bytes: &[u8]) -> Result<ModelFile, FormatError> {
     }
     // Names are unique and canonical, so the roles are distinct members of the layout; if
     // there are fewer than the layout has, one is missing among its first `roles.len() + 1`.
-    if layout_len(&metadata) != Some(roles.len()) {
+    if layout_len(meta) != Some(roles.len()) {
         let present: HashSet<TensorRole> = roles.iter().copied().collect();
-        if let Some(missing) = layout(&metadata).find(|r| !present.contains(r)) {
+        if let Some(missing) = layout(meta).find(|r| !present.contains(r)) {
             return Err(FormatError::MissingTensor {
                 name: missing.name(),
             });
         }
     }
 
-    let mut params = empty_params(&metadata);
-    for (t, role) in listing.tensors.iter().zip(&roles) {
-        let view = tensors
-            .tensor(&t.name)
-            .map_err(|e| FormatError::RejectedBySafetensors {
-                reason: e.to_string(),
-            })?;
-        let values = decode_f32(&t.name, view.data())?;
-        *slot(&mut params, role) = values;
+    let mut params = empty_params(meta);
+    for (t, role) in entries.iter().zip(&roles) {
+        *slot(&mut params, role) = tensor_values(tensors, &t.name)?;
     }
     params.validate().map_err(FormatError::InvalidParams)?;
-    Ok(ModelFile { metadata, params })
+    Ok(params)
 }
 
-/// Serialises a model file. Fails, naming the field, if the parameters are invalid or the
-/// metadata disagrees with them; whatever this returns, [`read_model`] accepts.
-///
-/// The header is laid out as the `safetensors` crate lays it out (`__metadata__` first,
-/// tensors sorted by name with ascending offsets, padded with spaces to a multiple of 8),
-/// but written here with sorted metadata keys: `safetensors::serialize` keeps metadata in a
-/// `HashMap`, so two writes of one model would differ in bytes — and so in sha256, which is
-/// the registry's version id. The result is checked with the crate's parser.
+/// The decoded values of tensor `name` (finite, or [`FormatError::NonFinite`]).
+fn tensor_values(tensors: &SafeTensors<'_>, name: &str) -> Result<Vec<f32>, FormatError> {
+    let view = tensors.tensor(name).map_err(rejected)?;
+    decode_f32(name, view.data())
+}
+
+/// Serialises a source model file. Fails, naming the field, if the parameters are invalid
+/// or the metadata disagrees with them; whatever this returns, [`read_model`] accepts.
+/// With `format_version` 1 ([`FORMAT_VERSION`]) the bytes are those every earlier build
+/// wrote for the same model.
 pub fn write_model(file: &ModelFile) -> Result<Vec<u8>, FormatError> {
     let (meta, params) = (&file.metadata, &file.params);
     params.validate().map_err(FormatError::InvalidParams)?;
     meta.check_matches(params)?;
     let metadata_map = meta.to_map()?;
-
-    let mut tensors: Vec<(String, Vec<u64>, &[f32])> = layout(meta)
+    let tensors = layout(meta)
         .map(|role| (role.name(), role.shape(meta).0, role.data(params)))
         .collect();
+    encode(&metadata_map, tensors)
+}
+
+/// The file of `metadata` and `tensors` (name, shape, values), laid out as the
+/// `safetensors` crate lays it out (`__metadata__` first, tensors sorted by name with
+/// ascending offsets, padded with spaces to a multiple of 8), but written here with sorted
+/// metadata keys: `safetensors::serialize` keeps metadata in a `HashMap`, so two writes of
+/// one model would differ in bytes — and so in sha256, which is the registry's version id.
+/// The result is checked with both parsers.
+fn encode(
+    metadata: &BTreeMap<String, String>,
+    mut tensors: Vec<(String, Vec<u64>, &[f32])>,
+) -> Result<Vec<u8>, FormatError> {
     tensors.sort_by(|a, b| a.0.cmp(&b.0));
 
     #[derive(Serialize)]
@@ -125,7 +205,7 @@ pub fn write_model(file: &ModelFile) -> Result<Vec<u8>, FormatError> {
     let mut header = String::from("{");
     header.push_str(&json(METADATA_KEY)?);
     header.push(':');
-    header.push_str(&json(&metadata_map)?);
+    header.push_str(&json(metadata)?);
     let mut offset = 0u64;
     for (name, shape, data) in &tensors {
         let end = offset + 4 * data.len() as u64;
@@ -160,12 +240,7 @@ pub fn write_model(file: &ModelFile) -> Result<Vec<u8>, FormatError> {
         }
     }
     // Belt and braces: both parsers accept what we wrote.
-    header::parse_strict(&out)?;
-    safetensors::SafeTensors::deserialize(&out).map_err(|e| {
-        FormatError::RejectedBySafetensors {
-            reason: e.to_string(),
-        }
-    })?;
+    parse_both(&out)?;
     Ok(out)
 }
 
@@ -176,12 +251,15 @@ pub fn read_model_file(path: impl AsRef<Path>) -> Result<ModelFile, FormatError>
     read_model(&bytes)
 }
 
-/// Writes a model file to `path` atomically: into a temporary file in the same directory,
-/// flushed to disk, then renamed over `path`, so a reader never sees half a file.
+/// Writes a source model file to `path` atomically ([`write_file_atomically`]).
 pub fn write_model_file(path: impl AsRef<Path>, file: &ModelFile) -> Result<(), FormatError> {
+    write_file_atomically(path.as_ref(), &write_model(file)?)
+}
+
+/// Writes `bytes` (a model file) to `path` atomically: into a temporary file in the same
+/// directory, flushed to disk, then renamed over `path`, so a reader never sees half a file.
+pub fn write_file_atomically(path: &Path, bytes: &[u8]) -> Result<(), FormatError> {
     static COUNTER: AtomicU64 = AtomicU64::new(0);
-    let path = path.as_ref();
-    let bytes = write_model(file)?;
     let Some(name) = path.file_name() else {
         return Err(FormatError::Io {
             op: "cannot write",
@@ -204,7 +282,7 @@ pub fn write_model_file(path: impl AsRef<Path>, file: &ModelFile) -> Result<(), 
             .write(true)
             .create_new(true)
             .open(&tmp)?;
-        f.write_all(&bytes)?;
+        f.write_all(bytes)?;
         f.sync_all()?;
         fs::rename(&tmp, path)
     })();
