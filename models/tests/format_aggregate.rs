@@ -20,13 +20,12 @@ use transam_testkit::ensemble::random_ensemble;
 /// K = 3 parents over an auxiliary ensemble with D = 8, A = 3.
 fn sample_aggregate() -> AggregateFile {
     let aux = random_ensemble(31, 8, 3, &[16, 12], 2);
-    let mut metadata = ModelMetadata::for_params(
+    let mut metadata = ModelMetadata::for_aggregate(
         &aux,
         sample_env(0.3),
         "2026-12-24T04:05:06Z",
         "transam 0.1.0 run seed=0 session=0",
     );
-    metadata.format_version = AGGREGATE_FORMAT_VERSION;
     metadata.extra.insert("cell".into(), "cell-7".into());
     let parents = ["line-a", "line-b", "cell-3"]
         .iter()
@@ -118,6 +117,16 @@ fn a_source_of_version_1_reads_and_writes_as_before() {
             }
         );
     }
+}
+
+#[test]
+fn version_1_sources_are_written_byte_for_byte_as_before_version_2() {
+    // sha256 of this file as the writer of revision bbfdf6c (version 1 only) wrote it: a
+    // source trained by an old and a new build has one digest, one registry entry.
+    assert_eq!(
+        sha256_hex(&sample_bytes(21)),
+        "c5ec39f7eec9a895df0abd5b40c88e127a416e27b7ddc746ee0b0c83bdbd475a"
+    );
 }
 
 #[test]

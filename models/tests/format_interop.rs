@@ -182,13 +182,12 @@ fn rust_written_file_predicts_the_same_in_numpy() {
 /// and random θ, as version 2 writes it.
 fn random_aggregate(seed: u64, parents: &[&[u8]], members: usize) -> AggregateFile {
     let aux = random_ensemble(seed, 8, 3, &[20, 10], members);
-    let mut metadata = ModelMetadata::for_params(
+    let mut metadata = ModelMetadata::for_aggregate(
         &aux,
         sample_env(0.3),
         "2026-12-24T04:05:06Z",
         "transam 0.1.0 interop test",
     );
-    metadata.format_version = AGGREGATE_FORMAT_VERSION;
     metadata.extra.insert("cell".into(), "cell-7".into());
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     AggregateFile {

@@ -10,8 +10,8 @@ mod format_common;
 use format_common::*;
 use proptest::prelude::*;
 use transam_models::format::{
-    AGGREGATE_FORMAT_VERSION, AggregateFile, AnyModelFile, ModelFile, ModelMetadata, inspect,
-    read_aggregate, read_any, read_model, write_aggregate, write_model,
+    AggregateFile, AnyModelFile, ModelFile, ModelMetadata, inspect, read_aggregate, read_any,
+    read_model, write_aggregate, write_model,
 };
 use transam_models::lineage::sha256_hex;
 use transam_models::transam::AggregationMode;
@@ -50,9 +50,7 @@ fn check_any(bytes: &[u8]) -> Result<(), TestCaseError> {
 
 fn small_aggregate() -> Vec<u8> {
     let aux = random_ensemble(6, 3, 2, &[4], 2);
-    let mut metadata =
-        ModelMetadata::for_params(&aux, sample_env(0.3), "2026-12-24T04:05:06Z", "t");
-    metadata.format_version = AGGREGATE_FORMAT_VERSION;
+    let metadata = ModelMetadata::for_aggregate(&aux, sample_env(0.3), "2026-12-24T04:05:06Z", "t");
     let file = AggregateFile {
         metadata,
         mode: AggregationMode::Full,
@@ -66,13 +64,10 @@ fn small_aggregate() -> Vec<u8> {
 /// `bytes` with its header JSON edited by `edits` (replace, insert or remove a JSON
 /// character) and the length prefix recomputed, so the JSON parser and the layout checks,
 /// not the length checks, see the damage.
-fn edit_header(
-    bytes: &[u8],
-    edits: Vec<(prop::sample::Index, prop::sample::Index, u8)>,
-) -> Vec<u8> {
+fn edit_header(bytes: &[u8], edits: &[(prop::sample::Index, prop::sample::Index, u8)]) -> Vec<u8> {
     let (header, data) = split(bytes);
     let mut h = header.into_bytes();
-    for (at, ch, op) in edits {
+    for &(at, ch, op) in edits {
         let c = JSON_CHARS[ch.index(JSON_CHARS.len())];
         match op {
             0 if !h.is_empty() => {
@@ -143,12 +138,14 @@ proptest! {
 
     #[test]
     fn flipped_bytes(flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..8)) {
-        let mut bytes = small_valid();
-        for (i, x) in flips {
-            let i = i.index(bytes.len());
-            bytes[i] ^= x;
+        // The same flips in a source and in an aggregate.
+        for mut bytes in [small_valid(), small_aggregate()] {
+            for (i, x) in &flips {
+                let i = i.index(bytes.len());
+                bytes[i] ^= x;
+            }
+            check_any(&bytes)?;
         }
-        check_any(&bytes)?;
     }
 
     #[test]
@@ -164,25 +161,8 @@ proptest! {
         edits in proptest::collection::vec(
             (any::<prop::sample::Index>(), any::<prop::sample::Index>(), 0u8..3), 1..6),
     ) {
-        check_any(&edit_header(&small_valid(), edits))?;
-    }
-
-    #[test]
-    fn edited_aggregate_header_json(
-        edits in proptest::collection::vec(
-            (any::<prop::sample::Index>(), any::<prop::sample::Index>(), 0u8..3), 1..6),
-    ) {
-        check_any(&edit_header(&small_aggregate(), edits))?;
-    }
-
-    #[test]
-    fn flipped_aggregate_bytes(flips in proptest::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..8)) {
-        let mut bytes = small_aggregate();
-        for (i, x) in flips {
-            let i = i.index(bytes.len());
-            bytes[i] ^= x;
-        }
-        check_any(&bytes)?;
+        check_any(&edit_header(&small_valid(), &edits))?;
+        check_any(&edit_header(&small_aggregate(), &edits))?;
     }
 
     #[test]

@@ -62,10 +62,8 @@ impl AggregateFile {
             });
         }
         let aux = model.aux().to_params();
-        let mut metadata = ModelMetadata::for_params(&aux, env, created_at, trainer);
-        metadata.format_version = AGGREGATE_FORMAT_VERSION;
         Ok(AggregateFile {
-            metadata,
+            metadata: ModelMetadata::for_aggregate(&aux, env, created_at, trainer),
             mode: model.mode(),
             parents,
             weights: model.weights().to_vec(),

@@ -168,6 +168,20 @@ impl ModelMetadata {
         }
     }
 
+    /// [`ModelMetadata::for_params`] of an aggregate's auxiliary ensemble `aux`: version
+    /// [`AGGREGATE_FORMAT_VERSION`], `env` the instance the aggregate was learned on.
+    pub fn for_aggregate(
+        aux: &EnsembleParams,
+        env: EnvironmentMeta,
+        created_at: impl Into<String>,
+        trainer: impl Into<String>,
+    ) -> Self {
+        ModelMetadata {
+            format_version: AGGREGATE_FORMAT_VERSION,
+            ..Self::for_params(aux, env, created_at, trainer)
+        }
+    }
+
     /// The string map stored as `__metadata__` of a source file (`transam.kind = source`
     /// from version 2 on). Fails, naming the field, on anything the reader would reject, so
     /// a written file always reads back.

@@ -18,32 +18,12 @@ import sys
 
 try:
     import numpy as np
-    from safetensors import safe_open
     from safetensors.numpy import load_file, save_file
 except ImportError as e:  # The Rust test shows this message.
     sys.exit(f"missing Python module ({e}): pip install safetensors numpy")
 
-from write_model import predict as predict_member
-
-
-def ensemble_tensors(members, input_mean, input_std, target_mean, target_std):
-    """The source layout's tensors of an ensemble (write_model.export's naming)."""
-    f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)
-    tensors = {}
-    for e, member in enumerate(members):
-        for l, (w, b) in enumerate(member["layers"]):
-            tensors[f"member.{e}.layer.{l}.weight"] = f32(w)
-            tensors[f"member.{e}.layer.{l}.bias"] = f32(b)
-        for l, (gamma, beta, mean, var) in enumerate(member["bns"]):
-            tensors[f"member.{e}.bn.{l}.gamma"] = f32(gamma)
-            tensors[f"member.{e}.bn.{l}.beta"] = f32(beta)
-            tensors[f"member.{e}.bn.{l}.running_mean"] = f32(mean)
-            tensors[f"member.{e}.bn.{l}.running_var"] = f32(var)
-    tensors["input_norm.mean"] = f32(input_mean)
-    tensors["input_norm.std"] = f32(input_std)
-    tensors["target_norm.mean"] = f32(target_mean)
-    tensors["target_norm.std"] = f32(target_std)
-    return tensors
+from predict import load
+from write_model import ensemble_tensors, predict as predict_member
 
 
 def export_aggregate(path, parents, theta, members, input_mean, input_std, target_mean,
@@ -83,35 +63,24 @@ def export_aggregate(path, parents, theta, members, input_mean, input_std, targe
 
 
 def read_model(path):
-    """A model file of either kind as a dict of numpy arrays and metadata."""
-    with safe_open(path, framework="np") as f:
-        meta = f.metadata()
-    t = load_file(path)
-    assert all(v.dtype == np.float32 for v in t.values())
+    """A model file of either kind as a dict of metadata and float64 arrays (exact: every
+    float32 is a float64, so converting back gives the file's values)."""
+    meta, members, norm = load(path)
+    as64 = lambda v: np.asarray(v, dtype=np.float64)
     version = meta["transam.format_version"]
-    kind = meta.get("transam.kind", "source") if version == "2" else "source"
-    assert version in ("1", "2"), version
-    hidden = json.loads(meta["transam.hidden"])
-    members = []
-    for e in range(int(meta["transam.ensemble_size"])):
-        layers = [(t[f"member.{e}.layer.{l}.weight"], t[f"member.{e}.layer.{l}.bias"])
-                  for l in range(len(hidden) + 1)]
-        bns = [tuple(t[f"member.{e}.bn.{l}.{s}"]
-                     for s in ("gamma", "beta", "running_mean", "running_var"))
-               for l in range(len(hidden))]
-        members.append({"layers": layers, "bns": bns})
+    kind = meta["transam.kind"] if version == "2" else "source"
     model = {
         "kind": kind,
         "meta": meta,
-        "members": members,
-        "norm": [t[k] for k in ("input_norm.mean", "input_norm.std",
-                                "target_norm.mean", "target_norm.std")],
+        "members": [{"layers": [(as64(w), as64(b)) for w, b in e["layers"]],
+                     "bns": [tuple(as64(v) for v in bn) for bn in e["bns"]]} for e in members],
+        "norm": [as64(v) for v in norm],
         "bn_eps": float(meta["transam.bn_eps"]),
     }
     if kind == "aggregate":
         model["parents"] = json.loads(meta["transam.parents"])
         model["mode"] = meta["transam.aggregation_mode"]
-        model["theta"] = t["theta_agg"]
+        model["theta"] = as64(load_file(path)["theta_agg"])
     return model
 
 
@@ -139,34 +108,27 @@ def ensemble_size(closure, digest):
 
 
 def predict(closure, digest, states, actions, member=None):
-    """Next states of model `digest` for member `member` (None: the mean prediction), in
-    float64: member m of an aggregate is
+    """Next states of model `digest` for member `member` (None: the mean prediction):
+    member m of an aggregate is
         s + sum_k theta[k] * (g_k(s, a; m mod E_k) - s) + theta[K] * delta_aux(s, a; m),
     where a parent with one member (E_k = 1) gives its mean prediction, and the mean
     prediction of an aggregate uses every parent's mean and the auxiliary members' mean
     delta (no auxiliary term in no_aux)."""
     m = closure[digest]
-    as64 = lambda v: np.asarray(v, dtype=np.float64)
-    members = [{"layers": [(as64(w), as64(b)) for w, b in e["layers"]],
-                "bns": [tuple(as64(v) for v in bn) for bn in e["bns"]]} for e in m["members"]]
-    norm = [as64(v) for v in m["norm"]]
-    own = lambda e: predict_member(members[e], *norm, states, actions, m["bn_eps"])
+    own = lambda e: predict_member(m["members"][e], *m["norm"], states, actions, m["bn_eps"])
     if m["kind"] == "source":
-        if member is None or len(members) == 1:
-            return np.mean([own(e) for e in range(len(members))], axis=0)
+        if member is None or len(m["members"]) == 1:
+            return np.mean([own(e) for e in range(len(m["members"]))], axis=0)
         return own(member)
-    theta = as64(m["theta"])
-    k = len(m["parents"])
+    theta, k = m["theta"], len(m["parents"])
     out = states.copy()
     for row, parent in enumerate(m["parents"]):
         size = ensemble_size(closure, parent)
         sub = None if member is None or size == 1 else member % size
         out += theta[row] * (predict(closure, parent, states, actions, sub) - states)
     if m["mode"] != "no_aux":
-        if member is None:
-            aux = np.mean([own(e) for e in range(len(members))], axis=0)
-        else:
-            aux = own(member)
+        aux = (np.mean([own(e) for e in range(len(m["members"]))], axis=0)
+               if member is None else own(member))
         out += theta[k] * (aux - states)
     return out
 

@@ -26,7 +26,8 @@ def load(path):
     with safe_open(path, framework="np") as f:
         meta = f.metadata()
     t = load_file(path)
-    assert meta["transam.format_version"] == "1", meta
+    # Version 1, or 2 (a source, or an aggregate's auxiliary ensemble: the same layout).
+    assert meta["transam.format_version"] in ("1", "2"), meta
     assert all(v.dtype == np.float32 for v in t.values())
     hidden = json.loads(meta["transam.hidden"])
     members = []

@@ -21,21 +21,16 @@ except ImportError as e:  # The Rust test shows this message.
     sys.exit(f"missing Python module ({e}): pip install safetensors numpy")
 
 
-def export(path, members, input_mean, input_std, target_mean, target_std,
-           env, created_at, trainer, bn_eps=1e-5, extra=None):
-    """Write a model file.
+def ensemble_tensors(members, input_mean, input_std, target_mean, target_std):
+    """The tensors of an ensemble (a source's, or an aggregate's auxiliary ensemble).
 
     members: list of dicts, one per ensemble member, with
       "layers": [(W, b), ...]  W of shape [out, in], b of shape [out];
                                 one more dense layer than hidden layers
       "bns":    [(gamma, beta, running_mean, running_var), ...]  one per hidden layer
     input_mean/std: [D + A]; target_mean/std: [D] (statistics of next_state - state).
-    env: {"driver": str, "phi": float, "params": {...}}.
     """
     f32 = lambda x: np.ascontiguousarray(x, dtype=np.float32)
-    state_dim = len(target_mean)
-    action_dim = len(input_mean) - state_dim
-    hidden = [int(m.shape[0]) for m, _ in members[0]["layers"][:-1]]
     tensors = {}
     for e, member in enumerate(members):
         for l, (w, b) in enumerate(member["layers"]):
@@ -50,6 +45,19 @@ def export(path, members, input_mean, input_std, target_mean, target_std,
     tensors["input_norm.std"] = f32(input_std)
     tensors["target_norm.mean"] = f32(target_mean)
     tensors["target_norm.std"] = f32(target_std)
+    return tensors
+
+
+def export(path, members, input_mean, input_std, target_mean, target_std,
+           env, created_at, trainer, bn_eps=1e-5, extra=None):
+    """Write a source model file: the ensemble_tensors of the arguments, and metadata.
+
+    env: {"driver": str, "phi": float, "params": {...}}.
+    """
+    state_dim = len(target_mean)
+    action_dim = len(input_mean) - state_dim
+    hidden = [int(m.shape[0]) for m, _ in members[0]["layers"][:-1]]
+    tensors = ensemble_tensors(members, input_mean, input_std, target_mean, target_std)
     metadata = {
         "transam.format_version": "1",
         "transam.state_dim": str(state_dim),
