@@ -128,6 +128,9 @@ impl Closure {
         let mut level: Vec<(String, String, ModelMetadata)> = child_edges(&root_digest, &root);
         // Generations below the root of `level`'s models.
         let mut generation = 1;
+        // A parent reached again through another child is not checked against that child:
+        // each model matches the child it was first reached from, so by induction from the
+        // root every model in the closure has the root's dimensions and driver.
         let mut queued: BTreeSet<String> = level.iter().map(|(p, _, _)| p.clone()).collect();
         while !level.is_empty() {
             let mut next = Vec::new();
@@ -205,7 +208,8 @@ impl Closure {
     }
 
     /// A fresh target model of the aggregate (each session owns its instance): each
-    /// parent built recursively, in θ row order.
+    /// parent built recursively (as deep as [`Closure::depth`], which `resolve` bounded),
+    /// in θ row order.
     pub fn instantiate(&self) -> Result<TransAm, LineageError> {
         self.build(&self.root)
     }
@@ -232,30 +236,38 @@ impl Closure {
             .map_err(LineageError::Model)
     }
 
+    /// The root's depth, bottom-up with an explicit stack: `resolve` bounds how far below
+    /// the root each aggregate first appears, not the longest path, and a long chain of
+    /// shared ancestors must not overflow the call stack.
     fn depth_of_root(&self) -> usize {
-        // Heights by memoised recursion; recursion depth ≤ the number of models, and every
-        // path is shorter than max_depth + the generations already bounded by `resolve`.
-        fn height(
-            file: &AggregateFile,
-            models: &BTreeMap<String, AnyModelFile>,
-            memo: &mut BTreeMap<String, usize>,
-        ) -> usize {
-            let mut deepest = 0;
-            for digest in &file.parents {
-                let h = match (memo.get(digest), models.get(digest)) {
-                    (Some(&h), _) => h,
-                    (None, Some(AnyModelFile::Aggregate(parent))) => {
-                        let h = height(parent, models, memo);
-                        memo.insert(digest.clone(), h);
-                        h
-                    }
-                    (None, _) => 0,
-                };
-                deepest = deepest.max(h);
+        let mut heights: BTreeMap<&str, usize> = BTreeMap::new();
+        // (digest, file, whether its parents are already done).
+        let mut stack = vec![(self.root_digest.as_str(), &self.root, false)];
+        while let Some((digest, file, parents_done)) = stack.pop() {
+            if parents_done {
+                let deepest = file
+                    .parents
+                    .iter()
+                    .map(|p| heights.get(p.as_str()).copied().unwrap_or(0))
+                    .max()
+                    .unwrap_or(0);
+                heights.insert(digest, deepest + 1);
+                continue;
             }
-            deepest + 1
+            if heights.contains_key(digest) {
+                continue;
+            }
+            // Popped after every parent pushed here, so those heights are known by then.
+            stack.push((digest, file, true));
+            for parent in &file.parents {
+                if let Some(AnyModelFile::Aggregate(p)) = self.models.get(parent)
+                    && !heights.contains_key(parent.as_str())
+                {
+                    stack.push((parent.as_str(), p, false));
+                }
+            }
         }
-        height(&self.root, &self.models, &mut BTreeMap::new())
+        heights.get(self.root_digest.as_str()).copied().unwrap_or(1)
     }
 }
 
