@@ -220,6 +220,8 @@ impl<'a> Legacy<'a> {
             particles,
             propagation,
             seed,
+            // Only CEM existed at that revision, and CEM leaves the field out.
+            optimizer: _,
         } = config.planner;
         Legacy {
             method: config.method,

@@ -1,8 +1,9 @@
-//! CEM model-predictive control with trajectory sampling (PETS, Chua et al. 2018), over
-//! any [`transam_models::Dynamics`].
+//! Sampling model-predictive control with trajectory sampling (PETS, Chua et al. 2018),
+//! over any [`transam_models::Dynamics`]: CEM (the default), iCEM or MPPI
+//! ([`Optimizer`]).
 //!
 //! [`CemPlanner::act`] optimises a sequence of `horizon` actions by the cross-entropy method
-//! and returns the first one; the MBRL loop applies it, observes the next state, and calls
+//! (or the optimiser configured) and returns the first one; the MBRL loop applies it, observes the next state, and calls
 //! `act` again (receding horizon). The planner is a re-implementation of mbrl-lib's
 //! `CEMOptimizer` + `TrajectoryOptimizer` (the reference PETS code, docs/reference.md
 //! "Hyper-parameters"), with these
@@ -47,14 +48,34 @@
 //!   timing anchor use): that flag returns the final momentum-blended mean, not the
 //!   best single sample. The whole mean sequence is what the next `act` warm-starts from.
 //!
+//! **iCEM** ([`IcemConfig`]; Pinneri et al. 2020, as mbrl-lib's `ICEMOptimizer`) differs
+//! from the CEM above in: samples `mean + σ·ε` with ε colored noise, power spectrum
+//! 1/f^β over the horizon per action dimension (no variance cap, only clipping); the
+//! population decays to `ceil(population / decay^i)` fresh sequences in iteration i;
+//! a random `keep_elite_frac` of the last iteration's elites joins the next iteration's
+//! population (in the first iteration of an `act`, the previous `act`'s elites shifted
+//! by one step, their new last step drawn around the mean), and the last iteration
+//! evaluates the mean itself; elites are `ceil(elite_ratio · population)`.
+//!
+//! **MPPI** ([`MppiConfig`], as mbrl-lib's `MPPIOptimizer`): no elites; each of
+//! `iterations` refinements samples sequences whose step h is `beta · (mean_h + σ·z) +
+//! (1 − beta) · step h−1` (step −1: the action the last `act` returned), z truncated
+//! normal, σ = `sigma` capped towards the bounds, and sets the mean to the average of
+//! the population weighted by `exp(gamma · (return − best return))`. Its warm start
+//! repeats the last step instead of the midpoint.
+//!
+//! Every optimiser rolls its population out by the same batched path (so the
+//! trajectory sampling, the termination and the non-finite rules above hold for all),
+//! returns the first action of its final mean, and is deterministic given the seed.
+//!
 //! `act` allocates nothing once its buffers have grown on the first call (all scratch lives
-//! in the planner); a counting-allocator test checks this.
+//! in the planner); a counting-allocator test checks this for every optimiser.
 
 mod config;
 mod kernels;
 mod objective;
 mod planner;
 
-pub use config::{CemConfig, PlannerError, Propagation};
+pub use config::{CemConfig, IcemConfig, MppiConfig, Optimizer, PlannerError, Propagation};
 pub use objective::{Objective, Terminating};
 pub use planner::CemPlanner;

@@ -1,7 +1,8 @@
-//! `act` allocates nothing after its first call: all scratch lives in the planner.
+//! `act` allocates nothing after its first call, with every optimiser: all scratch lives
+//! in the planner.
 #![allow(clippy::unwrap_used, clippy::type_complexity)]
 
-use transam_planner::{CemConfig, CemPlanner, Propagation};
+use transam_planner::{CemConfig, CemPlanner, IcemConfig, MppiConfig, Optimizer, Propagation};
 use transam_testkit::dynamics::MemberFn;
 
 /// A three-member linear ensemble that allocates nothing itself.
@@ -22,10 +23,19 @@ fn reward(_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]) {
 
 #[test]
 fn act_allocates_nothing_after_the_first_call() {
-    for propagation in [Propagation::Ts1, Propagation::TsInf] {
+    let optimizers = [
+        Optimizer::Cem,
+        Optimizer::Icem(IcemConfig::default()),
+        Optimizer::Mppi(MppiConfig::default()),
+    ];
+    for (propagation, optimizer) in [Propagation::Ts1, Propagation::TsInf]
+        .into_iter()
+        .flat_map(|p| optimizers.map(|o| (p, o)))
+    {
         let config = CemConfig {
             particles: 3,
             propagation,
+            optimizer,
             ..CemConfig::default()
         };
         let mut p = CemPlanner::new(config, &[-1.0, -1.0], &[1.0, 1.0]).unwrap();
@@ -40,6 +50,11 @@ fn act_allocates_nothing_after_the_first_call() {
             p.reset();
             p.act(&mut model, &state, reward).unwrap();
         });
-        assert_eq!(info.count_total, 0, "{propagation:?}: {info:?}");
+        assert_eq!(
+            info.count_total,
+            0,
+            "{propagation:?} {}: {info:?}",
+            optimizer.name()
+        );
     }
 }
