@@ -206,7 +206,7 @@ impl IcemConfig {
             return bad(
                 "colored_noise_exponent",
                 format!(
-                    "must be in [0, 5] (0 is white noise, 2 the paper's), got {}",
+                    "must be in [0, 5] (0 is white noise, 2 mbrl-lib's default), got {}",
                     self.colored_noise_exponent
                 ),
             );

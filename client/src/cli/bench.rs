@@ -16,7 +16,7 @@ use transam_models::ensemble::{Ensemble, EnsembleConfig};
 use transam_models::transam::{AggregationMode, TransAm, TransAmConfig};
 use transam_planner::{CemConfig, CemPlanner};
 
-use crate::cli::common::{SamplingArgs, parse_count};
+use crate::cli::common::{OptimizerArg, SamplingArgs, parse_count};
 
 /// State and action sizes of the simulated peg-in-hole task (docs/reference.md "Simulator").
 const STATE_DIM: usize = 8;
@@ -24,7 +24,7 @@ const ACTION_DIM: usize = 3;
 
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
-    /// Time one MPC step (CEM act) over a random-initialised TRANS-AM model.
+    /// Time one MPC step (act, CEM or --optimizer's) over a random-initialised TRANS-AM model.
     Planner(PlannerBenchArgs),
     /// Time one training epoch of an ensemble (or of TRANS-AM with --sources).
     Train(TrainArgs),
@@ -43,6 +43,8 @@ pub struct PlannerBenchArgs {
     pub members: usize,
     #[command(flatten)]
     pub sampling: SamplingArgs,
+    #[command(flatten)]
+    pub optimizer: OptimizerArg,
     /// Timed act() calls (after the warm-up).
     #[arg(long, default_value_t = 50)]
     pub steps: usize,
@@ -249,8 +251,10 @@ fn bench_planner(args: &PlannerBenchArgs) -> Result<BenchReport> {
         particles: args.sampling.particles,
         propagation: args.sampling.propagation.into(),
         seed: args.seed,
+        optimizer: args.optimizer.optimizer,
         ..CemConfig::default()
     };
+    crate::cli::optimizer::check_planner(&config)?;
     let mut planner = CemPlanner::new(config.clone(), &[-1.0; ACTION_DIM], &[1.0; ACTION_DIM])?;
     // The anchor plans from the zero state every step; so do we.
     let state = [0.0f32; STATE_DIM];
@@ -301,14 +305,16 @@ fn bench_planner(args: &PlannerBenchArgs) -> Result<BenchReport> {
     })
 }
 
-/// Floating-point operations of one act(): every CEM iteration predicts `horizon` steps
-/// for `samples × particles` rows, each through one member of each of the K + 1 models
+/// Floating-point operations of one act(): every sequence an act() evaluates (CEM:
+/// `samples` per iteration; iCEM: its decayed populations and carried elites) is
+/// predicted for `horizon` steps by `particles` rows, each through one member of each of
+/// the K + 1 models
 /// (TS1 and TS∞ both send a row through a single member); a dense layer costs 2·in·out
 /// per row. The aggregation's own arithmetic (O(K·D) per row) is left out.
 fn act_flop(args: &PlannerBenchArgs, config: &CemConfig) -> f64 {
     let widths = [STATE_DIM + ACTION_DIM, args.hidden, args.hidden, STATE_DIM];
     let per_row: usize = widths.windows(2).map(|w| 2 * w[0] * w[1]).sum();
-    let rows = config.iterations * config.horizon * config.samples * config.particles;
+    let rows = config.sequences_per_act() * config.horizon * config.particles;
     (rows * (args.sources + 1) * per_row) as f64
 }
 
@@ -538,44 +544,61 @@ mod tests {
 
     #[test]
     fn planner_bench_runs_small_and_reports_memory() {
-        let args = PlannerBenchArgs {
-            hidden: 8,
-            sources: 2,
-            members: 2,
-            sampling: SamplingArgs {
-                particles: 2,
-                propagation: PropagationArg::TsInf,
-            },
-            steps: 3,
-            warmup: 1,
-            seed: 1,
-            threads: 1,
-            json: true,
-        };
-        let report = bench_planner(&args).unwrap();
-        // Sources and members predict in parallel on two threads: the same actions.
-        let two = rayon::ThreadPoolBuilder::new()
-            .num_threads(2)
-            .build()
-            .unwrap()
-            .install(|| bench_planner(&args))
-            .unwrap();
-        assert_eq!(
-            report.extra["action_checksum"],
-            two.extra["action_checksum"]
-        );
-        assert_eq!(report.timings.runs, 3);
-        assert!(report.timings.min_ms > 0.0 && report.timings.min_ms <= report.timings.max_ms);
-        assert!(report.peak_rss_mb.is_some_and(|m| m > 0.0));
-        let json = serde_json::to_value(&report).unwrap();
-        assert!(json["median_ms"].is_number());
-        assert_eq!(json["config"]["sources"], 2);
-        assert_eq!(json["config"]["planner"]["samples"], 300);
-        // Same seed, same actions.
-        let again = bench_planner(&args).unwrap();
-        assert_eq!(
-            report.extra["action_checksum"],
-            again.extra["action_checksum"]
+        // Every optimiser: the same actions on one and on two threads, and again.
+        let mut checksums = Vec::new();
+        for spec in ["cem", "icem", "mppi"] {
+            let args = PlannerBenchArgs {
+                hidden: 8,
+                sources: 2,
+                members: 2,
+                sampling: SamplingArgs {
+                    particles: 2,
+                    propagation: PropagationArg::TsInf,
+                },
+                optimizer: OptimizerArg {
+                    optimizer: crate::cli::optimizer::parse_optimizer(spec).unwrap(),
+                },
+                steps: 3,
+                warmup: 1,
+                seed: 1,
+                threads: 1,
+                json: true,
+            };
+            let report = bench_planner(&args).unwrap();
+            // Sources and members predict in parallel on two threads: the same actions.
+            let two = rayon::ThreadPoolBuilder::new()
+                .num_threads(2)
+                .build()
+                .unwrap()
+                .install(|| bench_planner(&args))
+                .unwrap();
+            assert_eq!(
+                report.extra["action_checksum"], two.extra["action_checksum"],
+                "{spec}"
+            );
+            assert_eq!(report.timings.runs, 3);
+            assert!(report.timings.min_ms > 0.0 && report.timings.min_ms <= report.timings.max_ms);
+            assert!(report.peak_rss_mb.is_some_and(|m| m > 0.0));
+            let json = serde_json::to_value(&report).unwrap();
+            assert!(json["median_ms"].is_number());
+            assert_eq!(json["config"]["sources"], 2);
+            assert_eq!(json["config"]["planner"]["samples"], 300);
+            // CEM's configuration has no optimizer entry (its fingerprint is unchanged).
+            assert_eq!(
+                json["config"]["planner"].get("optimizer").is_some(),
+                spec != "cem"
+            );
+            // Same seed, same actions.
+            let again = bench_planner(&args).unwrap();
+            assert_eq!(
+                report.extra["action_checksum"], again.extra["action_checksum"],
+                "{spec}"
+            );
+            checksums.push(report.extra["action_checksum"].to_string());
+        }
+        assert!(
+            checksums[0] != checksums[1] && checksums[1] != checksums[2],
+            "{checksums:?}"
         );
     }
 

@@ -3,7 +3,9 @@
 use anyhow::{Result, bail};
 use clap::Args;
 use transam_models::ensemble::EnsembleConfig;
-use transam_planner::{CemConfig, Propagation};
+use transam_planner::{CemConfig, Optimizer, Propagation};
+
+use crate::cli::optimizer::parse_optimizer;
 
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
@@ -102,8 +104,9 @@ fn parse_safety_barrier(text: &str) -> Result<f32, String> {
     )
 }
 
-/// The CEM-MPC planner (defaults: the paper's, docs/reference.md "Hyper-parameters", and mbrl-lib's where it is silent:
-/// [`CemConfig::default`]). Every option trades planning time per step for a better plan.
+/// The sampling MPC planner (defaults: the paper's CEM, docs/reference.md
+/// "Hyper-parameters", and mbrl-lib's where it is silent: [`CemConfig::default`]). Every
+/// option trades planning time per step for a better plan.
 #[derive(Debug, Clone, Args)]
 pub struct PlannerArgs {
     /// MPC horizon: steps of the planned action sequence.
@@ -120,6 +123,32 @@ pub struct PlannerArgs {
     pub iterations: usize,
     #[command(flatten)]
     pub sampling: SamplingArgs,
+    #[command(flatten)]
+    pub optimizer: OptimizerArg,
+}
+
+/// The trajectory optimiser: one option whatever it is, so that `--help` does not grow by
+/// an optimiser's worth of flags (client/src/cli/optimizer.rs parses it).
+#[derive(Debug, Clone, Args)]
+pub struct OptimizerArg {
+    /// Trajectory optimiser, as NAME[:KEY=VALUE,...] or @FILE.toml (`name` and the same
+    /// keys).
+    ///
+    /// cem: the paper's, set by --samples, --elites and --iterations.
+    ///
+    /// icem: CEM with colored (time-correlated) noise, a population that decays by
+    /// population_decay_factor each iteration and elites carried across iterations and
+    /// steps: meant to reach CEM's plans from several times fewer model evaluations
+    /// (Pinneri et al. 2020). Keys population, elite_ratio, iterations,
+    /// population_decay_factor, colored_noise_exponent (0 to 5), keep_elite_frac, alpha.
+    ///
+    /// mppi: no elites, every sample weighted by exp(gamma·return) and smoothed in time
+    /// by beta: smooth plans, but gamma must suit the reward's scale. Keys population,
+    /// iterations, gamma (temperature, > 0), sigma, beta.
+    ///
+    /// Defaults (mbrl-lib's) and their sources: docs/method.md "Trajectory optimisers".
+    #[arg(long, help_heading = PLANNER, value_name = "SPEC", default_value = "cem", value_parser = parse_optimizer)]
+    pub optimizer: Optimizer,
 }
 
 /// PETS's trajectory sampling: particles per action sequence and how they propagate.
@@ -170,6 +199,7 @@ impl PlannerArgs {
             iterations: self.iterations,
             particles: self.sampling.particles,
             propagation: self.sampling.propagation.into(),
+            optimizer: self.optimizer.optimizer,
             ..CemConfig::default()
         }
     }

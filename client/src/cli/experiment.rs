@@ -51,6 +51,7 @@ pub struct ExperimentArgs {
 
 pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
     let session = args.session.to_config(Method::Transam, 0);
+    crate::cli::optimizer::check_planner(&session.planner)?;
     let cfg = ExperimentConfig {
         seeds: args.seeds,
         session: session.clone(),

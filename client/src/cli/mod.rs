@@ -7,6 +7,7 @@ pub mod common;
 pub mod demo;
 pub mod experiment;
 pub mod models;
+pub mod optimizer;
 pub mod pull;
 pub mod push;
 pub mod report;

@@ -83,11 +83,7 @@ impl RunArgs {
     /// anything is written, so that an error names the flag (--particles, --samples, …).
     pub fn to_target_run(&self) -> anyhow::Result<TargetRun> {
         let session = self.session.to_config(self.method, self.first_seed);
-        if let Err(transam_planner::PlannerError::InvalidConfig { field, reason }) =
-            session.planner.validate()
-        {
-            anyhow::bail!("--{field}: {reason}");
-        }
+        crate::cli::optimizer::check_planner(&session.planner)?;
         let report = if self.report {
             Some(ReportTo {
                 client: self.registry.client()?,

@@ -454,7 +454,7 @@ fn oracle_outcomes(
     phis: &[f64],
 ) -> anyhow::Result<Vec<Vec<EpisodeSummary>>> {
     let cem = args.planner.cem();
-    cem.validate()?;
+    crate::cli::optimizer::check_planner(&cem)?;
     for &phi in phis {
         transam_sim::check_phi(phi)?;
     }
@@ -521,6 +521,7 @@ fn difficulty(args: DifficultyArgs) -> anyhow::Result<()> {
     for &phi in &phis {
         transam_sim::check_phi(phi)?;
     }
+    crate::cli::optimizer::check_planner(&args.session.planner.cem())?;
     let (pool, jobs) = phi_seed_jobs(args.threads, &phis, args.seeds)?;
     let progress = Progress::new(
         jobs.len() as u64 * args.session.episodes as u64,

@@ -83,6 +83,7 @@ pub fn run(cmd: SourceCommand) -> anyhow::Result<()> {
         SourceCommand::Train(args) => {
             let (env, cell_name) = args.resolve()?;
             let session = args.session.to_config(Method::Scratch, args.seed);
+            crate::cli::optimizer::check_planner(&session.planner)?;
             let mut training = SourceSettings {
                 episodes: args.session.episodes,
                 final_epochs: args.final_epochs,

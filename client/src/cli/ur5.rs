@@ -12,7 +12,7 @@ use clap::{Args, Subcommand};
 use transam_env::Environment;
 use transam_models::ensemble::EnsembleConfig;
 use transam_models::transam::{TransAm, TransAmConfig};
-use transam_planner::{CemConfig, CemPlanner};
+use transam_planner::{CemConfig, CemPlanner, Optimizer};
 use transam_ur5::config::ComputeBudget;
 use transam_ur5::emulator::{Emulator, EmulatorConfig, Event};
 use transam_ur5::{CellConfig, Ur5Env};
@@ -297,18 +297,23 @@ impl PlanningPolicy {
         let model = TransAm::new(models, spec.state_dim, spec.action_dim, &config, seed)
             .context("building the TRANS-AM model")?;
         let cem = CemConfig { seed, ..args.cem() };
+        crate::cli::optimizer::check_planner(&cem)?;
         let planner = CemPlanner::new(cem.clone(), &spec.action_low, &spec.action_high)
             .context("building the planner")?;
+        let optimizer = match cem.optimizer {
+            Optimizer::Cem => format!(
+                "CEM horizon {} samples {} elites {} iterations {}",
+                cem.horizon, cem.samples, cem.elites, cem.iterations
+            ),
+            Optimizer::Icem(c) => format!("iCEM horizon {} {c:?}", cem.horizon),
+            Optimizer::Mppi(c) => format!("MPPI horizon {} {c:?}", cem.horizon),
+        };
         let name = format!(
-            "{} K={} (aux {}x{:?}), CEM horizon {} samples {} elites {} iterations {}",
+            "{} K={} (aux {}x{:?}), {optimizer}",
             method.name(),
             sources.len(),
             aux.members,
             aux.hidden,
-            cem.horizon,
-            cem.samples,
-            cem.elites,
-            cem.iterations
         );
         Ok(PlanningPolicy {
             model,

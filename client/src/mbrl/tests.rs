@@ -102,6 +102,42 @@ fn the_barrier_enters_the_fingerprint_only_when_set() {
     assert_eq!(back.safety_barrier, 0.0);
 }
 
+/// A session planned with the default CEM serialises as before optimisers could be
+/// chosen (so its fingerprint and recorded results are unchanged); `--optimizer icem`
+/// names the optimiser and its parameters, and so fingerprints differently.
+#[test]
+fn the_optimizer_enters_the_fingerprint_only_when_not_cem() {
+    use clap::Parser;
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        session: crate::cli::common::SessionArgs,
+    }
+    let config = |args: &[&str]| {
+        let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
+        cli.session.to_config(Method::Transam, 0)
+    };
+    let instance = transam_env::InstanceDescription {
+        driver: "sim".into(),
+        phi: 0.3,
+        params: serde_json::Map::new(),
+    };
+    let default = config(&[]);
+    let json = serde_json::to_value(&default).unwrap();
+    assert!(json["planner"].get("optimizer").is_none(), "{json}");
+    assert_eq!(
+        crate::mbrl::fingerprint(&default, &instance, &[]).unwrap(),
+        crate::mbrl::fingerprint(&config(&["--optimizer", "cem"]), &instance, &[]).unwrap()
+    );
+    let icem = config(&["--optimizer", "icem:population=150"]);
+    let json = serde_json::to_value(&icem).unwrap();
+    assert_eq!(json["planner"]["optimizer"]["icem"]["population"], 150);
+    assert_ne!(
+        crate::mbrl::fingerprint(&default, &instance, &[]).unwrap(),
+        crate::mbrl::fingerprint(&icem, &instance, &[]).unwrap()
+    );
+}
+
 /// Predicts the gripper and the peg's bottom dropped by this much (su), nothing else
 /// moving: at 0 its error on a transition is the transition's own motion.
 struct Dropped(f32);
