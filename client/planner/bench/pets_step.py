@@ -22,7 +22,8 @@ auxiliary row at 1).
 
 `--optimizer icem` and `--optimizer mppi` swap the CEM for mbrl-lib's iCEM and MPPI with
 the settings of its example configs (pets_icem_cartpole.yaml, pets_mppi_halfcheetah.yaml),
-at the horizon and iteration count above.
+at the horizon and iteration count above; `--set KEY=VALUE` overrides one of them, under
+the names of `transam --optimizer` (population, iterations, elite_ratio, gamma, ...).
 
 Install (a venv; pin mbrl, an unpinned "mbrl" can resolve to an unrelated 0.0.1 package):
 
@@ -68,6 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1, help="PyTorch intra-op threads")
     p.add_argument("--optimizer", choices=["cem", "icem", "mppi"], default="cem")
     p.add_argument("--population", type=int, default=300, help="action sequences per iteration")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an optimiser parameter under transam's name (repeatable)")
     p.add_argument("--propagation", choices=["ts1", "tsinf"], default="ts1",
                    help="TS1: a random member every step; TS-inf: one member per particle")
     p.add_argument("--seed", type=int, default=0)
@@ -77,6 +80,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     for name in ("hidden", "particles", "steps", "models", "threads", "population"):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be at least 1")
+    args.overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--set {item!r} is not KEY=VALUE")
+        try:
+            args.overrides[key.strip()] = float(value)
+        except ValueError:
+            p.error(f"--set {item!r}: {value!r} is not a number")
     return args
 
 
@@ -182,8 +194,23 @@ def never_done(_action: torch.Tensor, next_obs: torch.Tensor) -> torch.Tensor:
     return torch.zeros(next_obs.shape[0], 1, dtype=torch.bool)
 
 
-def optimizer_config(name: str, population: int) -> dict:
+# transam's `--optimizer` names for mbrl-lib's.
+MBRL_NAMES = {"population": "population_size", "iterations": "num_iterations"}
+COUNTS = {"population_size", "num_iterations"}
+
+
+def optimizer_config(name: str, population: int, overrides: dict | None = None) -> dict:
     """mbrl-lib's optimiser settings; the bounds are filled in by TrajectoryOptimizer."""
+    config = base_optimizer_config(name, population)
+    for key, value in (overrides or {}).items():
+        key = MBRL_NAMES.get(key, key)
+        if key not in config or key in ("_target_", "device", "lower_bound", "upper_bound"):
+            raise SystemExit(f"--set {key}: not a parameter of mbrl-lib's {name}")
+        config[key] = int(value) if key in COUNTS else value
+    return config
+
+
+def base_optimizer_config(name: str, population: int) -> dict:
     common = {"num_iterations": ITERATIONS, "population_size": population, "device": "cpu",
               "lower_bound": None, "upper_bound": None}
     if name == "cem":
@@ -207,7 +234,7 @@ def planning_agent(args) -> planning.TrajectoryOptimizerAgent:
         generator=torch.Generator().manual_seed(args.seed),
     )
     agent = planning.TrajectoryOptimizerAgent(
-        omegaconf.OmegaConf.create(optimizer_config(args.optimizer, args.population)),
+        omegaconf.OmegaConf.create(optimizer_config(args.optimizer, args.population, args.overrides)),
         [-ACTION_BOUND] * ACTION_DIM,
         [ACTION_BOUND] * ACTION_DIM,
         planning_horizon=HORIZON,
@@ -256,6 +283,7 @@ def main(argv=None) -> None:
             "min_ms": min(seconds) * 1e3,
             "steps": args.steps,
             "optimizer": args.optimizer, "population": args.population,
+            "overrides": args.overrides,
             "hidden": args.hidden, "particles": args.particles,
             "propagation": args.propagation, "models": args.models, "threads": args.threads,
             "torch": torch.__version__,

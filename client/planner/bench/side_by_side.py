@@ -3,7 +3,9 @@
 
 Runs `transam bench planner --json` and `pets_step.py` (beside this script) alternately (the
 order flips every round), N rounds of each configuration, and prints every round's ratio
-(mbrl-lib time / ours) and their median. The machine is shared and noisy: a figure from
+(mbrl-lib time / ours) and their median. `--optimizer SPEC` (transam's spelling: `cem`,
+`icem`, `mppi:gamma=10`, ...) runs that optimiser on both sides, with the same parameters
+(pets_step.py's defaults are transam's; the spec's keys are passed to it with --set). The machine is shared and noisy: a figure from
 another run is not a ratio, so only ratios measured here, round by round, are quoted.
 
     python3 client/planner/bench/side_by_side.py --rounds 5 --out docs/results/side-by-side
@@ -52,19 +54,41 @@ def venv_python(venv: Path) -> Path:
     return python
 
 
-def ours(binary: str, sources: int, particles: int, steps: int, threads: int) -> dict:
+def split_spec(spec: str) -> tuple[str, dict]:
+    """`icem:population=75,alpha=0.2` → ("icem", {"population": "75", "alpha": "0.2"})."""
+    name, _, params = spec.partition(":")
+    pairs = {}
+    for item in filter(None, (p.strip() for p in params.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep:
+            sys.exit(f"--optimizer: {item!r} is not KEY=VALUE")
+        pairs[key.strip()] = value.strip()
+    return name.strip(), pairs
+
+
+def ours(binary: str, sources: int, particles: int, steps: int, threads: int,
+         optimizer: str) -> dict:
     cmd = [binary, "bench", "planner", "--json", "--sources", str(sources),
-           "--particles", str(particles), "--steps", str(steps), "--threads", str(threads)]
+           "--particles", str(particles), "--steps", str(steps), "--threads", str(threads),
+           "--optimizer", optimizer]
     if particles > 1:
         cmd += ["--propagation", "ts-inf"]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
-def theirs(python: Path, models: int, particles: int, steps: int) -> float:
+def theirs(python: Path, models: int, particles: int, steps: int, optimizer: str) -> float:
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    name, params = split_spec(optimizer)
     cmd = [str(python), str(ANCHOR), "--models", str(models), "--particles", str(particles),
-           "--steps", str(steps), "--threads", "1"]
+           "--steps", str(steps), "--threads", "1", "--optimizer", name]
+    if particles > 1:
+        cmd += ["--propagation", "tsinf"]
+    population = params.pop("population", params.pop("population_size", None))
+    if population is not None:
+        cmd += ["--population", population]
+    for key, value in params.items():
+        cmd += ["--set", f"{key}={value}"]
     out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env).stdout
     return float(out.strip().splitlines()[-1]) * 1e3
 
@@ -80,6 +104,8 @@ def main() -> None:
                    help="comma-separated KxPARTICLES (K sources; particles > 1 use TS-inf)")
     p.add_argument("--threads", default="1",
                    help="comma-separated thread counts for our act() (mbrl-lib always runs on 1)")
+    p.add_argument("--optimizer", default="cem",
+                   help="transam's --optimizer SPEC, run on both sides (cem, icem, mppi:gamma=10, ...)")
     p.add_argument("--no-anchor", action="store_true",
                    help="time only our act() (its fraction of the floor), not mbrl-lib's")
     p.add_argument("--out", type=Path, help="directory for rounds.json and summary.md")
@@ -108,14 +134,14 @@ def main() -> None:
                 got = {}
                 for side in order:
                     if side == "ours":
-                        got["ours"] = ours(args.binary, k, parts, args.steps, t)
+                        got["ours"] = ours(args.binary, k, parts, args.steps, t, args.optimizer)
                     elif python is not None:
-                        got["theirs"] = theirs(python, k + 1, parts, args.steps)
+                        got["theirs"] = theirs(python, k + 1, parts, args.steps, args.optimizer)
                 o = got["ours"]
                 extra = o.get("extra", {})
                 mbrl = got.get("theirs")
                 row = {
-                    "round": r, "sources": k, "particles": parts, "threads": t,
+                    "optimizer": args.optimizer, "round": r, "sources": k, "particles": parts, "threads": t,
                     "first": order[0], "ours_ms": o["median_ms"], "mbrl_ms": mbrl,
                     "ratio": None if mbrl is None else mbrl / o["median_ms"],
                     "act_gflop": extra.get("act_gflop"),
