@@ -162,31 +162,21 @@ impl IcemConfig {
     }
 
     fn validate(&self) -> Result<(), PlannerError> {
-        let bad = |param: &str, reason: String| {
-            Err(PlannerError::config(
-                "optimizer",
-                format!("icem {param}: {reason}"),
-            ))
-        };
-        for (param, value) in [
-            ("population", self.population),
-            ("iterations", self.iterations),
-        ] {
-            if value == 0 {
-                return bad(param, "must be at least 1, got 0".into());
-            }
-        }
-        for (param, value) in [
-            ("elite_ratio", self.elite_ratio),
-            ("population_decay_factor", self.population_decay_factor),
-            ("colored_noise_exponent", self.colored_noise_exponent),
-            ("keep_elite_frac", self.keep_elite_frac),
-            ("alpha", self.alpha),
-        ] {
-            if !value.is_finite() {
-                return bad(param, format!("{value} is not a finite number"));
-            }
-        }
+        let bad = |param: &str, reason: String| Err(optimizer_error("icem", param, reason));
+        check_counts_and_finite(
+            "icem",
+            &[
+                ("population", self.population),
+                ("iterations", self.iterations),
+            ],
+            &[
+                ("elite_ratio", self.elite_ratio),
+                ("population_decay_factor", self.population_decay_factor),
+                ("colored_noise_exponent", self.colored_noise_exponent),
+                ("keep_elite_frac", self.keep_elite_frac),
+                ("alpha", self.alpha),
+            ],
+        )?;
         if !(self.elite_ratio > 0.0 && self.elite_ratio <= 1.0) {
             return bad(
                 "elite_ratio",
@@ -245,6 +235,35 @@ impl IcemConfig {
     }
 }
 
+/// An iCEM or MPPI parameter out of range: reported under the `optimizer` field, the
+/// reason naming the optimiser and the parameter.
+fn optimizer_error(optimizer: &str, param: &str, reason: String) -> PlannerError {
+    PlannerError::config("optimizer", format!("{optimizer} {param}: {reason}"))
+}
+
+/// Counts at least 1 and finite numbers, the checks every optimiser's parameters share.
+fn check_counts_and_finite(
+    optimizer: &str,
+    counts: &[(&str, usize)],
+    numbers: &[(&str, f32)],
+) -> Result<(), PlannerError> {
+    if let Some((param, _)) = counts.iter().find(|(_, v)| *v == 0) {
+        return Err(optimizer_error(
+            optimizer,
+            param,
+            "must be at least 1, got 0".into(),
+        ));
+    }
+    if let Some((param, v)) = numbers.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(optimizer_error(
+            optimizer,
+            param,
+            format!("{v} is not a finite number"),
+        ));
+    }
+    Ok(())
+}
+
 /// MPPI's parameters. Defaults: mbrl-lib's `pets_mppi_halfcheetah.yaml` (the paper's
 /// population of 300 instead of its 350).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -280,29 +299,19 @@ impl Default for MppiConfig {
 
 impl MppiConfig {
     fn validate(&self) -> Result<(), PlannerError> {
-        let bad = |param: &str, reason: String| {
-            Err(PlannerError::config(
-                "optimizer",
-                format!("mppi {param}: {reason}"),
-            ))
-        };
-        for (param, value) in [
-            ("population", self.population),
-            ("iterations", self.iterations),
-        ] {
-            if value == 0 {
-                return bad(param, "must be at least 1, got 0".into());
-            }
-        }
-        for (param, value) in [
-            ("gamma", self.gamma),
-            ("sigma", self.sigma),
-            ("beta", self.beta),
-        ] {
-            if !value.is_finite() {
-                return bad(param, format!("{value} is not a finite number"));
-            }
-        }
+        let bad = |param: &str, reason: String| Err(optimizer_error("mppi", param, reason));
+        check_counts_and_finite(
+            "mppi",
+            &[
+                ("population", self.population),
+                ("iterations", self.iterations),
+            ],
+            &[
+                ("gamma", self.gamma),
+                ("sigma", self.sigma),
+                ("beta", self.beta),
+            ],
+        )?;
         if self.gamma <= 0.0 {
             return bad(
                 "gamma",
