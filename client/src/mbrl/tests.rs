@@ -79,20 +79,23 @@ fn safety_barrier_charges_each_tightened_limit_a_predicted_state_crosses() {
     assert!(ends.iter().all(Option::is_none), "{ends:?}");
 }
 
-/// A session planned without the barrier serialises as before it existed, so its
-/// checkpoint fingerprint and recorded results are unchanged; one with it names it.
-#[test]
-fn the_barrier_enters_the_fingerprint_only_when_set() {
+/// The session `transam run`'s session options `args` describe.
+fn session_from_flags(args: &[&str]) -> SessionConfig {
     use clap::Parser;
     #[derive(Parser)]
     struct Cli {
         #[command(flatten)]
         session: crate::cli::common::SessionArgs,
     }
-    let config = |args: &[&str]| {
-        let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
-        serde_json::to_value(cli.session.to_config(Method::Transam, 0)).unwrap()
-    };
+    let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
+    cli.session.to_config(Method::Transam, 0)
+}
+
+/// A session planned without the barrier serialises as before it existed, so its
+/// checkpoint fingerprint and recorded results are unchanged; one with it names it.
+#[test]
+fn the_barrier_enters_the_fingerprint_only_when_set() {
+    let config = |args: &[&str]| serde_json::to_value(session_from_flags(args)).unwrap();
     let default = config(&[]);
     assert!(default.get("safety_barrier").is_none());
     let set = config(&["--safety-barrier", "0.02"]);
@@ -107,16 +110,7 @@ fn the_barrier_enters_the_fingerprint_only_when_set() {
 /// names the optimiser and its parameters, and so fingerprints differently.
 #[test]
 fn the_optimizer_enters_the_fingerprint_only_when_not_cem() {
-    use clap::Parser;
-    #[derive(Parser)]
-    struct Cli {
-        #[command(flatten)]
-        session: crate::cli::common::SessionArgs,
-    }
-    let config = |args: &[&str]| {
-        let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
-        cli.session.to_config(Method::Transam, 0)
-    };
+    let config = session_from_flags;
     let instance = transam_env::InstanceDescription {
         driver: "sim".into(),
         phi: 0.3,
