@@ -79,20 +79,23 @@ fn safety_barrier_charges_each_tightened_limit_a_predicted_state_crosses() {
     assert!(ends.iter().all(Option::is_none), "{ends:?}");
 }
 
-/// A session planned without the barrier serialises as before it existed, so its
-/// checkpoint fingerprint and recorded results are unchanged; one with it names it.
-#[test]
-fn the_barrier_enters_the_fingerprint_only_when_set() {
+/// The session `transam run`'s session options `args` describe.
+fn session_from_flags(args: &[&str]) -> SessionConfig {
     use clap::Parser;
     #[derive(Parser)]
     struct Cli {
         #[command(flatten)]
         session: crate::cli::common::SessionArgs,
     }
-    let config = |args: &[&str]| {
-        let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
-        serde_json::to_value(cli.session.to_config(Method::Transam, 0)).unwrap()
-    };
+    let cli = Cli::parse_from(std::iter::once("t").chain(args.iter().copied()));
+    cli.session.to_config(Method::Transam, 0)
+}
+
+/// A session planned without the barrier serialises as before it existed, so its
+/// checkpoint fingerprint and recorded results are unchanged; one with it names it.
+#[test]
+fn the_barrier_enters_the_fingerprint_only_when_set() {
+    let config = |args: &[&str]| serde_json::to_value(session_from_flags(args)).unwrap();
     let default = config(&[]);
     assert!(default.get("safety_barrier").is_none());
     let set = config(&["--safety-barrier", "0.02"]);
@@ -100,6 +103,33 @@ fn the_barrier_enters_the_fingerprint_only_when_set() {
     // A recorded configuration without the field reads back as no barrier.
     let back: SessionConfig = serde_json::from_value(default).unwrap();
     assert_eq!(back.safety_barrier, 0.0);
+}
+
+/// A session planned with the default CEM serialises as before optimisers could be
+/// chosen (so its fingerprint and recorded results are unchanged); `--optimizer icem`
+/// names the optimiser and its parameters, and so fingerprints differently.
+#[test]
+fn the_optimizer_enters_the_fingerprint_only_when_not_cem() {
+    let config = session_from_flags;
+    let instance = transam_env::InstanceDescription {
+        driver: "sim".into(),
+        phi: 0.3,
+        params: serde_json::Map::new(),
+    };
+    let default = config(&[]);
+    let json = serde_json::to_value(&default).unwrap();
+    assert!(json["planner"].get("optimizer").is_none(), "{json}");
+    assert_eq!(
+        crate::mbrl::fingerprint(&default, &instance, &[]).unwrap(),
+        crate::mbrl::fingerprint(&config(&["--optimizer", "cem"]), &instance, &[]).unwrap()
+    );
+    let icem = config(&["--optimizer", "icem:population=150"]);
+    let json = serde_json::to_value(&icem).unwrap();
+    assert_eq!(json["planner"]["optimizer"]["icem"]["population"], 150);
+    assert_ne!(
+        crate::mbrl::fingerprint(&default, &instance, &[]).unwrap(),
+        crate::mbrl::fingerprint(&icem, &instance, &[]).unwrap()
+    );
 }
 
 /// Predicts the gripper and the peg's bottom dropped by this much (su), nothing else
