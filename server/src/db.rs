@@ -332,6 +332,15 @@ impl Filter {
         self.placeholder(Arg::Int(v))
     }
 
+    /// Appends ` LIMIT n` with `n` written out, not bound: SQLite re-plans a statement
+    /// whose LIMIT is a parameter each time a value is bound to it, and sqlx clears and
+    /// rebinds every parameter on each use, so a bound LIMIT re-prepared the listing's
+    /// cached statement on every request. `n` is the server's own integer.
+    pub fn limit(&mut self, n: i64) -> &mut Self {
+        self.sql.push_str(&format!(" LIMIT {n}"));
+        self
+    }
+
     pub fn real(&mut self, v: f64) -> &mut Self {
         self.placeholder(Arg::Real(v))
     }

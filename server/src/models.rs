@@ -272,8 +272,17 @@ pub(crate) fn not_found(r: &ModelRef) -> ApiError {
 
 /// Looks a model up by digest or alias.
 pub async fn get(state: &AppState, r: &ModelRef) -> ApiResult<ModelRecord> {
+    // The digest is looked up in a subquery, not as `m.digest = $1` beside the yank's
+    // LEFT JOIN: with that JOIN, SQLite's planner marks the bound digest as one that may
+    // change the plan, and since sqlx clears the bindings before each use, the cached
+    // statement was re-prepared (parsed and planned again) on every request. That took the
+    // GET by digest to half the requests per second of `fb0dcc8`, which had no JOIN
+    // (docs/registry.md, "Read path A/B").
     let (sql, key) = match r {
-        ModelRef::Digest(d) => (format!("{SELECT_MODEL} WHERE m.digest = $1"), d.as_str()),
+        ModelRef::Digest(d) => (
+            format!("{SELECT_MODEL} WHERE m.id = (SELECT id FROM models WHERE digest = $1)"),
+            d.as_str(),
+        ),
         ModelRef::Alias(a) => (
             format!(
                 "{SELECT_MODEL} WHERE m.id = (SELECT model_id FROM model_aliases WHERE alias = $1)"
@@ -522,7 +531,7 @@ pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
     if f.include_yanked != Some(true) {
         q.push(" AND y.model_id IS NULL");
     }
-    q.push(" ORDER BY m.id DESC LIMIT ").int(limit + 1);
+    q.push(" ORDER BY m.id DESC").limit(limit + 1);
     let rows = q.fetch_all(&state.db).await?;
     let mut models = Vec::with_capacity(rows.len());
     let mut last_id = None;

@@ -220,7 +220,7 @@ pub async fn list(state: &AppState, f: &RunFilter) -> ApiResult<RunPage> {
         }
         q.push(" AND status = ").text(v);
     }
-    q.push(" ORDER BY id DESC LIMIT ").int(limit + 1);
+    q.push(" ORDER BY id DESC").limit(limit + 1);
     let ids: Vec<i64> = q
         .fetch_all(&state.db)
         .await?
