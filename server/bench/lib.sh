@@ -10,7 +10,9 @@ BIN=$TARGET/release/transam-registry
 EXAMPLES=$TARGET/release/examples
 WORK=$(mktemp -d)
 SERVER=
-trap '[ -n "$SERVER" ] && kill $SERVER 2>/dev/null; rm -rf "$WORK"' EXIT
+# The EXIT trap; a script that needs more cleanup sets its own trap and calls this from it.
+cleanup() { [ -n "$SERVER" ] && kill $SERVER 2>/dev/null; rm -rf "$WORK"; }
+trap cleanup EXIT
 
 # serve [NAME=VALUE...]: starts `transam-registry serve` on $WORK/data at a free loopback
 # port with these environment variables, waits until it listens and sets SERVER (its pid),
