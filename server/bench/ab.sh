@@ -88,11 +88,8 @@ measure() {
   t0=$(date +%s.%N)
   local uploaders=()
   for c in $(seq 0 7); do
-    ( for i in $(seq 1 20); do
-        curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
-          -H 'Content-Type: application/octet-stream' \
-          --data-binary "@$WORK/models/model-$((c * 20 + i)).safetensors" "$BASE/api/v1/models?cell=ab"
-      done > "$WORK/up-$c.codes" ) &
+    ( for i in $(seq 1 20); do upload_code "$WORK/models/model-$((c * 20 + i)).safetensors" ab; done \
+        > "$WORK/up-$c.codes" ) &
     uploaders+=($!)
   done
   wait "${uploaders[@]}"   # not a bare `wait`: that would wait for the server too

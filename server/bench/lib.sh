@@ -36,3 +36,10 @@ upload() {
   curl -sS -H "Authorization: Bearer $TOKEN" -H 'Content-Type: application/octet-stream' \
     --data-binary "@$1" "$BASE/api/v1/models?cell=$2" | sed 's/.*"digest":"\([0-9a-f]*\)".*/\1/'
 }
+
+# upload_code FILE CELL [BASE]: uploads a model file with $TOKEN to BASE (default $BASE);
+# prints the HTTP status.
+upload_code() {
+  curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
+    -H 'Content-Type: application/octet-stream' --data-binary "@$1" "${3:-$BASE}/api/v1/models?cell=$2"
+}

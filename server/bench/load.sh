@@ -12,8 +12,6 @@ TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data")
 # default) would refuse nearly all of it, so it is off here (TRANSAM_RATE_LIMIT_PER_SEC=0
 # unless the caller set it); every other limit keeps its default.
 serve TRANSAM_RATE_LIMIT_PER_SEC="${TRANSAM_RATE_LIMIT_PER_SEC:-0}"
-up() { curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
-  -H 'Content-Type: application/octet-stream' --data-binary "@$1" "$BASE/api/v1/models?cell=bench"; }
 DIGEST=$(upload "$WORK/models/model-0.safetensors" bench)
 SIZE=$(stat -c %s "$WORK/models/model-0.safetensors")
 sleep 1
@@ -34,7 +32,7 @@ LUA
 # 8 uploaders, 20 distinct models each (files 1..160), in a loop until wrk ends.
 UPLOADERS=()
 for c in $(seq 0 7); do
-  ( for i in $(seq 1 20); do up "$WORK/models/model-$((c * 20 + i)).safetensors"; done > "$WORK/up-$c.codes" ) &
+  ( for i in $(seq 1 20); do upload_code "$WORK/models/model-$((c * 20 + i)).safetensors" bench; done > "$WORK/up-$c.codes" ) &
   UPLOADERS+=($!)
 done
 # Server CPU time (user + system, clock ticks) over the load window: a figure that, unlike

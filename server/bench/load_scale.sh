@@ -108,11 +108,8 @@ measure() {
   t0=$(date +%s.%N)
   for c in $(seq 0 7); do
     ( b=${BASES[$((c % n))]}
-      for i in $(seq 1 5); do
-        curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
-          -H 'Content-Type: application/octet-stream' \
-          --data-binary "@$WORK/models/model-$((c * 5 + i)).safetensors" "$b/api/v1/models?cell=bench"
-      done > "$run/up-$c.codes" ) &
+      for i in $(seq 1 5); do upload_code "$WORK/models/model-$((c * 5 + i)).safetensors" bench "$b"; done \
+        > "$run/up-$c.codes" ) &
     ups+=($!)
   done
   wait "${ups[@]}"
