@@ -10,7 +10,9 @@ BIN=$TARGET/release/transam-registry
 EXAMPLES=$TARGET/release/examples
 WORK=$(mktemp -d)
 SERVER=
-trap '[ -n "$SERVER" ] && kill $SERVER 2>/dev/null; rm -rf "$WORK"' EXIT
+# The EXIT trap; a script that needs more cleanup sets its own trap and calls this from it.
+cleanup() { [ -n "$SERVER" ] && kill $SERVER 2>/dev/null; rm -rf "$WORK"; }
+trap cleanup EXIT
 
 # serve [NAME=VALUE...]: starts `transam-registry serve` on $WORK/data at a free loopback
 # port with these environment variables, waits until it listens and sets SERVER (its pid),
@@ -33,4 +35,11 @@ stop_server() { kill $SERVER; wait $SERVER 2>/dev/null || true; SERVER=; }
 upload() {
   curl -sS -H "Authorization: Bearer $TOKEN" -H 'Content-Type: application/octet-stream' \
     --data-binary "@$1" "$BASE/api/v1/models?cell=$2" | sed 's/.*"digest":"\([0-9a-f]*\)".*/\1/'
+}
+
+# upload_code FILE CELL [BASE]: uploads a model file with $TOKEN to BASE (default $BASE);
+# prints the HTTP status.
+upload_code() {
+  curl -sS -o /dev/null -w '%{http_code}\n' -H "Authorization: Bearer $TOKEN" \
+    -H 'Content-Type: application/octet-stream' --data-binary "@$1" "${3:-$BASE}/api/v1/models?cell=$2"
 }
