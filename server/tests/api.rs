@@ -380,7 +380,7 @@ async fn malformed_model_files_are_rejected_and_nothing_is_stored() {
         ),
         (
             "unsupported_version",
-            with(&|h| h["__metadata__"]["transam.format_version"] = json!("2")),
+            with(&|h| h["__metadata__"]["transam.format_version"] = json!("3")),
         ),
         (
             "missing_metadata_key",
