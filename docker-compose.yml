@@ -2,7 +2,7 @@
 # validated structurally by server/tests/compose.rs only.
 #
 #   docker compose up -d registry
-#   docker compose exec registry transam-registry token create --scope admin --name ops --data /data
+#   docker compose exec registry transam-registry token create --scope admin --principal ops --data /data
 #
 # The `scale` profile (docs/registry.md, "Operating several replicas"): PostgreSQL for the
 # metadata, MinIO for the model bytes, two stateless registry replicas and nginx in front
@@ -10,7 +10,7 @@
 # laptop only), then
 #
 #   docker compose --profile scale up -d lb
-#   docker compose --profile scale run --rm registry-migrate token create --scope admin --name ops
+#   docker compose --profile scale run --rm registry-migrate token create --scope admin --principal ops
 services:
   registry:
     build:
@@ -37,9 +37,9 @@ services:
     stop_signal: SIGTERM
 
   # A simulated cell: the demo flow (two source lines push, the target cell pulls K=2,
-  # learns with TRANS-AM on the simulator, reports) against the registry service. Mint its
-  # token first: docker compose exec registry transam-registry token create
-  #   --scope models:read,models:write,runs:write --name cell --data /data
+  # learns with TRANS-AM on the simulator, reports) against the registry service. It mints
+  # a token for each line and for the cell, so give it an admin token: docker compose exec
+  #   registry transam-registry token create --scope admin --principal ops --data /data
   # then TRANSAM_CELL_TOKEN=tam_... docker compose run --rm cell
   cell:
     build:

@@ -22,7 +22,7 @@ HZ=$(getconf CLK_TCK)
 echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
 for cache in 0 default; do
   rm -rf "$WORK/data"
-  TOKEN=$("$BIN" token create --scope admin --name ab --data "$WORK/data" 2> /dev/null)
+  TOKEN=$("$BIN" token create --scope admin --principal ab --data "$WORK/data" 2> /dev/null)
   if [ "$cache" = 0 ]; then export TRANSAM_BLOB_CACHE_BYTES=0; else unset TRANSAM_BLOB_CACHE_BYTES; fi
   # One client, one token: the per-token rate limit would refuse it (see load.sh).
   serve TRANSAM_RATE_LIMIT_PER_SEC=0

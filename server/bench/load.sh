@@ -7,7 +7,7 @@
 DURATION=${1:-60}
 source "$(dirname "$0")/lib.sh" bench_models
 "$EXAMPLES/bench_models" "$WORK/models" 161 200   # ~1 MB each (hidden 200, 5 members)
-TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data")
+TOKEN=$("$BIN" token create --scope admin --principal bench --data "$WORK/data")
 # The load generator is one client with one token: the per-token rate limit (100/s by
 # default) would refuse nearly all of it, so it is off here (TRANSAM_RATE_LIMIT_PER_SEC=0
 # unless the caller set it); every other limit keeps its default.

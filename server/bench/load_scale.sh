@@ -88,7 +88,7 @@ measure() {
     start_replica "$run/a"
   fi
   local n=${#BASES[@]}
-  TOKEN=$(env "${env[@]}" "$BIN" token create --scope admin --name bench --data "$run/a")
+  TOKEN=$(env "${env[@]}" "$BIN" token create --scope admin --principal bench --data "$run/a")
   local digest
   digest=$(BASE=${BASES[0]} upload "$WORK/models/model-0.safetensors" bench)
   # Warm every replica's blob cache once, as a steady-state registry would be.

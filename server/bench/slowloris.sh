@@ -16,7 +16,7 @@ ROUNDS=${2:-3}
 SLOW=${3:-500}
 source "$(dirname "$0")/lib.sh" bench_models slowloris
 "$EXAMPLES/bench_models" "$WORK/models" 1 200 > /dev/null
-TOKEN=$("$BIN" token create --scope admin --name bench --data "$WORK/data" 2> /dev/null)
+TOKEN=$("$BIN" token create --scope admin --principal bench --data "$WORK/data" 2> /dev/null)
 cat > "$WORK/report.lua" <<'LUA'
 done = function(summary, latency, requests)
   io.write(string.format("RESULT rps=%.1f p50_ms=%.2f p99_ms=%.2f max_ms=%.2f errors_connect=%d errors_read=%d errors_write=%d errors_timeout=%d non2xx=%d\n",

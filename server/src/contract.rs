@@ -14,6 +14,7 @@ use serde_json::{Value, json};
 use transam_registry_api::runs::{METHODS, SELECTION_METHODS};
 
 use crate::auth::Scope;
+use crate::ownership::Action;
 use crate::pagination::{MAX_PAGE_LIMIT, PAGE_TOKEN_PATTERN};
 
 /// A model reference: a digest, or an alias (`[a-z][a-z0-9_-]{0,63}`; one that reads as
@@ -44,6 +45,7 @@ fn rules() -> Vec<(At, Value)> {
     use At::*;
     let text = |max: u32| json!({"pattern": VISIBLE_TEXT, "minLength": 1, "maxLength": max});
     let scopes: Vec<&str> = Scope::ALL.iter().map(|s| s.as_str()).collect();
+    let actions: Vec<&str> = Action::ALL.iter().map(|a| a.as_str()).collect();
     vec![
         (Param("limit"), json!({"minimum": 1, "maximum": MAX_PAGE_LIMIT, "default": 50})),
         (Param("page_token"), json!({"pattern": PAGE_TOKEN_PATTERN})),
@@ -88,6 +90,8 @@ fn rules() -> Vec<(At, Value)> {
         (Schema("ModelPatch/properties/aliases/items"), json!({"pattern": ALIAS})),
         (Schema("YankRequest/properties/reason"), text(500)),
         (Schema("CreateToken/properties/name"), json!({"pattern": NO_CONTROL, "minLength": 1, "maxLength": 100})),
+        (Schema("CreateToken/properties/principal"), json!({"pattern": NO_CONTROL, "minLength": 1, "maxLength": 100})),
+        (ParamOf("list_audit", "action"), json!({"enum": actions})),
         (Schema("CreateToken/properties/scopes"), json!({"minItems": 1})),
         (Schema("CreateToken/properties/scopes/items"), json!({"enum": scopes})),
         (Schema("CreateToken/properties/expires_at"), json!({"format": "date-time"})),
@@ -97,7 +101,7 @@ fn rules() -> Vec<(At, Value)> {
         (Schema("CompleteRun"), json!({"example": {"theta_agg": [[1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]], "row_labels": ["aux"]}})),
         (Schema("ModelPatch"), json!({"example": {"description": "retrained at 40 °C", "tags": ["sim", "peg"]}})),
         (Schema("YankRequest"), json!({"example": {"reason": "trained on a miscalibrated force sensor"}})),
-        (Schema("CreateToken"), json!({"example": {"name": "cell-12", "scopes": ["models:read", "runs:write"], "expires_in_seconds": 2_592_000}})),
+        (Schema("CreateToken"), json!({"example": {"principal": "cell-12", "scopes": ["models:read", "runs:write"], "expires_in_seconds": 2_592_000}})),
     ]
 }
 

@@ -225,6 +225,20 @@ pub async fn all_digests(pool: &Pool) -> Result<HashSet<String>, sqlx::Error> {
         .collect()
 }
 
+/// A transaction that writes: on SQLite it takes the write lock at once (`BEGIN
+/// IMMEDIATE`), so that a transaction that reads before it writes waits for another writer
+/// instead of failing with SQLITE_BUSY when its snapshot is stale; PostgreSQL's rows lock
+/// as they are written.
+pub async fn begin_write(
+    pool: &Pool,
+) -> Result<sqlx::Transaction<'static, sqlx::Any>, sqlx::Error> {
+    if pool.connect_options().database_url.scheme() == "sqlite" {
+        pool.begin_with("BEGIN IMMEDIATE").await
+    } else {
+        pool.begin().await
+    }
+}
+
 /// Serialises the alias changes of concurrent transactions on PostgreSQL (a lock held until
 /// the transaction ends); SQLite serialises every write already.
 pub async fn lock_aliases(conn: &mut Connection) -> Result<(), sqlx::Error> {

@@ -163,6 +163,11 @@ pub mod responses {
         )*};
     }
 
+    /// The token lacks the scope (`insufficient-scope`, `field` `scope`), or what the request would change belongs to another principal (`not-owner`: the detail names the owner and the principal the token acts for); an admin token acts for anyone.
+    #[derive(IntoResponses)]
+    #[response(status = 403, content_type = "application/problem+json")]
+    pub struct NotOwner(pub Problem);
+
     problem_responses! {
         BadRequest = 400,
         Unauthorized = 401,

@@ -11,6 +11,7 @@
 //! never import each other. `backup` is the `backup` and `restore` commands.
 
 pub mod api;
+pub mod audit;
 pub mod auth;
 pub mod backup;
 pub mod blob_cache;
@@ -23,7 +24,9 @@ pub mod extract;
 pub mod limits;
 pub mod metrics;
 pub mod models;
+pub mod ownership;
 pub mod pagination;
+pub mod request_id;
 pub mod router;
 pub mod runs;
 pub mod startup;

@@ -1,4 +1,4 @@
-//! `transam-registry`: serve, migrate, mint tokens, back up and restore.
+//! `transam-registry`: serve, migrate, mint tokens, read the audit log, back up and restore.
 
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -9,8 +9,9 @@ use clap::{Args, Parser, Subcommand};
 use transam_registry::blob_cache::DEFAULT_BLOB_CACHE_BYTES;
 use transam_registry::db::DatabaseUrl;
 use transam_registry::limits::{self, LimitsConfig, RateLimit};
+use transam_registry::ownership::Actor;
 use transam_registry::storage::{BlobStoreSpec, DEFAULT_SWEEP_GRACE};
-use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, auth, tokens};
+use transam_registry::{Config, DEFAULT_MAX_BODY_BYTES, audit, auth, tokens};
 
 #[derive(Parser)]
 #[command(
@@ -168,6 +169,24 @@ enum Command {
         #[command(subcommand)]
         command: TokenCommand,
     },
+    /// Print the audit log, newest first: every write that succeeded and every ownership
+    /// refusal (read from the database, like `token list`).
+    Audit {
+        #[command(flatten)]
+        data: DataArg,
+        /// Only the records of this principal (a line or cell; `cli` for this command line).
+        #[arg(long)]
+        principal: Option<String>,
+        /// Only the records of this object: a model digest, an alias, a run id, a token id.
+        #[arg(long)]
+        object: Option<String>,
+        /// Only the records of this action (e.g. model.yank, run.complete).
+        #[arg(long)]
+        action: Option<String>,
+        /// At most this many records (the newest).
+        #[arg(long, default_value_t = 50)]
+        limit: usize,
+    },
     /// Take a consistent backup of a registry, also while its server runs: the database
     /// snapshot, every model blob it references (verified) and a manifest.
     Backup {
@@ -251,9 +270,14 @@ enum TokenCommand {
         /// Comma-separated scopes: models:read, models:write, runs:write, metrics:read, admin.
         #[arg(long)]
         scope: String,
-        /// Who the token is for (e.g. the cell or factory line).
+        /// The line or cell the token acts for: it uploads models only for this `cell`,
+        /// reports runs only for this `target_cell` and changes only what belongs to it
+        /// (unless it is admin). Required: a token always acts for someone.
         #[arg(long)]
-        name: String,
+        principal: String,
+        /// A label for the token (default: the principal).
+        #[arg(long)]
+        name: Option<String>,
         /// Lifetime: a positive number and a unit s, m, h or d (e.g. 30d); at most ten
         /// years. Without it (or --expires-at) the token never expires.
         #[arg(long, conflicts_with = "expires_at", allow_hyphen_values = true)]
@@ -346,6 +370,24 @@ async fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Token { command } => token_command(command).await?,
+        Command::Audit {
+            data,
+            principal,
+            object,
+            action,
+            limit,
+        } => {
+            let db = data.open().await?;
+            let filter = audit::AuditFilter {
+                principal,
+                object,
+                action,
+                ..audit::AuditFilter::default()
+            };
+            let records = audit_records(&db, filter, limit).await;
+            db.close().await;
+            print!("{}", audit_table(&records?));
+        }
         Command::Backup {
             data,
             blob_store,
@@ -386,6 +428,7 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
         TokenCommand::Create {
             data,
             scope,
+            principal,
             name,
             expires_in,
             expires_at,
@@ -411,17 +454,25 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
                 (None, None) => None,
             };
             let db = data.open().await?;
-            let minted = tokens::mint(&db, &name, &scopes, expiry).await;
+            let new = tokens::NewToken {
+                principal,
+                name,
+                scopes: scopes.clone(),
+                expires_at: expiry,
+            };
+            let minted = tokens::mint(&db, &Actor::cli(), &new).await;
             db.close().await;
             let (id, token) = minted.map_err(|e| match e.field.as_deref() {
-                Some("name") => anyhow::anyhow!("--name: {}", e.detail),
+                Some(field @ ("name" | "principal")) => anyhow::anyhow!("--{field}: {}", e.detail),
                 _ => anyhow::anyhow!("{}", e.detail),
             })?;
+            let name = new.name.as_deref().unwrap_or(&new.principal);
+            let principal = &new.principal;
             let expiry = expiry.map_or("never expires".to_string(), |at| {
                 format!("expires {}", transam_registry::time::rfc3339(at))
             });
             eprintln!(
-                "token {id} {name:?} with scopes [{}], {expiry} (shown once; only its sha256 is stored):",
+                "token {id} {name:?} acting for {principal:?} with scopes [{}], {expiry} (shown once; only its sha256 is stored):",
                 auth::scopes_to_string(&scopes)
             );
             println!("{token}");
@@ -434,7 +485,7 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
         }
         TokenCommand::Revoke { data, id } => {
             let db = data.open().await?;
-            let done = tokens::revoke(&db, id).await;
+            let done = tokens::revoke(&db, &Actor::cli(), id).await;
             db.close().await;
             match done.map_err(|e| anyhow::anyhow!("{}", e.detail))? {
                 tokens::Revocation::Revoked(_) => println!(
@@ -449,6 +500,63 @@ async fn token_command(command: TokenCommand) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The newest `limit` records that match `filter`, page by page.
+async fn audit_records(
+    db: &transam_registry::db::Pool,
+    mut filter: audit::AuditFilter,
+    limit: usize,
+) -> anyhow::Result<Vec<audit::AuditRecord>> {
+    let mut all = Vec::new();
+    while all.len() < limit {
+        let page_size =
+            (limit - all.len()).min(transam_registry::pagination::MAX_PAGE_LIMIT as usize);
+        filter.limit = Some(page_size as u32);
+        let page = audit::list(db, &filter)
+            .await
+            .map_err(|e| match e.field.as_deref() {
+                Some(field @ ("principal" | "object" | "action")) => {
+                    anyhow::anyhow!("--{field}: {}", e.detail)
+                }
+                _ => anyhow::anyhow!("{}", e.detail),
+            })?;
+        all.extend(page.records);
+        match page.next_page_token {
+            Some(t) => filter.page_token = Some(t),
+            None => break,
+        }
+    }
+    Ok(all)
+}
+
+/// The audit records as an aligned table, one line each, header first.
+fn audit_table(records: &[audit::AuditRecord]) -> String {
+    let header = [
+        "ID",
+        "AT",
+        "PRINCIPAL",
+        "TOKEN",
+        "ACTION",
+        "OBJECT",
+        "OUTCOME",
+        "REQUEST",
+        "DETAIL",
+    ];
+    let rows = records.iter().map(|r| {
+        vec![
+            r.id.to_string(),
+            r.at.clone(),
+            r.principal.clone(),
+            r.token_id.map_or("-".to_string(), |t| t.to_string()),
+            r.action.clone(),
+            format!("{} {}", r.object_kind, r.object),
+            r.outcome.clone(),
+            r.request_id.clone().unwrap_or_else(|| "-".to_string()),
+            r.detail.clone(),
+        ]
+    });
+    aligned(header.iter().map(|h| h.to_string()).collect(), rows)
 }
 
 /// Every token, page by page.
@@ -473,27 +581,35 @@ async fn list_all(db: &transam_registry::db::Pool) -> anyhow::Result<Vec<tokens:
 /// The tokens as an aligned table, one line each, header first.
 fn token_table(all: &[tokens::TokenRecord]) -> String {
     let or = |t: &Option<String>, none: &str| t.clone().unwrap_or_else(|| none.to_string());
-    let mut rows = vec![[
-        "ID".to_string(),
-        "NAME".into(),
-        "SCOPES".into(),
-        "CREATED".into(),
-        "LAST USED".into(),
-        "EXPIRES".into(),
-        "REVOKED".into(),
-    ]];
-    for t in all {
-        rows.push([
+    let header = [
+        "ID",
+        "NAME",
+        "PRINCIPAL",
+        "SCOPES",
+        "CREATED",
+        "LAST USED",
+        "EXPIRES",
+        "REVOKED",
+    ];
+    let rows = all.iter().map(|t| {
+        vec![
             t.id.to_string(),
             format!("{:?}", t.name),
+            format!("{:?}", t.principal),
             t.scopes.join(","),
             t.created_at.clone(),
             or(&t.last_used_at, "never"),
             or(&t.expires_at, "never"),
             or(&t.revoked_at, "-"),
-        ]);
-    }
-    let mut widths = [0usize; 7];
+        ]
+    });
+    aligned(header.iter().map(|h| h.to_string()).collect(), rows)
+}
+
+/// `header` and `rows` as columns padded to their widest cell, two spaces apart.
+fn aligned(header: Vec<String>, rows: impl Iterator<Item = Vec<String>>) -> String {
+    let rows: Vec<Vec<String>> = std::iter::once(header).chain(rows).collect();
+    let mut widths = vec![0usize; rows[0].len()];
     for row in &rows {
         for (w, cell) in widths.iter_mut().zip(row) {
             *w = (*w).max(cell.chars().count());
@@ -503,8 +619,8 @@ fn token_table(all: &[tokens::TokenRecord]) -> String {
     for row in &rows {
         let line: Vec<String> = row
             .iter()
-            .zip(widths)
-            .map(|(cell, w)| format!("{cell:<w$}"))
+            .zip(&widths)
+            .map(|(cell, &w)| format!("{cell:<w$}"))
             .collect();
         out.push_str(line.join("  ").trim_end());
         out.push('\n');

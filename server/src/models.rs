@@ -1,7 +1,8 @@
 //! Source models: upload (streamed to a temp file or object of the blob store, validated
 //! by the strict reader, moved to its content address before its row is inserted), listing with filters and keyset pagination, metadata, patching of
 //! the mutable fields (description, tags, aliases). Yanking is `crate::yanks`; every
-//! record read here carries its current yank.
+//! record read here carries its current yank. Uploads and patches follow the ownership
+//! rules of `crate::ownership` and commit with their audit record; reads do neither.
 
 use std::collections::BTreeMap;
 
@@ -13,8 +14,8 @@ use serde::Deserialize;
 use sqlx::Row;
 use utoipa::IntoParams;
 
-use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
+use crate::ownership::{self, Action, Actor, Object, Owner};
 use crate::pagination::{decode_page_token, next_page_token, page_limit};
 use crate::state::AppState;
 use crate::storage::Sha256Hex;
@@ -385,14 +386,26 @@ async fn replace_labels(
 /// validates it, moves it to its content address, then inserts the row. A store that
 /// fails on the way is a 503 `blob-store-unavailable`, and the temp upload is dropped.
 /// Returns whether a new version was created (false: these bytes were already stored).
+///
+/// The `cell` must be the token's principal unless it is admin (a 403 before the body is
+/// read); the row and its `model.upload` audit record commit together. A re-upload of
+/// stored bytes writes nothing, so it records nothing.
 pub async fn upload(
     state: &AppState,
-    caller: &Caller,
+    actor: &Actor,
     params: UploadParams,
     content_length: Option<u64>,
     body: Body,
 ) -> ApiResult<(bool, ModelRecord)> {
     validate_cell("cell", &params.cell)?;
+    let permit = ownership::claim(
+        &state.db,
+        actor,
+        Action::ModelUpload,
+        Object::Cell(params.cell.clone()),
+        Owner::Principal(&params.cell),
+    )
+    .await?;
     let description = params.description.unwrap_or_default();
     validate_description(&description)?;
     let tags = split_tags(params.tags.as_deref());
@@ -445,7 +458,7 @@ pub async fn upload(
         .map(|h| h.to_string())
         .collect::<Vec<_>>()
         .join(",");
-    let mut tx = state.db.begin().await?;
+    let mut tx = crate::db::begin_write(&state.db).await?;
     let inserted = sqlx::query(
         "INSERT INTO models (digest, size_bytes, cell, description, driver, phi, state_dim, \
          action_dim, hidden, ensemble_size, environment, metadata, uploaded_by, created_at) \
@@ -464,7 +477,7 @@ pub async fn upload(
     .bind(ex.ensemble_size as i64)
     .bind(ex.environment.to_string())
     .bind(serde_json::to_string(&ex.metadata).map_err(|e| ApiError::internal(e.to_string()))?)
-    .bind(&caller.name)
+    .bind(&actor.name)
     .bind(crate::time::now_millis())
     .fetch_optional(&mut *tx)
     .await?;
@@ -472,6 +485,10 @@ pub async fn upload(
     let created = inserted.is_some();
     if let Some(row) = inserted {
         insert_labels(&mut tx, row.try_get("id")?, &TAGS, &tags).await?;
+        let detail = format!("cell {}, {size} bytes", params.cell);
+        permit
+            .record(&mut tx, &Object::Model(digest.to_string()), &detail)
+            .await?;
     }
     tx.commit().await?;
     Ok((created, get(state, &ModelRef::Digest(digest)).await?))
@@ -537,8 +554,16 @@ pub async fn list(state: &AppState, f: &ModelFilter) -> ApiResult<ModelPage> {
     })
 }
 
-/// Applies a patch of the mutable fields.
-pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<ModelRecord> {
+/// Applies a patch of the mutable fields, for the model's owner (or admin). Pointing an
+/// alias at the model takes it from the model it named, which needs ownership of that
+/// model too (403 naming its owner, `alias.move`); everything changes in one transaction
+/// with its `model.patch` audit record.
+pub async fn patch(
+    state: &AppState,
+    actor: &Actor,
+    r: &ModelRef,
+    p: ModelPatch,
+) -> ApiResult<ModelRecord> {
     if let Some(d) = &p.description {
         validate_description(d)?;
     }
@@ -554,7 +579,16 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
     }
     let aliases = p.aliases.map(sorted_set);
     let current = get(state, r).await?;
-    let mut tx = state.db.begin().await?;
+    let object = Object::Model(current.digest.clone());
+    let permit = ownership::claim(
+        &state.db,
+        actor,
+        Action::ModelPatch,
+        object.clone(),
+        Owner::Principal(&current.cell),
+    )
+    .await?;
+    let mut tx = crate::db::begin_write(&state.db).await?;
     if aliases.is_some() {
         // Moving aliases between models in two concurrent patches would otherwise lock
         // alias rows in opposite orders (a deadlock on PostgreSQL).
@@ -565,25 +599,84 @@ pub async fn patch(state: &AppState, r: &ModelRef, p: ModelPatch) -> ApiResult<M
         .fetch_one(&mut *tx)
         .await?
         .try_get("id")?;
+    let mut changed = Vec::new();
     if let Some(d) = &p.description {
         sqlx::query("UPDATE models SET description = $1 WHERE id = $2")
             .bind(d)
             .bind(id)
             .execute(&mut *tx)
             .await?;
+        changed.push("description".to_string());
     }
     if let Some(tags) = &tags {
         replace_labels(&mut tx, id, &TAGS, tags).await?;
+        changed.push(format!("tags [{}]", tags.join(",")));
     }
     if let Some(aliases) = &aliases {
+        for alias in aliases {
+            let taken = take_alias(&mut tx, actor, id, alias).await;
+            match taken {
+                Ok(Some(from)) => changed.push(format!("alias {alias} from {from}")),
+                Ok(None) => {}
+                Err(TakeRefused::Refused(refused)) => {
+                    tx.rollback().await?;
+                    return Err(refused.record(&state.db).await);
+                }
+                Err(TakeRefused::Db(e)) => return Err(e.into()),
+            }
+        }
         replace_labels(&mut tx, id, &ALIASES, aliases).await?;
+        changed.push(format!("aliases [{}]", aliases.join(",")));
     }
+    permit.record(&mut tx, &object, &changed.join("; ")).await?;
     tx.commit().await?;
     get(
         state,
         &ModelRef::Digest(Sha256Hex::of_hex(&current.digest)?),
     )
     .await
+}
+
+/// Why an alias could not be taken.
+enum TakeRefused<'a> {
+    Refused(ownership::Refused<'a>),
+    Db(sqlx::Error),
+}
+
+/// Whether `actor` may point `alias` at model `id`, inside the patch's transaction (the
+/// aliases locked): the digest of the model it is taken from, if another has it; refused
+/// when that model belongs to another principal.
+async fn take_alias<'a>(
+    conn: &mut Connection,
+    actor: &'a Actor,
+    id: i64,
+    alias: &str,
+) -> Result<Option<String>, TakeRefused<'a>> {
+    let row = sqlx::query(
+        "SELECT m.id, m.digest, m.cell FROM model_aliases a JOIN models m ON m.id = a.model_id \
+         WHERE a.alias = $1",
+    )
+    .bind(alias)
+    .fetch_optional(&mut *conn)
+    .await
+    .map_err(TakeRefused::Db)?;
+    let Some(row) = row else {
+        return Ok(None);
+    };
+    let column = |c: &str| row.try_get::<String, _>(c).map_err(TakeRefused::Db);
+    if row.try_get::<i64, _>("id").map_err(TakeRefused::Db)? == id {
+        return Ok(None);
+    }
+    let (digest, owner) = (column("digest")?, column("cell")?);
+    // The patch's own permit records the move; this one only says it is allowed.
+    let _allowed = ownership::decide(
+        actor,
+        Action::AliasMove,
+        Object::Alias(alias.to_string()),
+        Owner::Principal(&owner),
+    )
+    .map_err(TakeRefused::Refused)?;
+    Ok(Some(digest))
 }
 
 impl Sha256Hex {

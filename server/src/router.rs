@@ -91,6 +91,7 @@ pub fn router(state: AppState) -> Router {
             crate::metrics::track,
         ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(axum::middleware::from_fn(crate::request_id::tag))
         .layer(SetSensitiveRequestHeadersLayer::new([
             header::AUTHORIZATION,
             header::COOKIE,

@@ -3,7 +3,11 @@
 //! (`transam-registry token create|list|revoke`) and the admin API (`/api/v1/tokens`)
 //! both call these; `crate::auth` turns a request's token into a caller with
 //! [`hash_token`]. Neither the token nor its hash ever leaves this module otherwise: a
-//! [`TokenRecord`] has the id, name, scopes and times only.
+//! [`TokenRecord`] has the id, name, principal, scopes and times only.
+//!
+//! A token acts for one principal: the line or cell it writes for (`crate::ownership`);
+//! its name is a label and defaults to the principal. Minting and revoking are writes on
+//! the audit log like any other (`token.create`, `token.revoke`).
 //!
 //! Times are unix milliseconds in the database (`tokens.created_at`, `expires_at`,
 //! `last_used_at`, `revoked_at`) and RFC 3339 UTC on the wire.
@@ -17,6 +21,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use crate::db::Pool;
 use crate::error::{ApiError, ApiResult};
+use crate::ownership::{Action, Actor, Object, Owner};
 use crate::pagination::{decode_page_token, next_page_token, page_limit};
 use crate::state::AppState;
 use crate::time::{now_millis, rfc3339};
@@ -39,21 +44,40 @@ pub fn generate_token() -> Result<String, getrandom::Error> {
     ))
 }
 
-pub fn validate_token_name(name: &str) -> Result<(), ApiError> {
+/// A token's name or principal (`field`): 1 to 100 printable characters, else a 422
+/// naming it.
+pub fn validate_token_name(field: &str, name: &str) -> Result<(), ApiError> {
     if name.is_empty() || name.chars().count() > 100 || name.chars().any(char::is_control) {
         return Err(ApiError::unprocessable(
-            "name",
-            "a token name must be 1 to 100 printable characters",
+            field,
+            format!("a token's {field} must be 1 to 100 printable characters"),
         ));
     }
     Ok(())
+}
+
+/// A token to mint.
+#[derive(Debug, Clone)]
+pub struct NewToken {
+    /// The line or cell it acts for.
+    pub principal: String,
+    /// Its label; `None`: the principal.
+    pub name: Option<String>,
+    pub scopes: Vec<Scope>,
+    /// Unix ms; `None`: never expires.
+    pub expires_at: Option<i64>,
 }
 
 /// Body of `POST /api/v1/tokens`.
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CreateToken {
-    pub name: String,
+    /// The line or cell the token acts for (1–100 printable characters): it may upload
+    /// models only for this `cell`, create runs only for this `target_cell`, and change
+    /// only what belongs to it, unless it holds `admin`.
+    pub principal: String,
+    /// A label (1–100 printable characters); absent: the principal.
+    pub name: Option<String>,
     /// Any of `models:read`, `models:write`, `runs:write`, `metrics:read`, `admin`.
     pub scopes: Vec<String>,
     /// Lifetime in seconds, 1 to 315360000 (ten years). Absent (and no `expires_at`):
@@ -72,6 +96,7 @@ pub struct CreatedToken {
     /// For `DELETE /api/v1/tokens/{id}`.
     pub id: i64,
     pub name: String,
+    pub principal: String,
     pub scopes: Vec<String>,
     /// RFC 3339 UTC; null: never expires.
     pub expires_at: Option<String>,
@@ -84,6 +109,8 @@ pub struct CreatedToken {
 pub struct TokenRecord {
     pub id: i64,
     pub name: String,
+    /// The line or cell the token acts for.
+    pub principal: String,
     pub scopes: Vec<String>,
     /// RFC 3339 UTC.
     pub created_at: String,
@@ -116,44 +143,77 @@ pub struct TokenFilter {
     pub page_token: Option<String>,
 }
 
-/// Mints a token with `scopes`, expiring at `expires_at` (unix ms; checked with
-/// [`check_expires_at`]) or never; stores its hash and returns the new row's id and the
-/// token (to be shown once).
-pub async fn mint(
-    pool: &Pool,
-    name: &str,
-    scopes: &[Scope],
-    expires_at: Option<i64>,
-) -> ApiResult<(i64, String)> {
-    validate_token_name(name)?;
+/// Mints `new` (its expiry checked with [`check_expires_at`]), stores its hash and the
+/// audit record of the minting by `actor` in one transaction, and returns the new row's id
+/// and the token (to be shown once).
+pub async fn mint(pool: &Pool, actor: &Actor, new: &NewToken) -> ApiResult<(i64, String)> {
+    validate_token_name("principal", &new.principal)?;
+    let name = new.name.as_deref().unwrap_or(&new.principal);
+    validate_token_name("name", name)?;
     let now = now_millis();
-    if let Some(at) = expires_at {
+    if let Some(at) = new.expires_at {
         check_expires_at("expires_at", at, now)?;
     }
+    let permit = claim(pool, actor, Action::TokenCreate, Owner::AdminOnly).await?;
     let token =
         generate_token().map_err(|e| ApiError::internal(format!("no OS randomness: {e}")))?;
+    let scopes = scopes_to_string(&new.scopes);
+    let mut tx = crate::db::begin_write(pool).await?;
     let row = sqlx::query(
-        "INSERT INTO tokens (name, token_hash, scopes, created_at, expires_at) \
-         VALUES ($1, $2, $3, $4, $5) RETURNING id",
+        "INSERT INTO tokens (name, principal, token_hash, scopes, created_at, expires_at) \
+         VALUES ($1, $2, $3, $4, $5, $6) RETURNING id",
     )
     .bind(name)
+    .bind(&new.principal)
     .bind(hash_token(&token))
-    .bind(scopes_to_string(scopes))
+    .bind(&scopes)
     .bind(now)
-    .bind(expires_at)
-    .fetch_one(pool)
+    .bind(new.expires_at)
+    .fetch_one(&mut *tx)
     .await?;
-    Ok((row.try_get("id")?, token))
+    let id: i64 = row.try_get("id")?;
+    let detail = format!(
+        "name {name:?}, principal {:?}, scopes {scopes}",
+        new.principal
+    );
+    permit.record(&mut tx, &Object::Token(id), &detail).await?;
+    tx.commit().await?;
+    Ok((id, token))
 }
 
-/// Mints a token that never expires, stores its hash, returns the token (to be shown
-/// once). [`mint`] is the same with an expiry and the new row's id.
+/// Whether `actor` may change tokens (the admin API and the command line), recorded when not.
+async fn claim<'a>(
+    pool: &Pool,
+    actor: &'a Actor,
+    action: Action,
+    owner: Owner<'_>,
+) -> ApiResult<crate::ownership::Permit<'a>> {
+    crate::ownership::claim(
+        pool,
+        actor,
+        action,
+        Object::Cell(actor.principal.clone()),
+        owner,
+    )
+    .await
+}
+
+/// Mints a token for principal `name` (also its label) that never expires, by the command
+/// line; returns the token (to be shown once). [`mint`] is the same with more choices.
 pub async fn create_token(pool: &Pool, name: &str, scopes: &[Scope]) -> Result<String, ApiError> {
-    mint(pool, name, scopes, None).await.map(|(_, token)| token)
+    let new = NewToken {
+        principal: name.to_string(),
+        name: None,
+        scopes: scopes.to_vec(),
+        expires_at: None,
+    };
+    mint(pool, &Actor::cli(), &new)
+        .await
+        .map(|(_, token)| token)
 }
 
 /// `POST /api/v1/tokens`: checks the request and mints the token.
-pub async fn create(pool: &Pool, req: CreateToken) -> ApiResult<CreatedToken> {
+pub async fn create(pool: &Pool, actor: &Actor, req: CreateToken) -> ApiResult<CreatedToken> {
     let scopes =
         parse_scopes(&req.scopes.join(" ")).map_err(|e| ApiError::unprocessable("scopes", e))?;
     let now = now_millis();
@@ -173,11 +233,18 @@ pub async fn create(pool: &Pool, req: CreateToken) -> ApiResult<CreatedToken> {
         }
         (None, None) => None,
     };
-    let (id, token) = mint(pool, &req.name, &scopes, expires_at).await?;
+    let new = NewToken {
+        name: req.name,
+        principal: req.principal,
+        scopes,
+        expires_at,
+    };
+    let (id, token) = mint(pool, actor, &new).await?;
     Ok(CreatedToken {
         id,
-        name: req.name,
-        scopes: scopes.iter().map(|s| s.as_str().to_string()).collect(),
+        name: new.name.unwrap_or_else(|| new.principal.clone()),
+        principal: new.principal,
+        scopes: new.scopes.iter().map(|s| s.as_str().to_string()).collect(),
         expires_at: expires_at.map(rfc3339),
         token,
     })
@@ -269,6 +336,7 @@ fn record(r: &crate::db::DbRow) -> Result<TokenRecord, sqlx::Error> {
     Ok(TokenRecord {
         id: r.try_get("id")?,
         name: r.try_get("name")?,
+        principal: r.try_get("principal")?,
         scopes: scopes
             .split(' ')
             .filter(|s| !s.is_empty())
@@ -285,7 +353,7 @@ fn record(r: &crate::db::DbRow) -> Result<TokenRecord, sqlx::Error> {
 macro_rules! select_token {
     ($rest:literal) => {
         concat!(
-            "SELECT id, name, scopes, created_at, last_used_at, expires_at, revoked_at \
+            "SELECT id, name, principal, scopes, created_at, last_used_at, expires_at, revoked_at \
              FROM tokens ",
             $rest
         )
@@ -347,21 +415,27 @@ pub enum Revocation {
     AlreadyRevoked(i64),
 }
 
-/// Revokes token `id` in the database (404 when there is none). Revoking a revoked token
-/// changes nothing, so a retried revocation is harmless. Servers that have the token
+/// Revokes token `id` in the database (404 when there is none), by `actor`, with its
+/// audit record in the same transaction. Revoking a revoked token changes nothing (and
+/// records nothing), so a retried revocation is harmless. Servers that have the token
 /// cached refuse it once their entry is older than the cache TTL; [`revoke_in`] also
 /// evicts it from this server's cache at once.
-pub async fn revoke(pool: &Pool, id: i64) -> ApiResult<Revocation> {
+pub async fn revoke(pool: &Pool, actor: &Actor, id: i64) -> ApiResult<Revocation> {
+    let permit = claim(pool, actor, Action::TokenRevoke, Owner::AdminOnly).await?;
     let now = now_millis();
+    let mut tx = crate::db::begin_write(pool).await?;
     let updated =
         sqlx::query("UPDATE tokens SET revoked_at = $1 WHERE id = $2 AND revoked_at IS NULL")
             .bind(now)
             .bind(id)
-            .execute(pool)
+            .execute(&mut *tx)
             .await?;
     if updated.rows_affected() == 1 {
+        permit.record(&mut tx, &Object::Token(id), "").await?;
+        tx.commit().await?;
         return Ok(Revocation::Revoked(now));
     }
+    tx.rollback().await?;
     let row = sqlx::query("SELECT revoked_at FROM tokens WHERE id = $1")
         .bind(id)
         .fetch_optional(pool)
@@ -378,8 +452,8 @@ pub async fn revoke(pool: &Pool, id: i64) -> ApiResult<Revocation> {
 }
 
 /// [`revoke`] by this server (the API): its token cache forgets the token at once.
-pub async fn revoke_in(state: &AppState, id: i64) -> ApiResult<Revocation> {
-    let done = revoke(&state.db, id).await?;
+pub async fn revoke_in(state: &AppState, actor: &Actor, id: i64) -> ApiResult<Revocation> {
+    let done = revoke(&state.db, actor, id).await?;
     state.tokens.evict(id);
     Ok(done)
 }

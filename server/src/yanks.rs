@@ -4,17 +4,18 @@
 //!
 //! `model_yanks` holds the current yank of each yanked model (one row while yanked);
 //! `model_yank_events` records every yank and un-yank in order, with who (the token's name),
-//! when and why. Both change in one transaction whose first statement writes, so two
-//! concurrent yanks of one model cannot both succeed: the second is a 409.
+//! when and why. Only the model's owner or an admin may do either (`crate::ownership`).
+//! Both tables and the audit record change in one transaction whose first statement
+//! writes, so two concurrent yanks of one model cannot both succeed: the second is a 409.
 
 use axum::http::StatusCode;
 use sqlx::Row;
 
 use crate::db::Connection;
 
-use crate::auth::Caller;
 use crate::error::{ApiError, ApiResult};
 use crate::models::{self, ModelRecord, ModelRef};
+use crate::ownership::{self, Action, Actor, Object, Owner, Permit};
 use crate::state::AppState;
 use crate::storage::Sha256Hex;
 
@@ -99,24 +100,44 @@ async fn model_id(conn: &mut Connection, digest: &Sha256Hex) -> ApiResult<i64> {
     }
 }
 
-/// Yanks a model. 404 when no model has this digest, 409 when it is already yanked (the
+/// The permit of `actor` to yank or un-yank (`action`) the model with this digest: its
+/// owner or admin (403 naming the owner otherwise, recorded), 404 naming `ref` when there
+/// is no such model. A model's owner never changes, so it is read before the write.
+async fn claim_model<'a>(
+    state: &AppState,
+    actor: &'a Actor,
+    action: Action,
+    digest: &Sha256Hex,
+) -> ApiResult<Permit<'a>> {
+    let row = sqlx::query("SELECT cell FROM models WHERE digest = $1")
+        .bind(digest.as_str())
+        .fetch_optional(&state.db)
+        .await?
+        .ok_or_else(|| models::not_found(&ModelRef::Digest(digest.clone())))?;
+    let owner: String = row.try_get("cell")?;
+    let object = Object::Model(digest.to_string());
+    ownership::claim(&state.db, actor, action, object, Owner::Principal(&owner)).await
+}
+
+/// Yanks a model, for its owner or admin. 404 when no model has this digest, 409 when it is already yanked (the
 /// first yank's reason stands; un-yank first to change it), 422 for a bad reason.
 pub async fn yank(
     state: &AppState,
-    caller: &Caller,
+    actor: &Actor,
     digest: &Sha256Hex,
     reason: &str,
 ) -> ApiResult<ModelRecord> {
     let reason = validate_reason(reason)?;
+    let permit = claim_model(state, actor, Action::ModelYank, digest).await?;
     let now = crate::time::now_millis();
-    let mut tx = state.db.begin().await?;
+    let mut tx = crate::db::begin_write(&state.db).await?;
     // Writing first takes the write lock before anything is read.
     let inserted = sqlx::query(
         "INSERT INTO model_yanks (model_id, reason, yanked_by, yanked_at) \
          SELECT id, $1, $2, $3 FROM models WHERE digest = $4 ON CONFLICT (model_id) DO NOTHING",
     )
     .bind(reason)
-    .bind(&caller.name)
+    .bind(&actor.name)
     .bind(now)
     .bind(digest.as_str())
     .execute(&mut *tx)
@@ -139,20 +160,19 @@ pub async fn yank(
         };
         return Err(ApiError::new(StatusCode::CONFLICT, "already-yanked", detail).field("ref"));
     }
-    record_event(&mut tx, id, "yank", Some(reason), &caller.name, now).await?;
+    record_event(&mut tx, id, "yank", Some(reason), &actor.name, now).await?;
+    let object = Object::Model(digest.to_string());
+    permit.record(&mut tx, &object, reason).await?;
     tx.commit().await?;
     models::get(state, &ModelRef::Digest(digest.clone())).await
 }
 
-/// Un-yanks a model: listings and source selection see it again. 404 when no model has
+/// Un-yanks a model, for its owner or admin: listings and source selection see it again. 404 when no model has
 /// this digest, 409 when it is not yanked.
-pub async fn unyank(
-    state: &AppState,
-    caller: &Caller,
-    digest: &Sha256Hex,
-) -> ApiResult<ModelRecord> {
+pub async fn unyank(state: &AppState, actor: &Actor, digest: &Sha256Hex) -> ApiResult<ModelRecord> {
+    let permit = claim_model(state, actor, Action::ModelUnyank, digest).await?;
     let now = crate::time::now_millis();
-    let mut tx = state.db.begin().await?;
+    let mut tx = crate::db::begin_write(&state.db).await?;
     let deleted = sqlx::query(
         "DELETE FROM model_yanks WHERE model_id = (SELECT id FROM models WHERE digest = $1)",
     )
@@ -168,7 +188,9 @@ pub async fn unyank(
         )
         .field("ref"));
     }
-    record_event(&mut tx, id, "unyank", None, &caller.name, now).await?;
+    record_event(&mut tx, id, "unyank", None, &actor.name, now).await?;
+    let object = Object::Model(digest.to_string());
+    permit.record(&mut tx, &object, "").await?;
     tx.commit().await?;
     models::get(state, &ModelRef::Digest(digest.clone())).await
 }

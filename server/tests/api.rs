@@ -50,9 +50,9 @@ async fn upload_is_content_addressed_and_idempotent() {
     assert_eq!(m["uploaded_by"], "line-1");
     assert_eq!(m["size_bytes"], bytes.len());
 
-    // Same bytes again (even with other query values): 200, same version, one blob.
+    // Same bytes again (even with another description): 200, same version, one blob.
     let r = reg
-        .upload(bytes.clone(), "cell=line-2&description=second")
+        .upload(bytes.clone(), "cell=line-1&description=second")
         .await;
     assert_eq!(r.status(), 200);
     let again: Value = r.json().await.unwrap();
@@ -71,8 +71,10 @@ async fn list_filters_and_keyset_pagination() {
     for (i, phi) in phis.iter().enumerate() {
         let tags = if *phi < 0.0 { "neg" } else { "pos" };
         let cell = if i % 2 == 0 { "line-a" } else { "line-b" };
+        // The admin uploads for both lines.
         let r = reg
-            .upload(
+            .upload_with(
+                &reg.admin,
                 model_bytes(i as u64, *phi, 8, &[8], 1 + i % 2),
                 &format!("cell={cell}&tags={tags}"),
             )
@@ -81,7 +83,7 @@ async fn list_filters_and_keyset_pagination() {
     }
     // A model with another state dimension.
     assert_eq!(
-        reg.upload(model_bytes(99, 0.0, 4, &[8], 1), "cell=line-c")
+        reg.upload_with(&reg.admin, model_bytes(99, 0.0, 4, &[8], 1), "cell=line-c")
             .await
             .status(),
         201

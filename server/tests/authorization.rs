@@ -10,7 +10,13 @@
 //! naming it (in the header and in the cookie), a token holding exactly that scope → the
 //! request's own, documented 4xx (so the malformation was real and only authorization
 //! hid it).
+//!
+//! Then ownership: every write operation of the document, sent well-formed with a token
+//! of another principal that holds the scope → 403 `not-owner` naming the owner (and a
+//! refused record in the audit log); with the owner's token → its documented success.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
 
 use std::collections::BTreeSet;
 
@@ -32,6 +38,10 @@ const OPEN_UNLESS_FLAGGED: [&str; 5] = [
     "GET /targets",
     "GET /metrics",
 ];
+
+/// Operations any valid token may call, whatever its scopes (the document's bearer
+/// requirement names no scope).
+const ANY_TOKEN: [&str; 1] = ["GET /api/v1/whoami"];
 
 const METHODS: [&str; 5] = ["get", "post", "put", "patch", "delete"];
 
@@ -168,6 +178,16 @@ async fn every_route_checks_the_token_and_its_scope_before_parsing_anything() {
             assert_eq!(op.scope, None, "{name} is public but documents a scope");
             continue;
         }
+        if ANY_TOKEN.contains(&name.as_str()) {
+            assert_eq!(op.scope, None, "{name} documents a scope");
+            let (status, _, body) = malformed(&reg, op, |r| r).await;
+            assert_eq!(status, 401, "{name} without a token: {body}");
+            let anyone = reg.server.token("anyone", &[Scope::MetricsRead]).await;
+            let (status, _, body) = malformed(&reg, op, |r| r.bearer_auth(&anyone)).await;
+            assert_eq!(status, 200, "{name} with a token: {body}");
+            walked += 1;
+            continue;
+        }
         let scope = op.scope.as_deref().unwrap_or_else(|| {
             panic!("{name} documents no bearer scope; list it in PUBLIC if it is meant to be open")
         });
@@ -252,4 +272,135 @@ async fn public_routes_and_the_unflagged_web_view_and_metrics_need_no_token() {
     // A protected one, for contrast.
     let (s, _) = reg.get_json("/api/v1/models", "").await;
     assert_eq!(s, 401);
+}
+
+/// A well-formed write, by operation: path and body (`None`: a model upload), given the
+/// owner's model digest and run id. In the order they are walked (a yank before its
+/// un-yank, episodes before the completion).
+fn write_request(name: &str, digest: &str, run: i64, seed: u64) -> (String, Option<Value>) {
+    use transam_testkit::requests::{episode, run_body};
+    match name {
+        "POST /api/v1/models" => (
+            format!("/api/v1/models?cell=line-1&description=s{seed}"),
+            None,
+        ),
+        "PATCH /api/v1/models/{ref}" => (
+            format!("/api/v1/models/{digest}"),
+            Some(serde_json::json!({"description": "patched"})),
+        ),
+        "PUT /api/v1/models/{ref}/yank" => (
+            format!("/api/v1/models/{digest}/yank"),
+            Some(serde_json::json!({"reason": "walk"})),
+        ),
+        "DELETE /api/v1/models/{ref}/yank" => {
+            (format!("/api/v1/models/{digest}/yank"), Some(Value::Null))
+        }
+        "POST /api/v1/runs" => (
+            "/api/v1/runs".to_string(),
+            Some(run_body("cell-7", 0.0, &[digest.to_string()], "transam")),
+        ),
+        "POST /api/v1/runs/{id}/episodes" => (
+            format!("/api/v1/runs/{run}/episodes"),
+            Some(episode(1, 1.0, false, 10)),
+        ),
+        "POST /api/v1/runs/{id}/complete" => (
+            format!("/api/v1/runs/{run}/complete"),
+            Some(
+                serde_json::json!({"theta_agg": [vec![0.5; 8], vec![0.5; 8]], "row_labels": ["s", "aux"]}),
+            ),
+        ),
+        other => panic!("{other} is a write without a request in write_request: add one"),
+    }
+}
+
+const WRITES: [&str; 7] = [
+    "POST /api/v1/models",
+    "PATCH /api/v1/models/{ref}",
+    "PUT /api/v1/models/{ref}/yank",
+    "DELETE /api/v1/models/{ref}/yank",
+    "POST /api/v1/runs",
+    "POST /api/v1/runs/{id}/episodes",
+    "POST /api/v1/runs/{id}/complete",
+];
+
+#[tokio::test]
+async fn every_write_refuses_another_principal_and_lets_the_owner_through() {
+    let reg = TestRegistry::start().await;
+    let ops = operations();
+    // Every write that is not admin-only (those belong to no principal) is walked.
+    let documented: BTreeSet<String> = ops
+        .iter()
+        .filter(|o| o.method != Method::GET && o.scope.as_deref() != Some("admin"))
+        .map(Operation::name)
+        .collect();
+    assert_eq!(documented, WRITES.iter().map(|w| w.to_string()).collect());
+    let line_2 = reg
+        .server
+        .token("line-2", &[Scope::ModelsWrite, Scope::ModelsRead])
+        .await;
+    let cell_8 = reg
+        .server
+        .token("cell-8", &[Scope::RunsWrite, Scope::ModelsRead])
+        .await;
+    let digest = reg
+        .upload_model(common::model_bytes(1, 0.0, 8, &[8], 1), "cell=line-1")
+        .await;
+    let run = reg
+        .create_run(&transam_testkit::requests::run_body(
+            "cell-7",
+            0.0,
+            std::slice::from_ref(&digest),
+            "transam",
+        ))
+        .await;
+    for (i, name) in WRITES.iter().enumerate() {
+        let op = ops.iter().find(|o| o.name() == *name).unwrap();
+        let (owner, owner_token, other, other_name) = match op.scope.as_deref() {
+            Some("models:write") => ("line-1", &reg.writer, &line_2, "line-2"),
+            Some("runs:write") => ("cell-7", &reg.cell, &cell_8, "cell-8"),
+            s => panic!("{name}: scope {s:?}"),
+        };
+        let send = |token: &str| {
+            let (path, body) = write_request(name, &digest, run, i as u64);
+            let request = reg
+                .http
+                .request(op.method.clone(), reg.url(&path))
+                .bearer_auth(token);
+            let request = match body {
+                None => request
+                    .header("content-type", "application/octet-stream")
+                    .body(common::model_bytes(100 + i as u64, 0.0, 8, &[8], 1)),
+                Some(Value::Null) => request,
+                Some(b) => request.json(&b),
+            };
+            transam_testkit::registry::status_and_json(request)
+        };
+        let (status, body) = send(other).await;
+        assert_eq!(status, 403, "{name} by {other_name}: {body}");
+        assert_eq!(
+            body["type"], "urn:transam:problem:not-owner",
+            "{name}: {body}"
+        );
+        let detail = body["detail"].as_str().unwrap();
+        assert!(
+            detail.contains(owner) && detail.contains(&format!("acts for {other_name}")),
+            "{name}: {detail}"
+        );
+        let (status, body) = send(owner_token).await;
+        assert!(
+            (200..300).contains(&status) && op.statuses.contains(&status),
+            "{name} by {owner}: {status} {body}"
+        );
+    }
+    // Each refusal is on the record, by the principal refused.
+    let (_, page) = reg.get_json("/api/v1/audit?limit=500", &reg.admin).await;
+    let refused: Vec<_> = page["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["outcome"] == "refused")
+        .map(|r| r["principal"].as_str().unwrap())
+        .collect();
+    assert_eq!(refused.len(), WRITES.len(), "{refused:?}");
+    assert!(refused.iter().all(|p| ["line-2", "cell-8"].contains(p)));
 }

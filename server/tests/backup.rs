@@ -166,10 +166,11 @@ async fn check_restored(
     runs.len()
 }
 
-/// Creates a run over `sources` at target `cell-{k}`, appends four episodes and completes it.
-async fn report_run(reg: &TestRegistry, sources: &[String], k: usize) {
+/// Creates a run over `sources` for the cell's own target `cell-7`, appends four episodes
+/// and completes it.
+async fn report_run(reg: &TestRegistry, sources: &[String]) {
     let id = reg
-        .create_run(&run_body(&format!("cell-{k}"), 0.1, sources, "transam"))
+        .create_run(&run_body("cell-7", 0.1, sources, "transam"))
         .await;
     let episodes: Vec<Value> = (1..=4u32)
         .map(|e| episode(e, -10.0 + f64::from(e), e >= 3, 50))
@@ -203,7 +204,7 @@ async fn backup_while_writing_restores_every_model_and_run() {
     }
     let reg = Arc::new(TestRegistry::start().await);
     // Before the writers: three models, one yanked, and a completed run over two.
-    let seeded = upload_models(&reg, 3, 0.2, "seed").await;
+    let seeded = upload_models(&reg, 3, 0.2, "line-1").await;
     let (s, _) = reg
         .send_json(
             Method::PUT,
@@ -213,7 +214,7 @@ async fn backup_while_writing_restores_every_model_and_run() {
         )
         .await;
     assert_eq!(s, 200);
-    report_run(&reg, &seeded[..2], 0).await;
+    report_run(&reg, &seeded[..2]).await;
 
     // Writers: three upload models and two report runs, until the backup has finished
     // (and at least a few of each), so the snapshot is taken while they write.
@@ -223,7 +224,7 @@ async fn backup_while_writing_restores_every_model_and_run() {
     for w in 0..3u64 {
         let (http, url, token) = (
             reg.http.clone(),
-            reg.url("/api/v1/models?cell=writer"),
+            reg.url("/api/v1/models?cell=line-1"),
             reg.writer.clone(),
         );
         let (stop, uploaded) = (Arc::clone(&stop), Arc::clone(&uploaded));
@@ -246,7 +247,7 @@ async fn backup_while_writing_restores_every_model_and_run() {
                 if i >= 2 && stop.load(Ordering::SeqCst) {
                     break;
                 }
-                report_run(&reg, &sources[..1 + (w + i) % 3], 10 * w + i).await;
+                report_run(&reg, &sources[..1 + (w + i) % 3]).await;
             }
         }));
     }
@@ -263,7 +264,10 @@ async fn backup_while_writing_restores_every_model_and_run() {
 
     // The manifest agrees with the backup's files.
     assert_eq!(manifest.format, "transam-registry-backup");
-    assert_eq!(manifest.database.schema_version, 20261215000002);
+    assert_eq!(
+        manifest.database.schema_version,
+        transam_registry::db::latest_schema_version()
+    );
     assert!(manifest.counts["models"] >= 6, "{:?}", manifest.counts);
     assert_eq!(manifest.counts["model_yanks"], 1);
     assert_eq!(manifest.counts["tokens"], 3);
@@ -308,6 +312,18 @@ async fn backup_while_writing_restores_every_model_and_run() {
     let runs = check_restored(&reg, &restored.base_url(), &manifest, true).await;
     let (_, source_runs) = reg.get_json("/api/v1/runs?limit=500", &reg.cell).await;
     assert_eq!(runs, source_runs["runs"].as_array().unwrap().len());
+    // The audit log comes along, record for record.
+    let audit = |base: String| {
+        let (http, admin) = (&reg.http, &reg.admin);
+        async move { all_pages(http, &base, "/api/v1/audit", "records", admin).await }
+    };
+    let (here, there) = (
+        audit(restored.base_url()).await,
+        audit(reg.server.base_url()).await,
+    );
+    assert_eq!(here, there);
+    assert_eq!(manifest.counts["audit_log"], there.len() as u64);
+    assert!(there.iter().any(|r| r["action"] == "model.yank"));
     restored.stop().await;
 }
 

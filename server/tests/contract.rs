@@ -74,7 +74,7 @@ async fn seed(reg: &TestRegistry) {
         .upload_model(model_bytes(1, -0.3, 8, &[8], 1), "cell=line-1&tags=sim")
         .await;
     let b = reg
-        .upload_model(model_bytes(2, 0.3, 8, &[8], 1), "cell=line-2")
+        .upload_model_with(&reg.admin, model_bytes(2, 0.3, 8, &[8], 1), "cell=line-2")
         .await;
     let id = reg
         .create_run(&run_body("cell-7", 0.0, &[a, b], "transam"))
@@ -87,7 +87,7 @@ async fn seed(reg: &TestRegistry) {
     let theta = json!(vec![vec![0.5; 8]; 3]);
     reg.complete_run(id, &theta, &["line-1", "line-2", "aux"])
         .await;
-    reg.create_run(&run_body("cell-8", 0.6, &[], "scratch"))
+    reg.create_run(&run_body("cell-7", 0.6, &[], "scratch"))
         .await;
 }
 

@@ -1,6 +1,8 @@
 //! Crash safety with the real binary: SIGKILL the server in the middle of a slow upload,
 //! restart it, and check that no partial model is visible, `tmp/` is clean, orphan blobs
-//! are gone, and every stored blob matches its digest.
+//! are gone, and every stored blob matches its digest; SIGKILL it under concurrent
+//! writers, and check that every write that survived has its audit record and no record
+//! lacks its write.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -46,14 +48,19 @@ fn start(dir: &Path) -> (Child, String) {
 }
 
 fn token(dir: &Path) -> String {
+    token_for(dir, "models:write,models:read", "line-1")
+}
+
+/// `token create --scope SCOPES --principal PRINCIPAL` in `dir`: the token.
+fn token_for(dir: &Path, scopes: &str, principal: &str) -> String {
     let out = Command::new(BIN)
         .args([
             "token",
             "create",
             "--scope",
-            "models:write,models:read",
-            "--name",
-            "line-1",
+            scopes,
+            "--principal",
+            principal,
             "--data",
         ])
         .arg(dir)
@@ -65,24 +72,47 @@ fn token(dir: &Path) -> String {
 
 /// One HTTP/1.1 request over a fresh socket; returns (status, body).
 fn request(addr: &str, method: &str, path: &str, token: &str, body: &[u8]) -> (u16, Vec<u8>) {
-    let mut s = TcpStream::connect(addr).unwrap();
+    try_request(addr, method, path, token, "application/octet-stream", body)
+        .unwrap_or_else(|e| panic!("{method} {path}: {e}"))
+}
+
+/// [`request`] with a content type, or the I/O error (the server was killed).
+fn try_request(
+    addr: &str,
+    method: &str,
+    path: &str,
+    token: &str,
+    content_type: &str,
+    body: &[u8],
+) -> std::io::Result<(u16, Vec<u8>)> {
+    let mut s = TcpStream::connect(addr)?;
     let head = format!(
         "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\n\
-         Content-Type: application/octet-stream\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+         Content-Type: {content_type}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
         body.len()
     );
-    s.write_all(head.as_bytes()).unwrap();
-    s.write_all(body).unwrap();
+    s.write_all(head.as_bytes())?;
+    s.write_all(body)?;
     let mut resp = Vec::new();
-    s.read_to_end(&mut resp).unwrap();
-    let split = resp.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    s.read_to_end(&mut resp)?;
+    let broken = || std::io::Error::other("no complete response");
+    let split = resp
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .ok_or_else(broken)?;
     let status = String::from_utf8_lossy(&resp[..split])
         .split(' ')
         .nth(1)
-        .unwrap()
-        .parse()
-        .unwrap();
-    (status, resp[split + 4..].to_vec())
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(broken)?;
+    Ok((status, resp[split + 4..].to_vec()))
+}
+
+/// GET `path` with `token`: the JSON answer.
+fn get_json(addr: &str, path: &str, token: &str) -> serde_json::Value {
+    let (status, body) = request(addr, "GET", path, token, b"");
+    assert_eq!(status, 200, "{path}: {}", String::from_utf8_lossy(&body));
+    serde_json::from_slice(&body).unwrap()
 }
 
 fn files_in(dir: &Path) -> Vec<std::path::PathBuf> {
@@ -241,7 +271,7 @@ fn migrate_and_token_cli() {
             "create",
             "--scope",
             "models:delete",
-            "--name",
+            "--principal",
             "x",
             "--data",
         ])
@@ -250,4 +280,150 @@ fn migrate_and_token_cli() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--scope"));
+}
+
+#[test]
+fn sigkill_under_concurrent_writers_leaves_every_write_with_exactly_its_record() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path();
+    let line = token(data);
+    let cell = token_for(data, "models:read,runs:write", "cell-7");
+    let admin = token_for(data, "admin", "ops");
+    let (mut server, addr) = start(data);
+    let (status, body) = request(
+        &addr,
+        "POST",
+        "/api/v1/models?cell=line-1",
+        &line,
+        &model_bytes(1, 0.0, 8, &[16], 1),
+    );
+    assert_eq!(status, 201);
+    let digest = serde_json::from_slice::<serde_json::Value>(&body).unwrap()["digest"].clone();
+    let run = serde_json::json!({"target_cell": "cell-7", "instance": {"driver": "sim", "phi": 0.0},
+        "sources": [digest], "method": "transam", "client_version": "t", "state_dim": 8});
+    let (status, body) = try_request(
+        &addr,
+        "POST",
+        "/api/v1/runs",
+        &cell,
+        "application/json",
+        run.to_string().as_bytes(),
+    )
+    .unwrap();
+    assert_eq!(status, 201, "{}", String::from_utf8_lossy(&body));
+    let run_id = serde_json::from_slice::<serde_json::Value>(&body).unwrap()["id"]
+        .as_i64()
+        .unwrap();
+
+    // Two uploaders (every third upload as another line's, refused), one cell reporting
+    // episodes; all until the server dies under them.
+    let dead = Arc::new(AtomicBool::new(false));
+    let mut writers = Vec::new();
+    for w in 0..2u64 {
+        let (addr, line, dead) = (addr.clone(), line.clone(), Arc::clone(&dead));
+        writers.push(std::thread::spawn(move || {
+            let mut i = 0u64;
+            while !dead.load(Ordering::SeqCst) {
+                i += 1;
+                let cell = if i % 3 == 0 { "line-2" } else { "line-1" };
+                let bytes = model_bytes(1000 * (w + 1) + i, 0.01 * i as f64, 8, &[16], 1);
+                let path = format!("/api/v1/models?cell={cell}");
+                if try_request(
+                    &addr,
+                    "POST",
+                    &path,
+                    &line,
+                    "application/octet-stream",
+                    &bytes,
+                )
+                .is_err()
+                {
+                    break;
+                }
+            }
+        }));
+    }
+    {
+        let (addr, cell, dead) = (addr.clone(), cell.clone(), Arc::clone(&dead));
+        writers.push(std::thread::spawn(move || {
+            let path = format!("/api/v1/runs/{run_id}/episodes");
+            let mut index = 1;
+            while !dead.load(Ordering::SeqCst) {
+                let episode = serde_json::json!({"index": index, "return": 1.0, "success": false, "steps": 5});
+                match try_request(&addr, "POST", &path, &cell, "application/json", episode.to_string().as_bytes()) {
+                    Ok((201, _)) => index += 1,
+                    Ok(_) => {}
+                    Err(_) => break,
+                }
+            }
+        }));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    server.kill().unwrap(); // SIGKILL, mid-write
+    server.wait().unwrap();
+    dead.store(true, Ordering::SeqCst);
+    for w in writers {
+        w.join().unwrap();
+    }
+
+    let (mut server, addr) = start(data);
+    let mut models = Vec::new();
+    let mut page = get_json(&addr, "/api/v1/models?limit=500", &admin);
+    loop {
+        models.extend(
+            page["models"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|m| m["digest"].as_str().unwrap().to_string()),
+        );
+        match page["next_page_token"].as_str() {
+            Some(t) => {
+                page = get_json(
+                    &addr,
+                    &format!("/api/v1/models?limit=500&page_token={t}"),
+                    &admin,
+                )
+            }
+            None => break,
+        }
+    }
+    let mut records = Vec::new();
+    let mut page = get_json(&addr, "/api/v1/audit?limit=500", &admin);
+    loop {
+        records.extend(page["records"].as_array().unwrap().iter().cloned());
+        match page["next_page_token"].as_str() {
+            Some(t) => {
+                page = get_json(
+                    &addr,
+                    &format!("/api/v1/audit?limit=500&page_token={t}"),
+                    &admin,
+                )
+            }
+            None => break,
+        }
+    }
+    let mut uploaded: Vec<String> = records
+        .iter()
+        .filter(|r| r["action"] == "model.upload" && r["outcome"] == "ok")
+        .map(|r| r["object"].as_str().unwrap().to_string())
+        .collect();
+    models.sort();
+    uploaded.sort();
+    assert!(models.len() > 3, "the writers wrote: {}", models.len());
+    assert_eq!(models, uploaded, "each model has exactly its upload record");
+    let episodes = get_json(&addr, &format!("/api/v1/runs/{run_id}"), &admin)["episodes"]
+        .as_array()
+        .unwrap()
+        .len();
+    let recorded = records
+        .iter()
+        .filter(|r| r["action"] == "run.episode" && r["outcome"] == "ok")
+        .count();
+    assert_eq!(episodes, recorded, "each episode has exactly its record");
+    assert!(records.iter().any(|r| r["outcome"] == "refused"));
+    server.kill().unwrap();
+    server.wait().unwrap();
 }

@@ -32,7 +32,7 @@ fn model(seed: u64) -> Vec<u8> {
 async fn upload_head(addr: SocketAddr, token: &str, content_length: usize) -> TcpStream {
     let mut s = TcpStream::connect(addr).await.unwrap();
     let head = format!(
-        "POST /api/v1/models?cell=slow HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\n\
+        "POST /api/v1/models?cell=line-1 HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\n\
          Content-Type: application/octet-stream\r\nContent-Length: {content_length}\r\n\r\n"
     );
     s.write_all(head.as_bytes()).await.unwrap();
@@ -96,7 +96,7 @@ async fn wait_for_temp_files(reg: &TestRegistry, n: usize) {
 async fn still_serves(reg: &TestRegistry, seed: u64) {
     let (status, _) = reg.get_json("/health", "").await;
     assert_eq!(status, 200);
-    assert_eq!(reg.upload(model(seed), "cell=after").await.status(), 201);
+    assert_eq!(reg.upload(model(seed), "cell=line-1").await.status(), 201);
 }
 
 #[tokio::test]
@@ -344,7 +344,7 @@ async fn uploads_beyond_the_cap_get_503_with_retry_after() {
     // The first upload holds the one slot once its temp file exists.
     wait_for_temp_files(&reg, 1).await;
 
-    let r = reg.upload(model(10), "cell=second").await;
+    let r = reg.upload(model(10), "cell=line-1").await;
     assert_eq!(r.status(), 503);
     assert_eq!(r.headers()["retry-after"], "1");
     let p: Value = r.json().await.unwrap();
@@ -363,7 +363,7 @@ async fn uploads_beyond_the_cap_get_503_with_retry_after() {
         .unwrap();
     assert!(buf[..n].starts_with(b"HTTP/1.1 201"), "{:?}", &buf[..n]);
     drop(s);
-    assert_eq!(reg.upload(model(10), "cell=second").await.status(), 201);
+    assert_eq!(reg.upload(model(10), "cell=line-1").await.status(), 201);
     assert_eq!(reg.stored_files(), (2, 0));
 }
 

@@ -51,6 +51,8 @@ async fn every_route_is_documented_and_every_documented_route_exists() {
         "GET /api/v1/tokens",
         "POST /api/v1/tokens",
         "DELETE /api/v1/tokens/{id}",
+        "GET /api/v1/audit",
+        "GET /api/v1/whoami",
         "GET /models/{ref}",
         "GET /runs/{id}",
         "GET /targets",
@@ -88,6 +90,18 @@ async fn every_route_is_documented_and_every_documented_route_exists() {
                     }
                 }
             }
+        }
+    }
+
+    // Every write that a principal owns documents its ownership refusal.
+    for (path, item) in doc["paths"].as_object().unwrap() {
+        for m in ["post", "put", "patch", "delete"] {
+            let Some(op) = item.get(m) else { continue };
+            if op["security"][0]["bearer"][0] == "admin" {
+                continue;
+            }
+            let forbidden = op["responses"]["403"]["description"].as_str().unwrap_or("");
+            assert!(forbidden.contains("not-owner"), "{m} {path}: {forbidden}");
         }
     }
 

@@ -134,7 +134,7 @@ fn migrate_and_tokens_work_on_postgres_from_the_command_line() {
     };
     assert!(run(&["migrate"]).contains("up to date"));
     assert!(run(&["migrate"]).contains("up to date"));
-    let token = run(&["token", "create", "--scope", "admin", "--name", "ops"]);
+    let token = run(&["token", "create", "--scope", "admin", "--principal", "ops"]);
     assert!(token.trim().starts_with("tam_"));
     let list = run(&["token", "list"]);
     assert!(list.contains("\"ops\""), "{list}");

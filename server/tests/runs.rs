@@ -9,8 +9,10 @@ use serde_json::{Value, json};
 use transam_testkit::registry::TestRegistry;
 
 async fn upload(reg: &TestRegistry, seed: u64, phi: f64, d: usize) -> String {
+    // The admin uploads for any line.
     let r = reg
-        .upload(
+        .upload_with(
+            &reg.admin,
             model_bytes(seed, phi, d, &[8], 1),
             &format!("cell=line-{seed}"),
         )

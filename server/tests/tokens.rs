@@ -70,7 +70,7 @@ async fn the_list_is_paginated_shows_last_use_and_never_a_secret() {
     let reg = TestRegistry::start().await;
     let (id, token, created) = create(
         &reg,
-        json!({"name": "cell-9", "scopes": ["models:read"], "expires_in_seconds": 3600}),
+        json!({"principal": "cell-9", "scopes": ["models:read"], "expires_in_seconds": 3600}),
     )
     .await;
     let expires = tokens::parse_rfc3339(created["expires_at"].as_str().unwrap()).unwrap();
@@ -100,6 +100,7 @@ async fn the_list_is_paginated_shows_last_use_and_never_a_secret() {
             "id",
             "last_used_at",
             "name",
+            "principal",
             "revoked_at",
             "scopes"
         ]
@@ -140,7 +141,7 @@ async fn the_list_is_paginated_shows_last_use_and_never_a_secret() {
 async fn revoking_through_the_api_refuses_the_token_at_once_and_again_is_harmless() {
     // The default cache TTL: the API's revocation evicts the entry, so no wait.
     let reg = TestRegistry::start().await;
-    let (id, token, _) = create(&reg, json!({"name": "c", "scopes": ["models:read"]})).await;
+    let (id, token, _) = create(&reg, json!({"principal": "c", "scopes": ["models:read"]})).await;
     assert_eq!(status_with(&reg, &token).await.0, 200);
     let (s, b) = delete(&reg, &format!("/api/v1/tokens/{id}")).await;
     assert_eq!((s, b), (204, Value::Null));
@@ -178,9 +179,15 @@ async fn a_token_revoked_by_another_process_is_refused_within_the_cache_ttl() {
     // What `transam-registry token revoke` does: the database only, no cache eviction.
     let ttl = Duration::from_millis(300);
     let reg = TestRegistry::start_with(|c| c.token_cache_ttl = ttl).await;
-    let (id, token, _) = create(&reg, json!({"name": "c", "scopes": ["models:read"]})).await;
+    let (id, token, _) = create(&reg, json!({"principal": "c", "scopes": ["models:read"]})).await;
     assert_eq!(status_with(&reg, &token).await.0, 200);
-    tokens::revoke(&reg.server.state().db, id).await.unwrap();
+    tokens::revoke(
+        &reg.server.state().db,
+        &transam_registry::ownership::Actor::cli(),
+        id,
+    )
+    .await
+    .unwrap();
     // The entry was cached before the revocation, so after one TTL it is stale.
     tokio::time::sleep(ttl).await;
     let (s, b) = status_with(&reg, &token).await;
@@ -190,15 +197,27 @@ async fn a_token_revoked_by_another_process_is_refused_within_the_cache_ttl() {
     // That is the cache's doing: with an hour-long TTL the revoked token still passes,
     // and with none it is refused at once.
     let reg = TestRegistry::start_with(|c| c.token_cache_ttl = Duration::from_secs(3600)).await;
-    let (id, token, _) = create(&reg, json!({"name": "c", "scopes": ["models:read"]})).await;
+    let (id, token, _) = create(&reg, json!({"principal": "c", "scopes": ["models:read"]})).await;
     assert_eq!(status_with(&reg, &token).await.0, 200);
-    tokens::revoke(&reg.server.state().db, id).await.unwrap();
+    tokens::revoke(
+        &reg.server.state().db,
+        &transam_registry::ownership::Actor::cli(),
+        id,
+    )
+    .await
+    .unwrap();
     assert_eq!(status_with(&reg, &token).await.0, 200);
 
     let reg = TestRegistry::start_with(|c| c.token_cache_ttl = Duration::ZERO).await;
-    let (id, token, _) = create(&reg, json!({"name": "c", "scopes": ["models:read"]})).await;
+    let (id, token, _) = create(&reg, json!({"principal": "c", "scopes": ["models:read"]})).await;
     assert_eq!(status_with(&reg, &token).await.0, 200);
-    tokens::revoke(&reg.server.state().db, id).await.unwrap();
+    tokens::revoke(
+        &reg.server.state().db,
+        &transam_registry::ownership::Actor::cli(),
+        id,
+    )
+    .await
+    .unwrap();
     assert_eq!(status_with(&reg, &token).await.0, 401);
 }
 
@@ -208,7 +227,7 @@ async fn an_expired_token_is_refused_even_from_the_cache() {
     let reg = TestRegistry::start_with(|c| c.token_cache_ttl = Duration::from_secs(3600)).await;
     let (_, token, created) = create(
         &reg,
-        json!({"name": "short", "scopes": ["models:read"], "expires_in_seconds": 3}),
+        json!({"principal": "short", "scopes": ["models:read"], "expires_in_seconds": 3}),
     )
     .await;
     let expires = tokens::parse_rfc3339(created["expires_at"].as_str().unwrap()).unwrap();
@@ -223,7 +242,7 @@ async fn an_expired_token_is_refused_even_from_the_cache() {
     assert!(b["detail"].as_str().unwrap().contains("expired"), "{b}");
 
     // One that expired before its first use (set in the database).
-    let (id, token, _) = create(&reg, json!({"name": "old", "scopes": ["models:read"]})).await;
+    let (id, token, _) = create(&reg, json!({"principal": "old", "scopes": ["models:read"]})).await;
     sqlx_set_expiry(&reg, id, now_millis() - 1000).await;
     let (s, b) = status_with(&reg, &token).await;
     assert_eq!(s, 401, "{b}");
@@ -268,7 +287,7 @@ async fn bad_expiries_are_422_naming_the_field() {
             "expires_at",
         ),
     ] {
-        let mut req = json!({"name": "x", "scopes": ["models:read"]});
+        let mut req = json!({"principal": "x", "scopes": ["models:read"]});
         req.as_object_mut()
             .unwrap()
             .extend(body.as_object().unwrap().clone());
@@ -284,7 +303,7 @@ async fn bad_expiries_are_422_naming_the_field() {
         .post(
             "/api/v1/tokens",
             &reg.admin,
-            &json!({"name": "x", "scopes": ["models:read"], "expires_in_seconds": "30d"}),
+            &json!({"principal": "x", "scopes": ["models:read"], "expires_in_seconds": "30d"}),
         )
         .await;
     assert_eq!(s, 422, "{b}");
@@ -294,12 +313,12 @@ async fn bad_expiries_are_422_naming_the_field() {
     // The longest allowed lifetime and a near absolute expiry are fine.
     create(
         &reg,
-        json!({"name": "decade", "scopes": ["runs:write"], "expires_in_seconds": 315_360_000}),
+        json!({"principal": "decade", "scopes": ["runs:write"], "expires_in_seconds": 315_360_000}),
     )
     .await;
     create(
         &reg,
-        json!({"name": "soon", "scopes": ["metrics:read"], "expires_at": in_years(1)}),
+        json!({"principal": "soon", "scopes": ["metrics:read"], "expires_at": in_years(1)}),
     )
     .await;
 }
@@ -320,9 +339,16 @@ fn cli(dir: &Path, args: &[&str]) -> (bool, String, String) {
     )
 }
 
-/// `token create --scope models:read --name NAME` and `lifetime` (the expiry flags).
+/// `token create --scope models:read --principal NAME` and `lifetime` (the expiry flags).
 fn create_reader(dir: &Path, name: &str, lifetime: &[&str]) -> (bool, String, String) {
-    let mut args = vec!["token", "create", "--scope", "models:read", "--name", name];
+    let mut args = vec![
+        "token",
+        "create",
+        "--scope",
+        "models:read",
+        "--principal",
+        name,
+    ];
     args.extend_from_slice(lifetime);
     cli(dir, &args)
 }
@@ -341,11 +367,23 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
     );
     let (ok, forever, err) = cli(
         dir,
-        &["token", "create", "--scope", "admin", "--name", "ops"],
+        &["token", "create", "--scope", "admin", "--principal", "ops"],
     );
     assert!(ok, "{err}");
     assert!(err.contains("never expires"), "{err}");
     let forever = forever.trim().to_string();
+
+    // No principal, or an empty one: refused naming --principal.
+    let (ok, out, err) = cli(
+        dir,
+        &["token", "create", "--scope", "models:read", "--name", "x"],
+    );
+    assert!(
+        !ok && out.is_empty() && err.contains("--principal"),
+        "{err}"
+    );
+    let (ok, _, err) = create_reader(dir, "", &[]);
+    assert!(!ok && err.contains("--principal"), "{err}");
 
     // Lifetimes that are not one: each refused with a message naming the flag.
     for bad in ["0", "0d", "-5d", "5x", "", "1.5h", "3651d", "d30"] {
@@ -380,6 +418,7 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
     for column in [
         "ID",
         "NAME",
+        "PRINCIPAL",
         "SCOPES",
         "CREATED",
         "LAST USED",
@@ -417,13 +456,44 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
         line.trim_end().ends_with('Z'),
         "revocation time shown: {line}"
     );
+
+    // Every change is on the audit log: two mints and one revocation, newest first, by
+    // the command line; the failed and the repeated ones left nothing.
+    let (ok, audit, err) = cli(dir, &["audit"]);
+    assert!(ok, "{err}");
+    let lines: Vec<&str> = audit.lines().collect();
+    assert_eq!(lines.len(), 4, "{audit}");
+    for column in [
+        "ID",
+        "AT",
+        "PRINCIPAL",
+        "ACTION",
+        "OBJECT",
+        "OUTCOME",
+        "REQUEST",
+    ] {
+        assert!(lines[0].contains(column), "{}", lines[0]);
+    }
+    assert!(
+        lines[1].contains("token.revoke") && lines[1].contains("token 1"),
+        "{audit}"
+    );
+    assert!(
+        lines[2].contains("token.create") && lines[2].contains("\"ops\""),
+        "{audit}"
+    );
+    assert!(lines.iter().skip(1).all(|l| l.contains(" cli ")), "{audit}");
+    let (ok, audit, _) = cli(dir, &["audit", "--action", "token.create", "--limit", "1"]);
+    assert!(ok && audit.lines().count() == 2, "{audit}");
+    let (ok, _, err) = cli(dir, &["audit", "--action", "token.burn"]);
+    assert!(!ok && err.contains("--action"), "{err}");
 }
 
 /// The admin token through the CLI, as an operator mints it.
 fn mint(dir: &Path) -> String {
     let (ok, token, err) = cli(
         dir,
-        &["token", "create", "--scope", "admin", "--name", "ops"],
+        &["token", "create", "--scope", "admin", "--principal", "ops"],
     );
     assert!(ok, "{err}");
     token.trim().to_string()
@@ -472,7 +542,7 @@ fn no_token_appears_in_any_log_line() {
     let created: Value = http
         .post(format!("{base}/api/v1/tokens"))
         .bearer_auth(&admin)
-        .json(&json!({"name": "cell", "scopes": ["runs:write"], "expires_in_seconds": 600}))
+        .json(&json!({"principal": "cell", "scopes": ["runs:write"], "expires_in_seconds": 600}))
         .send()
         .unwrap()
         .json()
@@ -527,7 +597,7 @@ async fn every_scope_can_be_minted_including_metrics_read() {
     for scope in Scope::ALL {
         let (_, token, b) = create(
             &reg,
-            json!({"name": scope.as_str(), "scopes": [scope.as_str()]}),
+            json!({"principal": scope.as_str(), "scopes": [scope.as_str()]}),
         )
         .await;
         assert_eq!(b["scopes"], json!([scope.as_str()]));

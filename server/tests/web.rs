@@ -266,13 +266,14 @@ async fn pages_render_in_headless_chromium() {
             i + 1
         );
         digests.push(
-            reg.upload_model(model_bytes(i as u64, *phi, 8, &[16, 16], 2), &q)
+            reg.upload_model_with(&reg.admin, model_bytes(i as u64, *phi, 8, &[16, 16], 2), &q)
                 .await,
         );
     }
     // User-supplied markup must come out as text.
     let evil: Value = reg
-        .upload(
+        .upload_with(
+            &reg.admin,
             model_bytes(42, 0.9, 8, &[8], 1),
             "cell=%3Cb%3Eevil%3C%2Fb%3E&description=%3Cscript%3Ealert(1)%3C%2Fscript%3E",
         )
@@ -597,7 +598,8 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
     let mut digests = Vec::new();
     for (i, phi) in [-0.3, 0.3].iter().enumerate() {
         let m: Value = reg
-            .upload(
+            .upload_with(
+                &reg.admin,
                 model_bytes(i as u64, *phi, 8, &[8], 1),
                 &format!("cell=line-{}", i + 1),
             )

@@ -27,15 +27,12 @@ fn assert_problem(status: u16, body: &Value, want_status: u16, type_suffix: &str
     );
 }
 
-/// Uploads one model per φ; returns their digests in upload order.
+/// Uploads one model per φ for the writer's line; returns their digests in upload order.
 async fn upload_models(reg: &TestRegistry, phis: &[f64]) -> Vec<String> {
     let mut digests = Vec::new();
     for (i, phi) in phis.iter().enumerate() {
         let r = reg
-            .upload(
-                model_bytes(i as u64, *phi, 8, &[8], 1),
-                &format!("cell=line-{i}"),
-            )
+            .upload(model_bytes(i as u64, *phi, 8, &[8], 1), "cell=line-1")
             .await;
         assert_eq!(r.status(), 201);
         let m: Value = r.json().await.unwrap();

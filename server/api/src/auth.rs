@@ -1,4 +1,20 @@
-//! Token scopes: what a bearer token may do.
+//! Token scopes: what a bearer token may do; and who a token is (`GET /api/v1/whoami`).
+
+use serde::{Deserialize, Serialize};
+
+/// Answer of `GET /api/v1/whoami`: the calling token, so that a cell can check before it
+/// learns that it reports for the cell its token acts for.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct WhoAmI {
+    pub token_id: i64,
+    /// The token's label.
+    pub name: String,
+    /// The line or cell the token acts for: a cell reports runs only for this
+    /// `target_cell`, a line uploads models only for this `cell` (unless `admin`).
+    pub principal: String,
+    pub scopes: Vec<String>,
+}
 
 /// What a token may do. `admin` implies every other scope.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

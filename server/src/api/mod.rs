@@ -4,6 +4,7 @@
 //! response. [`routes`] lists them with their OpenAPI descriptions; [`crate::router`]
 //! assembles the service.
 
+mod audit;
 mod download;
 mod models;
 mod runs;
@@ -16,7 +17,7 @@ use utoipa_axum::routes;
 
 use crate::state::AppState;
 
-/// The routes of `/api/v1` (models, their yanks, runs, tokens), in the order the document lists them.
+/// The routes of `/api/v1` (models, their yanks, runs, tokens, the audit log, whoami), in the order the document lists them.
 pub fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(models::list_models, models::upload_model))
@@ -33,6 +34,8 @@ pub fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(runs::complete_run))
         .routes(routes!(tokens::list_tokens, tokens::create_token))
         .routes(routes!(tokens::revoke_token))
+        .routes(routes!(audit::list_audit))
+        .routes(routes!(audit::whoami))
 }
 
 /// 201 when the request stored something new, 200 when it repeated what was stored.

@@ -10,7 +10,7 @@ use super::created_or_ok;
 use crate::auth::Authorized;
 use crate::auth::scope::{ModelsRead, ModelsWrite};
 use crate::error::responses::{
-    BadRequest, Forbidden, NotFound, PayloadTooLarge, Unauthorized, Unprocessable,
+    BadRequest, Forbidden, NotFound, NotOwner, PayloadTooLarge, Unauthorized, Unprocessable,
     UnsupportedMediaType,
 };
 use crate::error::{ApiError, ApiResult, Problem};
@@ -33,13 +33,14 @@ pub async fn list_models(
 }
 
 /// Upload a model file (raw safetensors bytes). 201 for a new version, 200 when the same
-/// bytes were already stored (idempotent; nothing is written twice).
+/// bytes were already stored (idempotent; nothing is written twice). `cell` must be the
+/// token's principal unless the token is admin (403 `not-owner`).
 #[utoipa::path(post, path = "/api/v1/models", tag = "models", params(UploadParams),
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The safetensors file"),
     security(("bearer" = ["models:write"])),
     responses((status = 201, body = ModelRecord, description = "Stored a new version"),
         (status = 200, body = ModelRecord, description = "These bytes were already stored"),
-        BadRequest, Unauthorized, Forbidden, PayloadTooLarge, UnsupportedMediaType,
+        BadRequest, Unauthorized, NotOwner, PayloadTooLarge, UnsupportedMediaType,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it"),
         (status = 503, body = Problem, content_type = "application/problem+json",
             description = "As many uploads as the registry accepts at once (`--max-concurrent-uploads`) are in progress, `type` `too-many-uploads`; or the blob store or the database does not answer (`blob-store-unavailable`, `database-unavailable`; no row was inserted)",
@@ -66,7 +67,7 @@ pub async fn upload_model(
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.parse::<u64>().ok());
     let (created, record) =
-        models::upload(&state, &auth.caller, params, content_length, body).await?;
+        models::upload(&state, &auth.actor(), params, content_length, body).await?;
     let status = created_or_ok(created);
     let location = format!("/api/v1/models/{}", record.digest);
     Ok((status, [(header::LOCATION, location)], Json(record)).into_response())
@@ -85,18 +86,21 @@ pub async fn get_model(
     Ok(Json(models::get(&state, &ModelRef::parse(&r)?).await?))
 }
 
-/// Change description, tags or aliases (nothing else is mutable).
+/// Change description, tags or aliases (nothing else is mutable): for the model's owner
+/// (its `cell`) or admin. An alias that names a model of another principal cannot be
+/// taken (403 `not-owner` naming its owner).
 #[utoipa::path(patch, path = "/api/v1/models/{ref}", tag = "models",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     request_body = ModelPatch,
     security(("bearer" = ["models:write"])),
-    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, Forbidden, NotFound,
+    responses((status = 200, body = ModelRecord), BadRequest, Unauthorized, NotOwner, NotFound,
         Unprocessable))]
 pub async fn patch_model(
-    _auth: Authorized<ModelsWrite>,
+    auth: Authorized<ModelsWrite>,
     State(state): State<AppState>,
     ApiPath(r): ApiPath<String>,
     ApiJson(p): ApiJson<ModelPatch>,
 ) -> ApiResult<Json<ModelRecord>> {
-    Ok(Json(models::patch(&state, &ModelRef::parse(&r)?, p).await?))
+    let r = ModelRef::parse(&r)?;
+    Ok(Json(models::patch(&state, &auth.actor(), &r, p).await?))
 }

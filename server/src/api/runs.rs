@@ -9,7 +9,7 @@ use super::created_or_ok;
 use crate::auth::Authorized;
 use crate::auth::scope::{ModelsRead, RunsWrite};
 use crate::error::responses::{
-    BadRequest, Conflict, Forbidden, NotFound, Unauthorized, Unprocessable,
+    BadRequest, Conflict, Forbidden, NotFound, NotOwner, Unauthorized, Unprocessable,
 };
 use crate::error::{ApiResult, Problem};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
@@ -28,17 +28,18 @@ pub async fn list_runs(
     Ok(Json(runs::list(&state, &f).await?))
 }
 
-/// Start a transfer run.
+/// Start a transfer run for the token's own cell: `target_cell` must be its principal
+/// unless the token is admin (403 `not-owner`).
 #[utoipa::path(post, path = "/api/v1/runs", tag = "runs", request_body = CreateRun,
     security(("bearer" = ["runs:write"])),
-    responses((status = 201, body = RunRecord), BadRequest, Unauthorized, Forbidden,
+    responses((status = 201, body = RunRecord), BadRequest, Unauthorized, NotOwner,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "Unknown source digest, D mismatch, bad method, bad selection (the field is named)")))]
 pub async fn create_run(
     auth: Authorized<RunsWrite>,
     State(state): State<AppState>,
     ApiJson(c): ApiJson<CreateRun>,
 ) -> ApiResult<Response> {
-    let run = runs::create(&state, &auth.caller, c).await?;
+    let run = runs::create(&state, &auth.actor(), c).await?;
     let location = format!("/api/v1/runs/{}", run.id);
     Ok((
         StatusCode::CREATED,
@@ -62,36 +63,38 @@ pub async fn get_run(
 }
 
 /// Append the next episode (201); repeating the last one identically is idempotent (200);
-/// anything else, or any append to a completed run, is 409.
+/// anything else, or any append to a completed run, is 409. Only for the run's cell
+/// (its `target_cell`) or admin (403 `not-owner`).
 #[utoipa::path(post, path = "/api/v1/runs/{id}/episodes", tag = "runs",
     params(("id" = i64, Path, description = "Run id")),
     request_body = Episode,
     security(("bearer" = ["runs:write"])),
     responses((status = 201, body = RunRecord), (status = 200, body = RunRecord),
-        BadRequest, Unauthorized, Forbidden, NotFound, Conflict, Unprocessable))]
+        BadRequest, Unauthorized, NotOwner, NotFound, Conflict, Unprocessable))]
 pub async fn append_episode(
-    _auth: Authorized<RunsWrite>,
+    auth: Authorized<RunsWrite>,
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     ApiJson(e): ApiJson<Episode>,
 ) -> ApiResult<Response> {
-    let (created, run) = runs::append_episode(&state, id, e).await?;
+    let (created, run) = runs::append_episode(&state, &auth.actor(), id, e).await?;
     let status = created_or_ok(created);
     Ok((status, Json(run)).into_response())
 }
 
-/// Complete a run with θ_agg ((K+1)×D); a completed run is immutable.
+/// Complete a run with θ_agg ((K+1)×D); a completed run is immutable. Only for the run's
+/// cell (its `target_cell`) or admin (403 `not-owner`).
 #[utoipa::path(post, path = "/api/v1/runs/{id}/complete", tag = "runs",
     params(("id" = i64, Path, description = "Run id")),
     request_body = CompleteRun,
     security(("bearer" = ["runs:write"])),
-    responses((status = 200, body = RunRecord), BadRequest, Unauthorized, Forbidden, NotFound, Conflict,
+    responses((status = 200, body = RunRecord), BadRequest, Unauthorized, NotOwner, NotFound, Conflict,
         (status = 422, body = Problem, content_type = "application/problem+json", description = "Wrong matrix shape, non-finite number")))]
 pub async fn complete_run(
-    _auth: Authorized<RunsWrite>,
+    auth: Authorized<RunsWrite>,
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
     ApiJson(c): ApiJson<CompleteRun>,
 ) -> ApiResult<Json<RunRecord>> {
-    Ok(Json(runs::complete(&state, id, c).await?))
+    Ok(Json(runs::complete(&state, &auth.actor(), id, c).await?))
 }

@@ -19,11 +19,11 @@ use crate::tokens::{self, CreateToken, CreatedToken, TokenFilter, TokenPage};
     security(("bearer" = ["admin"])),
     responses((status = 201, body = CreatedToken), BadRequest, Unauthorized, Forbidden, Unprocessable))]
 pub async fn create_token(
-    _auth: Authorized<Admin>,
+    auth: Authorized<Admin>,
     State(state): State<AppState>,
     ApiJson(req): ApiJson<CreateToken>,
 ) -> ApiResult<Response> {
-    let created = tokens::create(&state.db, req).await?;
+    let created = tokens::create(&state.db, &auth.actor(), req).await?;
     Ok((StatusCode::CREATED, Json(created)).into_response())
 }
 
@@ -48,10 +48,10 @@ pub async fn list_tokens(
     responses((status = 204, description = "Revoked (now or before)"),
         BadRequest, Unauthorized, Forbidden, NotFound))]
 pub async fn revoke_token(
-    _auth: Authorized<Admin>,
+    auth: Authorized<Admin>,
     State(state): State<AppState>,
     ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<StatusCode> {
-    tokens::revoke_in(&state, id).await?;
+    tokens::revoke_in(&state, &auth.actor(), id).await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -18,11 +18,19 @@ use crate::error::ApiError;
 pub struct Caller {
     /// The token's row id.
     pub id: i64,
+    /// The token's label.
     pub name: String,
+    /// The line or cell the token acts for (`crate::ownership`).
+    pub principal: String,
     pub scopes: Vec<Scope>,
 }
 
 impl Caller {
+    /// Whether the token holds `admin`, which acts for every principal.
+    pub fn is_admin(&self) -> bool {
+        self.scopes.contains(&Scope::Admin)
+    }
+
     pub fn has(&self, scope: Scope) -> bool {
         self.scopes.contains(&Scope::Admin) || self.scopes.contains(&scope)
     }
@@ -127,12 +135,14 @@ mod tests {
         let c = Caller {
             id: 1,
             name: "a".into(),
+            principal: "a".into(),
             scopes: vec![Scope::Admin],
         };
         assert!(Scope::ALL.iter().all(|&s| c.has(s)));
         let r = Caller {
             id: 2,
             name: "r".into(),
+            principal: "r".into(),
             scopes: vec![Scope::ModelsRead],
         };
         assert!(!r.has(Scope::ModelsWrite));
@@ -148,6 +158,7 @@ mod tests {
             caller: Caller {
                 id: 7,
                 name: "c".into(),
+                principal: "c".into(),
                 scopes: vec![Scope::ModelsRead],
             },
             expires_at: None,

@@ -15,6 +15,7 @@ use sqlx::Row;
 
 use crate::db::Pool;
 use crate::error::ApiError;
+use crate::ownership::Actor;
 use crate::state::{AppState, Config};
 use crate::tokens::hash_token;
 
@@ -119,7 +120,7 @@ async fn lookup(db: &Pool, hash: &str) -> Result<CachedToken, Refusal> {
     };
     let row = crate::db::read(|| {
         sqlx::query(
-            "SELECT id, name, scopes, expires_at, last_used_at, revoked_at FROM tokens \
+            "SELECT id, name, principal, scopes, expires_at, last_used_at, revoked_at FROM tokens \
              WHERE token_hash = $1",
         )
         .bind(hash)
@@ -145,6 +146,7 @@ async fn lookup(db: &Pool, hash: &str) -> Result<CachedToken, Refusal> {
         caller: Caller {
             id: row.try_get("id").map_err(internal)?,
             name: row.try_get("name").map_err(internal)?,
+            principal: row.try_get("principal").map_err(internal)?,
             scopes: scopes.split(' ').filter_map(Scope::parse).collect(),
         },
         expires_at: row.try_get("expires_at").map_err(internal)?,
@@ -156,11 +158,22 @@ async fn lookup(db: &Pool, hash: &str) -> Result<CachedToken, Refusal> {
 /// The caller of a request if its token is valid and holds `scope` (or admin); otherwise
 /// the 401/403 problem, counted in the metrics by reason.
 pub async fn authorize(state: &AppState, parts: &Parts, scope: Scope) -> Result<Caller, ApiError> {
+    authorize_for(state, parts, Some(scope)).await
+}
+
+/// [`authorize`], with `None`: any valid token.
+async fn authorize_for(
+    state: &AppState,
+    parts: &Parts,
+    scope: Option<Scope>,
+) -> Result<Caller, ApiError> {
     let outcome = async {
         let token = token_from_parts(parts)?
             .ok_or_else(|| Refusal::unauthorized("missing", "a bearer token is required"))?;
         let caller = authenticate(state, &token).await?;
-        if !caller.has(scope) {
+        if let Some(scope) = scope
+            && !caller.has(scope)
+        {
             return Err(Refusal {
                 reason: "insufficient-scope",
                 error: caller.lacks(scope),
@@ -209,7 +222,16 @@ pub mod scope {
 #[derive(Debug)]
 pub struct Authorized<S: RequiredScope> {
     pub caller: Caller,
+    /// The request's `x-request-id` (`crate::request_id`).
+    pub request_id: Option<String>,
     scope: PhantomData<fn() -> S>,
+}
+
+impl<S: RequiredScope> Authorized<S> {
+    /// The caller as the writer of an audit record and the subject of the ownership rules.
+    pub fn actor(&self) -> Actor {
+        Actor::of(&self.caller, self.request_id.clone())
+    }
 }
 
 impl<S: RequiredScope> FromRequestParts<AppState> for Authorized<S> {
@@ -217,10 +239,30 @@ impl<S: RequiredScope> FromRequestParts<AppState> for Authorized<S> {
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
         let caller = authorize(state, parts, S::SCOPE).await?;
+        let request_id = parts
+            .extensions
+            .get::<crate::request_id::RequestId>()
+            .map(|r| r.0.clone());
         Ok(Authorized {
             caller,
+            request_id,
             scope: PhantomData,
         })
+    }
+}
+
+/// The request's caller, authenticated, whatever its scopes (`GET /api/v1/whoami`).
+#[derive(Debug)]
+pub struct Authenticated {
+    pub caller: Caller,
+}
+
+impl FromRequestParts<AppState> for Authenticated {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        let caller = authorize_for(state, parts, None).await?;
+        Ok(Authenticated { caller })
     }
 }
 

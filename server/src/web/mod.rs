@@ -3,9 +3,10 @@
 //! `Config::web_requires_token` (then `Authorization: Bearer` or a `transam_token`
 //! cookie with `models:read`, checked by the [`WebViewer`] extractor that comes first in
 //! every page, before the query or path is parsed). Pages read through the domain functions the API calls
-//! (`models::list/get`, `yanks::history`, `runs::list/get/targets`); there is no SQL here.
+//! (`models::list/get`, `yanks::history`, `runs::list/get/targets`, `audit::history`); there is no SQL here.
 //! A yanked model is marked wherever it is shown: its page, the model list (which shows
-//! it only with "include yanked"), and the sources of every run that used it.
+//! it only with "include yanked"), and the sources of every run that used it. A model's
+//! page and a run's page show their history from the audit log ([`history_table`]).
 //!
 //! This module holds what every page shares (escaping, the frame, small formatters); each
 //! page has its own file: `model_pages` (the list and one model), `run_page`,
@@ -34,6 +35,33 @@ pub fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(model_pages::model_page))
         .routes(routes!(run_page::run_page))
         .routes(routes!(target_page::targets_page))
+}
+
+/// An object's audit records as the "History" section of its page (nothing when there
+/// are none): when, who, what, the outcome and the detail, newest first.
+fn history_table(records: &[crate::audit::AuditRecord]) -> String {
+    if records.is_empty() {
+        return String::new();
+    }
+    let mut b = String::from(
+        "<h2>History</h2><table id=\"history\"><thead><tr><th>when</th><th>principal</th>\
+         <th>action</th><th>outcome</th><th>detail</th><th>request</th></tr></thead><tbody>",
+    );
+    for r in records {
+        let _ = write!(
+            b,
+            "<tr class=\"audit-{outcome}\"><td>{}</td><td>{}</td><td>{}</td><td>{outcome}</td>\
+             <td>{}</td><td><code>{}</code></td></tr>",
+            esc(&r.at),
+            esc(&r.principal),
+            esc(&r.action),
+            esc(&r.detail),
+            esc(r.request_id.as_deref().unwrap_or("—")),
+            outcome = esc(&r.outcome),
+        );
+    }
+    b.push_str("</tbody></table>");
+    b
 }
 
 /// HTML-escapes text for element content and attribute values.

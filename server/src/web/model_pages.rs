@@ -5,12 +5,13 @@ use std::fmt::Write;
 use axum::extract::State;
 use axum::response::Response;
 
-use super::{esc, fmt_phi, page, qv, short, yanked_mark};
+use super::{esc, fmt_phi, history_table, page, qv, short, yanked_mark};
 use crate::auth::WebViewer;
 use crate::error::ApiResult;
 use crate::error::responses::{BadRequest, Forbidden, NotFound, Unauthorized};
 use crate::extract::{ApiPath, FormQuery};
 use crate::models::{self, ModelFilter, ModelRef};
+use crate::ownership::Object;
 use crate::runs;
 use crate::state::AppState;
 use crate::yanks;
@@ -237,5 +238,7 @@ pub(super) async fn model_page(
         }
         b.push_str("</tbody></table>");
     }
+    let audit = crate::audit::history(&state.db, &Object::Model(m.digest.clone())).await?;
+    b.push_str(&history_table(&audit));
     Ok(page(&format!("Model {}", short(&m.digest)), false, &b))
 }

@@ -1,5 +1,5 @@
 //! One run's page (`/runs/{id}`): θ_agg heatmap, return curve, the source selection and
-//! the episodes.
+//! the episodes, and its history from the audit log.
 
 use std::fmt::Write;
 
@@ -7,12 +7,14 @@ use axum::extract::State;
 use axum::response::Response;
 
 use super::{
-    esc, first_success_text, fmt_phi, page, qv, row_labels, short, state_names, svg, yanked_mark,
+    esc, first_success_text, fmt_phi, history_table, page, qv, row_labels, short, state_names, svg,
+    yanked_mark,
 };
 use crate::auth::WebViewer;
 use crate::error::ApiResult;
 use crate::error::responses::{BadRequest, Forbidden, NotFound, Unauthorized};
 use crate::extract::ApiPath;
+use crate::ownership::Object;
 use crate::runs::{self, RunSelection};
 use crate::state::AppState;
 
@@ -174,5 +176,7 @@ pub(super) async fn run_page(
         );
     }
     b.push_str("</tbody></table>");
+    let audit = crate::audit::history(&state.db, &Object::Run(id)).await?;
+    b.push_str(&history_table(&audit));
     Ok(page(&format!("Run {id}"), running, &b))
 }

@@ -107,7 +107,8 @@ pub struct TestRegistry {
     pub dir: tempfile::TempDir,
     pub server: Server,
     pub http: reqwest::Client,
-    /// Tokens: admin, factory line (models:write + models:read), cell (models:read + runs:write).
+    /// Tokens: admin, factory line `line-1` (models:write + models:read), cell `cell-7`
+    /// (models:read + runs:write); each acts for its name.
     pub admin: String,
     pub writer: String,
     pub cell: String,
@@ -142,10 +143,16 @@ impl TestRegistry {
         format!("{}{path}", self.server.base_url())
     }
 
-    /// POSTs a model file with the writer's token.
+    /// POSTs a model file with the writer's token (principal `line-1`: its uploads are
+    /// for `cell=line-1`).
     pub async fn upload(&self, bytes: Vec<u8>, query: &str) -> reqwest::Response {
+        self.upload_with(&self.writer, bytes, query).await
+    }
+
+    /// POSTs a model file with `token` (the admin's uploads for any `cell`).
+    pub async fn upload_with(&self, token: &str, bytes: Vec<u8>, query: &str) -> reqwest::Response {
         let url = self.url(&format!("/api/v1/models?{query}"));
-        crate::requests::model_upload(&self.http, url, &self.writer, bytes)
+        crate::requests::model_upload(&self.http, url, token, bytes)
             .send()
             .await
             .unwrap()
@@ -182,7 +189,12 @@ impl TestRegistry {
     /// [`upload`](Self::upload)s a model file that must be accepted (201, or 200 when the
     /// same bytes are already stored): its digest.
     pub async fn upload_model(&self, bytes: Vec<u8>, query: &str) -> String {
-        let r = self.upload(bytes, query).await;
+        self.upload_model_with(&self.writer, bytes, query).await
+    }
+
+    /// [`upload_model`](Self::upload_model) with `token`.
+    pub async fn upload_model_with(&self, token: &str, bytes: Vec<u8>, query: &str) -> String {
+        let r = self.upload_with(token, bytes, query).await;
         let status = r.status().as_u16();
         let body: serde_json::Value = r.json().await.unwrap();
         assert!(

@@ -47,9 +47,15 @@ impl TestRegistry {
         assert_eq!(s, 200, "complete refused: {b}");
     }
 
-    /// Asks for a token `name` with these scopes, as `as_token`: the status and the answer.
-    pub async fn post_token(&self, as_token: &str, name: &str, scopes: &[&str]) -> (u16, Value) {
-        let body = json!({"name": name, "scopes": scopes});
+    /// Asks for a token acting for `principal` (also its name) with these scopes, as
+    /// `as_token`: the status and the answer.
+    pub async fn post_token(
+        &self,
+        as_token: &str,
+        principal: &str,
+        scopes: &[&str],
+    ) -> (u16, Value) {
+        let body = json!({"principal": principal, "scopes": scopes});
         self.post("/api/v1/tokens", as_token, &body).await
     }
 
