@@ -33,7 +33,8 @@ async fn download(
 fn comparable(h: &HeaderMap) -> Vec<(String, String)> {
     let mut v: Vec<(String, String)> = h
         .iter()
-        .filter(|(k, _)| *k != "date")
+        // The date and each response's own request id differ by nature.
+        .filter(|(k, _)| *k != "date" && *k != "x-request-id")
         .map(|(k, v)| (k.to_string(), v.to_str().unwrap().to_string()))
         .collect();
     v.sort();

@@ -597,12 +597,9 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
     let reg = TestRegistry::start().await;
     let mut digests = Vec::new();
     for (i, phi) in [-0.3, 0.3].iter().enumerate() {
+        // Both the writer's own, so that it may yank them.
         let m: Value = reg
-            .upload_with(
-                &reg.admin,
-                model_bytes(i as u64, *phi, 8, &[8], 1),
-                &format!("cell=line-{}", i + 1),
-            )
+            .upload(model_bytes(i as u64, *phi, 8, &[8], 1), "cell=line-1")
             .await
             .json()
             .await
