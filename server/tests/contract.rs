@@ -109,8 +109,8 @@ async fn schemathesis_finds_nothing_in_any_phase() {
     let reg = TestRegistry::start_with(|c| c.limits.rate_limit = None).await;
     seed(&reg).await;
     sqlx::query(
-        "INSERT INTO tokens (id, name, token_hash, scopes, created_at, revoked_at) \
-         VALUES (7340032000000000, 'id-offset', 'not-a-hash', 'admin', 0, 0)",
+        "INSERT INTO tokens (id, name, principal, token_hash, scopes, created_at, revoked_at) \
+         VALUES (7340032000000000, 'id-offset', 'id-offset', 'not-a-hash', 'admin', 0, 0)",
     )
     .execute(&reg.server.state().db)
     .await
