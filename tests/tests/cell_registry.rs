@@ -13,7 +13,8 @@ use transam_registry::auth::Scope;
 use transam_testkit::registry::Registry;
 use transam_testkit::session::TINY_E2E;
 
-/// A registry in a temp dir with a cell token and two pushed sources.
+/// A registry in a temp dir with the token of the cell `cell-under-test` (it may also
+/// push) and two sources pushed by their lines.
 struct Fixture {
     tmp: tempfile::TempDir,
     reg: Registry,
@@ -26,8 +27,8 @@ struct Fixture {
 fn fixture() -> Fixture {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
-    let (url, token) = (reg.url(), reg.cell_token("cell"));
-    let digests = push_two(&reg, tmp.path(), &token);
+    let (url, token) = (reg.url(), reg.cell_token("cell-under-test"));
+    let digests = push_two(&reg, tmp.path());
     Fixture {
         tmp,
         reg,
@@ -37,15 +38,17 @@ fn fixture() -> Fixture {
     }
 }
 
-/// Two pushed tiny sources (φ = −0.6 on line-a, 0.6 on line-b); returns their digests.
-fn push_two(reg: &Registry, dir: &Path, token: &str) -> (String, String) {
+/// Two tiny sources (φ = −0.6 on line-a, 0.6 on line-b), each pushed with its line's
+/// token; returns their digests.
+fn push_two(reg: &Registry, dir: &Path) -> (String, String) {
     let a = tiny_source(dir, -0.6, "line-a");
     let b = tiny_source(dir, 0.6, "line-b");
     let url = reg.url();
-    for f in [&a, &b] {
+    for (f, line) in [(&a, "line-a"), (&b, "line-b")] {
+        let token = reg.token(line, &[Scope::ModelsRead, Scope::ModelsWrite]);
         transam(&at(
             &url,
-            token,
+            &token,
             &["push", f.to_str().unwrap(), "--tag", "stage=test"],
         ))
         .unwrap();

@@ -103,37 +103,40 @@ fn a_url_that_is_not_a_registry_is_refused_before_learning() {
 }
 
 #[test]
-fn a_token_without_the_scopes_is_refused_before_learning() {
+fn a_token_that_is_not_admin_is_refused_before_learning() {
     let tmp = tempfile::tempdir().unwrap();
     let cache = tmp.path().join("cache");
     let reg = Registry::start(&tmp.path().join("registry"));
 
-    let reader = reg.token("reader", &[Scope::ModelsRead]);
-    let text = refused(&cache, &reg.url(), &reader);
-    assert!(
-        text.contains("lacks the scope(s) models:write, runs:write"),
-        "{text}"
-    );
-    assert!(text.contains(&reg.url()), "{text}");
-
-    let line = reg.token("line", &[Scope::ModelsRead, Scope::ModelsWrite]);
-    let text = refused(&cache, &reg.url(), &line);
-    assert!(text.contains("lacks the scope(s) runs:write"), "{text}");
-
-    let cell = reg.token("cell", &[Scope::ModelsRead, Scope::RunsWrite]);
-    let text = refused(&cache, &reg.url(), &cell);
-    assert!(text.contains("lacks the scope(s) models:write"), "{text}");
+    // The demo mints a token per line and one for the cell, so it needs admin.
+    for (principal, scopes) in [
+        ("reader", vec![Scope::ModelsRead]),
+        (
+            "cell",
+            vec![Scope::ModelsRead, Scope::ModelsWrite, Scope::RunsWrite],
+        ),
+    ] {
+        let token = reg.token(principal, &scopes);
+        let text = refused(&cache, &reg.url(), &token);
+        assert!(text.contains("is not admin"), "{text}");
+        assert!(
+            text.contains(&format!("acting for \"{principal}\"")),
+            "{text}"
+        );
+        assert!(text.contains(&reg.url()), "{text}");
+    }
 
     let text = refused(&cache, &reg.url(), "tam_not-a-real-token");
     assert!(text.contains("401"), "{text}");
 
-    // The probes changed nothing on the registry.
+    // The checks changed nothing on the registry.
     let admin = reg.token("admin", &[Scope::Admin]);
     let client = reg.client(&admin);
     assert!(client.list_models(&Default::default()).unwrap().is_empty());
-    for scope in demo::NEEDED_SCOPES {
-        assert!(client.has_scope(scope).unwrap(), "admin holds {scope:?}");
-    }
+    assert!(
+        client.has_scope(Scope::RunsWrite).unwrap(),
+        "admin holds every scope"
+    );
 }
 
 #[test]
@@ -269,7 +272,7 @@ fn http_get(url: &str) -> (String, String) {
 fn against_a_running_registry_both_methods_are_reported_and_compared() {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
-    let (url, token) = (reg.url(), reg.cell_token("demo"));
+    let (url, token) = (reg.url(), reg.token("ops", &[Scope::Admin]));
     let args = demo_args(&[
         "--no-serve",
         "--registry",

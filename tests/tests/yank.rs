@@ -38,18 +38,20 @@ fn cached(cache: &Path, digest: &str) -> bool {
 fn pull_skips_a_yanked_model_unless_asked_or_pinned() {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
+    // line-b's token yanks line-b's model; line-a pushes its own.
     let (url, token) = (reg.url(), reg.cell_token("line-b"));
+    let line_a = reg.cell_token("line-a");
     // φ = 0.6 is the nearest to the target φ = 0.3; φ = −0.6 the other.
     let far = tiny_source(tmp.path(), -0.6, "line-a");
     let near = tiny_source(tmp.path(), 0.6, "line-b");
-    for f in [&far, &near] {
+    for (f, pusher) in [(&far, &line_a), (&near, &token)] {
         transam(&[
             "push",
             f.to_str().unwrap(),
             "--registry",
             &url,
             "--token",
-            &token,
+            pusher,
         ])
         .unwrap();
     }

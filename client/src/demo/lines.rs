@@ -1,6 +1,8 @@
 //! Steps 2 and 3 of the demo: the factory lines' source models — a verified cached file,
-//! or learned now exactly as `transam experiment` learns them — pushed to the registry.
+//! or learned now exactly as `transam experiment` learns them — pushed to the registry,
+//! each with the token of its own line.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -39,13 +41,19 @@ pub struct Line {
     pub origin: SourceOrigin,
 }
 
+/// The name of the factory line of orientation `i` of `config.source_phis` (`line-a`,
+/// `line-b`, …): the principal of its token and the `cell` of its model.
+pub fn line_name(i: usize) -> Result<String> {
+    let letter = char::from(b'a' + u8::try_from(i)?);
+    Ok(format!("line-{letter}"))
+}
+
 /// One line per orientation of `config.source_phis`, its cached file verified (a file that
 /// fails is removed, to be learned again).
 pub fn plan(config: &DemoConfig, session: &SessionConfig, demo_cache: &Path) -> Result<Vec<Line>> {
     let mut lines = Vec::new();
     for (i, &phi) in config.source_phis.iter().enumerate() {
-        let letter = char::from(b'a' + u8::try_from(i)?);
-        let cell = format!("line-{letter}");
+        let cell = line_name(i)?;
         let mut training = SourceSettings {
             episodes: config.source_episodes,
             hidden: config.hidden,
@@ -108,9 +116,17 @@ pub fn learn(to_train: &[&Line], pool: &rayon::ThreadPool, progress: &Progress) 
     Ok(())
 }
 
-/// Every line pushes its model (an identical file already there is not a new model).
-pub fn push(lines: &[Line], client: &RegistryClient, progress: &Progress) -> Result<()> {
+/// Every line pushes its model with its own token (`clients`, by line name; an identical
+/// file already there is not a new model).
+pub fn push(
+    lines: &[Line],
+    clients: &BTreeMap<String, RegistryClient>,
+    progress: &Progress,
+) -> Result<()> {
     for l in lines {
+        let client = clients
+            .get(&l.cell)
+            .with_context(|| format!("no token for {}", l.cell))?;
         let pushed = push_file(
             client,
             &l.path,

@@ -19,7 +19,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result, anyhow, bail};
-use transam_registry_api::auth::Scope;
 
 pub use lines::SourceOrigin;
 pub use result::{DemoResult, MethodResult, mean_first_success, success_horizons};
@@ -74,10 +73,6 @@ pub const K: usize = 2;
 /// The target cell's name in the reports.
 pub const TARGET_CELL: &str = "demo-target-cell";
 
-/// Scopes a token for `--registry` needs: the lines push (models:write), the cell pulls
-/// (models:read) and reports (runs:write).
-pub const NEEDED_SCOPES: [Scope; 3] = [Scope::ModelsRead, Scope::ModelsWrite, Scope::RunsWrite];
-
 /// What the demo does (the options of `transam demo`, checked by [`run`]).
 #[derive(Debug, Clone, clap::Args)]
 pub struct DemoConfig {
@@ -117,7 +112,7 @@ pub struct DemoConfig {
     #[arg(long, default_value_t = DEFAULTS.hidden)]
     pub hidden: usize,
     /// Use this running registry instead of starting one (the compose `cell` service);
-    /// needs --token with models:read, models:write and runs:write.
+    /// needs an admin --token: the demo mints a token for each line and for the cell.
     #[arg(long)]
     pub registry: Option<String>,
     /// Token for --registry.
@@ -179,7 +174,10 @@ pub fn run(config: &DemoConfig, base: &SessionConfig) -> Result<DemoOutcome> {
             .context("no data directory")?,
     };
     // 1. The registry, checked before anything is learned.
-    let connected = registry::connect(config, &data, |text| step(1, text))?;
+    let line_names = (0..config.source_phis.len())
+        .map(lines::line_name)
+        .collect::<Result<Vec<_>>>()?;
+    let connected = registry::connect(config, &data, &line_names, |text| step(1, text))?;
     let url = connected.url.clone();
 
     // 2. The factory lines' sources: verified cache files, or learned now.

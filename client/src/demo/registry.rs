@@ -1,13 +1,17 @@
-//! Step 1 of the demo: a registry to talk to — the one given (checked for its scopes) or
-//! one started in-process — and the lines' and the cell's clients.
+//! Step 1 of the demo: a registry to talk to — the one given (its token must be admin) or
+//! one started in-process — and the lines' and the cell's clients, each with a token of
+//! its own principal (the registry lets a line upload only as itself and a cell report
+//! only for itself): minted straight into the in-process registry's database, or through
+//! `POST /api/v1/tokens` with the admin token given, expiring after a day.
 
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use transam_registry_api::auth::Scope;
 
-use super::{DemoConfig, NEEDED_SCOPES};
+use super::{DemoConfig, TARGET_CELL};
 use crate::embedded::Embedded;
 use crate::registry::RegistryClient;
 
@@ -16,27 +20,47 @@ pub struct Connected {
     /// The in-process registry, when the demo started one.
     pub embedded: Option<Embedded>,
     pub url: String,
-    /// Pushes the factory lines' models (models:write).
-    pub lines: RegistryClient,
-    /// Pulls for the target cell and reports its runs (models:read, runs:write).
+    /// One client per factory line, by line name: pushes that line's model with a token
+    /// acting for it (models:read, models:write).
+    pub lines: BTreeMap<String, RegistryClient>,
+    /// Pulls for the target cell and reports its runs with a token acting for
+    /// [`TARGET_CELL`] (models:read, runs:write).
     pub cell: RegistryClient,
 }
 
-/// Connects to `config.registry`, or starts a registry in `data/registry`.
-pub fn connect(config: &DemoConfig, data: &Path, announce: impl Fn(&str)) -> Result<Connected> {
-    let (embedded, url, line_token, cell_token) = match &config.registry {
+/// The scopes of a line's token.
+const LINE_SCOPES: [Scope; 2] = [Scope::ModelsRead, Scope::ModelsWrite];
+/// The scopes of the cell's token.
+const CELL_SCOPES: [Scope; 2] = [Scope::ModelsRead, Scope::RunsWrite];
+/// How long the tokens the demo mints through the API live: the demo's run, with room.
+const MINTED_LIFETIME_SECS: u64 = 86_400;
+
+/// Connects to `config.registry`, or starts a registry in `data/registry`, and mints a
+/// token for each of `line_names` and for the cell.
+pub fn connect(
+    config: &DemoConfig,
+    data: &Path,
+    line_names: &[String],
+    announce: impl Fn(&str),
+) -> Result<Connected> {
+    let mut tokens = BTreeMap::new();
+    let (embedded, url, cell_token) = match &config.registry {
         Some(url) => {
             announce(&format!("checking the registry at {url}"));
             let token = config.token.clone().with_context(|| {
                 format!(
-                    "--registry {url} needs --token (or TRANSAM_TOKEN) with the scopes {}",
-                    scope_list(&NEEDED_SCOPES)
+                    "--registry {url} needs --token (or TRANSAM_TOKEN) of an admin: the demo \
+                     mints a token for each factory line and one for the cell"
                 )
             })?;
-            let client = RegistryClient::new(url, Some(&token))?;
-            check_registry(&client)?;
-            let url = client.base_url().to_string();
-            (None, url, token.clone(), token)
+            let admin = RegistryClient::new(url, Some(&token))?;
+            check_registry(&admin)?;
+            for line in line_names {
+                let minted = admin.mint_token(line, &LINE_SCOPES, MINTED_LIFETIME_SECS)?;
+                tokens.insert(line.clone(), minted);
+            }
+            let cell = admin.mint_token(TARGET_CELL, &CELL_SCOPES, MINTED_LIFETIME_SECS)?;
+            (None, admin.base_url().to_string(), cell)
         }
         None => {
             announce(&format!(
@@ -44,53 +68,60 @@ pub fn connect(config: &DemoConfig, data: &Path, announce: impl Fn(&str)) -> Res
                 config.bind,
                 data.display()
             ));
-            let (registry, line_token, cell_token) = start_embedded(data, config.bind)?;
+            let registry = start_embedded(data, config.bind)?;
+            for line in line_names {
+                tokens.insert(line.clone(), mint(&registry, line, &LINE_SCOPES)?);
+            }
+            let cell = mint(&registry, TARGET_CELL, &CELL_SCOPES)?;
             let url = registry.base_url();
-            (Some(registry), url, line_token, cell_token)
+            (Some(registry), url, cell)
         }
     };
+    let lines = tokens
+        .iter()
+        .map(|(line, token)| Ok((line.clone(), RegistryClient::new(&url, Some(token))?)))
+        .collect::<Result<_>>()?;
     Ok(Connected {
-        lines: RegistryClient::new(&url, Some(&line_token))?,
+        lines,
         cell: RegistryClient::new(&url, Some(&cell_token))?,
         embedded,
         url,
     })
 }
 
-fn scope_list(scopes: &[Scope]) -> String {
-    scopes
-        .iter()
-        .map(|s| s.as_str())
-        .collect::<Vec<_>>()
-        .join(", ")
-}
-
-/// Proves `client` talks to a registry and that its token holds [`NEEDED_SCOPES`].
+/// Proves `client` talks to a registry and that its token is admin's.
 fn check_registry(client: &RegistryClient) -> Result<()> {
     let url = client.base_url();
     client.health()?;
-    let mut missing = Vec::new();
-    for scope in NEEDED_SCOPES {
-        if !client.has_scope(scope)? {
-            missing.push(scope);
-        }
-    }
-    if !missing.is_empty() {
+    if !client.has_scope(Scope::Admin)? {
+        let me = client.whoami()?;
         bail!(
-            "the token for {url} lacks the scope(s) {} (the demo needs {}: the lines push models, \
-             the cell pulls them and reports runs); mint one with \
-             `transam-registry token create --scope models:read,models:write,runs:write --name demo-cell`",
-            scope_list(&missing),
-            scope_list(&NEEDED_SCOPES)
+            "the token for {url} (acting for {:?}) is not admin: the demo mints a token for \
+             each factory line and one for the cell, since the registry lets a line upload \
+             only as itself and a cell report only for itself; mint one with \
+             `transam-registry token create --scope admin --principal ops`",
+            me.principal
         );
     }
     Ok(())
 }
 
-/// Starts the in-process registry in `data/registry` and mints the lines' and the cell's
-/// tokens in it.
+/// Mints a token acting for `principal` straight into the in-process registry.
 #[cfg(feature = "embedded-registry")]
-fn start_embedded(data: &Path, bind: SocketAddr) -> Result<(Embedded, String, String)> {
+fn mint(registry: &Embedded, principal: &str, scopes: &[Scope]) -> Result<String> {
+    registry
+        .mint_token(principal, scopes)
+        .map_err(|e| anyhow::anyhow!("minting the token of {principal}: {e}"))
+}
+
+#[cfg(not(feature = "embedded-registry"))]
+fn mint(_registry: &Embedded, _principal: &str, _scopes: &[Scope]) -> Result<String> {
+    bail!("this transam was built without the embedded registry")
+}
+
+/// Starts the in-process registry in `data/registry`.
+#[cfg(feature = "embedded-registry")]
+fn start_embedded(data: &Path, bind: SocketAddr) -> Result<Embedded> {
     use crate::embedded::StartError;
     use anyhow::anyhow;
     let registry = Embedded::start(data.join("registry"), bind).map_err(|e| match &e {
@@ -106,23 +137,12 @@ fn start_embedded(data: &Path, bind: SocketAddr) -> Result<(Embedded, String, St
         }
         _ => anyhow!("starting the registry on {bind}: {e}"),
     })?;
-    let stamp = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis())
-        .unwrap_or(0);
-    let mint = |name: &str, scopes: &[Scope]| -> Result<String> {
-        registry
-            .mint_token(&format!("{name}-{stamp}"), scopes)
-            .map_err(|e| anyhow!("minting the {name} token: {e}"))
-    };
-    let line_token = mint("demo-lines", &[Scope::ModelsRead, Scope::ModelsWrite])?;
-    let cell_token = mint("demo-cell", &[Scope::ModelsRead, Scope::RunsWrite])?;
-    Ok((registry, line_token, cell_token))
+    Ok(registry)
 }
 
 /// Without the embedded registry the demo needs a running one.
 #[cfg(not(feature = "embedded-registry"))]
-fn start_embedded(_data: &Path, _bind: SocketAddr) -> Result<(Embedded, String, String)> {
+fn start_embedded(_data: &Path, _bind: SocketAddr) -> Result<Embedded> {
     bail!(
         "this transam was built without the embedded registry (cargo feature \
          `embedded-registry`); pass --registry URL and --token of a running transam-registry"

@@ -58,6 +58,9 @@ pub struct RunOutcome {
 
 /// Runs the sessions, writes the results and (with --report) delivers the reports.
 pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
+    if let Some(to) = &args.report {
+        crate::registry::report::check_reporting_as(&to.client, &to.target_cell)?;
+    }
     let env = &args.env;
     let probe = env.build()?;
     let instance = probe.describe();

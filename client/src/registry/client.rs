@@ -9,6 +9,7 @@ use reqwest::StatusCode;
 use reqwest::blocking::{Client, RequestBuilder, Response};
 use reqwest::header::{CONTENT_TYPE, ETAG, IF_NONE_MATCH};
 use serde::de::DeserializeOwned;
+pub use transam_registry_api::auth::WhoAmI;
 use transam_registry_api::models::{ModelPage, ModelRecord, YankHistory, YankRequest};
 use transam_registry_api::runs::{Episode, RunPage, RunRecord};
 
@@ -163,8 +164,11 @@ impl RegistryClient {
                 .as_str()
                 .map(|f| format!(" (field {f})"))
                 .unwrap_or_default();
+            let not_owner = problem["type"] == "urn:transam:problem:not-owner";
             let hint = match status {
                 StatusCode::UNAUTHORIZED => " — check --token / TRANSAM_TOKEN",
+                // The detail names the owner and the token's principal.
+                StatusCode::FORBIDDEN if not_owner => "",
                 StatusCode::FORBIDDEN => " — the token lacks the scope this needs",
                 _ => "",
             };
@@ -219,79 +223,25 @@ impl RegistryClient {
         Ok(())
     }
 
-    /// Whether the token holds `scope` (or admin), found with a request that changes
-    /// nothing: the registry has no endpoint that reports a token's scopes, so each scope
-    /// is probed by a request that the server authorises before it fails for another
-    /// reason — `GET /models?limit=1` (models:read), an upload with the wrong content type
-    /// (models:write; refused with 415 before the body is read), the completion of run 0
-    /// with an empty θ_agg (runs:write; no run has id 0). 403 means the scope is missing;
-    /// 401 (unknown token) and answers that are not the registry's are errors.
+    /// `GET /whoami`: the token's id, name, principal (the line or cell it acts for) and
+    /// scopes.
+    pub fn whoami(&self) -> Result<WhoAmI, RegistryError> {
+        let what = "asking the registry whom the token acts for";
+        let res = self.send(what, self.http.get(self.url("/whoami")))?;
+        self.json(what, res)
+    }
+
+    /// Whether the token holds `scope` (or admin), from [`whoami`](Self::whoami).
     pub fn has_scope(
         &self,
         scope: transam_registry_api::auth::Scope,
     ) -> Result<bool, RegistryError> {
         use transam_registry_api::auth::Scope;
-        let what = format!("checking that the token holds {}", scope.as_str());
-        let req = match scope {
-            Scope::ModelsRead => self.http.get(self.url("/models")).query(&[("limit", "1")]),
-            Scope::ModelsWrite => self
-                .http
-                .post(self.url("/models"))
-                .query(&[("cell", "scope-probe")])
-                .header(CONTENT_TYPE, "text/plain")
-                .body(Vec::new()),
-            Scope::RunsWrite => self
-                .http
-                .post(self.url("/runs/0/complete"))
-                .json(&CompletedRun {
-                    theta_agg: Vec::new(),
-                    row_labels: Vec::new(),
-                    first_success: None,
-                    success_up_to: None,
-                }),
-            Scope::Admin | Scope::MetricsRead => {
-                return Err(RegistryError {
-                    kind: ErrorKind::Permanent,
-                    status: None,
-                    message: format!(
-                        "{what}: no harmless request probes the {} scope",
-                        scope.as_str()
-                    ),
-                });
-            }
-        };
-        let res = self.send(&what, req)?;
-        let status = res.status();
-        let problem = res
-            .headers()
-            .get(CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(|t| t.starts_with("application/problem+json"));
-        let authorised = match scope {
-            Scope::ModelsRead => status.is_success(),
-            Scope::ModelsWrite => status == StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            _ => matches!(
-                status,
-                StatusCode::NOT_FOUND | StatusCode::CONFLICT | StatusCode::UNPROCESSABLE_ENTITY
-            ),
-        };
-        if authorised && (problem || status.is_success()) {
-            return Ok(true);
-        }
-        if status == StatusCode::FORBIDDEN && problem {
-            return Ok(false);
-        }
-        // 401, 5xx, or an answer that is not the registry's: the usual error.
-        self.check(&what, res)?;
-        Err(RegistryError {
-            kind: ErrorKind::Permanent,
-            status: Some(status.as_u16()),
-            message: format!(
-                "{what}: {} answered HTTP {status}, which the registry does not send to this probe; \
-                 check --registry / TRANSAM_REGISTRY",
-                self.base
-            ),
-        })
+        let me = self.whoami()?;
+        Ok(me
+            .scopes
+            .iter()
+            .any(|s| s == scope.as_str() || s == Scope::Admin.as_str()))
     }
 
     /// `POST /models`: returns the record and whether the bytes were new (201) or known (200).
@@ -506,6 +456,32 @@ impl RegistryClient {
         let what = format!("completing run {id}");
         let res = self.post_json(&what, &format!("/runs/{id}/complete"), body)?;
         self.json(&what, res)
+    }
+
+    /// `POST /tokens` (admin): a token acting for `principal` with `scopes`, expiring in
+    /// `lifetime_secs`; returns the token (the registry shows it only here).
+    pub fn mint_token(
+        &self,
+        principal: &str,
+        scopes: &[transam_registry_api::auth::Scope],
+        lifetime_secs: u64,
+    ) -> Result<String, RegistryError> {
+        let what = format!("minting a token for {principal}");
+        let body = serde_json::json!({
+            "principal": principal,
+            "scopes": scopes.iter().map(|s| s.as_str()).collect::<Vec<_>>(),
+            "expires_in_seconds": lifetime_secs,
+        });
+        let res = self.post_json(&what, "/tokens", &body)?;
+        let answer: serde_json::Value = self.json(&what, res)?;
+        match answer["token"].as_str() {
+            Some(token) => Ok(token.to_string()),
+            None => Err(RegistryError {
+                kind: ErrorKind::Permanent,
+                status: None,
+                message: format!("{what}: the answer has no token"),
+            }),
+        }
     }
 
     /// `POST path` with a JSON body.

@@ -15,6 +15,33 @@ use crate::registry::outbox::{self, Backoff, Delivery, Entry, Line, Outbox, Send
 use crate::registry::{RegistryClient, client::CompletedRun, client::NewRun, client_version};
 use crate::sources::{LoadedSource, row_labels};
 
+/// Checks, before any learning starts, that the registry will accept reports for
+/// `target_cell` from this token: its principal must be that cell (or it must be admin),
+/// else an error naming the cell the token acts for (its reports would be refused however
+/// often they were sent). A registry that cannot be reached now, or that refuses the token,
+/// is no reason to stop: the run keeps its results and its outbox, which `transam report
+/// --resume` sends later (with a corrected token), so that is a warning.
+pub fn check_reporting_as(client: &RegistryClient, target_cell: &str) -> Result<()> {
+    match client.whoami() {
+        Ok(me) if me.principal == target_cell || me.scopes.iter().any(|s| s == "admin") => Ok(()),
+        Ok(me) => bail!(
+            "--target-cell {target_cell:?}: the token (id {}) acts for {:?}, and the registry \
+             accepts a cell's reports only for its own cell; pass --target-cell {:?}, or use a \
+             token minted with `transam-registry token create --principal {target_cell} …`",
+            me.token_id,
+            me.principal,
+            me.principal
+        ),
+        Err(e) => {
+            eprintln!(
+                "warning: could not check whom the token acts for ({e}); the reports queue in \
+                 the outbox"
+            );
+            Ok(())
+        }
+    }
+}
+
 /// What a run reports besides its episodes.
 pub struct RunHeader<'a> {
     pub target_cell: &'a str,
