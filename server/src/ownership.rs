@@ -180,7 +180,8 @@ pub struct Refused<'a> {
     actor: &'a Actor,
     action: Action,
     object: Object,
-    error: ApiError,
+    /// Boxed: a refusal travels in `Result`s, whose `Err` should stay small.
+    error: Box<ApiError>,
 }
 
 impl Refused<'_> {
@@ -197,7 +198,7 @@ impl Refused<'_> {
             &detail,
         );
         match audit::append(pool, &entry).await {
-            Ok(()) => self.error,
+            Ok(()) => *self.error,
             Err(e) => e.into(),
         }
     }
@@ -253,7 +254,7 @@ pub fn decide<'a>(
             ),
         ),
     };
-    let error = ApiError::new(StatusCode::FORBIDDEN, "not-owner", detail).field(field);
+    let error = Box::new(ApiError::new(StatusCode::FORBIDDEN, "not-owner", detail).field(field));
     Err(Refused {
         actor,
         action,
@@ -297,7 +298,7 @@ mod tests {
         assert!(decide(&a, Action::ModelYank, model(), Owner::Principal("line-a")).is_ok());
         let e = decide(&a, Action::ModelYank, model(), Owner::Principal("line-b"))
             .err()
-            .map(|r| r.error);
+            .map(|r| *r.error);
         let e = e.unwrap_or_else(|| ApiError::internal("allowed"));
         assert_eq!(e.status, StatusCode::FORBIDDEN);
         assert!(
@@ -331,7 +332,7 @@ mod tests {
             Object::Cell("line-b".into()),
             Owner::Principal("line-b"),
         );
-        let e = upload.err().map(|r| r.error);
+        let e = upload.err().map(|r| *r.error);
         assert_eq!(e.and_then(|e| e.field).as_deref(), Some("cell"));
         let names: std::collections::BTreeSet<_> = Action::ALL.iter().map(|a| a.as_str()).collect();
         assert_eq!(names.len(), Action::ALL.len());

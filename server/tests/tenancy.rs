@@ -159,7 +159,7 @@ async fn the_five_hostile_requests_are_refused_and_everything_is_on_the_record()
         .post(
             "/api/v1/runs",
             &p.cell_8,
-            &run_body("cell-99", 0.1, &[digest.clone()], "transam"),
+            &run_body("cell-99", 0.1, std::slice::from_ref(&digest), "transam"),
         )
         .await;
     assert_not_owner(s, &b, "cell-99", "cell-8");
@@ -217,15 +217,11 @@ async fn the_five_hostile_requests_are_refused_and_everything_is_on_the_record()
     assert_eq!(tokens, 7, "three usual tokens and the plant's four");
 
     // The model's page and the run's page show their history.
-    let page = reg
-        .http
-        .get(reg.url(&format!("/models/{digest}")))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let html = |path: String| async move {
+        let r = reg.http.get(reg.url(&path)).send().await.unwrap();
+        r.text().await.unwrap()
+    };
+    let page = html(format!("/models/{digest}")).await;
     assert!(page.contains("id=\"history\""), "{page}");
     assert_eq!(
         page.matches("<tr class=\"audit-refused\">").count(),
@@ -233,15 +229,7 @@ async fn the_five_hostile_requests_are_refused_and_everything_is_on_the_record()
         "{page}"
     );
     assert_eq!(page.matches("<tr class=\"audit-ok\">").count(), 3, "{page}");
-    let page = reg
-        .http
-        .get(reg.url(&format!("/runs/{id}")))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
+    let page = html(format!("/runs/{id}")).await;
     assert_eq!(
         page.matches("<tr class=\"audit-refused\">").count(),
         2,

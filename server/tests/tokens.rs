@@ -339,6 +339,16 @@ fn cli(dir: &Path, args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// The lines of a table the CLI printed: `rows` of them, the header naming `columns`.
+fn table<'a>(text: &'a str, columns: &[&str], rows: usize) -> Vec<&'a str> {
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), rows, "{text}");
+    for column in columns {
+        assert!(lines[0].contains(column), "{}", lines[0]);
+    }
+    lines
+}
+
 /// `token create --scope models:read --principal NAME` and `lifetime` (the expiry flags).
 fn create_reader(dir: &Path, name: &str, lifetime: &[&str]) -> (bool, String, String) {
     let mut args = vec![
@@ -413,9 +423,7 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
     // The list: a header and a line a token, newest first, no secret.
     let (ok, list, err) = cli(dir, &["token", "list"]);
     assert!(ok, "{err}");
-    let lines: Vec<&str> = list.lines().collect();
-    assert_eq!(lines.len(), 3, "{list}");
-    for column in [
+    let columns = [
         "ID",
         "NAME",
         "PRINCIPAL",
@@ -424,9 +432,8 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
         "LAST USED",
         "EXPIRES",
         "REVOKED",
-    ] {
-        assert!(lines[0].contains(column), "{}", lines[0]);
-    }
+    ];
+    let lines = table(&list, &columns, 3);
     assert!(
         lines[1].starts_with("2 ") && lines[1].contains("\"ops\""),
         "{list}"
@@ -461,9 +468,7 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
     // the command line; the failed and the repeated ones left nothing.
     let (ok, audit, err) = cli(dir, &["audit"]);
     assert!(ok, "{err}");
-    let lines: Vec<&str> = audit.lines().collect();
-    assert_eq!(lines.len(), 4, "{audit}");
-    for column in [
+    let columns = [
         "ID",
         "AT",
         "PRINCIPAL",
@@ -471,9 +476,8 @@ fn the_cli_creates_expiring_tokens_lists_and_revokes_them() {
         "OBJECT",
         "OUTCOME",
         "REQUEST",
-    ] {
-        assert!(lines[0].contains(column), "{}", lines[0]);
-    }
+    ];
+    let lines = table(&audit, &columns, 4);
     assert!(
         lines[1].contains("token.revoke") && lines[1].contains("token 1"),
         "{audit}"

@@ -302,10 +302,11 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     );
     let out = tmp.path().join("out");
     let out_text = out.to_str().unwrap().to_string();
-    // The run reports through a proxy that lets three exchanges through — the lookup of an
-    // earlier run with the session's key, the creation, the first episode — and then cuts,
-    // however fast the run is; the registry also restarts meanwhile.
-    let proxy = CutProxy::start(reg.addr(), 3);
+    // The run reports through a proxy that lets four exchanges through — the check of whom
+    // the token acts for, the lookup of an earlier run with the session's key, the
+    // creation, the first episode — and then cuts, however fast the run is; the registry
+    // also restarts meanwhile.
+    let proxy = CutProxy::start(reg.addr(), 4);
     let (url2, token2) = (proxy.url(), token.clone());
     let runner =
         std::thread::spawn(move || transam(&run_args(&out_text, &sources, "6", &url2, &token2)));
