@@ -332,8 +332,8 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     }
     assert_eq!(
         proxy.forwarded(),
-        3,
-        "lookup, creation and episode 1 got through"
+        4,
+        "the principal check, lookup, creation and episode 1 got through"
     );
     reg.stop();
     std::thread::sleep(Duration::from_millis(1500));
