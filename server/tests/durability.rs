@@ -327,7 +327,11 @@ fn sigkill_under_concurrent_writers_leaves_every_write_with_exactly_its_record()
             let mut i = 0u64;
             while !dead.load(Ordering::SeqCst) {
                 i += 1;
-                let cell = if i % 3 == 0 { "line-2" } else { "line-1" };
+                let cell = if i.is_multiple_of(3) {
+                    "line-2"
+                } else {
+                    "line-1"
+                };
                 let bytes = model_bytes(1000 * (w + 1) + i, 0.01 * i as f64, 8, &[16], 1);
                 let path = format!("/api/v1/models?cell={cell}");
                 if try_request(
