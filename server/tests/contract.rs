@@ -74,7 +74,7 @@ async fn seed(reg: &TestRegistry) {
         .upload_model(model_bytes(1, -0.3, 8, &[8], 1), "cell=line-1&tags=sim")
         .await;
     let b = reg
-        .upload_model(model_bytes(2, 0.3, 8, &[8], 1), "cell=line-2")
+        .upload_model_with(&reg.admin, model_bytes(2, 0.3, 8, &[8], 1), "cell=line-2")
         .await;
     let id = reg
         .create_run(&run_body("cell-7", 0.0, &[a, b], "transam"))
@@ -87,7 +87,7 @@ async fn seed(reg: &TestRegistry) {
     let theta = json!(vec![vec![0.5; 8]; 3]);
     reg.complete_run(id, &theta, &["line-1", "line-2", "aux"])
         .await;
-    reg.create_run(&run_body("cell-8", 0.6, &[], "scratch"))
+    reg.create_run(&run_body("cell-7", 0.6, &[], "scratch"))
         .await;
 }
 
@@ -109,8 +109,8 @@ async fn schemathesis_finds_nothing_in_any_phase() {
     let reg = TestRegistry::start_with(|c| c.limits.rate_limit = None).await;
     seed(&reg).await;
     sqlx::query(
-        "INSERT INTO tokens (id, name, token_hash, scopes, created_at, revoked_at) \
-         VALUES (7340032000000000, 'id-offset', 'not-a-hash', 'admin', 0, 0)",
+        "INSERT INTO tokens (id, name, principal, token_hash, scopes, created_at, revoked_at) \
+         VALUES (7340032000000000, 'id-offset', 'id-offset', 'not-a-hash', 'admin', 0, 0)",
     )
     .execute(&reg.server.state().db)
     .await

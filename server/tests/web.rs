@@ -266,13 +266,14 @@ async fn pages_render_in_headless_chromium() {
             i + 1
         );
         digests.push(
-            reg.upload_model(model_bytes(i as u64, *phi, 8, &[16, 16], 2), &q)
+            reg.upload_model_with(&reg.admin, model_bytes(i as u64, *phi, 8, &[16, 16], 2), &q)
                 .await,
         );
     }
     // User-supplied markup must come out as text.
     let evil: Value = reg
-        .upload(
+        .upload_with(
+            &reg.admin,
             model_bytes(42, 0.9, 8, &[8], 1),
             "cell=%3Cb%3Eevil%3C%2Fb%3E&description=%3Cscript%3Ealert(1)%3C%2Fscript%3E",
         )
@@ -596,11 +597,9 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
     let reg = TestRegistry::start().await;
     let mut digests = Vec::new();
     for (i, phi) in [-0.3, 0.3].iter().enumerate() {
+        // Both the writer's own, so that it may yank them.
         let m: Value = reg
-            .upload(
-                model_bytes(i as u64, *phi, 8, &[8], 1),
-                &format!("cell=line-{}", i + 1),
-            )
+            .upload(model_bytes(i as u64, *phi, 8, &[8], 1), "cell=line-1")
             .await
             .json()
             .await

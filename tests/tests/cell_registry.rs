@@ -13,7 +13,8 @@ use transam_registry::auth::Scope;
 use transam_testkit::registry::Registry;
 use transam_testkit::session::TINY_E2E;
 
-/// A registry in a temp dir with a cell token and two pushed sources.
+/// A registry in a temp dir with the token of the cell `cell-under-test` (it may also
+/// push) and two sources pushed by their lines.
 struct Fixture {
     tmp: tempfile::TempDir,
     reg: Registry,
@@ -26,8 +27,8 @@ struct Fixture {
 fn fixture() -> Fixture {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
-    let (url, token) = (reg.url(), reg.cell_token("cell"));
-    let digests = push_two(&reg, tmp.path(), &token);
+    let (url, token) = (reg.url(), reg.cell_token("cell-under-test"));
+    let digests = push_two(&reg, tmp.path());
     Fixture {
         tmp,
         reg,
@@ -37,15 +38,17 @@ fn fixture() -> Fixture {
     }
 }
 
-/// Two pushed tiny sources (φ = −0.6 on line-a, 0.6 on line-b); returns their digests.
-fn push_two(reg: &Registry, dir: &Path, token: &str) -> (String, String) {
+/// Two tiny sources (φ = −0.6 on line-a, 0.6 on line-b), each pushed with its line's
+/// token; returns their digests.
+fn push_two(reg: &Registry, dir: &Path) -> (String, String) {
     let a = tiny_source(dir, -0.6, "line-a");
     let b = tiny_source(dir, 0.6, "line-b");
     let url = reg.url();
-    for f in [&a, &b] {
+    for (f, line) in [(&a, "line-a"), (&b, "line-b")] {
+        let token = reg.token(line, &[Scope::ModelsRead, Scope::ModelsWrite]);
         transam(&at(
             &url,
-            token,
+            &token,
             &["push", f.to_str().unwrap(), "--tag", "stage=test"],
         ))
         .unwrap();
@@ -299,10 +302,11 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     );
     let out = tmp.path().join("out");
     let out_text = out.to_str().unwrap().to_string();
-    // The run reports through a proxy that lets three exchanges through — the lookup of an
-    // earlier run with the session's key, the creation, the first episode — and then cuts,
-    // however fast the run is; the registry also restarts meanwhile.
-    let proxy = CutProxy::start(reg.addr(), 3);
+    // The run reports through a proxy that lets four exchanges through — the check of whom
+    // the token acts for, the lookup of an earlier run with the session's key, the
+    // creation, the first episode — and then cuts, however fast the run is; the registry
+    // also restarts meanwhile.
+    let proxy = CutProxy::start(reg.addr(), 4);
     let (url2, token2) = (proxy.url(), token.clone());
     let runner =
         std::thread::spawn(move || transam(&run_args(&out_text, &sources, "6", &url2, &token2)));
@@ -328,8 +332,8 @@ fn registry_outage_mid_run_loses_nothing_and_duplicates_nothing() {
     }
     assert_eq!(
         proxy.forwarded(),
-        3,
-        "lookup, creation and episode 1 got through"
+        4,
+        "the principal check, lookup, creation and episode 1 got through"
     );
     reg.stop();
     std::thread::sleep(Duration::from_millis(1500));
