@@ -82,7 +82,9 @@ measure() {
   local side=$1 t0 t1 c0 codes
   BIN=$2
   rm -rf "$WORK/data"
-  TOKEN=$("$BIN" token create --scope admin --name ab --data "$WORK/data" 2> /dev/null)
+  # Revisions before token principals take --name only; later ones need --principal.
+  TOKEN=$("$BIN" token create --scope admin --principal ab --data "$WORK/data" 2> /dev/null ||
+    "$BIN" token create --scope admin --name ab --data "$WORK/data" 2> /dev/null)
   serve TRANSAM_RATE_LIMIT_PER_SEC=0
   c0=$(cpu)
   t0=$(date +%s.%N)

@@ -359,7 +359,14 @@ impl Filter {
         self.placeholder(Arg::Real(v))
     }
 
+    /// A text argument. Every stored text is validated printable, so one with a NUL can
+    /// match no row; it is written as SQL `NULL` (a comparison with it is never true),
+    /// because PostgreSQL refuses to bind a NUL at all (a 500 where an empty page is right).
     pub fn text(&mut self, v: &str) -> &mut Self {
+        if v.contains('\0') {
+            self.sql.push_str("NULL");
+            return self;
+        }
         self.placeholder(Arg::Text(v.to_string()))
     }
 

@@ -3,12 +3,15 @@
 //! stateful phases, at least 200 examples each — against a real registry on loopback with
 //! seeded models and runs, and must find nothing.
 //!
-//! Two allowances, both stated in the generated `schemathesis.toml` below:
+//! Three allowances, all stated in the generated `schemathesis.toml` below:
 //! - `positive_data_acceptance` also accepts 422 on the four operations whose bodies have
 //!   rules JSON Schema cannot state (a model file's strict-reader rules; a run's sources
 //!   must be registered models of its state dimension; θ_agg must have K + 1 rows of D; a
 //!   token's expiry must lie in the future). Everywhere else a schema-valid request that
 //!   is refused for its values fails the test.
+//! - `use_after_free` is off for `yank_history` alone: `DELETE …/yank` (un-yank) ends a
+//!   model's current yank, not the resource that `GET …/yank` reads, which is the model's
+//!   yank *history*; that outlives an un-yank by design (nothing is ever deleted).
 //! - The runner's admin token gets a row id far above any other (a placeholder row is
 //!   inserted first), so that the fuzzer's `DELETE /api/v1/tokens/{id}` with small ids
 //!   does not revoke the token the run itself uses.
@@ -50,6 +53,8 @@ fn config() -> String {
                 )
             })
             .collect::<String>()
+        + "[[operations]]\ninclude-operation-id = \"yank_history\"\n\
+           checks.use_after_free.enabled = false\n\n"
 }
 
 fn python() -> String {
