@@ -8,33 +8,14 @@ use transam_models::{Dynamics, ModelError};
 use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation, Terminating};
 use transam_testkit::dynamics::{Call, Calls, MemberFn};
 
-const DT: f32 = 0.1;
+mod toy;
+use toy::{DT, goal_reward, integrator, plan_enters_wall, point_mass, wall_ends};
 
 /// The default planner configuration with `set` applied.
 fn with(set: fn(&mut CemConfig)) -> CemConfig {
     let mut c = CemConfig::default();
     set(&mut c);
     c
-}
-
-/// One step of a 2-D point mass moved by velocity commands: s' = s + DT·a.
-fn point_mass(s: &[f32], a: &[f32], out: &mut [f32]) {
-    out[0] = s[0] + DT * a[0];
-    out[1] = s[1] + DT * a[1];
-}
-
-/// The point mass as a model.
-fn integrator() -> FnDynamics<impl FnMut(&[f32], &[f32], &mut [f32])> {
-    FnDynamics::new(2, 2, point_mass)
-}
-
-/// Reward −‖s' − goal‖², batched.
-fn goal_reward(goal: [f32; 2]) -> impl FnMut(&[f32], &[f32], &[f32], &mut [f32]) + Copy {
-    move |_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]| {
-        for (o, n) in out.iter_mut().zip(next.chunks_exact(2)) {
-            *o = -((n[0] - goal[0]).powi(2) + (n[1] - goal[1]).powi(2));
-        }
-    }
 }
 
 fn unit_box(a: usize) -> (Vec<f32>, Vec<f32>) {
@@ -508,34 +489,6 @@ fn particles_average_over_members() {
     // Many particles: the return is the member average, maximal at 0.
     let many = plan(32);
     assert!(many.abs() < 0.2, "32 particles chose {many}");
-}
-
-/// A "wall" just ahead of the start, between it and the goal: the predicate ends every
-/// trajectory that enters it, at a large charge (like a safety stop).
-fn in_wall(s: &[f32]) -> bool {
-    s[0] > 0.1 && s[1] < 0.05
-}
-
-fn wall_ends(
-    charge: f32,
-) -> impl FnMut(&[f32], &[f32], &[f32], usize, &mut [Option<f32>]) -> Result<(), String> {
-    move |_s: &[f32], _a: &[f32], next: &[f32], _h: usize, ends: &mut [Option<f32>]| {
-        for (e, n) in ends.iter_mut().zip(next.chunks_exact(2)) {
-            if in_wall(n) {
-                *e = Some(charge);
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Rolls the planner's whole planned sequence through the integrator from the origin.
-fn plan_enters_wall(p: &CemPlanner) -> bool {
-    let mut s = [0.0f32, 0.0];
-    p.last_plan().chunks_exact(2).any(|a| {
-        s = [s[0] + DT * a[0], s[1] + DT * a[1]];
-        in_wall(&s)
-    })
 }
 
 #[test]

@@ -9,7 +9,8 @@ use transam_planner::{
 };
 use transam_testkit::dynamics::{Calls, MemberFn};
 
-const DT: f32 = 0.1;
+mod toy;
+use toy::{DT, goal_reward, integrator, plan_enters_wall, wall_ends};
 
 /// The default configuration with each optimiser at its defaults, except MPPI's
 /// temperature: at 0.9 it weighs these toy returns, which differ by hundredths, almost
@@ -27,21 +28,6 @@ fn every_optimizer() -> [CemConfig; 3] {
         optimizer,
         ..CemConfig::default()
     })
-}
-
-fn integrator() -> FnDynamics<impl FnMut(&[f32], &[f32], &mut [f32])> {
-    FnDynamics::new(2, 2, |s: &[f32], a: &[f32], out: &mut [f32]| {
-        out[0] = s[0] + DT * a[0];
-        out[1] = s[1] + DT * a[1];
-    })
-}
-
-fn goal_reward(goal: [f32; 2]) -> impl FnMut(&[f32], &[f32], &[f32], &mut [f32]) + Copy {
-    move |_s: &[f32], _a: &[f32], next: &[f32], out: &mut [f32]| {
-        for (o, n) in out.iter_mut().zip(next.chunks_exact(2)) {
-            *o = -((n[0] - goal[0]).powi(2) + (n[1] - goal[1]).powi(2));
-        }
-    }
 }
 
 fn planner(config: CemConfig) -> CemPlanner {
@@ -92,32 +78,6 @@ fn every_optimizer_is_deterministic_given_its_seed() {
         p.reseed(7);
         assert_eq!(drive(&mut p, [0.3, 0.2], 5).0, a1, "{name} after reset");
     }
-}
-
-/// A wall between the start and the goal that ends every trajectory entering it.
-fn in_wall(s: &[f32]) -> bool {
-    s[0] > 0.1 && s[1] < 0.05
-}
-
-fn wall_ends(
-    charge: f32,
-) -> impl FnMut(&[f32], &[f32], &[f32], usize, &mut [Option<f32>]) -> Result<(), String> {
-    move |_s: &[f32], _a: &[f32], next: &[f32], _h: usize, ends: &mut [Option<f32>]| {
-        for (e, n) in ends.iter_mut().zip(next.chunks_exact(2)) {
-            if in_wall(n) {
-                *e = Some(charge);
-            }
-        }
-        Ok(())
-    }
-}
-
-fn plan_enters_wall(p: &CemPlanner) -> bool {
-    let mut s = [0.0f32, 0.0];
-    p.last_plan().chunks_exact(2).any(|a| {
-        s = [s[0] + DT * a[0], s[1] + DT * a[1]];
-        in_wall(&s)
-    })
 }
 
 #[test]
