@@ -532,31 +532,22 @@ async fn audit_records(
 
 /// The audit records as an aligned table, one line each, header first.
 fn audit_table(records: &[audit::AuditRecord]) -> String {
-    let header = [
-        "ID",
-        "AT",
-        "PRINCIPAL",
-        "TOKEN",
-        "ACTION",
-        "OBJECT",
-        "OUTCOME",
-        "REQUEST",
-        "DETAIL",
+    let columns: [Column<audit::AuditRecord>; 9] = [
+        ("ID", |r| r.id.to_string()),
+        ("AT", |r| r.at.clone()),
+        ("PRINCIPAL", |r| r.principal.clone()),
+        ("TOKEN", |r| {
+            r.token_id.map_or("-".to_string(), |t| t.to_string())
+        }),
+        ("ACTION", |r| r.action.clone()),
+        ("OBJECT", |r| format!("{} {}", r.object_kind, r.object)),
+        ("OUTCOME", |r| r.outcome.clone()),
+        ("REQUEST", |r| {
+            r.request_id.clone().unwrap_or_else(|| "-".to_string())
+        }),
+        ("DETAIL", |r| r.detail.clone()),
     ];
-    let rows = records.iter().map(|r| {
-        vec![
-            r.id.to_string(),
-            r.at.clone(),
-            r.principal.clone(),
-            r.token_id.map_or("-".to_string(), |t| t.to_string()),
-            r.action.clone(),
-            format!("{} {}", r.object_kind, r.object),
-            r.outcome.clone(),
-            r.request_id.clone().unwrap_or_else(|| "-".to_string()),
-            r.detail.clone(),
-        ]
-    });
-    aligned(header.iter().map(|h| h.to_string()).collect(), rows)
+    aligned(&columns, records)
 }
 
 /// Every token, page by page.
@@ -580,43 +571,41 @@ async fn list_all(db: &transam_registry::db::Pool) -> anyhow::Result<Vec<tokens:
 
 /// The tokens as an aligned table, one line each, header first.
 fn token_table(all: &[tokens::TokenRecord]) -> String {
-    let or = |t: &Option<String>, none: &str| t.clone().unwrap_or_else(|| none.to_string());
-    let header = [
-        "ID",
-        "NAME",
-        "PRINCIPAL",
-        "SCOPES",
-        "CREATED",
-        "LAST USED",
-        "EXPIRES",
-        "REVOKED",
+    fn or(t: &Option<String>, none: &str) -> String {
+        t.clone().unwrap_or_else(|| none.to_string())
+    }
+    let columns: [Column<tokens::TokenRecord>; 8] = [
+        ("ID", |t| t.id.to_string()),
+        ("NAME", |t| format!("{:?}", t.name)),
+        ("PRINCIPAL", |t| format!("{:?}", t.principal)),
+        ("SCOPES", |t| t.scopes.join(",")),
+        ("CREATED", |t| t.created_at.clone()),
+        ("LAST USED", |t| or(&t.last_used_at, "never")),
+        ("EXPIRES", |t| or(&t.expires_at, "never")),
+        ("REVOKED", |t| or(&t.revoked_at, "-")),
     ];
-    let rows = all.iter().map(|t| {
-        vec![
-            t.id.to_string(),
-            format!("{:?}", t.name),
-            format!("{:?}", t.principal),
-            t.scopes.join(","),
-            t.created_at.clone(),
-            or(&t.last_used_at, "never"),
-            or(&t.expires_at, "never"),
-            or(&t.revoked_at, "-"),
-        ]
-    });
-    aligned(header.iter().map(|h| h.to_string()).collect(), rows)
+    aligned(&columns, all)
 }
 
-/// `header` and `rows` as columns padded to their widest cell, two spaces apart.
-fn aligned(header: Vec<String>, rows: impl Iterator<Item = Vec<String>>) -> String {
-    let rows: Vec<Vec<String>> = std::iter::once(header).chain(rows).collect();
-    let mut widths = vec![0usize; rows[0].len()];
-    for row in &rows {
+/// A table column: its header and how a row's cell is written (side by side, so that a
+/// header cannot drift from its cells).
+type Column<T> = (&'static str, fn(&T) -> String);
+
+/// `rows` under `columns`' headers, each column padded to its widest cell, two spaces apart.
+fn aligned<T>(columns: &[Column<T>], rows: &[T]) -> String {
+    let header = columns.iter().map(|(h, _)| h.to_string()).collect();
+    let cells = rows
+        .iter()
+        .map(|r| columns.iter().map(|(_, cell)| cell(r)).collect());
+    let table: Vec<Vec<String>> = std::iter::once(header).chain(cells).collect();
+    let mut widths = vec![0usize; columns.len()];
+    for row in &table {
         for (w, cell) in widths.iter_mut().zip(row) {
             *w = (*w).max(cell.chars().count());
         }
     }
     let mut out = String::new();
-    for row in &rows {
+    for row in &table {
         let line: Vec<String> = row
             .iter()
             .zip(&widths)

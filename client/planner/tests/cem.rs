@@ -9,7 +9,7 @@ use transam_planner::{CemConfig, CemPlanner, PlannerError, Propagation, Terminat
 use transam_testkit::dynamics::{Call, Calls, MemberFn};
 
 mod toy;
-use toy::{DT, goal_reward, integrator, plan_enters_wall, point_mass, wall_ends};
+use toy::{DT, goal_reward, integrator, point_mass, wall_ends};
 
 /// The default planner configuration with `set` applied.
 fn with(set: fn(&mut CemConfig)) -> CemConfig {
@@ -489,27 +489,6 @@ fn particles_average_over_members() {
     // Many particles: the return is the member average, maximal at 0.
     let many = plan(32);
     assert!(many.abs() < 0.2, "32 particles chose {many}");
-}
-
-#[test]
-fn the_planner_avoids_what_the_termination_predicate_flags() {
-    let config = with(|c| c.seed = 3);
-    // Without the predicate the best plan runs straight at the goal, through the wall.
-    let mut blind = planner(config.clone(), 2);
-    blind
-        .act(&mut integrator(), &[0.0, 0.0], goal_reward([0.3, 0.0]))
-        .unwrap();
-    assert!(plan_enters_wall(&blind), "{:?}", blind.last_plan());
-
-    let mut seeing = planner(config, 2);
-    let objective = Terminating {
-        reward: goal_reward([0.3, 0.0]),
-        ends: wall_ends(-100.0),
-    };
-    seeing
-        .act(&mut integrator(), &[0.0, 0.0], objective)
-        .unwrap();
-    assert!(!plan_enters_wall(&seeing), "{:?}", seeing.last_plan());
 }
 
 #[test]

@@ -80,6 +80,8 @@ fn every_optimizer_is_deterministic_given_its_seed() {
     }
 }
 
+/// Without the predicate the best plan runs straight at the goal, through the wall; with
+/// it, no optimizer's plan (CEM's included) enters the wall.
 #[test]
 fn every_optimizer_avoids_what_the_termination_predicate_flags() {
     for config in every_optimizer() {

@@ -23,7 +23,7 @@ except ImportError as e:  # The Rust test shows this message.
     sys.exit(f"missing Python module ({e}): pip install safetensors numpy")
 
 from predict import load
-from write_model import ensemble_tensors, predict as predict_member
+from write_model import ensemble_metadata, ensemble_tensors, predict as predict_member
 
 
 def export_aggregate(path, parents, theta, members, input_mean, input_std, target_mean,
@@ -37,27 +37,17 @@ def export_aggregate(path, parents, theta, members, input_mean, input_std, targe
       the auxiliary ensemble and the file's provenance, as write_model.export takes them.
     mode: "full", "no_aux" (then theta's last row must be 0) or "mean_agg".
     """
-    state_dim = len(target_mean)
-    action_dim = len(input_mean) - state_dim
-    hidden = [int(w.shape[0]) for w, _ in members[0]["layers"][:-1]]
     theta = np.ascontiguousarray(theta, dtype=np.float32)
-    assert theta.shape == (len(parents) + 1, state_dim), theta.shape
+    assert theta.shape == (len(parents) + 1, len(target_mean)), theta.shape
     tensors = ensemble_tensors(members, input_mean, input_std, target_mean, target_std)
     tensors["theta_agg"] = theta
     metadata = {
+        **ensemble_metadata(members, input_mean, target_mean, env, created_at, trainer,
+                            bn_eps, extra),
         "transam.format_version": "2",
         "transam.kind": "aggregate",
         "transam.parents": json.dumps(list(parents)),
         "transam.aggregation_mode": mode,
-        "transam.state_dim": str(state_dim),
-        "transam.action_dim": str(action_dim),
-        "transam.hidden": json.dumps(hidden),
-        "transam.ensemble_size": str(len(members)),
-        "transam.bn_eps": repr(float(bn_eps)),
-        "transam.env": json.dumps(env),
-        "transam.created_at": created_at,
-        "transam.trainer": trainer,
-        **(extra or {}),
     }
     save_file(tensors, path, metadata=metadata)
 

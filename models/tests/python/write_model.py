@@ -48,20 +48,19 @@ def ensemble_tensors(members, input_mean, input_std, target_mean, target_std):
     return tensors
 
 
-def export(path, members, input_mean, input_std, target_mean, target_std,
-           env, created_at, trainer, bn_eps=1e-5, extra=None):
-    """Write a source model file: the ensemble_tensors of the arguments, and metadata.
+def ensemble_metadata(members, input_mean, target_mean, env, created_at, trainer,
+                      bn_eps=1e-5, extra=None):
+    """The metadata of an ensemble file: a source's (format version 1), which an aggregate
+    extends with its own keys.
 
     env: {"driver": str, "phi": float, "params": {...}}.
     """
     state_dim = len(target_mean)
-    action_dim = len(input_mean) - state_dim
-    hidden = [int(m.shape[0]) for m, _ in members[0]["layers"][:-1]]
-    tensors = ensemble_tensors(members, input_mean, input_std, target_mean, target_std)
-    metadata = {
+    hidden = [int(w.shape[0]) for w, _ in members[0]["layers"][:-1]]
+    return {
         "transam.format_version": "1",
         "transam.state_dim": str(state_dim),
-        "transam.action_dim": str(action_dim),
+        "transam.action_dim": str(len(input_mean) - state_dim),
         "transam.hidden": json.dumps(hidden),
         "transam.ensemble_size": str(len(members)),
         "transam.bn_eps": repr(float(bn_eps)),
@@ -70,6 +69,15 @@ def export(path, members, input_mean, input_std, target_mean, target_std,
         "transam.trainer": trainer,
         **(extra or {}),
     }
+
+
+def export(path, members, input_mean, input_std, target_mean, target_std,
+           env, created_at, trainer, bn_eps=1e-5, extra=None):
+    """Write a source model file: the ensemble_tensors and ensemble_metadata of the
+    arguments."""
+    tensors = ensemble_tensors(members, input_mean, input_std, target_mean, target_std)
+    metadata = ensemble_metadata(members, input_mean, target_mean, env, created_at, trainer,
+                                 bn_eps, extra)
     save_file(tensors, path, metadata=metadata)
 
 
