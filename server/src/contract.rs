@@ -121,6 +121,7 @@ const LINKS: &[(&str, &str, &str, &str, &str, &str)] = &[
     ("list_models", "200", "PatchFirstModel", "patch_model", "ref", "$response.body#/models/0/digest"),
     ("list_models", "200", "YankFirstModel", "yank_model", "ref", "$response.body#/models/0/digest"),
     ("list_models", "200", "UnyankFirstModel", "unyank_model", "ref", "$response.body#/models/0/digest"),
+    ("list_models", "200", "FirstModelLineage", "model_lineage", "ref", "$response.body#/models/0/digest"),
     ("list_models", "200", "FirstModelYanks", "yank_history", "ref", "$response.body#/models/0/digest"),
     ("list_models", "200", "FirstModelPage", "model_page", "ref", "$response.body#/models/0/digest"),
     ("create_token", "201", "RevokeToken", "revoke_token", "id", "$response.body#/id"),

@@ -22,6 +22,7 @@ pub mod embedded;
 pub mod error;
 pub mod extract;
 pub mod limits;
+pub mod lineage;
 pub mod metrics;
 pub mod models;
 pub mod ownership;

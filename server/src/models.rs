@@ -1,6 +1,8 @@
-//! Source models: upload (streamed to a temp file or object of the blob store, validated
-//! by the strict reader, moved to its content address before its row is inserted), listing with filters and keyset pagination, metadata, patching of
-//! the mutable fields (description, tags, aliases). Yanking is `crate::yanks`; every
+//! Models, sources and aggregates alike: upload (streamed to a temp file or object of the
+//! blob store, validated by the strict reader, an aggregate's parents checked by
+//! `crate::lineage`, moved to its content address before its row is inserted), listing
+//! with filters and keyset pagination, metadata, patching of the mutable fields
+//! (description, tags, aliases). Yanking is `crate::yanks`; every
 //! record read here carries its current yank. Uploads and patches follow the ownership
 //! rules of `crate::ownership` and commit with their audit record; reads do neither.
 
@@ -33,7 +35,9 @@ pub struct UploadParams {
     pub tags: Option<String>,
 }
 
-pub use transam_registry_api::models::{ModelPage, ModelPatch, ModelRecord, Yank};
+pub use transam_registry_api::models::{
+    AGGREGATE_KIND, ModelPage, ModelPatch, ModelRecord, SOURCE_KIND, Yank,
+};
 
 /// Filters of `GET /api/v1/models`; all optional, combined with AND.
 #[derive(Debug, Default, Deserialize, IntoParams)]
@@ -70,20 +74,32 @@ pub struct Extracted {
     pub ensemble_size: usize,
     pub environment: serde_json::Value,
     pub metadata: BTreeMap<String, String>,
+    /// [`SOURCE_KIND`] or [`AGGREGATE_KIND`].
+    pub kind: &'static str,
+    /// An aggregate's parents in θ row order (valid digests: the reader checked them).
+    pub parents: Vec<String>,
 }
 
-/// Validates a model file with the `models` crate's strict reader: every safetensors rule,
-/// the typed metadata, metadata/tensor agreement and finiteness.
+/// Validates a model file of either kind with the `models` crate's strict reader: every
+/// safetensors rule, the typed metadata, metadata/tensor agreement and finiteness, and for
+/// an aggregate its θ_agg and parent list.
 pub fn extract(bytes: &[u8]) -> ApiResult<Extracted> {
-    let file = transam_models::format::read_model(bytes).map_err(format_error)?;
-    let meta = &file.metadata;
+    use transam_models::format::AnyModelFile;
+    let file = transam_models::format::read_any(bytes).map_err(format_error)?;
+    let (metadata, kind, parents) = match &file {
+        AnyModelFile::Source(f) => (f.metadata.to_map(), SOURCE_KIND, Vec::new()),
+        AnyModelFile::Aggregate(f) => (f.to_map(), AGGREGATE_KIND, f.parents.clone()),
+    };
+    let metadata = metadata.map_err(format_error)?;
+    let meta = file.metadata();
     let environment = serde_json::json!({
         "driver": meta.env.driver,
         "phi": meta.env.phi,
         "params": meta.env.params,
     });
-    let metadata = meta.to_map().map_err(format_error)?;
     Ok(Extracted {
+        kind,
+        parents,
         driver: meta.env.driver.clone(),
         phi: meta.env.phi,
         state_dim: meta.state_dim,
@@ -205,7 +221,12 @@ const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.descr
      m.uploaded_by, m.created_at, \
      (SELECT string_agg(tag, ',' ORDER BY tag) FROM model_tags WHERE model_id = m.id) AS tags, \
      (SELECT string_agg(alias, ',' ORDER BY alias) FROM model_aliases WHERE model_id = m.id) AS aliases, \
-     y.reason AS yank_reason, y.yanked_by, y.yanked_at \
+     y.reason AS yank_reason, y.yanked_by, y.yanked_at, m.kind, m.depth, \
+     CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(p.digest, ',' ORDER BY mp.position) \
+       FROM model_parents mp JOIN models p ON p.id = mp.parent_id WHERE mp.child_id = m.id) END AS parents, \
+     CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(a.digest, ',' ORDER BY a.digest) \
+       FROM model_ancestors x JOIN model_yanks ay ON ay.model_id = x.ancestor_id \
+       JOIN models a ON a.id = x.ancestor_id WHERE x.descendant_id = m.id) END AS yanked_ancestors \
      FROM models m LEFT JOIN model_yanks y ON y.model_id = m.id";
 
 fn list_column(row: &DbRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
@@ -242,6 +263,10 @@ fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
         created_at: crate::time::rfc3339(row.try_get("created_at")?),
         download_url: format!("/api/v1/models/{digest}/download"),
         yanked: yank_from_row(row)?,
+        kind: row.try_get("kind")?,
+        parents: list_column(row, "parents")?,
+        depth: u32::try_from(row.try_get::<i64, _>("depth")?).map_err(|_| corrupt("depth"))?,
+        yanked_ancestors: list_column(row, "yanked_ancestors")?,
         digest,
     })
 }
@@ -459,6 +484,9 @@ pub async fn upload(
         .await
         .map_err(|e| ApiError::internal(format!("validation task failed: {e}")))??;
     let (ex, size) = ex;
+    // Before anything is stored: an aggregate whose parent is unknown, yanked or of
+    // another instance kind leaves no blob and no row.
+    let parents = crate::lineage::check_parents(state, &ex).await?;
     // The blob is complete at its content address before its row exists.
     let digest = upload.persist(&state.blobs).await?;
     let hidden = ex
@@ -470,8 +498,9 @@ pub async fn upload(
     let mut tx = crate::db::begin_write(&state.db).await?;
     let inserted = sqlx::query(
         "INSERT INTO models (digest, size_bytes, cell, description, driver, phi, state_dim, \
-         action_dim, hidden, ensemble_size, environment, metadata, uploaded_by, created_at) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14) \
+         action_dim, hidden, ensemble_size, environment, metadata, uploaded_by, created_at, \
+         kind, depth) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16) \
          ON CONFLICT (digest) DO NOTHING RETURNING id",
     )
     .bind(digest.as_str())
@@ -488,12 +517,16 @@ pub async fn upload(
     .bind(serde_json::to_string(&ex.metadata).map_err(|e| ApiError::internal(e.to_string()))?)
     .bind(&actor.name)
     .bind(crate::time::now_millis())
+    .bind(ex.kind)
+    .bind(parents.depth)
     .fetch_optional(&mut *tx)
     .await?;
     // No row: a concurrent upload of the same bytes committed first (one model per digest).
     let created = inserted.is_some();
     if let Some(row) = inserted {
-        insert_labels(&mut tx, row.try_get("id")?, &TAGS, &tags).await?;
+        let id = row.try_get("id")?;
+        crate::lineage::record(&mut tx, id, &parents).await?;
+        insert_labels(&mut tx, id, &TAGS, &tags).await?;
         let detail = format!("cell {}, {size} bytes", params.cell);
         permit
             .record(&mut tx, &Object::Model(digest.to_string()), &detail)

@@ -39,6 +39,7 @@ async fn every_route_is_documented_and_every_documented_route_exists() {
         "POST /api/v1/models",
         "GET /api/v1/models/{ref}",
         "PATCH /api/v1/models/{ref}",
+        "GET /api/v1/models/{ref}/lineage",
         "GET /api/v1/models/{ref}/download",
         "GET /api/v1/models/{ref}/yank",
         "PUT /api/v1/models/{ref}/yank",

@@ -10,9 +10,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::model_bytes;
+use common::{aggregate_bytes, model_bytes};
 use reqwest::Method;
 use serde_json::{Value, json};
+use transam_registry::auth::Scope;
 use transam_testkit::registry::TestRegistry;
 use transam_testkit::requests::{episode, run_body};
 
@@ -672,4 +673,85 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
     let dom = dump_dom(reg.url(&format!("/models/{yanked}"))).await;
     assert!(!dom.contains("id=\"yanked\""));
     assert_eq!(dom.matches("class=\"yank-event\"").count(), 2);
+}
+
+#[tokio::test]
+async fn a_model_page_shows_its_lineage_and_its_transfer_memory() {
+    let _ = chromium(); // fail early with the install hint
+    let reg = TestRegistry::start().await;
+    let minus = reg
+        .upload_model(model_bytes(1, -0.6, 8, &[8], 1), "cell=line-1")
+        .await;
+    let plus = reg
+        .upload_model(model_bytes(2, 0.6, 8, &[8], 1), "cell=line-1")
+        .await;
+    let cell_3 = reg
+        .server
+        .token("cell-3", &[Scope::ModelsWrite, Scope::ModelsRead])
+        .await;
+    let child = reg
+        .upload_model_with(
+            &cell_3,
+            aggregate_bytes(3, "sim", 0.1, 8, &[minus.clone(), plus.clone()]),
+            "cell=cell-3",
+        )
+        .await;
+
+    // cell-7 learned φ = 0.1 from both sources (first success at 3, leaning on `minus` with
+    // a mean row weight of 0.75) and twice from scratch (first success at 6; never).
+    let sources = [minus.clone(), plus.clone()];
+    let run = reg
+        .create_run(&run_body("cell-7", 0.1, &sources, "transam"))
+        .await;
+    let eps: Vec<Value> = (1..=4).map(|i| episode(i, -10.0, i >= 3, 20)).collect();
+    reg.add_episodes(run, &eps).await;
+    let (other, aux) = ([0.25f64; 8], [1.0f64; 8]);
+    let rows = json!([[0.5, 1.0, 0.5, 1.0, 0.5, 1.0, 0.5, 1.0], other, aux]);
+    reg.complete_run(run, &rows, &["s0", "s1", "aux"]).await;
+    for first in [Some(6), None] {
+        let id = reg
+            .create_run(&run_body("cell-7", 0.1, &[], "scratch"))
+            .await;
+        let eps: Vec<Value> = (1..=8)
+            .map(|i| episode(i, -20.0, first.is_some_and(|f| i >= f), 20))
+            .collect();
+        reg.add_episodes(id, &eps).await;
+        reg.complete_run(id, &json!([aux]), &["aux"]).await;
+    }
+
+    let dom = dump_dom(reg.url(&format!("/models/{minus}"))).await;
+    assert!(dom.contains("id=\"descendants\""), "{dom}");
+    assert!(dom.contains(&format!("href=\"/models/{child}\"")), "{dom}");
+    assert!(!dom.contains("id=\"parents\""), "{dom}");
+    assert_eq!(dom.matches("class=\"source-use\"").count(), 1, "{dom}");
+    let memory = &dom[dom.find("id=\"transfer-memory\"").unwrap()..];
+    assert!(
+        memory.contains(&format!("href=\"/runs/{run}\"")),
+        "{memory}"
+    );
+    assert!(memory.contains("0.750"), "{memory}");
+    assert!(memory.contains("6.00 over 2 run(s), 1 never"), "{memory}");
+
+    let dom = dump_dom(reg.url(&format!("/models/{child}"))).await;
+    assert!(dom.contains("<h1>Aggregate"), "{dom}");
+    assert_eq!(dom.matches("class=\"lineage-node\"").count(), 2, "{dom}");
+    let parents = &dom[dom.find("id=\"parents\"").unwrap()..];
+    let (a, b) = (parents.find(&minus).unwrap(), parents.find(&plus).unwrap());
+    assert!(a < b, "θ row order: {parents}");
+    assert!(!dom.contains("id=\"built-on-yanked\""));
+
+    // Yanking a parent marks the child on its page and in the list.
+    let (s, _) = reg
+        .send_json(
+            Method::PUT,
+            &format!("/api/v1/models/{plus}/yank"),
+            &reg.writer,
+            &json!({"reason": "drifted"}),
+        )
+        .await;
+    assert_eq!(s, 200);
+    let dom = dump_dom(reg.url(&format!("/models/{child}"))).await;
+    assert!(dom.contains("id=\"built-on-yanked\""), "{dom}");
+    let dom = dump_dom(reg.url("/")).await;
+    assert_eq!(dom.matches("built-on-yanked\"").count(), 1, "{dom}");
 }

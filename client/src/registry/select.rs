@@ -300,6 +300,10 @@ mod tests {
             created_at: "2026-01-01T00:00:00Z".into(),
             download_url: String::new(),
             yanked: None,
+            kind: "source".into(),
+            parents: vec![],
+            depth: 0,
+            yanked_ancestors: vec![],
         }
     }
 

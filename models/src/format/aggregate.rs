@@ -77,7 +77,7 @@ impl AggregateFile {
     }
 
     /// The string map stored as `__metadata__`; checks every metadata rule the reader has.
-    fn to_map(&self) -> Result<BTreeMap<String, String>, FormatError> {
+    pub fn to_map(&self) -> Result<BTreeMap<String, String>, FormatError> {
         if self.metadata.format_version != AGGREGATE_FORMAT_VERSION {
             return Err(invalid(
                 keys::FORMAT_VERSION,

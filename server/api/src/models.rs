@@ -1,10 +1,11 @@
-//! Source models on the wire: a stored model version, pages of them, and yanks.
+//! Models on the wire: a stored model version (a factory line's source or a cell's
+//! aggregate), pages of them, their lineage, and yanks.
 
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-/// A stored source model version (immutable except description, tags, aliases).
+/// A stored model version (immutable except description, tags, aliases).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ModelRecord {
@@ -40,6 +41,63 @@ pub struct ModelRecord {
     /// an older registry answered.
     #[serde(default)]
     pub yanked: Option<Yank>,
+    /// `source` (a factory line's ensemble) or `aggregate` (a cell's learned model, which
+    /// names its parents). `source` when an older registry answered.
+    #[serde(default = "source_kind")]
+    pub kind: String,
+    /// An aggregate's parents' digests, in θ_agg's row order; empty for a source.
+    #[serde(default)]
+    pub parents: Vec<String>,
+    /// Generations down to the sources: 0 for a source, 1 + its deepest parent's for an
+    /// aggregate. A cell that loads it evaluates that many levels of models.
+    #[serde(default)]
+    pub depth: u32,
+    /// The digests of the yanked models among this model's ancestors (its parents, theirs,
+    /// …), sorted; empty when none is. Such a model stays listed and downloadable: it is
+    /// marked, so that whoever pulls it can see what it was built on.
+    #[serde(default)]
+    pub yanked_ancestors: Vec<String>,
+}
+
+/// [`ModelRecord::kind`] of a source.
+pub const SOURCE_KIND: &str = "source";
+/// [`ModelRecord::kind`] of an aggregate.
+pub const AGGREGATE_KIND: &str = "aggregate";
+
+fn source_kind() -> String {
+    SOURCE_KIND.to_string()
+}
+
+/// `GET /api/v1/models/{ref}/lineage`: the model's ancestors and descendants, nearest
+/// generation first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct Lineage {
+    pub digest: String,
+    /// Its parents, their parents, … (empty for a source).
+    pub ancestors: Vec<LineageNode>,
+    /// The aggregates built on it, and those built on them, ….
+    pub descendants: Vec<LineageNode>,
+}
+
+/// One model of a lineage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct LineageNode {
+    pub digest: String,
+    /// `source` or `aggregate`.
+    pub kind: String,
+    /// The line or cell that uploaded it.
+    pub cell: String,
+    pub driver: String,
+    pub phi: f64,
+    /// The fewest generations between it and the model asked about (1: a parent or a
+    /// child).
+    pub depth: u32,
+    /// Its own parents' digests in θ row order (the graph's edges).
+    pub parents: Vec<String>,
+    /// Whether it is yanked now.
+    pub yanked: bool,
 }
 
 /// At most this many characters in a yank's reason.

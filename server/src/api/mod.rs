@@ -22,6 +22,7 @@ pub fn routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(models::list_models, models::upload_model))
         .routes(routes!(models::get_model, models::patch_model))
+        .routes(routes!(models::model_lineage))
         .routes(routes!(download::download_model))
         .routes(routes!(
             yanks::yank_history,

@@ -15,10 +15,12 @@ use crate::error::responses::{
 };
 use crate::error::{ApiError, ApiResult, Problem};
 use crate::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::lineage;
 use crate::models::{
     self, ModelFilter, ModelPage, ModelPatch, ModelRecord, ModelRef, UploadParams,
 };
 use crate::state::AppState;
+use transam_registry_api::models::Lineage;
 
 /// List models, newest first, filtered, with keyset pagination.
 #[utoipa::path(get, path = "/api/v1/models", tag = "models", params(ModelFilter),
@@ -32,16 +34,17 @@ pub async fn list_models(
     Ok(Json(models::list(&state, &filter).await?))
 }
 
-/// Upload a model file (raw safetensors bytes). 201 for a new version, 200 when the same
-/// bytes were already stored (idempotent; nothing is written twice). `cell` must be the
-/// token's principal unless the token is admin (403 `not-owner`).
+/// Upload a model file (raw safetensors bytes): a source, or an aggregate whose parents
+/// are registered. 201 for a new version, 200 when the same bytes were already stored
+/// (idempotent; nothing is written twice). `cell` must be the token's principal unless the
+/// token is admin (403 `not-owner`).
 #[utoipa::path(post, path = "/api/v1/models", tag = "models", params(UploadParams),
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The safetensors file"),
     security(("bearer" = ["models:write"])),
     responses((status = 201, body = ModelRecord, description = "Stored a new version"),
         (status = 200, body = ModelRecord, description = "These bytes were already stored"),
         BadRequest, Unauthorized, NotOwner, PayloadTooLarge, UnsupportedMediaType,
-        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule; `type` names it"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule, or an aggregate's parent is not registered, yanked, or of another driver or dimension (`parent-unknown`, `parent-yanked`, `parent-mismatch`, naming the parent); `type` names it, and nothing was stored"),
         (status = 503, body = Problem, content_type = "application/problem+json",
             description = "As many uploads as the registry accepts at once (`--max-concurrent-uploads`) are in progress, `type` `too-many-uploads`; or the blob store or the database does not answer (`blob-store-unavailable`, `database-unavailable`; no row was inserted)",
             headers(("Retry-After" = u64, description = "Seconds to wait before retrying")))))]
@@ -84,6 +87,20 @@ pub async fn get_model(
     ApiPath(r): ApiPath<String>,
 ) -> ApiResult<Json<ModelRecord>> {
     Ok(Json(models::get(&state, &ModelRef::parse(&r)?).await?))
+}
+
+/// The model's lineage: its ancestors (an aggregate's parents, theirs, …) and its
+/// descendants (the aggregates built on it, …), nearest generation first.
+#[utoipa::path(get, path = "/api/v1/models/{ref}/lineage", tag = "models",
+    params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
+    security(("bearer" = ["models:read"])),
+    responses((status = 200, body = Lineage), BadRequest, Unauthorized, Forbidden, NotFound))]
+pub async fn model_lineage(
+    _auth: Authorized<ModelsRead>,
+    State(state): State<AppState>,
+    ApiPath(r): ApiPath<String>,
+) -> ApiResult<Json<Lineage>> {
+    Ok(Json(lineage::lineage(&state, &ModelRef::parse(&r)?).await?))
 }
 
 /// Change description, tags or aliases (nothing else is mutable): for the model's owner

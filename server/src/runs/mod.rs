@@ -5,11 +5,12 @@
 //! One concern a file: `validate` holds the rules of a run's fields, `selection` the
 //! checks of a reported source selection, `store` the three writes (create, append an
 //! episode, complete), `query` the reads (one run, the listing, the targets that have
-//! runs). The wire types live in `transam-registry-api` and are re-exported here.
+//! runs), `transfer` how a model did as the source of runs (its page's transfer memory). The wire types live in `transam-registry-api` and are re-exported here.
 
 mod query;
 mod selection;
 mod store;
+mod transfer;
 mod validate;
 
 pub use query::{RunFilter, TargetRuns, get, list, targets};
@@ -19,3 +20,4 @@ pub use transam_registry_api::runs::{
     RunPage, RunRecord, RunSelection, RunSource, SELECTION_METHODS, SUCCESS_HORIZONS,
     SelectionCandidate, SourceSelection, first_success, success_up_to,
 };
+pub use transfer::{MAX_USES, ScratchAtTarget, SourceUse, uses_of};

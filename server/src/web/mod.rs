@@ -5,18 +5,23 @@
 //! every page, before the query or path is parsed). Pages read through the domain functions the API calls
 //! (`models::list/get`, `yanks::history`, `runs::list/get/targets`, `audit::history`); there is no SQL here.
 //! A yanked model is marked wherever it is shown: its page, the model list (which shows
-//! it only with "include yanked"), and the sources of every run that used it. A model's
-//! page and a run's page show their history from the audit log ([`history_table`]).
+//! it only with "include yanked"), and the sources of every run that used it; a model
+//! built on a yanked one is marked "built on yanked" in the list and on its page, which
+//! shows its parents and what was built on it (`lineage_section`). A model's page and a
+//! run's page show their history from the audit log ([`history_table`]).
 //!
 //! This module holds what every page shares (escaping, the frame, small formatters); each
-//! page has its own file: `model_pages` (the list and one model), `run_page`,
+//! page has its own file: `model_pages` (the list and one model, with `lineage_section` and
+//! `transfer_section`), `run_page`,
 //! `target_page` (with `compare` and `svg` under it).
 
 mod compare;
+mod lineage_section;
 mod model_pages;
 mod run_page;
 mod svg;
 mod target_page;
+mod transfer_section;
 
 use std::fmt::Write;
 

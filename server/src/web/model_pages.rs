@@ -5,6 +5,8 @@ use std::fmt::Write;
 use axum::extract::State;
 use axum::response::Response;
 
+use super::lineage_section::{built_on_yanked_banner, built_on_yanked_mark, lineage_section};
+use super::transfer_section::transfer_section;
 use super::{esc, fmt_phi, history_table, page, qv, short, yanked_mark};
 use crate::auth::WebViewer;
 use crate::error::ApiResult;
@@ -77,7 +79,8 @@ pub(super) async fn index(
             d = esc(&m.digest),
             s = esc(short(&m.digest)),
             row_class = if m.yanked.is_some() { " yanked" } else { "" },
-            mark = m.yanked.as_ref().map(yanked_mark).unwrap_or_default(),
+            mark =
+                m.yanked.as_ref().map(yanked_mark).unwrap_or_default() + &built_on_yanked_mark(m),
             cell = esc(&m.cell),
             driver = esc(&m.driver),
             phi = fmt_phi(m.phi),
@@ -132,7 +135,8 @@ pub(super) async fn index(
     Ok(page("Models", false, &b))
 }
 
-/// One model: metadata, tensors and shapes, download link.
+/// One model: its lineage, the runs that used it as a source, metadata, tensors and
+/// shapes, download link, history.
 #[utoipa::path(get, path = "/models/{ref}", tag = "web",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     security((), ("bearer" = ["models:read"])),
@@ -148,13 +152,25 @@ pub(super) async fn model_page(
     let bytes = state.model_blob(&digest).await?;
     let listing = transam_models::format::inspect(&bytes).map_err(models::format_error)?;
     let history = yanks::history(&state, &ModelRef::Digest(digest.clone())).await?;
+    let lineage = crate::lineage::lineage(&state, &ModelRef::Digest(digest.clone())).await?;
+    let uses = match models::id_by_digest(&state, &digest).await? {
+        Some(id) => runs::uses_of(&state, id).await?,
+        None => Vec::new(),
+    };
     let mut b = String::new();
     let _ = write!(
         b,
-        "<h1>Model <code>{}</code>{}</h1>",
+        "<h1>{} <code>{}</code>{}{}</h1>",
+        if m.parents.is_empty() {
+            "Model"
+        } else {
+            "Aggregate"
+        },
         esc(short(&m.digest)),
-        m.yanked.as_ref().map(yanked_mark).unwrap_or_default()
+        m.yanked.as_ref().map(yanked_mark).unwrap_or_default(),
+        built_on_yanked_mark(&m)
     );
+    b.push_str(&built_on_yanked_banner(&m));
     if let Some(y) = &m.yanked {
         let _ = write!(
             b,
@@ -175,8 +191,11 @@ pub(super) async fn model_page(
         esc(&m.digest)
     );
     let hidden: Vec<String> = m.hidden.iter().map(|h| h.to_string()).collect();
+    b.push_str(&lineage_section(&m, &lineage));
+    b.push_str(&transfer_section(&uses));
     b.push_str("<h2>Metadata</h2><table id=\"metadata\"><tbody>");
     for (k, v) in [
+        ("kind", m.kind.clone()),
         ("cell", m.cell.clone()),
         ("description", m.description.clone()),
         ("driver", m.driver.clone()),
