@@ -1,5 +1,8 @@
 //! Source models on the cell: loading model files, checking that they fit the target
-//! environment, and instantiating them as frozen dynamics models.
+//! environment, and instantiating them as frozen dynamics models. A source is a factory
+//! line's ensemble or another cell's aggregate; an aggregate is loaded with its parent
+//! closure, read from the files named `<digest>.safetensors` beside it (the model cache's
+//! layout, which `transam pull` fills), and an error names every parent that is missing.
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +11,17 @@ use sha2::{Digest, Sha256};
 use transam_env::{EnvSpec, InstanceDescription};
 use transam_models::Dynamics;
 use transam_models::ensemble::Ensemble;
-use transam_models::format::{ModelFile, read_model};
+use transam_models::format::{AnyModelFile, ModelFile, ModelMetadata, read_any};
+use transam_models::lineage::{Closure, LineageError};
+
+/// What a source file holds.
+#[derive(Debug, Clone)]
+pub enum SourceModel {
+    /// A factory line's ensemble.
+    Ensemble(ModelFile),
+    /// A cell's aggregate with its verified parent closure.
+    Aggregate(Closure),
+}
 
 /// A source model file loaded and validated by the strict reader.
 #[derive(Debug, Clone)]
@@ -16,28 +29,69 @@ pub struct LoadedSource {
     pub path: PathBuf,
     /// sha256 of the file's bytes, lowercase hex: the registry's version id.
     pub digest: String,
-    pub file: ModelFile,
+    pub model: SourceModel,
+}
+
+/// How the cache names a model file: `<digest>.safetensors` in `dir`.
+pub fn model_file_in(dir: &Path, digest: &str) -> PathBuf {
+    dir.join(format!("{digest}.safetensors"))
 }
 
 impl LoadedSource {
-    /// Reads and validates a model file.
+    /// Reads and validates a model file; an aggregate's parents are read from its
+    /// directory, however deep its closure.
     pub fn load(path: &Path) -> Result<LoadedSource> {
         let bytes = std::fs::read(path)
             .with_context(|| format!("reading source model {}", path.display()))?;
-        let file = read_model(&bytes).with_context(|| {
-            format!("source model {} is not a valid model file", path.display())
-        })?;
+        let invalid = || format!("source model {} is not a valid model file", path.display());
+        let model = match read_any(&bytes).with_context(invalid)? {
+            AnyModelFile::Source(file) => SourceModel::Ensemble(file),
+            AnyModelFile::Aggregate(_) => {
+                let dir = path.parent().unwrap_or(Path::new("."));
+                let fetch = |d: &str| std::fs::read(model_file_in(dir, d)).ok();
+                let closure = Closure::resolve(&bytes, fetch, usize::MAX).map_err(|e| {
+                    let hint = match &e {
+                        LineageError::MissingParents { .. } => format!(
+                            " (looked for <digest>.safetensors in {}; `transam pull --select \
+                             DIGEST` fetches a model's whole closure into the cache)",
+                            dir.display()
+                        ),
+                        _ => String::new(),
+                    };
+                    anyhow::anyhow!("aggregate {}: {e}{hint}", path.display())
+                })?;
+                SourceModel::Aggregate(closure)
+            }
+        };
         Ok(LoadedSource {
             path: path.to_path_buf(),
             digest: hex(&Sha256::digest(&bytes)),
-            file,
+            model,
         })
+    }
+
+    /// The file's sizes, the instance it was learned on and its provenance (an aggregate's:
+    /// its auxiliary ensemble's sizes and its target's instance).
+    pub fn metadata(&self) -> &ModelMetadata {
+        match &self.model {
+            SourceModel::Ensemble(f) => &f.metadata,
+            SourceModel::Aggregate(c) => &c.root().metadata,
+        }
+    }
+
+    /// Generations down to the sources: 0 for an ensemble.
+    pub fn depth(&self) -> usize {
+        match &self.model {
+            SourceModel::Ensemble(_) => 0,
+            SourceModel::Aggregate(c) => c.depth(),
+        }
     }
 
     /// Row label for weight matrices and plots: the source's φ and, when known, its cell.
     pub fn label(&self) -> String {
-        let env = &self.file.metadata.env;
-        match self.file.metadata.extra.get("cell") {
+        let meta = self.metadata();
+        let env = &meta.env;
+        match meta.extra.get("cell") {
             Some(cell) => format!("{} φ={:+.2} ({cell})", env.driver, env.phi),
             None => format!("{} φ={:+.2}", env.driver, env.phi),
         }
@@ -45,9 +99,13 @@ impl LoadedSource {
 
     /// A fresh frozen model for one session (each session owns its scratch buffers).
     pub fn instantiate(&self) -> Result<Box<dyn Dynamics + Send>> {
-        let model = Ensemble::from_params(self.file.params.clone())
-            .with_context(|| format!("building source model {}", self.path.display()))?;
-        Ok(Box::new(model))
+        let built = || format!("building source model {}", self.path.display());
+        Ok(match &self.model {
+            SourceModel::Ensemble(f) => {
+                Box::new(Ensemble::from_params(f.params.clone()).with_context(built)?)
+            }
+            SourceModel::Aggregate(c) => Box::new(c.instantiate().with_context(built)?),
+        })
     }
 }
 
@@ -61,7 +119,7 @@ pub fn load_for_target(
     let mut out = Vec::with_capacity(paths.len());
     for path in paths {
         let src = LoadedSource::load(path)?;
-        let meta = &src.file.metadata;
+        let meta = src.metadata();
         if meta.env.driver != target.driver {
             bail!(
                 "source model {} was learned on driver {:?} but the target runs on {:?}",

@@ -9,7 +9,9 @@ use clap::Args;
 use crate::cli::common::RegistryArgs;
 use crate::envs::{EnvChoice, EnvKind};
 use crate::registry::cache::{self, Fetched};
-use crate::registry::pull::{Selection, Yanked, pull_from, yank_warning};
+use crate::registry::pull::{
+    DEFAULT_MAX_DEPTH, PullOptions, Selection, Yanked, pull_from, yank_warning,
+};
 
 #[derive(Debug, Args)]
 pub struct PullArgs {
@@ -41,6 +43,12 @@ pub struct PullArgs {
     /// given to --select are pulled even when yanked, with a warning).
     #[arg(long)]
     pub include_yanked: bool,
+    /// The deepest model to pull: 0 takes factory sources only, 1 also cells' models built
+    /// on them, and so on. An aggregate comes with its whole parent closure, and planning
+    /// evaluates all of it, so each generation costs act() time. Nearest and best-fit skip
+    /// deeper models; a deeper digest given to --select is an error.
+    #[arg(long, default_value_t = DEFAULT_MAX_DEPTH)]
+    pub max_depth: usize,
 }
 
 pub fn run(args: PullArgs) -> Result<()> {
@@ -60,7 +68,11 @@ pub fn run(args: PullArgs) -> Result<()> {
     } else {
         Yanked::Skip
     };
-    let pulled = pull_from(&client, &env, args.k, &selection, &cache_dir, yanked)?;
+    let options = PullOptions {
+        yanked,
+        max_depth: args.max_depth,
+    };
+    let pulled = pull_from(&client, &env, args.k, &selection, &cache_dir, options)?;
     for m in &pulled.models {
         if let Some(w) = yank_warning(m, &selection) {
             eprintln!("{w}");
@@ -79,14 +91,19 @@ pub fn run(args: PullArgs) -> Result<()> {
         }
         eprintln!("ranking written to {}", args.ranking.display());
     }
-    for ((m, p), f) in pulled.models.iter().zip(&pulled.paths).zip(&pulled.fetched) {
+    let rows = pulled.models.iter().zip(&pulled.paths).zip(&pulled.fetched);
+    for (((m, p), f), depth) in rows.zip(&pulled.depths) {
         let how = match f {
             Fetched::Cached => "cached",
             Fetched::Downloaded => "downloaded",
             Fetched::Replaced => "re-downloaded (cache entry failed verification)",
         };
+        let closure = match depth {
+            0 => String::new(),
+            d => format!(", aggregate of depth {d} with its parents"),
+        };
         eprintln!(
-            "{} φ={:+.3} cell={} → {} ({how})",
+            "{} φ={:+.3} cell={} → {} ({how}{closure})",
             m.digest,
             m.phi,
             m.cell,

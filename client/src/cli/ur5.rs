@@ -279,8 +279,8 @@ impl PlanningPolicy {
         // The auxiliary model has the sources' architecture (paper §III-B).
         let aux = match sources.first() {
             Some(s) => EnsembleConfig {
-                members: s.file.metadata.ensemble_size,
-                hidden: s.file.metadata.hidden.clone(),
+                members: s.metadata().ensemble_size,
+                hidden: s.metadata().hidden.clone(),
                 ..EnsembleConfig::default()
             },
             None => EnsembleConfig::default(),

@@ -204,7 +204,7 @@ fn verify_cached(path: &Path, phi: f64) -> Result<Cached> {
         Ok(s) => s,
         Err(e) => return Ok(Cached::Bad(format!("{e:#}"))),
     };
-    let env = &source.file.metadata.env;
+    let env = &source.metadata().env;
     if env.driver != EnvKind::Sim.driver() || (env.phi - phi).abs() > 1e-9 {
         return Ok(Cached::Bad(format!(
             "it was learned on {} φ={}, not sim φ={phi}",

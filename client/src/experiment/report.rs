@@ -28,7 +28,7 @@ impl SourceInfo {
     pub fn of(source: &LoadedSource) -> SourceInfo {
         SourceInfo {
             label: source.label(),
-            phi: source.file.metadata.env.phi,
+            phi: source.metadata().env.phi,
             digest: source.digest.clone(),
         }
     }

@@ -38,9 +38,9 @@ pub enum Fetched {
     Replaced,
 }
 
-/// The cache path of a digest.
+/// The cache path of a digest (the layout an aggregate's parents are loaded from).
 pub fn cached_path(dir: &Path, digest: &str) -> PathBuf {
-    dir.join(format!("{digest}.safetensors"))
+    crate::sources::model_file_in(dir, digest)
 }
 
 fn sha256_file(path: &Path) -> Result<Option<String>> {

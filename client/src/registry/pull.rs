@@ -4,10 +4,17 @@
 //! Yanked models: nearest and best-fit choose among the registry's listing, which leaves
 //! them out unless [`Yanked::Include`] asks for them; explicit digests are pins, like a
 //! lockfile's, and are pulled even when yanked ([`yank_warning`] says so).
+//!
+//! Aggregates (other cells' published models) are sources like any other: nearest and
+//! best-fit may choose them, and an aggregate is pulled with its whole parent closure,
+//! each parent verified into the cache, at most [`PullOptions::max_depth`] generations
+//! deep. Nearest and best-fit skip deeper candidates; a pinned digest that is deeper is an
+//! error naming its depth.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use transam_models::lineage::{Closure, LineageError};
 use transam_registry_api::models::ModelRecord;
 
 use crate::envs::EnvChoice;
@@ -84,13 +91,66 @@ pub fn yank_warning(m: &ModelRecord, selection: &Selection) -> Option<String> {
     ))
 }
 
+/// The default of `transam pull --max-depth`: a cell's model over another cell's over a
+/// line's is depth 2; four generations leave room for a fleet to build up while bounding
+/// what one act() evaluates.
+pub const DEFAULT_MAX_DEPTH: usize = 4;
+
+/// How [`pull_from`] chooses and fetches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PullOptions {
+    pub yanked: Yanked,
+    /// The deepest closure to pull (0: sources only).
+    pub max_depth: usize,
+}
+
+impl Default for PullOptions {
+    fn default() -> Self {
+        PullOptions {
+            yanked: Yanked::Skip,
+            max_depth: DEFAULT_MAX_DEPTH,
+        }
+    }
+}
+
 /// The chosen sources, in row order, with their cached files.
 #[derive(Debug, Clone)]
 pub struct Pulled {
     pub models: Vec<ModelRecord>,
     pub paths: Vec<PathBuf>,
     pub fetched: Vec<Fetched>,
+    /// Each model's depth (0 for a source; an aggregate's parents are cached beside it).
+    pub depths: Vec<usize>,
     pub ranking: Option<Ranking>,
+}
+
+/// Makes sure the aggregate at `path` has its parent closure in `cache_dir`, each parent
+/// fetched and verified; returns its depth. Fails naming what could not be fetched, or the
+/// depth when it is over `max_depth`.
+fn fetch_closure(
+    client: &RegistryClient,
+    cache_dir: &Path,
+    path: &Path,
+    max_depth: usize,
+) -> Result<usize> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut failures = Vec::new();
+    let fetch = |digest: &str| match cache::fetch(client, cache_dir, digest) {
+        Ok((p, _)) => std::fs::read(p).ok(),
+        Err(e) => {
+            failures.push(format!("{digest}: {e:#}"));
+            None
+        }
+    };
+    let closure = Closure::resolve(&bytes, fetch, max_depth);
+    match closure {
+        Ok(c) => Ok(c.depth()),
+        Err(e @ LineageError::TooDeep { .. }) => {
+            bail!("{e} (--max-depth {max_depth}; raise it to pull this model)")
+        }
+        Err(e) if !failures.is_empty() => bail!("{e}: {}", failures.join("; ")),
+        Err(e) => bail!("{e}"),
+    }
 }
 
 fn matches_target(m: &ModelRecord, driver: &str, d: usize, a: usize) -> Result<()> {
@@ -116,47 +176,59 @@ pub fn pull(
     selection: &Selection,
     cache_dir: &Path,
 ) -> Result<Pulled> {
-    pull_from(client, env, k, selection, cache_dir, Yanked::Skip)
+    pull_from(client, env, k, selection, cache_dir, PullOptions::default())
 }
 
-/// [`pull`], saying whether nearest and best-fit may choose yanked models.
+/// [`pull`] with the choice of yanked models and the deepest closure.
 pub fn pull_from(
     client: &RegistryClient,
     env: &EnvChoice,
     k: usize,
     selection: &Selection,
     cache_dir: &Path,
-    yanked: Yanked,
+    options: PullOptions,
 ) -> Result<Pulled> {
+    let PullOptions { yanked, max_depth } = options;
     let mut target = env.build()?;
     let spec = target.spec().clone();
     let driver = env.kind.driver();
     let candidates = || -> Result<Vec<ModelRecord>> {
-        Ok(client.list_models(&ModelQuery {
+        let mut all = client.list_models(&ModelQuery {
             driver: Some(driver.to_string()),
             state_dim: Some(spec.state_dim),
             action_dim: Some(spec.action_dim),
             include_yanked: yanked == Yanked::Include,
             ..ModelQuery::default()
-        })?)
+        })?;
+        all.retain(|m| m.depth as usize <= max_depth);
+        Ok(all)
     };
-    let fetch_all = |models: &[ModelRecord]| -> Result<(Vec<PathBuf>, Vec<Fetched>)> {
+    let fetch_all = |models: &[ModelRecord]| -> Result<(Vec<PathBuf>, Vec<Fetched>, Vec<usize>)> {
         let mut paths = Vec::new();
         let mut how = Vec::new();
+        let mut depths = Vec::new();
         for m in models {
             let (p, f) = cache::fetch(client, cache_dir, &m.digest)?;
+            let depth = if m.parents.is_empty() {
+                0
+            } else {
+                fetch_closure(client, cache_dir, &p, max_depth)
+                    .with_context(|| format!("pulling the parents of {}", m.digest))?
+            };
             paths.push(p);
             how.push(f);
+            depths.push(depth);
         }
-        Ok((paths, how))
+        Ok((paths, how, depths))
     };
     // Chosen by metadata or by hand: fetch them, no ranking.
     let unranked = |models: Vec<ModelRecord>| -> Result<Pulled> {
-        let (paths, fetched) = fetch_all(&models)?;
+        let (paths, fetched, depths) = fetch_all(&models)?;
         Ok(Pulled {
             models,
             paths,
             fetched,
+            depths,
             ranking: None,
         })
     };
@@ -178,7 +250,7 @@ pub fn pull_from(
             let all = candidates()?;
             select::check_k(&all, k)?;
             // Ranking by data needs every candidate locally.
-            let (paths, fetched) = fetch_all(&all)?;
+            let (paths, fetched, depths) = fetch_all(&all)?;
             let data = select::random_episode(target.as_mut(), *seed)?;
             let pairs: Vec<(ModelRecord, PathBuf)> =
                 all.iter().cloned().zip(paths.iter().cloned()).collect();
@@ -194,6 +266,7 @@ pub fn pull_from(
             let mut models = Vec::new();
             let mut chosen_paths = Vec::new();
             let mut chosen_fetched = Vec::new();
+            let mut chosen_depths = Vec::new();
             for r in report.candidates.iter().take(k) {
                 let i = all
                     .iter()
@@ -202,11 +275,13 @@ pub fn pull_from(
                 models.push(all[i].clone());
                 chosen_paths.push(paths[i].clone());
                 chosen_fetched.push(fetched[i]);
+                chosen_depths.push(depths[i]);
             }
             Ok(Pulled {
                 models,
                 paths: chosen_paths,
                 fetched: chosen_fetched,
+                depths: chosen_depths,
                 ranking: Some(report),
             })
         }

@@ -31,7 +31,7 @@ pub fn push_file(
     let source = LoadedSource::load(file)?;
     let cell = match cell {
         Some(c) => c.to_string(),
-        None => match source.file.metadata.extra.get("cell") {
+        None => match source.metadata().extra.get("cell") {
             Some(c) => c.clone(),
             None => bail!(
                 "{} has no `cell` metadata; pass --cell NAME",
