@@ -200,7 +200,7 @@ async fn an_aggregate_over_a_bad_parent_is_refused_and_leaves_nothing() {
             "D = 6",
         ),
         (
-            aggregate_bytes(7, "ur5", 0.1, 8, &[good.clone()]),
+            aggregate_bytes(7, "ur5", 0.1, 8, std::slice::from_ref(&good)),
             "parent-mismatch",
             good.clone(),
             "sim model",
@@ -216,7 +216,7 @@ async fn an_aggregate_over_a_bad_parent_is_refused_and_leaves_nothing() {
         assert!(detail.contains(&parent) && detail.contains(says), "{p}");
     }
     // A file the strict reader refuses (a parent that is not a digest) is refused as such.
-    let mut bad = aggregate_bytes(8, "sim", 0.1, 8, &[good.clone()]);
+    let mut bad = aggregate_bytes(8, "sim", 0.1, 8, std::slice::from_ref(&good));
     let at = bad
         .windows(good.len())
         .position(|w| w == good.as_bytes())
@@ -266,7 +266,7 @@ async fn yanking_an_ancestor_marks_its_descendants_and_keeps_them_downloadable()
     let grandchild = reg
         .upload_model_with(
             &cell_3,
-            aggregate_bytes(4, "sim", 0.2, 8, &[child.clone()]),
+            aggregate_bytes(4, "sim", 0.2, 8, std::slice::from_ref(&child)),
             "cell=cell-3",
         )
         .await;
@@ -284,7 +284,7 @@ async fn yanking_an_ancestor_marks_its_descendants_and_keeps_them_downloadable()
         let (_, m) = reg
             .get_json(&format!("/api/v1/models/{digest}"), &reg.cell)
             .await;
-        assert_eq!(strings(&m["yanked_ancestors"]), [source.clone()], "{m}");
+        assert_eq!(strings(&m["yanked_ancestors"]), [source.as_str()], "{m}");
         assert_eq!(m["yanked"], Value::Null);
         // A pinned pull still works.
         let r = reg
