@@ -163,14 +163,7 @@ async fn an_aggregate_over_a_bad_parent_is_refused_and_leaves_nothing() {
     let yanked = reg
         .upload_model(model_bytes(3, 0.0, 8, &[8], 1), "cell=line-1")
         .await;
-    let (s, _) = reg
-        .send_json(
-            Method::PUT,
-            &format!("/api/v1/models/{yanked}/yank"),
-            &reg.writer,
-            &json!({"reason": "miscalibrated"}),
-        )
-        .await;
+    let (s, _) = reg.yank(&yanked, &reg.writer, "miscalibrated").await;
     assert_eq!(s, 200);
     let cell_3 = publisher(&reg, "cell-3").await;
     let unknown = "ab".repeat(32);
@@ -271,11 +264,10 @@ async fn yanking_an_ancestor_marks_its_descendants_and_keeps_them_downloadable()
         )
         .await;
     let (s, _) = reg
-        .send_json(
-            Method::PUT,
-            &format!("/api/v1/models/{source}/yank"),
+        .yank(
+            &source,
             &reg.writer,
-            &json!({"reason": "trained on a miscalibrated force sensor"}),
+            "trained on a miscalibrated force sensor",
         )
         .await;
     assert_eq!(s, 200);
@@ -325,14 +317,8 @@ async fn yanking_an_ancestor_marks_its_descendants_and_keeps_them_downloadable()
     assert_eq!(yanked, [false, true, false], "{l}");
 
     // Un-yanked: the mark goes.
-    let r = reg
-        .send(
-            Method::DELETE,
-            &format!("/api/v1/models/{source}/yank"),
-            &reg.writer,
-        )
-        .await;
-    assert_eq!(r.status(), 200);
+    let (s, _) = reg.unyank(&source, &reg.writer).await;
+    assert_eq!(s, 200);
     let (_, m) = reg
         .get_json(&format!("/api/v1/models/{grandchild}"), &reg.cell)
         .await;

@@ -612,12 +612,7 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
         .await;
     let yanked = &digests[1];
     let (s, b) = reg
-        .send_json(
-            Method::PUT,
-            &format!("/api/v1/models/{yanked}/yank"),
-            &reg.writer,
-            &json!({"reason": "φ mislabelled <i>by hand</i>"}),
-        )
+        .yank(yanked, &reg.writer, "φ mislabelled <i>by hand</i>")
         .await;
     assert_eq!(s, 200, "{b}");
 
@@ -658,14 +653,8 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
     assert_eq!(dom.matches("class=\"yanked-mark\"").count(), 1);
 
     // Un-yanked: no marks anywhere; the page keeps the history.
-    let r = reg
-        .send(
-            Method::DELETE,
-            &format!("/api/v1/models/{yanked}/yank"),
-            &reg.writer,
-        )
-        .await;
-    assert_eq!(r.status(), 200);
+    let (s, _) = reg.unyank(yanked, &reg.writer).await;
+    assert_eq!(s, 200);
     let dom = dump_dom(reg.url(&format!("/runs/{run_id}"))).await;
     assert!(!dom.contains("yanked-source") && !dom.contains("id=\"yanked-sources\""));
     let dom = dump_dom(reg.url("/")).await;
@@ -741,14 +730,7 @@ async fn a_model_page_shows_its_lineage_and_its_transfer_memory() {
     assert!(!dom.contains("id=\"built-on-yanked\""));
 
     // Yanking a parent marks the child on its page and in the list.
-    let (s, _) = reg
-        .send_json(
-            Method::PUT,
-            &format!("/api/v1/models/{plus}/yank"),
-            &reg.writer,
-            &json!({"reason": "drifted"}),
-        )
-        .await;
+    let (s, _) = reg.yank(&plus, &reg.writer, "drifted").await;
     assert_eq!(s, 200);
     let dom = dump_dom(reg.url(&format!("/models/{child}"))).await;
     assert!(dom.contains("id=\"built-on-yanked\""), "{dom}");

@@ -50,28 +50,6 @@ fn digests_of(page: &Value) -> Vec<String> {
         .collect()
 }
 
-async fn yank(reg: &TestRegistry, digest: &str, token: &str, reason: &str) -> (u16, Value) {
-    reg.send_json(
-        Method::PUT,
-        &format!("/api/v1/models/{digest}/yank"),
-        token,
-        &json!({ "reason": reason }),
-    )
-    .await
-}
-
-async fn unyank(reg: &TestRegistry, digest: &str, token: &str) -> (u16, Value) {
-    let r = reg
-        .send(
-            Method::DELETE,
-            &format!("/api/v1/models/{digest}/yank"),
-            token,
-        )
-        .await;
-    let status = r.status().as_u16();
-    (status, r.json().await.unwrap_or(Value::Null))
-}
-
 #[tokio::test]
 async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
     let reg = TestRegistry::start().await;
@@ -79,7 +57,9 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
     let bad = d[1].clone();
 
     // Yank: the record says by whom, when and why.
-    let (s, m) = yank(&reg, &bad, &reg.writer, "  calibration drift on line-1 ").await;
+    let (s, m) = reg
+        .yank(&bad, &reg.writer, "  calibration drift on line-1 ")
+        .await;
     assert_eq!(s, 200, "{m}");
     assert_eq!(m["digest"], bad);
     assert_eq!(m["yanked"]["reason"], "calibration drift on line-1");
@@ -162,7 +142,7 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
     );
 
     // Un-yank (by another token): listed again; the run's source is no longer marked.
-    let (s, m) = unyank(&reg, &bad, &reg.admin).await;
+    let (s, m) = reg.unyank(&bad, &reg.admin).await;
     assert_eq!(s, 200, "{m}");
     assert_eq!(m["yanked"], Value::Null);
     let (_, page) = reg.get_json("/api/v1/models", &reg.cell).await;
@@ -172,7 +152,7 @@ async fn yanked_model_leaves_listings_but_stays_downloadable_and_is_recorded() {
     assert_eq!(run["sources"][1]["yanked"], Value::Null);
 
     // Yanked again with another reason: the history has all three, oldest first.
-    let (s, _) = yank(&reg, &bad, &reg.writer, "still drifting").await;
+    let (s, _) = reg.yank(&bad, &reg.writer, "still drifting").await;
     assert_eq!(s, 200);
     let (s, h) = reg
         .get_json(&format!("/api/v1/models/{bad}/yank"), &reg.cell)
@@ -237,15 +217,15 @@ async fn bad_yanks_are_problems() {
     let unknown = "e".repeat(64);
 
     // Unknown digest, alias, malformed reference.
-    let (s, b) = yank(&reg, &unknown, &reg.writer, "x").await;
+    let (s, b) = reg.yank(&unknown, &reg.writer, "x").await;
     assert_problem(s, &b, 404, "not-found", "ref");
-    let (s, b) = unyank(&reg, &unknown, &reg.writer).await;
+    let (s, b) = reg.unyank(&unknown, &reg.writer).await;
     assert_problem(s, &b, 404, "not-found", "ref");
     let (s, b) = reg
         .get_json(&format!("/api/v1/models/{unknown}/yank"), &reg.cell)
         .await;
     assert_problem(s, &b, 404, "not-found", "ref");
-    let (s, b) = yank(&reg, "latest", &reg.writer, "x").await;
+    let (s, b) = reg.yank("latest", &reg.writer, "x").await;
     assert_problem(s, &b, 400, "invalid-field", "ref");
     assert!(b["detail"].as_str().unwrap().contains("alias"), "{b}");
 
@@ -256,12 +236,12 @@ async fn bad_yanks_are_problems() {
         "x".repeat(501),
         "two\nlines".into(),
     ] {
-        let (s, b) = yank(&reg, &d[0], &reg.writer, &reason).await;
+        let (s, b) = reg.yank(&d[0], &reg.writer, &reason).await;
         assert_problem(s, &b, 422, "invalid-field", "reason");
     }
-    let (s, _) = yank(&reg, &d[0], &reg.writer, &"é".repeat(500)).await;
+    let (s, _) = reg.yank(&d[0], &reg.writer, &"é".repeat(500)).await;
     assert_eq!(s, 200, "500 characters are allowed");
-    let (s, _) = unyank(&reg, &d[0], &reg.writer).await;
+    let (s, _) = reg.unyank(&d[0], &reg.writer).await;
     assert_eq!(s, 200);
     // A body that is not {"reason"}.
     for body in [
@@ -287,9 +267,9 @@ async fn bad_yanks_are_problems() {
     assert_eq!(r.status(), 415);
 
     // Yanking twice is a conflict; the first reason stands.
-    let (s, _) = yank(&reg, &d[0], &reg.writer, "first").await;
+    let (s, _) = reg.yank(&d[0], &reg.writer, "first").await;
     assert_eq!(s, 200);
-    let (s, b) = yank(&reg, &d[0], &reg.admin, "second").await;
+    let (s, b) = reg.yank(&d[0], &reg.admin, "second").await;
     assert_problem(s, &b, 409, "already-yanked", "ref");
     assert!(b["detail"].as_str().unwrap().contains("\"first\""), "{b}");
     let (_, m) = reg
@@ -297,13 +277,13 @@ async fn bad_yanks_are_problems() {
         .await;
     assert_eq!(m["yanked"]["reason"], "first");
     // Un-yanking a model that is not yanked is a conflict too.
-    let (s, b) = unyank(&reg, &d[1], &reg.writer).await;
+    let (s, b) = reg.unyank(&d[1], &reg.writer).await;
     assert_problem(s, &b, 409, "not-yanked", "ref");
 
     // Scopes: models:write (or admin) yanks; a cell's token reads the history only.
-    let (s, b) = yank(&reg, &d[1], &reg.cell, "x").await;
+    let (s, b) = reg.yank(&d[1], &reg.cell, "x").await;
     assert_problem(s, &b, 403, "insufficient-scope", "scope");
-    let (s, b) = unyank(&reg, &d[0], &reg.cell).await;
+    let (s, b) = reg.unyank(&d[0], &reg.cell).await;
     assert_problem(s, &b, 403, "insufficient-scope", "scope");
     let r = reg
         .http

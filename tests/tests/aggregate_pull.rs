@@ -83,15 +83,16 @@ fn a_cell_pulls_an_aggregate_with_its_closure() {
 
     // Nearest at φ = 0.1 with K = 1 chooses the aggregate; its parents come along.
     let cell_7 = reg.cell_token("cell-7");
-    let cache_dir = tmp.path().join("cache");
-    let cache_text = cache_dir.to_str().unwrap();
-    let pull = |extra: &[&str]| {
-        let mut args = vec!["pull", "--phi", "0.1", "--k", "1", "--cache", cache_text];
+    // `transam pull --phi 0.1 --k 1` into `cache` as cell-7, with `extra` flags.
+    let pull = |cache: &Path, extra: &[&str]| {
+        let cache = cache.to_str().unwrap();
+        let mut args = vec!["pull", "--phi", "0.1", "--k", "1", "--cache", cache];
         args.extend_from_slice(extra);
         args.extend(["--registry", url.as_str(), "--token", cell_7.as_str()]);
         transam(&args)
     };
-    pull(&[]).unwrap();
+    let cache_dir = tmp.path().join("cache");
+    pull(&cache_dir, &[]).unwrap();
     for d in [&agg, &digest_of(&a), &digest_of(&b)] {
         let p = cache::cached_path(&cache_dir, d);
         assert_eq!(&digest_of(&p), d, "{} verified in the cache", p.display());
@@ -107,16 +108,9 @@ fn a_cell_pulls_an_aggregate_with_its_closure() {
     // --max-depth 0 takes sources only: nearest skips the aggregate, and pinning it fails
     // naming the depth.
     let fresh = tmp.path().join("cache-0");
-    let fresh_text = fresh.to_str().unwrap();
-    let pull_into = |extra: &[&str]| {
-        let mut args = vec!["pull", "--phi", "0.1", "--k", "1", "--cache", fresh_text];
-        args.extend_from_slice(extra);
-        args.extend(["--registry", url.as_str(), "--token", cell_7.as_str()]);
-        transam(&args)
-    };
-    pull_into(&["--max-depth", "0"]).unwrap();
+    pull(&fresh, &["--max-depth", "0"]).unwrap();
     assert!(!cache::cached_path(&fresh, &agg).exists());
-    let err = pull_into(&["--max-depth", "0", "--select", &agg]).unwrap_err();
+    let err = pull(&fresh, &["--max-depth", "0", "--select", &agg]).unwrap_err();
     let text = format!("{err:#}");
     assert!(
         text.contains("--max-depth 0") && text.contains("depth"),

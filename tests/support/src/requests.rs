@@ -1,6 +1,6 @@
 //! The requests the registry tests send most: runs as a cell reports them (a create-run
-//! body; a run created, given episodes and completed, each step asserted accepted) and
-//! token creation; for the tests that hold a plain client (replicas, a load balancer): a
+//! body; a run created, given episodes and completed, each step asserted accepted), a
+//! yank and an un-yank, and token creation; for the tests that hold a plain client (replicas, a load balancer): a
 //! model upload, a GET with a token, and the answers they check most (a whole download,
 //! a range of one, a problem).
 
@@ -36,6 +36,24 @@ impl TestRegistry {
             let (s, b) = self.post(&path, &self.cell, e).await;
             assert_eq!(s, 201, "episode {e} refused: {b}");
         }
+    }
+
+    /// Yanks the model `digest` with `token` and `reason`: the status and the answer.
+    pub async fn yank(&self, digest: &str, token: &str, reason: &str) -> (u16, Value) {
+        let path = format!("/api/v1/models/{digest}/yank");
+        self.send_json(
+            reqwest::Method::PUT,
+            &path,
+            token,
+            &json!({ "reason": reason }),
+        )
+        .await
+    }
+
+    /// Un-yanks the model `digest` with `token`: the status and the answer.
+    pub async fn unyank(&self, digest: &str, token: &str) -> (u16, Value) {
+        let path = format!("/api/v1/models/{digest}/yank");
+        status_and_json(self.http.delete(self.url(&path)).bearer_auth(token)).await
     }
 
     /// Completes run `id` with this θ_agg and its row labels; it must be accepted.
