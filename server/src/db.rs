@@ -175,6 +175,10 @@ pub async fn open(url: &DatabaseUrl) -> Result<Pool, sqlx::Error> {
         .max_connections(8)
         .min_connections(1)
         .acquire_timeout(ACQUIRE_TIMEOUT)
+        // A ping before each acquire finds a PostgreSQL connection the server dropped; a
+        // SQLite connection is a file in this process and cannot be dropped, and its ping
+        // is a round trip to the connection's worker thread on every query.
+        .test_before_acquire(!sqlite)
         .after_connect(move |conn, _meta| {
             Box::pin(async move {
                 if sqlite {

@@ -200,25 +200,37 @@ fn sorted_set(mut tags: Vec<String>) -> Vec<String> {
     tags
 }
 
+/// A model row with its tags and aliases, each comma-joined in no particular order
+/// ([`list_column`] sorts them). Not `string_agg(tag, ',' ORDER BY tag)`: SQLite runs an
+/// aggregate's ORDER BY through a sorter of its own, a temporary b-tree opened (page cache,
+/// zeroed pages) and freed for every row, even where the index already gives the order;
+/// with two per model that was a third of the server's instructions per GET by digest
+/// (docs/registry.md, "Read path A/B").
 const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.description, m.driver, m.phi, \
      m.state_dim, m.action_dim, m.hidden, m.ensemble_size, m.environment, m.metadata, \
      m.uploaded_by, m.created_at, \
-     (SELECT string_agg(tag, ',' ORDER BY tag) FROM model_tags WHERE model_id = m.id) AS tags, \
-     (SELECT string_agg(alias, ',' ORDER BY alias) FROM model_aliases WHERE model_id = m.id) AS aliases, \
+     (SELECT string_agg(tag, ',') FROM model_tags WHERE model_id = m.id) AS tags, \
+     (SELECT string_agg(alias, ',') FROM model_aliases WHERE model_id = m.id) AS aliases, \
      y.reason AS yank_reason, y.yanked_by, y.yanked_at \
      FROM models m LEFT JOIN model_yanks y ON y.model_id = m.id";
 
+/// A comma-joined column of [`SELECT_MODEL`] as a sorted list (the database joins in any
+/// order; tags and aliases hold no commas).
 fn list_column(row: &DbRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
-    let s: Option<String> = row.try_get(col)?;
-    Ok(s.map(|s| s.split(',').map(str::to_string).collect())
-        .unwrap_or_default())
+    let s: Option<&str> = row.try_get(col)?;
+    let mut items: Vec<String> = s
+        .map(|s| s.split(',').map(str::to_string).collect())
+        .unwrap_or_default();
+    items.sort_unstable();
+    Ok(items)
 }
 
 fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
     let digest: String = row.try_get("digest")?;
-    let hidden: String = row.try_get("hidden")?;
-    let environment: String = row.try_get("environment")?;
-    let metadata: String = row.try_get("metadata")?;
+    // Borrowed: these are parsed, not kept (a copy each would be an allocation a read).
+    let hidden: &str = row.try_get("hidden")?;
+    let environment: &str = row.try_get("environment")?;
+    let metadata: &str = row.try_get("metadata")?;
     let corrupt = |what: &str| ApiError::internal(format!("stored {what} of {digest} is corrupt"));
     Ok(ModelRecord {
         size_bytes: row.try_get::<i64, _>("size_bytes")? as u64,
@@ -236,8 +248,8 @@ fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
             .map(|s| s.parse::<u32>().map_err(|_| corrupt("hidden")))
             .collect::<ApiResult<_>>()?,
         ensemble_size: row.try_get::<i64, _>("ensemble_size")? as u32,
-        environment: serde_json::from_str(&environment).map_err(|_| corrupt("environment"))?,
-        metadata: serde_json::from_str(&metadata).map_err(|_| corrupt("metadata"))?,
+        environment: serde_json::from_str(environment).map_err(|_| corrupt("environment"))?,
+        metadata: serde_json::from_str(metadata).map_err(|_| corrupt("metadata"))?,
         uploaded_by: row.try_get("uploaded_by")?,
         created_at: crate::time::rfc3339(row.try_get("created_at")?),
         download_url: format!("/api/v1/models/{digest}/download"),

@@ -10,6 +10,7 @@ use axum::http::{Method, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::{Json, Router};
 use serde::{Deserialize, Serialize};
+use tower::ServiceBuilder;
 use tower_http::sensitive_headers::SetSensitiveRequestHeadersLayer;
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 use utoipa::{Modify, OpenApi, ToSchema};
@@ -76,26 +77,35 @@ pub fn openapi_document() -> &'static str {
 pub fn router(state: AppState) -> Router {
     let limit = state.config.max_body_bytes;
     let (router, _) = openapi_router().split_for_parts();
+    // One `Router::layer` with one stack, not one call per layer: each call boxes every
+    // route once more, and a request clones the boxes below each `from_fn` layer, so ten
+    // calls cost a read some eighty allocations (docs/registry.md, "Read path A/B").
     // `Router::layer` wraps every route (and the fallbacks) after routing, so the metrics
-    // see the matched path template. Outermost: credentials are marked sensitive before
-    // the trace layer (or anything else) could log a header.
-    let router = router
-        .fallback(unknown_route)
-        .method_not_allowed_fallback(method_not_allowed)
-        .layer(DefaultBodyLimit::max(limit));
-    crate::limits::apply(router, &state)
-        .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
-        .layer(tower_http::catch_panic::CatchPanicLayer::new())
-        .layer(axum::middleware::from_fn_with_state(
-            state.metrics.clone(),
-            crate::metrics::track,
-        ))
-        .layer(tower_http::trace::TraceLayer::new_for_http())
-        .layer(axum::middleware::from_fn(crate::request_id::tag))
+    // see the matched path template. Outermost first: credentials are marked sensitive
+    // before the trace layer (or anything else) could log a header; the limits
+    // (`crate::limits::guard`) sit just outside the handlers.
+    let layers = ServiceBuilder::new()
         .layer(SetSensitiveRequestHeadersLayer::new([
             header::AUTHORIZATION,
             header::COOKIE,
         ]))
+        .layer(axum::middleware::from_fn(crate::request_id::tag))
+        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(axum::middleware::from_fn_with_state(
+            state.metrics.clone(),
+            crate::metrics::track,
+        ))
+        .layer(tower_http::catch_panic::CatchPanicLayer::new())
+        .layer(axum::middleware::from_fn(error::problem_for_bare_errors))
+        .layer(axum::middleware::from_fn_with_state(
+            crate::limits::Guard::new(&state),
+            crate::limits::guard,
+        ))
+        .layer(DefaultBodyLimit::max(limit));
+    router
+        .fallback(unknown_route)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(layers)
         .with_state(state)
 }
 

@@ -1,11 +1,14 @@
 //! Limits against hostile and broken clients: the body timeouts, the cap on concurrent
-//! uploads and the rate limit, as router layers ([`apply`]), plus their configuration and
-//! their place in the OpenAPI document ([`document`]). The header and idle keep-alive
-//! bound is the serving loop's (`crate::connections`), configured here too.
+//! uploads and the rate limit, as one router middleware ([`guard`] with its [`Guard`]
+//! state), plus their configuration and their place in the OpenAPI document
+//! ([`document`]). The header and idle keep-alive bound is the serving loop's
+//! (`crate::connections`), configured here too.
 //!
-//! Order of the layers, outermost first: rate limit (429) → body timeouts (408) → upload
-//! cap (503) → the handlers. Every refusal is problem+json; 429 and 503 say when to retry
-//! in `Retry-After` (seconds).
+//! One middleware, not three: each `from_fn` layer clones and boxes what is below it on
+//! every request, which a read pays for (docs/registry.md, "Read path A/B"). Its steps,
+//! in order: rate limit (429) → body timeouts (408) → upload cap (503) → the handlers.
+//! Every refusal is problem+json; 429 and 503 say when to retry in `Retry-After`
+//! (seconds).
 //!
 //! - **Rate limit**: one GCRA bucket (governor) per client — the sha256 of its bearer token
 //!   when that token authenticates, otherwise its address (IPv6 by /64). A request with an
@@ -28,11 +31,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use axum::Router;
 use axum::body::Body;
 use axum::extract::{Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, header};
-use axum::middleware::{Next, from_fn_with_state};
+use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use governor::clock::Clock;
 use governor::{DefaultKeyedRateLimiter, RateLimiter};
@@ -111,23 +113,39 @@ impl Limits {
     }
 }
 
-/// Adds the limits' layers (see the module documentation) to the service's router.
-pub fn apply(router: Router<AppState>, state: &AppState) -> Router<AppState> {
-    let limits = Arc::new(Limits::new(state.config.limits.clone()));
-    let rate = RateState {
-        app: state.clone(),
-        limits: limits.clone(),
-    };
-    router
-        .layer(from_fn_with_state(limits.clone(), cap_uploads))
-        .layer(from_fn_with_state(limits, time_bodies))
-        .layer(from_fn_with_state(rate, rate_limit))
-}
-
+/// The state of [`guard`]: the service's state (the rate limiter authenticates tokens)
+/// and the limits' buckets and slots.
 #[derive(Clone)]
-struct RateState {
+pub struct Guard {
     app: AppState,
     limits: Arc<Limits>,
+}
+
+impl Guard {
+    pub fn new(state: &AppState) -> Self {
+        Guard {
+            app: state.clone(),
+            limits: Arc::new(Limits::new(state.config.limits.clone())),
+        }
+    }
+}
+
+/// Middleware: the rate limit, the body timeouts and the upload cap, in this order (see
+/// the module documentation). Its place is `crate::router`'s layer stack.
+pub async fn guard(State(g): State<Guard>, req: Request, next: Next) -> Response {
+    if g.limits.rate.is_some() {
+        // Nothing borrowed from the request lives across an await (its body is not `Sync`).
+        let (token, peer) = credentials(&req);
+        if let Some(refused) = rate_limit(&g, token, peer).await {
+            return refused;
+        }
+    }
+    let (req, timed_out) = time_body(&g.limits.config, req);
+    let res = cap_uploads(&g.limits, req, next).await;
+    match timed_out {
+        Some(flag) if flag.load(Ordering::Relaxed) => body_timeout(&g.limits.config),
+        _ => res,
+    }
 }
 
 /// The bearer token and the peer of a request.
@@ -157,12 +175,15 @@ async fn client_of(app: &AppState, token: Option<String>, peer: Option<SocketAdd
     }
 }
 
-async fn rate_limit(State(s): State<RateState>, req: Request, next: Next) -> Response {
+/// The 429 of a request (its bearer token and peer) over its client's rate, if it is.
+async fn rate_limit(
+    s: &Guard,
+    token: Option<String>,
+    peer: Option<SocketAddr>,
+) -> Option<Response> {
     let (Some(limiter), Some(limit)) = (&s.limits.rate, s.limits.config.rate_limit) else {
-        return next.run(req).await;
+        return None;
     };
-    // Nothing borrowed from the request lives across an await (its body is not `Sync`).
-    let (token, peer) = credentials(&req);
     let client = client_of(&s.app, token, peer).await;
     let verdict = limiter.check_key(&client);
     // Forget full buckets now and then (they are the same as absent ones), so that many
@@ -172,7 +193,7 @@ async fn rate_limit(State(s): State<RateState>, req: Request, next: Next) -> Res
         limiter.shrink_to_fit();
     }
     match verdict {
-        Ok(()) => next.run(req).await,
+        Ok(()) => None,
         Err(not_until) => {
             let wait = not_until.wait_time_from(limiter.clock().now());
             let retry_after = retry_after_secs(wait);
@@ -187,10 +208,10 @@ async fn rate_limit(State(s): State<RateState>, req: Request, next: Next) -> Res
                 limit.per_second(),
                 limit.burst()
             );
-            refusal(
+            Some(refusal(
                 ApiError::new(StatusCode::TOO_MANY_REQUESTS, "rate-limited", detail),
                 retry_after,
-            )
+            ))
         }
     }
 }
@@ -220,11 +241,13 @@ fn is_body_timeout(e: &(dyn StdError + 'static)) -> bool {
     false
 }
 
-async fn time_bodies(State(limits): State<Arc<Limits>>, req: Request, next: Next) -> Response {
-    let (idle, total) = (limits.config.body_idle_timeout, limits.config.body_timeout);
+/// The request with its body under the timeouts, and the flag its body sets when one
+/// strikes (none when there is nothing to time).
+fn time_body(config: &LimitsConfig, req: Request) -> (Request, Option<Arc<AtomicBool>>) {
+    let (idle, total) = (config.body_idle_timeout, config.body_timeout);
     // A request without a body (a GET, `Content-Length: 0`) has nothing to time.
     if (idle.is_none() && total.is_none()) || req.body().is_end_stream() {
-        return next.run(req).await;
+        return (req, None);
     }
     let timed_out = Arc::new(AtomicBool::new(false));
     let flag = timed_out.clone();
@@ -244,10 +267,12 @@ async fn time_bodies(State(limits): State<Arc<Limits>>, req: Request, next: Next
             e
         }))
     });
-    let res = next.run(req).await;
-    if !timed_out.load(Ordering::Relaxed) {
-        return res;
-    }
+    (req, Some(timed_out))
+}
+
+/// The 408 of a request whose body did not arrive in time; it closes the connection.
+fn body_timeout(config: &LimitsConfig) -> Response {
+    let (idle, total) = (config.body_idle_timeout, config.body_timeout);
     let mut bounds = Vec::new();
     if let Some(t) = idle {
         bounds.push(format!("{} s for the next byte", t.as_secs_f64()));
@@ -270,7 +295,9 @@ async fn time_bodies(State(limits): State<Arc<Limits>>, req: Request, next: Next
     res
 }
 
-async fn cap_uploads(State(limits): State<Arc<Limits>>, req: Request, next: Next) -> Response {
+/// Runs the rest of the stack, holding an upload slot if the request is an upload (503
+/// when none is free).
+async fn cap_uploads(limits: &Limits, req: Request, next: Next) -> Response {
     let Some(slots) = &limits.upload_slots else {
         return next.run(req).await;
     };
