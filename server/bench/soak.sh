@@ -17,7 +17,7 @@ DURATION=${1:-30}
 source "$(dirname "$0")/lib.sh" bench_models
 # Small models (hidden 16): the soak is about the write path's records, not bandwidth.
 "$EXAMPLES/bench_models" "$WORK/models" 2000 16
-mint() { "$BIN" token create --scope "$2" --principal "$1" --data "$WORK/data"; }
+mint() { "$BIN" token create --scope "$2" --principal "$1" --data "$WORK/data" 2> /dev/null; }
 ADMIN=$(mint soak-admin admin)
 A=$(mint line-a models:write,runs:write,models:read)
 B=$(mint line-b models:write,runs:write,models:read)
@@ -64,8 +64,8 @@ END=$(($(date +%s) + DURATION))
 running() { [ "$(date +%s)" -lt "$END" ] && [ ! -s "$WORK/unexpected" ]; }
 episode() { echo '{"index": '"$1"', "return": -1.5, "success": false, "steps": 10}'; }
 CLIENTS=()
-client() { # NAME: runs the function of that name in the background with its own log
-  ( LOG=$WORK/$1.log; : > "$LOG"; "$1" ) &
+client() { # NAME: runs the function of that name in the background with a log of its own
+  ( LOG=$WORK/$1-${#CLIENTS[@]}.log; : > "$LOG"; "$1" ) &
   CLIENTS+=($!)
 }
 uploads() {
