@@ -13,13 +13,15 @@
 //! | `transam_blob_cache_hits_total`, `_misses_total`, `_evictions_total` | counter | the download cache's (blob_cache.rs) |
 //! | `transam_blob_cache_bytes`, `transam_blob_cache_entries` | gauge | |
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
 use axum::extract::{MatchedPath, Request, State};
+use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::Response;
-use metrics::{Recorder, with_local_recorder};
+use metrics::{Counter, Histogram, Recorder, with_local_recorder};
 use metrics_exporter_prometheus::{
     Matcher, PrometheusBuilder, PrometheusHandle, PrometheusRecorder,
 };
@@ -40,10 +42,26 @@ const LATENCY_BUCKETS: [f64; 14] = [
 /// default; without it the samples of an unscraped histogram would pile up).
 pub const UPKEEP_INTERVAL: Duration = Duration::from_secs(5);
 
+/// Most (route, method, status) series whose handles [`Metrics::request`] keeps; beyond
+/// it (hostile clients inventing methods) a request registers its series each time.
+const MAX_KEPT_SERIES: usize = 1024;
+
+/// The request counter and latency histogram of one method and status of a route.
+struct Series {
+    method: Method,
+    status: u16,
+    requests: Counter,
+    duration: Histogram,
+}
+
 /// The recorder of one registry and the handle that renders it.
 pub struct Metrics {
     recorder: PrometheusRecorder,
     handle: PrometheusHandle,
+    /// Handles of the request series by route template, registered once each: a lookup
+    /// by labels builds and hashes a key and copies its labels, a few allocations a
+    /// request (docs/registry.md, "Read path A/B").
+    series: RwLock<HashMap<String, Vec<Series>>>,
 }
 
 impl std::fmt::Debug for Metrics {
@@ -68,7 +86,11 @@ impl Metrics {
             Err(_) => PrometheusBuilder::new().build_recorder(),
         };
         let handle = recorder.handle();
-        let metrics = Metrics { recorder, handle };
+        let metrics = Metrics {
+            recorder,
+            handle,
+            series: RwLock::default(),
+        };
         metrics.with(describe);
         metrics
     }
@@ -78,15 +100,41 @@ impl Metrics {
     }
 
     /// One finished request.
-    pub fn request(&self, method: &str, route: &str, status: u16, elapsed: Duration) {
-        self.with(|| {
-            let (method, route) = (method.to_string(), route.to_string());
-            metrics::counter!(REQUESTS, "method" => method.clone(), "route" => route.clone(),
-                "status" => status.to_string())
-            .increment(1);
-            metrics::histogram!(REQUEST_DURATION, "method" => method, "route" => route)
-                .record(elapsed.as_secs_f64());
+    pub fn request(&self, method: &Method, route: &str, status: u16, elapsed: Duration) {
+        let record = |s: &Series| {
+            s.requests.increment(1);
+            s.duration.record(elapsed.as_secs_f64());
+        };
+        let kept = |series: &HashMap<String, Vec<Series>>| {
+            series
+                .get(route)
+                .and_then(|v| v.iter().find(|s| s.method == method && s.status == status))
+                .map(record)
+                .is_some()
+        };
+        if self.series.read().is_ok_and(|series| kept(&series)) {
+            return;
+        }
+        let new = self.with(|| {
+            let (m, r) = (method.as_str().to_string(), route.to_string());
+            Series {
+                method: method.clone(),
+                status,
+                requests: metrics::counter!(REQUESTS, "method" => m.clone(),
+                    "route" => r.clone(), "status" => status.to_string()),
+                duration: metrics::histogram!(REQUEST_DURATION, "method" => m, "route" => r),
+            }
         });
+        record(&new);
+        if let Ok(mut series) = self.series.write() {
+            let count: usize = series.values().map(Vec::len).sum();
+            let known = series
+                .get(route)
+                .is_some_and(|v| v.iter().any(|s| s.method == method && s.status == status));
+            if !known && count < MAX_KEPT_SERIES {
+                series.entry(route.to_string()).or_default().push(new);
+            }
+        }
     }
 
     /// A request refused by authentication (401) or authorization (403).
@@ -172,7 +220,7 @@ pub async fn track(State(metrics): State<Arc<Metrics>>, req: Request, next: Next
         .map(|p| p.as_str().to_string());
     let res = next.run(req).await;
     metrics.request(
-        method.as_str(),
+        &method,
         route.as_deref().unwrap_or("unmatched"),
         res.status().as_u16(),
         started.elapsed(),
