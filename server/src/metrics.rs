@@ -227,3 +227,42 @@ pub async fn track(State(metrics): State<Arc<Metrics>>, req: Request, next: Next
     );
     res
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kept_series_count_every_request_under_their_own_labels() {
+        let metrics = Metrics::new();
+        let ms = Duration::from_millis(1);
+        for _ in 0..3 {
+            metrics.request(&Method::GET, "/api/v1/models/{ref}", 200, ms);
+        }
+        metrics.request(&Method::GET, "/api/v1/models/{ref}", 404, ms);
+        metrics.request(&Method::PATCH, "/api/v1/models/{ref}", 200, ms);
+        let text = metrics.render(BlobCacheStats::default());
+        for (series, n) in [
+            (
+                r#"method="GET",route="/api/v1/models/{ref}",status="200"} 3"#,
+                3,
+            ),
+            (
+                r#"method="GET",route="/api/v1/models/{ref}",status="404"} 1"#,
+                1,
+            ),
+            (
+                r#"method="PATCH",route="/api/v1/models/{ref}",status="200"} 1"#,
+                1,
+            ),
+        ] {
+            assert!(
+                text.contains(&format!("{REQUESTS}{{{series}")),
+                "{n}: {text}"
+            );
+        }
+        assert!(text.contains(&format!(
+            r#"{REQUEST_DURATION}_count{{method="GET",route="/api/v1/models/{{ref}}"}} 4"#
+        )));
+    }
+}
