@@ -216,30 +216,48 @@ fn sorted_set(mut tags: Vec<String>) -> Vec<String> {
     tags
 }
 
+/// A model row with its tags and aliases, each comma-joined in no particular order
+/// ([`list_column`] sorts them), and for an aggregate only (`CASE`, so that a source's read
+/// does not look) its parents in θ row order and its yanked ancestors. Not `string_agg(tag, ',' ORDER BY tag)`: SQLite runs an
+/// aggregate's ORDER BY through a sorter of its own, a temporary b-tree opened (page cache,
+/// zeroed pages) and freed for every row, even where the index already gives the order;
+/// with two per model that was a third of the server's instructions per GET by digest
+/// (docs/registry.md, "Read path A/B").
 const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.description, m.driver, m.phi, \
      m.state_dim, m.action_dim, m.hidden, m.ensemble_size, m.environment, m.metadata, \
      m.uploaded_by, m.created_at, \
-     (SELECT string_agg(tag, ',' ORDER BY tag) FROM model_tags WHERE model_id = m.id) AS tags, \
-     (SELECT string_agg(alias, ',' ORDER BY alias) FROM model_aliases WHERE model_id = m.id) AS aliases, \
+     (SELECT string_agg(tag, ',') FROM model_tags WHERE model_id = m.id) AS tags, \
+     (SELECT string_agg(alias, ',') FROM model_aliases WHERE model_id = m.id) AS aliases, \
      y.reason AS yank_reason, y.yanked_by, y.yanked_at, m.kind, m.depth, \
      CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(p.digest, ',' ORDER BY mp.position) \
        FROM model_parents mp JOIN models p ON p.id = mp.parent_id WHERE mp.child_id = m.id) END AS parents, \
-     CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(a.digest, ',' ORDER BY a.digest) \
+     CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(a.digest, ',') \
        FROM model_ancestors x JOIN model_yanks ay ON ay.model_id = x.ancestor_id \
        JOIN models a ON a.id = x.ancestor_id WHERE x.descendant_id = m.id) END AS yanked_ancestors \
      FROM models m LEFT JOIN model_yanks y ON y.model_id = m.id";
 
-fn list_column(row: &DbRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
-    let s: Option<String> = row.try_get(col)?;
+/// A comma-joined column of [`SELECT_MODEL`] as a list in the order the query joined it
+/// (an aggregate's parents: θ row order); none of its items holds a comma.
+fn ordered_column(row: &DbRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
+    let s: Option<&str> = row.try_get(col)?;
     Ok(s.map(|s| s.split(',').map(str::to_string).collect())
         .unwrap_or_default())
 }
 
+/// A comma-joined column of [`SELECT_MODEL`] as a sorted list (the database joins tags,
+/// aliases and yanked ancestors in any order).
+fn list_column(row: &DbRow, col: &str) -> Result<Vec<String>, sqlx::Error> {
+    let mut items = ordered_column(row, col)?;
+    items.sort_unstable();
+    Ok(items)
+}
+
 fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
     let digest: String = row.try_get("digest")?;
-    let hidden: String = row.try_get("hidden")?;
-    let environment: String = row.try_get("environment")?;
-    let metadata: String = row.try_get("metadata")?;
+    // Borrowed: these are parsed, not kept (a copy each would be an allocation a read).
+    let hidden: &str = row.try_get("hidden")?;
+    let environment: &str = row.try_get("environment")?;
+    let metadata: &str = row.try_get("metadata")?;
     let corrupt = |what: &str| ApiError::internal(format!("stored {what} of {digest} is corrupt"));
     Ok(ModelRecord {
         size_bytes: row.try_get::<i64, _>("size_bytes")? as u64,
@@ -257,14 +275,14 @@ fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
             .map(|s| s.parse::<u32>().map_err(|_| corrupt("hidden")))
             .collect::<ApiResult<_>>()?,
         ensemble_size: row.try_get::<i64, _>("ensemble_size")? as u32,
-        environment: serde_json::from_str(&environment).map_err(|_| corrupt("environment"))?,
-        metadata: serde_json::from_str(&metadata).map_err(|_| corrupt("metadata"))?,
+        environment: serde_json::from_str(environment).map_err(|_| corrupt("environment"))?,
+        metadata: serde_json::from_str(metadata).map_err(|_| corrupt("metadata"))?,
         uploaded_by: row.try_get("uploaded_by")?,
         created_at: crate::time::rfc3339(row.try_get("created_at")?),
         download_url: format!("/api/v1/models/{digest}/download"),
         yanked: yank_from_row(row)?,
         kind: row.try_get("kind")?,
-        parents: list_column(row, "parents")?,
+        parents: ordered_column(row, "parents")?,
         depth: u32::try_from(row.try_get::<i64, _>("depth")?).map_err(|_| corrupt("depth"))?,
         yanked_ancestors: list_column(row, "yanked_ancestors")?,
         digest,

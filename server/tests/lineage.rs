@@ -71,6 +71,19 @@ async fn three_generations_line_to_cell_to_cell() {
     assert_eq!(first["depth"], 1);
     assert_eq!(first["metadata"]["transam.kind"], "aggregate");
     let first = first["digest"].as_str().unwrap().to_string();
+    // The same parents the other way round are another model, listed in its own row order
+    // (one of the two orders is not the digests' sorted order).
+    let swapped = reg
+        .upload_model_with(
+            &cell_3,
+            aggregate_bytes(3, "sim", 0.1, 8, &[plus.clone(), minus.clone()]),
+            "cell=cell-3",
+        )
+        .await;
+    let (_, m) = reg
+        .get_json(&format!("/api/v1/models/{swapped}"), &reg.cell)
+        .await;
+    assert_eq!(strings(&m["parents"]), [plus.clone(), minus.clone()]);
 
     // Generation 2: cell-4's over cell-3's and one factory source again (reached by two
     // paths, it is one ancestor at its nearest depth).
@@ -118,14 +131,22 @@ async fn three_generations_line_to_cell_to_cell() {
     assert!(nodes(&l, "ancestors").is_empty());
     assert_eq!(
         nodes(&l, "descendants"),
-        [(first.clone(), 1), (second.clone(), 2)]
+        [
+            (first.clone(), 1),
+            (swapped.clone(), 1),
+            (second.clone(), 2)
+        ]
     );
     let (_, l) = reg
         .get_json(&format!("/api/v1/models/{minus}/lineage"), &reg.cell)
         .await;
     assert_eq!(
         nodes(&l, "descendants"),
-        [(first.clone(), 1), (second.clone(), 1)]
+        [
+            (first.clone(), 1),
+            (swapped.clone(), 1),
+            (second.clone(), 1)
+        ]
     );
 
     // By alias too; an unknown model is a 404 naming the reference.
