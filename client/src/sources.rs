@@ -104,7 +104,7 @@ impl LoadedSource {
             SourceModel::Ensemble(f) => {
                 Box::new(Ensemble::from_params(f.params.clone()).with_context(built)?)
             }
-            SourceModel::Aggregate(c) => Box::new(c.instantiate().with_context(built)?),
+            SourceModel::Aggregate(c) => Box::new(c.model().with_context(built)?),
         })
     }
 }

@@ -1,0 +1,319 @@
+//! A whole closure as one model (`transam_models::lineage::ClosureModel`): it predicts bit
+//! for bit what `Closure::instantiate`'s nested TransAm predicts — depth 1, 2 and 3, with
+//! shared ancestors, in every aggregation mode, for member means and per-row members —
+//! while evaluating a shared ancestor once per batch (once per distinct routing when two
+//! paths ask it for different members), and allocates nothing after its first call.
+
+// Test helpers panic on failure, which is how a test fails.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod format_common;
+
+use std::collections::HashMap;
+
+use format_common::sample_env;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use transam_models::Dynamics;
+use transam_models::dynamics::Batch;
+use transam_models::ensemble::Ensemble;
+use transam_models::format::{
+    AggregateFile, AnyModelFile, ModelFile, ModelMetadata, read_any, write_aggregate, write_model,
+};
+use transam_models::lineage::{Closure, ClosureModel, load_aggregate, sha256_hex};
+use transam_models::transam::{AggregationMode, TransAm};
+use transam_testkit::ensemble::random_ensemble;
+
+const D: usize = 3;
+const A: usize = 2;
+const MODES: [AggregationMode; 3] = [
+    AggregationMode::Full,
+    AggregationMode::NoAux,
+    AggregationMode::MeanAgg,
+];
+
+/// A content-addressed store of model files, as a cell's cache holds them.
+#[derive(Default)]
+struct Store(HashMap<String, Vec<u8>>);
+
+impl Store {
+    fn put(&mut self, bytes: Vec<u8>) -> Vec<u8> {
+        self.0.insert(sha256_hex(&bytes), bytes.clone());
+        bytes
+    }
+    fn fetch(&self) -> impl FnMut(&str) -> Option<Vec<u8>> + '_ {
+        |digest| self.0.get(digest).cloned()
+    }
+
+    /// A random source ensemble of `members` members, stored.
+    fn source(&mut self, members: usize, seed: u64) -> Vec<u8> {
+        let params = random_ensemble(seed, D, A, &[16, 8], members);
+        let metadata =
+            ModelMetadata::for_params(&params, sample_env(0.1), "2026-12-24T00:00:00Z", "test");
+        self.put(write_model(&ModelFile { metadata, params }).unwrap())
+    }
+
+    /// An aggregate in `mode` over `parents` (stored files) with an auxiliary ensemble of
+    /// `aux_members` and random θ (its aux row 0 in `NoAux`, as the format requires), built
+    /// as a cell would have: a TransAm over the loaded parents. Stored.
+    fn aggregate(
+        &mut self,
+        parents: &[&[u8]],
+        aux_members: usize,
+        mode: AggregationMode,
+        seed: u64,
+    ) -> Vec<u8> {
+        let sources: Vec<Box<dyn Dynamics + Send>> = parents
+            .iter()
+            .map(|bytes| -> Box<dyn Dynamics + Send> {
+                match read_any(bytes).unwrap() {
+                    AnyModelFile::Source(f) => Box::new(Ensemble::from_params(f.params).unwrap()),
+                    AnyModelFile::Aggregate(_) => {
+                        Box::new(load_aggregate(bytes, self.fetch(), 8).unwrap())
+                    }
+                }
+            })
+            .collect();
+        let k = parents.len();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut weights: Vec<f32> = (0..(k + 1) * D)
+            .map(|_| rng.random_range(-0.5..1.2))
+            .collect();
+        if mode == AggregationMode::NoAux {
+            weights[k * D..].fill(0.0);
+        }
+        let aux =
+            Ensemble::from_params(random_ensemble(seed + 1, D, A, &[16, 8], aux_members)).unwrap();
+        let model = TransAm::from_parts(sources, mode, weights, aux).unwrap();
+        let digests = parents.iter().map(|b| sha256_hex(b)).collect();
+        let file = AggregateFile::from_model(
+            &model,
+            digests,
+            sample_env(0.2),
+            "2026-12-24T00:00:00Z",
+            "t",
+        )
+        .unwrap();
+        self.put(write_aggregate(&file).unwrap())
+    }
+}
+
+fn rows(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let states = (0..n * D).map(|_| rng.random_range(-1.5..1.5)).collect();
+    let actions = (0..n * A).map(|_| rng.random_range(-1.0..1.0)).collect();
+    (states, actions)
+}
+
+/// Every routing a planner can ask for, at two batch sizes (buffers shrink and regrow):
+/// each member on all rows, mixed and random members per row, the member mean — as bits.
+fn predictions(model: &mut dyn Dynamics) -> Vec<Vec<u32>> {
+    let e = model.ensemble_size() as u32;
+    let mut out = Vec::new();
+    for n in [24usize, 7, 31] {
+        let (states, actions) = rows(n, 77 + n as u64);
+        let mut rng = ChaCha8Rng::seed_from_u64(n as u64);
+        let mut routings: Vec<Vec<u32>> = (0..e).map(|m| vec![m; n]).collect();
+        routings.push((0..n as u32).map(|i| (i * 7 + 3) % e).collect());
+        routings.push((0..n).map(|_| rng.random_range(0..e)).collect());
+        routings.push(Vec::new());
+        for members in &routings {
+            let mut next = vec![0f32; n * D];
+            model
+                .predict(Batch::new(&states, &actions, members), &mut next)
+                .unwrap();
+            out.push(next.iter().map(|v| v.to_bits()).collect());
+        }
+    }
+    out
+}
+
+/// The closure model of `root` predicts the nested TransAm's bits; returns it.
+fn check_bit_for_bit(root: &[u8], store: &Store, depth: usize, what: &str) -> ClosureModel {
+    let closure = Closure::resolve(root, store.fetch(), 3).unwrap();
+    assert_eq!(closure.depth(), depth, "{what}");
+    let mut nested = closure.instantiate().unwrap();
+    let mut model = closure.model().unwrap();
+    assert_eq!(model.ensemble_size(), nested.ensemble_size(), "{what}");
+    assert_eq!((model.state_dim(), model.action_dim()), (D, A));
+    assert!(model.rows_independent());
+    let expected = predictions(&mut nested);
+    let got = predictions(&mut model);
+    assert_eq!(got.len(), expected.len());
+    for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
+        assert_eq!(g, e, "{what}: prediction {i} differs");
+    }
+    model
+}
+
+/// Closures of depth 1, 2 and 3 in `mode`, each with shared ancestors: returns the root
+/// files and the stored files.
+fn closures(mode: AggregationMode) -> (Store, Vec<u8>, Vec<u8>, Vec<u8>) {
+    let mut store = Store::default();
+    let s2 = store.source(2, 1);
+    let s3 = store.source(3, 2);
+    let s5 = store.source(5, 3);
+    let one = store.source(1, 4);
+    // Depth 1: members 2, 3 and a one-member source (which always gets the mean).
+    let gen1 = store.aggregate(&[&s2, &s3, &one], 4, mode, 10);
+    // Depth 2, a diamond: s3 through gen1 and through b (aux 3), s2 also directly.
+    let b = store.aggregate(&[&s3, &s5], 3, mode, 11);
+    let gen2 = store.aggregate(&[&gen1, &b, &s2], 5, mode, 12);
+    // Depth 3: gen2, gen1 again (through gen2 too) and s5.
+    let gen3 = store.aggregate(&[&gen2, &gen1, &s5], 4, mode, 13);
+    (store, gen1, gen2, gen3)
+}
+
+#[test]
+fn a_closure_model_predicts_the_nested_models_bits_at_depth_1_2_and_3_in_every_mode() {
+    for mode in MODES {
+        let (store, gen1, gen2, gen3) = closures(mode);
+        check_bit_for_bit(&gen1, &store, 1, &format!("{mode:?} depth 1"));
+        check_bit_for_bit(&gen2, &store, 2, &format!("{mode:?} depth 2"));
+        check_bit_for_bit(&gen3, &store, 3, &format!("{mode:?} depth 3"));
+    }
+}
+
+/// Runs one batch through `model`, with members or as a mean.
+fn one_batch(model: &mut ClosureModel, with_members: bool) {
+    let n = 40;
+    let (states, actions) = rows(n, 5);
+    let e = model.ensemble_size() as u32;
+    let members: Vec<u32> = if with_members {
+        (0..n as u32).map(|i| i % e).collect()
+    } else {
+        Vec::new()
+    };
+    let mut next = vec![0f32; n * D];
+    model
+        .predict(Batch::new(&states, &actions, &members), &mut next)
+        .unwrap();
+}
+
+#[test]
+fn a_parent_reached_by_two_paths_with_the_same_routing_is_evaluated_once_per_batch() {
+    for mode in MODES {
+        // Every aggregate has 4 auxiliary members (NoAux: the largest parent's, 4 too), so
+        // s2 (via a and directly) and s3 (via a and b) see m mod 2 and m mod 3 either way.
+        let mut store = Store::default();
+        let s2 = store.source(2, 1);
+        let s3 = store.source(3, 2);
+        let s4 = store.source(4, 3);
+        let a = store.aggregate(&[&s2, &s3, &s4], 4, mode, 10);
+        let b = store.aggregate(&[&s3, &s4], 4, mode, 11);
+        let root = store.aggregate(&[&a, &b, &s2], 4, mode, 12);
+        let mut model = check_bit_for_bit(&root, &store, 2, &format!("{mode:?} diamond"));
+        let digest = |bytes: &[u8]| sha256_hex(bytes);
+        let before: Vec<u64> = [&s2, &s3, &s4, &a, &b, &root]
+            .iter()
+            .map(|f| model.evaluations(&digest(f)).unwrap())
+            .collect();
+        for with_members in [true, false] {
+            // Root, a, b, s2, s3, s4: each once (the nested model runs s2, s3 and s4 twice).
+            assert_eq!(model.evaluations_per_call(with_members), 6, "{mode:?}");
+            let counts: Vec<u64> = [&s2, &s3, &s4, &a, &b, &root]
+                .iter()
+                .map(|f| model.evaluations(&digest(f)).unwrap())
+                .collect();
+            one_batch(&mut model, with_members);
+            for (i, f) in [&s2, &s3, &s4, &a, &b, &root].iter().enumerate() {
+                assert_eq!(
+                    model.evaluations(&digest(f)).unwrap(),
+                    counts[i] + 1,
+                    "{mode:?} model {i}, members {with_members}"
+                );
+            }
+        }
+        assert!(before.iter().all(|&c| c > 0), "the bit-for-bit check ran");
+        assert_eq!(model.evaluations(&"0".repeat(64)), None);
+    }
+}
+
+#[test]
+fn a_parent_asked_for_different_members_by_two_paths_is_evaluated_once_per_routing() {
+    let mode = AggregationMode::Full;
+    let mut store = Store::default();
+    let s2 = store.source(2, 1);
+    // a has 4 members, b 3: row member 3 of the root (5 members) is s2's member
+    // (3 mod 4) mod 2 = 1 through a but (3 mod 3) mod 2 = 0 through b.
+    let a = store.aggregate(&[&s2], 4, mode, 10);
+    let b = store.aggregate(&[&s2], 3, mode, 11);
+    let root = store.aggregate(&[&a, &b], 5, mode, 12);
+    let mut model = check_bit_for_bit(&root, &store, 2, "routings differ");
+    // With members: s2 on two routings; as a mean, every model once.
+    assert_eq!(model.evaluations_per_call(true), 5);
+    assert_eq!(model.evaluations_per_call(false), 4);
+    let s2_digest = sha256_hex(&s2);
+    let before = model.evaluations(&s2_digest).unwrap();
+    one_batch(&mut model, true);
+    assert_eq!(model.evaluations(&s2_digest).unwrap(), before + 2);
+    one_batch(&mut model, false);
+    assert_eq!(model.evaluations(&s2_digest).unwrap(), before + 3);
+}
+
+#[test]
+fn a_closure_model_allocates_nothing_after_its_first_call_at_a_batch_size() {
+    let (store, _, _, gen3) = closures(AggregationMode::Full);
+    let mut model = Closure::resolve(&gen3, store.fetch(), 3)
+        .unwrap()
+        .model()
+        .unwrap();
+    let n = 300;
+    let (states, actions) = rows(n, 9);
+    let e = model.ensemble_size() as u32;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let routings: Vec<Vec<u32>> = (0..3)
+        .map(|_| (0..n).map(|_| rng.random_range(0..e)).collect())
+        .collect();
+    let mut next = vec![0f32; n * D];
+    for members in [&routings[0][..], &[]] {
+        model
+            .predict(Batch::new(&states, &actions, members), &mut next)
+            .unwrap();
+    }
+    let info = allocation_counter::measure(|| {
+        for members in routings.iter().map(|r| &r[..]).chain([&[][..]]) {
+            model
+                .predict(Batch::new(&states, &actions, members), &mut next)
+                .unwrap();
+            // A smaller batch fits the buffers grown for this one.
+            model
+                .predict(
+                    Batch::new(
+                        &states[..10 * D],
+                        &actions[..10 * A],
+                        &members[..members.len().min(10)],
+                    ),
+                    &mut next[..10 * D],
+                )
+                .unwrap();
+        }
+    });
+    assert_eq!(info.count_total, 0, "{info:?}");
+}
+
+#[test]
+fn bad_batches_are_refused_naming_the_problem() {
+    let (store, gen1, _, _) = closures(AggregationMode::Full);
+    let mut model = Closure::resolve(&gen1, store.fetch(), 1)
+        .unwrap()
+        .model()
+        .unwrap();
+    let (states, actions) = rows(2, 1);
+    let mut next = vec![0f32; 2 * D];
+    let err = model
+        .predict(Batch::new(&states, &actions, &[0, 4]), &mut next)
+        .unwrap_err();
+    assert!(err.to_string().contains("member 4 does not exist"), "{err}");
+    let mut bad = states.clone();
+    bad[1] = f32::NAN;
+    assert!(
+        model
+            .predict(Batch::mean(&bad, &actions), &mut next)
+            .is_err()
+    );
+    let err = model
+        .predict(Batch::mean(&states, &actions[..3]), &mut next)
+        .unwrap_err();
+    assert!(err.to_string().contains("actions length"), "{err}");
+}
