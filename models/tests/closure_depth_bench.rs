@@ -15,23 +15,19 @@
 // A benchmark harness: a panic is the right failure here.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod closure_common;
 mod format_common;
 
-use std::collections::HashMap;
 use std::time::Instant;
 
+use closure_common::Store;
 use format_common::sample_env;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_models::Dynamics;
 use transam_models::dynamics::Batch;
-use transam_models::ensemble::Ensemble;
-use transam_models::format::{
-    AggregateFile, ModelFile, ModelMetadata, write_aggregate, write_model,
-};
-use transam_models::lineage::{Closure, load_aggregate, sha256_hex};
-use transam_models::transam::{AggregationMode, TransAm};
-use transam_testkit::ensemble::random_ensemble;
+use transam_models::lineage::Closure;
+use transam_models::transam::AggregationMode;
 
 const D: usize = 8;
 const A: usize = 3;
@@ -41,50 +37,12 @@ const ROWS: usize = 300;
 const PREDICTS: usize = 15;
 const ROUNDS: usize = 21;
 
-type Store = HashMap<String, Vec<u8>>;
-
-fn put(store: &mut Store, bytes: Vec<u8>) -> Vec<u8> {
-    store.insert(sha256_hex(&bytes), bytes.clone());
-    bytes
-}
-
-fn source(store: &mut Store, seed: u64) -> Vec<u8> {
-    let params = random_ensemble(seed, D, A, &HIDDEN, MEMBERS);
-    let metadata =
-        ModelMetadata::for_params(&params, sample_env(0.0), "2026-12-24T00:00:00Z", "bench");
-    put(store, write_model(&ModelFile { metadata, params }).unwrap())
-}
-
 /// A Full-mode aggregate over stored `parents`, θ at the initial 1/K and 1.
 fn aggregate(store: &mut Store, parents: &[&[u8]], seed: u64) -> Vec<u8> {
-    let sources: Vec<Box<dyn Dynamics + Send>> = parents
-        .iter()
-        .map(|bytes| -> Box<dyn Dynamics + Send> {
-            match transam_models::format::read_any(bytes).unwrap() {
-                transam_models::format::AnyModelFile::Source(f) => {
-                    Box::new(Ensemble::from_params(f.params).unwrap())
-                }
-                transam_models::format::AnyModelFile::Aggregate(_) => {
-                    Box::new(load_aggregate(bytes, |d: &str| store.get(d).cloned(), 8).unwrap())
-                }
-            }
-        })
-        .collect();
     let k = parents.len();
     let mut weights = vec![1.0 / k as f32; (k + 1) * D];
     weights[k * D..].fill(1.0);
-    let aux = Ensemble::from_params(random_ensemble(seed, D, A, &HIDDEN, MEMBERS)).unwrap();
-    let model = TransAm::from_parts(sources, AggregationMode::Full, weights, aux).unwrap();
-    let digests = parents.iter().map(|b| sha256_hex(b)).collect();
-    let file = AggregateFile::from_model(
-        &model,
-        digests,
-        sample_env(0.1),
-        "2026-12-24T00:00:00Z",
-        "b",
-    )
-    .unwrap();
-    put(store, write_aggregate(&file).unwrap())
+    store.aggregate(parents, MEMBERS, AggregationMode::Full, weights, seed)
 }
 
 /// One act()'s predicts; returns milliseconds.
@@ -109,9 +67,9 @@ fn median(mut v: Vec<f64>) -> f64 {
 #[test]
 #[ignore = "a benchmark: run by hand with --ignored --nocapture"]
 fn act_against_depth_closure_model_beside_nested_transam() {
-    let mut store = Store::new();
-    let s1 = source(&mut store, 1);
-    let s2 = source(&mut store, 2);
+    let mut store = Store::new(D, A, &HIDDEN, sample_env(0.0));
+    let s1 = store.source(MEMBERS, 1);
+    let s2 = store.source(MEMBERS, 2);
     let gen1 = aggregate(&mut store, &[&s1, &s2], 10);
     let gen2 = aggregate(&mut store, &[&gen1, &s1], 11);
     let gen3 = aggregate(&mut store, &[&gen2, &gen1], 12);
@@ -135,7 +93,7 @@ fn act_against_depth_closure_model_beside_nested_transam() {
         "depth | ensemble runs nested / closure | nested ms | closure ms | closure / nested (median of rounds)"
     );
     for (depth, root) in [(1, &gen1), (2, &gen2), (3, &gen3)] {
-        let closure = Closure::resolve(root, |d: &str| store.get(d).cloned(), 3).unwrap();
+        let closure = Closure::resolve(root, store.fetch(), 3).unwrap();
         assert_eq!(closure.depth(), depth);
         let mut nested = closure.instantiate().unwrap();
         let mut model = closure.model().unwrap();

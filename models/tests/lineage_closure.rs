@@ -7,22 +7,17 @@
 // Test helpers panic on failure, which is how a test fails.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod closure_common;
 mod format_common;
 
-use std::collections::HashMap;
-
+use closure_common::{Store, random_weights};
 use format_common::sample_env;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use transam_models::Dynamics;
 use transam_models::dynamics::Batch;
-use transam_models::ensemble::Ensemble;
-use transam_models::format::{
-    AggregateFile, AnyModelFile, ModelFile, ModelMetadata, read_any, write_aggregate, write_model,
-};
-use transam_models::lineage::{Closure, ClosureModel, load_aggregate, sha256_hex};
-use transam_models::transam::{AggregationMode, TransAm};
-use transam_testkit::ensemble::random_ensemble;
+use transam_models::lineage::{Closure, ClosureModel, sha256_hex};
+use transam_models::transam::AggregationMode;
 
 const D: usize = 3;
 const A: usize = 2;
@@ -32,77 +27,24 @@ const MODES: [AggregationMode; 3] = [
     AggregationMode::MeanAgg,
 ];
 
-/// A content-addressed store of model files, as a cell's cache holds them.
-#[derive(Default)]
-struct Store(HashMap<String, Vec<u8>>);
+fn store() -> Store {
+    Store::new(D, A, &[16, 8], sample_env(0.1))
+}
 
-impl Store {
-    fn put(&mut self, bytes: Vec<u8>) -> Vec<u8> {
-        self.0.insert(sha256_hex(&bytes), bytes.clone());
-        bytes
-    }
-    fn fetch(&self) -> impl FnMut(&str) -> Option<Vec<u8>> + '_ {
-        |digest| self.0.get(digest).cloned()
-    }
-
-    /// A random source ensemble of `members` members, stored.
-    fn source(&mut self, members: usize, seed: u64) -> Vec<u8> {
-        let params = random_ensemble(seed, D, A, &[16, 8], members);
-        let metadata =
-            ModelMetadata::for_params(&params, sample_env(0.1), "2026-12-24T00:00:00Z", "test");
-        self.put(write_model(&ModelFile { metadata, params }).unwrap())
-    }
-
-    /// An aggregate in `mode` over `parents` (stored files) with an auxiliary ensemble of
-    /// `aux_members` and random θ (its aux row 0 in `NoAux`, as the format requires), built
-    /// as a cell would have: a TransAm over the loaded parents. Stored.
-    fn aggregate(
-        &mut self,
-        parents: &[&[u8]],
-        aux_members: usize,
-        mode: AggregationMode,
-        seed: u64,
-    ) -> Vec<u8> {
-        let sources: Vec<Box<dyn Dynamics + Send>> = parents
-            .iter()
-            .map(|bytes| -> Box<dyn Dynamics + Send> {
-                match read_any(bytes).unwrap() {
-                    AnyModelFile::Source(f) => Box::new(Ensemble::from_params(f.params).unwrap()),
-                    AnyModelFile::Aggregate(_) => {
-                        Box::new(load_aggregate(bytes, self.fetch(), 8).unwrap())
-                    }
-                }
-            })
-            .collect();
-        let k = parents.len();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut weights: Vec<f32> = (0..(k + 1) * D)
-            .map(|_| rng.random_range(-0.5..1.2))
-            .collect();
-        if mode == AggregationMode::NoAux {
-            weights[k * D..].fill(0.0);
-        }
-        let aux =
-            Ensemble::from_params(random_ensemble(seed + 1, D, A, &[16, 8], aux_members)).unwrap();
-        let model = TransAm::from_parts(sources, mode, weights, aux).unwrap();
-        let digests = parents.iter().map(|b| sha256_hex(b)).collect();
-        let file = AggregateFile::from_model(
-            &model,
-            digests,
-            sample_env(0.2),
-            "2026-12-24T00:00:00Z",
-            "t",
-        )
-        .unwrap();
-        self.put(write_aggregate(&file).unwrap())
-    }
+/// An aggregate in `mode` over `parents` with random θ.
+fn aggregate(
+    store: &mut Store,
+    parents: &[&[u8]],
+    aux_members: usize,
+    mode: AggregationMode,
+    seed: u64,
+) -> Vec<u8> {
+    let weights = random_weights(parents.len(), D, mode, seed);
+    store.aggregate(parents, aux_members, mode, weights, seed)
 }
 
 fn rows(n: usize, seed: u64) -> (Vec<f32>, Vec<f32>) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let states = (0..n * D).map(|_| rng.random_range(-1.5..1.5)).collect();
-    let actions = (0..n * A).map(|_| rng.random_range(-1.0..1.0)).collect();
-    (states, actions)
+    closure_common::rows(n, D, A, seed)
 }
 
 /// Every routing a planner can ask for, at two batch sizes (buffers shrink and regrow):
@@ -149,18 +91,18 @@ fn check_bit_for_bit(root: &[u8], store: &Store, depth: usize, what: &str) -> Cl
 /// Closures of depth 1, 2 and 3 in `mode`, each with shared ancestors: returns the root
 /// files and the stored files.
 fn closures(mode: AggregationMode) -> (Store, Vec<u8>, Vec<u8>, Vec<u8>) {
-    let mut store = Store::default();
+    let mut store = store();
     let s2 = store.source(2, 1);
     let s3 = store.source(3, 2);
     let s5 = store.source(5, 3);
     let one = store.source(1, 4);
     // Depth 1: members 2, 3 and a one-member source (which always gets the mean).
-    let gen1 = store.aggregate(&[&s2, &s3, &one], 4, mode, 10);
+    let gen1 = aggregate(&mut store, &[&s2, &s3, &one], 4, mode, 10);
     // Depth 2, a diamond: s3 through gen1 and through b (aux 3), s2 also directly.
-    let b = store.aggregate(&[&s3, &s5], 3, mode, 11);
-    let gen2 = store.aggregate(&[&gen1, &b, &s2], 5, mode, 12);
+    let b = aggregate(&mut store, &[&s3, &s5], 3, mode, 11);
+    let gen2 = aggregate(&mut store, &[&gen1, &b, &s2], 5, mode, 12);
     // Depth 3: gen2, gen1 again (through gen2 too) and s5.
-    let gen3 = store.aggregate(&[&gen2, &gen1, &s5], 4, mode, 13);
+    let gen3 = aggregate(&mut store, &[&gen2, &gen1, &s5], 4, mode, 13);
     (store, gen1, gen2, gen3)
 }
 
@@ -195,13 +137,13 @@ fn a_parent_reached_by_two_paths_with_the_same_routing_is_evaluated_once_per_bat
     for mode in MODES {
         // Every aggregate has 4 auxiliary members (NoAux: the largest parent's, 4 too), so
         // s2 (via a and directly) and s3 (via a and b) see m mod 2 and m mod 3 either way.
-        let mut store = Store::default();
+        let mut store = store();
         let s2 = store.source(2, 1);
         let s3 = store.source(3, 2);
         let s4 = store.source(4, 3);
-        let a = store.aggregate(&[&s2, &s3, &s4], 4, mode, 10);
-        let b = store.aggregate(&[&s3, &s4], 4, mode, 11);
-        let root = store.aggregate(&[&a, &b, &s2], 4, mode, 12);
+        let a = aggregate(&mut store, &[&s2, &s3, &s4], 4, mode, 10);
+        let b = aggregate(&mut store, &[&s3, &s4], 4, mode, 11);
+        let root = aggregate(&mut store, &[&a, &b, &s2], 4, mode, 12);
         let mut model = check_bit_for_bit(&root, &store, 2, &format!("{mode:?} diamond"));
         let digest = |bytes: &[u8]| sha256_hex(bytes);
         let before: Vec<u64> = [&s2, &s3, &s4, &a, &b, &root]
@@ -232,13 +174,13 @@ fn a_parent_reached_by_two_paths_with_the_same_routing_is_evaluated_once_per_bat
 #[test]
 fn a_parent_asked_for_different_members_by_two_paths_is_evaluated_once_per_routing() {
     let mode = AggregationMode::Full;
-    let mut store = Store::default();
+    let mut store = store();
     let s2 = store.source(2, 1);
     // a has 4 members, b 3: row member 3 of the root (5 members) is s2's member
     // (3 mod 4) mod 2 = 1 through a but (3 mod 3) mod 2 = 0 through b.
-    let a = store.aggregate(&[&s2], 4, mode, 10);
-    let b = store.aggregate(&[&s2], 3, mode, 11);
-    let root = store.aggregate(&[&a, &b], 5, mode, 12);
+    let a = aggregate(&mut store, &[&s2], 4, mode, 10);
+    let b = aggregate(&mut store, &[&s2], 3, mode, 11);
+    let root = aggregate(&mut store, &[&a, &b], 5, mode, 12);
     let mut model = check_bit_for_bit(&root, &store, 2, "routings differ");
     // With members: s2 on two routings; as a mean, every model once.
     assert_eq!(model.evaluations_per_call(true), 5);
