@@ -259,3 +259,28 @@ fn bad_batches_are_refused_naming_the_problem() {
         .unwrap_err();
     assert!(err.to_string().contains("actions length"), "{err}");
 }
+
+#[test]
+fn a_closure_model_is_a_session_s_sendable_dynamics() {
+    // The cell boxes it as `Box<dyn Dynamics + Send>` (client/src/sources.rs).
+    fn boxed(model: ClosureModel) -> Box<dyn Dynamics + Send> {
+        Box::new(model)
+    }
+    let (store, gen1, _, _) = closures(AggregationMode::Full);
+    let model = Closure::resolve(&gen1, store.fetch(), 1)
+        .unwrap()
+        .model()
+        .unwrap();
+    let mut model = boxed(model);
+    assert_eq!(model.ensemble_size(), 4);
+    one_batch_dyn(&mut *model);
+}
+
+fn one_batch_dyn(model: &mut dyn Dynamics) {
+    let (states, actions) = rows(3, 2);
+    let mut next = vec![0f32; 3 * D];
+    model
+        .predict(Batch::new(&states, &actions, &[0, 1, 3]), &mut next)
+        .unwrap();
+    assert!(next.iter().all(|v| v.is_finite()));
+}
