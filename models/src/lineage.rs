@@ -31,9 +31,11 @@
 //! two runs while the outputs must stay the per-path ones, so it runs once per routing.
 //! Tables are compared, not the batch's members: the plan (which evaluations exist, which
 //! feeds which) is fixed when the model is built, so the cost of a call does not depend on
-//! which members a batch happens to draw, and no call after the first at a batch size
-//! allocates. A batch of member means has its own plan, where every distinct model runs
-//! exactly once.
+//! which members a batch happens to draw, and the closure model's own buffers (routings,
+//! outputs) are sized by the row count alone: after the first call at a batch size it
+//! allocates nothing beyond what its ensembles do (a member's buffer grows to the most
+//! rows that member has had). A batch of member means has its own plan, where every
+//! distinct model runs exactly once.
 //!
 //! Every evaluation (a source ensemble, or an aggregate's auxiliary ensemble) depends on
 //! the batch's rows and its routing alone, so they all run in parallel; the weighted sums

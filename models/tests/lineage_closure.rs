@@ -196,40 +196,57 @@ fn a_parent_asked_for_different_members_by_two_paths_is_evaluated_once_per_routi
 #[test]
 fn a_closure_model_allocates_nothing_after_its_first_call_at_a_batch_size() {
     let (store, _, _, gen3) = closures(AggregationMode::Full);
+    let n = 300;
+    let (states, actions) = rows(n, 9);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let routings: Vec<Vec<u32>> = (0..3)
+        .map(|_| (0..n).map(|_| rng.random_range(0..4)).collect())
+        .collect();
+    // The counter sees the calling thread's allocations only, so the calls run in a
+    // one-thread pool, where that is every allocation. (With more threads an ensemble
+    // also keeps a scratch per block of a member's rows, whose split depends on the
+    // thread count: the ensemble's own buffers, not the closure model's.)
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     let mut model = Closure::resolve(&gen3, store.fetch(), 3)
         .unwrap()
         .model()
         .unwrap();
-    let n = 300;
-    let (states, actions) = rows(n, 9);
-    let e = model.ensemble_size() as u32;
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let routings: Vec<Vec<u32>> = (0..3)
-        .map(|_| (0..n).map(|_| rng.random_range(0..e)).collect())
-        .collect();
+    assert_eq!(model.ensemble_size(), 4);
     let mut next = vec![0f32; n * D];
-    for members in [&routings[0][..], &[]] {
-        model
-            .predict(Batch::new(&states, &actions, members), &mut next)
-            .unwrap();
-    }
-    let info = allocation_counter::measure(|| {
-        for members in routings.iter().map(|r| &r[..]).chain([&[][..]]) {
+    let info = pool.install(|| {
+        // The first calls at this size: each member once on every row (an ensemble
+        // keeps a buffer per member, grown to the most rows that member has had), and
+        // the mean.
+        for m in 0..4 {
+            let members = vec![m; n];
             model
-                .predict(Batch::new(&states, &actions, members), &mut next)
-                .unwrap();
-            // A smaller batch fits the buffers grown for this one.
-            model
-                .predict(
-                    Batch::new(
-                        &states[..10 * D],
-                        &actions[..10 * A],
-                        &members[..members.len().min(10)],
-                    ),
-                    &mut next[..10 * D],
-                )
+                .predict(Batch::new(&states, &actions, &members), &mut next)
                 .unwrap();
         }
+        model
+            .predict(Batch::mean(&states, &actions), &mut next)
+            .unwrap();
+        allocation_counter::measure(|| {
+            for members in routings.iter().map(|r| &r[..]).chain([&[][..]]) {
+                model
+                    .predict(Batch::new(&states, &actions, members), &mut next)
+                    .unwrap();
+                // A smaller batch fits the buffers grown for this one.
+                model
+                    .predict(
+                        Batch::new(
+                            &states[..10 * D],
+                            &actions[..10 * A],
+                            &members[..members.len().min(10)],
+                        ),
+                        &mut next[..10 * D],
+                    )
+                    .unwrap();
+            }
+        })
     });
     assert_eq!(info.count_total, 0, "{info:?}");
 }
