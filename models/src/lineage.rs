@@ -55,7 +55,7 @@ use crate::format::{
 };
 use crate::linalg::ensure_len;
 use crate::params::EnsembleParams;
-use crate::transam::{AggregationMode, TransAm};
+use crate::transam::{AggregationMode, TransAm, weighted_sum};
 use crate::{Dynamics, ModelError};
 
 /// The sha256 of `bytes` as 64 lowercase hex characters: how the registry addresses a
@@ -611,41 +611,6 @@ fn plan(
     });
     planned.insert((node, table), i);
     Ok(i)
-}
-
-/// `TransAm::predict`'s weighted sum, in its order: the states, plus each parent's weighted
-/// delta in θ row order, plus the weighted auxiliary delta (`aux`, when evaluated).
-fn weighted_sum<'a>(
-    weights: &[f32],
-    d: usize,
-    parents: impl Iterator<Item = &'a [f32]>,
-    aux: Option<&[f32]>,
-    states: &[f32],
-    next: &mut [f32],
-) {
-    next.copy_from_slice(states);
-    let mut k = 0;
-    for (i, out) in parents.enumerate() {
-        let w = &weights[i * d..(i + 1) * d];
-        for ((nrow, orow), srow) in next
-            .chunks_exact_mut(d)
-            .zip(out.chunks_exact(d))
-            .zip(states.chunks_exact(d))
-        {
-            for (((nv, &o), &s), &wj) in nrow.iter_mut().zip(orow).zip(srow).zip(w) {
-                *nv += wj * (o - s);
-            }
-        }
-        k = i + 1;
-    }
-    if let Some(aux) = aux {
-        let w = &weights[k * d..(k + 1) * d];
-        for (nrow, arow) in next.chunks_exact_mut(d).zip(aux.chunks_exact(d)) {
-            for ((nv, &av), &wj) in nrow.iter_mut().zip(arow).zip(w) {
-                *nv += wj * av;
-            }
-        }
-    }
 }
 
 impl Dynamics for ClosureModel {

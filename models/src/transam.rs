@@ -781,34 +781,46 @@ impl Dynamics for TransAm {
         );
         src_result?;
         aux_result?;
-        next.copy_from_slice(states);
-        for (i, out) in src_out[..k * n * d]
-            .chunks_exact((n * d).max(1))
-            .enumerate()
-        {
-            let w = &weights[i * d..(i + 1) * d];
-            for ((nrow, orow), srow) in next
-                .chunks_exact_mut(d)
-                .zip(out.chunks_exact(d))
-                .zip(states.chunks_exact(d))
-            {
-                for (((nv, &o), &s), &wj) in nrow.iter_mut().zip(orow).zip(srow).zip(w) {
-                    *nv += wj * (o - s);
-                }
-            }
-        }
-        if uses_aux {
-            let w = &weights[k * d..(k + 1) * d];
-            for (nrow, arow) in next
-                .chunks_exact_mut(d)
-                .zip(aux_delta[..n * d].chunks_exact(d))
-            {
-                for ((nv, &av), &wj) in nrow.iter_mut().zip(arow).zip(w) {
-                    *nv += wj * av;
-                }
-            }
-        }
+        let parents = src_out[..k * n * d].chunks_exact((n * d).max(1));
+        let aux = uses_aux.then(|| &aux_delta[..n * d]);
+        weighted_sum(weights, d, parents, aux, states, next);
         Ok(())
+    }
+}
+
+/// The aggregate's prediction from its parts, in one fixed order (so that
+/// `lineage::ClosureModel` and [`TransAm`] give the same bits): the states, plus each parent's weighted
+/// delta in θ row order, plus the weighted auxiliary delta (`aux`, when evaluated).
+pub(crate) fn weighted_sum<'a>(
+    weights: &[f32],
+    d: usize,
+    parents: impl Iterator<Item = &'a [f32]>,
+    aux: Option<&[f32]>,
+    states: &[f32],
+    next: &mut [f32],
+) {
+    next.copy_from_slice(states);
+    let mut k = 0;
+    for (i, out) in parents.enumerate() {
+        let w = &weights[i * d..(i + 1) * d];
+        for ((nrow, orow), srow) in next
+            .chunks_exact_mut(d)
+            .zip(out.chunks_exact(d))
+            .zip(states.chunks_exact(d))
+        {
+            for (((nv, &o), &s), &wj) in nrow.iter_mut().zip(orow).zip(srow).zip(w) {
+                *nv += wj * (o - s);
+            }
+        }
+        k = i + 1;
+    }
+    if let Some(aux) = aux {
+        let w = &weights[k * d..(k + 1) * d];
+        for (nrow, arow) in next.chunks_exact_mut(d).zip(aux.chunks_exact(d)) {
+            for ((nv, &av), &wj) in nrow.iter_mut().zip(arow).zip(w) {
+                *nv += wj * av;
+            }
+        }
     }
 }
 
