@@ -11,6 +11,7 @@ pub mod registry;
 
 mod embedded;
 mod experiment;
+mod learned;
 mod mbrl;
 mod oracle;
 mod plots;

@@ -1,4 +1,5 @@
-//! `transam push`: upload a source model from a factory line to the registry.
+//! `transam push`: upload a model file to the registry: a factory line's source, or a
+//! cell's learned aggregate (which `transam run --publish` uploads itself).
 
 use std::path::PathBuf;
 
@@ -6,7 +7,7 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::cli::common::RegistryArgs;
-use crate::registry::push::push_file;
+use crate::registry::push::{PushOptions, push_file};
 
 #[derive(Debug, Args)]
 pub struct PushArgs {
@@ -23,6 +24,11 @@ pub struct PushArgs {
     /// Free-text description.
     #[arg(long)]
     pub description: Option<String>,
+    /// The registry run that learned this aggregate (its id, as `run --report` printed
+    /// it): the registry checks that the run is this cell's and used exactly the file's
+    /// parents, and links the two.
+    #[arg(long)]
+    pub run: Option<i64>,
 }
 
 pub fn run(args: PushArgs) -> Result<()> {
@@ -30,9 +36,12 @@ pub fn run(args: PushArgs) -> Result<()> {
     let pushed = push_file(
         &client,
         &args.file,
-        args.cell.as_deref(),
-        &args.tags,
-        args.description.as_deref(),
+        &PushOptions {
+            cell: args.cell.as_deref(),
+            tags: &args.tags,
+            description: args.description.as_deref(),
+            run: args.run,
+        },
     )?;
     println!(
         "{} {} ({})",

@@ -52,6 +52,11 @@ pub struct RunArgs {
     /// runs:write); reports queue in OUT/report and are retried if the network is lost.
     #[arg(long, help_heading = REGISTRY)]
     pub report: bool,
+    /// Upload each session's learned model to the registry as an aggregate over its
+    /// sources, linked to its run (needs --report and a token with models:write); other
+    /// cells can then pull it as a source. The files stay in OUT/models.
+    #[arg(long, help_heading = REGISTRY)]
+    pub publish: bool,
     #[command(flatten)]
     pub registry: RegistryArgs,
     /// This cell's name in reports.
@@ -109,6 +114,7 @@ impl RunArgs {
             threads: self.threads,
             report,
             selection: self.selection.clone(),
+            publish: self.publish,
         })
     }
 }

@@ -1,6 +1,7 @@
 //! Steps 4 and 5 of the demo: the target cell pulls the K nearest sources, then learns its
 //! instance with TRANS-AM and from scratch on the same seeds in one pool, every session
-//! reported live; the reports are completed and delivered before the results count.
+//! reported live; the reports are completed and delivered before the results count, and
+//! then each TRANS-AM session's learned model is published, linked to its run.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -13,9 +14,11 @@ use super::{K, TARGET_CELL};
 use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
 use crate::experiment::run::{Progress, RunSpec, run_many_with};
+use crate::learned::KeepModels;
 use crate::mbrl::{EpisodeRecord, Method, SessionConfig};
 use crate::registry::RegistryClient;
 use crate::registry::outbox::{Backoff, Delivery};
+use crate::registry::publish::publish_sessions;
 use crate::registry::pull::{Selection, pull};
 use crate::registry::report::{Reporter, RunHeader, unsent_error};
 use crate::sources::{LoadedSource, load_for_target};
@@ -50,6 +53,8 @@ pub struct CellSessions {
     pub summaries: Vec<Summary>,
     /// Session seed → registry run id, per method.
     pub runs: Vec<BTreeMap<u64, i64>>,
+    /// Session seed → digest of the model it published, per method (TRANS-AM's only).
+    pub published: Vec<BTreeMap<u64, String>>,
     pub seconds: f64,
 }
 
@@ -89,6 +94,10 @@ pub fn run_sessions(
             name: m.name().to_string(),
             // The demo's cell is the simulator (`cell_target`).
             one_at_a_time: false,
+            keep_models: m.uses_sources().then(|| KeepModels {
+                dir: out.join(m.name()).join("models"),
+                cell: TARGET_CELL.to_string(),
+            }),
         })
         .collect();
     let reporters = METHODS
@@ -156,11 +165,30 @@ pub fn run_sessions(
         }
         runs.push(ids);
     }
+    // The learned models go back to the registry, each linked to its run.
+    let mut published = Vec::new();
+    for ((m, spec), ids) in METHODS.iter().zip(&specs).zip(&runs) {
+        let Some(keep) = &spec.keep_models else {
+            published.push(BTreeMap::new());
+            continue;
+        };
+        let models = publish_sessions(client, keep, ids, &seeds)?;
+        progress.println(&format!(
+            "  {} published {} learned models, e.g. {}",
+            m.name(),
+            models.len(),
+            models
+                .first()
+                .map_or(String::new(), |p| client.model_page_url(&p.digest))
+        ));
+        published.push(models.into_iter().map(|p| (p.seed, p.digest)).collect());
+    }
     Ok(CellSessions {
         driver: instance.driver,
         sources,
         summaries,
         runs,
+        published,
         seconds,
     })
 }

@@ -16,7 +16,7 @@ use crate::envs::{EnvChoice, EnvKind};
 use crate::experiment::run::Progress;
 use crate::mbrl::{SessionConfig, SessionResult};
 use crate::registry::RegistryClient;
-use crate::registry::push::push_file;
+use crate::registry::push::{PushOptions, push_file};
 use crate::sources::{LoadedSource, hex};
 use crate::training::{SourceSettings, SourceTraining, source_seed, train_source_observed};
 
@@ -130,9 +130,12 @@ pub fn push(
         let pushed = push_file(
             client,
             &l.path,
-            Some(&l.cell),
-            &["demo".to_string()],
-            Some("transam demo source line"),
+            &PushOptions {
+                cell: Some(&l.cell),
+                tags: &["demo".to_string()],
+                description: Some("transam demo source line"),
+                run: None,
+            },
         )?;
         progress.println(&format!(
             "  {}: {} ({})",

@@ -236,7 +236,7 @@ pub fn run(config: &DemoConfig, base: &SessionConfig) -> Result<DemoOutcome> {
 
     // 5. Both methods' sessions in one pool, reported live.
     progress.println(&format!(
-        "[demo 5/{STEPS}] TRANS-AM and scratch on the same {} seeds × {} episodes, reported live",
+        "[demo 5/{STEPS}] TRANS-AM and scratch on the same {} seeds × {} episodes, reported live; TRANS-AM's learned models published",
         config.sessions, config.episodes
     ));
     let out = config.out.clone().unwrap_or_else(|| data.join("transfer"));
@@ -260,10 +260,11 @@ pub fn run(config: &DemoConfig, base: &SessionConfig) -> Result<DemoOutcome> {
         .iter()
         .zip(&sessions.summaries)
         .zip(sessions.runs)
-        .map(|((m, summary), ids)| {
+        .zip(sessions.published)
+        .map(|(((m, summary), ids), published)| {
             (
                 m.name().to_string(),
-                result::method_result(summary, config.episodes, ids),
+                result::method_result(summary, config.episodes, ids, published),
             )
         })
         .collect();

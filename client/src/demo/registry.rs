@@ -30,8 +30,8 @@ pub struct Connected {
 
 /// The scopes of a line's token.
 const LINE_SCOPES: [Scope; 2] = [Scope::ModelsRead, Scope::ModelsWrite];
-/// The scopes of the cell's token.
-const CELL_SCOPES: [Scope; 2] = [Scope::ModelsRead, Scope::RunsWrite];
+/// The scopes of the cell's token: it pulls, reports and publishes what it learned.
+const CELL_SCOPES: [Scope; 3] = [Scope::ModelsRead, Scope::RunsWrite, Scope::ModelsWrite];
 /// How long the tokens the demo mints through the API live: the demo's run, with room.
 const MINTED_LIFETIME_SECS: u64 = 86_400;
 

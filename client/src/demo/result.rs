@@ -27,6 +27,10 @@ pub struct MethodResult {
     pub weight_rows: Vec<(String, f64)>,
     /// Registry run id per session seed.
     pub runs: BTreeMap<u64, i64>,
+    /// Digest of the model each session published per session seed (TRANS-AM's; empty
+    /// for scratch, which learns no aggregate).
+    #[serde(default)]
+    pub published: BTreeMap<u64, String>,
 }
 
 /// `demo.json`: what the demo measured.
@@ -72,6 +76,7 @@ pub(super) fn method_result(
     summary: &Summary,
     episodes: usize,
     runs: BTreeMap<u64, i64>,
+    published: BTreeMap<u64, String>,
 ) -> MethodResult {
     let first = &summary.first_success;
     MethodResult {
@@ -93,6 +98,7 @@ pub(super) fn method_result(
             Vec::new()
         },
         runs,
+        published,
     }
 }
 
@@ -116,6 +122,7 @@ pub(super) fn print_result(r: &DemoResult) {
         success_rate: Vec::new(),
         weight_rows: Vec::new(),
         runs: BTreeMap::new(),
+        published: BTreeMap::new(),
     };
     let scratch = r.methods.get(Method::Scratch.name()).unwrap_or(&empty);
     let transam = r.methods.get(Method::Transam.name()).unwrap_or(&empty);

@@ -10,6 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 
 use crate::envs::EnvChoice;
+use crate::learned::{KeepModels, session_model_path};
 use crate::mbrl::{EpisodeRecord, SessionConfig, SessionResult, fingerprint, run_session};
 use crate::removed::RemovedOption;
 use crate::sources::LoadedSource;
@@ -32,6 +33,9 @@ pub struct RunSpec<'a> {
     /// time: `EnvKind::one_session_at_a_time`); the pool's threads then all go to the one
     /// session's planner, which predicts on them (sources, members, row blocks).
     pub one_at_a_time: bool,
+    /// Keep each session's learned model as an aggregate file (`learned`), written when
+    /// the session ends; a finished session resumed without it is an error.
+    pub keep_models: Option<KeepModels>,
 }
 
 /// Progress shown while sessions run: a bar on a terminal, plain lines otherwise.
@@ -205,10 +209,21 @@ fn run_one(
         let result = FinishedSession::load(path, &print, |stored| {
             crate::removed::diagnose(&config, &instance, &source_ids, stored)
         })?;
+        if let Some(keep) = &spec.keep_models {
+            let model = session_model_path(&keep.dir, seed);
+            if !model.exists() {
+                bail!(
+                    "{}: session seed {seed} finished without keeping its model ({} is \
+                     missing); run it again without --resume",
+                    spec.name,
+                    model.display()
+                );
+            }
+        }
         progress.session(&spec.name, &result);
         return Ok(result);
     }
-    let result = run_session(
+    let outcome = run_session(
         env.as_mut(),
         sources,
         &source_ids,
@@ -220,8 +235,12 @@ fn run_one(
             progress.episode()
         },
     )
-    .with_context(|| format!("{}: session seed {seed}", spec.name))?
-    .result;
+    .with_context(|| format!("{}: session seed {seed}", spec.name))?;
+    if let Some(keep) = &spec.keep_models {
+        keep.write(&outcome.model, &source_ids, &instance, &config)
+            .with_context(|| format!("{}: keeping session seed {seed}'s model", spec.name))?;
+    }
+    let result = outcome.result;
     if let (Some(path), Some(ckpt)) = (&finished, &ckpt) {
         FinishedSession {
             format: FINISHED_FORMAT.into(),
@@ -353,6 +372,7 @@ mod tests {
             resume: false,
             name: "test".into(),
             one_at_a_time,
+            keep_models: None,
         }
     }
 

@@ -9,9 +9,11 @@ use anyhow::{Context, Result, bail};
 use crate::envs::EnvChoice;
 use crate::experiment::report::{SourceInfo, Summary, write_outputs};
 use crate::experiment::run::{Progress, RunSpec, run_sessions_with};
+use crate::learned::KeepModels;
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
 use crate::registry::outbox::{Backoff, Delivery};
+use crate::registry::publish::{check_publishing_as, publish_sessions};
 use crate::registry::report::{Reporter, RunHeader};
 use crate::sources::load_for_target;
 
@@ -38,6 +40,9 @@ pub struct TargetRun {
     /// A best-fit ranking (`transam pull --select best-fit`) checked against this run,
     /// copied into OUT/selection.json and sent with the reports.
     pub selection: Option<PathBuf>,
+    /// Keep each session's learned model in OUT/models and, once the reports are
+    /// delivered, upload it linked to its run (needs `report`).
+    pub publish: bool,
 }
 
 /// Where and as whom a run reports.
@@ -61,6 +66,26 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
     if let Some(to) = &args.report {
         crate::registry::report::check_reporting_as(&to.client, &to.target_cell)?;
     }
+    let keep_models = match (&args.report, args.publish) {
+        (_, false) => None,
+        (None, true) => {
+            bail!(
+                "--publish needs --report: a published model is linked to the run that learned it"
+            )
+        }
+        (Some(_), true) if !args.method.uses_sources() => bail!(
+            "--publish: a --method {} session learns no aggregate over sources, so there is \
+             nothing to publish; `transam source train` makes a line's source",
+            args.method.name()
+        ),
+        (Some(to), true) => {
+            check_publishing_as(&to.client, &to.target_cell)?;
+            Some(KeepModels {
+                dir: args.out.join("models"),
+                cell: to.target_cell.clone(),
+            })
+        }
+    };
     let env = &args.env;
     let probe = env.build()?;
     let instance = probe.describe();
@@ -103,6 +128,7 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
         resume: args.resume,
         name: args.method.name().to_string(),
         one_at_a_time: env.kind.one_session_at_a_time(),
+        keep_models: keep_models.clone(),
     };
     let progress = Progress::new(
         (args.seeds * args.session.episodes) as u64,
@@ -208,9 +234,29 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
         }
     }
     println!("results in {}", args.out.display());
-    let delivery = match reporter {
-        Some(r) => Some(r.finish()?.0),
-        None => None,
+    let (delivery, runs) = match reporter {
+        Some(r) => {
+            let (delivery, runs) = r.finish()?;
+            (Some(delivery), runs)
+        }
+        None => (None, Default::default()),
     };
+    if let (Some(keep), Some(to)) = (&keep_models, &args.report) {
+        let seeds: Vec<u64> = results.iter().map(|r| r.seed).collect();
+        for p in publish_sessions(&to.client, keep, &runs, &seeds)? {
+            println!(
+                "published session seed {} as {} ({}), learned in run {}: {}",
+                p.seed,
+                p.digest,
+                if p.created {
+                    "new"
+                } else {
+                    "already in the registry"
+                },
+                p.run,
+                to.client.model_page_url(&p.digest)
+            );
+        }
+    }
     Ok(RunOutcome { delivery })
 }

@@ -116,6 +116,11 @@ impl RegistryClient {
         format!("{}/runs/{id}", self.base)
     }
 
+    /// The web page of a model.
+    pub fn model_page_url(&self, digest: &str) -> String {
+        format!("{}/models/{digest}", self.base)
+    }
+
     fn url(&self, path: &str) -> String {
         format!("{}/api/v1{path}", self.base)
     }
@@ -245,12 +250,14 @@ impl RegistryClient {
     }
 
     /// `POST /models`: returns the record and whether the bytes were new (201) or known (200).
+    /// `run` links an aggregate to the run that learned it.
     pub fn upload(
         &self,
         bytes: Vec<u8>,
         cell: &str,
         description: Option<&str>,
         tags: &[String],
+        run: Option<i64>,
     ) -> Result<(ModelRecord, bool), RegistryError> {
         let what = "uploading the model";
         let mut query: Vec<(&str, String)> = vec![("cell", cell.to_string())];
@@ -259,6 +266,9 @@ impl RegistryClient {
         }
         if !tags.is_empty() {
             query.push(("tags", tags.join(",")));
+        }
+        if let Some(run) = run {
+            query.push(("run", run.to_string()));
         }
         let req = self
             .http

@@ -196,6 +196,7 @@ impl Setting<'_> {
             resume: true,
             name: self.name(),
             one_at_a_time: false,
+            keep_models: None,
         }
     }
 
