@@ -1,5 +1,5 @@
-//! `transam experiment table1|table2|selection`: the paper's simulation study and the
-//! registry's source-selection study.
+//! `transam experiment table1|table2|selection|fleet`: the paper's simulation study, the
+//! registry's source-selection study and the fleet study of published models.
 
 use std::path::PathBuf;
 
@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::Args;
 
 use crate::cli::common::SessionArgs;
+use crate::experiment::fleet::run_fleet;
 use crate::experiment::selection::run_selection;
 use crate::experiment::tables::{ExperimentConfig, Table, run_table};
 use crate::mbrl::Method;
@@ -22,6 +23,9 @@ pub enum Study {
     /// Which sources to pull: nearest, best-fit and a random pair at K = 2 from a pool
     /// of five (`experiment::selection`).
     Selection,
+    /// Six cells one after another, each building on the factory's two sources alone or
+    /// also on the earlier cells' published models (`experiment::fleet`).
+    Fleet,
 }
 
 #[derive(Debug, Args)]
@@ -71,6 +75,7 @@ pub fn run(args: ExperimentArgs) -> anyhow::Result<()> {
         Study::Table1 => run_table(&cfg, Table::Table1),
         Study::Table2 => run_table(&cfg, Table::Table2),
         Study::Selection => run_selection(&cfg),
+        Study::Fleet => run_fleet(&cfg),
     })?;
     println!("{md}");
     println!("results in {}", args.out.display());
