@@ -1,5 +1,6 @@
-//! `transam models list|show|yank|unyank`: query the registry's source models, and yank
-//! one (it stays downloadable by digest, but listings and `pull` leave it out) or undo that.
+//! `transam models list|show|lineage|yank|unyank`: query the registry's models and their
+//! lineage, and yank one (it stays downloadable by digest, but listings and `pull` leave
+//! it out) or undo that.
 
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
@@ -14,6 +15,8 @@ pub enum ModelsCommand {
     List(ListArgs),
     /// Show one model's full record.
     Show(ShowArgs),
+    /// Show what a model was built on and what was built on it, nearest generation first.
+    Lineage(LineageArgs),
     /// Yank a model: listings and `transam pull` leave it out from now on; runs that used
     /// it keep it and it stays downloadable by digest (needs models:write).
     Yank(YankArgs),
@@ -54,6 +57,17 @@ pub struct ShowArgs {
     pub digest: String,
     #[command(flatten)]
     pub registry: RegistryArgs,
+}
+
+#[derive(Debug, Args)]
+pub struct LineageArgs {
+    /// sha256 digest or alias.
+    pub digest: String,
+    #[command(flatten)]
+    pub registry: RegistryArgs,
+    /// Print the registry's JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -138,6 +152,34 @@ pub fn run(cmd: ModelsCommand) -> Result<()> {
             let client = args.registry.client()?;
             let model = client.get_model(&args.digest)?;
             println!("{}", serde_json::to_string_pretty(&model)?);
+            Ok(())
+        }
+        ModelsCommand::Lineage(args) => {
+            let client = args.registry.client()?;
+            let lineage = client.lineage(&args.digest)?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&lineage)?);
+                return Ok(());
+            }
+            println!("{}", lineage.digest);
+            for (title, nodes) in [
+                ("built on", &lineage.ancestors),
+                ("built on it", &lineage.descendants),
+            ] {
+                println!("{title}:{}", if nodes.is_empty() { " nothing" } else { "" });
+                for n in nodes {
+                    println!(
+                        "  generation {}  {}  {:<9} {:<16} {} φ={:+.3}{}",
+                        n.depth,
+                        n.digest,
+                        n.kind,
+                        n.cell,
+                        n.driver,
+                        n.phi,
+                        if n.yanked { "  (yanked)" } else { "" }
+                    );
+                }
+            }
             Ok(())
         }
         ModelsCommand::Yank(args) => {

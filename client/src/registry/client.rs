@@ -10,7 +10,7 @@ use reqwest::blocking::{Client, RequestBuilder, Response};
 use reqwest::header::{CONTENT_TYPE, ETAG, IF_NONE_MATCH};
 use serde::de::DeserializeOwned;
 pub use transam_registry_api::auth::WhoAmI;
-use transam_registry_api::models::{ModelPage, ModelRecord, YankHistory, YankRequest};
+use transam_registry_api::models::{Lineage, ModelPage, ModelRecord, YankHistory, YankRequest};
 use transam_registry_api::runs::{Episode, RunPage, RunRecord};
 
 /// Whether a failed request may succeed when repeated.
@@ -320,6 +320,17 @@ impl RegistryClient {
         let res = self.send(
             &what,
             self.http.get(self.url(&format!("/models/{reference}"))),
+        )?;
+        self.json(&what, res)
+    }
+
+    /// `GET /models/{ref}/lineage`: its ancestors and descendants, nearest first.
+    pub fn lineage(&self, reference: &str) -> Result<Lineage, RegistryError> {
+        let what = format!("looking up the lineage of model {reference}");
+        let res = self.send(
+            &what,
+            self.http
+                .get(self.url(&format!("/models/{reference}/lineage"))),
         )?;
         self.json(&what, res)
     }
