@@ -82,22 +82,15 @@ impl KeepModels {
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
-    use clap::Parser;
     use transam_models::Dynamics;
     use transam_models::dynamics::Batch;
 
     use super::*;
-    use crate::cli::common::SessionArgs;
+    use crate::cli::common::session_args;
     use crate::envs::{EnvChoice, EnvKind};
     use crate::mbrl::{Method, run_session};
     use crate::sources::{LoadedSource, model_file_in};
     use crate::training::{SourceSettings, train_source_file};
-
-    #[derive(Parser)]
-    struct Flags {
-        #[command(flatten)]
-        session: SessionArgs,
-    }
 
     fn sim(phi: f64) -> EnvChoice {
         EnvChoice {
@@ -112,13 +105,13 @@ mod tests {
     /// for every member.
     #[test]
     fn the_kept_model_predicts_what_the_session_learned_bit_for_bit() {
-        let mut argv = vec!["t", "--episodes", "2"];
+        let mut argv = vec!["--episodes", "2"];
         argv.extend_from_slice(&transam_testkit::session::TINY);
-        let flags = Flags::parse_from(argv);
+        let session = session_args(&argv);
         let dir = tempfile::tempdir().unwrap();
         let mut parents = Vec::new();
         for (i, phi) in [-0.6, 0.6].into_iter().enumerate() {
-            let scratch = flags.session.to_config(Method::Scratch, i as u64);
+            let scratch = session.to_config(Method::Scratch, i as u64);
             let training = SourceSettings {
                 episodes: 2,
                 final_epochs: 1,
@@ -132,7 +125,7 @@ mod tests {
             parents.push(source);
         }
         let digests: Vec<String> = parents.iter().map(|p| p.digest.clone()).collect();
-        let config = flags.session.to_config(Method::Transam, 7);
+        let config = session.to_config(Method::Transam, 7);
         let mut env = sim(0.1).build().unwrap();
         let instance = env.describe();
         let models = parents.iter().map(|p| p.instantiate().unwrap()).collect();

@@ -27,6 +27,19 @@ pub const MODEL: &str = "Model";
 pub const PLANNER: &str = "Planner";
 pub const REGISTRY: &str = "Registry";
 
+/// The session options `flags` give (e.g. `transam_testkit::session::TINY`), parsed as
+/// `transam run` parses them: the unit tests' way to build a session.
+#[cfg(test)]
+pub fn session_args(flags: &[&str]) -> SessionArgs {
+    #[derive(clap::Parser)]
+    struct Flags {
+        #[command(flatten)]
+        session: SessionArgs,
+    }
+    let argv = std::iter::once("test").chain(flags.iter().copied());
+    <Flags as clap::Parser>::parse_from(argv).session
+}
+
 /// The MBRL session: episodes, training schedule, model architecture, planner. Every
 /// default is [`SessionConfig::default`]'s.
 #[derive(Debug, Clone, Args)]

@@ -327,22 +327,13 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use std::sync::Mutex;
 
-    use clap::Parser;
-
     use super::*;
-    use crate::cli::common::SessionArgs;
+    use crate::cli::common::session_args;
     use crate::envs::EnvKind;
     use crate::mbrl::Method;
 
-    #[derive(Parser)]
-    struct Flags {
-        #[command(flatten)]
-        session: SessionArgs,
-    }
-
     fn spec(one_at_a_time: bool) -> RunSpec<'static> {
-        let flags = Flags::parse_from([
-            "t",
+        let session = session_args(&[
             "--episodes",
             "2",
             "--hidden",
@@ -365,7 +356,7 @@ mod tests {
                 cell: None,
             },
             sources: &[],
-            session: flags.session.to_config(Method::Scratch, 0),
+            session: session.to_config(Method::Scratch, 0),
             first_seed: 0,
             seeds: 3,
             checkpoint_dir: None,
