@@ -45,6 +45,21 @@ pub fn tiny_source(dir: &Path, phi: f64, cell: &str) -> PathBuf {
     path
 }
 
+/// Two factory lines' tiny sources, line-a at φ = −0.6 and line-b at +0.6, trained into
+/// `dir` and uploaded to `reg` by each line with its own token; returns their paths.
+pub fn two_lines(reg: &transam_testkit::registry::Registry, dir: &Path) -> (PathBuf, PathBuf) {
+    use transam_registry::auth::Scope;
+    let a = tiny_source(dir, -0.6, "line-a");
+    let b = tiny_source(dir, 0.6, "line-b");
+    for (file, line) in [(&a, "line-a"), (&b, "line-b")] {
+        let token = reg.token(line, &[Scope::ModelsRead, Scope::ModelsWrite]);
+        reg.client(&token)
+            .upload(std::fs::read(file).unwrap(), line, None, &[], None)
+            .unwrap();
+    }
+    (a, b)
+}
+
 /// sha256 of a file, lowercase hex.
 pub fn digest_of(path: &Path) -> String {
     use sha2::Digest;

@@ -7,7 +7,7 @@
 use std::path::Path;
 
 use transam::registry::cache;
-use transam_e2e::{digest_of, tiny_source, transam};
+use transam_e2e::{digest_of, transam, two_lines};
 use transam_models::format::{AggregateFile, ModelMetadata, read_model, write_aggregate};
 use transam_models::transam::AggregationMode;
 use transam_registry::auth::Scope;
@@ -61,16 +61,7 @@ fn a_cell_pulls_an_aggregate_with_its_closure() {
     let tmp = tempfile::tempdir().unwrap();
     let reg = Registry::start(&tmp.path().join("registry"));
     let url = reg.url();
-    let (a, b) = (
-        tiny_source(tmp.path(), -0.6, "line-a"),
-        tiny_source(tmp.path(), 0.6, "line-b"),
-    );
-    for (file, line) in [(&a, "line-a"), (&b, "line-b")] {
-        let token = reg.token(line, &[Scope::ModelsRead, Scope::ModelsWrite]);
-        reg.client(&token)
-            .upload(std::fs::read(file).unwrap(), line, None, &[], None)
-            .unwrap();
-    }
+    let (a, b) = two_lines(&reg, tmp.path());
     let cell_3 = reg.token("cell-3", &[Scope::ModelsRead, Scope::ModelsWrite]);
     let bytes = aggregate_over(&[&a, &b], 0.1, "cell-3");
     let (record, created) = reg

@@ -197,10 +197,9 @@ pub fn run_fleet(cfg: &ExperimentConfig) -> Result<String> {
             pools.insert((arm, seed), factory.clone());
         }
     }
-    let progress = Progress::new(
-        (arms.len() * seeds.len() * TARGETS.len() * episodes) as u64,
-        "fleet",
-    );
+    // Cell 1's pool is the factory's in every arm, so its sessions run once per seed.
+    let sessions_to_run = seeds.len() * (1 + arms.len() * (TARGETS.len() - 1));
+    let progress = Progress::new((sessions_to_run * episodes) as u64, "fleet");
     let mut sessions: Vec<CellSession> = Vec::new();
     let mut by_arm: BTreeMap<Arm, Vec<(usize, SessionResult)>> = BTreeMap::new();
     for (i, &target) in TARGETS.iter().enumerate() {
