@@ -2,7 +2,11 @@
 //! it aggregated). At upload, [`check_parents`] accepts the parents only if each is
 //! registered, not yanked, and of the aggregate's driver and dimensions; [`record`] then
 //! writes the parent rows and the closure of ancestors in the upload's transaction.
-//! [`lineage`] reads both directions for `GET /api/v1/models/{ref}/lineage`.
+//! [`lineage`] reads both directions for `GET /api/v1/models/{ref}/lineage`. An aggregate
+//! uploaded with `?run=ID` names the run that learned it: [`check_run`] accepts the link only
+//! if it is true (the run exists, belongs to the upload's cell, has the aggregate's parents
+//! as its sources in θ row order, and no other model names it), and the upload writes
+//! `models.run_id` in its transaction.
 //!
 //! The graph is acyclic by construction: a child's digest covers its parents' digests, and
 //! a parent must be registered before its child, so no model can be its own ancestor. The
@@ -171,4 +175,84 @@ pub async fn lineage(state: &AppState, r: &ModelRef) -> ApiResult<Lineage> {
         ancestors,
         descendants,
     })
+}
+
+/// A 422 problem of type `type_` about the upload's `run`.
+fn refused_run(type_: &str, detail: String) -> ApiError {
+    ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, type_, detail).field("run")
+}
+
+/// The 409 of an upload naming run `run`, which the model `by` (when known) names already.
+pub fn run_already_published(run: i64, by: Option<&str>) -> ApiError {
+    let by = by.map_or(String::new(), |d| format!(" as model {d}"));
+    ApiError::new(
+        StatusCode::CONFLICT,
+        "run-already-published",
+        format!("run {run} is published already{by}: a run's final model is one model"),
+    )
+    .field("run")
+}
+
+/// Whether the upload `ex` for `cell` may name run `run_id` as the run that learned it,
+/// checked before anything is stored. Refuses with `field` `run`: no such run (422
+/// `run-unknown`), a source file (`run-not-aggregate`), a run of another target cell
+/// (`run-other-cell`), a run whose sources are not exactly the aggregate's parents in θ
+/// row order (`run-sources-mismatch`), a run another model names (409
+/// `run-already-published`).
+pub async fn check_run(state: &AppState, ex: &Extracted, cell: &str, run_id: i64) -> ApiResult<()> {
+    let found = crate::db::read(|| {
+        sqlx::query(
+            "SELECT target_cell, (SELECT digest FROM models WHERE run_id = $1) AS published \
+             FROM runs WHERE id = $1",
+        )
+        .bind(run_id)
+        .fetch_optional(&state.db)
+    })
+    .await?;
+    let Some(run) = found else {
+        return Err(refused_run(
+            "run-unknown",
+            format!("there is no run with id {run_id}"),
+        ));
+    };
+    if ex.kind != crate::models::AGGREGATE_KIND {
+        return Err(refused_run(
+            "run-not-aggregate",
+            format!(
+                "the file is a source model; only an aggregate (a model learned in a run, \
+                 naming its parents) can name run {run_id}"
+            ),
+        ));
+    }
+    let target_cell: String = run.try_get("target_cell")?;
+    if target_cell != cell {
+        return Err(refused_run(
+            "run-other-cell",
+            format!("run {run_id} belongs to target cell {target_cell:?}, not to {cell:?}"),
+        ));
+    }
+    let sources: Vec<String> = crate::db::read(|| {
+        sqlx::query_scalar(
+            "SELECT m.digest FROM run_sources s JOIN models m ON m.id = s.model_id \
+             WHERE s.run_id = $1 ORDER BY s.position",
+        )
+        .bind(run_id)
+        .fetch_all(&state.db)
+    })
+    .await?;
+    if sources != ex.parents {
+        return Err(refused_run(
+            "run-sources-mismatch",
+            format!(
+                "run {run_id}'s sources are [{}] but the aggregate's parents are [{}]: they must \
+                 be the same models in the same θ row order",
+                sources.join(", "),
+                ex.parents.join(", ")
+            ),
+        ));
+    }
+    if let Some(by) = run.try_get::<Option<String>, _>("published")? {
+        return Err(run_already_published(run_id, Some(&by)));
+    }
+    Ok(())
 }

@@ -33,6 +33,11 @@ pub struct UploadParams {
     pub description: Option<String>,
     /// Comma-separated tags (each `[A-Za-z0-9][A-Za-z0-9._:-]{0,63}`, at most 32).
     pub tags: Option<String>,
+    /// Id of the transfer run that learned this model: the file must be an aggregate
+    /// whose parents are the run's sources in θ row order, the run's `target_cell` must
+    /// be `cell`, and no other model may name the run already. Ignored when these bytes
+    /// are already stored (the stored record is returned as it is).
+    pub run: Option<i64>,
 }
 
 pub use transam_registry_api::models::{
@@ -228,7 +233,7 @@ const SELECT_MODEL: &str = "SELECT m.id, m.digest, m.size_bytes, m.cell, m.descr
      m.uploaded_by, m.created_at, \
      (SELECT string_agg(tag, ',') FROM model_tags WHERE model_id = m.id) AS tags, \
      (SELECT string_agg(alias, ',') FROM model_aliases WHERE model_id = m.id) AS aliases, \
-     y.reason AS yank_reason, y.yanked_by, y.yanked_at, m.kind, m.depth, \
+     y.reason AS yank_reason, y.yanked_by, y.yanked_at, m.kind, m.depth, m.run_id, \
      CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(p.digest, ',' ORDER BY mp.position) \
        FROM model_parents mp JOIN models p ON p.id = mp.parent_id WHERE mp.child_id = m.id) END AS parents, \
      CASE WHEN m.kind = 'aggregate' THEN (SELECT string_agg(a.digest, ',') \
@@ -285,6 +290,7 @@ fn record_from_row(row: &DbRow) -> ApiResult<ModelRecord> {
         parents: ordered_column(row, "parents")?,
         depth: u32::try_from(row.try_get::<i64, _>("depth")?).map_err(|_| corrupt("depth"))?,
         yanked_ancestors: list_column(row, "yanked_ancestors")?,
+        run: row.try_get("run_id")?,
         digest,
     })
 }
@@ -505,6 +511,10 @@ pub async fn upload(
     // Before anything is stored: an aggregate whose parent is unknown, yanked or of
     // another instance kind leaves no blob and no row.
     let parents = crate::lineage::check_parents(state, &ex).await?;
+    // Likewise the run it names: the link must be true before the bytes are kept.
+    if let Some(run) = params.run {
+        crate::lineage::check_run(state, &ex, &params.cell, run).await?;
+    }
     // The blob is complete at its content address before its row exists.
     let digest = upload.persist(&state.blobs).await?;
     let hidden = ex
@@ -517,8 +527,8 @@ pub async fn upload(
     let inserted = sqlx::query(
         "INSERT INTO models (digest, size_bytes, cell, description, driver, phi, state_dim, \
          action_dim, hidden, ensemble_size, environment, metadata, uploaded_by, created_at, \
-         kind, depth) \
-         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16) \
+         kind, depth, run_id) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17) \
          ON CONFLICT (digest) DO NOTHING RETURNING id",
     )
     .bind(digest.as_str())
@@ -537,15 +547,34 @@ pub async fn upload(
     .bind(crate::time::now_millis())
     .bind(ex.kind)
     .bind(parents.depth)
+    .bind(params.run)
     .fetch_optional(&mut *tx)
-    .await?;
+    .await;
+    let inserted = match (inserted, params.run) {
+        // Another model named the run between the check and this insert (the unique
+        // index on `models.run_id` decides); this upload's blob is left as an orphan for
+        // the sweep, as after a crash between a blob and its row.
+        (Err(e), Some(run)) if crate::db::is_unique_violation(&e) => {
+            drop(tx);
+            let by: Option<String> =
+                sqlx::query_scalar("SELECT digest FROM models WHERE run_id = $1")
+                    .bind(run)
+                    .fetch_optional(&state.db)
+                    .await?;
+            return Err(crate::lineage::run_already_published(run, by.as_deref()));
+        }
+        (inserted, _) => inserted?,
+    };
     // No row: a concurrent upload of the same bytes committed first (one model per digest).
     let created = inserted.is_some();
     if let Some(row) = inserted {
         let id = row.try_get("id")?;
         crate::lineage::record(&mut tx, id, &parents).await?;
         insert_labels(&mut tx, id, &TAGS, &tags).await?;
-        let detail = format!("cell {}, {size} bytes", params.cell);
+        let detail = match params.run {
+            Some(run) => format!("cell {}, {size} bytes, run {run}", params.cell),
+            None => format!("cell {}, {size} bytes", params.cell),
+        };
         permit
             .record(&mut tx, &Object::Model(digest.to_string()), &detail)
             .await?;

@@ -7,18 +7,10 @@
 
 mod common;
 
-use common::{aggregate_bytes, model_bytes};
+use common::{aggregate_bytes, model_bytes, publisher};
 use reqwest::Method;
 use serde_json::{Value, json};
-use transam_registry::auth::Scope;
 use transam_testkit::registry::TestRegistry;
-
-/// A models:write token for the cell `name`, which publishes its learned models.
-async fn publisher(reg: &TestRegistry, name: &str) -> String {
-    reg.server
-        .token(name, &[Scope::ModelsWrite, Scope::ModelsRead])
-        .await
-}
 
 /// The (digest, depth) pairs of a lineage direction, in the order given.
 fn nodes(lineage: &Value, direction: &str) -> Vec<(String, u64)> {

@@ -737,3 +737,66 @@ async fn a_model_page_shows_its_lineage_and_its_transfer_memory() {
     let dom = dump_dom(reg.url("/")).await;
     assert_eq!(dom.matches("built-on-yanked\"").count(), 1, "{dom}");
 }
+
+#[tokio::test]
+async fn a_published_model_and_its_run_link_each_other() {
+    let _ = chromium(); // fail early with the install hint
+    let reg = TestRegistry::start().await;
+    let (sources, run, cell_7) = common::learned_run(&reg).await;
+    let unpublished = reg
+        .create_run(&run_body("cell-7", 0.1, &sources, "transam"))
+        .await;
+    let model = reg
+        .upload_model_with(
+            &cell_7,
+            aggregate_bytes(3, "sim", 0.1, 8, &sources),
+            &format!("cell=cell-7&run={run}"),
+        )
+        .await;
+
+    let dom = dump_dom(reg.url(&format!("/models/{model}"))).await;
+    let learned = &dom[dom.find("id=\"learned-in\"").expect(&dom)..];
+    let learned = &learned[..learned.find("</p>").unwrap()];
+    assert!(
+        learned.contains(&format!("<a href=\"/runs/{run}\">run #{run}</a>")),
+        "{learned}"
+    );
+    assert!(
+        learned.contains("cell-7") && learned.contains("φ=+0.10"),
+        "{learned}"
+    );
+    // A source names no run.
+    let dom = dump_dom(reg.url(&format!("/models/{}", sources[0]))).await;
+    assert!(!dom.contains("id=\"learned-in\""), "{dom}");
+
+    let dom = dump_dom(reg.url(&format!("/runs/{run}"))).await;
+    let published = &dom[dom.find("id=\"published-model\"").expect(&dom)..];
+    assert!(
+        published.starts_with(&format!(
+            "id=\"published-model\">Published as model <a href=\"/models/{model}\"><code>{}</code></a>",
+            &model[..12]
+        )),
+        "{published}"
+    );
+    let dom = dump_dom(reg.url(&format!("/runs/{unpublished}"))).await;
+    assert!(!dom.contains("id=\"published-model\""), "{dom}");
+
+    // The target page's run list links the published run to its model, and only it.
+    let dom = dump_dom(reg.url("/targets?driver=sim&phi=0.1")).await;
+    let runs = &dom[dom.find("id=\"runs\"").unwrap()..];
+    let rows: Vec<&str> = runs.split("<tr class=\"run\">").skip(1).collect();
+    assert_eq!(rows.len(), 2, "{runs}");
+    let published: Vec<&str> = rows
+        .iter()
+        .map(|r| {
+            let cell = &r[r.find("class=\"published\">").unwrap()..];
+            &cell[..cell.find("</td>").unwrap()]
+        })
+        .collect();
+    assert!(rows[0].contains(&format!("href=\"/runs/{run}\"")), "{runs}");
+    assert!(
+        published[0].contains(&format!("href=\"/models/{model}\"")),
+        "{runs}"
+    );
+    assert!(published[1].ends_with('—'), "{runs}");
+}

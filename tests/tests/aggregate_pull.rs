@@ -68,14 +68,14 @@ fn a_cell_pulls_an_aggregate_with_its_closure() {
     for (file, line) in [(&a, "line-a"), (&b, "line-b")] {
         let token = reg.token(line, &[Scope::ModelsRead, Scope::ModelsWrite]);
         reg.client(&token)
-            .upload(std::fs::read(file).unwrap(), line, None, &[])
+            .upload(std::fs::read(file).unwrap(), line, None, &[], None)
             .unwrap();
     }
     let cell_3 = reg.token("cell-3", &[Scope::ModelsRead, Scope::ModelsWrite]);
     let bytes = aggregate_over(&[&a, &b], 0.1, "cell-3");
     let (record, created) = reg
         .client(&cell_3)
-        .upload(bytes, "cell-3", None, &[])
+        .upload(bytes, "cell-3", None, &[], None)
         .unwrap();
     assert!(created);
     assert_eq!((record.kind.as_str(), record.depth), ("aggregate", 1));

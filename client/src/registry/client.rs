@@ -245,15 +245,21 @@ impl RegistryClient {
     }
 
     /// `POST /models`: returns the record and whether the bytes were new (201) or known (200).
+    /// `run` links an aggregate to the run that learned it (the registry checks the link;
+    /// for known bytes it returns the stored record, whatever `run` says).
     pub fn upload(
         &self,
         bytes: Vec<u8>,
         cell: &str,
         description: Option<&str>,
         tags: &[String],
+        run: Option<i64>,
     ) -> Result<(ModelRecord, bool), RegistryError> {
         let what = "uploading the model";
         let mut query: Vec<(&str, String)> = vec![("cell", cell.to_string())];
+        if let Some(run) = run {
+            query.push(("run", run.to_string()));
+        }
         if let Some(d) = description {
             query.push(("description", d.to_string()));
         }

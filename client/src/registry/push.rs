@@ -41,7 +41,7 @@ pub fn push_file(
     };
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
     let tags: Vec<String> = tags.iter().map(|t| tag_to_wire(t)).collect();
-    let (record, created) = client.upload(bytes, &cell, description, &tags)?;
+    let (record, created) = client.upload(bytes, &cell, description, &tags, None)?;
     if record.digest != source.digest {
         bail!(
             "the registry stored {} under digest {} but the file's sha256 is {}",

@@ -304,6 +304,7 @@ mod tests {
             parents: vec![],
             depth: 0,
             yanked_ancestors: vec![],
+            run: None,
         }
     }
 

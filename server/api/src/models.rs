@@ -57,6 +57,12 @@ pub struct ModelRecord {
     /// marked, so that whoever pulls it can see what it was built on.
     #[serde(default)]
     pub yanked_ancestors: Vec<String>,
+    /// The id of the transfer run that learned this aggregate, when the cell that published
+    /// it said so (`POST /api/v1/models?run=ID`); the run's `published_model` names it
+    /// back. Null for a source, for an aggregate uploaded without `run`, and when an older
+    /// registry answered.
+    #[serde(default)]
+    pub run: Option<i64>,
 }
 
 /// [`ModelRecord::kind`] of a source.

@@ -183,6 +183,11 @@ pub struct RunRecord {
     /// How the sources were chosen, if the cell reported it.
     #[serde(default)]
     pub selection: Option<RunSelection>,
+    /// The digest of the model the run's cell published as this run's final model (the
+    /// model whose `run` is this run's id), if one was; null otherwise, and when an older
+    /// registry answered.
+    #[serde(default)]
+    pub published_model: Option<String>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]

@@ -36,15 +36,17 @@ pub async fn list_models(
 
 /// Upload a model file (raw safetensors bytes): a source, or an aggregate whose parents
 /// are registered. 201 for a new version, 200 when the same bytes were already stored
-/// (idempotent; nothing is written twice). `cell` must be the token's principal unless the
-/// token is admin (403 `not-owner`).
+/// (idempotent; nothing is written twice, and `run` is ignored: the stored record wins).
+/// `cell` must be the token's principal unless the token is admin (403 `not-owner`).
+/// With `run`, the aggregate is linked to the run that learned it, once the link is checked.
 #[utoipa::path(post, path = "/api/v1/models", tag = "models", params(UploadParams),
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "The safetensors file"),
     security(("bearer" = ["models:write"])),
     responses((status = 201, body = ModelRecord, description = "Stored a new version"),
         (status = 200, body = ModelRecord, description = "These bytes were already stored"),
         BadRequest, Unauthorized, NotOwner, PayloadTooLarge, UnsupportedMediaType,
-        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule, or an aggregate's parent is not registered, yanked, or of another driver or dimension (`parent-unknown`, `parent-yanked`, `parent-mismatch`, naming the parent); `type` names it, and nothing was stored"),
+        (status = 422, body = Problem, content_type = "application/problem+json", description = "The file breaks a strict-reader rule, or an aggregate's parent is not registered, yanked, or of another driver or dimension (`parent-unknown`, `parent-yanked`, `parent-mismatch`, naming the parent), or the `run` it names is not the run that learned it (`field` `run`: `run-unknown`, `run-not-aggregate` for a source, `run-other-cell`, `run-sources-mismatch` when the run's sources are not the aggregate's parents in θ row order); `type` names it, and nothing was stored"),
+        (status = 409, body = Problem, content_type = "application/problem+json", description = "Another model already names this `run` (`run-already-published`, `field` `run`, naming that model); nothing was stored"),
         (status = 503, body = Problem, content_type = "application/problem+json",
             description = "As many uploads as the registry accepts at once (`--max-concurrent-uploads`) are in progress, `type` `too-many-uploads`; or the blob store or the database does not answer (`blob-store-unavailable`, `database-unavailable`; no row was inserted)",
             headers(("Retry-After" = u64, description = "Seconds to wait before retrying")))))]

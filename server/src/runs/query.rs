@@ -1,4 +1,4 @@
-//! The reads of runs: one run with its sources, episodes and selection; the listing with
+//! The reads of runs: one run with its sources, episodes, selection and published model; the listing with
 //! filters and keyset pagination; the targets that have runs.
 
 use serde::Deserialize;
@@ -56,9 +56,13 @@ pub async fn targets(state: &AppState) -> ApiResult<Vec<TargetRuns>> {
 /// One run with its sources and episodes.
 pub async fn get(state: &AppState, run_id: i64) -> ApiResult<RunRecord> {
     let row = crate::db::read(|| {
-        sqlx::query("SELECT * FROM runs WHERE id = $1")
-            .bind(run_id)
-            .fetch_optional(&state.db)
+        // The published model through the unique index on `models.run_id`: one probe.
+        sqlx::query(
+            "SELECT r.*, (SELECT digest FROM models WHERE run_id = r.id) AS published_model \
+             FROM runs r WHERE r.id = $1",
+        )
+        .bind(run_id)
+        .fetch_optional(&state.db)
     })
     .await?
     .ok_or_else(|| ApiError::not_found(format!("no run with id {run_id}")).field("id"))?;
@@ -179,6 +183,7 @@ fn run_from_row(row: &crate::db::DbRow) -> ApiResult<RunRecord> {
         first_success: None,
         success_up_to: None,
         selection: None,
+        published_model: row.try_get("published_model")?,
     })
 }
 

@@ -8,7 +8,9 @@
 //! it only with "include yanked"), and the sources of every run that used it; a model
 //! built on a yanked one is marked "built on yanked" in the list and on its page, which
 //! shows its parents and what was built on it (`lineage_section`). A model's page and a
-//! run's page show their history from the audit log ([`history_table`]).
+//! run's page show their history from the audit log ([`history_table`]). A model published
+//! by the run that learned it and that run link each other: the model page says "Learned in
+//! run #N", the run page "Published as model …", and the target page's run list links it.
 //!
 //! This module holds what every page shares (escaping, the frame, small formatters); each
 //! page has its own file: `model_pages` (the list and one model, with `lineage_section` and

@@ -135,8 +135,8 @@ pub(super) async fn index(
     Ok(page("Models", false, &b))
 }
 
-/// One model: its lineage, the runs that used it as a source, metadata, tensors and
-/// shapes, download link, history.
+/// One model: the run that learned it (if its cell said), its lineage, the runs that used
+/// it as a source, metadata, tensors and shapes, download link, history.
 #[utoipa::path(get, path = "/models/{ref}", tag = "web",
     params(("ref" = String, Path, description = "sha256 digest (64 hex) or alias")),
     security((), ("bearer" = ["models:read"])),
@@ -171,6 +171,17 @@ pub(super) async fn model_page(
         built_on_yanked_mark(&m)
     );
     b.push_str(&built_on_yanked_banner(&m));
+    if let Some(run_id) = m.run {
+        let run = runs::get(&state, run_id).await?;
+        let _ = write!(
+            b,
+            "<p id=\"learned-in\">Learned in <a href=\"/runs/{run_id}\">run #{run_id}</a> by \
+             target cell {} at {} φ={}</p>",
+            esc(&run.target_cell),
+            esc(&run.instance.driver),
+            fmt_phi(run.instance.phi)
+        );
+    }
     if let Some(y) = &m.yanked {
         let _ = write!(
             b,

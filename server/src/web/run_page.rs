@@ -1,5 +1,5 @@
-//! One run's page (`/runs/{id}`): θ_agg heatmap, return curve, the source selection and
-//! the episodes, and its history from the audit log.
+//! One run's page (`/runs/{id}`): the model it was published as (if any), θ_agg heatmap,
+//! return curve, the source selection and the episodes, and its history from the audit log.
 
 use std::fmt::Write;
 
@@ -114,6 +114,14 @@ pub(super) async fn run_page(
         n = run.episodes.len(),
         first = esc(&first_success_text(&run, false)),
     );
+    if let Some(digest) = &run.published_model {
+        let _ = write!(
+            b,
+            "<p id=\"published-model\">Published as model <a href=\"/models/{}\"><code>{}</code></a></p>",
+            esc(digest),
+            esc(short(digest))
+        );
+    }
     let yanked = run.sources.iter().filter(|s| s.yanked.is_some()).count();
     if yanked > 0 {
         let _ = write!(

@@ -1,5 +1,5 @@
 //! One target instance's page (`/targets`): its runs grouped by method and sources, and
-//! the methods compared.
+//! the methods compared; the run list links each run that was published to its model.
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -9,7 +9,7 @@ use axum::response::Response;
 use serde::Deserialize;
 use utoipa::IntoParams;
 
-use super::{compare, esc, first_success_text, fmt_phi, page, row_labels, state_names, svg};
+use super::{compare, esc, first_success_text, fmt_phi, page, row_labels, short, state_names, svg};
 use crate::auth::WebViewer;
 use crate::error::ApiResult;
 use crate::error::responses::{BadRequest, Forbidden, Unauthorized};
@@ -35,6 +35,19 @@ fn selected_by(r: &RunRecord) -> String {
                 sel.candidates.len()
             )
         }
+    }
+}
+
+/// A link to the model the run was published as, for the target page's run table; "—"
+/// when it was not published.
+fn published_link(r: &RunRecord) -> String {
+    match &r.published_model {
+        None => "—".into(),
+        Some(d) => format!(
+            "<a href=\"/models/{}\"><code>{}</code></a>",
+            esc(d),
+            esc(short(d))
+        ),
     }
 }
 
@@ -200,7 +213,8 @@ pub(super) async fn targets_page(
     }
     b.push_str(
         "<h2>Runs</h2><table id=\"runs\"><thead><tr><th>run</th><th>method</th><th>sources</th>\
-        <th>selected by</th><th>status</th><th>episodes</th><th>first success</th><th>cell</th></tr></thead><tbody>",
+        <th>selected by</th><th>status</th><th>episodes</th><th>first success</th><th>cell</th>\
+        <th>published as</th></tr></thead><tbody>",
     );
     for r in &all {
         let srcs: Vec<String> = r
@@ -211,13 +225,15 @@ pub(super) async fn targets_page(
         let _ = write!(
             b,
             "<tr class=\"run\"><td><a href=\"/runs/{id}\">{id}</a></td><td>{}</td><td>{}</td><td class=\"selected-by\">{}</td>\
-             <td class=\"status-{st}\">{st}</td><td class=\"num\">{}</td><td class=\"num first-success\">{}</td><td>{}</td></tr>",
+             <td class=\"status-{st}\">{st}</td><td class=\"num\">{}</td><td class=\"num first-success\">{}</td><td>{}</td>\
+             <td class=\"published\">{}</td></tr>",
             esc(&r.method),
             esc(&srcs.join("; ")),
             esc(&selected_by(r)),
             r.episodes.len(),
             esc(&first_success_text(r, true)),
             esc(&r.target_cell),
+            published_link(r),
             id = r.id,
             st = esc(&r.status),
         );
