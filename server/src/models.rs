@@ -1,6 +1,7 @@
 //! Models, sources and aggregates alike: upload (streamed to a temp file or object of the
-//! blob store, validated by the strict reader, an aggregate's parents checked by
-//! `crate::lineage`, moved to its content address before its row is inserted), listing
+//! blob store, validated by the strict reader, an aggregate's parents and the run it names
+//! (`?run=ID`) checked by `crate::lineage`, moved to its content address before its row is
+//! inserted with its `run_id`), listing
 //! with filters and keyset pagination, metadata, patching of the mutable fields
 //! (description, tags, aliases). Yanking is `crate::yanks`; every
 //! record read here carries its current yank. Uploads and patches follow the ownership
@@ -446,8 +447,9 @@ async fn replace_labels(
 /// Returns whether a new version was created (false: these bytes were already stored).
 ///
 /// The `cell` must be the token's principal unless it is admin (a 403 before the body is
-/// read); the row and its `model.upload` audit record commit together. A re-upload of
-/// stored bytes writes nothing, so it records nothing.
+/// read); the row (with the run it names, if any) and its `model.upload` audit record
+/// commit together. A re-upload of stored bytes writes nothing, so it records nothing, and
+/// its `run` is not looked at: the stored record wins.
 pub async fn upload(
     state: &AppState,
     actor: &Actor,

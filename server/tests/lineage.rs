@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{aggregate_bytes, model_bytes, publisher};
+use common::{aggregate_bytes, factory_sources, model_bytes, publisher};
 use reqwest::Method;
 use serde_json::{Value, json};
 use transam_testkit::registry::TestRegistry;
@@ -38,12 +38,7 @@ fn strings(v: &Value) -> Vec<String> {
 #[tokio::test]
 async fn three_generations_line_to_cell_to_cell() {
     let reg = TestRegistry::start().await;
-    let minus = reg
-        .upload_model(model_bytes(1, -0.6, 8, &[8], 1), "cell=line-1")
-        .await;
-    let plus = reg
-        .upload_model(model_bytes(2, 0.6, 8, &[8], 1), "cell=line-1")
-        .await;
+    let [minus, plus] = factory_sources(&reg).await;
     let cell_3 = publisher(&reg, "cell-3").await;
     let cell_4 = publisher(&reg, "cell-4").await;
 
@@ -255,12 +250,7 @@ async fn an_aggregate_over_a_bad_parent_is_refused_and_leaves_nothing() {
 #[tokio::test]
 async fn yanking_an_ancestor_marks_its_descendants_and_keeps_them_downloadable() {
     let reg = TestRegistry::start().await;
-    let source = reg
-        .upload_model(model_bytes(1, -0.6, 8, &[8], 1), "cell=line-1")
-        .await;
-    let other = reg
-        .upload_model(model_bytes(2, 0.6, 8, &[8], 1), "cell=line-1")
-        .await;
+    let [source, other] = factory_sources(&reg).await;
     let cell_3 = publisher(&reg, "cell-3").await;
     let child = reg
         .upload_model_with(

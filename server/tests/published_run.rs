@@ -228,3 +228,48 @@ async fn two_models_racing_for_one_run_publish_one() {
         }
     }
 }
+
+#[tokio::test]
+async fn the_openapi_document_describes_the_link() {
+    let reg = TestRegistry::start().await;
+    let (s, doc) = reg.get_json("/api/v1/openapi.json", "").await;
+    assert_eq!(s, 200);
+    let upload = &doc["paths"]["/api/v1/models"]["post"];
+    let run = upload["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "run")
+        .expect("the upload's `run` parameter");
+    assert_eq!(
+        (&run["in"], &run["required"]),
+        (&json!("query"), &json!(false))
+    );
+    assert_eq!(run["schema"]["type"], "integer", "{run}");
+    let refusals = format!(
+        "{} {}",
+        upload["responses"]["422"], upload["responses"]["409"]
+    );
+    for problem in [
+        "run-unknown",
+        "run-not-aggregate",
+        "run-other-cell",
+        "run-sources-mismatch",
+        "run-already-published",
+    ] {
+        assert!(refusals.contains(problem), "{problem}: {refusals}");
+    }
+    let schemas = &doc["components"]["schemas"];
+    for (schema, field) in [("ModelRecord", "run"), ("RunRecord", "published_model")] {
+        let property = &schemas[schema]["properties"][field];
+        assert!(
+            property["description"].is_string(),
+            "{schema}.{field}: {property}"
+        );
+        let required = schemas[schema]["required"].as_array().unwrap();
+        assert!(
+            !required.contains(&json!(field)),
+            "{schema}.{field} is optional"
+        );
+    }
+}

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::{aggregate_bytes, model_bytes};
+use common::{aggregate_bytes, factory_sources, model_bytes};
 use reqwest::Method;
 use serde_json::{Value, json};
 use transam_registry::auth::Scope;
@@ -668,12 +668,7 @@ async fn yanked_model_is_marked_on_its_page_in_lists_and_on_runs() {
 async fn a_model_page_shows_its_lineage_and_its_transfer_memory() {
     let _ = chromium(); // fail early with the install hint
     let reg = TestRegistry::start().await;
-    let minus = reg
-        .upload_model(model_bytes(1, -0.6, 8, &[8], 1), "cell=line-1")
-        .await;
-    let plus = reg
-        .upload_model(model_bytes(2, 0.6, 8, &[8], 1), "cell=line-1")
-        .await;
+    let [minus, plus] = factory_sources(&reg).await;
     let cell_3 = reg
         .server
         .token("cell-3", &[Scope::ModelsWrite, Scope::ModelsRead])

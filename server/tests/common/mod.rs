@@ -60,16 +60,22 @@ pub async fn publisher(reg: &TestRegistry, name: &str) -> String {
         .await
 }
 
-/// Two factory sources of line-1 (φ = ∓0.6), a run of cell-7 at φ = 0.1 over both (in
-/// that order, completed), and a token of cell-7 that may publish: (sources, run, token).
-pub async fn learned_run(reg: &TestRegistry) -> ([String; 2], i64, String) {
+/// Two factory sources of line-1, D = 8, at φ = −0.6 and +0.6: their digests, in that
+/// order.
+pub async fn factory_sources(reg: &TestRegistry) -> [String; 2] {
     let minus = reg
         .upload_model(model_bytes(1, -0.6, 8, &[8], 1), "cell=line-1")
         .await;
     let plus = reg
         .upload_model(model_bytes(2, 0.6, 8, &[8], 1), "cell=line-1")
         .await;
-    let sources = [minus, plus];
+    [minus, plus]
+}
+
+/// The [`factory_sources`], a run of cell-7 at φ = 0.1 over both (in that order,
+/// completed), and a token of cell-7 that may publish: (sources, run, token).
+pub async fn learned_run(reg: &TestRegistry) -> ([String; 2], i64, String) {
+    let sources = factory_sources(reg).await;
     let run = reg
         .create_run(&run_body("cell-7", 0.1, &sources, "transam"))
         .await;
