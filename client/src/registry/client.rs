@@ -262,9 +262,6 @@ impl RegistryClient {
     ) -> Result<(ModelRecord, bool), RegistryError> {
         let what = "uploading the model";
         let mut query: Vec<(&str, String)> = vec![("cell", cell.to_string())];
-        if let Some(run) = run {
-            query.push(("run", run.to_string()));
-        }
         if let Some(d) = description {
             query.push(("description", d.to_string()));
         }
