@@ -203,6 +203,9 @@ fn a_cached_source_failing_verification_is_relearned_never_used() {
     }
     assert_eq!(json.methods["transam"].weight_rows.len(), 3);
     assert!(json.methods["scratch"].weight_rows.is_empty());
+    // TRANS-AM's sessions published what they learned; scratch learns no aggregate.
+    assert_eq!(json.methods["transam"].published.len(), 1);
+    assert!(json.methods["scratch"].published.is_empty());
     assert!(
         json.target_page.ends_with("/targets?driver=sim&phi=0.3"),
         "{}",
@@ -218,8 +221,11 @@ fn a_cached_source_failing_verification_is_relearned_never_used() {
     // Deterministic: the same sources and seeds give the same first successes.
     assert_eq!(again.result.methods, {
         let mut m = first.result.methods.clone();
+        // Run ids, and the published models' digests (their files say when they were
+        // made), are the only things that differ.
         for (name, r) in &mut m {
             r.runs = again.result.methods[name].runs.clone();
+            r.published = again.result.methods[name].published.clone();
         }
         m
     });
@@ -306,6 +312,17 @@ fn against_a_running_registry_both_methods_are_reported_and_compared() {
             .collect();
         reported.sort();
         assert_eq!(ids, reported, "{method}: demo.json names the runs");
+        // Each TRANS-AM run names the model it published, as demo.json does.
+        let published = &outcome.result.methods[method].published;
+        for (seed, id) in &outcome.result.methods[method].runs {
+            let run = runs.iter().find(|r| r.id == *id).unwrap();
+            assert_eq!(
+                run.published_model.as_ref(),
+                published.get(seed),
+                "{method}"
+            );
+        }
+        assert_eq!(published.len(), if method == "transam" { 2 } else { 0 });
     }
     assert_eq!(
         outcome.result.target_page,
@@ -317,4 +334,10 @@ fn against_a_running_registry_both_methods_are_reported_and_compared() {
         page.contains("scratch") && page.contains("transam"),
         "the target page compares both methods"
     );
+    for digest in outcome.result.methods["transam"].published.values() {
+        assert!(
+            page.contains(&format!("/models/{digest}")),
+            "the target page links the published model {digest}"
+        );
+    }
 }
