@@ -67,6 +67,14 @@ impl Arm {
         }
     }
 
+    /// The arm's name in the CSV (no comma): `factory`, `growing-k2`, `growing-k4`.
+    pub fn slug(self) -> String {
+        match self {
+            Arm::Factory => "factory".into(),
+            Arm::Growing(k) => format!("growing-k{k}"),
+        }
+    }
+
     fn k(self) -> usize {
         match self {
             Arm::Factory => 2,
@@ -122,6 +130,7 @@ fn nearest(pool: &[Key<'_>], target: f64, k: usize, max_depth: usize) -> Vec<usi
 /// One cell of one arm in one fleet: what it chose and what it learned.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct CellSession {
+    /// [`Arm::slug`].
     pub arm: String,
     pub seed: u64,
     /// 1-based, in the order the cells come online.
@@ -286,7 +295,7 @@ pub fn run_fleet(cfg: &ExperimentConfig) -> Result<String> {
                 .clone()
                 .context("a fleet model was not loaded")?;
             sessions.push(CellSession {
-                arm: arm.name(),
+                arm: arm.slug(),
                 seed,
                 cell,
                 target_phi: target,
@@ -359,15 +368,15 @@ fn per_seed_means(sessions: &[&CellSession], episodes: usize) -> BTreeMap<u64, f
 }
 
 fn compare(
-    growing: &str,
-    factory: &str,
+    growing: Arm,
+    factory: Arm,
     sessions: &[CellSession],
     episodes: usize,
 ) -> Option<FleetComparison> {
-    let later = |arm: &str| -> Vec<&CellSession> {
+    let later = |arm: Arm| -> Vec<&CellSession> {
         sessions
             .iter()
-            .filter(|s| s.arm == arm && s.cell >= 2)
+            .filter(|s| s.arm == arm.slug() && s.cell >= 2)
             .collect()
     };
     let (g, f) = (later(growing), later(factory));
@@ -390,8 +399,8 @@ fn compare(
     };
     let mean_of = |m: &BTreeMap<u64, f64>| stats::mean(&m.values().copied().collect::<Vec<_>>());
     Some(FleetComparison {
-        growing: growing.into(),
-        factory: factory.into(),
+        growing: growing.name(),
+        factory: factory.name(),
         growing_mean: mean_of(&gm)?,
         factory_mean: mean_of(&fm)?,
         wilcoxon: stats::wilcoxon_of_differences(&diffs),
@@ -409,10 +418,9 @@ fn report(
 ) -> Result<String> {
     let episodes = cfg.session.episodes;
     let n1 = episodes + 1;
-    let factory = Arm::Factory.name();
     let comparisons: Vec<FleetComparison> = GROWING_K
         .iter()
-        .filter_map(|&k| compare(&Arm::Growing(k).name(), &factory, sessions, episodes))
+        .filter_map(|&k| compare(Arm::Growing(k), Arm::Factory, sessions, episodes))
         .collect();
     let mut md = format!(
         "### The fleet: a growing pool against the factory's sources ({} fleet seeds)\n\n\
@@ -453,10 +461,10 @@ fn report(
         let cell = i + 1;
         let _ = write!(md, "| {cell} | {target:+.2} |");
         for arm in &arms {
-            let name = arm.name();
+            let slug = arm.slug();
             let here: Vec<&CellSession> = sessions
                 .iter()
-                .filter(|s| s.arm == name && s.cell == cell)
+                .filter(|s| s.arm == slug && s.cell == cell)
                 .collect();
             let firsts: Vec<f64> = here
                 .iter()
