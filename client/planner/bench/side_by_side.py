@@ -10,6 +10,13 @@ another run is not a ratio, so only ratios measured here, round by round, are qu
 
     python3 client/planner/bench/side_by_side.py --rounds 5 --out docs/results/side-by-side
 
+`--versus-cem SPEC` asks instead whether SPEC buys its smaller population back as time: three
+sides per round — our act() with SPEC, our act() with CEM (the default), mbrl-lib's act()
+with its CEMOptimizer at the same sizes — in an order that reverses every round, so each
+pair of sides swaps places from one round to the next. It reports, per round and as medians,
+ours-CEM / ours-SPEC and mbrl-CEM / ours-SPEC (issue 37: iCEM at ¼ of CEM's evaluations
+≥ 3.5× faster than our CEM, ≥ 10× than mbrl-lib's at K = 0, ≥ 7× at K = 4).
+
 Installs mbrl-lib 0.2.0 and PyTorch into a venv ($XDG_CACHE_HOME/transam/mbrl-venv, or
 --venv) when it is missing; builds nothing: pass --binary or build
 `cargo build --release -p transam` first. Both sides run on one thread.
@@ -106,6 +113,9 @@ def main() -> None:
                    help="comma-separated thread counts for our act() (mbrl-lib always runs on 1)")
     p.add_argument("--optimizer", default="cem",
                    help="transam's --optimizer SPEC, run on both sides (cem, icem, mppi:gamma=10, ...)")
+    p.add_argument("--versus-cem", metavar="SPEC",
+                   help="three sides: our act() with SPEC, ours with CEM, mbrl-lib's with CEM "
+                        "(replaces --optimizer)")
     p.add_argument("--no-anchor", action="store_true",
                    help="time only our act() (its fraction of the floor), not mbrl-lib's")
     p.add_argument("--out", type=Path, help="directory for rounds.json and summary.md")
@@ -125,6 +135,11 @@ def main() -> None:
         threads = [int(t) for t in args.threads.split(",")]
     except ValueError:
         sys.exit(f"--threads: '{args.threads}' is not a list of whole numbers (e.g. 1,2)")
+    if args.versus_cem is not None:
+        if args.no_anchor or args.optimizer != "cem":
+            sys.exit("--versus-cem SPEC times SPEC against both CEMs: drop --no-anchor and --optimizer")
+        versus_cem(args, configs, threads, venv_python(args.venv))
+        return
     python = None if args.no_anchor else venv_python(args.venv)
     rows = []
     for r in range(args.rounds):
@@ -177,17 +192,82 @@ def main() -> None:
                 fl = statistics.median(x["floor_ms"] for x in sel)
                 lines.append(f"| {k} | {parts} | {t} | {len(sel)} | {sel[0]['act_gflop']:.2f} | {ms:.1f} | "
                              f"{fl:.1f} | {statistics.median(floors):.2f} |")
-    summary = "\n".join(lines)
+    write_out(args.out, rows, "\n".join(lines))
+
+
+def write_out(out: Path | None, rows: list, summary: str, **meta_extra) -> None:
+    """Print the table; with --out, write it (summary.md) and every round (rounds.json)."""
     print(summary)
-    if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = rows[0].get("gemm_probe") if rows else None
         meta = {"when": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "machine": platform.processor() or platform.machine(),
                 "cpu": cpu_model(),
-                "kernel": rows[0]["gemm_probe"].get("kernel") if rows and rows[0]["gemm_probe"] else None,
-                "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:])}
-        (args.out / "rounds.json").write_text(json.dumps({"meta": meta, "rounds": rows}, indent=1) + "\n")
-        (args.out / "summary.md").write_text(summary + "\n")
+                "kernel": probe.get("kernel") if probe else None,
+                "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+                **meta_extra}
+        (out / "rounds.json").write_text(json.dumps({"meta": meta, "rounds": rows}, indent=1) + "\n")
+        (out / "summary.md").write_text(summary + "\n")
+
+
+def versus_cem(args, configs: list, threads: list, python: Path) -> None:
+    """`--versus-cem SPEC`: our SPEC against our CEM and mbrl-lib's CEM, round by round."""
+    spec = args.versus_cem
+    load_before = os.getloadavg()
+    rows = []
+    for r in range(args.rounds):
+        for k, parts in configs:
+            for t in threads:
+                order = ["spec", "cem", "mbrl"]
+                if r % 2:
+                    order.reverse()
+                got = {}
+                for side in order:
+                    if side == "spec":
+                        got[side] = ours(args.binary, k, parts, args.steps, t, spec)
+                    elif side == "cem":
+                        got[side] = ours(args.binary, k, parts, args.steps, t, "cem")
+                    else:
+                        got[side] = theirs(python, k + 1, parts, args.steps, "cem")
+                s, c, m = got["spec"], got["cem"], got["mbrl"]
+                row = {
+                    "spec": spec, "round": r, "sources": k, "particles": parts, "threads": t,
+                    "order": order,
+                    "ours_spec_ms": s["median_ms"], "ours_cem_ms": c["median_ms"], "mbrl_cem_ms": m,
+                    "ours_cem_over_spec": c["median_ms"] / s["median_ms"],
+                    "mbrl_cem_over_spec": m / s["median_ms"],
+                    # Model evaluations are proportional to GFLOP at fixed sizes: CEM's over SPEC's.
+                    "work_cem_over_spec": c["extra"]["act_gflop"] / s["extra"]["act_gflop"],
+                    "spec_over_floor": s["extra"].get("median_over_floor"),
+                    "cem_over_floor": c["extra"].get("median_over_floor"),
+                    "gemm_probe": s["extra"].get("gemm_probe"),
+                    "load_avg_1m": [s.get("load_avg_1m"), c.get("load_avg_1m")],
+                }
+                rows.append(row)
+                print(f"round {r} K={k} particles={parts} threads={t} ({' '.join(order)}): "
+                      f"ours {spec} {row['ours_spec_ms']:.2f} ms, ours cem {row['ours_cem_ms']:.2f} ms, "
+                      f"mbrl-lib cem {m:.2f} ms; cem/spec {row['ours_cem_over_spec']:.2f}x, "
+                      f"mbrl/spec {row['mbrl_cem_over_spec']:.2f}x", flush=True)
+    lines = [f"Our act() with `{spec}` against our CEM and mbrl-lib's CEMOptimizer (population 300, "
+             "5 iterations, 100 elites), the same sizes; ratios are the other side's time over ours-SPEC.",
+             "",
+             "| K | particles | our threads | rounds | CEM's work / SPEC's | ours-CEM / ours-SPEC per round | median | min | "
+             "mbrl-CEM / ours-SPEC per round | median | min | ours-SPEC ms (median) | ours-CEM ms | mbrl-CEM ms |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for k, parts in configs:
+        for t in threads:
+            sel = [x for x in rows if (x["sources"], x["particles"], x["threads"]) == (k, parts, t)]
+            ours_r = [x["ours_cem_over_spec"] for x in sel]
+            mbrl_r = [x["mbrl_cem_over_spec"] for x in sel]
+            med = lambda key: statistics.median(x[key] for x in sel)
+            lines.append(
+                f"| {k} | {parts} | {t} | {len(sel)} | {sel[0]['work_cem_over_spec']:.2f} | "
+                f"{', '.join(f'{v:.2f}' for v in ours_r)} | **{statistics.median(ours_r):.2f}×** | {min(ours_r):.2f}× | "
+                f"{', '.join(f'{v:.2f}' for v in mbrl_r)} | **{statistics.median(mbrl_r):.2f}×** | {min(mbrl_r):.2f}× | "
+                f"{med('ours_spec_ms'):.2f} | {med('ours_cem_ms'):.2f} | {med('mbrl_cem_ms'):.2f} |")
+    write_out(args.out, rows, "\n".join(lines), versus_cem=spec,
+              load_avg_before=load_before, load_avg_after=os.getloadavg())
 
 
 if __name__ == "__main__":
