@@ -108,7 +108,8 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
     let episodes = std::fs::read_to_string(out.join("episodes.csv")).unwrap();
     assert_eq!(episodes.lines().count(), 3, "{episodes}");
 
-    // The jitter measurement with the real planner (K = 2) choosing every action.
+    // The jitter measurement with the real planner (K = 2) choosing every action, on the
+    // two threads a cell computer of this kind has.
     let commands_before = emu_target.commands().len();
     let mut args = vec![
         "ur5",
@@ -119,6 +120,8 @@ fn ur5_sources_train_on_the_emulator_and_drive_a_run_and_the_planning_jitter() {
         &sources,
         "--steps",
         "5",
+        "--threads",
+        "2",
     ];
     args.extend_from_slice(&TINY_CEM);
     let res = transam(&args);

@@ -132,8 +132,8 @@ pub struct JitterArgs {
     /// (ms), then a small random action.
     #[arg(long, conflicts_with_all = ["sources", "method"])]
     pub compute_ms: Option<f64>,
-    /// Planning mode: the CEM-MPC planner over TRANS-AM with these UR5 source models
-    /// (comma-separated) chooses every action, as in `transam run`.
+    /// Planning mode: the planner (--optimizer; CEM by default) over TRANS-AM with these
+    /// UR5 source models (comma-separated) chooses every action, as in `transam run`.
     #[arg(long, value_delimiter = ',')]
     pub sources: Vec<PathBuf>,
     /// Planning mode's method (default transam; scratch plans with the auxiliary model
@@ -147,6 +147,10 @@ pub struct JitterArgs {
     /// returns: the period then varies with the compute time).
     #[arg(long)]
     pub compute_budget_ms: Option<ComputeBudget>,
+    /// Worker threads the planner predicts on (default: all cores), as `transam run --env
+    /// ur5 --threads` gives its one session: more threads, a smaller step time.
+    #[arg(long)]
+    pub threads: Option<usize>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -207,29 +211,39 @@ fn jitter(a: JitterArgs) -> anyhow::Result<()> {
         config.limits.compute_budget_ms = budget;
     }
     let mut env = Ur5Env::connect(config).context("connecting to the cell")?;
-    let report = if planning {
-        let mut planner = PlanningPolicy::new(&env, &a.sources, method, &a.planner, a.seed)?;
-        let reward = env.reward();
-        let zero = vec![0.0f32; env.spec().state_dim];
-        let mut scratch = vec![0.0f32; env.spec().action_dim];
-        let steps = env.compute_calibration_steps();
-        let worst =
-            transam_env::worst_step_ms(steps, || planner.plan(&zero, &reward, &mut scratch))?;
-        if steps > 0 {
-            env.fit_compute_budget(worst)?;
-        }
-        let name = planner.name.clone();
-        transam_ur5::driver::measure_jitter_with(&mut env, a.steps, a.seed, &name, |k, s, out| {
-            planner.act(k, s, &reward, out)
-        })?
-    } else {
-        transam_ur5::driver::measure_jitter(
-            &mut env,
-            a.steps,
-            Duration::from_secs_f64(compute_ms / 1e3),
-            a.seed,
-        )?
-    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(a.threads.unwrap_or(0))
+        .build()
+        .context("starting the worker threads")?;
+    let report = pool.install(|| -> anyhow::Result<_> {
+        Ok(if planning {
+            let mut planner = PlanningPolicy::new(&env, &a.sources, method, &a.planner, a.seed)?;
+            let reward = env.reward();
+            let zero = vec![0.0f32; env.spec().state_dim];
+            let mut scratch = vec![0.0f32; env.spec().action_dim];
+            let steps = env.compute_calibration_steps();
+            let worst =
+                transam_env::worst_step_ms(steps, || planner.plan(&zero, &reward, &mut scratch))?;
+            if steps > 0 {
+                env.fit_compute_budget(worst)?;
+            }
+            let name = planner.name.clone();
+            transam_ur5::driver::measure_jitter_with(
+                &mut env,
+                a.steps,
+                a.seed,
+                &name,
+                |k, s, out| planner.act(k, s, &reward, out),
+            )?
+        } else {
+            transam_ur5::driver::measure_jitter(
+                &mut env,
+                a.steps,
+                Duration::from_secs_f64(compute_ms / 1e3),
+                a.seed,
+            )?
+        })
+    })?;
     println!("{}", serde_json::to_string(&report)?);
     eprintln!(
         "step period over {} steps ({} episodes, {}): p50 {:.2} ms, p99 {:.2} ms, min {:.2}, max {:.2} \

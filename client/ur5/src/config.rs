@@ -190,8 +190,10 @@ impl ComputeBudget {
                             "the planner took up to {worst_ms:.1} ms per step; with {BUDGET_HEADROOM}× \
                              headroom that is {want:.1} ms, more than the {room:.1} ms a \
                              {hz} Hz cell leaves after limits.io_margin_ms = {io} ms. Plan with \
-                             fewer particles or sources, or more --threads, or lower \
-                             limits.control_hz (docs/performance.md lists what fits)",
+                             fewer particles or sources, a cheaper optimiser (--optimizer \
+                             icem:population=90,iterations=5 does 1/5 of CEM's work), more \
+                             --threads, or lower limits.control_hz (docs/performance.md and \
+                             docs/ur5.md list what fits)",
                             hz = limits.control_hz,
                             io = limits.io_margin_ms,
                         ),
