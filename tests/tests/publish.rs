@@ -182,6 +182,31 @@ fn a_published_model_is_the_next_cells_source_with_its_lineage() {
         "line-b is a parent of both cells' models"
     );
     assert_eq!(generation(&da), Some(2));
+    // The command line prints the same (in the table and as JSON).
+    for extra in [&[][..], &["--json"][..]] {
+        let mut args = vec![
+            "models",
+            "lineage",
+            &d2,
+            "--registry",
+            &url,
+            "--token",
+            &cell_2,
+        ];
+        args.extend_from_slice(extra);
+        transam(&args).unwrap();
+    }
+    let err = transam(&[
+        "models",
+        "lineage",
+        "0123",
+        "--registry",
+        &url,
+        "--token",
+        &cell_2,
+    ])
+    .unwrap_err();
+    assert!(format!("{err:#}").contains("0123"), "{err:#}");
     let below_a = client.lineage(&da).unwrap();
     let descendants: Vec<(&str, u32)> = below_a
         .descendants
