@@ -310,17 +310,18 @@ fn a_removed_flag_is_an_unexpected_argument() {
     assert!(!dir.path().join("x").exists());
 }
 
-/// `transam run --help` stays a product's page: at most 32 options besides --help,
-/// grouped under headings.
+/// `transam run --help` stays a product's page: at most 33 options besides --help,
+/// grouped under headings. (32 until `--publish`, which a cell that gives back chooses on
+/// purpose; the next option has to displace one.)
 #[test]
-fn run_help_has_at_most_32_options_under_headings() {
+fn run_help_has_at_most_33_options_under_headings() {
     let out = common::transam(&["run", "--help"]);
     let help = String::from_utf8_lossy(&out.stdout).to_string();
     let options = help
         .lines()
         .filter(|l| l.trim_start().starts_with('-') && !l.contains("--help"))
         .count();
-    assert!(options <= 32, "{options} options:\n{help}");
+    assert!(options <= 33, "{options} options:\n{help}");
     for heading in ["Run:", "Session:", "Model:", "Planner:", "Registry:"] {
         assert!(help.lines().any(|l| l == heading), "no {heading}\n{help}");
     }
