@@ -9,8 +9,11 @@
 //! its own learned model joins the pool. The models are what `transam run --publish` would
 //! upload: each session's learned model kept as an aggregate file ([`crate::learned`]),
 //! loaded back through the model cache's layout with its whole parent closure
-//! (`OUT/fleet/models/<digest>.safetensors`), and chosen by `pull --select nearest`'s rule
-//! with its default `--max-depth`. The pool lives on disk, not in a registry: the registry
+//! (`OUT/fleet/models/<digest>.safetensors`), and chosen as `pull --select nearest`
+//! chooses (closest φ, at most its default `--max-depth` generations deep); `pull` breaks a
+//! tie by upload time, which a pool on disk does not have, so here a tie goes to the smaller
+//! φ (the pre-registered targets have none), and the rows are in ascending φ as in the
+//! tables. The pool lives on disk, not in a registry: the registry
 //! adds nothing to what a cell learns, and the registry's side of the same loop is tested
 //! end to end (`tests/tests/publish.rs`).
 //!
@@ -107,7 +110,7 @@ type Key<'a> = (f64, usize, &'a str);
 
 /// The indices of the `k` candidates nearest to `target` in φ among those at most
 /// `max_depth` generations deep (ties: the smaller φ, then the digest), in ascending φ:
-/// θ_agg's row order. `pull --select nearest`'s rule.
+/// θ_agg's row order (see the module doc for how this differs from `pull`'s ties).
 fn nearest(pool: &[Key<'_>], target: f64, k: usize, max_depth: usize) -> Vec<usize> {
     let mut sorted: Vec<usize> = (0..pool.len())
         .filter(|&i| pool[i].1 <= max_depth)

@@ -13,7 +13,7 @@ use crate::learned::KeepModels;
 use crate::mbrl::{Method, SessionConfig};
 use crate::registry::RegistryClient;
 use crate::registry::outbox::{Backoff, Delivery};
-use crate::registry::publish::{check_publishing_as, publish_sessions};
+use crate::registry::publish::publish_sessions;
 use crate::registry::report::{Reporter, RunHeader};
 use crate::sources::load_for_target;
 
@@ -64,7 +64,7 @@ pub struct RunOutcome {
 /// Runs the sessions, writes the results and (with --report) delivers the reports.
 pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
     if let Some(to) = &args.report {
-        crate::registry::report::check_reporting_as(&to.client, &to.target_cell)?;
+        crate::registry::report::check_reporting_as(&to.client, &to.target_cell, args.publish)?;
     }
     let keep_models = match (&args.report, args.publish) {
         (_, false) => None,
@@ -78,13 +78,10 @@ pub fn run_target(args: &TargetRun) -> Result<RunOutcome> {
              nothing to publish; `transam source train` makes a line's source",
             args.method.name()
         ),
-        (Some(to), true) => {
-            check_publishing_as(&to.client, &to.target_cell)?;
-            Some(KeepModels {
-                dir: args.out.join("models"),
-                cell: to.target_cell.clone(),
-            })
-        }
+        (Some(to), true) => Some(KeepModels {
+            dir: args.out.join("models"),
+            cell: to.target_cell.clone(),
+        }),
     };
     let env = &args.env;
     let probe = env.build()?;

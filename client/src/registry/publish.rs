@@ -2,13 +2,13 @@
 //! model ([`crate::learned`]) uploaded as an aggregate and linked to the session's registry
 //! run. It happens after the reports are delivered, because the link needs the run to
 //! exist; the registry checks that the run is this cell's and used exactly the model's
-//! parents.
+//! parents. Whether the token may publish is checked before any session runs, with the
+//! reporting check (`report::check_reporting_as`).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
-use transam_registry_api::auth::Scope;
 
 use crate::learned::{KeepModels, session_model_path};
 use crate::registry::RegistryClient;
@@ -23,43 +23,6 @@ pub struct Published {
     /// False when the registry already had these bytes.
     pub created: bool,
     pub path: PathBuf,
-}
-
-/// Before any session runs: the token can upload models for `cell`. A registry that does
-/// not answer now is only a warning (the models are kept, and `transam push --run` uploads
-/// them later); a token without the scope or for another principal is an error.
-pub fn check_publishing_as(client: &RegistryClient, cell: &str) -> Result<()> {
-    match client.whoami() {
-        Ok(me) => {
-            let admin = me.scopes.iter().any(|s| s == Scope::Admin.as_str());
-            if !admin && !me.scopes.iter().any(|s| s == Scope::ModelsWrite.as_str()) {
-                bail!(
-                    "--publish uploads the learned models, which needs a token with {}; the \
-                     token (id {}) has {}",
-                    Scope::ModelsWrite.as_str(),
-                    me.token_id,
-                    me.scopes.join(", ")
-                );
-            }
-            if !admin && me.principal != cell {
-                bail!(
-                    "--publish: the token (id {}) acts for {:?}, and the registry accepts a \
-                     cell's models only from the cell itself; pass --target-cell {:?}",
-                    me.token_id,
-                    me.principal,
-                    me.principal
-                );
-            }
-            Ok(())
-        }
-        Err(e) => {
-            eprintln!(
-                "warning: could not check the token's scopes ({e}); the learned models are kept \
-                 in OUT/models for `transam push --run`"
-            );
-            Ok(())
-        }
-    }
 }
 
 /// Uploads the model each of `seeds` kept in `keep.dir`, linked to its run in `runs`

@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use anyhow::{Result, bail};
 use transam_env::InstanceDescription;
+use transam_registry_api::auth::Scope;
 use transam_registry_api::runs::{Episode, Instance, SourceSelection};
 
 use crate::mbrl::{EpisodeRecord, Method, SessionResult};
@@ -18,28 +19,44 @@ use crate::sources::{LoadedSource, row_labels};
 /// Checks, before any learning starts, that the registry will accept reports for
 /// `target_cell` from this token: its principal must be that cell (or it must be admin),
 /// else an error naming the cell the token acts for (its reports would be refused however
-/// often they were sent). A registry that cannot be reached now, or that refuses the token,
-/// is no reason to stop: the run keeps its results and its outbox, which `transam report
-/// --resume` sends later (with a corrected token), so that is a warning.
-pub fn check_reporting_as(client: &RegistryClient, target_cell: &str) -> Result<()> {
-    match client.whoami() {
-        Ok(me) if me.principal == target_cell || me.scopes.iter().any(|s| s == "admin") => Ok(()),
-        Ok(me) => bail!(
+/// often they were sent). With `publish` (`run --publish`) the token must also hold
+/// models:write, since the learned models are uploaded as that cell's. A registry that
+/// cannot be reached now, or that refuses the token, is no reason to stop: the run keeps
+/// its results, its outbox and its models, which `transam report --resume` and `transam
+/// push --run` send later (with a corrected token), so that is a warning.
+pub fn check_reporting_as(client: &RegistryClient, target_cell: &str, publish: bool) -> Result<()> {
+    let me = match client.whoami() {
+        Ok(me) => me,
+        Err(e) => {
+            eprintln!(
+                "warning: could not check whom the token acts for ({e}); the reports queue in \
+                 the outbox"
+            );
+            return Ok(());
+        }
+    };
+    let has = |scope: Scope| me.scopes.iter().any(|s| s == scope.as_str());
+    let admin = has(Scope::Admin);
+    if !admin && me.principal != target_cell {
+        bail!(
             "--target-cell {target_cell:?}: the token (id {}) acts for {:?}, and the registry \
              accepts a cell's reports only for its own cell; pass --target-cell {:?}, or use a \
              token minted with `transam-registry token create --principal {target_cell} …`",
             me.token_id,
             me.principal,
             me.principal
-        ),
-        Err(e) => {
-            eprintln!(
-                "warning: could not check whom the token acts for ({e}); the reports queue in \
-                 the outbox"
-            );
-            Ok(())
-        }
+        );
     }
+    if publish && !admin && !has(Scope::ModelsWrite) {
+        bail!(
+            "--publish uploads the learned models, which needs a token with {}; the token \
+             (id {}) has {}",
+            Scope::ModelsWrite.as_str(),
+            me.token_id,
+            me.scopes.join(", ")
+        );
+    }
+    Ok(())
 }
 
 /// What a run reports besides its episodes.
